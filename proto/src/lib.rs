@@ -1,0 +1,1 @@
+//! MSMR's shared formats: messages, key expressions, schemas (being built).

@@ -1,0 +1,3 @@
+//! The pure control core: kinematics, desired joint angle, PID, follower laws, command shaping.
+
+pub mod kinematics;

@@ -1,0 +1,3 @@
+//! `robot-agent`: the MSMR robot agent binary.
+
+fn main() {}
