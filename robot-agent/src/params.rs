@@ -167,7 +167,7 @@ impl Default for Gains {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Limits {
-    /// Largest forward speed command, m/s (the robot tops out near 0.30 m/s).
+    /// Largest forward speed command, m/s (the robot tops out near 0.28 m/s at 14.8 V).
     pub v_max_m_s: f64,
     /// Largest forward acceleration of the command, m/s^2.
     pub a_max_m_s2: f64,
@@ -178,7 +178,7 @@ pub struct Limits {
     pub turn_limit_share: f64,
     /// Largest rate of change of the turn-rate command, rad/s^2.
     pub omega_rate_max_rad_s3: f64,
-    /// Largest wheel speed command, rad/s.
+    /// Largest wheel speed command, rad/s (the no-load speed at 14.8 V is 5.55 rad/s).
     pub wheel_speed_max_rad_s: f64,
     /// Bound on the integral term of the PID, rad/s (anti-windup).
     pub integral_max_rad_s: f64,
@@ -191,12 +191,12 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Self {
         Self {
-            v_max_m_s: 0.30,
+            v_max_m_s: 0.28,
             a_max_m_s2: 0.5,
             joint_max_rad: std::f64::consts::FRAC_PI_4,
             turn_limit_share: 0.8,
             omega_rate_max_rad_s3: 1.0,
-            wheel_speed_max_rad_s: 6.0,
+            wheel_speed_max_rad_s: 5.5,
             integral_max_rad_s: 1.0,
             follower_turn_rate_max_rad_s: 2.0,
             watchdog_ms: 250,

@@ -55,7 +55,7 @@ pub fn icr_radius_m(t: Twist) -> Option<f64> {
 }
 
 /// Speed below which the curvature is regularised, m/s.
-const CURVATURE_SPEED_FLOOR_M_S: f64 = 1e-3;
+const CURVATURE_SPEED_FLOOR_M_S: f64 = 1e-4;
 
 /// Signed path curvature `omega / v`, 1/m, regularised as `omega v / (v^2 + v_floor^2)` so that
 /// it is finite and continuous through zero speed (where it goes to zero: a robot that does not

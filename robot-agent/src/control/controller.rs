@@ -1,0 +1,246 @@
+//! The whole control step for a chain: shaping, front wheels, and one follower per joint.
+//!
+//! [`Controller`] holds the state of the pure pieces (shaper, PIDs, path histories, odometry)
+//! in fixed-size storage, so [`Controller::step`] never allocates. It also owns the joint
+//! guard: near the end of its range a joint's follower may not turn so as to drive it further
+//! (a rate barrier `|d phi / dt| <= gamma (phi_max - |phi|)` toward the stop), which is a limit
+//! of the loop around the law rather than part of any law.
+
+use crate::control::desired::DesiredModel;
+use crate::control::follower::{self, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget};
+use crate::control::kinematics::{Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist};
+use crate::control::odometry;
+use crate::control::path::PathHistory;
+use crate::control::shaping::{self, ShaperState, ShapingLimits};
+use crate::params::{Gains, MAX_MODULES, Params};
+use crate::plant::Reading;
+use nalgebra::{Isometry2, Point2};
+
+/// How the controller is set up: which law, which desired angle, shaping on or off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Strategy {
+    /// Follower law.
+    pub law: Law,
+    /// Desired-angle model (for the paper and feedforward laws).
+    pub desired: DesiredModel,
+    /// Whether commands are shaped (rate limits); with `false` they still get clamped.
+    pub shaping: bool,
+}
+
+/// Rate (1/s) at which the joint guard lets a joint approach its end stop.
+const JOINT_GUARD_RATE_PER_S: f64 = 4.0;
+
+/// The output of one control step: the command in force, every wheel command, every joint.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlOutput {
+    /// Number of modules in use.
+    pub modules: usize,
+    /// The front command after shaping and clamping.
+    pub cmd: Twist,
+    /// Wheel speed commands, rad/s (first `modules` entries).
+    pub wheels: [WheelPair; MAX_MODULES],
+    /// Each joint's follower step (first `modules - 1` entries).
+    pub joints: [FollowerOutput; MAX_MODULES - 1],
+    /// Odometry estimate of every module's pose (first `modules` entries).
+    pub poses: [Isometry2<f64>; MAX_MODULES],
+}
+
+impl ControlOutput {
+    fn new(modules: usize) -> Self {
+        Self {
+            modules,
+            cmd: Twist::default(),
+            wheels: [WheelPair::default(); MAX_MODULES],
+            joints: [FollowerOutput::default(); MAX_MODULES - 1],
+            poses: [Isometry2::identity(); MAX_MODULES],
+        }
+    }
+
+    /// Wheel commands of the modules in use.
+    pub fn wheels(&self) -> &[WheelPair] {
+        &self.wheels[..self.modules]
+    }
+
+    /// Follower outputs of the joints in use.
+    pub fn joints(&self) -> &[FollowerOutput] {
+        &self.joints[..self.modules - 1]
+    }
+
+    /// Pose estimates of the modules in use.
+    pub fn poses(&self) -> &[Isometry2<f64>] {
+        &self.poses[..self.modules]
+    }
+}
+
+/// The leader-follower controller of one chain.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    params: Params,
+    strategy: Strategy,
+    limits: ShapingLimits,
+    shaper: ShaperState,
+    followers: [FollowerState; MAX_MODULES - 1],
+    paths: Box<[PathHistory; MAX_MODULES - 1]>,
+    output: ControlOutput,
+}
+
+impl Controller {
+    /// A controller for `params` (validated by the caller) that believes the chain is straight
+    /// at `front` and moving at `v_m_s` (the command in force starts there, so a robot already
+    /// in steady motion is not jolted).
+    pub fn new(params: &Params, strategy: Strategy, front: Isometry2<f64>, v_m_s: f64) -> Self {
+        let modules = params.modules.clamp(2, MAX_MODULES);
+        let mut c = Self {
+            params: Params { modules, ..params.clone() },
+            strategy,
+            limits: ShapingLimits::from_params(params),
+            shaper: ShaperState { cmd: Twist::new(v_m_s, 0.0) },
+            followers: [FollowerState::default(); MAX_MODULES - 1],
+            paths: Box::new(std::array::from_fn(|_| PathHistory::default())),
+            output: ControlOutput::new(modules),
+        };
+        c.output.poses[0] = front;
+        let straight = [0.0; MAX_MODULES - 1];
+        odometry::chain_from_front(&mut c.output.poses[..modules], &straight, &params.geometry);
+        for k in 0..modules - 1 {
+            c.paths[k].seed_straight(&c.output.poses[k]);
+        }
+        c
+    }
+
+    /// The shaping limits in force (turn limit included).
+    pub fn limits(&self) -> &ShapingLimits {
+        &self.limits
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> Gains {
+        self.params.gains
+    }
+
+    /// Replaces the gains (validated by the caller); the integral term carries over bumplessly.
+    pub fn set_gains(&mut self, gains: Gains) {
+        self.params.gains = gains;
+    }
+
+    /// The output of the last step.
+    pub fn output(&self) -> &ControlOutput {
+        &self.output
+    }
+
+    /// Forgets the integrators and the command in force, and commands zero wheel speed: for
+    /// e-stop, watchdog and faults. Odometry keeps running from the next step.
+    pub fn halt(&mut self) -> &ControlOutput {
+        self.shaper = ShaperState::default();
+        for f in &mut self.followers {
+            *f = FollowerState::default();
+        }
+        self.output.cmd = Twist::default();
+        self.output.wheels = [WheelPair::default(); MAX_MODULES];
+        &self.output
+    }
+
+    /// Updates the odometry from a reading without commanding anything (while halted).
+    pub fn observe(&mut self, reading: &Reading, dt_s: f64) {
+        self.update_odometry(reading, dt_s);
+    }
+
+    fn update_odometry(&mut self, reading: &Reading, dt_s: f64) {
+        let g = &self.params.geometry;
+        let n = self.output.modules;
+        self.output.poses[0] = odometry::advance_front(&self.output.poses[0], reading, dt_s, g);
+        odometry::chain_from_front(&mut self.output.poses[..n], &reading.joint_rad, g);
+        for k in 0..n - 1 {
+            self.paths[k].record(Point2::from(self.output.poses[k].translation.vector));
+        }
+    }
+
+    /// One control step: `raw` is the operator's (validated) request for the front module,
+    /// `reading` the newest sensor reading, `dt_s` the control period.
+    pub fn step(&mut self, raw: Twist, reading: &Reading, dt_s: f64) -> &ControlOutput {
+        self.update_odometry(reading, dt_s);
+        let cmd = if self.strategy.shaping {
+            self.shaper = shaping::step(self.shaper, raw, dt_s, &self.limits);
+            self.shaper.cmd
+        } else {
+            let clamped = shaping::clamp_only(raw, &self.limits);
+            self.shaper = ShaperState { cmd: clamped };
+            clamped
+        };
+        self.output.cmd = cmd;
+        let g = self.params.geometry;
+        let wheel_max = self.params.limits.wheel_speed_max_rad_s;
+        self.output.wheels[0] = clamp_wheels(wheels_from_twist(cmd, &g), wheel_max);
+        let mut leader_cmd = cmd;
+        for k in 0..self.output.modules - 1 {
+            let joint = reading.joint_rad.get(k).copied().unwrap_or(0.0);
+            let leader_wheels = reading.wheel_rad_s.get(k).copied().unwrap_or_default();
+            let follower_wheels = reading.wheel_rad_s.get(k + 1).copied().unwrap_or_default();
+            let path = (self.strategy.law == Law::Path && leader_cmd.v_m_s > 0.0)
+                .then(|| self.path_target(k))
+                .flatten();
+            // The follower's turn-rate window: the law's bound, what the wheels have left after
+            // the forward speed, and the joint guard.
+            let v_follower = leader_cmd.v_m_s;
+            let by_wheels = ((wheel_max - v_follower.abs() / g.wheel_radius_m).max(0.0)) * 2.0
+                * g.wheel_radius_m
+                / g.width_m;
+            let u_max = self.params.limits.follower_turn_rate_max_rad_s.min(by_wheels);
+            let leader_rate = twist_from_wheels(leader_wheels, &g).omega_rad_s;
+            let (guard_min, guard_max) = self.joint_guard(joint, leader_rate);
+            let input = FollowerInput {
+                leader_cmd,
+                joint_rad: joint,
+                leader_wheels,
+                follower_wheels,
+                path,
+                turn_rate_min_rad_s: (-u_max).max(guard_min).min(guard_max),
+                turn_rate_max_rad_s: u_max.min(guard_max).max(guard_min),
+                integral_max_rad_s: self.params.limits.integral_max_rad_s,
+            };
+            let (state, out) = follower::step(
+                self.strategy.law,
+                self.strategy.desired,
+                self.followers[k],
+                &input,
+                &self.params.gains,
+                &g,
+                dt_s,
+            );
+            self.followers[k] = state;
+            self.output.joints[k] = out;
+            self.output.wheels[k + 1] = clamp_wheels(out.wheels, wheel_max);
+            leader_cmd = out.cmd;
+        }
+        &self.output
+    }
+
+    /// Bounds on the follower turn rate `u` that keep `phi_dot = w_leader - u` from driving the
+    /// joint into its stop faster than the guard rate allows.
+    fn joint_guard(&self, joint_rad: f64, leader_rate_rad_s: f64) -> (f64, f64) {
+        let max = self.params.limits.joint_max_rad;
+        let gamma = JOINT_GUARD_RATE_PER_S;
+        // phi_dot <= gamma (max - phi)  <=>  u >= w_l - gamma (max - phi)
+        let u_min = leader_rate_rad_s - gamma * (max - joint_rad);
+        // phi_dot >= -gamma (max + phi)  <=>  u <= w_l + gamma (max + phi)
+        let u_max = leader_rate_rad_s + gamma * (max + joint_rad);
+        (u_min, u_max)
+    }
+
+    fn path_target(&self, joint: usize) -> Option<PathTarget> {
+        let g = &self.params.geometry;
+        let leader = &self.output.poses[joint];
+        let hitch = hitch_behind(leader, g);
+        let current = Point2::from(leader.translation.vector);
+        let point = self.paths[joint].point_behind(current, hitch, g.d2_m)?;
+        let to_hitch = hitch - point;
+        Some(PathTarget {
+            target_heading_rad: to_hitch.y.atan2(to_hitch.x),
+            leader_heading_rad: leader.rotation.angle(),
+        })
+    }
+}
+
+fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
+    WheelPair { right: w.right.clamp(-max, max), left: w.left.clamp(-max, max) }
+}

@@ -1,0 +1,233 @@
+//! The follower laws: how a module turns so that it follows the module ahead of it.
+//!
+//! - [`Law::Paper`]: Eq. 11-15. Desired angle from the leader's wheel *commands* (Fig. 5),
+//!   error `e = theta_j - theta_d` (Eq. 11), its rate from the encoders (Eq. 12), PID (Eq. 13),
+//!   follower speed equal to the leader's (Eq. 14), wheels from the inverse of Eq. 6-7 (Eq. 15).
+//! - [`Law::Feedforward`]: the turn rate a follower rolling without slip needs at the measured
+//!   joint angle (trailer kinematics), plus the same PID as a correction; the speed is the
+//!   rolling follower's speed. In steady state the feedforward alone holds the exact angle, so
+//!   the PID has nothing left to integrate and a pure-P controller has no steady error.
+//! - [`Law::Path`]: the follower aims at the path the leader actually traced. The caller finds
+//!   the point of that path `d2` behind the hitch; the heading from there to the hitch is the
+//!   heading the follower must have to sit on the path, which fixes the desired joint angle.
+//!   Its rate is fed forward and the PID corrects the rest. It enters a curve where the leader
+//!   did, not when.
+//!
+//! The sign convention (ERRATA): `u = +PID(e)` turns the follower toward the leader's heading
+//! when it lags (`e > 0`), which is the stable sign.
+
+use crate::control::desired::{DesiredModel, desired_rad};
+use crate::control::kinematics::{
+    Twist, WheelPair, curvature_per_m, trailer_speed_m_s, trailer_turn_rate_rad_s,
+    twist_from_wheels, wheels_from_twist, wrap_angle,
+};
+use crate::control::pid::{self, PidBounds, PidState, PidTerms};
+use crate::params::{Gains, Geometry};
+
+/// Which follower law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Law {
+    /// The paper's Eq. 11-15.
+    #[default]
+    Paper,
+    /// Rolling-without-slip feedforward plus PID.
+    Feedforward,
+    /// Path following: aim at the leader's traced path, with feedforward of the target's rate.
+    Path,
+}
+
+impl std::str::FromStr for Law {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "paper" => Ok(Self::Paper),
+            "feedforward" | "ff" => Ok(Self::Feedforward),
+            "path" => Ok(Self::Path),
+            other => Err(format!("unknown law `{other}` (expected paper, feedforward or path)")),
+        }
+    }
+}
+
+/// A follower's memory between steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FollowerState {
+    /// The PID's integral.
+    pub pid: PidState,
+    /// The path law's target heading at the previous step, rad (for its rate).
+    pub previous_target_heading_rad: Option<f64>,
+}
+
+/// Where the path law wants the follower: headings in the odometry frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathTarget {
+    /// Heading from the path point behind the hitch to the hitch, rad.
+    pub target_heading_rad: f64,
+    /// The leader's heading, rad.
+    pub leader_heading_rad: f64,
+}
+
+/// What one follower step needs to know.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowerInput {
+    /// The leader's commanded twist (the front's shaped command, or the previous follower's
+    /// command down the chain).
+    pub leader_cmd: Twist,
+    /// Measured joint angle, rad.
+    pub joint_rad: f64,
+    /// Leader's wheel encoder speeds, rad/s.
+    pub leader_wheels: WheelPair,
+    /// Follower's wheel encoder speeds, rad/s.
+    pub follower_wheels: WheelPair,
+    /// The path law's target; `None` falls back to the feedforward law with the exact angle.
+    pub path: Option<PathTarget>,
+    /// Window the follower's turn-rate command must stay in, rad/s (speed, wheel and joint
+    /// limits, set by the caller).
+    pub turn_rate_min_rad_s: f64,
+    /// Upper end of that window, rad/s.
+    pub turn_rate_max_rad_s: f64,
+    /// Bound on the PID's integral term, rad/s.
+    pub integral_max_rad_s: f64,
+}
+
+/// What one follower step decided, with the breakdown telemetry wants.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FollowerOutput {
+    /// The follower's commanded twist `(v_2c, u)`.
+    pub cmd: Twist,
+    /// The follower's wheel speed commands, rad/s.
+    pub wheels: WheelPair,
+    /// Desired joint angle, rad.
+    pub desired_rad: f64,
+    /// Joint-angle error `angle - desired`, rad.
+    pub error_rad: f64,
+    /// Feedforward part of the turn rate, rad/s (0 for the paper's law).
+    pub feedforward_rad_s: f64,
+    /// The PID's terms.
+    pub terms: PidTerms,
+}
+
+/// One follower step for the joint between a leader and its follower.
+pub fn step(
+    law: Law,
+    model: DesiredModel,
+    state: FollowerState,
+    input: &FollowerInput,
+    gains: &Gains,
+    g: &Geometry,
+    dt_s: f64,
+) -> (FollowerState, FollowerOutput) {
+    // Eq. 12: the joint angle's rate from the encoders.
+    let joint_rate = twist_from_wheels(input.leader_wheels, g).omega_rad_s
+        - twist_from_wheels(input.follower_wheels, g).omega_rad_s;
+    let leader = input.leader_cmd;
+    let (desired, error_rate, feedforward, v_follower, next_heading) = match (law, input.path) {
+        (Law::Paper, _) => {
+            let desired = desired_rad(model, curvature_per_m(leader), g);
+            (desired, joint_rate, 0.0, leader.v_m_s, None)
+        }
+        (Law::Path, Some(target)) => {
+            let desired = wrap_angle(target.leader_heading_rad - target.target_heading_rad);
+            let target_rate = state
+                .previous_target_heading_rad
+                .map_or(0.0, |prev| wrap_angle(target.target_heading_rad - prev) / dt_s);
+            // e_dot = joint rate - desired rate = (w_l - w_f) - (w_l - target rate).
+            let follower_rate = twist_from_wheels(input.follower_wheels, g).omega_rad_s;
+            let v = trailer_speed_m_s(leader, input.joint_rad, g);
+            (desired, target_rate - follower_rate, target_rate, v, Some(target.target_heading_rad))
+        }
+        (Law::Feedforward | Law::Path, _) => {
+            let model = if law == Law::Path { DesiredModel::Exact } else { model };
+            let desired = desired_rad(model, curvature_per_m(leader), g);
+            let ff = trailer_turn_rate_rad_s(leader, input.joint_rad, g);
+            (desired, joint_rate, ff, trailer_speed_m_s(leader, input.joint_rad, g), None)
+        }
+    };
+    let error = input.joint_rad - desired; // Eq. 11
+    let bounds = PidBounds {
+        output_min: input.turn_rate_min_rad_s - feedforward,
+        output_max: input.turn_rate_max_rad_s - feedforward,
+        integral_max: input.integral_max_rad_s,
+    };
+    let (pid_state, terms) = pid::step(state.pid, error, error_rate, dt_s, gains, &bounds);
+    let u = feedforward + terms.output; // Eq. 13, plus the feedforward of the better laws
+    let cmd = Twist::new(v_follower, u); // Eq. 14 (paper) or the rolling follower's speed
+    let wheels = wheels_from_twist(cmd, g); // Eq. 15 (corrected)
+    let next = FollowerState { pid: pid_state, previous_target_heading_rad: next_heading };
+    (next, FollowerOutput { cmd, wheels, desired_rad: desired, error_rad: error, feedforward_rad_s: feedforward, terms })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const G: Geometry = Geometry { d1_m: 0.1303, d2_m: 0.1278, width_m: 0.2692, wheel_radius_m: 0.0508 };
+
+    fn input(leader: Twist, joint: f64) -> FollowerInput {
+        let wheels = wheels_from_twist(leader, &G);
+        FollowerInput {
+            leader_cmd: leader,
+            joint_rad: joint,
+            leader_wheels: wheels,
+            follower_wheels: wheels,
+            path: None,
+            turn_rate_min_rad_s: -2.0,
+            turn_rate_max_rad_s: 2.0,
+            integral_max_rad_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn paper_law_at_turn_entry_yaws_the_rear_the_wrong_way() {
+        // The front starts a left turn of R = 1 m at 8 cm/s with the joint still straight:
+        // theta_d = 0.2581 rad, e = -0.2581 rad, so P = -0.2581 rad/s (a right turn).
+        let (_, out) = step(Law::Paper, DesiredModel::Paper, FollowerState::default(),
+            &input(Twist::new(0.08, 0.08), 0.0), &Gains::SIMULATION, &G, 0.01);
+        assert!((out.desired_rad - 0.2581).abs() < 1e-3);
+        assert!((out.terms.p + 0.2581).abs() < 1e-3);
+        assert!(out.cmd.omega_rad_s < 0.0);
+        // Eq. 14: same speed as the leader; Eq. 15: right wheel slower than left.
+        assert_eq!(out.cmd.v_m_s, 0.08);
+        assert!(out.wheels.right < out.wheels.left);
+    }
+
+    #[test]
+    fn straight_driving_keeps_the_joint_straight() {
+        let (_, out) = step(Law::Paper, DesiredModel::Exact, FollowerState::default(),
+            &input(Twist::new(0.2, 0.0), 0.0), &Gains::SIMULATION, &G, 0.01);
+        assert_eq!(out.cmd.omega_rad_s, 0.0);
+        assert_eq!(out.wheels.right, out.wheels.left);
+    }
+
+    #[test]
+    fn feedforward_holds_the_exact_angle_without_pid() {
+        // At the exact steady angle the rolling follower turns exactly as fast as the leader,
+        // so the feedforward alone holds the joint and the PID sees no error.
+        let leader = Twist::new(0.08, 0.08);
+        let phi = crate::control::desired::exact_rad(1.0, &G);
+        let (_, out) = step(Law::Feedforward, DesiredModel::Exact, FollowerState::default(),
+            &input(leader, phi), &Gains::SIMULATION, &G, 0.01);
+        assert!(out.error_rad.abs() < 1e-6, "{}", out.error_rad);
+        assert!((out.cmd.omega_rad_s - 0.08).abs() < 1e-6, "{}", out.cmd.omega_rad_s);
+    }
+
+    #[test]
+    fn output_respects_the_window() {
+        let mut i = input(Twist::new(0.08, 0.08), 0.7);
+        i.turn_rate_max_rad_s = 0.1;
+        let (_, out) = step(Law::Feedforward, DesiredModel::Exact, FollowerState::default(),
+            &i, &Gains { kp: 100.0, ki: 0.0, kd: 0.0 }, &G, 0.01);
+        assert!((out.cmd.omega_rad_s - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn path_law_feeds_forward_the_target_rate() {
+        let mut i = input(Twist::new(0.1, 0.0), 0.0);
+        i.path = Some(PathTarget { target_heading_rad: 0.01, leader_heading_rad: 0.01 });
+        let state = FollowerState { previous_target_heading_rad: Some(0.0), ..FollowerState::default() };
+        let (next, out) = step(Law::Path, DesiredModel::Paper, state, &i, &Gains { kp: 0.0, ki: 0.0, kd: 0.0 }, &G, 0.01);
+        // The target turned 0.01 rad in 10 ms: 1 rad/s fed forward.
+        assert!((out.feedforward_rad_s - 1.0).abs() < 1e-12);
+        assert_eq!(next.previous_target_heading_rad, Some(0.01));
+    }
+}
