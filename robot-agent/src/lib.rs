@@ -4,9 +4,14 @@
 //! Map:
 //! - [`params`]: Table 1, gains and limits, loadable from TOML.
 //! - [`control`]: the pure core (kinematics, desired joint angle, PID, follower laws, command
-//!   shaping, odometry): functions of (state, params, dt), no I/O, no clock, no allocation.
+//!   shaping, odometry, the chain controller): functions of (state, params, dt), no I/O, no
+//!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
+//! - [`sim`], [`metrics`], [`report`]: headless scenarios, their metrics and output files.
 
 pub mod control;
+pub mod metrics;
 pub mod params;
 pub mod plant;
+pub mod report;
+pub mod sim;

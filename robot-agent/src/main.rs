@@ -1,3 +1,148 @@
-//! `robot-agent`: the MSMR robot agent binary.
+//! `robot-agent`: the MSMR robot agent binary. Thin: parses flags, loads config, calls the
+//! library.
 
-fn main() {}
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use robot_agent::control::controller::Strategy;
+use robot_agent::control::desired::DesiredModel;
+use robot_agent::control::follower::Law;
+use robot_agent::params::{Gains, Params};
+use robot_agent::plant::PlantKind;
+use robot_agent::sim::{self, Scenario};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "robot-agent", version, about = "MSMR robot agent and headless simulator")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario headless: straight, then a left circle; writes metrics.json, track.csv,
+    /// path.svg and run.mcap into --out.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args)]
+struct SimArgs {
+    /// Forward speed of the front module, m/s.
+    #[arg(long, default_value_t = 0.08, allow_negative_numbers = true)]
+    speed: f64,
+    /// Radius of the front module's circle after the straight run, m.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    radius: f64,
+    /// Length of the straight run before the turn, m.
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    straight: f64,
+    /// Simulated seconds [default: turn entry plus 1.5 laps].
+    #[arg(long, allow_negative_numbers = true)]
+    duration: Option<f64>,
+    /// Controller gains KP,KI,KD [default: 1,2,0.5, or the config file's].
+    #[arg(long, value_parser = parse_gains, allow_negative_numbers = true)]
+    gains: Option<Gains>,
+    /// Plant model: kinematic, trailer or dynamic.
+    #[arg(long, default_value = "dynamic")]
+    plant: PlantKind,
+    /// Desired joint angle: paper (Eq. 10) or exact (off-axle geometry).
+    #[arg(long, default_value = "paper")]
+    desired: DesiredModel,
+    /// Follower law: paper (Eq. 11-15), feedforward, or path.
+    #[arg(long, default_value = "paper")]
+    law: Law,
+    /// Command shaping (limits and turn-rate rate limit): on, or off for the paper's step.
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    shaping: String,
+    /// Number of modules in the chain [default: 2, or the config file's].
+    #[arg(long)]
+    modules: Option<usize>,
+    /// Control loop rate, Hz [default: 100, or the config file's].
+    #[arg(long)]
+    control_hz: Option<f64>,
+    /// Robot parameters (TOML); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+fn parse_gains(text: &str) -> Result<Gains, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [kp, ki, kd] = parts.as_slice() else {
+        return Err(format!("expected KP,KI,KD (three numbers), got `{text}`"));
+    };
+    let num = |s: &str| s.parse::<f64>().map_err(|e| format!("`{s}` is not a number: {e}"));
+    let gains = Gains { kp: num(kp)?, ki: num(ki)?, kd: num(kd)? };
+    gains.validate().map_err(|e| e.to_string())?;
+    Ok(gains)
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Sim(args) => run_sim(args),
+    }
+}
+
+fn run_sim(args: SimArgs) -> Result<()> {
+    let mut params = match &args.config {
+        Some(path) => Params::load(path)?,
+        None => Params::default(),
+    };
+    if let Some(g) = args.gains {
+        params.gains = g;
+    }
+    if let Some(m) = args.modules {
+        params.modules = m;
+    }
+    if let Some(hz) = args.control_hz {
+        params.control_hz = hz;
+    }
+    let scenario = Scenario {
+        speed_m_s: args.speed,
+        radius_m: args.radius,
+        straight_m: args.straight,
+        duration_s: args.duration,
+        plant: args.plant,
+        strategy: Strategy { law: args.law, desired: args.desired, shaping: args.shaping == "on" },
+        params,
+    };
+    if let Err(e) = scenario.validate() {
+        bail!("{e}");
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let bar = indicatif::ProgressBar::hidden();
+    bar.set_length(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} simulating [{bar:40}] {percent}% {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    let mut shown = false;
+    let run = sim::run(&scenario, |fraction| {
+        if !shown && started.elapsed() > Duration::from_secs(1) {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            shown = true;
+        }
+        bar.set_position((fraction * 1000.0) as u64);
+    })?;
+    bar.finish_and_clear();
+    let out = &args.out;
+    robot_agent::report::write_metrics(&run, &out.join("metrics.json")).context("writing metrics.json")?;
+    robot_agent::report::write_track(&run, &out.join("track.csv")).context("writing track.csv")?;
+    robot_agent::report::write_svg(&run, &out.join("path.svg")).context("writing path.svg")?;
+    let m = &run.metrics;
+    println!(
+        "{} s simulated in {:.2} s: rear cross-track max {:.4} m, final {:+.4} m, settle {}, joint max {:.3} rad; wrote {}",
+        m.sim_seconds,
+        m.wall_seconds,
+        m.rear_xtrack_max_m,
+        m.rear_xtrack_final_m,
+        m.settle_time_s.map_or("never".into(), |s| format!("{s:.1} s")),
+        m.joint_max_rad,
+        out.display()
+    );
+    Ok(())
+}
