@@ -54,7 +54,13 @@ pub struct DriveCommand {
 impl DriveCommand {
     /// A command from `source` with no sequence number or send stamp.
     pub fn new(v: f64, omega: f64, source: Source) -> Self {
-        Self { v, omega, seq: None, source, sent_ns: None }
+        Self {
+            v,
+            omega,
+            seq: None,
+            source,
+            sent_ns: None,
+        }
     }
 
     /// Checks that `v` and `omega` are finite (limits are the agent's business: it clamps).
@@ -144,12 +150,25 @@ mod tests {
 
     #[test]
     fn zero_gains_are_allowed() {
-        assert!(Gains { kp: 0.0, ki: 0.0, kd: 0.0 }.validate().is_ok());
+        assert!(
+            Gains {
+                kp: 0.0,
+                ki: 0.0,
+                kd: 0.0
+            }
+            .validate()
+            .is_ok()
+        );
     }
 
     #[test]
     fn infinite_gain_is_refused() {
-        let err = Gains { kp: 1.0, ki: f64::INFINITY, kd: 0.0 }.validate();
+        let err = Gains {
+            kp: 1.0,
+            ki: f64::INFINITY,
+            kd: 0.0,
+        }
+        .validate();
         assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "ki"));
     }
 

@@ -58,7 +58,10 @@ impl RobotInfo {
     /// Checks: at least one module; positive, finite geometry, limits and rates; valid gains.
     pub fn validate(&self) -> Result<(), ProtoError> {
         if self.modules == 0 {
-            return Err(ProtoError::Invalid { field: "modules".to_owned(), reason: "must be >= 1" });
+            return Err(ProtoError::Invalid {
+                field: "modules".to_owned(),
+                reason: "must be >= 1",
+            });
         }
         let g = &self.geometry;
         check_each(
@@ -76,7 +79,10 @@ impl RobotInfo {
         }
         check_each(
             || "limits".to_owned(),
-            [("v_max", self.limits.v_max), ("joint_max", self.limits.joint_max)],
+            [
+                ("v_max", self.limits.v_max),
+                ("joint_max", self.limits.joint_max),
+            ],
             is_finite_positive,
             MUST_BE_FINITE_POSITIVE,
         )?;

@@ -64,15 +64,17 @@ impl RobotId {
         if id.is_empty() {
             return Err(RobotIdError::Empty);
         }
-        if let Some((index, ch)) = id
-            .char_indices()
-            .find(|&(_, ch)| !(ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_' || ch == '-'))
-        {
+        if let Some((index, ch)) = id.char_indices().find(|&(_, ch)| {
+            !(ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_' || ch == '-')
+        }) {
             return Err(RobotIdError::InvalidChar { ch, index });
         }
         // Checked after the characters so that the length in bytes is the length in characters.
         if id.len() > ROBOT_ID_MAX_LEN {
-            return Err(RobotIdError::TooLong { len: id.len(), max: ROBOT_ID_MAX_LEN });
+            return Err(RobotIdError::TooLong {
+                len: id.len(),
+                max: ROBOT_ID_MAX_LEN,
+            });
         }
         Ok(())
     }
@@ -218,7 +220,9 @@ impl FromStr for Topic {
         Topic::ALL
             .into_iter()
             .find(|topic| topic.as_str() == s)
-            .ok_or_else(|| KeyError::UnknownTopic { topic: s.to_owned() })
+            .ok_or_else(|| KeyError::UnknownTopic {
+                topic: s.to_owned(),
+            })
     }
 }
 
@@ -272,7 +276,9 @@ pub struct KeySpace {
 
 impl Default for KeySpace {
     fn default() -> Self {
-        Self { prefix: DEFAULT_PREFIX.to_owned() }
+        Self {
+            prefix: DEFAULT_PREFIX.to_owned(),
+        }
     }
 }
 
@@ -280,17 +286,26 @@ impl KeySpace {
     /// A key space under `prefix`: one or more non-empty `/`-separated chunks with no wildcard
     /// (`*`) and none of zenoh's reserved characters (`$`, `?`, `#`).
     pub fn new(prefix: &str) -> Result<Self, KeyError> {
-        let invalid = |reason| KeyError::InvalidPrefix { prefix: prefix.to_owned(), reason };
+        let invalid = |reason| KeyError::InvalidPrefix {
+            prefix: prefix.to_owned(),
+            reason,
+        };
         if prefix.is_empty() {
             return Err(invalid("it is empty"));
         }
         if prefix.split('/').any(str::is_empty) {
-            return Err(invalid("it has an empty chunk (leading, trailing or double '/')"));
+            return Err(invalid(
+                "it has an empty chunk (leading, trailing or double '/')",
+            ));
         }
         if prefix.contains(['*', '$', '?', '#']) {
-            return Err(invalid("it contains a wildcard or reserved character ('*', '$', '?', '#')"));
+            return Err(invalid(
+                "it contains a wildcard or reserved character ('*', '$', '?', '#')",
+            ));
         }
-        Ok(Self { prefix: prefix.to_owned() })
+        Ok(Self {
+            prefix: prefix.to_owned(),
+        })
     }
 
     /// The prefix, e.g. `"msmr"`.
@@ -365,7 +380,10 @@ impl KeySpace {
 
     /// Splits a concrete key `{prefix}/robot/{id}/{topic}` into its robot id and topic.
     pub fn parse(&self, key: &str) -> Result<(RobotId, Topic), KeyError> {
-        let malformed = || KeyError::Malformed { key: key.to_owned(), prefix: self.prefix.clone() };
+        let malformed = || KeyError::Malformed {
+            key: key.to_owned(),
+            prefix: self.prefix.clone(),
+        };
         let rest = key
             .strip_prefix(self.prefix.as_str())
             .and_then(|rest| rest.strip_prefix("/robot/"))
@@ -394,7 +412,10 @@ mod tests {
 
     #[test]
     fn non_ascii_is_refused_as_a_character_not_a_length() {
-        assert_eq!(RobotId::new("é"), Err(RobotIdError::InvalidChar { ch: 'é', index: 0 }));
+        assert_eq!(
+            RobotId::new("é"),
+            Err(RobotIdError::InvalidChar { ch: 'é', index: 0 })
+        );
     }
 
     #[test]
@@ -402,15 +423,27 @@ mod tests {
         let keys = KeySpace::new("site-a/msmr")?;
         let robot = RobotId::new("r1")?;
         assert_eq!(keys.gains(&robot), "site-a/msmr/robot/r1/gains");
-        assert_eq!(keys.parse("site-a/msmr/robot/r1/gains")?, (robot, Topic::Gains));
+        assert_eq!(
+            keys.parse("site-a/msmr/robot/r1/gains")?,
+            (robot, Topic::Gains)
+        );
         Ok(())
     }
 
     #[test]
     fn prefix_must_match_whole_chunks() {
         let keys = KeySpace::default();
-        assert!(matches!(keys.parse("msmrx/robot/r1/state"), Err(KeyError::Malformed { .. })));
-        assert!(matches!(keys.parse("msmr/robot/r1/state/x"), Err(KeyError::Malformed { .. })));
-        assert!(matches!(keys.parse("msmr/robot/r1"), Err(KeyError::Malformed { .. })));
+        assert!(matches!(
+            keys.parse("msmrx/robot/r1/state"),
+            Err(KeyError::Malformed { .. })
+        ));
+        assert!(matches!(
+            keys.parse("msmr/robot/r1/state/x"),
+            Err(KeyError::Malformed { .. })
+        ));
+        assert!(matches!(
+            keys.parse("msmr/robot/r1"),
+            Err(KeyError::Malformed { .. })
+        ));
     }
 }

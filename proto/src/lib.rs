@@ -42,4 +42,6 @@ pub use event::{Event, EventKind};
 pub use info::{Geometry, Limits, RobotInfo};
 pub use keys::{RobotId, RobotIdError};
 pub use message::{MAX_PAYLOAD_BYTES, Message, ProtoError, parse_json};
-pub use state::{CmdInForce, JointState, LastCmd, Mode, ModuleState, PidTerms, RobotState, WheelSpeeds};
+pub use state::{
+    CmdInForce, JointState, LastCmd, Mode, ModuleState, PidTerms, RobotState, WheelSpeeds,
+};

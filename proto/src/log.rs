@@ -114,8 +114,14 @@ impl<W: Write + Seek> SessionWriter<W> {
 
         let mut entries = metadata.clone();
         entries.insert(METADATA_ROBOT.to_owned(), robot.to_string());
-        entries.insert(METADATA_PROTO_VERSION.to_owned(), env!("CARGO_PKG_VERSION").to_owned());
-        mcap.write_metadata(&Metadata { name: SESSION_METADATA_NAME.to_owned(), metadata: entries })?;
+        entries.insert(
+            METADATA_PROTO_VERSION.to_owned(),
+            env!("CARGO_PKG_VERSION").to_owned(),
+        );
+        mcap.write_metadata(&Metadata {
+            name: SESSION_METADATA_NAME.to_owned(),
+            metadata: entries,
+        })?;
 
         let mut session = Self {
             mcap,
@@ -162,8 +168,12 @@ impl<W: Write + Seek> SessionWriter<W> {
         schema: &[u8],
     ) -> Result<ChannelId, LogError> {
         let schema_id = self.mcap.add_schema(schema_name, SCHEMA_ENCODING, schema)?;
-        let channel =
-            ChannelId(self.mcap.add_channel(schema_id, topic, MESSAGE_ENCODING, &BTreeMap::new())?);
+        let channel = ChannelId(self.mcap.add_channel(
+            schema_id,
+            topic,
+            MESSAGE_ENCODING,
+            &BTreeMap::new(),
+        )?);
         self.sequences.entry(channel).or_insert(0);
         Ok(channel)
     }
@@ -249,12 +259,18 @@ impl<W: Write + Seek> SessionWriter<W> {
         if *robot == self.robot {
             Ok(())
         } else {
-            Err(LogError::WrongRobot { expected: self.robot.clone(), found: robot.clone() })
+            Err(LogError::WrongRobot {
+                expected: self.robot.clone(),
+                found: robot.clone(),
+            })
         }
     }
 
     fn next_sequence(&mut self, channel: ChannelId) -> Result<u32, LogError> {
-        let next = self.sequences.get_mut(&channel).ok_or(LogError::UnknownChannel(channel))?;
+        let next = self
+            .sequences
+            .get_mut(&channel)
+            .ok_or(LogError::UnknownChannel(channel))?;
         let sequence = *next;
         *next = next.wrapping_add(1);
         Ok(sequence)

@@ -83,7 +83,10 @@ pub trait Message: Serialize + DeserializeOwned + JsonSchema {
 /// ```
 pub fn parse_json<T: Message>(bytes: &[u8], max_len: usize) -> Result<T, ProtoError> {
     if bytes.len() > max_len {
-        return Err(ProtoError::Oversized { len: bytes.len(), max: max_len });
+        return Err(ProtoError::Oversized {
+            len: bytes.len(),
+            max: max_len,
+        });
     }
     let message: T = serde_json::from_slice(bytes)?;
     message.validate()?;
@@ -117,7 +120,11 @@ pub(crate) fn check_each<const N: usize>(
         None => Ok(()),
         Some((name, _)) => {
             let prefix = path();
-            let field = if prefix.is_empty() { name.to_owned() } else { format!("{prefix}.{name}") };
+            let field = if prefix.is_empty() {
+                name.to_owned()
+            } else {
+                format!("{prefix}.{name}")
+            };
             Err(ProtoError::Invalid { field, reason })
         }
     }

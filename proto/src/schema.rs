@@ -23,7 +23,14 @@ pub const GAINS: &str = Gains::SCHEMA_NAME;
 pub const ESTOP_REQUEST: &str = EstopRequest::SCHEMA_NAME;
 
 /// Every message's schema name.
-pub const NAMES: [&str; 6] = [ROBOT_STATE, DRIVE_COMMAND, EVENT, ROBOT_INFO, GAINS, ESTOP_REQUEST];
+pub const NAMES: [&str; 6] = [
+    ROBOT_STATE,
+    DRIVE_COMMAND,
+    EVENT,
+    ROBOT_INFO,
+    GAINS,
+    ESTOP_REQUEST,
+];
 
 /// The JSON Schema of message `T`, as a JSON object.
 ///

@@ -10,7 +10,7 @@ use std::str::FromStr;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::command::Source;
+use crate::command::{DriveCommand, Source};
 use crate::keys::RobotId;
 use crate::message::{ProtoError, check_finite, impl_message};
 
@@ -35,8 +35,14 @@ pub enum Mode {
 
 impl Mode {
     /// Every mode, in the contract's order.
-    pub const ALL: [Mode; 6] =
-        [Mode::Idle, Mode::Teleop, Mode::Api, Mode::Watchdog, Mode::Estop, Mode::Fault];
+    pub const ALL: [Mode; 6] = [
+        Mode::Idle,
+        Mode::Teleop,
+        Mode::Api,
+        Mode::Watchdog,
+        Mode::Estop,
+        Mode::Fault,
+    ];
 
     /// The wire name, e.g. `"watchdog"`.
     pub const fn as_str(self) -> &'static str {
@@ -66,7 +72,10 @@ impl FromStr for Mode {
     type Err = UnknownMode;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Mode::ALL.into_iter().find(|mode| mode.as_str() == s).ok_or_else(|| UnknownMode(s.to_owned()))
+        Mode::ALL
+            .into_iter()
+            .find(|mode| mode.as_str() == s)
+            .ok_or_else(|| UnknownMode(s.to_owned()))
     }
 }
 
@@ -153,6 +162,19 @@ pub struct LastCmd {
     pub applied_ns: u64,
 }
 
+impl LastCmd {
+    /// The echo of `cmd`, received at `received_ns` and first applied at `applied_ns`.
+    pub fn from_cmd(cmd: &DriveCommand, received_ns: u64, applied_ns: u64) -> Self {
+        Self {
+            seq: cmd.seq,
+            source: cmd.source,
+            sent_ns: cmd.sent_ns,
+            received_ns,
+            applied_ns,
+        }
+    }
+}
+
 /// A robot's state, put on `{prefix}/robot/{id}/state` at the state rate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RobotState {
@@ -189,7 +211,13 @@ impl RobotState {
             let path = || format!("modules[{i}]");
             check_finite(
                 path,
-                [("x", m.x), ("y", m.y), ("theta", m.theta), ("v", m.v), ("omega", m.omega)],
+                [
+                    ("x", m.x),
+                    ("y", m.y),
+                    ("theta", m.theta),
+                    ("v", m.v),
+                    ("omega", m.omega),
+                ],
             )?;
             check_finite(
                 || format!("modules[{i}].wheel"),
@@ -205,7 +233,11 @@ impl RobotState {
         for (i, j) in self.joints.iter().enumerate() {
             check_finite(
                 || format!("joints[{i}]"),
-                [("angle", j.angle), ("desired", j.desired), ("error", j.error)],
+                [
+                    ("angle", j.angle),
+                    ("desired", j.desired),
+                    ("error", j.error),
+                ],
             )?;
             if let Some(t) = &j.terms {
                 check_finite(
@@ -214,7 +246,10 @@ impl RobotState {
                 )?;
             }
         }
-        check_finite(|| "cmd".to_owned(), [("v", self.cmd.v), ("omega", self.cmd.omega)])
+        check_finite(
+            || "cmd".to_owned(),
+            [("v", self.cmd.v), ("omega", self.cmd.omega)],
+        )
     }
 }
 
@@ -267,6 +302,26 @@ mod tests {
         let value = serde_json::to_value(two_modules()?)?;
         assert_eq!(value.get("last_cmd"), Some(&serde_json::Value::Null));
         Ok(())
+    }
+
+    #[test]
+    fn last_cmd_echoes_the_command() {
+        let cmd = DriveCommand {
+            seq: Some(17),
+            sent_ns: Some(5),
+            ..DriveCommand::new(0.1, 0.2, Source::Teleop)
+        };
+        let echo = LastCmd::from_cmd(&cmd, 10, 20);
+        assert_eq!(
+            echo,
+            LastCmd {
+                seq: Some(17),
+                source: Source::Teleop,
+                sent_ns: Some(5),
+                received_ns: 10,
+                applied_ns: 20
+            }
+        );
     }
 
     #[test]
