@@ -162,7 +162,7 @@ mod tests {
         for i in 0..=1000 {
             t.record(Point2::new(2.0 - i as f64 * 0.002, 0.5));
         }
-        let e = t.cross_track_m(Point2::new(1.5, 0.0)).expect("path");
+        let e = t.cross_track_m(Point2::new(0.5, 0.0)).expect("path");
         assert!((e.abs() - 0.5).abs() < 1e-9, "{e}");
     }
 

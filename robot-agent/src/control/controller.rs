@@ -30,6 +30,10 @@ pub struct Strategy {
 /// Rate (1/s) at which the joint guard lets a joint approach its end stop.
 const JOINT_GUARD_RATE_PER_S: f64 = 4.0;
 
+/// The guard's barrier sits this far inside the end stop, rad, so that the wheels' lag cannot
+/// carry the joint onto the stop while it approaches the barrier.
+const JOINT_GUARD_MARGIN_RAD: f64 = 0.03;
+
 /// The output of one control step: the command in force, every wheel command, every joint.
 #[derive(Debug, Clone, Copy)]
 pub struct ControlOutput {
@@ -187,7 +191,19 @@ impl Controller {
                 / g.width_m;
             let u_max = self.params.limits.follower_turn_rate_max_rad_s.min(by_wheels);
             let leader_rate = twist_from_wheels(leader_wheels, &g).omega_rad_s;
-            let (guard_min, guard_max) = self.joint_guard(joint, leader_rate);
+            let (mut guard_min, mut guard_max) = self.joint_guard(joint, leader_rate);
+            // The follower is also the leader of the next joint: it may not turn so as to
+            // drive that joint into its stop either.
+            if k + 2 < self.output.modules {
+                let next_joint = reading.joint_rad.get(k + 1).copied().unwrap_or(0.0);
+                let next_rate = reading.wheel_rad_s.get(k + 2).map_or(0.0, |w| twist_from_wheels(*w, &g).omega_rad_s);
+                let (lo, hi) = self.leader_guard(next_joint, next_rate);
+                (guard_min, guard_max) = (guard_min.max(lo), guard_max.min(hi));
+                if guard_min > guard_max {
+                    let mid = 0.5 * (guard_min + guard_max);
+                    (guard_min, guard_max) = (mid, mid);
+                }
+            }
             let input = FollowerInput {
                 leader_cmd,
                 joint_rad: joint,
@@ -197,6 +213,7 @@ impl Controller {
                 turn_rate_min_rad_s: (-u_max).max(guard_min).min(guard_max),
                 turn_rate_max_rad_s: u_max.min(guard_max).max(guard_min),
                 integral_max_rad_s: self.params.limits.integral_max_rad_s,
+                desired_max_rad: self.params.limits.joint_max_rad * self.params.limits.turn_limit_share,
             };
             let (state, out) = follower::step(
                 self.strategy.law,
@@ -218,13 +235,21 @@ impl Controller {
     /// Bounds on the follower turn rate `u` that keep `phi_dot = w_leader - u` from driving the
     /// joint into its stop faster than the guard rate allows.
     fn joint_guard(&self, joint_rad: f64, leader_rate_rad_s: f64) -> (f64, f64) {
-        let max = self.params.limits.joint_max_rad;
+        let max = self.params.limits.joint_max_rad - JOINT_GUARD_MARGIN_RAD;
         let gamma = JOINT_GUARD_RATE_PER_S;
         // phi_dot <= gamma (max - phi)  <=>  u >= w_l - gamma (max - phi)
         let u_min = leader_rate_rad_s - gamma * (max - joint_rad);
         // phi_dot >= -gamma (max + phi)  <=>  u <= w_l + gamma (max + phi)
         let u_max = leader_rate_rad_s + gamma * (max + joint_rad);
         (u_min, u_max)
+    }
+
+    /// Bounds on a module's turn rate `u` as the *leader* of a joint whose follower turns at
+    /// `follower_rate`: `phi_dot = u - w_f` must respect the same barrier.
+    fn leader_guard(&self, joint_rad: f64, follower_rate_rad_s: f64) -> (f64, f64) {
+        let max = self.params.limits.joint_max_rad - JOINT_GUARD_MARGIN_RAD;
+        let gamma = JOINT_GUARD_RATE_PER_S;
+        (follower_rate_rad_s - gamma * (max + joint_rad), follower_rate_rad_s + gamma * (max - joint_rad))
     }
 
     fn path_target(&self, joint: usize) -> Option<PathTarget> {

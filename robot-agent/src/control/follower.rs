@@ -7,6 +7,8 @@
 //!   joint angle (trailer kinematics), plus the same PID as a correction; the speed is the
 //!   rolling follower's speed. In steady state the feedforward alone holds the exact angle, so
 //!   the PID has nothing left to integrate and a pure-P controller has no steady error.
+//!   Backing up, the leader's turn rate is fed forward instead, since trailer kinematics is
+//!   unstable in reverse.
 //! - [`Law::Path`]: the follower aims at the path the leader actually traced. The caller finds
 //!   the point of that path `d2` behind the hitch; the heading from there to the hitch is the
 //!   heading the follower must have to sit on the path, which fixes the desired joint angle.
@@ -88,6 +90,8 @@ pub struct FollowerInput {
     pub turn_rate_max_rad_s: f64,
     /// Bound on the PID's integral term, rad/s.
     pub integral_max_rad_s: f64,
+    /// Bound on |desired joint angle|, rad.
+    pub desired_max_rad: f64,
 }
 
 /// What one follower step decided, with the breakdown telemetry wants.
@@ -139,10 +143,20 @@ pub fn step(
         (Law::Feedforward | Law::Path, _) => {
             let model = if law == Law::Path { DesiredModel::Exact } else { model };
             let desired = desired_rad(model, curvature_per_m(leader), g);
-            let ff = trailer_turn_rate_rad_s(leader, input.joint_rad, g);
+            // Backing up, trailer kinematics is unstable (jackknifing): feeding it forward
+            // would drive the joint into its stop. Then the leader's own turn rate is fed
+            // forward instead (equal to the trailer rate in steady state).
+            let ff = if leader.v_m_s >= 0.0 {
+                trailer_turn_rate_rad_s(leader, input.joint_rad, g)
+            } else {
+                leader.omega_rad_s
+            };
             (desired, joint_rate, ff, trailer_speed_m_s(leader, input.joint_rad, g), None)
         }
     };
+    // A target outside the joint's range is unreachable; down a chain in transients the
+    // leader's curvature can ask for one.
+    let desired = desired.clamp(-input.desired_max_rad, input.desired_max_rad);
     let error = input.joint_rad - desired; // Eq. 11
     let bounds = PidBounds {
         output_min: input.turn_rate_min_rad_s - feedforward,
@@ -174,6 +188,7 @@ mod tests {
             turn_rate_min_rad_s: -2.0,
             turn_rate_max_rad_s: 2.0,
             integral_max_rad_s: 1.0,
+            desired_max_rad: 0.7,
         }
     }
 
