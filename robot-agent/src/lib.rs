@@ -7,7 +7,8 @@
 //!   shaping, odometry, the chain controller): functions of (state, params, dt), no I/O, no
 //!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
-//! - [`sim`], [`metrics`], [`report`]: headless scenarios, their metrics and output files.
+//! - [`sim`], [`metrics`], [`report`], [`sim_log`]: headless scenarios, their metrics and output
+//!   files (`run.mcap` with the session log's topics).
 
 pub mod control;
 pub mod metrics;
@@ -15,3 +16,4 @@ pub mod params;
 pub mod plant;
 pub mod report;
 pub mod sim;
+pub mod sim_log;

@@ -140,6 +140,10 @@ fn run_sim(args: SimArgs) -> Result<()> {
     robot_agent::report::write_metrics(&run, &out.join("metrics.json")).context("writing metrics.json")?;
     robot_agent::report::write_track(&run, &out.join("track.csv")).context("writing track.csv")?;
     robot_agent::report::write_svg(&run, &out.join("path.svg")).context("writing path.svg")?;
+    let start_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    robot_agent::sim_log::write(&run, &out.join("run.mcap"), start_ns).context("writing run.mcap")?;
     let m = &run.metrics;
     println!(
         "{} s simulated in {:.2} s: rear cross-track max {:.4} m, final {:+.4} m, settle {}, joint max {:.3} rad; wrote {}",
