@@ -151,6 +151,7 @@ impl KinematicPlant {
     }
 
     /// Fills the reading and the truth from the state.
+    #[allow(clippy::needless_range_loop)] // k indexes poses, velocities, wheels and joints alike
     fn observe(&mut self) {
         let g = self.geometry;
         let mut v = [Vector2::zeros(); MAX_MODULES];
