@@ -7,13 +7,18 @@
 //!   shaping, odometry, the chain controller): functions of (state, params, dt), no I/O, no
 //!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
+//! - [`driver`]: the hardware side, starting with the serial protocol to the motor controller.
+//! - [`runtime`]: the real-time control loop (deadlines, supervisor: watchdog, e-stop,
+//!   faults) and its lock-free hand-offs to the network side.
 //! - [`sim`], [`metrics`], [`report`], [`sim_log`]: headless scenarios, their metrics and output
 //!   files (`run.mcap` with the session log's topics).
 
 pub mod control;
+pub mod driver;
 pub mod metrics;
 pub mod params;
 pub mod plant;
 pub mod report;
+pub mod runtime;
 pub mod sim;
 pub mod sim_log;

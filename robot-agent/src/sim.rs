@@ -177,6 +177,9 @@ pub struct Metrics {
     pub joint_final_rad: f64,
     /// Mean joint 0 error (angle - desired) over the last lap, rad.
     pub joint_error_final_rad: f64,
+    /// Peak-to-peak joint 0 error over the last lap, rad: how much the follower still
+    /// oscillates once settled.
+    pub joint_error_p2p_final_rad: f64,
     /// Commanded circle radius, m.
     pub commanded_radius_m: f64,
     /// Fitted front radius minus the commanded one, m: how far the chain pushed the front off.
@@ -294,6 +297,11 @@ fn compute_metrics(s: &Scenario, samples: &[Sample], wall_seconds: f64) -> Metri
         joint_max_rad: samples.iter().flat_map(|x| x.joints_rad.iter()).map(|j| j.abs()).fold(0.0, f64::max),
         joint_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0])),
         joint_error_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0] - x.desired_rad[0])),
+        joint_error_p2p_final_rad: {
+            let errors = last_lap.iter().map(|x| x.joints_rad[0] - x.desired_rad[0]);
+            let (lo, hi) = errors.fold((f64::MAX, f64::MIN), |(lo, hi), e| (lo.min(e), hi.max(e)));
+            if hi >= lo { hi - lo } else { 0.0 }
+        },
         commanded_radius_m: s.radius_m,
         front_radius_error_m: front.map(|c| c.radius_m - s.radius_m),
         rear_lateral_slip_rms_m_s: mean(after_entry.iter().map(|x| rear_slip(x).powi(2))).sqrt(),

@@ -1,0 +1,455 @@
+//! The real-time control loop: its own thread, absolute deadlines, the safety supervisor, the
+//! controller and the drive, with lock-free hand-offs to the async (network) side.
+//!
+//! Data flow: the network side sends [`Input`]s into a bounded channel (never blocking: when it
+//! is full the input is refused and counted); each tick the loop drains it, asks the
+//! [`Supervisor`] what to do, runs the law or halts, steps the drive, and publishes a
+//! [`Snapshot`] into a triple buffer (the reader always gets the newest, nobody waits) and
+//! [`LoopEvent`]s into a second bounded channel. Nothing in a tick allocates, locks or touches
+//! the network.
+
+pub mod supervisor;
+
+use crate::control::controller::{Controller, Strategy};
+use crate::control::kinematics::{Twist, WheelPair};
+use crate::control::pid::PidTerms;
+use crate::params::{Gains, MAX_MODULES, Params};
+use crate::plant::Drive;
+use nalgebra::Isometry2;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+pub use supervisor::{CommandSource, Mode, Supervisor};
+
+/// Capacity of the input and event channels.
+const CHANNEL_CAPACITY: usize = 256;
+
+/// Joint readings beyond the range by more than this are implausible, rad.
+const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
+
+/// Nanoseconds since the Unix epoch from the system clock.
+pub fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Something for the control loop from the network side, already validated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Input {
+    /// A drive command for the front module.
+    Command {
+        /// Requested front twist (validated, not yet clamped).
+        cmd: Twist,
+        /// Who sent it.
+        source: CommandSource,
+        /// The sender's sequence number.
+        seq: Option<u64>,
+        /// The sender's stamp, ns.
+        sent_ns: Option<u64>,
+        /// When the agent received it, ns.
+        received_ns: u64,
+    },
+    /// Engage (`true`) or release an e-stop.
+    Estop(bool),
+    /// New follower gains (validated).
+    Gains(Gains),
+}
+
+/// The newest command the loop applied, with its timing (the contract's `last_cmd`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AppliedCmd {
+    /// Sender's sequence number.
+    pub seq: Option<u64>,
+    /// Who sent it.
+    pub source: CommandSource,
+    /// Sender's stamp, ns.
+    pub sent_ns: Option<u64>,
+    /// When the agent received it, ns.
+    pub received_ns: u64,
+    /// When the control loop first used it, ns.
+    pub applied_ns: u64,
+}
+
+/// One joint in a snapshot.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct JointSnapshot {
+    /// Measured angle, rad.
+    pub angle_rad: f64,
+    /// Target, rad.
+    pub desired_rad: f64,
+    /// PID terms, rad/s.
+    pub terms: PidTerms,
+}
+
+/// Timing statistics of the loop.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopStats {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that started after the next deadline had already passed.
+    pub overruns: u64,
+    /// Median lateness of the wake-up behind its deadline, ns.
+    pub lateness_p50_ns: u64,
+    /// 99th percentile of the lateness, ns.
+    pub lateness_p99_ns: u64,
+    /// Largest lateness, ns.
+    pub lateness_max_ns: u64,
+    /// Inputs refused because the channel was full.
+    pub inputs_dropped: u64,
+}
+
+/// Everything the network side publishes about one tick, in fixed-size storage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Snapshot {
+    /// Tick number.
+    pub seq: u64,
+    /// When the tick ran, ns.
+    pub stamp_ns: u64,
+    /// Supervisor mode.
+    pub mode: Mode,
+    /// Modules in use.
+    pub modules: usize,
+    /// Module poses (ground truth when simulated, odometry on hardware).
+    pub poses: [Isometry2<f64>; MAX_MODULES],
+    /// Module body twists.
+    pub twists: [Twist; MAX_MODULES],
+    /// Measured wheel speeds, rad/s.
+    pub wheel_rad_s: [WheelPair; MAX_MODULES],
+    /// Commanded wheel speeds, rad/s.
+    pub wheel_cmd_rad_s: [WheelPair; MAX_MODULES],
+    /// Joints.
+    pub joints: [JointSnapshot; MAX_MODULES - 1],
+    /// Front command in force after clamping.
+    pub cmd: Twist,
+    /// Newest applied command.
+    pub last_cmd: Option<AppliedCmd>,
+    /// Loop timing.
+    pub stats: LoopStats,
+}
+
+impl Default for Snapshot {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            mode: Mode::Idle,
+            modules: 0,
+            poses: [Isometry2::identity(); MAX_MODULES],
+            twists: [Twist::default(); MAX_MODULES],
+            wheel_rad_s: [WheelPair::default(); MAX_MODULES],
+            wheel_cmd_rad_s: [WheelPair::default(); MAX_MODULES],
+            joints: [JointSnapshot::default(); MAX_MODULES - 1],
+            cmd: Twist::default(),
+            last_cmd: None,
+            stats: LoopStats::default(),
+        }
+    }
+}
+
+/// Something that happened in the loop, for the `event` key.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LoopEvent {
+    /// The mode changed at `stamp_ns`.
+    Mode {
+        /// Before.
+        from: Mode,
+        /// After.
+        to: Mode,
+        /// When, ns.
+        stamp_ns: u64,
+    },
+    /// A fault appeared.
+    Fault {
+        /// What.
+        reason: FaultReason,
+        /// When, ns.
+        stamp_ns: u64,
+    },
+    /// Gains were applied.
+    Gains {
+        /// The new gains.
+        gains: Gains,
+        /// When, ns.
+        stamp_ns: u64,
+    },
+}
+
+/// Why the loop faulted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultReason {
+    /// The drive returned an error (link down, driver silent).
+    Drive,
+    /// A joint encoder read an angle outside the mechanical range or not a number.
+    JointImplausible,
+    /// A wheel encoder or IMU read not a number.
+    SensorNotFinite,
+}
+
+impl FaultReason {
+    /// A sentence for the event's detail.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Drive => "the drive failed or went silent",
+            Self::JointImplausible => "a yaw-joint encoder reads outside the joint's range",
+            Self::SensorNotFinite => "a wheel encoder or IMU reads not-a-number",
+        }
+    }
+}
+
+/// The network side's end of a running loop.
+pub struct LoopHandle {
+    inputs: SyncSender<Input>,
+    inputs_dropped: Arc<AtomicU64>,
+    /// Newest snapshot.
+    pub snapshots: triple_buffer::Output<Snapshot>,
+    /// Events, in order.
+    pub events: Receiver<LoopEvent>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl LoopHandle {
+    /// Hands an input to the loop without blocking; `false` if the loop is saturated or gone.
+    pub fn send(&self, input: Input) -> bool {
+        match self.inputs.try_send(input) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.inputs_dropped.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Asks the loop to stop (it commands zero wheel speed first) and waits for it.
+    pub fn shutdown(mut self) {
+        self.stop_and_join();
+    }
+
+    fn stop_and_join(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            eprintln!("control loop thread panicked");
+        }
+    }
+}
+
+impl Drop for LoopHandle {
+    fn drop(&mut self) {
+        self.stop_and_join();
+    }
+}
+
+/// Starts the control loop on its own thread at `params.control_hz`.
+pub fn spawn(params: &Params, strategy: Strategy, drive: Box<dyn Drive>) -> std::io::Result<LoopHandle> {
+    let (inputs, inbox) = sync_channel(CHANNEL_CAPACITY);
+    let (event_tx, events) = sync_channel(CHANNEL_CAPACITY);
+    let (writer, snapshots) = triple_buffer::triple_buffer(&Snapshot::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let inputs_dropped = Arc::new(AtomicU64::new(0));
+    let mut core = LoopCore::new(params, strategy, drive, inputs_dropped.clone());
+    let stop_flag = stop.clone();
+    let thread = std::thread::Builder::new().name("control".into()).spawn(move || {
+        core.run(&inbox, writer, &event_tx, &stop_flag);
+    })?;
+    Ok(LoopHandle { inputs, inputs_dropped, snapshots, events, stop, thread: Some(thread) })
+}
+
+/// The loop's state, owned by its thread.
+struct LoopCore {
+    params: Params,
+    controller: Controller,
+    supervisor: Supervisor,
+    drive: Box<dyn Drive>,
+    pending: Option<AppliedCmd>,
+    last_cmd: Option<AppliedCmd>,
+    snapshot: Snapshot,
+    lateness: hdrhistogram::Histogram<u64>,
+    inputs_dropped: Arc<AtomicU64>,
+    zero: [WheelPair; MAX_MODULES],
+    sensor_fault: Option<FaultReason>,
+    drive_failed: bool,
+}
+
+impl LoopCore {
+    fn new(params: &Params, strategy: Strategy, drive: Box<dyn Drive>, inputs_dropped: Arc<AtomicU64>) -> Self {
+        let watchdog_ns = params.limits.watchdog_ms * 1_000_000;
+        // 1 ns to 10 s at 3 significant digits: constant bounds that hdrhistogram accepts.
+        let lateness = hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
+            .expect("constant histogram bounds are valid");
+        Self {
+            params: params.clone(),
+            controller: Controller::new(params, strategy, Isometry2::identity(), 0.0),
+            supervisor: Supervisor::new(watchdog_ns),
+            drive,
+            pending: None,
+            last_cmd: None,
+            snapshot: Snapshot { modules: params.modules, ..Snapshot::default() },
+            lateness,
+            inputs_dropped,
+            zero: [WheelPair::default(); MAX_MODULES],
+            sensor_fault: None,
+            drive_failed: false,
+        }
+    }
+
+    fn run(
+        &mut self,
+        inbox: &Receiver<Input>,
+        mut snapshots: triple_buffer::Input<Snapshot>,
+        events: &SyncSender<LoopEvent>,
+        stop: &AtomicBool,
+    ) {
+        let period = Duration::from_secs_f64(self.params.control_period_s());
+        let mut deadline = Instant::now() + period;
+        while !stop.load(Ordering::Acquire) {
+            self.tick(inbox, events);
+            snapshots.write(self.snapshot);
+            // Absolute deadlines: the next tick is due one period after the last deadline, not
+            // one period after now, so the loop does not drift.
+            let now = Instant::now();
+            if now < deadline {
+                std::thread::sleep(deadline - now);
+            }
+            let woke = Instant::now();
+            let late = woke.saturating_duration_since(deadline);
+            let _ = self.lateness.record(late.as_nanos().max(1) as u64);
+            deadline += period;
+            if woke > deadline {
+                self.snapshot.stats.overruns += 1;
+                deadline = woke + period;
+            }
+            self.snapshot.stats.ticks += 1;
+            if self.snapshot.stats.ticks % 100 == 0 {
+                self.update_stats();
+            }
+        }
+        // Shutdown: zero wheel speed before the thread ends.
+        let n = self.params.modules;
+        if self.drive.step(&self.zero[..n], self.params.control_period_s()).is_err() {
+            eprintln!("control loop: the drive refused the final zero command");
+        }
+    }
+
+    fn update_stats(&mut self) {
+        let s = &mut self.snapshot.stats;
+        s.lateness_p50_ns = self.lateness.value_at_quantile(0.5);
+        s.lateness_p99_ns = self.lateness.value_at_quantile(0.99);
+        s.lateness_max_ns = self.lateness.max();
+        s.inputs_dropped = self.inputs_dropped.load(Ordering::Relaxed);
+    }
+
+    fn emit(events: &SyncSender<LoopEvent>, event: LoopEvent) {
+        // Events are best effort: a full channel never stalls the loop.
+        let _ = events.try_send(event);
+    }
+
+    fn tick(&mut self, inbox: &Receiver<Input>, events: &SyncSender<LoopEvent>) {
+        let now = now_ns();
+        while let Ok(input) = inbox.try_recv() {
+            match input {
+                Input::Command { cmd, source, seq, sent_ns, received_ns } => {
+                    self.supervisor.command(cmd, source, received_ns);
+                    self.pending = Some(AppliedCmd { seq, source, sent_ns, received_ns, applied_ns: 0 });
+                }
+                Input::Estop(engage) => self.supervisor.estop(engage),
+                Input::Gains(gains) => {
+                    self.controller.set_gains(gains);
+                    Self::emit(events, LoopEvent::Gains { gains, stamp_ns: now });
+                }
+            }
+        }
+        let sensor_fault = self.check_sensors();
+        if let Some(reason) = sensor_fault
+            && self.sensor_fault != Some(reason)
+        {
+            Self::emit(events, LoopEvent::Fault { reason, stamp_ns: now });
+        }
+        self.sensor_fault = sensor_fault;
+        // A drive that failed last tick stays a fault until it steps cleanly again.
+        let fault_present = sensor_fault.is_some() || self.drive_failed;
+        let (action, notice) = self.supervisor.tick(now, fault_present);
+        if let Some(supervisor::Notice::ModeChanged { from, to }) = notice {
+            Self::emit(events, LoopEvent::Mode { from, to, stamp_ns: now });
+        }
+        let dt = self.params.control_period_s();
+        let n = self.params.modules;
+        let wheels: [WheelPair; MAX_MODULES] = match action {
+            supervisor::Action::Drive(cmd) => {
+                if let Some(mut p) = self.pending.take() {
+                    p.applied_ns = now;
+                    self.last_cmd = Some(p);
+                }
+                self.controller.step(cmd, self.drive.reading(), dt).wheels
+            }
+            supervisor::Action::Halt => {
+                self.controller.halt();
+                self.controller.observe(self.drive.reading(), dt);
+                self.zero
+            }
+        };
+        let failed = self.drive.step(&wheels[..n], dt).is_err();
+        if failed && !self.drive_failed {
+            Self::emit(events, LoopEvent::Fault { reason: FaultReason::Drive, stamp_ns: now });
+        }
+        self.drive_failed = failed;
+        self.fill_snapshot(now, &wheels);
+    }
+
+    /// A fault in the newest reading, if any.
+    fn check_sensors(&self) -> Option<FaultReason> {
+        let r = self.drive.reading();
+        let limit = self.params.limits.joint_max_rad + JOINT_PLAUSIBILITY_MARGIN_RAD;
+        if r.joint_rad.iter().any(|j| !j.is_finite() || j.abs() > limit) {
+            return Some(FaultReason::JointImplausible);
+        }
+        let wheels_ok = r.wheel_rad_s.iter().all(|w| w.right.is_finite() && w.left.is_finite());
+        if !wheels_ok || r.yaw_rate_rad_s.iter().any(|w| !w.is_finite()) {
+            return Some(FaultReason::SensorNotFinite);
+        }
+        None
+    }
+
+    fn fill_snapshot(&mut self, now: u64, wheels: &[WheelPair; MAX_MODULES]) {
+        let out = self.controller.output();
+        let n = self.params.modules;
+        let s = &mut self.snapshot;
+        s.seq += 1;
+        s.stamp_ns = now;
+        s.mode = self.supervisor.mode();
+        s.modules = n;
+        s.cmd = if matches!(s.mode, Mode::Teleop | Mode::Api) { out.cmd } else { Twist::default() };
+        s.last_cmd = self.last_cmd;
+        s.wheel_cmd_rad_s = *wheels;
+        let reading = self.drive.reading();
+        for k in 0..n {
+            s.wheel_rad_s[k] = reading.wheel_rad_s.get(k).copied().unwrap_or_default();
+        }
+        match self.drive.truth() {
+            Some(truth) => {
+                for k in 0..n.min(truth.poses.len()) {
+                    s.poses[k] = truth.poses[k];
+                    s.twists[k] = truth.twists[k];
+                }
+            }
+            None => {
+                let g = &self.params.geometry;
+                for k in 0..n {
+                    s.poses[k] = out.poses[k];
+                    let v = crate::control::kinematics::twist_from_wheels(s.wheel_rad_s[k], g).v_m_s;
+                    s.twists[k] = Twist::new(v, reading.yaw_rate_rad_s.get(k).copied().unwrap_or(0.0));
+                }
+            }
+        }
+        for j in 0..n - 1 {
+            let f = &out.joints[j];
+            s.joints[j] = JointSnapshot {
+                angle_rad: reading.joint_rad.get(j).copied().unwrap_or(0.0),
+                desired_rad: f.desired_rad,
+                terms: f.terms,
+            };
+        }
+    }
+}

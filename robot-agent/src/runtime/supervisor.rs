@@ -1,0 +1,198 @@
+//! The safety supervisor: which mode the robot is in and what the control law may do.
+//!
+//! A pure state machine with time passed in. Priorities, highest first:
+//! 1. **e-stop**: latched by any engage, cleared only by an explicit release; zero wheels.
+//! 2. **fault**: a sensor or the drive is implausible or silent; zero wheels while it lasts,
+//!    and afterwards the robot waits for a fresh command.
+//! 3. **watchdog**: no command for `watchdog_ns`; zero wheels until the next valid command.
+//! 4. **teleop** / **api**: the newest command's source drives the robot.
+//! 5. **idle**: nothing commanded yet.
+
+use crate::control::kinematics::Twist;
+
+/// The robot's mode (the contract's `RobotState.mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Nothing commanded yet (or waiting for a fresh command after a fault).
+    Idle,
+    /// Driven by a person.
+    Teleop,
+    /// Driven by an autonomy computer over the API.
+    Api,
+    /// Stopped: no command for the watchdog time.
+    Watchdog,
+    /// Stopped by an e-stop until released.
+    Estop,
+    /// Stopped by a fault.
+    Fault,
+}
+
+/// Who sent a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandSource {
+    /// A person (joystick).
+    Teleop,
+    /// An autonomy computer.
+    Api,
+}
+
+/// Something the supervisor noticed, for the `event` key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Notice {
+    /// The mode changed.
+    ModeChanged {
+        /// Before.
+        from: Mode,
+        /// After.
+        to: Mode,
+    },
+}
+
+/// What the control loop must do this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Run the law on this request for the front module.
+    Drive(Twist),
+    /// Command zero wheel speed.
+    Halt,
+}
+
+/// The supervisor's state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Supervisor {
+    watchdog_ns: u64,
+    mode: Mode,
+    estop: bool,
+    fault: bool,
+    /// The newest valid command and when it arrived.
+    command: Option<(Twist, CommandSource, u64)>,
+}
+
+impl Supervisor {
+    /// A supervisor that stops the robot after `watchdog_ns` without commands.
+    pub fn new(watchdog_ns: u64) -> Self {
+        Self { watchdog_ns, mode: Mode::Idle, estop: false, fault: false, command: None }
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// A validated command arrived at `now_ns`.
+    pub fn command(&mut self, cmd: Twist, source: CommandSource, now_ns: u64) {
+        self.command = Some((cmd, source, now_ns));
+    }
+
+    /// An e-stop engage (`true`) or release (`false`).
+    pub fn estop(&mut self, engage: bool) {
+        self.estop = engage;
+        if !engage {
+            // Leaving e-stop never resumes an old command: wait for a fresh one.
+            self.command = None;
+        }
+    }
+
+    /// Whether an e-stop is latched.
+    pub fn estop_engaged(&self) -> bool {
+        self.estop
+    }
+
+    /// Decides this tick's action at `now_ns`, given whether a fault is present; returns the
+    /// action and a notice when the mode changed.
+    pub fn tick(&mut self, now_ns: u64, fault_present: bool) -> (Action, Option<Notice>) {
+        if fault_present {
+            self.fault = true;
+        } else if self.fault {
+            self.fault = false;
+            self.command = None;
+        }
+        let (mode, action) = if self.estop {
+            (Mode::Estop, Action::Halt)
+        } else if self.fault {
+            (Mode::Fault, Action::Halt)
+        } else {
+            match self.command {
+                None => (Mode::Idle, Action::Halt),
+                Some((_, _, at)) if now_ns.saturating_sub(at) > self.watchdog_ns => {
+                    (Mode::Watchdog, Action::Halt)
+                }
+                Some((cmd, CommandSource::Teleop, _)) => (Mode::Teleop, Action::Drive(cmd)),
+                Some((cmd, CommandSource::Api, _)) => (Mode::Api, Action::Drive(cmd)),
+            }
+        };
+        let notice = (mode != self.mode).then_some(Notice::ModeChanged { from: self.mode, to: mode });
+        self.mode = mode;
+        (action, notice)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+    const GO: Twist = Twist::new(0.1, 0.0);
+
+    #[test]
+    fn idle_until_commanded_then_driven() {
+        let mut s = Supervisor::new(250 * MS);
+        assert_eq!(s.tick(0, false).0, Action::Halt);
+        assert_eq!(s.mode(), Mode::Idle);
+        s.command(GO, CommandSource::Teleop, 10 * MS);
+        let (action, notice) = s.tick(10 * MS, false);
+        assert_eq!(action, Action::Drive(GO));
+        assert_eq!(notice, Some(Notice::ModeChanged { from: Mode::Idle, to: Mode::Teleop }));
+    }
+
+    #[test]
+    fn watchdog_trips_after_silence_and_the_next_command_resumes() {
+        let mut s = Supervisor::new(250 * MS);
+        s.command(GO, CommandSource::Api, 0);
+        assert_eq!(s.tick(250 * MS, false).0, Action::Drive(GO));
+        let (action, notice) = s.tick(251 * MS, false);
+        assert_eq!(action, Action::Halt);
+        assert_eq!(notice, Some(Notice::ModeChanged { from: Mode::Api, to: Mode::Watchdog }));
+        assert_eq!(s.tick(400 * MS, false), (Action::Halt, None));
+        s.command(GO, CommandSource::Api, 500 * MS);
+        assert_eq!(s.tick(500 * MS, false).0, Action::Drive(GO));
+    }
+
+    #[test]
+    fn estop_wins_and_latches_until_released() {
+        let mut s = Supervisor::new(250 * MS);
+        s.command(GO, CommandSource::Teleop, 0);
+        s.estop(true);
+        for t in 0..10 {
+            s.command(GO, CommandSource::Teleop, t * MS);
+            assert_eq!(s.tick(t * MS, false).0, Action::Halt);
+            assert_eq!(s.mode(), Mode::Estop);
+        }
+        s.estop(false);
+        // Released: the old command does not resume by itself.
+        assert_eq!(s.tick(11 * MS, false).0, Action::Halt);
+        assert_eq!(s.mode(), Mode::Idle);
+        s.command(GO, CommandSource::Teleop, 12 * MS);
+        assert_eq!(s.tick(12 * MS, false).0, Action::Drive(GO));
+    }
+
+    #[test]
+    fn fault_stops_and_waits_for_a_fresh_command() {
+        let mut s = Supervisor::new(250 * MS);
+        s.command(GO, CommandSource::Api, 0);
+        assert_eq!(s.tick(MS, true).0, Action::Halt);
+        assert_eq!(s.mode(), Mode::Fault);
+        assert_eq!(s.tick(2 * MS, false).0, Action::Halt);
+        assert_eq!(s.mode(), Mode::Idle);
+        s.command(GO, CommandSource::Api, 3 * MS);
+        assert_eq!(s.tick(3 * MS, false).0, Action::Drive(GO));
+    }
+
+    #[test]
+    fn estop_beats_fault() {
+        let mut s = Supervisor::new(250 * MS);
+        s.estop(true);
+        s.tick(0, true);
+        assert_eq!(s.mode(), Mode::Estop);
+    }
+}
