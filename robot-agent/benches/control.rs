@@ -15,8 +15,15 @@ fn control_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("control_step");
     for modules in [2, 8] {
         for law in [Law::Paper, Law::Feedforward, Law::Path] {
-            let params = Params { modules, ..Params::default() };
-            let strategy = Strategy { law, desired: DesiredModel::Exact, shaping: true };
+            let params = Params {
+                modules,
+                ..Params::default()
+            };
+            let strategy = Strategy {
+                law,
+                desired: DesiredModel::Exact,
+                shaping: true,
+            };
             let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
             // Drive into a turn so the readings, the path histories and the PIDs are realistic.
             let mut drive = plant::build(PlantKind::Kinematic, &params, 0.1);

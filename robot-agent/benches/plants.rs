@@ -32,7 +32,15 @@ fn main() {
         let open = sim_s / start.elapsed().as_secs_f64();
 
         let mut drive = plant::build(kind, &params, 0.1);
-        let mut controller = Controller::new(&params, Strategy { shaping: true, ..Strategy::default() }, Isometry2::identity(), 0.1);
+        let mut controller = Controller::new(
+            &params,
+            Strategy {
+                shaping: true,
+                ..Strategy::default()
+            },
+            Isometry2::identity(),
+            0.1,
+        );
         let start = Instant::now();
         for _ in 0..ticks {
             let out = controller.step(Twist::new(0.1, 0.1), drive.reading(), dt);
@@ -42,6 +50,11 @@ fn main() {
             }
         }
         let closed = sim_s / start.elapsed().as_secs_f64();
-        println!("{:<10} {:>14.0}x {:>16.0}x", format!("{kind:?}").to_lowercase(), open, closed);
+        println!(
+            "{:<10} {:>14.0}x {:>16.0}x",
+            format!("{kind:?}").to_lowercase(),
+            open,
+            closed
+        );
     }
 }

@@ -8,13 +8,18 @@
 //!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
 //! - [`driver`]: the hardware side, starting with the serial protocol to the motor controller.
+//! - [`agent`], [`config`], [`link`]: `robot-agent run`: its typed configuration and the Zenoh
+//!   side (state, events, liveliness, info; cmd, estop, gains in).
 //! - [`runtime`]: the real-time control loop (deadlines, supervisor: watchdog, e-stop,
 //!   faults) and its lock-free hand-offs to the network side.
 //! - [`sim`], [`metrics`], [`report`], [`sim_log`]: headless scenarios, their metrics and output
 //!   files (`run.mcap` with the session log's topics).
 
+pub mod agent;
+pub mod config;
 pub mod control;
 pub mod driver;
+pub mod link;
 pub mod metrics;
 pub mod params;
 pub mod plant;

@@ -13,7 +13,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
-#[command(name = "robot-agent", version, about = "MSMR robot agent and headless simulator")]
+#[command(
+    name = "robot-agent",
+    version,
+    about = "MSMR robot agent and headless simulator"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -21,6 +25,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the agent: the control loop on a simulated plant (default) or the hardware, served
+    /// over Zenoh until Ctrl-C or SIGTERM (the wheels are commanded to zero before exiting).
+    Run(RunArgs),
     /// Run a scenario headless: straight, then a left circle; writes metrics.json, track.csv,
     /// path.svg and run.mcap into --out.
     Sim(SimArgs),
@@ -69,13 +76,60 @@ struct SimArgs {
     out: PathBuf,
 }
 
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Robot id ([a-z0-9_-], 1-64 chars) [default: crawler-1, or the config file's].
+    #[arg(long)]
+    id: Option<String>,
+    /// Drive a simulated plant: kinematic, trailer or dynamic (the default backend).
+    #[arg(long, num_args = 0..=1, default_missing_value = "dynamic", conflicts_with = "serial")]
+    sim: Option<PlantKind>,
+    /// Drive the hardware through the motor controller on this serial device.
+    #[arg(long)]
+    serial: Option<PathBuf>,
+    /// Agent configuration (TOML); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh JSON5 configuration file (client mode to a router, and anything else).
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Disable Zenoh's UDP multicast scouting (use explicit endpoints).
+    #[arg(long)]
+    no_multicast: bool,
+    /// Key-expression prefix [default: msmr].
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Control loop rate, Hz [default: 100].
+    #[arg(long)]
+    control_hz: Option<f64>,
+    /// State publication rate, Hz [default: 50].
+    #[arg(long)]
+    state_hz: Option<f64>,
+    /// Follower law: paper, feedforward or path.
+    #[arg(long)]
+    law: Option<Law>,
+}
+
 fn parse_gains(text: &str) -> Result<Gains, String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     let [kp, ki, kd] = parts.as_slice() else {
         return Err(format!("expected KP,KI,KD (three numbers), got `{text}`"));
     };
-    let num = |s: &str| s.parse::<f64>().map_err(|e| format!("`{s}` is not a number: {e}"));
-    let gains = Gains { kp: num(kp)?, ki: num(ki)?, kd: num(kd)? };
+    let num = |s: &str| {
+        s.parse::<f64>()
+            .map_err(|e| format!("`{s}` is not a number: {e}"))
+    };
+    let gains = Gains {
+        kp: num(kp)?,
+        ki: num(ki)?,
+        kd: num(kd)?,
+    };
     gains.validate().map_err(|e| e.to_string())?;
     Ok(gains)
 }
@@ -83,6 +137,7 @@ fn parse_gains(text: &str) -> Result<Gains, String> {
 fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Command::Sim(args) => run_sim(args),
+        Command::Run(args) => run_agent(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -113,18 +168,25 @@ fn run_sim(args: SimArgs) -> Result<()> {
         straight_m: args.straight,
         duration_s: args.duration,
         plant: args.plant,
-        strategy: Strategy { law: args.law, desired: args.desired, shaping: args.shaping == "on" },
+        strategy: Strategy {
+            law: args.law,
+            desired: args.desired,
+            shaping: args.shaping == "on",
+        },
         params,
     };
     if let Err(e) = scenario.validate() {
         bail!("{e}");
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::hidden();
     bar.set_length(1000);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} simulating [{bar:40}] {percent}% {elapsed}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} simulating [{bar:40}] {percent}% {elapsed}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let started = Instant::now();
     let mut shown = false;
@@ -137,13 +199,15 @@ fn run_sim(args: SimArgs) -> Result<()> {
     })?;
     bar.finish_and_clear();
     let out = &args.out;
-    robot_agent::report::write_metrics(&run, &out.join("metrics.json")).context("writing metrics.json")?;
+    robot_agent::report::write_metrics(&run, &out.join("metrics.json"))
+        .context("writing metrics.json")?;
     robot_agent::report::write_track(&run, &out.join("track.csv")).context("writing track.csv")?;
     robot_agent::report::write_svg(&run, &out.join("path.svg")).context("writing path.svg")?;
     let start_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64);
-    robot_agent::sim_log::write(&run, &out.join("run.mcap"), start_ns).context("writing run.mcap")?;
+    robot_agent::sim_log::write(&run, &out.join("run.mcap"), start_ns)
+        .context("writing run.mcap")?;
     let m = &run.metrics;
     println!(
         "{} s simulated in {:.2} s: rear cross-track max {:.4} m, final {:+.4} m, settle {}, joint max {:.3} rad; wrote {}",
@@ -151,9 +215,99 @@ fn run_sim(args: SimArgs) -> Result<()> {
         m.wall_seconds,
         m.rear_xtrack_max_m,
         m.rear_xtrack_final_m,
-        m.settle_time_s.map_or("never".into(), |s| format!("{s:.1} s")),
+        m.settle_time_s
+            .map_or("never".into(), |s| format!("{s:.1} s")),
         m.joint_max_rad,
         out.display()
     );
     Ok(())
+}
+
+fn run_agent(args: RunArgs) -> Result<()> {
+    let mut config = match &args.config {
+        Some(path) => robot_agent::config::AgentConfig::load(path)?,
+        None => robot_agent::config::AgentConfig::default(),
+    };
+    if let Some(id) = args.id {
+        config.robot_id = id;
+    }
+    if let Some(prefix) = args.prefix {
+        config.prefix = prefix;
+    }
+    if let Some(hz) = args.control_hz {
+        config.robot.control_hz = hz;
+    }
+    if let Some(hz) = args.state_hz {
+        config.state_hz = hz;
+    }
+    if let Some(law) = args.law {
+        config.law = law;
+    }
+    config.zenoh.listen.extend(args.listen);
+    config.zenoh.connect.extend(args.connect);
+    if args.zenoh_config.is_some() {
+        config.zenoh.config_file = args.zenoh_config;
+    }
+    if args.no_multicast {
+        config.zenoh.multicast_scouting = false;
+    }
+    config.validate()?;
+    if let Some(port) = args.serial {
+        bail!(
+            "--serial {}: the hardware driver is not built yet; use --sim",
+            port.display()
+        );
+    }
+    let plant = args.sim.unwrap_or(PlantKind::Dynamic);
+    let drive = robot_agent::plant::build(plant, &config.robot, 0.0);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let session = robot_agent::link::open(&config.zenoh).await?;
+        let shutdown = tokio_util::sync::CancellationToken::new();
+        let signal = shutdown.clone();
+        tokio::spawn(async move {
+            wait_for_signal().await;
+            signal.cancel();
+        });
+        eprintln!(
+            "robot-agent: {} up ({plant:?} plant), zenoh {}",
+            config.robot_id,
+            session.zid()
+        );
+        let stats = robot_agent::agent::run_on(&session, &config, drive, shutdown).await?;
+        eprintln!(
+            "robot-agent: {} stopped after {} states, {} commands, {} bad inputs",
+            config.robot_id, stats.states, stats.commands, stats.bad_inputs
+        );
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing zenoh: {e}"))?;
+        Ok(())
+    })
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn wait_for_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = ctrl_c.await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
 }

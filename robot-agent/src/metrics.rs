@@ -21,7 +21,10 @@ pub fn fit_circle(points: &[Point2<f64>]) -> Option<Circle> {
     }
     // Centre the data first: the normal equations are badly conditioned far from the origin.
     let n = points.len() as f64;
-    let mean = points.iter().fold(nalgebra::Vector2::zeros(), |acc, p| acc + p.coords) / n;
+    let mean = points
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |acc, p| acc + p.coords)
+        / n;
     let mut ata = Matrix3::zeros();
     let mut atb = Vector3::zeros();
     for p in points {
@@ -109,7 +112,10 @@ impl TracedPath {
     /// Signed cross-track error of `p` from the last [`XTRACK_WINDOW_M`] of the path.
     pub fn cross_track_m(&self, p: Point2<f64>) -> Option<f64> {
         let end = *self.arc_m.last()?;
-        let first = self.arc_m.partition_point(|&s| s < end - XTRACK_WINDOW_M).saturating_sub(1);
+        let first = self
+            .arc_m
+            .partition_point(|&s| s < end - XTRACK_WINDOW_M)
+            .saturating_sub(1);
         signed_distance_to_path(p, &self.points[first..])
     }
 }
@@ -137,15 +143,30 @@ mod tests {
             })
             .collect();
         let c = fit_circle(&pts).expect("fits");
-        assert!((c.radius_m - 0.7).abs() < 1e-9 && (c.centre - Point2::new(3.0, -2.0)).norm() < 1e-9);
-        assert!(fit_circle(&[Point2::new(0.0, 0.0), Point2::new(1.0, 0.0), Point2::new(2.0, 0.0)]).is_none());
+        assert!(
+            (c.radius_m - 0.7).abs() < 1e-9 && (c.centre - Point2::new(3.0, -2.0)).norm() < 1e-9
+        );
+        assert!(
+            fit_circle(&[
+                Point2::new(0.0, 0.0),
+                Point2::new(1.0, 0.0),
+                Point2::new(2.0, 0.0)
+            ])
+            .is_none()
+        );
     }
 
     #[test]
     fn signed_distance_is_positive_on_the_left() {
         let path = [Point2::new(0.0, 0.0), Point2::new(1.0, 0.0)];
-        assert!((signed_distance_to_path(Point2::new(0.5, 0.2), &path).expect("path") - 0.2).abs() < 1e-12);
-        assert!((signed_distance_to_path(Point2::new(0.5, -0.3), &path).expect("path") + 0.3).abs() < 1e-12);
+        assert!(
+            (signed_distance_to_path(Point2::new(0.5, 0.2), &path).expect("path") - 0.2).abs()
+                < 1e-12
+        );
+        assert!(
+            (signed_distance_to_path(Point2::new(0.5, -0.3), &path).expect("path") + 0.3).abs()
+                < 1e-12
+        );
     }
 
     #[test]

@@ -27,7 +27,12 @@ pub struct Geometry {
 
 impl Default for Geometry {
     fn default() -> Self {
-        Self { d1_m: 0.1303, d2_m: 0.1278, width_m: 0.2692, wheel_radius_m: 0.0508 }
+        Self {
+            d1_m: 0.1303,
+            d2_m: 0.1278,
+            width_m: 0.2692,
+            wheel_radius_m: 0.0508,
+        }
     }
 }
 
@@ -45,7 +50,11 @@ pub struct Body {
 
 impl Default for Body {
     fn default() -> Self {
-        Self { mass_kg: 2.5, front_inertia_kg_m2: 0.0252, rear_inertia_kg_m2: 0.0249 }
+        Self {
+            mass_kg: 2.5,
+            front_inertia_kg_m2: 0.0252,
+            rear_inertia_kg_m2: 0.0249,
+        }
     }
 }
 
@@ -97,7 +106,8 @@ impl Motor {
         let n = self.gear_ratio;
         self.supply_v
             / (n * self.back_emf_v_s_rad
-                + self.resistance_ohm * self.wheel_friction_n_m_s_rad / (n * self.torque_constant_n_m_a))
+                + self.resistance_ohm * self.wheel_friction_n_m_s_rad
+                    / (n * self.torque_constant_n_m_a))
     }
 
     /// Rotor inertia seen at the wheel, kg m^2 (a gearbox reflects inertia by N^2).
@@ -142,15 +152,26 @@ pub struct Gains {
 
 impl Gains {
     /// The gains the paper tuned in simulation: Kp = 1, Ki = 2, Kd = 0.5.
-    pub const SIMULATION: Gains = Gains { kp: 1.0, ki: 2.0, kd: 0.5 };
+    pub const SIMULATION: Gains = Gains {
+        kp: 1.0,
+        ki: 2.0,
+        kd: 0.5,
+    };
     /// The gains the paper settled on with the prototype: Kp = 0.35, Ki = 5e-5, Kd = 0.
-    pub const EXPERIMENTAL: Gains = Gains { kp: 0.35, ki: 5e-5, kd: 0.0 };
+    pub const EXPERIMENTAL: Gains = Gains {
+        kp: 0.35,
+        ki: 5e-5,
+        kd: 0.0,
+    };
 
     /// Checks that every gain is finite and not negative.
     pub fn validate(&self) -> Result<(), ParamsError> {
         for (name, value) in [("kp", self.kp), ("ki", self.ki), ("kd", self.kd)] {
             if !value.is_finite() || value < 0.0 {
-                return Err(ParamsError::Invalid { field: name, reason: "must be finite and >= 0" });
+                return Err(ParamsError::Invalid {
+                    field: name,
+                    reason: "must be finite and >= 0",
+                });
             }
         }
         Ok(())
@@ -279,10 +300,14 @@ impl Params {
     /// Reads and validates a TOML parameter file.
     pub fn load(path: &Path) -> Result<Self, ParamsError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ParamsError::Io { path: shown.clone(), source })?;
-        let params =
-            Self::from_toml_str(&text).map_err(|source| ParamsError::Toml { path: shown, source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let params = Self::from_toml_str(&text).map_err(|source| ParamsError::Toml {
+            path: shown,
+            source,
+        })?;
         params.validate()?;
         Ok(params)
     }
@@ -298,11 +323,17 @@ impl Params {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(ParamsError::Invalid { field, reason: "must be finite and > 0" })
+                Err(ParamsError::Invalid {
+                    field,
+                    reason: "must be finite and > 0",
+                })
             }
         };
         if !(2..=MAX_MODULES).contains(&self.modules) {
-            return Err(ParamsError::Invalid { field: "modules", reason: "must be 2..=8" });
+            return Err(ParamsError::Invalid {
+                field: "modules",
+                reason: "must be 2..=8",
+            });
         }
         let g = &self.geometry;
         positive("geometry.d1_m", g.d1_m)?;
@@ -321,28 +352,52 @@ impl Params {
         positive("motor.rotor_inertia_kg_m2", m.rotor_inertia_kg_m2)?;
         positive("motor.wheel_friction_n_m_s_rad", m.wheel_friction_n_m_s_rad)?;
         positive("motor.supply_v", m.supply_v)?;
-        positive("motor.speed_loop_time_constant_s", m.speed_loop_time_constant_s)?;
-        positive("contact.lateral_friction_limit_n", self.contact.lateral_friction_limit_n)?;
-        positive("contact.wheel_traction_max_n", self.contact.wheel_traction_max_n)?;
-        positive("contact.wheel_slip_stiffness_n_s_m", self.contact.wheel_slip_stiffness_n_s_m)?;
+        positive(
+            "motor.speed_loop_time_constant_s",
+            m.speed_loop_time_constant_s,
+        )?;
+        positive(
+            "contact.lateral_friction_limit_n",
+            self.contact.lateral_friction_limit_n,
+        )?;
+        positive(
+            "contact.wheel_traction_max_n",
+            self.contact.wheel_traction_max_n,
+        )?;
+        positive(
+            "contact.wheel_slip_stiffness_n_s_m",
+            self.contact.wheel_slip_stiffness_n_s_m,
+        )?;
         self.gains.validate()?;
         let l = &self.limits;
         positive("limits.v_max_m_s", l.v_max_m_s)?;
         positive("limits.a_max_m_s2", l.a_max_m_s2)?;
         positive("limits.joint_max_rad", l.joint_max_rad)?;
         if l.joint_max_rad >= std::f64::consts::FRAC_PI_2 {
-            return Err(ParamsError::Invalid { field: "limits.joint_max_rad", reason: "must be below pi/2" });
+            return Err(ParamsError::Invalid {
+                field: "limits.joint_max_rad",
+                reason: "must be below pi/2",
+            });
         }
         positive("limits.turn_limit_share", l.turn_limit_share)?;
         if l.turn_limit_share > 1.0 {
-            return Err(ParamsError::Invalid { field: "limits.turn_limit_share", reason: "must be <= 1" });
+            return Err(ParamsError::Invalid {
+                field: "limits.turn_limit_share",
+                reason: "must be <= 1",
+            });
         }
         positive("limits.omega_rate_max_rad_s3", l.omega_rate_max_rad_s3)?;
         positive("limits.wheel_speed_max_rad_s", l.wheel_speed_max_rad_s)?;
         positive("limits.integral_max_rad_s", l.integral_max_rad_s)?;
-        positive("limits.follower_turn_rate_max_rad_s", l.follower_turn_rate_max_rad_s)?;
+        positive(
+            "limits.follower_turn_rate_max_rad_s",
+            l.follower_turn_rate_max_rad_s,
+        )?;
         if l.watchdog_ms == 0 {
-            return Err(ParamsError::Invalid { field: "limits.watchdog_ms", reason: "must be > 0" });
+            return Err(ParamsError::Invalid {
+                field: "limits.watchdog_ms",
+                reason: "must be > 0",
+            });
         }
         positive("control_hz", self.control_hz)?;
         Ok(())
@@ -379,8 +434,18 @@ mod tests {
 
     #[test]
     fn negative_gain_is_refused() {
-        let p = Params { gains: Gains { kp: -1.0, ki: 0.0, kd: 0.0 }, ..Params::default() };
-        assert!(matches!(p.validate(), Err(ParamsError::Invalid { field: "kp", .. })));
+        let p = Params {
+            gains: Gains {
+                kp: -1.0,
+                ki: 0.0,
+                kd: 0.0,
+            },
+            ..Params::default()
+        };
+        assert!(matches!(
+            p.validate(),
+            Err(ParamsError::Invalid { field: "kp", .. })
+        ));
     }
 
     #[test]

@@ -143,7 +143,9 @@ impl std::str::FromStr for PlantKind {
             "kinematic" => Ok(Self::Kinematic),
             "trailer" => Ok(Self::Trailer),
             "dynamic" => Ok(Self::Dynamic),
-            other => Err(format!("unknown plant `{other}` (expected kinematic, trailer or dynamic)")),
+            other => Err(format!(
+                "unknown plant `{other}` (expected kinematic, trailer or dynamic)"
+            )),
         }
     }
 }
@@ -152,12 +154,16 @@ impl std::str::FromStr for PlantKind {
 /// and every module already rolling at `speed_m_s` (steady straight motion).
 pub fn build(kind: PlantKind, params: &Params, speed_m_s: f64) -> Box<dyn Drive> {
     match kind {
-        PlantKind::Kinematic => {
-            Box::new(kinematic::KinematicPlant::new(params, kinematic::Followers::Steered, speed_m_s))
-        }
-        PlantKind::Trailer => {
-            Box::new(kinematic::KinematicPlant::new(params, kinematic::Followers::Passive, speed_m_s))
-        }
+        PlantKind::Kinematic => Box::new(kinematic::KinematicPlant::new(
+            params,
+            kinematic::Followers::Steered,
+            speed_m_s,
+        )),
+        PlantKind::Trailer => Box::new(kinematic::KinematicPlant::new(
+            params,
+            kinematic::Followers::Passive,
+            speed_m_s,
+        )),
         PlantKind::Dynamic => Box::new(dynamic::DynamicPlant::new(params, speed_m_s)),
     }
 }
@@ -165,9 +171,15 @@ pub fn build(kind: PlantKind, params: &Params, speed_m_s: f64) -> Box<dyn Drive>
 /// Checks a setpoint slice against a drive's module count and for finite values.
 pub fn check_setpoints(setpoints: &[WheelPair], modules: usize) -> Result<(), DriveError> {
     if setpoints.len() != modules {
-        return Err(DriveError::SetpointCount { expected: modules, got: setpoints.len() });
+        return Err(DriveError::SetpointCount {
+            expected: modules,
+            got: setpoints.len(),
+        });
     }
-    match setpoints.iter().position(|w| !(w.right.is_finite() && w.left.is_finite())) {
+    match setpoints
+        .iter()
+        .position(|w| !(w.right.is_finite() && w.left.is_finite()))
+    {
         Some(module) => Err(DriveError::NonFinite { module }),
         None => Ok(()),
     }

@@ -40,14 +40,29 @@ pub fn write_track(run: &Run, path: &Path) -> io::Result<()> {
     let mut w = csv::Writer::from_path(path).map_err(io::Error::other)?;
     let mut header = vec!["t_s".to_string()];
     for i in 0..modules {
-        header.extend([format!("x{i}_m"), format!("y{i}_m"), format!("theta{i}_rad")]);
+        header.extend([
+            format!("x{i}_m"),
+            format!("y{i}_m"),
+            format!("theta{i}_rad"),
+        ]);
     }
     for j in 0..modules - 1 {
         header.extend([format!("joint{j}_rad"), format!("desired{j}_rad")]);
     }
-    header.extend(["request_v_m_s", "request_omega_rad_s", "cmd_v_m_s", "cmd_omega_rad_s"].map(String::from));
+    header.extend(
+        [
+            "request_v_m_s",
+            "request_omega_rad_s",
+            "cmd_v_m_s",
+            "cmd_omega_rad_s",
+        ]
+        .map(String::from),
+    );
     for i in 0..modules {
-        header.extend([format!("wheel{i}_right_cmd_rad_s"), format!("wheel{i}_left_cmd_rad_s")]);
+        header.extend([
+            format!("wheel{i}_right_cmd_rad_s"),
+            format!("wheel{i}_left_cmd_rad_s"),
+        ]);
     }
     header.extend(["rear_xtrack_m", "rear_lateral_slip_m_s"].map(String::from));
     w.write_record(&header).map_err(io::Error::other)?;
@@ -61,14 +76,22 @@ pub fn write_track(run: &Run, path: &Path) -> io::Result<()> {
         for (a, d) in x.joints_rad.iter().zip(&x.desired_rad) {
             row.extend([format!("{a:.6}"), format!("{d:.6}")]);
         }
-        for v in [x.request.v_m_s, x.request.omega_rad_s, x.cmd.v_m_s, x.cmd.omega_rad_s] {
+        for v in [
+            x.request.v_m_s,
+            x.request.omega_rad_s,
+            x.cmd.v_m_s,
+            x.cmd.omega_rad_s,
+        ] {
             row.push(format!("{v:.6}"));
         }
         for wc in &x.wheel_cmd {
             row.extend([format!("{:.5}", wc.right), format!("{:.5}", wc.left)]);
         }
         row.push(format!("{:.6}", x.rear_xtrack_m));
-        row.push(format!("{:.6}", x.lateral_slip_m_s.last().copied().unwrap_or(0.0)));
+        row.push(format!(
+            "{:.6}",
+            x.lateral_slip_m_s.last().copied().unwrap_or(0.0)
+        ));
         w.write_record(&row).map_err(io::Error::other)?;
     }
     w.flush()
@@ -121,9 +144,26 @@ pub fn write_svg(run: &Run, path: &Path) -> io::Result<()> {
     }
     let bar_y = y1 - 0.04;
     doc = doc
-        .add(Line::new().set("x1", x0 + 0.05).set("y1", bar_y).set("x2", x0 + 0.55).set("y2", bar_y)
-            .set("stroke", "black").set("stroke-width", 0.006))
-        .add(Text::new("0.5 m").set("x", x0 + 0.6).set("y", bar_y + 0.01).set("font-size", 0.04))
-        .add(Text::new("front (blue), rear (red)").set("x", x0 + 0.05).set("y", y0 + 0.06).set("font-size", 0.04));
+        .add(
+            Line::new()
+                .set("x1", x0 + 0.05)
+                .set("y1", bar_y)
+                .set("x2", x0 + 0.55)
+                .set("y2", bar_y)
+                .set("stroke", "black")
+                .set("stroke-width", 0.006),
+        )
+        .add(
+            Text::new("0.5 m")
+                .set("x", x0 + 0.6)
+                .set("y", bar_y + 0.01)
+                .set("font-size", 0.04),
+        )
+        .add(
+            Text::new("front (blue), rear (red)")
+                .set("x", x0 + 0.05)
+                .set("y", y0 + 0.06)
+                .set("font-size", 0.04),
+        );
     svg::save(path, &doc)
 }

@@ -31,7 +31,9 @@ const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
 
 /// Nanoseconds since the Unix epoch from the system clock.
 pub fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// Something for the control loop from the network side, already validated.
@@ -243,7 +245,11 @@ impl Drop for LoopHandle {
 }
 
 /// Starts the control loop on its own thread at `params.control_hz`.
-pub fn spawn(params: &Params, strategy: Strategy, drive: Box<dyn Drive>) -> std::io::Result<LoopHandle> {
+pub fn spawn(
+    params: &Params,
+    strategy: Strategy,
+    drive: Box<dyn Drive>,
+) -> std::io::Result<LoopHandle> {
     let (inputs, inbox) = sync_channel(CHANNEL_CAPACITY);
     let (event_tx, events) = sync_channel(CHANNEL_CAPACITY);
     let (writer, snapshots) = triple_buffer::triple_buffer(&Snapshot::default());
@@ -251,10 +257,19 @@ pub fn spawn(params: &Params, strategy: Strategy, drive: Box<dyn Drive>) -> std:
     let inputs_dropped = Arc::new(AtomicU64::new(0));
     let mut core = LoopCore::new(params, strategy, drive, inputs_dropped.clone());
     let stop_flag = stop.clone();
-    let thread = std::thread::Builder::new().name("control".into()).spawn(move || {
-        core.run(&inbox, writer, &event_tx, &stop_flag);
-    })?;
-    Ok(LoopHandle { inputs, inputs_dropped, snapshots, events, stop, thread: Some(thread) })
+    let thread = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || {
+            core.run(&inbox, writer, &event_tx, &stop_flag);
+        })?;
+    Ok(LoopHandle {
+        inputs,
+        inputs_dropped,
+        snapshots,
+        events,
+        stop,
+        thread: Some(thread),
+    })
 }
 
 /// The loop's state, owned by its thread.
@@ -274,7 +289,12 @@ struct LoopCore {
 }
 
 impl LoopCore {
-    fn new(params: &Params, strategy: Strategy, drive: Box<dyn Drive>, inputs_dropped: Arc<AtomicU64>) -> Self {
+    fn new(
+        params: &Params,
+        strategy: Strategy,
+        drive: Box<dyn Drive>,
+        inputs_dropped: Arc<AtomicU64>,
+    ) -> Self {
         let watchdog_ns = params.limits.watchdog_ms * 1_000_000;
         // 1 ns to 10 s at 3 significant digits: constant bounds that hdrhistogram accepts.
         let lateness = hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
@@ -286,7 +306,10 @@ impl LoopCore {
             drive,
             pending: None,
             last_cmd: None,
-            snapshot: Snapshot { modules: params.modules, ..Snapshot::default() },
+            snapshot: Snapshot {
+                modules: params.modules,
+                ..Snapshot::default()
+            },
             lateness,
             inputs_dropped,
             zero: [WheelPair::default(); MAX_MODULES],
@@ -322,13 +345,17 @@ impl LoopCore {
                 deadline = woke + period;
             }
             self.snapshot.stats.ticks += 1;
-            if self.snapshot.stats.ticks % 100 == 0 {
+            if self.snapshot.stats.ticks.is_multiple_of(100) {
                 self.update_stats();
             }
         }
         // Shutdown: zero wheel speed before the thread ends.
         let n = self.params.modules;
-        if self.drive.step(&self.zero[..n], self.params.control_period_s()).is_err() {
+        if self
+            .drive
+            .step(&self.zero[..n], self.params.control_period_s())
+            .is_err()
+        {
             eprintln!("control loop: the drive refused the final zero command");
         }
     }
@@ -350,14 +377,32 @@ impl LoopCore {
         let now = now_ns();
         while let Ok(input) = inbox.try_recv() {
             match input {
-                Input::Command { cmd, source, seq, sent_ns, received_ns } => {
+                Input::Command {
+                    cmd,
+                    source,
+                    seq,
+                    sent_ns,
+                    received_ns,
+                } => {
                     self.supervisor.command(cmd, source, received_ns);
-                    self.pending = Some(AppliedCmd { seq, source, sent_ns, received_ns, applied_ns: 0 });
+                    self.pending = Some(AppliedCmd {
+                        seq,
+                        source,
+                        sent_ns,
+                        received_ns,
+                        applied_ns: 0,
+                    });
                 }
                 Input::Estop(engage) => self.supervisor.estop(engage),
                 Input::Gains(gains) => {
                     self.controller.set_gains(gains);
-                    Self::emit(events, LoopEvent::Gains { gains, stamp_ns: now });
+                    Self::emit(
+                        events,
+                        LoopEvent::Gains {
+                            gains,
+                            stamp_ns: now,
+                        },
+                    );
                 }
             }
         }
@@ -365,14 +410,27 @@ impl LoopCore {
         if let Some(reason) = sensor_fault
             && self.sensor_fault != Some(reason)
         {
-            Self::emit(events, LoopEvent::Fault { reason, stamp_ns: now });
+            Self::emit(
+                events,
+                LoopEvent::Fault {
+                    reason,
+                    stamp_ns: now,
+                },
+            );
         }
         self.sensor_fault = sensor_fault;
         // A drive that failed last tick stays a fault until it steps cleanly again.
         let fault_present = sensor_fault.is_some() || self.drive_failed;
         let (action, notice) = self.supervisor.tick(now, fault_present);
         if let Some(supervisor::Notice::ModeChanged { from, to }) = notice {
-            Self::emit(events, LoopEvent::Mode { from, to, stamp_ns: now });
+            Self::emit(
+                events,
+                LoopEvent::Mode {
+                    from,
+                    to,
+                    stamp_ns: now,
+                },
+            );
         }
         let dt = self.params.control_period_s();
         let n = self.params.modules;
@@ -392,7 +450,13 @@ impl LoopCore {
         };
         let failed = self.drive.step(&wheels[..n], dt).is_err();
         if failed && !self.drive_failed {
-            Self::emit(events, LoopEvent::Fault { reason: FaultReason::Drive, stamp_ns: now });
+            Self::emit(
+                events,
+                LoopEvent::Fault {
+                    reason: FaultReason::Drive,
+                    stamp_ns: now,
+                },
+            );
         }
         self.drive_failed = failed;
         self.fill_snapshot(now, &wheels);
@@ -402,10 +466,16 @@ impl LoopCore {
     fn check_sensors(&self) -> Option<FaultReason> {
         let r = self.drive.reading();
         let limit = self.params.limits.joint_max_rad + JOINT_PLAUSIBILITY_MARGIN_RAD;
-        if r.joint_rad.iter().any(|j| !j.is_finite() || j.abs() > limit) {
+        if r.joint_rad
+            .iter()
+            .any(|j| !j.is_finite() || j.abs() > limit)
+        {
             return Some(FaultReason::JointImplausible);
         }
-        let wheels_ok = r.wheel_rad_s.iter().all(|w| w.right.is_finite() && w.left.is_finite());
+        let wheels_ok = r
+            .wheel_rad_s
+            .iter()
+            .all(|w| w.right.is_finite() && w.left.is_finite());
         if !wheels_ok || r.yaw_rate_rad_s.iter().any(|w| !w.is_finite()) {
             return Some(FaultReason::SensorNotFinite);
         }
@@ -420,7 +490,11 @@ impl LoopCore {
         s.stamp_ns = now;
         s.mode = self.supervisor.mode();
         s.modules = n;
-        s.cmd = if matches!(s.mode, Mode::Teleop | Mode::Api) { out.cmd } else { Twist::default() };
+        s.cmd = if matches!(s.mode, Mode::Teleop | Mode::Api) {
+            out.cmd
+        } else {
+            Twist::default()
+        };
         s.last_cmd = self.last_cmd;
         s.wheel_cmd_rad_s = *wheels;
         let reading = self.drive.reading();
@@ -438,8 +512,10 @@ impl LoopCore {
                 let g = &self.params.geometry;
                 for k in 0..n {
                     s.poses[k] = out.poses[k];
-                    let v = crate::control::kinematics::twist_from_wheels(s.wheel_rad_s[k], g).v_m_s;
-                    s.twists[k] = Twist::new(v, reading.yaw_rate_rad_s.get(k).copied().unwrap_or(0.0));
+                    let v =
+                        crate::control::kinematics::twist_from_wheels(s.wheel_rad_s[k], g).v_m_s;
+                    s.twists[k] =
+                        Twist::new(v, reading.yaw_rate_rad_s.get(k).copied().unwrap_or(0.0));
                 }
             }
         }

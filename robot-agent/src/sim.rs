@@ -43,7 +43,10 @@ impl Default for Scenario {
             straight_m: 1.0,
             duration_s: None,
             plant: PlantKind::Dynamic,
-            strategy: Strategy { shaping: true, ..Strategy::default() },
+            strategy: Strategy {
+                shaping: true,
+                ..Strategy::default()
+            },
             params: Params::default(),
         }
     }
@@ -76,7 +79,8 @@ impl Scenario {
 
     /// Simulated duration, s.
     pub fn duration_s(&self) -> f64 {
-        self.duration_s.unwrap_or(self.turn_entry_s() + 1.5 * self.lap_s())
+        self.duration_s
+            .unwrap_or(self.turn_entry_s() + 1.5 * self.lap_s())
     }
 
     /// Checks the scenario against the robot's limits.
@@ -85,7 +89,10 @@ impl Scenario {
         let bad = |m: String| Err(ScenarioError::Invalid(m));
         let limits = crate::control::shaping::ShapingLimits::from_params(&self.params);
         if !(self.speed_m_s.is_finite() && self.speed_m_s > 0.0) {
-            return bad(format!("--speed must be a positive number of m/s, got {}", self.speed_m_s));
+            return bad(format!(
+                "--speed must be a positive number of m/s, got {}",
+                self.speed_m_s
+            ));
         }
         if self.speed_m_s > limits.v_max_m_s {
             return bad(format!(
@@ -94,10 +101,16 @@ impl Scenario {
             ));
         }
         if !(self.straight_m.is_finite() && self.straight_m >= 0.0) {
-            return bad(format!("--straight must be >= 0 m, got {}", self.straight_m));
+            return bad(format!(
+                "--straight must be >= 0 m, got {}",
+                self.straight_m
+            ));
         }
         if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return bad(format!("--radius must be a positive number of metres, got {}", self.radius_m));
+            return bad(format!(
+                "--radius must be a positive number of metres, got {}",
+                self.radius_m
+            ));
         }
         let radius_min = 1.0 / limits.curvature_max_per_m;
         if self.radius_m < radius_min {
@@ -116,10 +129,15 @@ impl Scenario {
         if let Some(d) = self.duration_s
             && !(d.is_finite() && d > 0.0)
         {
-            return bad(format!("--duration must be a positive number of seconds, got {d}"));
+            return bad(format!(
+                "--duration must be a positive number of seconds, got {d}"
+            ));
         }
         if !(self.params.control_hz >= 1.0 && self.params.control_hz <= 10_000.0) {
-            return bad(format!("--control-hz must be within 1..=10000, got {}", self.params.control_hz));
+            return bad(format!(
+                "--control-hz must be within 1..=10000, got {}",
+                self.params.control_hz
+            ));
         }
         Ok(())
     }
@@ -224,18 +242,28 @@ pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, Sc
     let mut trace = TracedPath::behind_start(Point2::origin());
     for tick in 0..ticks {
         let t = tick as f64 * dt;
-        let request = if t + 1e-9 < entry { Twist::new(v, 0.0) } else { turn };
+        let request = if t + 1e-9 < entry {
+            Twist::new(v, 0.0)
+        } else {
+            turn
+        };
         let out = controller.step(request, drive.reading(), dt);
         drive.step(out.wheels(), dt)?;
         let (Some(truth), reading) = (drive.truth(), drive.reading()) else {
-            return Err(ScenarioError::Invalid("the simulated plant has no ground truth".into()));
+            return Err(ScenarioError::Invalid(
+                "the simulated plant has no ground truth".into(),
+            ));
         };
         let front = truth.poses[0].translation.vector;
         let rear = truth.poses[truth.poses.len() - 1].translation.vector;
         trace.record(Point2::from(front));
         samples.push(Sample {
             t_s: t + dt,
-            poses: truth.poses.iter().map(|q| (q.translation.x, q.translation.y, q.rotation.angle())).collect(),
+            poses: truth
+                .poses
+                .iter()
+                .map(|q| (q.translation.x, q.translation.y, q.rotation.angle()))
+                .collect(),
             twists: truth.twists.clone(),
             joints_rad: reading.joint_rad.clone(),
             desired_rad: out.joints().iter().map(|j| j.desired_rad).collect(),
@@ -248,13 +276,17 @@ pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, Sc
             rear_xtrack_m: trace.cross_track_m(Point2::from(rear)).unwrap_or(0.0),
             battery_energy_j: truth.battery_energy_j,
         });
-        if tick % 1000 == 0 {
+        if tick.is_multiple_of(1000) {
             progress(tick as f64 / ticks as f64);
         }
     }
     progress(1.0);
     let metrics = compute_metrics(scenario, &samples, wall.elapsed().as_secs_f64());
-    Ok(Run { scenario: scenario.clone(), samples, metrics })
+    Ok(Run {
+        scenario: scenario.clone(),
+        samples,
+        metrics,
+    })
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -269,15 +301,21 @@ fn compute_metrics(s: &Scenario, samples: &[Sample], wall_seconds: f64) -> Metri
     let last_lap: Vec<&Sample> = samples.iter().filter(|x| x.t_s >= last_lap_start).collect();
     let after_entry: Vec<&Sample> = samples.iter().filter(|x| x.t_s >= entry).collect();
     let fit = |module: fn(&Sample) -> (f64, f64, f64)| -> Option<Circle> {
-        let pts: Vec<Point2<f64>> = last_lap.iter().map(|x| {
-            let (px, py, _) = module(x);
-            Point2::new(px, py)
-        }).collect();
+        let pts: Vec<Point2<f64>> = last_lap
+            .iter()
+            .map(|x| {
+                let (px, py, _) = module(x);
+                Point2::new(px, py)
+            })
+            .collect();
         metrics::fit_circle(&pts)
     };
     let front = fit(|x| x.poses[0]);
     let rear = fit(|x| x.poses[x.poses.len() - 1]);
-    let series: Vec<(f64, f64)> = after_entry.iter().map(|x| (x.t_s, x.rear_xtrack_m)).collect();
+    let series: Vec<(f64, f64)> = after_entry
+        .iter()
+        .map(|x| (x.t_s, x.rear_xtrack_m))
+        .collect();
     let settle = metrics::settle_time_s(&series, entry, SETTLED_XTRACK_M);
     let settle_distance = settle.map(|dt| {
         after_entry
@@ -290,11 +328,18 @@ fn compute_metrics(s: &Scenario, samples: &[Sample], wall_seconds: f64) -> Metri
     Metrics {
         front_radius_m: front.map(|c| c.radius_m),
         rear_radius_m: rear.map(|c| c.radius_m),
-        rear_xtrack_max_m: after_entry.iter().map(|x| x.rear_xtrack_m.abs()).fold(0.0, f64::max),
+        rear_xtrack_max_m: after_entry
+            .iter()
+            .map(|x| x.rear_xtrack_m.abs())
+            .fold(0.0, f64::max),
         rear_xtrack_final_m: mean(last_lap.iter().map(|x| x.rear_xtrack_m)),
         settle_time_s: settle,
         settle_distance_m: settle_distance,
-        joint_max_rad: samples.iter().flat_map(|x| x.joints_rad.iter()).map(|j| j.abs()).fold(0.0, f64::max),
+        joint_max_rad: samples
+            .iter()
+            .flat_map(|x| x.joints_rad.iter())
+            .map(|j| j.abs())
+            .fold(0.0, f64::max),
         joint_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0])),
         joint_error_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0] - x.desired_rad[0])),
         joint_error_p2p_final_rad: {

@@ -44,7 +44,13 @@ fn to_ns(start_ns: u64, t_s: f64) -> u64 {
 }
 
 /// The contract's `RobotState` for one sample.
-pub fn robot_state(robot: &RobotId, seq: u64, stamp_ns: u64, sample: &Sample, last: Option<LastCmd>) -> RobotState {
+pub fn robot_state(
+    robot: &RobotId,
+    seq: u64,
+    stamp_ns: u64,
+    sample: &Sample,
+    last: Option<LastCmd>,
+) -> RobotState {
     RobotState {
         robot: robot.clone(),
         seq,
@@ -60,8 +66,14 @@ pub fn robot_state(robot: &RobotId, seq: u64, stamp_ns: u64, sample: &Sample, la
                 theta,
                 v: sample.twists[i].v_m_s,
                 omega: sample.twists[i].omega_rad_s,
-                wheel: WheelSpeeds { right: sample.wheel_rad_s[i].right, left: sample.wheel_rad_s[i].left },
-                wheel_cmd: Some(WheelSpeeds { right: sample.wheel_cmd[i].right, left: sample.wheel_cmd[i].left }),
+                wheel: WheelSpeeds {
+                    right: sample.wheel_rad_s[i].right,
+                    left: sample.wheel_rad_s[i].left,
+                },
+                wheel_cmd: Some(WheelSpeeds {
+                    right: sample.wheel_cmd[i].right,
+                    left: sample.wheel_cmd[i].left,
+                }),
             })
             .collect(),
         joints: sample
@@ -73,10 +85,18 @@ pub fn robot_state(robot: &RobotId, seq: u64, stamp_ns: u64, sample: &Sample, la
                 angle,
                 desired,
                 error: angle - desired,
-                terms: Some(PidTerms { p: t.p, i: t.i, d: t.d, output: t.output }),
+                terms: Some(PidTerms {
+                    p: t.p,
+                    i: t.i,
+                    d: t.d,
+                    output: t.output,
+                }),
             })
             .collect(),
-        cmd: CmdInForce { v: sample.cmd.v_m_s, omega: sample.cmd.omega_rad_s },
+        cmd: CmdInForce {
+            v: sample.cmd.v_m_s,
+            omega: sample.cmd.omega_rad_s,
+        },
         last_cmd: last,
     }
 }
@@ -84,7 +104,10 @@ pub fn robot_state(robot: &RobotId, seq: u64, stamp_ns: u64, sample: &Sample, la
 /// Writes `run` to `path` as an MCAP session log.
 pub fn write(run: &Run, path: &Path, start_ns: u64) -> Result<(), SimLogError> {
     let robot = RobotId::new(SIM_ROBOT_ID)?;
-    let file = File::create(path).map_err(|source| SimLogError::Io { path: path.display().to_string(), source })?;
+    let file = File::create(path).map_err(|source| SimLogError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
     let s = &run.scenario;
     let metadata: BTreeMap<String, String> = [
         ("source", "robot-agent sim".to_string()),
@@ -121,7 +144,11 @@ pub fn write(run: &Run, path: &Path, start_ns: u64) -> Result<(), SimLogError> {
             };
             log.write_cmd(&cmd, applied_ns, applied_ns)?;
             if cmd_seq > 0 {
-                let entry = event(sample.t_s, "mode", format!("turn entry: omega {:.4} rad/s", cmd.omega));
+                let entry = event(
+                    sample.t_s,
+                    "mode",
+                    format!("turn entry: omega {:.4} rad/s", cmd.omega),
+                );
                 log.write_event(&entry, entry.stamp_ns, entry.stamp_ns)?;
             }
             last_cmd = Some(LastCmd::from_cmd(&cmd, applied_ns, applied_ns));

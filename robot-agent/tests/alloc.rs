@@ -17,8 +17,15 @@ static ALLOCATOR: AllocDisabler = AllocDisabler;
 fn control_step_does_not_allocate() {
     for law in [Law::Paper, Law::Feedforward, Law::Path] {
         for modules in [2, 5] {
-            let params = Params { modules, ..Params::default() };
-            let strategy = Strategy { law, desired: DesiredModel::Exact, shaping: true };
+            let params = Params {
+                modules,
+                ..Params::default()
+            };
+            let strategy = Strategy {
+                law,
+                desired: DesiredModel::Exact,
+                shaping: true,
+            };
             let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
             let mut drive = plant::build(PlantKind::Kinematic, &params, 0.1);
             for tick in 0..500 {
@@ -30,7 +37,9 @@ fn control_step_does_not_allocate() {
                     w[..modules].copy_from_slice(out.wheels());
                     w
                 });
-                drive.step(&wheels[..modules], 0.01).expect("valid setpoints");
+                drive
+                    .step(&wheels[..modules], 0.01)
+                    .expect("valid setpoints");
             }
         }
     }

@@ -4,13 +4,26 @@ use robot_agent::control::controller::Strategy;
 use robot_agent::control::kinematics::Twist;
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::{self, PlantKind};
-use robot_agent::runtime::{self, CommandSource, Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
+use robot_agent::runtime::{
+    self, CommandSource, Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns,
+};
 use std::time::{Duration, Instant};
 
 fn start(control_hz: f64) -> LoopHandle {
-    let params = Params { control_hz, ..Params::default() };
+    let params = Params {
+        control_hz,
+        ..Params::default()
+    };
     let drive = plant::build(PlantKind::Kinematic, &params, 0.0);
-    runtime::spawn(&params, Strategy { shaping: true, ..Strategy::default() }, drive).expect("thread starts")
+    runtime::spawn(
+        &params,
+        Strategy {
+            shaping: true,
+            ..Strategy::default()
+        },
+        drive,
+    )
+    .expect("thread starts")
 }
 
 /// Polls the newest snapshot until `done` holds or `timeout` passes.
@@ -52,22 +65,35 @@ fn commands_drive_and_silence_trips_the_watchdog() {
     assert!(s.twists[0].v_m_s > 0.05, "{:?}", s.twists[0]);
     let last = s.last_cmd.expect("a command was applied");
     assert_eq!(last.seq, Some(24));
-    assert!(last.applied_ns >= last.received_ns && last.applied_ns - last.received_ns <= 20_000_000);
+    assert!(
+        last.applied_ns >= last.received_ns && last.applied_ns - last.received_ns <= 20_000_000
+    );
     // Silence: the watchdog stops the wheels within 250 ms plus a control period (plus the
     // scheduling slack of a busy machine, which the event's stamp tells apart).
     let s = wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Watchdog);
     assert_eq!(s.mode, Mode::Watchdog);
-    assert!(s.wheel_cmd_rad_s.iter().all(|w| w.right == 0.0 && w.left == 0.0));
+    assert!(
+        s.wheel_cmd_rad_s
+            .iter()
+            .all(|w| w.right == 0.0 && w.left == 0.0)
+    );
     let tripped = h
         .events
         .try_iter()
         .find_map(|e| match e {
-            LoopEvent::Mode { to: Mode::Watchdog, stamp_ns, .. } => Some(stamp_ns),
+            LoopEvent::Mode {
+                to: Mode::Watchdog,
+                stamp_ns,
+                ..
+            } => Some(stamp_ns),
             _ => None,
         })
         .expect("a watchdog event");
     let after_ms = (tripped - last_sent) as f64 / 1e6;
-    assert!((250.0..=250.0 + 10.0 + 50.0).contains(&after_ms), "tripped {after_ms} ms after the last command");
+    assert!(
+        (250.0..=250.0 + 10.0 + 50.0).contains(&after_ms),
+        "tripped {after_ms} ms after the last command"
+    );
     // The next command resumes.
     h.send(command(0.1, 0.0, 99));
     let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Teleop);
@@ -87,7 +113,11 @@ fn estop_latches_over_streaming_commands_until_released() {
         let s = *h.snapshots.read();
         if s.seq > 0 && s.mode != Mode::Teleop {
             assert_eq!(s.mode, Mode::Estop);
-            assert!(s.wheel_cmd_rad_s.iter().all(|w| w.right == 0.0 && w.left == 0.0));
+            assert!(
+                s.wheel_cmd_rad_s
+                    .iter()
+                    .all(|w| w.right == 0.0 && w.left == 0.0)
+            );
         }
     }
     let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Estop);
@@ -103,13 +133,25 @@ fn estop_latches_over_streaming_commands_until_released() {
 #[test]
 fn gains_change_live_and_1khz_runs() {
     let mut h = start(1000.0);
-    let gains = Gains { kp: 0.35, ki: 5e-5, kd: 0.0 };
+    let gains = Gains {
+        kp: 0.35,
+        ki: 5e-5,
+        kd: 0.0,
+    };
     h.send(Input::Gains(gains));
     let s = wait_for(&mut h, Duration::from_secs(2), |s| s.stats.ticks > 500);
     assert!(s.stats.ticks > 500);
-    let applied = h.events.try_iter().any(|e| matches!(e, LoopEvent::Gains { gains: g, .. } if g == gains));
+    let applied = h
+        .events
+        .try_iter()
+        .any(|e| matches!(e, LoopEvent::Gains { gains: g, .. } if g == gains));
     assert!(applied, "a gains event");
     // Figures, not pass/fail: timing goals live in the benchmark.
-    println!("1 kHz: lateness p50 {} us, p99 {} us, max {} us, overruns {}",
-        s.stats.lateness_p50_ns / 1000, s.stats.lateness_p99_ns / 1000, s.stats.lateness_max_ns / 1000, s.stats.overruns);
+    println!(
+        "1 kHz: lateness p50 {} us, p99 {} us, max {} us, overruns {}",
+        s.stats.lateness_p50_ns / 1000,
+        s.stats.lateness_p99_ns / 1000,
+        s.stats.lateness_max_ns / 1000,
+        s.stats.overruns
+    );
 }

@@ -7,50 +7,103 @@ use serde_json::Value;
 use std::process::Command;
 
 fn sim(args: &[&str]) -> Result<std::process::Output> {
-    Ok(Command::new(binary("robot-agent")?).arg("sim").args(args).output()?)
+    Ok(Command::new(binary("robot-agent")?)
+        .arg("sim")
+        .args(args)
+        .output()?)
 }
 
 #[test]
 fn sim_writes_every_output_file() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let out = dir.path().to_str().context("utf-8 temp path")?;
-    let run = sim(&["--plant", "kinematic", "--law", "path", "--speed", "0.2", "--out", out])?;
-    ensure!(run.status.success(), "sim failed: {}", String::from_utf8_lossy(&run.stderr));
+    let run = sim(&[
+        "--plant",
+        "kinematic",
+        "--law",
+        "path",
+        "--speed",
+        "0.2",
+        "--out",
+        out,
+    ])?;
+    ensure!(
+        run.status.success(),
+        "sim failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
 
     // metrics.json has every key of the contract.
     let metrics: Value = serde_json::from_slice(&std::fs::read(dir.path().join("metrics.json"))?)?;
     for key in [
-        "front_radius_m", "rear_radius_m", "rear_xtrack_max_m", "rear_xtrack_final_m",
-        "settle_time_s", "joint_max_rad", "joint_final_rad", "sim_seconds", "wall_seconds",
+        "front_radius_m",
+        "rear_radius_m",
+        "rear_xtrack_max_m",
+        "rear_xtrack_final_m",
+        "settle_time_s",
+        "joint_max_rad",
+        "joint_final_rad",
+        "sim_seconds",
+        "wall_seconds",
     ] {
-        ensure!(metrics.get(key).is_some(), "metrics.json lacks {key}: {metrics}");
+        ensure!(
+            metrics.get(key).is_some(),
+            "metrics.json lacks {key}: {metrics}"
+        );
     }
     let front = metrics["front_radius_m"].as_f64().context("front radius")?;
     ensure!((front - 1.0).abs() < 0.01, "front radius {front}");
     // Default duration: turn entry (1 m at 0.2 m/s = 5 s) plus 1.5 laps (1.5 * 2 pi / 0.2 s).
     let sim_s = metrics["sim_seconds"].as_f64().context("sim seconds")?;
-    ensure!((sim_s - (5.0 + 1.5 * std::f64::consts::TAU / 0.2)).abs() < 0.02, "{sim_s}");
+    ensure!(
+        (sim_s - (5.0 + 1.5 * std::f64::consts::TAU / 0.2)).abs() < 0.02,
+        "{sim_s}"
+    );
 
     // track.csv: a header with time, both modules' poses, the joint and the commands.
     let track = std::fs::read_to_string(dir.path().join("track.csv"))?;
     let mut lines = track.lines();
     let header: Vec<&str> = lines.next().context("header")?.split(',').collect();
-    for col in ["t_s", "x0_m", "y0_m", "theta0_rad", "x1_m", "y1_m", "theta1_rad", "joint0_rad", "cmd_v_m_s", "cmd_omega_rad_s"] {
+    for col in [
+        "t_s",
+        "x0_m",
+        "y0_m",
+        "theta0_rad",
+        "x1_m",
+        "y1_m",
+        "theta1_rad",
+        "joint0_rad",
+        "cmd_v_m_s",
+        "cmd_omega_rad_s",
+    ] {
         ensure!(header.contains(&col), "track.csv lacks {col}");
     }
-    let rows = lines.filter(|l| l.split(',').count() == header.len()).count();
-    ensure!((rows as f64 - sim_s * 100.0).abs() <= 1.0, "{rows} rows for {sim_s} s at 100 Hz");
+    let rows = lines
+        .filter(|l| l.split(',').count() == header.len())
+        .count();
+    ensure!(
+        (rows as f64 - sim_s * 100.0).abs() <= 1.0,
+        "{rows} rows for {sim_s} s at 100 Hz"
+    );
 
     // path.svg: front blue, rear red.
     let svg = std::fs::read_to_string(dir.path().join("path.svg"))?;
-    ensure!(svg.starts_with("<svg") && svg.contains("stroke=\"blue\"") && svg.contains("stroke=\"red\""));
+    ensure!(
+        svg.starts_with("<svg")
+            && svg.contains("stroke=\"blue\"")
+            && svg.contains("stroke=\"red\"")
+    );
 
     // run.mcap through the official Python reader.
     let summary = Command::new("python3")
         .arg(workspace_root().join("tests/python/mcap_summary.py"))
         .arg(dir.path().join("run.mcap"))
         .output()?;
-    ensure!(summary.status.success(), "python mcap reader: {}", String::from_utf8_lossy(&summary.stderr));
+    ensure!(
+        summary.status.success(),
+        "python mcap reader: {}",
+        String::from_utf8_lossy(&summary.stderr)
+    );
     let s: Value = serde_json::from_slice(&summary.stdout)?;
     for (topic, schema) in [
         ("/robot/sim/state", "msmr.RobotState"),
@@ -58,12 +111,20 @@ fn sim_writes_every_output_file() -> Result<()> {
         ("/robot/sim/event", "msmr.Event"),
     ] {
         let ch = &s["channels"][topic];
-        ensure!(ch["message_encoding"] == "json" && ch["schema_encoding"] == "jsonschema", "{topic}: {ch}");
+        ensure!(
+            ch["message_encoding"] == "json" && ch["schema_encoding"] == "jsonschema",
+            "{topic}: {ch}"
+        );
         ensure!(ch["schema_name"] == schema, "{topic}: {ch}");
     }
-    ensure!(s["chunked"] == true && s["log_times_ordered"] == true, "{s}");
+    ensure!(
+        s["chunked"] == true && s["log_times_ordered"] == true,
+        "{s}"
+    );
     // States at 50 Hz over the whole run, two commands (straight, then the turn).
-    let states = s["counts"]["/robot/sim/state"].as_f64().context("state count")?;
+    let states = s["counts"]["/robot/sim/state"]
+        .as_f64()
+        .context("state count")?;
     ensure!((states - sim_s * 50.0).abs() <= 1.0, "{states} states");
     ensure!(s["counts"]["/robot/sim/cmd"] == 2, "{s}");
     // The last state decodes into the contract's type and is on the circle.
@@ -72,7 +133,10 @@ fn sim_writes_every_output_file() -> Result<()> {
     // The turn starts after 1 m along +x, so the circle's centre is (1, 1); the shaped turn-rate
     // ramp (0.2 s at 1 rad/s^2) shifts it by a few millimetres.
     let r = ((last.modules[0].x - 1.0).powi(2) + (last.modules[0].y - 1.0).powi(2)).sqrt();
-    ensure!((r - 1.0).abs() < 0.02, "front is {r} m from the circle's centre");
+    ensure!(
+        (r - 1.0).abs() < 0.02,
+        "front is {r} m from the circle's centre"
+    );
     Ok(())
 }
 

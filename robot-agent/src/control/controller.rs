@@ -7,8 +7,12 @@
 //! of the loop around the law rather than part of any law.
 
 use crate::control::desired::DesiredModel;
-use crate::control::follower::{self, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget};
-use crate::control::kinematics::{Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist};
+use crate::control::follower::{
+    self, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget,
+};
+use crate::control::kinematics::{
+    Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist,
+};
 use crate::control::odometry;
 use crate::control::path::PathHistory;
 use crate::control::shaping::{self, ShaperState, ShapingLimits};
@@ -95,10 +99,15 @@ impl Controller {
     pub fn new(params: &Params, strategy: Strategy, front: Isometry2<f64>, v_m_s: f64) -> Self {
         let modules = params.modules.clamp(2, MAX_MODULES);
         let mut c = Self {
-            params: Params { modules, ..params.clone() },
+            params: Params {
+                modules,
+                ..params.clone()
+            },
             strategy,
             limits: ShapingLimits::from_params(params),
-            shaper: ShaperState { cmd: Twist::new(v_m_s, 0.0) },
+            shaper: ShaperState {
+                cmd: Twist::new(v_m_s, 0.0),
+            },
             followers: [FollowerState::default(); MAX_MODULES - 1],
             paths: Box::new(std::array::from_fn(|_| PathHistory::default())),
             output: ControlOutput::new(modules),
@@ -186,17 +195,25 @@ impl Controller {
             // The follower's turn-rate window: the law's bound, what the wheels have left after
             // the forward speed, and the joint guard.
             let v_follower = leader_cmd.v_m_s;
-            let by_wheels = ((wheel_max - v_follower.abs() / g.wheel_radius_m).max(0.0)) * 2.0
+            let by_wheels = ((wheel_max - v_follower.abs() / g.wheel_radius_m).max(0.0))
+                * 2.0
                 * g.wheel_radius_m
                 / g.width_m;
-            let u_max = self.params.limits.follower_turn_rate_max_rad_s.min(by_wheels);
+            let u_max = self
+                .params
+                .limits
+                .follower_turn_rate_max_rad_s
+                .min(by_wheels);
             let leader_rate = twist_from_wheels(leader_wheels, &g).omega_rad_s;
             let (mut guard_min, mut guard_max) = self.joint_guard(joint, leader_rate);
             // The follower is also the leader of the next joint: it may not turn so as to
             // drive that joint into its stop either.
             if k + 2 < self.output.modules {
                 let next_joint = reading.joint_rad.get(k + 1).copied().unwrap_or(0.0);
-                let next_rate = reading.wheel_rad_s.get(k + 2).map_or(0.0, |w| twist_from_wheels(*w, &g).omega_rad_s);
+                let next_rate = reading
+                    .wheel_rad_s
+                    .get(k + 2)
+                    .map_or(0.0, |w| twist_from_wheels(*w, &g).omega_rad_s);
                 let (lo, hi) = self.leader_guard(next_joint, next_rate);
                 (guard_min, guard_max) = (guard_min.max(lo), guard_max.min(hi));
                 if guard_min > guard_max {
@@ -213,7 +230,8 @@ impl Controller {
                 turn_rate_min_rad_s: (-u_max).max(guard_min).min(guard_max),
                 turn_rate_max_rad_s: u_max.min(guard_max).max(guard_min),
                 integral_max_rad_s: self.params.limits.integral_max_rad_s,
-                desired_max_rad: self.params.limits.joint_max_rad * self.params.limits.turn_limit_share,
+                desired_max_rad: self.params.limits.joint_max_rad
+                    * self.params.limits.turn_limit_share,
             };
             let (state, out) = follower::step(
                 self.strategy.law,
@@ -249,7 +267,10 @@ impl Controller {
     fn leader_guard(&self, joint_rad: f64, follower_rate_rad_s: f64) -> (f64, f64) {
         let max = self.params.limits.joint_max_rad - JOINT_GUARD_MARGIN_RAD;
         let gamma = JOINT_GUARD_RATE_PER_S;
-        (follower_rate_rad_s - gamma * (max + joint_rad), follower_rate_rad_s + gamma * (max - joint_rad))
+        (
+            follower_rate_rad_s - gamma * (max + joint_rad),
+            follower_rate_rad_s + gamma * (max - joint_rad),
+        )
     }
 
     fn path_target(&self, joint: usize) -> Option<PathTarget> {
@@ -267,5 +288,8 @@ impl Controller {
 }
 
 fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
-    WheelPair { right: w.right.clamp(-max, max), left: w.left.clamp(-max, max) }
+    WheelPair {
+        right: w.right.clamp(-max, max),
+        left: w.left.clamp(-max, max),
+    }
 }

@@ -35,7 +35,9 @@ impl std::str::FromStr for DesiredModel {
         match s {
             "paper" => Ok(Self::Paper),
             "exact" => Ok(Self::Exact),
-            other => Err(format!("unknown desired-angle model `{other}` (expected paper or exact)")),
+            other => Err(format!(
+                "unknown desired-angle model `{other}` (expected paper or exact)"
+            )),
         }
     }
 }
@@ -51,7 +53,9 @@ pub fn exact_rad(curvature_per_m: f64, g: &Geometry) -> f64 {
     let lag_of_hitch = (g.d1_m * k).atan();
     // asin's argument stays within [-1, 1]: it only reaches 1 when the circle is so tight that
     // no rolling follower fits (R^2 + d1^2 <= d2^2); the turn limit keeps commands far from it.
-    let lag_of_follower = (g.d2_m * k / (1.0 + g.d1_m * g.d1_m * k * k).sqrt()).clamp(-1.0, 1.0).asin();
+    let lag_of_follower = (g.d2_m * k / (1.0 + g.d1_m * g.d1_m * k * k).sqrt())
+        .clamp(-1.0, 1.0)
+        .asin();
     lag_of_hitch + lag_of_follower
 }
 
@@ -121,7 +125,12 @@ mod tests {
     use nalgebra::{Isometry2, Vector2};
     use std::f64::consts::FRAC_PI_4;
 
-    const G: Geometry = Geometry { d1_m: 0.1303, d2_m: 0.1278, width_m: 0.2692, wheel_radius_m: 0.0508 };
+    const G: Geometry = Geometry {
+        d1_m: 0.1303,
+        d2_m: 0.1278,
+        width_m: 0.2692,
+        wheel_radius_m: 0.0508,
+    };
 
     /// Independent check of the exact angle: put the leader on a circle, then search numerically
     /// for the follower heading whose centre velocity under rigid rotation about the circle's
@@ -139,7 +148,11 @@ mod tests {
         let (mut lo, mut hi) = (0.0, 1.5);
         for _ in 0..200 {
             let mid = 0.5 * (lo + hi);
-            if lateral(lo).signum() == lateral(mid).signum() { lo = mid } else { hi = mid }
+            if lateral(lo).signum() == lateral(mid).signum() {
+                lo = mid
+            } else {
+                hi = mid
+            }
         }
         0.5 * (lo + hi)
     }
@@ -149,7 +162,10 @@ mod tests {
         for radius in [0.4, 0.5, 1.0, 2.0, 5.0, 20.0] {
             let formula = exact_rad(1.0 / radius, &G);
             let searched = exact_by_search(radius);
-            assert!((formula - searched).abs() < 1e-9, "R={radius}: {formula} vs {searched}");
+            assert!(
+                (formula - searched).abs() < 1e-9,
+                "R={radius}: {formula} vs {searched}"
+            );
         }
     }
 
@@ -196,7 +212,11 @@ mod tests {
             assert!((k - chain_curvature_max_per_m(FRAC_PI_4, 2, &G)).abs() < 1e-9);
         }
         // With d2 > d1 the radii shrink down the chain and longer chains must turn less.
-        let swapped = Geometry { d1_m: G.d2_m, d2_m: G.d1_m + 0.05, ..G };
+        let swapped = Geometry {
+            d1_m: G.d2_m,
+            d2_m: G.d1_m + 0.05,
+            ..G
+        };
         let k2 = chain_curvature_max_per_m(FRAC_PI_4, 2, &swapped);
         let k5 = chain_curvature_max_per_m(FRAC_PI_4, 5, &swapped);
         assert!(k5 < k2, "{k5} {k2}");

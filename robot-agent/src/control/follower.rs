@@ -46,7 +46,9 @@ impl std::str::FromStr for Law {
             "paper" => Ok(Self::Paper),
             "feedforward" | "ff" => Ok(Self::Feedforward),
             "path" => Ok(Self::Path),
-            other => Err(format!("unknown law `{other}` (expected paper, feedforward or path)")),
+            other => Err(format!(
+                "unknown law `{other}` (expected paper, feedforward or path)"
+            )),
         }
     }
 }
@@ -132,16 +134,26 @@ pub fn step(
         }
         (Law::Path, Some(target)) => {
             let desired = wrap_angle(target.leader_heading_rad - target.target_heading_rad);
-            let target_rate = state
-                .previous_target_heading_rad
-                .map_or(0.0, |prev| wrap_angle(target.target_heading_rad - prev) / dt_s);
+            let target_rate = state.previous_target_heading_rad.map_or(0.0, |prev| {
+                wrap_angle(target.target_heading_rad - prev) / dt_s
+            });
             // e_dot = joint rate - desired rate = (w_l - w_f) - (w_l - target rate).
             let follower_rate = twist_from_wheels(input.follower_wheels, g).omega_rad_s;
             let v = trailer_speed_m_s(leader, input.joint_rad, g);
-            (desired, target_rate - follower_rate, target_rate, v, Some(target.target_heading_rad))
+            (
+                desired,
+                target_rate - follower_rate,
+                target_rate,
+                v,
+                Some(target.target_heading_rad),
+            )
         }
         (Law::Feedforward | Law::Path, _) => {
-            let model = if law == Law::Path { DesiredModel::Exact } else { model };
+            let model = if law == Law::Path {
+                DesiredModel::Exact
+            } else {
+                model
+            };
             let desired = desired_rad(model, curvature_per_m(leader), g);
             // Backing up, trailer kinematics is unstable (jackknifing): feeding it forward
             // would drive the joint into its stop. Then the leader's own turn rate is fed
@@ -151,7 +163,13 @@ pub fn step(
             } else {
                 leader.omega_rad_s
             };
-            (desired, joint_rate, ff, trailer_speed_m_s(leader, input.joint_rad, g), None)
+            (
+                desired,
+                joint_rate,
+                ff,
+                trailer_speed_m_s(leader, input.joint_rad, g),
+                None,
+            )
         }
     };
     // A target outside the joint's range is unreachable; down a chain in transients the
@@ -167,15 +185,33 @@ pub fn step(
     let u = feedforward + terms.output; // Eq. 13, plus the feedforward of the better laws
     let cmd = Twist::new(v_follower, u); // Eq. 14 (paper) or the rolling follower's speed
     let wheels = wheels_from_twist(cmd, g); // Eq. 15 (corrected)
-    let next = FollowerState { pid: pid_state, previous_target_heading_rad: next_heading };
-    (next, FollowerOutput { cmd, wheels, desired_rad: desired, error_rad: error, feedforward_rad_s: feedforward, terms })
+    let next = FollowerState {
+        pid: pid_state,
+        previous_target_heading_rad: next_heading,
+    };
+    (
+        next,
+        FollowerOutput {
+            cmd,
+            wheels,
+            desired_rad: desired,
+            error_rad: error,
+            feedforward_rad_s: feedforward,
+            terms,
+        },
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    const G: Geometry = Geometry { d1_m: 0.1303, d2_m: 0.1278, width_m: 0.2692, wheel_radius_m: 0.0508 };
+    const G: Geometry = Geometry {
+        d1_m: 0.1303,
+        d2_m: 0.1278,
+        width_m: 0.2692,
+        wheel_radius_m: 0.0508,
+    };
 
     fn input(leader: Twist, joint: f64) -> FollowerInput {
         let wheels = wheels_from_twist(leader, &G);
@@ -196,8 +232,15 @@ mod tests {
     fn paper_law_at_turn_entry_yaws_the_rear_the_wrong_way() {
         // The front starts a left turn of R = 1 m at 8 cm/s with the joint still straight:
         // theta_d = 0.2581 rad, e = -0.2581 rad, so P = -0.2581 rad/s (a right turn).
-        let (_, out) = step(Law::Paper, DesiredModel::Paper, FollowerState::default(),
-            &input(Twist::new(0.08, 0.08), 0.0), &Gains::SIMULATION, &G, 0.01);
+        let (_, out) = step(
+            Law::Paper,
+            DesiredModel::Paper,
+            FollowerState::default(),
+            &input(Twist::new(0.08, 0.08), 0.0),
+            &Gains::SIMULATION,
+            &G,
+            0.01,
+        );
         assert!((out.desired_rad - 0.2581).abs() < 1e-3);
         assert!((out.terms.p + 0.2581).abs() < 1e-3);
         assert!(out.cmd.omega_rad_s < 0.0);
@@ -208,8 +251,15 @@ mod tests {
 
     #[test]
     fn straight_driving_keeps_the_joint_straight() {
-        let (_, out) = step(Law::Paper, DesiredModel::Exact, FollowerState::default(),
-            &input(Twist::new(0.2, 0.0), 0.0), &Gains::SIMULATION, &G, 0.01);
+        let (_, out) = step(
+            Law::Paper,
+            DesiredModel::Exact,
+            FollowerState::default(),
+            &input(Twist::new(0.2, 0.0), 0.0),
+            &Gains::SIMULATION,
+            &G,
+            0.01,
+        );
         assert_eq!(out.cmd.omega_rad_s, 0.0);
         assert_eq!(out.wheels.right, out.wheels.left);
     }
@@ -220,27 +270,67 @@ mod tests {
         // so the feedforward alone holds the joint and the PID sees no error.
         let leader = Twist::new(0.08, 0.08);
         let phi = crate::control::desired::exact_rad(1.0, &G);
-        let (_, out) = step(Law::Feedforward, DesiredModel::Exact, FollowerState::default(),
-            &input(leader, phi), &Gains::SIMULATION, &G, 0.01);
+        let (_, out) = step(
+            Law::Feedforward,
+            DesiredModel::Exact,
+            FollowerState::default(),
+            &input(leader, phi),
+            &Gains::SIMULATION,
+            &G,
+            0.01,
+        );
         assert!(out.error_rad.abs() < 1e-6, "{}", out.error_rad);
-        assert!((out.cmd.omega_rad_s - 0.08).abs() < 1e-6, "{}", out.cmd.omega_rad_s);
+        assert!(
+            (out.cmd.omega_rad_s - 0.08).abs() < 1e-6,
+            "{}",
+            out.cmd.omega_rad_s
+        );
     }
 
     #[test]
     fn output_respects_the_window() {
         let mut i = input(Twist::new(0.08, 0.08), 0.7);
         i.turn_rate_max_rad_s = 0.1;
-        let (_, out) = step(Law::Feedforward, DesiredModel::Exact, FollowerState::default(),
-            &i, &Gains { kp: 100.0, ki: 0.0, kd: 0.0 }, &G, 0.01);
+        let (_, out) = step(
+            Law::Feedforward,
+            DesiredModel::Exact,
+            FollowerState::default(),
+            &i,
+            &Gains {
+                kp: 100.0,
+                ki: 0.0,
+                kd: 0.0,
+            },
+            &G,
+            0.01,
+        );
         assert!((out.cmd.omega_rad_s - 0.1).abs() < 1e-12);
     }
 
     #[test]
     fn path_law_feeds_forward_the_target_rate() {
         let mut i = input(Twist::new(0.1, 0.0), 0.0);
-        i.path = Some(PathTarget { target_heading_rad: 0.01, leader_heading_rad: 0.01 });
-        let state = FollowerState { previous_target_heading_rad: Some(0.0), ..FollowerState::default() };
-        let (next, out) = step(Law::Path, DesiredModel::Paper, state, &i, &Gains { kp: 0.0, ki: 0.0, kd: 0.0 }, &G, 0.01);
+        i.path = Some(PathTarget {
+            target_heading_rad: 0.01,
+            leader_heading_rad: 0.01,
+        });
+        let state = FollowerState {
+            previous_target_heading_rad: Some(0.0),
+            ..FollowerState::default()
+        };
+        let (next, out) = step(
+            Law::Path,
+            DesiredModel::Paper,
+            state,
+            &i,
+            &Gains {
+                kp: 0.0,
+                ki: 0.0,
+                kd: 0.0,
+            },
+            &G,
+            0.01,
+        );
         // The target turned 0.01 rad in 10 ms: 1 rad/s fed forward.
         assert!((out.feedforward_rad_s - 1.0).abs() < 1e-12);
         assert_eq!(next.previous_target_heading_rad, Some(0.01));

@@ -45,7 +45,10 @@ pub fn twist_from_wheels(wheels: WheelPair, g: &Geometry) -> Twist {
 pub fn wheels_from_twist(t: Twist, g: &Geometry) -> WheelPair {
     let half_diff = g.width_m / (2.0 * g.wheel_radius_m) * t.omega_rad_s;
     let mean = t.v_m_s / g.wheel_radius_m;
-    WheelPair { right: mean + half_diff, left: mean - half_diff }
+    WheelPair {
+        right: mean + half_diff,
+        left: mean - half_diff,
+    }
 }
 
 /// Signed radius of the instantaneous centre of rotation (Eq. 8), m; `None` when driving
@@ -83,7 +86,11 @@ pub fn hitch_behind(leader: &Isometry2<f64>, g: &Geometry) -> Point2<f64> {
 
 /// Pose of the module trailing `leader` with heading `theta_follower` (corrected Eq. 2):
 /// `p_f = p_l - d1 e_l - d2 e_f`.
-pub fn follower_pose(leader: &Isometry2<f64>, theta_follower_rad: f64, g: &Geometry) -> Isometry2<f64> {
+pub fn follower_pose(
+    leader: &Isometry2<f64>,
+    theta_follower_rad: f64,
+    g: &Geometry,
+) -> Isometry2<f64> {
     let joint = hitch_behind(leader, g);
     let centre = joint.coords - g.d2_m * forward(theta_follower_rad);
     Isometry2::new(centre, theta_follower_rad)
@@ -130,7 +137,12 @@ pub fn wrap_angle(a: f64) -> f64 {
 mod tests {
     use super::*;
 
-    const G: Geometry = Geometry { d1_m: 0.1303, d2_m: 0.1278, width_m: 0.2692, wheel_radius_m: 0.0508 };
+    const G: Geometry = Geometry {
+        d1_m: 0.1303,
+        d2_m: 0.1278,
+        width_m: 0.2692,
+        wheel_radius_m: 0.0508,
+    };
 
     #[test]
     fn wheels_and_twist_are_inverse() {
@@ -145,7 +157,10 @@ mod tests {
     #[test]
     fn icr_radius_is_v_over_omega() {
         // Eq. 8 in wheel speeds: w (wr + wl) / (2 (wr - wl)).
-        let wheels = WheelPair { right: 2.0, left: 1.0 };
+        let wheels = WheelPair {
+            right: 2.0,
+            left: 1.0,
+        };
         let r = icr_radius_m(twist_from_wheels(wheels, &G)).expect("turning");
         assert!((r - G.width_m * 3.0 / 2.0).abs() < 1e-12);
         assert_eq!(icr_radius_m(Twist::new(0.1, 0.0)), None);
@@ -178,7 +193,10 @@ mod tests {
         };
         let numeric = (pose_at(h) - pose_at(-h)) / (2.0 * h);
         let analytic = follower_velocity(v1, th1, w1, th2, w2, &G);
-        assert!((numeric - analytic).norm() < 1e-8, "{numeric} vs {analytic}");
+        assert!(
+            (numeric - analytic).norm() < 1e-8,
+            "{numeric} vs {analytic}"
+        );
     }
 
     #[test]
@@ -187,7 +205,14 @@ mod tests {
         let (th1, phi) = (0.4, 0.25);
         let th2 = th1 - phi;
         let w2 = trailer_turn_rate_rad_s(leader, phi, &G);
-        let vel = follower_velocity(leader.v_m_s * forward(th1), th1, leader.omega_rad_s, th2, w2, &G);
+        let vel = follower_velocity(
+            leader.v_m_s * forward(th1),
+            th1,
+            leader.omega_rad_s,
+            th2,
+            w2,
+            &G,
+        );
         assert!(vel.dot(&left(th2)).abs() < 1e-12);
         assert!((vel.dot(&forward(th2)) - trailer_speed_m_s(leader, phi, &G)).abs() < 1e-12);
     }

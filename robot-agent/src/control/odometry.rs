@@ -11,8 +11,15 @@ use crate::plant::Reading;
 use nalgebra::Isometry2;
 
 /// Advances the front pose by one step of `dt_s` from a sensor reading.
-pub fn advance_front(front: &Isometry2<f64>, reading: &Reading, dt_s: f64, g: &Geometry) -> Isometry2<f64> {
-    let (Some(wheels), Some(yaw_rate)) = (reading.wheel_rad_s.first(), reading.yaw_rate_rad_s.first()) else {
+pub fn advance_front(
+    front: &Isometry2<f64>,
+    reading: &Reading,
+    dt_s: f64,
+    g: &Geometry,
+) -> Isometry2<f64> {
+    let (Some(wheels), Some(yaw_rate)) =
+        (reading.wheel_rad_s.first(), reading.yaw_rate_rad_s.first())
+    else {
         return *front;
     };
     let v = twist_from_wheels(*wheels, g).v_m_s;
@@ -25,7 +32,9 @@ pub fn advance_front(front: &Isometry2<f64>, reading: &Reading, dt_s: f64, g: &G
 /// Fills `poses[1..]` from `poses[0]` and the joint encoder angles.
 pub fn chain_from_front(poses: &mut [Isometry2<f64>], joint_rad: &[f64], g: &Geometry) {
     for k in 1..poses.len() {
-        let Some(joint) = joint_rad.get(k - 1) else { return };
+        let Some(joint) = joint_rad.get(k - 1) else {
+            return;
+        };
         let leader = poses[k - 1];
         poses[k] = follower_pose(&leader, leader.rotation.angle() - joint, g);
     }
@@ -49,7 +58,11 @@ mod tests {
         for _ in 0..steps {
             pose = advance_front(&pose, &reading, dt, &g);
         }
-        assert!(pose.translation.vector.norm() < 2e-3, "{}", pose.translation.vector);
+        assert!(
+            pose.translation.vector.norm() < 2e-3,
+            "{}",
+            pose.translation.vector
+        );
     }
 
     #[test]

@@ -20,7 +20,11 @@ pub struct PathHistory {
 
 impl Default for PathHistory {
     fn default() -> Self {
-        Self { points: [Point2::origin(); PATH_CAPACITY], head: 0, len: 0 }
+        Self {
+            points: [Point2::origin(); PATH_CAPACITY],
+            head: 0,
+            len: 0,
+        }
     }
 }
 
@@ -68,7 +72,12 @@ impl PathHistory {
     /// leaves the circle of radius `radius_m` around `hitch` for the last time before the walk
     /// passes behind the hitch: where a follower whose centre is `radius_m` behind the hitch
     /// must be to sit on the leader's path. `None` if the held path does not reach that far.
-    pub fn point_behind(&self, current: Point2<f64>, hitch: Point2<f64>, radius_m: f64) -> Option<Point2<f64>> {
+    pub fn point_behind(
+        &self,
+        current: Point2<f64>,
+        hitch: Point2<f64>,
+        radius_m: f64,
+    ) -> Option<Point2<f64>> {
         let mut newer = current;
         let mut inside = (newer - hitch).norm() < radius_m;
         for age in 0..self.len {
@@ -112,7 +121,9 @@ mod tests {
         h.seed_straight(&leader);
         // Hitch 0.1303 m behind the leader; the follower belongs 0.1278 m behind the hitch.
         let hitch = Point2::new(1.0 - 0.1303, 0.0);
-        let p = h.point_behind(Point2::new(1.0, 0.0), hitch, 0.1278).expect("path long enough");
+        let p = h
+            .point_behind(Point2::new(1.0, 0.0), hitch, 0.1278)
+            .expect("path long enough");
         assert!((p - Point2::new(1.0 - 0.2581, 0.0)).norm() < 1e-12, "{p}");
     }
 
@@ -125,7 +136,10 @@ mod tests {
         assert_eq!(h.len(), PATH_CAPACITY);
         assert_eq!(h.nth_newest(0).x, (3 * PATH_CAPACITY - 1) as f64 * 0.01);
         // Points closer than the spacing are not recorded.
-        h.record(Point2::new((3 * PATH_CAPACITY - 1) as f64 * 0.01 + 0.001, 0.0));
+        h.record(Point2::new(
+            (3 * PATH_CAPACITY - 1) as f64 * 0.01 + 0.001,
+            0.0,
+        ));
         assert_eq!(h.nth_newest(0).x, (3 * PATH_CAPACITY - 1) as f64 * 0.01);
     }
 
@@ -133,7 +147,10 @@ mod tests {
     fn too_short_a_path_gives_none() {
         let mut h = PathHistory::default();
         h.record(Point2::new(0.0, 0.0));
-        assert!(h.point_behind(Point2::new(0.01, 0.0), Point2::new(-0.12, 0.0), 0.1278).is_none());
+        assert!(
+            h.point_behind(Point2::new(0.01, 0.0), Point2::new(-0.12, 0.0), 0.1278)
+                .is_none()
+        );
     }
 
     #[test]
@@ -147,7 +164,8 @@ mod tests {
         }
         let now = Point2::new(1.0_f64.sin(), 1.0 - 1.0_f64.cos());
         let leader = Isometry2::new(now.coords, 1.0);
-        let hitch = crate::control::kinematics::hitch_behind(&leader, &crate::params::Geometry::default());
+        let hitch =
+            crate::control::kinematics::hitch_behind(&leader, &crate::params::Geometry::default());
         let p = h.point_behind(now, hitch, 0.1278).expect("found");
         let radius = (p - Point2::new(0.0, 1.0)).norm();
         assert!((radius - 1.0).abs() < 1e-5, "{radius}");

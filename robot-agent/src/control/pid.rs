@@ -57,7 +57,11 @@ pub fn step(
     // saturated output further out.
     let winds_up = (unsaturated > bounds.output_max && candidate > state.integral_rad_s)
         || (unsaturated < bounds.output_min && candidate < state.integral_rad_s);
-    let i = if winds_up { state.integral_rad_s } else { candidate };
+    let i = if winds_up {
+        state.integral_rad_s
+    } else {
+        candidate
+    };
     let output = (p + i + d).clamp(bounds.output_min, bounds.output_max);
     (PidState { integral_rad_s: i }, PidTerms { p, i, d, output })
 }
@@ -66,23 +70,41 @@ pub fn step(
 mod tests {
     use super::*;
 
-    const WIDE: PidBounds = PidBounds { output_min: -10.0, output_max: 10.0, integral_max: 5.0 };
+    const WIDE: PidBounds = PidBounds {
+        output_min: -10.0,
+        output_max: 10.0,
+        integral_max: 5.0,
+    };
 
     #[test]
     fn terms_add_up() {
-        let gains = Gains { kp: 1.0, ki: 2.0, kd: 0.5 };
+        let gains = Gains {
+            kp: 1.0,
+            ki: 2.0,
+            kd: 0.5,
+        };
         // e = 0.1 rad, e_dot = 0.2 rad/s, dt = 0.01 s: P = 0.1, I = 2 * 0.1 * 0.01 = 0.002,
         // D = 0.5 * 0.2 = 0.1, output = 0.202.
         let (s, t) = step(PidState::default(), 0.1, 0.2, 0.01, &gains, &WIDE);
-        assert!((t.p - 0.1).abs() < 1e-15 && (t.i - 0.002).abs() < 1e-15 && (t.d - 0.1).abs() < 1e-15);
+        assert!(
+            (t.p - 0.1).abs() < 1e-15 && (t.i - 0.002).abs() < 1e-15 && (t.d - 0.1).abs() < 1e-15
+        );
         assert!((t.output - 0.202).abs() < 1e-15);
         assert_eq!(s.integral_rad_s, t.i);
     }
 
     #[test]
     fn integral_does_not_wind_up_while_saturated() {
-        let gains = Gains { kp: 1.0, ki: 1.0, kd: 0.0 };
-        let bounds = PidBounds { output_min: -0.5, output_max: 0.5, integral_max: 5.0 };
+        let gains = Gains {
+            kp: 1.0,
+            ki: 1.0,
+            kd: 0.0,
+        };
+        let bounds = PidBounds {
+            output_min: -0.5,
+            output_max: 0.5,
+            integral_max: 5.0,
+        };
         let mut s = PidState::default();
         for _ in 0..1000 {
             (s, _) = step(s, 1.0, 0.0, 0.01, &gains, &bounds);
@@ -96,8 +118,15 @@ mod tests {
 
     #[test]
     fn integral_term_is_bounded() {
-        let gains = Gains { kp: 0.0, ki: 1.0, kd: 0.0 };
-        let bounds = PidBounds { integral_max: 0.3, ..WIDE };
+        let gains = Gains {
+            kp: 0.0,
+            ki: 1.0,
+            kd: 0.0,
+        };
+        let bounds = PidBounds {
+            integral_max: 0.3,
+            ..WIDE
+        };
         let mut s = PidState::default();
         for _ in 0..10_000 {
             (s, _) = step(s, 1.0, 0.0, 0.01, &gains, &bounds);

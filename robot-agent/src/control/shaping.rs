@@ -41,7 +41,9 @@ impl ShapingLimits {
     pub fn from_params(p: &Params) -> Self {
         let l = &p.limits;
         Self {
-            v_max_m_s: l.v_max_m_s.min(l.wheel_speed_max_rad_s * p.geometry.wheel_radius_m),
+            v_max_m_s: l
+                .v_max_m_s
+                .min(l.wheel_speed_max_rad_s * p.geometry.wheel_radius_m),
             a_max_m_s2: l.a_max_m_s2,
             curvature_max_per_m: chain_curvature_max_per_m(
                 l.joint_max_rad * l.turn_limit_share,
@@ -74,11 +76,20 @@ pub fn step(state: ShaperState, raw: Twist, dt_s: f64, limits: &ShapingLimits) -
     let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
     let v_target = finite(raw.v_m_s).clamp(-limits.v_max_m_s, limits.v_max_m_s);
     let v = slew(state.cmd.v_m_s, v_target, limits.a_max_m_s2 * dt_s);
-    let omega_target = finite(raw.omega_rad_s).clamp(-limits.omega_max_rad_s(v_target), limits.omega_max_rad_s(v_target));
+    let omega_target = finite(raw.omega_rad_s).clamp(
+        -limits.omega_max_rad_s(v_target),
+        limits.omega_max_rad_s(v_target),
+    );
     let omega_limit = limits.omega_max_rad_s(v);
-    let omega = slew(state.cmd.omega_rad_s, omega_target, limits.omega_rate_max_rad_s2 * dt_s)
-        .clamp(-omega_limit, omega_limit);
-    ShaperState { cmd: Twist::new(v, omega) }
+    let omega = slew(
+        state.cmd.omega_rad_s,
+        omega_target,
+        limits.omega_rate_max_rad_s2 * dt_s,
+    )
+    .clamp(-omega_limit, omega_limit);
+    ShaperState {
+        cmd: Twist::new(v, omega),
+    }
 }
 
 /// With shaping off (the paper's step input) only the hard turn and wheel limits remain, so that
@@ -114,7 +125,9 @@ mod tests {
     #[test]
     fn turn_limit_follows_speed() {
         let l = limits();
-        let mut s = ShaperState { cmd: Twist::new(0.1, 0.0) };
+        let mut s = ShaperState {
+            cmd: Twist::new(0.1, 0.0),
+        };
         for _ in 0..1000 {
             s = step(s, Twist::new(0.1, 10.0), 0.01, &l);
         }
@@ -134,7 +147,14 @@ mod tests {
 
     #[test]
     fn nan_counts_as_zero() {
-        let s = step(ShaperState { cmd: Twist::new(0.1, 0.0) }, Twist::new(f64::NAN, f64::INFINITY), 0.01, &limits());
+        let s = step(
+            ShaperState {
+                cmd: Twist::new(0.1, 0.0),
+            },
+            Twist::new(f64::NAN, f64::INFINITY),
+            0.01,
+            &limits(),
+        );
         assert!(s.cmd.v_m_s.is_finite() && s.cmd.omega_rad_s.is_finite());
         assert!(s.cmd.v_m_s < 0.1);
     }

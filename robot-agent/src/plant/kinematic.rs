@@ -74,14 +74,22 @@ impl KinematicPlant {
     pub fn new(params: &Params, followers: Followers, speed_m_s: f64) -> Self {
         let modules = params.modules.clamp(2, MAX_MODULES);
         let w0 = speed_m_s / params.geometry.wheel_radius_m;
-        let wheels = WheelPair { right: w0, left: w0 };
+        let wheels = WheelPair {
+            right: w0,
+            left: w0,
+        };
         let mut plant = Self {
             modules,
             followers,
             geometry: params.geometry,
             tau_s: params.motor.speed_loop_time_constant_s,
             joint_max_rad: params.limits.joint_max_rad,
-            state: State { x_m: 0.0, y_m: 0.0, theta_rad: [0.0; MAX_MODULES], wheel_rad_s: [wheels; MAX_MODULES] },
+            state: State {
+                x_m: 0.0,
+                y_m: 0.0,
+                theta_rad: [0.0; MAX_MODULES],
+                wheel_rad_s: [wheels; MAX_MODULES],
+            },
             setpoints: [wheels; MAX_MODULES],
             time_s: 0.0,
             reading: Reading::zeroed(modules),
@@ -94,7 +102,12 @@ impl KinematicPlant {
     /// Time derivative of the state, and each module's world velocity.
     fn derivative(&self, s: &State, velocities: &mut [Vector2<f64>; MAX_MODULES]) -> State {
         let g = &self.geometry;
-        let mut d = State { x_m: 0.0, y_m: 0.0, theta_rad: [0.0; MAX_MODULES], wheel_rad_s: [WheelPair::default(); MAX_MODULES] };
+        let mut d = State {
+            x_m: 0.0,
+            y_m: 0.0,
+            theta_rad: [0.0; MAX_MODULES],
+            wheel_rad_s: [WheelPair::default(); MAX_MODULES],
+        };
         for k in 0..self.modules {
             d.wheel_rad_s[k] = WheelPair {
                 right: (self.setpoints[k].right - s.wheel_rad_s[k].right) / self.tau_s,
@@ -108,14 +121,19 @@ impl KinematicPlant {
         d.theta_rad[0] = front.omega_rad_s;
         for k in 1..self.modules {
             let joint = s.theta_rad[k - 1] - s.theta_rad[k];
-            let leader = Twist::new(velocities[k - 1].dot(&forward(s.theta_rad[k - 1])), d.theta_rad[k - 1]);
+            let leader = Twist::new(
+                velocities[k - 1].dot(&forward(s.theta_rad[k - 1])),
+                d.theta_rad[k - 1],
+            );
             let mut rate = match self.followers {
                 Followers::Steered => twist_from_wheels(s.wheel_rad_s[k], g).omega_rad_s,
                 Followers::Passive => trailer_turn_rate_rad_s(leader, joint, g),
             };
             // End stop: the joint may not open further, so the follower turns with its leader.
             let opening = d.theta_rad[k - 1] - rate;
-            if (joint >= self.joint_max_rad && opening > 0.0) || (joint <= -self.joint_max_rad && opening < 0.0) {
+            if (joint >= self.joint_max_rad && opening > 0.0)
+                || (joint <= -self.joint_max_rad && opening < 0.0)
+            {
                 rate = d.theta_rad[k - 1];
             }
             d.theta_rad[k] = rate;
@@ -139,7 +157,11 @@ impl KinematicPlant {
         let k2 = self.derivative(&s.axpy(h / 2.0, &k1, n), &mut v);
         let k3 = self.derivative(&s.axpy(h / 2.0, &k2, n), &mut v);
         let k4 = self.derivative(&s.axpy(h, &k3, n), &mut v);
-        let mut next = s.axpy(h / 6.0, &k1, n).axpy(h / 3.0, &k2, n).axpy(h / 3.0, &k3, n).axpy(h / 6.0, &k4, n);
+        let mut next = s
+            .axpy(h / 6.0, &k1, n)
+            .axpy(h / 3.0, &k2, n)
+            .axpy(h / 3.0, &k3, n)
+            .axpy(h / 6.0, &k4, n);
         // Project each joint back into its range (RK4 stages may step past a stop).
         for k in 1..n {
             let joint = next.theta_rad[k - 1] - next.theta_rad[k];
@@ -230,7 +252,11 @@ mod tests {
         let front = wheels_from_twist(Twist::new(0.1, 0.1), &p.geometry);
         run(&mut plant, &[front, front], 60.0);
         let exact = crate::control::desired::exact_rad(1.0, &p.geometry);
-        assert!((plant.reading().joint_rad[0] - exact).abs() < 1e-6, "{}", plant.reading().joint_rad[0]);
+        assert!(
+            (plant.reading().joint_rad[0] - exact).abs() < 1e-6,
+            "{}",
+            plant.reading().joint_rad[0]
+        );
         assert!(plant.truth().expect("simulated").lateral_slip_m_s[1].abs() < 1e-9);
     }
 
@@ -242,9 +268,17 @@ mod tests {
         let rear = wheels_from_twist(Twist::new(0.1, 1.0), &p.geometry);
         run(&mut plant, &[front, rear], 0.3);
         let truth = plant.truth().expect("simulated");
-        assert!(truth.lateral_slip_m_s[1].abs() > 0.01, "{}", truth.lateral_slip_m_s[1]);
+        assert!(
+            truth.lateral_slip_m_s[1].abs() > 0.01,
+            "{}",
+            truth.lateral_slip_m_s[1]
+        );
         // The joint constraint holds exactly: the rear pose is the chain's.
-        let expected = follower_pose(&truth.poses[0], truth.poses[1].rotation.angle(), &p.geometry);
+        let expected = follower_pose(
+            &truth.poses[0],
+            truth.poses[1].rotation.angle(),
+            &p.geometry,
+        );
         assert!((expected.translation.vector - truth.poses[1].translation.vector).norm() < 1e-12);
         // Driven on, the joint reaches its stop and stays there.
         run(&mut plant, &[front, rear], 5.0);
@@ -257,7 +291,10 @@ mod tests {
         let p = Params::default();
         let mut plant = KinematicPlant::new(&p, Followers::Steered, 0.0);
         assert!(plant.step(&[WheelPair::default()], 0.01).is_err());
-        let nan = WheelPair { right: f64::NAN, left: 0.0 };
+        let nan = WheelPair {
+            right: f64::NAN,
+            left: 0.0,
+        };
         assert!(plant.step(&[nan, nan], 0.01).is_err());
     }
 }

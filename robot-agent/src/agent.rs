@@ -1,0 +1,85 @@
+//! `robot-agent run`: one robot's control loop served over Zenoh until shutdown.
+
+use crate::config::AgentConfig;
+use crate::control::controller::Strategy;
+use crate::link::{self, LinkError, LinkStats};
+use crate::plant::Drive;
+use crate::runtime;
+use proto::keys::{KeySpace, RobotId};
+use proto::{Gains, Geometry, Limits, RobotInfo};
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+
+/// Why the agent could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The control thread could not start.
+    #[error("cannot start the control thread: {0}")]
+    Thread(#[from] std::io::Error),
+    /// The Zenoh side failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// The contract's `RobotInfo` for a configuration.
+pub fn robot_info(config: &AgentConfig, robot: &RobotId) -> RobotInfo {
+    let p = &config.robot;
+    RobotInfo {
+        robot: robot.clone(),
+        modules: p.modules,
+        geometry: Geometry {
+            d1: p.geometry.d1_m,
+            d2: p.geometry.d2_m,
+            w: p.geometry.width_m,
+            r_w: p.geometry.wheel_radius_m,
+        },
+        gains: Gains {
+            kp: p.gains.kp,
+            ki: p.gains.ki,
+            kd: p.gains.kd,
+        },
+        limits: Limits {
+            v_max: p.limits.v_max_m_s,
+            joint_max: p.limits.joint_max_rad,
+            watchdog_ms: p.limits.watchdog_ms,
+        },
+        control_hz: p.control_hz,
+        state_hz: config.state_hz,
+        version: env!("CARGO_PKG_VERSION").to_string(),
+    }
+}
+
+/// Runs one robot on an open session until `shutdown` fires; the wheels are commanded to zero
+/// before it returns.
+pub async fn run_on(
+    session: &Session,
+    config: &AgentConfig,
+    drive: Box<dyn Drive>,
+    shutdown: CancellationToken,
+) -> Result<LinkStats, AgentError> {
+    config.validate()?;
+    let robot = RobotId::new(&config.robot_id)
+        .map_err(|e| crate::config::ConfigError::Invalid(format!("robot_id: {e}")))?;
+    let keys = KeySpace::new(&config.prefix)
+        .map_err(|e| crate::config::ConfigError::Invalid(format!("prefix: {e}")))?;
+    let strategy = Strategy {
+        law: config.law,
+        desired: config.desired,
+        shaping: true,
+    };
+    let control = runtime::spawn(&config.robot, strategy, drive)?;
+    let info = robot_info(config, &robot);
+    Ok(link::serve(
+        session,
+        &keys,
+        &robot,
+        control,
+        info,
+        config.state_hz,
+        shutdown,
+    )
+    .await?)
+}

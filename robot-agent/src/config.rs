@@ -1,0 +1,164 @@
+//! The agent's configuration: one typed struct, loaded from TOML and overridden by flags.
+
+use crate::control::desired::DesiredModel;
+use crate::control::follower::Law;
+use crate::params::Params;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// How the agent joins the Zenoh network.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohSettings {
+    /// `peer` (default) or `client` (to a `zenohd` router).
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Whether to discover peers by UDP multicast (off in tests).
+    pub multicast_scouting: bool,
+    /// A Zenoh JSON5 configuration file to start from; the fields above override it.
+    pub config_file: Option<PathBuf>,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            mode: "peer".into(),
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast_scouting: true,
+            config_file: None,
+        }
+    }
+}
+
+/// Everything `robot-agent run` needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    /// Robot id (`[a-z0-9_-]{1,64}`).
+    pub robot_id: String,
+    /// Key-expression prefix.
+    pub prefix: String,
+    /// Rate of the state key, Hz.
+    pub state_hz: f64,
+    /// Follower law.
+    pub law: Law,
+    /// Desired-angle model.
+    pub desired: DesiredModel,
+    /// Zenoh.
+    pub zenoh: ZenohSettings,
+    /// The robot (Table 1, gains, limits, control rate).
+    pub robot: Params,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            robot_id: "crawler-1".into(),
+            prefix: proto::keys::DEFAULT_PREFIX.into(),
+            state_hz: 50.0,
+            law: Law::Paper,
+            desired: DesiredModel::Paper,
+            zenoh: ZenohSettings::default(),
+            robot: Params::default(),
+        }
+    }
+}
+
+/// A configuration file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable file.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Malformed TOML or unknown keys.
+    #[error("cannot parse {path}: {source}")]
+    Toml {
+        /// The file.
+        path: String,
+        /// Why.
+        source: toml::de::Error,
+    },
+    /// A value out of range.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+impl AgentConfig {
+    /// Reads a TOML file; keys left out keep their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|source| ConfigError::Toml {
+            path: shown,
+            source,
+        })
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        proto::keys::RobotId::new(&self.robot_id)
+            .map_err(|e| ConfigError::Invalid(format!("robot_id: {e}")))?;
+        proto::keys::KeySpace::new(&self.prefix)
+            .map_err(|e| ConfigError::Invalid(format!("prefix: {e}")))?;
+        if !(self.state_hz.is_finite() && self.state_hz > 0.0 && self.state_hz <= 1000.0) {
+            return Err(ConfigError::Invalid(format!(
+                "state_hz must be within (0, 1000], got {}",
+                self.state_hz
+            )));
+        }
+        if !["peer", "client"].contains(&self.zenoh.mode.as_str()) {
+            return Err(ConfigError::Invalid(format!(
+                "zenoh.mode must be peer or client, got {}",
+                self.zenoh.mode
+            )));
+        }
+        self.robot
+            .validate()
+            .map_err(|e| ConfigError::Invalid(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_nested_fields() {
+        let c: AgentConfig = toml::from_str(
+            "robot_id = \"crawler-7\"\nlaw = \"path\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[robot]\ncontrol_hz = 1000.0\n",
+        )
+        .expect("valid");
+        assert_eq!(c.robot_id, "crawler-7");
+        assert_eq!(c.law, Law::Path);
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert_eq!(c.robot.control_hz, 1000.0);
+        c.validate().expect("valid");
+    }
+
+    #[test]
+    fn bad_values_are_refused() {
+        assert!(toml::from_str::<AgentConfig>("robot_idd = \"x\"\n").is_err());
+        let c = AgentConfig {
+            robot_id: "Bad Id".into(),
+            ..AgentConfig::default()
+        };
+        assert!(c.validate().is_err());
+        let c = AgentConfig {
+            state_hz: 0.0,
+            ..AgentConfig::default()
+        };
+        assert!(c.validate().is_err());
+    }
+}

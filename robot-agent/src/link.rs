@@ -1,0 +1,348 @@
+//! The agent's Zenoh side: publishes state and events, declares the liveliness token, answers
+//! the `info` queryable, and turns `cmd`, `estop` and `gains` puts into control-loop inputs.
+//!
+//! Everything runs in one task that selects over the subscribers, the queryable, the state
+//! timer and the shutdown token, so it owns the loop handle outright (no locks). Every payload
+//! is decoded with a size limit and validated by `proto`; a bad one is dropped, counted, and
+//! reported on the `event` key, and changes nothing.
+
+use crate::config::ZenohSettings;
+use crate::runtime::{CommandSource, Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
+use proto::keys::{KeySpace, RobotId};
+use proto::state::{CmdInForce, JointState, LastCmd, ModuleState, PidTerms, WheelSpeeds};
+use proto::{DriveCommand, EstopRequest, Event, Message, RobotInfo, RobotState, Source};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+
+/// A failure of the Zenoh side.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// Zenoh refused a configuration value.
+    #[error("zenoh configuration `{key}`: {reason}")]
+    Config {
+        /// The key.
+        key: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// Zenoh failed to open, declare or put.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> LinkError {
+    LinkError::Zenoh(e.to_string())
+}
+
+/// Builds a Zenoh configuration from the settings (file first, then the fields on top).
+pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError> {
+    let mut config = match &settings.config_file {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| LinkError::Config {
+            key: "config_file",
+            reason: e.to_string(),
+        })?,
+        None => zenoh::Config::default(),
+    };
+    let set = |config: &mut zenoh::Config, key: &'static str, value: String| {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| LinkError::Config {
+                key,
+                reason: e.to_string(),
+            })
+    };
+    set(&mut config, "mode", format!("{:?}", settings.mode))?;
+    if !settings.listen.is_empty() {
+        set(
+            &mut config,
+            "listen/endpoints",
+            serde_json::json!(settings.listen).to_string(),
+        )?;
+    }
+    if !settings.connect.is_empty() {
+        set(
+            &mut config,
+            "connect/endpoints",
+            serde_json::json!(settings.connect).to_string(),
+        )?;
+    }
+    set(
+        &mut config,
+        "scouting/multicast/enabled",
+        settings.multicast_scouting.to_string(),
+    )?;
+    Ok(config)
+}
+
+/// Opens a Zenoh session from the settings.
+pub async fn open(settings: &ZenohSettings) -> Result<Session, LinkError> {
+    zenoh::open(zenoh_config(settings)?).await.map_err(zerr)
+}
+
+/// Counters of the link, for the logs and tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// States published.
+    pub states: u64,
+    /// Commands handed to the loop.
+    pub commands: u64,
+    /// Payloads dropped as malformed, invalid or oversized.
+    pub bad_inputs: u64,
+}
+
+/// The contract's mode for the supervisor's.
+pub fn proto_mode(mode: Mode) -> proto::state::Mode {
+    match mode {
+        Mode::Idle => proto::state::Mode::Idle,
+        Mode::Teleop => proto::state::Mode::Teleop,
+        Mode::Api => proto::state::Mode::Api,
+        Mode::Watchdog => proto::state::Mode::Watchdog,
+        Mode::Estop => proto::state::Mode::Estop,
+        Mode::Fault => proto::state::Mode::Fault,
+    }
+}
+
+fn proto_source(source: CommandSource) -> Source {
+    match source {
+        CommandSource::Teleop => Source::Teleop,
+        CommandSource::Api => Source::Api,
+    }
+}
+
+/// The contract's `RobotState` for a loop snapshot.
+pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
+    let n = s.modules;
+    RobotState {
+        robot: robot.clone(),
+        seq: s.seq,
+        stamp_ns: s.stamp_ns,
+        mode: proto_mode(s.mode),
+        modules: (0..n)
+            .map(|k| ModuleState {
+                x: s.poses[k].translation.x,
+                y: s.poses[k].translation.y,
+                theta: s.poses[k].rotation.angle(),
+                v: s.twists[k].v_m_s,
+                omega: s.twists[k].omega_rad_s,
+                wheel: WheelSpeeds {
+                    right: s.wheel_rad_s[k].right,
+                    left: s.wheel_rad_s[k].left,
+                },
+                wheel_cmd: Some(WheelSpeeds {
+                    right: s.wheel_cmd_rad_s[k].right,
+                    left: s.wheel_cmd_rad_s[k].left,
+                }),
+            })
+            .collect(),
+        joints: (0..n.saturating_sub(1))
+            .map(|j| {
+                let joint = &s.joints[j];
+                let t = joint.terms;
+                JointState {
+                    angle: joint.angle_rad,
+                    desired: joint.desired_rad,
+                    error: joint.angle_rad - joint.desired_rad,
+                    terms: Some(PidTerms {
+                        p: t.p,
+                        i: t.i,
+                        d: t.d,
+                        output: t.output,
+                    }),
+                }
+            })
+            .collect(),
+        cmd: CmdInForce {
+            v: s.cmd.v_m_s,
+            omega: s.cmd.omega_rad_s,
+        },
+        last_cmd: s.last_cmd.map(|c| LastCmd {
+            seq: c.seq,
+            source: proto_source(c.source),
+            sent_ns: c.sent_ns,
+            received_ns: c.received_ns,
+            applied_ns: c.applied_ns,
+        }),
+    }
+}
+
+fn mode_name(mode: Mode) -> &'static str {
+    proto_mode(mode).as_str()
+}
+
+/// The `Event` for a loop event.
+fn loop_event(robot: &RobotId, e: LoopEvent) -> Event {
+    let (kind, stamp_ns, detail) = match e {
+        LoopEvent::Mode { from, to, stamp_ns } => {
+            let kind = match to {
+                Mode::Watchdog => "watchdog",
+                Mode::Estop => "estop",
+                Mode::Fault => "fault",
+                _ => "mode",
+            };
+            (
+                kind,
+                stamp_ns,
+                format!("{} -> {}", mode_name(from), mode_name(to)),
+            )
+        }
+        LoopEvent::Fault { reason, stamp_ns } => ("fault", stamp_ns, reason.describe().to_string()),
+        LoopEvent::Gains { gains, stamp_ns } => (
+            "gains",
+            stamp_ns,
+            format!("kp={} ki={} kd={}", gains.kp, gains.ki, gains.kd),
+        ),
+    };
+    Event {
+        robot: robot.clone(),
+        stamp_ns,
+        kind: proto::event::EventKind::from_name(kind),
+        detail,
+    }
+}
+
+/// Serves one robot on `session` until `shutdown` fires: the loop's state at `state_hz`, its
+/// events, the liveliness token, the `info` queryable, and the three input keys.
+pub async fn serve(
+    session: &Session,
+    keys: &KeySpace,
+    robot: &RobotId,
+    mut control: LoopHandle,
+    mut info: RobotInfo,
+    state_hz: f64,
+    shutdown: CancellationToken,
+) -> Result<LinkStats, LinkError> {
+    let state_pub = session
+        .declare_publisher(keys.state(robot))
+        .await
+        .map_err(zerr)?;
+    let event_pub = session
+        .declare_publisher(keys.event(robot))
+        .await
+        .map_err(zerr)?;
+    let cmd_sub = session
+        .declare_subscriber(keys.cmd(robot))
+        .await
+        .map_err(zerr)?;
+    let estop_sub = session
+        .declare_subscriber(keys.estop(robot))
+        .await
+        .map_err(zerr)?;
+    let gains_sub = session
+        .declare_subscriber(keys.gains(robot))
+        .await
+        .map_err(zerr)?;
+    let info_q = session
+        .declare_queryable(keys.info(robot))
+        .await
+        .map_err(zerr)?;
+    let token = session
+        .liveliness()
+        .declare_token(keys.alive(robot))
+        .await
+        .map_err(zerr)?;
+    let mut info_json = info.to_json().map_err(zerr)?;
+    let mut timer = tokio::time::interval(Duration::from_secs_f64(1.0 / state_hz));
+    timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut stats = LinkStats::default();
+    let mut buf = Vec::with_capacity(4096);
+    let events_out = &event_pub;
+    let publish_event = move |e: Event| async move {
+        match e.to_json() {
+            Ok(bytes) => {
+                if let Err(err) = events_out.put(bytes).await {
+                    eprintln!("cannot publish event: {err}");
+                }
+            }
+            Err(err) => eprintln!("cannot encode event: {err}"),
+        }
+    };
+    let bad_input = |key: &str, reason: String| Event {
+        robot: robot.clone(),
+        stamp_ns: now_ns(),
+        kind: proto::event::EventKind::BadInput,
+        detail: format!("{key}: {reason}"),
+    };
+    loop {
+        tokio::select! {
+            () = shutdown.cancelled() => break,
+            sample = cmd_sub.recv_async() => {
+                let Ok(sample) = sample else { break };
+                let received_ns = now_ns();
+                match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
+                    Ok(cmd) => {
+                        let source = match cmd.source { Source::Teleop => CommandSource::Teleop, Source::Api => CommandSource::Api };
+                        let input = Input::Command {
+                            cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
+                            source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns,
+                        };
+                        if control.send(input) { stats.commands += 1; }
+                    }
+                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("cmd", e.to_string())).await; }
+                }
+            }
+            sample = estop_sub.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
+                    Ok(req) => {
+                        // An e-stop must never be lost to a full channel: retry until taken.
+                        while !control.send(Input::Estop(req.engage)) {
+                            tokio::time::sleep(Duration::from_millis(1)).await;
+                        }
+                        let verb = if req.engage { "engaged" } else { "released" };
+                        publish_event(Event { robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
+                            detail: format!("{verb} by {}", if req.source.is_empty() { "unknown" } else { &req.source }) }).await;
+                    }
+                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("estop", e.to_string())).await; }
+                }
+            }
+            sample = gains_sub.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match proto::parse_json::<proto::Gains>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
+                    Ok(g) => { control.send(Input::Gains(crate::params::Gains { kp: g.kp, ki: g.ki, kd: g.kd })); }
+                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("gains", e.to_string())).await; }
+                }
+            }
+            query = info_q.recv_async() => {
+                let Ok(query) = query else { break };
+                if let Err(e) = query.reply(query.key_expr().clone(), info_json.clone()).await {
+                    eprintln!("cannot answer info query: {e}");
+                }
+            }
+            _ = timer.tick() => {
+                let snapshot = *control.snapshots.read();
+                if snapshot.seq > 0 {
+                    let state = robot_state(robot, &snapshot);
+                    buf.clear();
+                    match state.to_json_into(&mut buf) {
+                        Ok(()) => match state_pub.put(buf.clone()).await {
+                            Ok(()) => stats.states += 1,
+                            Err(e) => eprintln!("cannot publish state: {e}"),
+                        },
+                        Err(e) => eprintln!("cannot encode state: {e}"),
+                    }
+                }
+                let events: Vec<LoopEvent> = control.events.try_iter().collect();
+                for e in events {
+                    if let LoopEvent::Gains { gains, .. } = e {
+                        // The info queryable reports the gains in force.
+                        info.gains = proto::Gains { kp: gains.kp, ki: gains.ki, kd: gains.kd };
+                        info_json = info.to_json().map_err(zerr)?;
+                    }
+                    publish_event(loop_event(robot, e)).await;
+                }
+            }
+        }
+    }
+    // Zero wheels first, then leave the network: the loop commands zero on its way out.
+    control.shutdown();
+    publish_event(Event {
+        robot: robot.clone(),
+        stamp_ns: now_ns(),
+        kind: proto::event::EventKind::Shutdown,
+        detail: "agent stopped; wheels commanded to zero".into(),
+    })
+    .await;
+    token.undeclare().await.map_err(zerr)?;
+    Ok(stats)
+}

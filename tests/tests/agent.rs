@@ -1,0 +1,318 @@
+//! A real `robot-agent run` process and this test as a separate Zenoh peer on loopback.
+
+use anyhow::{Context, Result, ensure};
+use msmr_tests::{ChildGuard, binary, free_port, zenoh_client_config};
+use proto::{Event, Message, RobotInfo, RobotState};
+use std::time::{Duration, Instant};
+use zenoh::Session;
+
+struct Agent {
+    process: ChildGuard,
+    session: Session,
+}
+
+async fn start_agent(id: &str) -> Result<Agent> {
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let bin = binary("robot-agent")?;
+    let process = ChildGuard::spawn(
+        &bin,
+        &[
+            "run",
+            "--id",
+            id,
+            "--sim",
+            "kinematic",
+            "--listen",
+            &endpoint,
+            "--no-multicast",
+        ],
+    )?;
+    // Connect (zenoh retries the connection while the agent starts) and wait for its token.
+    let session = zenoh::open(zenoh_client_config(&endpoint)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let alive = format!("msmr/robot/{id}/alive");
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let replies = session
+            .liveliness()
+            .get(&alive)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if replies.recv_async().await.is_ok() {
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "agent {id} never declared its liveliness token"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    Ok(Agent { process, session })
+}
+
+async fn next<T: Message>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> Result<T> {
+    let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
+        .await
+        .context("timed out")?
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(T::from_json(&sample.payload().to_bytes())?)
+}
+
+/// Reads states until `done` holds (or times out).
+async fn state_until(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    what: &str,
+    done: impl Fn(&RobotState) -> bool,
+) -> Result<RobotState> {
+    let until = Instant::now() + Duration::from_secs(10);
+    loop {
+        let s: RobotState = next(sub).await?;
+        if done(&s) {
+            return Ok(s);
+        }
+        ensure!(
+            Instant::now() < until,
+            "timed out waiting for {what}; last state {s:?}"
+        );
+    }
+}
+
+async fn put(session: &Session, key: &str, payload: &str) -> Result<()> {
+    session
+        .put(key, payload.to_string())
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn agent_over_zenoh() -> Result<()> {
+    let id = "e2e-agent";
+    let mut agent = start_agent(id).await?;
+    let s = &agent.session;
+    let state_sub = s
+        .declare_subscriber(format!("msmr/robot/{id}/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let event_sub = s
+        .declare_subscriber(format!("msmr/robot/{id}/event"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let cmd_key = format!("msmr/robot/{id}/cmd");
+
+    // State arrives at the set rate (50 Hz: stamps 20 ms apart, median of 50) with the fields.
+    let mut stamps = Vec::new();
+    for _ in 0..50 {
+        let st: RobotState = next(&state_sub).await?;
+        ensure!(st.robot.as_str() == id && st.modules.len() == 2 && st.joints.len() == 1);
+        stamps.push(st.stamp_ns);
+    }
+    let mut gaps: Vec<u64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_unstable();
+    let median_ms = gaps[gaps.len() / 2] as f64 / 1e6;
+    ensure!(
+        (15.0..25.0).contains(&median_ms),
+        "median state period {median_ms} ms"
+    );
+
+    // The info queryable answers with the contract's RobotInfo.
+    let replies = s
+        .get(format!("msmr/robot/{id}/info"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let info = RobotInfo::from_json(
+        &reply
+            .result()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?
+            .payload()
+            .to_bytes(),
+    )?;
+    ensure!(
+        info.modules == 2 && info.gains.kp == 1.0 && info.limits.watchdog_ms == 250,
+        "{info:?}"
+    );
+
+    // A command changes the wheel speeds and is echoed with its seq.
+    for seq in 0..20u64 {
+        put(
+            s,
+            &cmd_key,
+            &format!(r#"{{"v": 0.1, "omega": 0.0, "seq": {seq}, "source": "teleop"}}"#),
+        )
+        .await?;
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let st = state_until(&state_sub, "the command to move the wheels", |st| {
+        st.modules[0].wheel.right > 1.0 && st.last_cmd.is_some_and(|c| c.seq == Some(19))
+    })
+    .await?;
+    ensure!(st.mode == proto::state::Mode::Teleop, "{st:?}");
+    let last = st.last_cmd.context("last_cmd")?;
+
+    // Silence trips the watchdog within 250 ms plus one control period (agent clock to agent
+    // clock: the watchdog event's stamp against the last command's received_ns).
+    let st = state_until(&state_sub, "the watchdog", |st| {
+        st.mode == proto::state::Mode::Watchdog
+    })
+    .await?;
+    ensure!(
+        st.cmd.v == 0.0
+            && st
+                .modules
+                .iter()
+                .all(|m| m.wheel_cmd.is_some_and(|w| w.right == 0.0 && w.left == 0.0))
+    );
+    let until = Instant::now() + Duration::from_secs(5);
+    let tripped = loop {
+        let e: Event = next(&event_sub).await?;
+        if e.kind.as_str() == "watchdog" {
+            break e.stamp_ns;
+        }
+        ensure!(Instant::now() < until, "no watchdog event");
+    };
+    let after_ms = (tripped - last.received_ns) as f64 / 1e6;
+    ensure!(
+        (250.0..=260.0 + 20.0).contains(&after_ms),
+        "watchdog tripped {after_ms} ms after the last command"
+    );
+
+    // Bad payloads change nothing and are reported.
+    for bad in [
+        r#"{"v": NaN, "omega": 0}"#,
+        "not json",
+        r#"{"v": "fast", "omega": 0}"#,
+        r#"{"omega": 0.1}"#,
+        r#"{"v": 1e999, "omega": 0}"#,
+    ] {
+        put(s, &cmd_key, bad).await?;
+    }
+    put(s, &cmd_key, &"x".repeat(100_000)).await?;
+    let mut bad_events = 0;
+    let until = Instant::now() + Duration::from_secs(5);
+    while bad_events < 6 && Instant::now() < until {
+        let e: Event = next(&event_sub).await?;
+        if e.kind.as_str() == "bad_input" {
+            bad_events += 1;
+        }
+    }
+    ensure!(
+        bad_events == 6,
+        "{bad_events} bad_input events for 6 bad payloads"
+    );
+    let st: RobotState = next(&state_sub).await?;
+    ensure!(
+        st.mode == proto::state::Mode::Watchdog && st.last_cmd.is_some_and(|c| c.seq == Some(19)),
+        "{st:?}"
+    );
+
+    // E-stop latches over commands until released.
+    put(
+        s,
+        &format!("msmr/robot/{id}/estop"),
+        r#"{"engage": true, "source": "test"}"#,
+    )
+    .await?;
+    for seq in 100..110u64 {
+        put(
+            s,
+            &cmd_key,
+            &format!(r#"{{"v": 0.1, "omega": 0.0, "seq": {seq}}}"#),
+        )
+        .await?;
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let st = state_until(&state_sub, "estop", |st| {
+        st.mode == proto::state::Mode::Estop
+    })
+    .await?;
+    ensure!(
+        st.modules
+            .iter()
+            .all(|m| m.wheel_cmd.is_some_and(|w| w.right == 0.0))
+    );
+    put(
+        s,
+        &format!("msmr/robot/{id}/estop"),
+        r#"{"engage": false, "source": "test"}"#,
+    )
+    .await?;
+    state_until(&state_sub, "release", |st| {
+        st.mode == proto::state::Mode::Idle
+    })
+    .await?;
+
+    // Gains change live (and invalid gains are refused).
+    put(
+        s,
+        &format!("msmr/robot/{id}/gains"),
+        r#"{"kp": -1, "ki": 0, "kd": 0}"#,
+    )
+    .await?;
+    put(
+        s,
+        &format!("msmr/robot/{id}/gains"),
+        r#"{"kp": 0.35, "ki": 5e-05, "kd": 0.0}"#,
+    )
+    .await?;
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        let replies = s
+            .get(format!("msmr/robot/{id}/info"))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let reply = replies
+            .recv_async()
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let info = RobotInfo::from_json(
+            &reply
+                .result()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                .payload()
+                .to_bytes(),
+        )?;
+        if info.gains.kp == 0.35 {
+            break;
+        }
+        ensure!(info.gains.kp == 1.0, "invalid gains were applied: {info:?}");
+        ensure!(Instant::now() < until, "gains never applied");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    // SIGTERM: the agent exits cleanly.
+    let status = agent.process.terminate()?;
+    ensure!(status.success(), "agent exited with {status}");
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn killing_the_agent_removes_its_liveliness_token() -> Result<()> {
+    let id = "e2e-killed";
+    let mut agent = start_agent(id).await?;
+    let alive = agent
+        .session
+        .liveliness()
+        .declare_subscriber(format!("msmr/robot/{id}/alive"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let first = tokio::time::timeout(Duration::from_secs(5), alive.recv_async())
+        .await?
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    ensure!(first.kind() == zenoh::sample::SampleKind::Put);
+    agent.process.0.kill()?;
+    agent.process.0.wait()?;
+    // Zenoh's default lease is 10 s; the token must go within it (plus a little).
+    let gone = tokio::time::timeout(Duration::from_secs(15), alive.recv_async())
+        .await?
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    ensure!(gone.kind() == zenoh::sample::SampleKind::Delete);
+    Ok(())
+}
