@@ -103,6 +103,9 @@ pub enum DriveError {
     /// The link to the motor controller failed or went silent.
     #[error("drive link: {0}")]
     Link(String),
+    /// A simulated plant could not take the step (a bad `dt_s`, a failed numerical solve).
+    #[error("plant step: {0}")]
+    Step(String),
 }
 
 /// A robot's drive: wheel setpoints in, sensor readings out.

@@ -1,5 +1,6 @@
 //! The control step must not allocate: checked with an allocator that aborts on allocation
-//! inside `assert_no_alloc`.
+//! inside `assert_no_alloc` (which only checks in builds with debug assertions).
+#![cfg(debug_assertions)]
 
 use assert_no_alloc::{AllocDisabler, assert_no_alloc};
 use nalgebra::Isometry2;

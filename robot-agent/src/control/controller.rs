@@ -226,6 +226,7 @@ impl Controller {
                 joint_rad: joint,
                 leader_wheels,
                 follower_wheels,
+                follower_yaw_rate_rad_s: reading.yaw_rate_rad_s.get(k + 1).copied().unwrap_or(0.0),
                 path,
                 turn_rate_min_rad_s: (-u_max).max(guard_min).min(guard_max),
                 turn_rate_max_rad_s: u_max.min(guard_max).max(guard_min),

@@ -60,7 +60,14 @@ pub struct FollowerState {
     pub pid: PidState,
     /// The path law's target heading at the previous step, rad (for its rate).
     pub previous_target_heading_rad: Option<f64>,
+    /// The turn rate commanded at the previous step, rad/s (for back-calculation).
+    pub previous_turn_rate_rad_s: f64,
 }
+
+/// Time constant of the back-calculation anti-windup, s: how fast the integral gives up what
+/// the follower did not achieve (the paper's Eq. 13 asks for anti-windup; on a magnetic hull
+/// the rear cannot always turn as commanded, its wheels just slip).
+pub const TRACKING_TIME_S: f64 = 0.3;
 
 /// Where the path law wants the follower: headings in the odometry frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,6 +90,8 @@ pub struct FollowerInput {
     pub leader_wheels: WheelPair,
     /// Follower's wheel encoder speeds, rad/s.
     pub follower_wheels: WheelPair,
+    /// Follower's IMU yaw rate, rad/s: the turn rate it actually achieved.
+    pub follower_yaw_rate_rad_s: f64,
     /// The path law's target; `None` falls back to the feedforward law with the exact angle.
     pub path: Option<PathTarget>,
     /// Window the follower's turn-rate command must stay in, rad/s (speed, wheel and joint
@@ -181,13 +190,21 @@ pub fn step(
         output_max: input.turn_rate_max_rad_s - feedforward,
         integral_max: input.integral_max_rad_s,
     };
-    let (pid_state, terms) = pid::step(state.pid, error, error_rate, dt_s, gains, &bounds);
+    // Back-calculation: the integral gives back what the follower did not achieve of the last
+    // command, so a rear that cannot turn (wheels slipping against the chain) does not wind up.
+    let shortfall = input.follower_yaw_rate_rad_s - state.previous_turn_rate_rad_s;
+    let tracked = PidState {
+        integral_rad_s: (state.pid.integral_rad_s + shortfall * dt_s / TRACKING_TIME_S)
+            .clamp(-input.integral_max_rad_s, input.integral_max_rad_s),
+    };
+    let (pid_state, terms) = pid::step(tracked, error, error_rate, dt_s, gains, &bounds);
     let u = feedforward + terms.output; // Eq. 13, plus the feedforward of the better laws
     let cmd = Twist::new(v_follower, u); // Eq. 14 (paper) or the rolling follower's speed
     let wheels = wheels_from_twist(cmd, g); // Eq. 15 (corrected)
     let next = FollowerState {
         pid: pid_state,
         previous_target_heading_rad: next_heading,
+        previous_turn_rate_rad_s: u,
     };
     (
         next,
@@ -220,6 +237,7 @@ mod tests {
             joint_rad: joint,
             leader_wheels: wheels,
             follower_wheels: wheels,
+            follower_yaw_rate_rad_s: 0.0,
             path: None,
             turn_rate_min_rad_s: -2.0,
             turn_rate_max_rad_s: 2.0,
@@ -334,5 +352,21 @@ mod tests {
         // The target turned 0.01 rad in 10 ms: 1 rad/s fed forward.
         assert!((out.feedforward_rad_s - 1.0).abs() < 1e-12);
         assert_eq!(next.previous_target_heading_rad, Some(0.01));
+    }
+
+    #[test]
+    fn integral_gives_back_what_the_follower_did_not_achieve() {
+        // Last tick asked for 0.5 rad/s and the rear turned at 0.2 (its wheels slipped): the
+        // integral gives back (0.2 - 0.5) * 0.01 / 0.3 = -0.01 rad/s before this step's update.
+        let mut i = input(Twist::new(0.1, 0.0), 0.0);
+        i.follower_yaw_rate_rad_s = 0.2;
+        let state = FollowerState {
+            pid: PidState { integral_rad_s: 0.5 },
+            previous_turn_rate_rad_s: 0.5,
+            ..FollowerState::default()
+        };
+        let gains = Gains { kp: 0.0, ki: 0.0, kd: 0.0 };
+        let (next, _) = step(Law::Paper, DesiredModel::Paper, state, &i, &gains, &G, 0.01);
+        assert!((next.pid.integral_rad_s - 0.49).abs() < 1e-12, "{}", next.pid.integral_rad_s);
     }
 }

@@ -71,7 +71,13 @@ pub struct Supervisor {
 impl Supervisor {
     /// A supervisor that stops the robot after `watchdog_ns` without commands.
     pub fn new(watchdog_ns: u64) -> Self {
-        Self { watchdog_ns, mode: Mode::Idle, estop: false, fault: false, command: None }
+        Self {
+            watchdog_ns,
+            mode: Mode::Idle,
+            estop: false,
+            fault: false,
+            command: None,
+        }
     }
 
     /// The current mode.
@@ -121,7 +127,10 @@ impl Supervisor {
                 Some((cmd, CommandSource::Api, _)) => (Mode::Api, Action::Drive(cmd)),
             }
         };
-        let notice = (mode != self.mode).then_some(Notice::ModeChanged { from: self.mode, to: mode });
+        let notice = (mode != self.mode).then_some(Notice::ModeChanged {
+            from: self.mode,
+            to: mode,
+        });
         self.mode = mode;
         (action, notice)
     }
@@ -142,7 +151,13 @@ mod tests {
         s.command(GO, CommandSource::Teleop, 10 * MS);
         let (action, notice) = s.tick(10 * MS, false);
         assert_eq!(action, Action::Drive(GO));
-        assert_eq!(notice, Some(Notice::ModeChanged { from: Mode::Idle, to: Mode::Teleop }));
+        assert_eq!(
+            notice,
+            Some(Notice::ModeChanged {
+                from: Mode::Idle,
+                to: Mode::Teleop
+            })
+        );
     }
 
     #[test]
@@ -152,7 +167,13 @@ mod tests {
         assert_eq!(s.tick(250 * MS, false).0, Action::Drive(GO));
         let (action, notice) = s.tick(251 * MS, false);
         assert_eq!(action, Action::Halt);
-        assert_eq!(notice, Some(Notice::ModeChanged { from: Mode::Api, to: Mode::Watchdog }));
+        assert_eq!(
+            notice,
+            Some(Notice::ModeChanged {
+                from: Mode::Api,
+                to: Mode::Watchdog
+            })
+        );
         assert_eq!(s.tick(400 * MS, false), (Action::Halt, None));
         s.command(GO, CommandSource::Api, 500 * MS);
         assert_eq!(s.tick(500 * MS, false).0, Action::Drive(GO));

@@ -54,7 +54,10 @@ pub struct Headings {
 impl Headings {
     /// Storage for `modules` headings, all zero.
     pub fn new(modules: usize) -> Self {
-        Self { cos: vec![1.0; modules], sin: vec![0.0; modules] }
+        Self {
+            cos: vec![1.0; modules],
+            sin: vec![0.0; modules],
+        }
     }
 
     /// Fills from the coordinates `q`.
@@ -96,10 +99,12 @@ impl Chain {
             let ahead = if (1..=k).contains(&j) { g.d2_m } else { 0.0 };
             behind + ahead
         };
-        let lever_m: Vec<f64> =
-            (0..modules * modules).map(|kj| lever(kj / modules, kj % modules)).collect();
-        let translation_coupling_kg_m =
-            (0..modules).map(|j| m * (0..modules).map(|k| lever(k, j)).sum::<f64>()).collect();
+        let lever_m: Vec<f64> = (0..modules * modules)
+            .map(|kj| lever(kj / modules, kj % modules))
+            .collect();
+        let translation_coupling_kg_m = (0..modules)
+            .map(|j| m * (0..modules).map(|k| lever(k, j)).sum::<f64>())
+            .collect();
         let rotation_coupling_kg_m2 = (0..modules * modules)
             .map(|ij| {
                 let (i, j) = (ij / modules, ij % modules);
@@ -107,7 +112,13 @@ impl Chain {
             })
             .collect();
         let inertia_kg_m2 = (0..modules)
-            .map(|k| if k == 0 { params.body.front_inertia_kg_m2 } else { params.body.rear_inertia_kg_m2 })
+            .map(|k| {
+                if k == 0 {
+                    params.body.front_inertia_kg_m2
+                } else {
+                    params.body.rear_inertia_kg_m2
+                }
+            })
             .collect();
         Self {
             modules,
@@ -175,16 +186,24 @@ impl Chain {
         energy
     }
 
-    /// Row `a^T J_k` for a unit vector `a = e_k` (`along_heading`) or `n_k`, written into row
-    /// `row` of `out`: the component of module `k`'s centre velocity along `a` is `row . q'`.
-    pub fn centre_row(&self, k: usize, along_heading: bool, h: &Headings, out: &mut DMatrix<f64>, row: usize) {
-        let a = if along_heading { h.forward(k) } else { h.left(k) };
-        out[(row, 0)] = a.x;
-        out[(row, 1)] = a.y;
+    /// Row `a^T J_k` for a unit vector `a = e_k` (`along_heading`) or `n_k`, written to `out`
+    /// (length `N + 2`): the component of module `k`'s centre velocity along `a` is `out . q'`.
+    pub fn centre_row(&self, k: usize, along_heading: bool, h: &Headings, out: &mut [f64]) {
+        let a = if along_heading {
+            h.forward(k)
+        } else {
+            h.left(k)
+        };
+        out[0] = a.x;
+        out[1] = a.y;
         for j in 0..self.modules {
             // a . n_j: for a = e_k it is sin(theta_k - theta_j), for a = n_k cos(theta_k - theta_j).
-            let a_dot_n_j = if along_heading { h.sin_diff(k, j) } else { h.cos_diff(k, j) };
-            out[(row, heading_index(j))] = -self.lever(k, j) * a_dot_n_j;
+            let a_dot_n_j = if along_heading {
+                h.sin_diff(k, j)
+            } else {
+                h.cos_diff(k, j)
+            };
+            out[heading_index(j)] = -self.lever(k, j) * a_dot_n_j;
         }
     }
 
@@ -243,7 +262,10 @@ mod tests {
     use nalgebra::Isometry2;
 
     fn three_module_chain() -> (Params, Chain, DVector<f64>, DVector<f64>) {
-        let params = Params { modules: 3, ..Params::default() };
+        let params = Params {
+            modules: 3,
+            ..Params::default()
+        };
         let chain = Chain::new(&params);
         let q = DVector::from_vec(vec![0.3, -0.2, 0.4, -0.1, 0.5]);
         let u = DVector::from_vec(vec![0.07, -0.03, 0.9, -1.3, 0.6]);
@@ -299,9 +321,12 @@ mod tests {
         let mut v = vec![Vector2::zeros(); 3];
         chain.centre_velocities(&u, &h, &mut v);
         let mut rows = DMatrix::zeros(6, 5);
+        let mut row = [0.0; 5];
         for k in 0..3 {
-            chain.centre_row(k, true, &h, &mut rows, 2 * k);
-            chain.centre_row(k, false, &h, &mut rows, 2 * k + 1);
+            for (r, along_heading) in [(2 * k, true), (2 * k + 1, false)] {
+                chain.centre_row(k, along_heading, &h, &mut row);
+                rows.row_mut(r).copy_from_slice(&row);
+            }
         }
         let components = &rows * &u;
         for k in 0..3 {

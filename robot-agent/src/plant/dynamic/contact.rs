@@ -94,6 +94,9 @@ pub struct ContactSolver {
     rhs: DVector<f64>,
     impulse: DVector<f64>,
     velocity: DVector<f64>,
+    /// Per row: whether its impulse is unknown (an equality row), and its velocity target.
+    unknown: Vec<bool>,
+    target: Vec<f64>,
 }
 
 impl ContactSolver {
@@ -106,6 +109,8 @@ impl ContactSolver {
             rhs: DVector::zeros(m),
             impulse: DVector::zeros(m),
             velocity: DVector::zeros(m),
+            unknown: vec![false; m],
+            target: vec![0.0; m],
         }
     }
 
@@ -137,20 +142,24 @@ impl ContactSolver {
         Ok(Convergence::GaussSeidel(sweeps))
     }
 
-    /// Row `i`'s equality target, or its known impulse: `(Some(target), _)` or `(None, impulse)`.
-    fn role(&self, problem: &ContactProblem<'_>, lateral: &[Lateral], stops: &[Stop], i: usize) -> (Option<f64>, f64) {
-        if i < self.lateral_rows {
-            match lateral[i] {
-                Lateral::Stick => (Some(0.0), 0.0),
-                Lateral::Slide { direction } => (None, -direction * problem.lateral_impulse_max_n_s),
-            }
-        } else {
-            let j = i - self.lateral_rows;
-            match stops[j] {
-                Stop::Free => (None, 0.0),
-                Stop::Upper => (Some(problem.upper_rate_rad_s[j]), 0.0),
-                Stop::Lower => (Some(problem.lower_rate_rad_s[j]), 0.0),
-            }
+    /// Sorts the rows by the current states: an equality row gets its target and an unknown
+    /// impulse; any other row gets its known impulse (full friction of a slide, zero off a stop).
+    fn assign_roles(&mut self, problem: &ContactProblem<'_>, lateral: &[Lateral], stops: &[Stop]) {
+        for (i, state) in lateral.iter().enumerate() {
+            (self.unknown[i], self.target[i], self.impulse[i]) = match *state {
+                Lateral::Stick => (true, 0.0, 0.0),
+                Lateral::Slide { direction } => {
+                    (false, 0.0, -direction * problem.lateral_impulse_max_n_s)
+                }
+            };
+        }
+        for (j, state) in stops.iter().enumerate() {
+            let i = self.lateral_rows + j;
+            (self.unknown[i], self.target[i], self.impulse[i]) = match *state {
+                Stop::Free => (false, 0.0, 0.0),
+                Stop::Upper => (true, problem.upper_rate_rad_s[j], 0.0),
+                Stop::Lower => (true, problem.lower_rate_rad_s[j], 0.0),
+            };
         }
     }
 
@@ -161,39 +170,29 @@ impl ContactSolver {
         lateral: &[Lateral],
         stops: &[Stop],
     ) -> Result<(), ContactError> {
+        self.assign_roles(problem, lateral, stops);
         let d = problem.delassus;
         let m = self.rhs.len();
-        for i in 0..m {
-            let (target, known) = self.role(problem, lateral, stops, i);
-            self.impulse[i] = if target.is_some() { 0.0 } else { known };
-        }
-        // Unknown rows get D_EE (regularised) and the known impulses' effect on the right;
+        // Equality rows get D_EE (regularised) and the known impulses' effect on the right;
         // known rows get an identity row, so the system keeps its size and solves to zero there.
         for i in 0..m {
-            let (target, _) = self.role(problem, lateral, stops, i);
-            match target {
-                Some(target) => {
-                    let mut rhs = target - problem.free_velocity[i];
-                    for j in 0..m {
-                        let unknown_j = self.role(problem, lateral, stops, j).0.is_some();
-                        if unknown_j {
-                            self.system[(i, j)] = d[(i, j)];
-                        } else {
-                            self.system[(i, j)] = 0.0;
-                            rhs -= d[(i, j)] * self.impulse[j];
-                        }
-                    }
-                    self.system[(i, i)] += REGULARISATION * d[(i, i)].abs() + f64::MIN_POSITIVE;
-                    self.rhs[i] = rhs;
-                }
-                None => {
-                    for j in 0..m {
+            if self.unknown[i] {
+                let mut rhs = self.target[i] - problem.free_velocity[i];
+                for j in 0..m {
+                    if self.unknown[j] {
+                        self.system[(i, j)] = d[(i, j)];
+                    } else {
                         self.system[(i, j)] = 0.0;
-                        self.system[(j, i)] = 0.0;
+                        rhs -= d[(i, j)] * self.impulse[j];
                     }
-                    self.system[(i, i)] = 1.0;
-                    self.rhs[i] = 0.0;
                 }
+                self.system[(i, i)] += REGULARISATION * d[(i, i)].abs() + f64::MIN_POSITIVE;
+                self.rhs[i] = rhs;
+            } else {
+                for j in 0..m {
+                    self.system[(i, j)] = if i == j { 1.0 } else { 0.0 };
+                }
+                self.rhs[i] = 0.0;
             }
         }
         let system = std::mem::replace(&mut self.system, DMatrix::zeros(0, 0));
@@ -208,7 +207,7 @@ impl ContactSolver {
             }
         }
         for i in 0..m {
-            if self.role(problem, lateral, stops, i).0.is_some() {
+            if self.unknown[i] {
                 self.impulse[i] = self.rhs[i];
             }
         }
@@ -218,16 +217,21 @@ impl ContactSolver {
     }
 
     /// Moves every row whose state the last solve contradicts; returns whether any moved.
-    fn update_states(&self, problem: &ContactProblem<'_>, lateral: &mut [Lateral], stops: &mut [Stop]) -> bool {
+    fn update_states(
+        &self,
+        problem: &ContactProblem<'_>,
+        lateral: &mut [Lateral],
+        stops: &mut [Stop],
+    ) -> bool {
         let mut changed = false;
         let limit = problem.lateral_impulse_max_n_s;
         for (k, state) in lateral.iter_mut().enumerate() {
             let (impulse, velocity) = (self.impulse[k], self.velocity[k]);
             let next = match *state {
                 // The stick would need more than friction can give: slide away from the push.
-                Lateral::Stick if impulse.abs() > limit * (1.0 + SLACK) => {
-                    Lateral::Slide { direction: -impulse.signum() }
-                }
+                Lateral::Stick if impulse.abs() > limit * (1.0 + SLACK) => Lateral::Slide {
+                    direction: -impulse.signum(),
+                },
                 // Full friction has stopped or reversed the slide: the module sticks again.
                 Lateral::Slide { direction } if direction * velocity <= 0.0 => Lateral::Stick,
                 same => same,
@@ -294,12 +298,19 @@ impl ContactSolver {
     }
 
     /// States consistent with the current impulses (after Gauss-Seidel), for the next warm start.
-    fn states_from_impulses(&self, problem: &ContactProblem<'_>, lateral: &mut [Lateral], stops: &mut [Stop]) {
+    fn states_from_impulses(
+        &self,
+        problem: &ContactProblem<'_>,
+        lateral: &mut [Lateral],
+        stops: &mut [Stop],
+    ) {
         let limit = problem.lateral_impulse_max_n_s;
         for (k, state) in lateral.iter_mut().enumerate() {
             let impulse = self.impulse[k];
             *state = if impulse.abs() >= limit * (1.0 - 1e-9) {
-                Lateral::Slide { direction: -impulse.signum() }
+                Lateral::Slide {
+                    direction: -impulse.signum(),
+                }
             } else {
                 Lateral::Stick
             };
@@ -384,13 +395,27 @@ mod tests {
         // takes it to exactly 0.5 with a pushing (negative) impulse of -(2 - 0.5) / 4.
         let d = DMatrix::from_element(1, 1, 4.0);
         let mut stops = [Stop::Free];
-        let (impulse, velocity) =
-            solve(&d, &DVector::from_element(1, 2.0), 1.0, &[0.5], &[-10.0], &mut [], &mut stops);
+        let (impulse, velocity) = solve(
+            &d,
+            &DVector::from_element(1, 2.0),
+            1.0,
+            &[0.5],
+            &[-10.0],
+            &mut [],
+            &mut stops,
+        );
         assert_eq!(stops, [Stop::Upper]);
         assert!((velocity[0] - 0.5).abs() < 1e-9 && (impulse[0] + 0.375).abs() < 1e-9);
         // Next step the joint moves away from the stop: the stop would have to pull, so it lets go.
-        let (impulse, velocity) =
-            solve(&d, &DVector::from_element(1, -1.0), 1.0, &[0.0], &[-10.0], &mut [], &mut stops);
+        let (impulse, velocity) = solve(
+            &d,
+            &DVector::from_element(1, -1.0),
+            1.0,
+            &[0.0],
+            &[-10.0],
+            &mut [],
+            &mut stops,
+        );
         assert_eq!(stops, [Stop::Free]);
         assert!(impulse[0] == 0.0 && velocity[0] == -1.0);
     }
@@ -406,9 +431,14 @@ mod tests {
         let (impulse, velocity) = solve(&d, &free, limit, &upper, &lower, &mut lateral, &mut stops);
         for k in 0..2 {
             match lateral[k] {
-                Lateral::Stick => assert!(velocity[k].abs() < 1e-9 && impulse[k].abs() <= limit + 1e-12),
+                Lateral::Stick => {
+                    assert!(velocity[k].abs() < 1e-9 && impulse[k].abs() <= limit + 1e-12)
+                }
                 Lateral::Slide { direction } => {
-                    assert!((impulse[k] + direction * limit).abs() < 1e-12 && direction * velocity[k] > 0.0)
+                    assert!(
+                        (impulse[k] + direction * limit).abs() < 1e-12
+                            && direction * velocity[k] > 0.0
+                    )
                 }
             }
         }
@@ -427,7 +457,9 @@ mod tests {
             lower_rate_rad_s: &[-5.0],
         };
         let mut exact = ContactSolver::new(2, 1);
-        exact.solve(&problem, &mut [Lateral::Stick; 2], &mut [Stop::Free]).expect("solvable");
+        exact
+            .solve(&problem, &mut [Lateral::Stick; 2], &mut [Stop::Free])
+            .expect("solvable");
         let mut iterative = ContactSolver::new(2, 1);
         iterative.gauss_seidel(&problem);
         assert!((exact.impulse() - iterative.impulse()).norm() < 1e-9);

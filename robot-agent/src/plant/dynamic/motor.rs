@@ -96,7 +96,10 @@ mod tests {
                 }
             }
             let l_over_r = motor.inductance_h / motor.resistance_ohm;
-            assert!((charge - l_over_r).abs() < 1e-9 * l_over_r, "h {h}: {charge} vs {l_over_r}");
+            assert!(
+                (charge - l_over_r).abs() < 1e-9 * l_over_r,
+                "h {h}: {charge} vs {l_over_r}"
+            );
         }
     }
 }

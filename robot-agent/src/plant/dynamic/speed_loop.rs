@@ -75,7 +75,11 @@ pub fn speed_loop(
         (integral_v + gains.kp_v_s_rad / gains.integral_time_s * error * dt_s)
             .clamp(-gains.supply_v, gains.supply_v)
     };
-    SpeedLoopOutput { voltage_v, proportional_v, integral_v }
+    SpeedLoopOutput {
+        voltage_v,
+        proportional_v,
+        integral_v,
+    }
 }
 
 #[cfg(test)]
@@ -88,7 +92,11 @@ mod tests {
         // J_eff = 16384 * 1.47e-5 = 0.24084 kg m^2; tau_m = 0.24084 * 1.53 / 7.1037 = 51.87 ms;
         // G = 128 * 0.0208 / 7.1037 = 0.37479; Kp = 0.05187 / (0.37479 * 0.03) = 4.613.
         let g = SpeedLoopGains::tuned(&Motor::default());
-        assert!((g.integral_time_s - 0.051_873).abs() < 1e-5, "{}", g.integral_time_s);
+        assert!(
+            (g.integral_time_s - 0.051_873).abs() < 1e-5,
+            "{}",
+            g.integral_time_s
+        );
         assert!((g.kp_v_s_rad - 4.6135).abs() < 1e-3, "{}", g.kp_v_s_rad);
     }
 
@@ -134,6 +142,9 @@ mod tests {
     fn zero_error_holds_the_integral_as_the_output() {
         let g = SpeedLoopGains::tuned(&Motor::default());
         let out = speed_loop(&g, 4.2, 1.5, 1.5, 1e-3);
-        assert_eq!((out.voltage_v, out.integral_v, out.proportional_v), (4.2, 4.2, 0.0));
+        assert_eq!(
+            (out.voltage_v, out.integral_v, out.proportional_v),
+            (4.2, 4.2, 0.0)
+        );
     }
 }

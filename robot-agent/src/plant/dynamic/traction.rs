@@ -52,13 +52,17 @@ impl TractionLaw {
 mod tests {
     use super::*;
 
-    const LAW: TractionLaw = TractionLaw { max_n: 45.0, slip_stiffness_n_s_m: 4500.0 };
+    const LAW: TractionLaw = TractionLaw {
+        max_n: 45.0,
+        slip_stiffness_n_s_m: 4500.0,
+    };
 
     #[test]
     fn small_slip_is_linear_with_the_stiffness() {
         // 1 mm/s of slip: c s = 4.5 N, and tanh(0.1) = 0.09967, so F = 4.485 N.
         assert!((LAW.force_n(1e-3) - 45.0 * 0.1f64.tanh()).abs() < 1e-12);
-        assert!((LAW.force_n(1e-6) - 4500.0 * 1e-6).abs() < 1e-12);
+        // 1 um/s: x = 1e-4, so F = c s (1 - x^2 / 3) is c s to 3.3e-9 relative (1.5e-11 N).
+        assert!((LAW.force_n(1e-6) - 4500.0 * 1e-6).abs() < 2e-11);
     }
 
     #[test]
@@ -72,7 +76,10 @@ mod tests {
     fn secant_times_slip_is_the_force_on_both_sides_of_the_series_switch() {
         for slip in [-0.2, -0.01, -2.3e-6, 0.0, 2.2e-7, 2.3e-7, 1e-4, 0.004, 0.5] {
             let secant = LAW.secant_n_s_m(slip);
-            assert!((secant * slip - LAW.force_n(slip)).abs() < 1e-12, "slip {slip}");
+            assert!(
+                (secant * slip - LAW.force_n(slip)).abs() < 1e-12,
+                "slip {slip}"
+            );
             assert!(secant > 0.0 && secant <= 4500.0);
         }
         assert_eq!(LAW.secant_n_s_m(0.0), 4500.0);
