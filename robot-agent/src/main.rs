@@ -174,6 +174,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
             shaping: args.shaping == "on",
         },
         params,
+        plant_step_s: None,
     };
     if let Err(e) = scenario.validate() {
         bail!("{e}");

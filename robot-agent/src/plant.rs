@@ -156,6 +156,22 @@ impl std::str::FromStr for PlantKind {
 /// Builds a simulated plant with the chain straight along +x, the front centre at the origin,
 /// and every module already rolling at `speed_m_s` (steady straight motion).
 pub fn build(kind: PlantKind, params: &Params, speed_m_s: f64) -> Box<dyn Drive> {
+    build_with_step(kind, params, speed_m_s, None)
+}
+
+/// [`build`] with the plant's internal integration step overridden (for convergence checks).
+pub fn build_with_step(kind: PlantKind, params: &Params, speed_m_s: f64, step_s: Option<f64>) -> Box<dyn Drive> {
+    if let Some(step) = step_s {
+        return match kind {
+            PlantKind::Kinematic => Box::new(
+                kinematic::KinematicPlant::new(params, kinematic::Followers::Steered, speed_m_s).with_step(step),
+            ),
+            PlantKind::Trailer => Box::new(
+                kinematic::KinematicPlant::new(params, kinematic::Followers::Passive, speed_m_s).with_step(step),
+            ),
+            PlantKind::Dynamic => Box::new(dynamic::DynamicPlant::with_step(params, speed_m_s, step)),
+        };
+    }
     match kind {
         PlantKind::Kinematic => Box::new(kinematic::KinematicPlant::new(
             params,

@@ -33,6 +33,8 @@ pub struct Scenario {
     pub strategy: Strategy,
     /// Robot parameters (modules, gains and control rate included).
     pub params: Params,
+    /// The plant's internal integration step, s; `None`: the plant's default.
+    pub plant_step_s: Option<f64>,
 }
 
 impl Default for Scenario {
@@ -48,6 +50,7 @@ impl Default for Scenario {
                 ..Strategy::default()
             },
             params: Params::default(),
+            plant_step_s: None,
         }
     }
 }
@@ -231,7 +234,7 @@ pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, Sc
     let wall = Instant::now();
     let p = &scenario.params;
     let v = scenario.speed_m_s;
-    let mut drive = plant::build(scenario.plant, p, v);
+    let mut drive = plant::build_with_step(scenario.plant, p, v, scenario.plant_step_s);
     let mut controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v);
     let dt = p.control_period_s();
     let duration = scenario.duration_s();

@@ -27,7 +27,7 @@ pub enum Followers {
     Passive,
 }
 
-/// Integration step, s.
+/// Default integration step, s.
 pub const STEP_S: f64 = 1e-3;
 
 /// The continuous state: front pose, follower headings, wheel speeds.
@@ -62,6 +62,7 @@ pub struct KinematicPlant {
     geometry: Geometry,
     tau_s: f64,
     joint_max_rad: f64,
+    step_s: f64,
     state: State,
     setpoints: [WheelPair; MAX_MODULES],
     time_s: f64,
@@ -84,6 +85,7 @@ impl KinematicPlant {
             geometry: params.geometry,
             tau_s: params.motor.speed_loop_time_constant_s,
             joint_max_rad: params.limits.joint_max_rad,
+            step_s: STEP_S,
             state: State {
                 x_m: 0.0,
                 y_m: 0.0,
@@ -97,6 +99,14 @@ impl KinematicPlant {
         };
         plant.observe();
         plant
+    }
+
+    /// The same plant integrated with RK4 steps of `step_s` (positive; others keep the default).
+    pub fn with_step(mut self, step_s: f64) -> Self {
+        if step_s.is_finite() && step_s > 0.0 {
+            self.step_s = step_s;
+        }
+        self
     }
 
     /// Time derivative of the state, and each module's world velocity.
@@ -206,7 +216,7 @@ impl Drive for KinematicPlant {
         self.setpoints[..self.modules].copy_from_slice(setpoints);
         let mut remaining = dt_s;
         while remaining > 1e-12 {
-            let h = remaining.min(STEP_S);
+            let h = remaining.min(self.step_s);
             self.rk4(h);
             remaining -= h;
         }
