@@ -5,8 +5,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=out/reproduction
-cargo build --release -p robot-agent --quiet
-sim=target/release/robot-agent
+# PROFILE=dev reuses a debug build (the numbers are the same; only wall_seconds differ).
+profile=${PROFILE:-release}
+if [[ $profile == release ]]; then
+  cargo build --release -p robot-agent --quiet
+  sim=target/release/robot-agent
+else
+  cargo build -p robot-agent --quiet
+  sim=target/debug/robot-agent
+fi
 mkdir -p "$out"
 
 run() { # name, then sim flags

@@ -160,30 +160,23 @@ pub fn build(kind: PlantKind, params: &Params, speed_m_s: f64) -> Box<dyn Drive>
 }
 
 /// [`build`] with the plant's internal integration step overridden (for convergence checks).
-pub fn build_with_step(kind: PlantKind, params: &Params, speed_m_s: f64, step_s: Option<f64>) -> Box<dyn Drive> {
-    if let Some(step) = step_s {
-        return match kind {
-            PlantKind::Kinematic => Box::new(
-                kinematic::KinematicPlant::new(params, kinematic::Followers::Steered, speed_m_s).with_step(step),
-            ),
-            PlantKind::Trailer => Box::new(
-                kinematic::KinematicPlant::new(params, kinematic::Followers::Passive, speed_m_s).with_step(step),
-            ),
-            PlantKind::Dynamic => Box::new(dynamic::DynamicPlant::with_step(params, speed_m_s, step)),
-        };
-    }
+pub fn build_with_step(
+    kind: PlantKind,
+    params: &Params,
+    speed_m_s: f64,
+    step_s: Option<f64>,
+) -> Box<dyn Drive> {
     match kind {
-        PlantKind::Kinematic => Box::new(kinematic::KinematicPlant::new(
-            params,
-            kinematic::Followers::Steered,
-            speed_m_s,
-        )),
-        PlantKind::Trailer => Box::new(kinematic::KinematicPlant::new(
-            params,
-            kinematic::Followers::Passive,
-            speed_m_s,
-        )),
-        PlantKind::Dynamic => Box::new(dynamic::DynamicPlant::new(params, speed_m_s)),
+        PlantKind::Kinematic => {
+            kinematic::boxed(params, kinematic::Followers::Steered, speed_m_s, step_s)
+        }
+        PlantKind::Trailer => {
+            kinematic::boxed(params, kinematic::Followers::Passive, speed_m_s, step_s)
+        }
+        PlantKind::Dynamic => Box::new(match step_s {
+            Some(step) => dynamic::DynamicPlant::with_step(params, speed_m_s, step),
+            None => dynamic::DynamicPlant::new(params, speed_m_s),
+        }),
     }
 }
 

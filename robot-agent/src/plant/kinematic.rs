@@ -10,11 +10,8 @@
 //! lateral slip speed. The joints' end stops are enforced: at a stop, the follower is dragged
 //! round with its leader. Fixed-step RK4 at 1 ms; setpoints are held over a `step` call.
 
-use crate::control::kinematics::{
-    Twist, WheelPair, follower_pose, follower_velocity, forward, left, trailer_turn_rate_rad_s,
-    twist_from_wheels,
-};
-use crate::params::{Geometry, MAX_MODULES, Params};
+use crate::control::kinematics::{Twist, WheelPair, follower_pose, forward};
+use crate::params::{Geometry, Params};
 use crate::plant::{Drive, DriveError, Reading, Truth, check_setpoints};
 use nalgebra::{Isometry2, Vector2};
 
@@ -30,23 +27,23 @@ pub enum Followers {
 /// Default integration step, s.
 pub const STEP_S: f64 = 1e-3;
 
-/// The continuous state: front pose, follower headings, wheel speeds.
+/// The continuous state: front position, every module's heading as a unit vector
+/// `e = (cos theta, sin theta)`, wheel speeds. Headings as vectors make the derivative free of
+/// trigonometry (`de/dt = omega n`), which is most of the plant's speed; they are renormalised
+/// after every step.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct State {
-    x_m: f64,
-    y_m: f64,
-    /// Heading of every module, rad.
-    theta_rad: [f64; MAX_MODULES],
-    wheel_rad_s: [WheelPair; MAX_MODULES],
+struct State<const N: usize> {
+    position_m: Vector2<f64>,
+    heading: [Vector2<f64>; N],
+    wheel_rad_s: [WheelPair; N],
 }
 
-impl State {
-    fn axpy(&self, h: f64, d: &State, modules: usize) -> State {
+impl<const N: usize> State<N> {
+    fn axpy(&self, h: f64, d: &Self) -> Self {
         let mut s = *self;
-        s.x_m += h * d.x_m;
-        s.y_m += h * d.y_m;
-        for k in 0..modules {
-            s.theta_rad[k] += h * d.theta_rad[k];
+        s.position_m += h * d.position_m;
+        for k in 0..N {
+            s.heading[k] += h * d.heading[k];
             s.wheel_rad_s[k].right += h * d.wheel_rad_s[k].right;
             s.wheel_rad_s[k].left += h * d.wheel_rad_s[k].left;
         }
@@ -54,48 +51,99 @@ impl State {
     }
 }
 
+/// A kinematic plant for `params.modules` modules (2..=8), sized at compile time so the hot
+/// loop carries no unused modules; `step_s` overrides the RK4 step.
+pub fn boxed(
+    params: &Params,
+    followers: Followers,
+    speed_m_s: f64,
+    step_s: Option<f64>,
+) -> Box<dyn Drive> {
+    fn make<const N: usize>(p: &Params, f: Followers, v: f64, step: Option<f64>) -> Box<dyn Drive> {
+        let plant = KinematicPlant::<N>::new(p, f, v);
+        Box::new(match step {
+            Some(h) => plant.with_step(h),
+            None => plant,
+        })
+    }
+    match params.modules {
+        0..=2 => make::<2>(params, followers, speed_m_s, step_s),
+        3 => make::<3>(params, followers, speed_m_s, step_s),
+        4 => make::<4>(params, followers, speed_m_s, step_s),
+        5 => make::<5>(params, followers, speed_m_s, step_s),
+        6 => make::<6>(params, followers, speed_m_s, step_s),
+        7 => make::<7>(params, followers, speed_m_s, step_s),
+        _ => make::<8>(params, followers, speed_m_s, step_s),
+    }
+}
+
+/// The left unit vector of a heading vector.
+fn left_of(e: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(-e.y, e.x)
+}
+
+/// `(cos phi, sin phi)` of the joint angle `phi = theta_leader - theta_follower`.
+fn joint_cos_sin(leader: &Vector2<f64>, follower: &Vector2<f64>) -> (f64, f64) {
+    (
+        leader.dot(follower),
+        follower.x * leader.y - follower.y * leader.x,
+    )
+}
+
 /// The kinematic plants (see the module docs).
 #[derive(Debug, Clone)]
-pub struct KinematicPlant {
-    modules: usize,
+pub struct KinematicPlant<const N: usize> {
     followers: Followers,
     geometry: Geometry,
-    tau_s: f64,
+    /// `1 / tau`, 1/s (multiplications, not divisions, in the derivative: it is the hot loop).
+    inv_tau_per_s: f64,
+    /// `r_w / 2`, m.
+    half_radius_m: f64,
+    /// `r_w / w`.
+    radius_over_width: f64,
+    /// `1 / d2`, 1/m.
+    inv_d2_per_m: f64,
     joint_max_rad: f64,
+    sin_joint_max: f64,
     step_s: f64,
-    state: State,
-    setpoints: [WheelPair; MAX_MODULES],
+    state: State<N>,
+    setpoints: [WheelPair; N],
     time_s: f64,
     reading: Reading,
     truth: Truth,
 }
 
-impl KinematicPlant {
-    /// A chain straight along +x with the front centre at the origin, rolling at `speed_m_s`.
+/// Turn rates and world velocities of every module, alongside a derivative.
+type Rates<const N: usize> = ([f64; N], [Vector2<f64>; N]);
+
+impl<const N: usize> KinematicPlant<N> {
+    /// A chain of `N` modules (whatever `params.modules` says: [`boxed`] picks `N` from it)
+    /// straight along +x with the front centre at the origin, rolling at `speed_m_s`.
     pub fn new(params: &Params, followers: Followers, speed_m_s: f64) -> Self {
-        let modules = params.modules.clamp(2, MAX_MODULES);
         let w0 = speed_m_s / params.geometry.wheel_radius_m;
         let wheels = WheelPair {
             right: w0,
             left: w0,
         };
         let mut plant = Self {
-            modules,
             followers,
             geometry: params.geometry,
-            tau_s: params.motor.speed_loop_time_constant_s,
+            inv_tau_per_s: 1.0 / params.motor.speed_loop_time_constant_s,
+            half_radius_m: params.geometry.wheel_radius_m / 2.0,
+            radius_over_width: params.geometry.wheel_radius_m / params.geometry.width_m,
+            inv_d2_per_m: 1.0 / params.geometry.d2_m,
             joint_max_rad: params.limits.joint_max_rad,
+            sin_joint_max: params.limits.joint_max_rad.sin(),
             step_s: STEP_S,
             state: State {
-                x_m: 0.0,
-                y_m: 0.0,
-                theta_rad: [0.0; MAX_MODULES],
-                wheel_rad_s: [wheels; MAX_MODULES],
+                position_m: Vector2::zeros(),
+                heading: [Vector2::x(); N],
+                wheel_rad_s: [wheels; N],
             },
-            setpoints: [wheels; MAX_MODULES],
+            setpoints: [wheels; N],
             time_s: 0.0,
-            reading: Reading::zeroed(modules),
-            truth: Truth::zeroed(modules),
+            reading: Reading::zeroed(N),
+            truth: Truth::zeroed(N),
         };
         plant.observe();
         plant
@@ -109,74 +157,81 @@ impl KinematicPlant {
         self
     }
 
-    /// Time derivative of the state, and each module's world velocity.
-    fn derivative(&self, s: &State, velocities: &mut [Vector2<f64>; MAX_MODULES]) -> State {
+    /// Time derivative of the state, with each module's turn rate and world velocity.
+    fn derivative(&self, s: &State<N>) -> (State<N>, Rates<N>) {
         let g = &self.geometry;
+        let zero = WheelPair::default();
         let mut d = State {
-            x_m: 0.0,
-            y_m: 0.0,
-            theta_rad: [0.0; MAX_MODULES],
-            wheel_rad_s: [WheelPair::default(); MAX_MODULES],
+            position_m: Vector2::zeros(),
+            heading: [Vector2::zeros(); N],
+            wheel_rad_s: [zero; N],
         };
-        for k in 0..self.modules {
+        let mut rate = [0.0; N];
+        let mut vel = [Vector2::zeros(); N];
+        for k in 0..N {
             d.wheel_rad_s[k] = WheelPair {
-                right: (self.setpoints[k].right - s.wheel_rad_s[k].right) / self.tau_s,
-                left: (self.setpoints[k].left - s.wheel_rad_s[k].left) / self.tau_s,
+                right: (self.setpoints[k].right - s.wheel_rad_s[k].right) * self.inv_tau_per_s,
+                left: (self.setpoints[k].left - s.wheel_rad_s[k].left) * self.inv_tau_per_s,
             };
         }
-        let front = twist_from_wheels(s.wheel_rad_s[0], g);
-        velocities[0] = front.v_m_s * forward(s.theta_rad[0]);
-        d.x_m = velocities[0].x;
-        d.y_m = velocities[0].y;
-        d.theta_rad[0] = front.omega_rad_s;
-        for k in 1..self.modules {
-            let joint = s.theta_rad[k - 1] - s.theta_rad[k];
-            let leader = Twist::new(
-                velocities[k - 1].dot(&forward(s.theta_rad[k - 1])),
-                d.theta_rad[k - 1],
-            );
-            let mut rate = match self.followers {
-                Followers::Steered => twist_from_wheels(s.wheel_rad_s[k], g).omega_rad_s,
-                Followers::Passive => trailer_turn_rate_rad_s(leader, joint, g),
+        // Eq. 6 and 7 with the constants folded.
+        let w0 = s.wheel_rad_s[0];
+        vel[0] = (self.half_radius_m * (w0.right + w0.left)) * s.heading[0];
+        rate[0] = self.radius_over_width * (w0.right - w0.left);
+        for k in 1..N {
+            let (cos_j, sin_j) = joint_cos_sin(&s.heading[k - 1], &s.heading[k]);
+            let mut r = match self.followers {
+                Followers::Steered => {
+                    self.radius_over_width * (s.wheel_rad_s[k].right - s.wheel_rad_s[k].left)
+                }
+                Followers::Passive => {
+                    // Trailer kinematics: (v_l sin(phi) - d1 w_l cos(phi)) / d2.
+                    let v_leader = vel[k - 1].dot(&s.heading[k - 1]);
+                    (v_leader * sin_j - g.d1_m * rate[k - 1] * cos_j) * self.inv_d2_per_m
+                }
             };
             // End stop: the joint may not open further, so the follower turns with its leader.
-            let opening = d.theta_rad[k - 1] - rate;
-            if (joint >= self.joint_max_rad && opening > 0.0)
-                || (joint <= -self.joint_max_rad && opening < 0.0)
+            let opening = rate[k - 1] - r;
+            if (sin_j >= self.sin_joint_max && opening > 0.0)
+                || (sin_j <= -self.sin_joint_max && opening < 0.0)
             {
-                rate = d.theta_rad[k - 1];
+                r = rate[k - 1];
             }
-            d.theta_rad[k] = rate;
-            velocities[k] = follower_velocity(
-                velocities[k - 1],
-                s.theta_rad[k - 1],
-                d.theta_rad[k - 1],
-                s.theta_rad[k],
-                rate,
-                g,
-            );
+            rate[k] = r;
+            // Corrected Eq. 3: v_f = v_l - d1 w_l n_l - d2 w_f n_f.
+            vel[k] = vel[k - 1]
+                - g.d1_m * rate[k - 1] * left_of(&s.heading[k - 1])
+                - g.d2_m * r * left_of(&s.heading[k]);
         }
-        d
+        d.position_m = vel[0];
+        for k in 0..N {
+            d.heading[k] = rate[k] * left_of(&s.heading[k]);
+        }
+        (d, (rate, vel))
     }
 
     fn rk4(&mut self, h: f64) {
-        let n = self.modules;
-        let mut v = [Vector2::zeros(); MAX_MODULES];
         let s = self.state;
-        let k1 = self.derivative(&s, &mut v);
-        let k2 = self.derivative(&s.axpy(h / 2.0, &k1, n), &mut v);
-        let k3 = self.derivative(&s.axpy(h / 2.0, &k2, n), &mut v);
-        let k4 = self.derivative(&s.axpy(h, &k3, n), &mut v);
+        let (k1, _) = self.derivative(&s);
+        let (k2, _) = self.derivative(&s.axpy(h / 2.0, &k1));
+        let (k3, _) = self.derivative(&s.axpy(h / 2.0, &k2));
+        let (k4, _) = self.derivative(&s.axpy(h, &k3));
         let mut next = s
-            .axpy(h / 6.0, &k1, n)
-            .axpy(h / 3.0, &k2, n)
-            .axpy(h / 3.0, &k3, n)
-            .axpy(h / 6.0, &k4, n);
+            .axpy(h / 6.0, &k1)
+            .axpy(h / 3.0, &k2)
+            .axpy(h / 3.0, &k3)
+            .axpy(h / 6.0, &k4);
+        for k in 0..N {
+            next.heading[k] = next.heading[k].normalize();
+        }
         // Project each joint back into its range (RK4 stages may step past a stop).
-        for k in 1..n {
-            let joint = next.theta_rad[k - 1] - next.theta_rad[k];
-            let clamped = joint.clamp(-self.joint_max_rad, self.joint_max_rad);
-            next.theta_rad[k] = next.theta_rad[k - 1] - clamped;
+        for k in 1..N {
+            let (_, sin_j) = joint_cos_sin(&next.heading[k - 1], &next.heading[k]);
+            if sin_j.abs() > self.sin_joint_max {
+                let lead = next.heading[k - 1].y.atan2(next.heading[k - 1].x);
+                let clamped = self.joint_max_rad.copysign(sin_j);
+                next.heading[k] = forward(lead - clamped);
+            }
         }
         self.state = next;
         self.time_s += h;
@@ -186,34 +241,35 @@ impl KinematicPlant {
     #[allow(clippy::needless_range_loop)] // k indexes poses, velocities, wheels and joints alike
     fn observe(&mut self) {
         let g = self.geometry;
-        let mut v = [Vector2::zeros(); MAX_MODULES];
         let s = self.state;
-        let d = self.derivative(&s, &mut v);
+        let (_, (rate, vel)) = self.derivative(&s);
+        let theta = |k: usize| s.heading[k].y.atan2(s.heading[k].x);
         self.truth.time_s = self.time_s;
-        self.truth.poses[0] = Isometry2::new(Vector2::new(s.x_m, s.y_m), s.theta_rad[0]);
-        for k in 0..self.modules {
+        self.truth.poses[0] = Isometry2::new(s.position_m, theta(0));
+        for k in 0..N {
             if k > 0 {
-                self.truth.poses[k] = follower_pose(&self.truth.poses[k - 1], s.theta_rad[k], &g);
-                let joint = s.theta_rad[k - 1] - s.theta_rad[k];
+                self.truth.poses[k] = follower_pose(&self.truth.poses[k - 1], theta(k), &g);
+                let (cos_j, sin_j) = joint_cos_sin(&s.heading[k - 1], &s.heading[k]);
+                let joint = sin_j.atan2(cos_j);
                 self.reading.joint_rad[k - 1] = joint;
                 self.truth.joint_at_stop[k - 1] = joint.abs() >= self.joint_max_rad - 1e-9;
             }
-            self.truth.twists[k] = Twist::new(v[k].dot(&forward(s.theta_rad[k])), d.theta_rad[k]);
-            self.truth.lateral_slip_m_s[k] = v[k].dot(&left(s.theta_rad[k]));
+            self.truth.twists[k] = Twist::new(vel[k].dot(&s.heading[k]), rate[k]);
+            self.truth.lateral_slip_m_s[k] = vel[k].dot(&left_of(&s.heading[k]));
             self.reading.wheel_rad_s[k] = s.wheel_rad_s[k];
-            self.reading.yaw_rate_rad_s[k] = d.theta_rad[k];
+            self.reading.yaw_rate_rad_s[k] = rate[k];
         }
     }
 }
 
-impl Drive for KinematicPlant {
+impl<const N: usize> Drive for KinematicPlant<N> {
     fn modules(&self) -> usize {
-        self.modules
+        N
     }
 
     fn step(&mut self, setpoints: &[WheelPair], dt_s: f64) -> Result<(), DriveError> {
-        check_setpoints(setpoints, self.modules)?;
-        self.setpoints[..self.modules].copy_from_slice(setpoints);
+        check_setpoints(setpoints, N)?;
+        self.setpoints[..N].copy_from_slice(setpoints);
         let mut remaining = dt_s;
         while remaining > 1e-12 {
             let h = remaining.min(self.step_s);
@@ -238,7 +294,7 @@ mod tests {
     use super::*;
     use crate::control::kinematics::wheels_from_twist;
 
-    fn run(plant: &mut KinematicPlant, setpoints: &[WheelPair], seconds: f64) {
+    fn run(plant: &mut KinematicPlant<2>, setpoints: &[WheelPair], seconds: f64) {
         for _ in 0..(seconds / 0.01).round() as usize {
             plant.step(setpoints, 0.01).expect("valid setpoints");
         }
@@ -247,7 +303,7 @@ mod tests {
     #[test]
     fn steady_front_radius_is_v_over_omega() {
         let p = Params::default();
-        let mut plant = KinematicPlant::new(&p, Followers::Passive, 0.1);
+        let mut plant = KinematicPlant::<2>::new(&p, Followers::Passive, 0.1);
         let front = wheels_from_twist(Twist::new(0.1, 0.2), &p.geometry);
         run(&mut plant, &[front, front], 5.0);
         // After the lag has settled the front turns at exactly 0.2 rad/s at 0.1 m/s: R = 0.5 m.
@@ -258,7 +314,7 @@ mod tests {
     #[test]
     fn trailer_settles_at_the_exact_angle_without_slip() {
         let p = Params::default();
-        let mut plant = KinematicPlant::new(&p, Followers::Passive, 0.1);
+        let mut plant = KinematicPlant::<2>::new(&p, Followers::Passive, 0.1);
         let front = wheels_from_twist(Twist::new(0.1, 0.1), &p.geometry);
         run(&mut plant, &[front, front], 60.0);
         let exact = crate::control::desired::exact_rad(1.0, &p.geometry);
@@ -273,7 +329,7 @@ mod tests {
     #[test]
     fn steered_follower_that_disagrees_slides_and_the_joint_holds() {
         let p = Params::default();
-        let mut plant = KinematicPlant::new(&p, Followers::Steered, 0.1);
+        let mut plant = KinematicPlant::<2>::new(&p, Followers::Steered, 0.1);
         let front = wheels_from_twist(Twist::new(0.1, 0.0), &p.geometry);
         let rear = wheels_from_twist(Twist::new(0.1, 1.0), &p.geometry);
         run(&mut plant, &[front, rear], 0.3);
@@ -299,7 +355,7 @@ mod tests {
     #[test]
     fn bad_setpoints_are_refused() {
         let p = Params::default();
-        let mut plant = KinematicPlant::new(&p, Followers::Steered, 0.0);
+        let mut plant = KinematicPlant::<2>::new(&p, Followers::Steered, 0.0);
         assert!(plant.step(&[WheelPair::default()], 0.01).is_err());
         let nan = WheelPair {
             right: f64::NAN,
