@@ -31,6 +31,28 @@ enum Command {
     /// Run a scenario headless: straight, then a left circle; writes metrics.json, track.csv,
     /// path.svg and run.mcap into --out.
     Sim(SimArgs),
+    /// Emulate the motor controller on a pseudo-terminal: prints `pty <device>` on stdout, then
+    /// serves the serial protocol with a simulated plant in real time until Ctrl-C or SIGTERM.
+    EmulateMcu(EmulateArgs),
+}
+
+#[derive(clap::Args)]
+struct EmulateArgs {
+    /// Plant model behind the emulated MCU: kinematic, trailer or dynamic.
+    #[arg(long, default_value = "kinematic")]
+    plant: PlantKind,
+    /// Number of modules in the chain [default: 2, or the config file's].
+    #[arg(long)]
+    modules: Option<usize>,
+    /// Also make a symbolic link to the pseudo-terminal's device at this path.
+    #[arg(long)]
+    link: Option<PathBuf>,
+    /// Telemetry frames per second.
+    #[arg(long, default_value_t = robot_agent::driver::emulator::DEFAULT_TELEMETRY_HZ)]
+    telemetry_hz: f64,
+    /// Robot parameters (TOML); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -138,6 +160,7 @@ fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Command::Sim(args) => run_sim(args),
         Command::Run(args) => run_agent(args),
+        Command::EmulateMcu(args) => run_emulator(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -253,14 +276,26 @@ fn run_agent(args: RunArgs) -> Result<()> {
         config.zenoh.multicast_scouting = false;
     }
     config.validate()?;
-    if let Some(port) = args.serial {
-        bail!(
-            "--serial {}: the hardware driver is not built yet; use --sim",
-            port.display()
-        );
-    }
-    let plant = args.sim.unwrap_or(PlantKind::Dynamic);
-    let drive = robot_agent::plant::build(plant, &config.robot, 0.0);
+    let (drive, backend): (Box<dyn robot_agent::plant::Drive>, String) = match args.serial {
+        Some(port) => {
+            use robot_agent::driver::serial::{SerialConfig, SerialDrive};
+            let drive = SerialDrive::open(&port, &config.robot, SerialConfig::default())
+                .with_context(|| format!("--serial {}", port.display()))?;
+            let hello = drive.hello();
+            let backend = format!(
+                "serial {}, MCU protocol v{} with {} modules",
+                port.display(),
+                hello.protocol_version,
+                hello.modules
+            );
+            (Box::new(drive), backend)
+        }
+        None => {
+            let plant = args.sim.unwrap_or(PlantKind::Dynamic);
+            let drive = robot_agent::plant::build(plant, &config.robot, 0.0);
+            (drive, format!("{plant:?} plant"))
+        }
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -273,7 +308,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
             signal.cancel();
         });
         eprintln!(
-            "robot-agent: {} up ({plant:?} plant), zenoh {}",
+            "robot-agent: {} up ({backend}), zenoh {}",
             config.robot_id,
             session.zid()
         );
@@ -288,6 +323,70 @@ fn run_agent(args: RunArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("closing zenoh: {e}"))?;
         Ok(())
     })
+}
+
+fn run_emulator(args: EmulateArgs) -> Result<()> {
+    use robot_agent::driver::emulator::{Emulator, EmulatorConfig};
+    use std::io::Write;
+    let mut params = match &args.config {
+        Some(path) => Params::load(path)?,
+        None => Params::default(),
+    };
+    if let Some(m) = args.modules {
+        params.modules = m;
+    }
+    params.validate()?;
+    let modules = params.modules;
+    let emulator = Emulator::start(EmulatorConfig {
+        plant: args.plant,
+        params,
+        telemetry_hz: args.telemetry_hz,
+        ..EmulatorConfig::default()
+    })?;
+    let device = emulator.device_path().to_path_buf();
+    if let Some(link) = &args.link {
+        // Replace a stale link from an earlier run, never anything else.
+        if std::fs::symlink_metadata(link).is_ok_and(|m| m.file_type().is_symlink()) {
+            std::fs::remove_file(link)
+                .with_context(|| format!("removing the old link {}", link.display()))?;
+        }
+        std::os::unix::fs::symlink(&device, link)
+            .with_context(|| format!("linking {} to {}", link.display(), device.display()))?;
+    }
+    let mut stdout = std::io::stdout();
+    writeln!(stdout, "pty {}", device.display())
+        .and_then(|()| stdout.flush())
+        .context("writing the device path")?;
+    eprintln!(
+        "emulate-mcu: {:?} plant, {modules} modules, telemetry {} Hz on {}",
+        args.plant,
+        args.telemetry_hz,
+        device.display()
+    );
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let mut check = tokio::time::interval(Duration::from_millis(100));
+        tokio::select! {
+            () = wait_for_signal() => {}
+            () = async {
+                while emulator.is_running() {
+                    check.tick().await;
+                }
+            } => {}
+        }
+    });
+    let failure = emulator.stop();
+    if let Some(link) = &args.link
+        && std::fs::read_link(link).is_ok_and(|target| target == device)
+    {
+        std::fs::remove_file(link).with_context(|| format!("removing {}", link.display()))?;
+    }
+    match failure {
+        Some(why) => bail!("the emulator stopped: {why}"),
+        None => Ok(()),
+    }
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -190,18 +190,54 @@ fn halving_the_plant_step_changes_the_metrics_by_less_than_the_tolerance() {
     for plant in [PlantKind::Kinematic, PlantKind::Dynamic] {
         for speed in [0.08, 0.2] {
             let base = scenario(plant, speed, Law::Paper, Gains::SIMULATION);
-            let coarse = metrics(&Scenario { plant_step_s: Some(1e-3), ..base.clone() });
-            let fine = metrics(&Scenario { plant_step_s: Some(5e-4), ..base.clone() });
+            let coarse = metrics(&Scenario {
+                plant_step_s: Some(1e-3),
+                ..base.clone()
+            });
+            let fine = metrics(&Scenario {
+                plant_step_s: Some(5e-4),
+                ..base.clone()
+            });
             let close = |a: f64, b: f64, tol: f64, what: &str| {
                 assert!((a - b).abs() <= tol, "{plant:?} {speed}: {what} {a} vs {b}");
             };
-            close(coarse.rear_xtrack_max_m, fine.rear_xtrack_max_m, 1e-4, "xtrack max");
-            close(coarse.rear_xtrack_final_m, fine.rear_xtrack_final_m, 1e-4, "xtrack final");
-            close(coarse.front_radius_m.expect("fit"), fine.front_radius_m.expect("fit"), 1e-4, "front radius");
-            close(coarse.rear_radius_m.expect("fit"), fine.rear_radius_m.expect("fit"), 1e-4, "rear radius");
+            close(
+                coarse.rear_xtrack_max_m,
+                fine.rear_xtrack_max_m,
+                1e-4,
+                "xtrack max",
+            );
+            close(
+                coarse.rear_xtrack_final_m,
+                fine.rear_xtrack_final_m,
+                1e-4,
+                "xtrack final",
+            );
+            close(
+                coarse.front_radius_m.expect("fit"),
+                fine.front_radius_m.expect("fit"),
+                1e-4,
+                "front radius",
+            );
+            close(
+                coarse.rear_radius_m.expect("fit"),
+                fine.rear_radius_m.expect("fit"),
+                1e-4,
+                "rear radius",
+            );
             close(coarse.joint_max_rad, fine.joint_max_rad, 1e-3, "joint max");
-            close(coarse.joint_final_rad, fine.joint_final_rad, 1e-3, "joint final");
-            close(coarse.settle_time_s.unwrap_or(-1.0), fine.settle_time_s.unwrap_or(-1.0), 0.01, "settle");
+            close(
+                coarse.joint_final_rad,
+                fine.joint_final_rad,
+                1e-3,
+                "joint final",
+            );
+            close(
+                coarse.settle_time_s.unwrap_or(-1.0),
+                fine.settle_time_s.unwrap_or(-1.0),
+                0.01,
+                "settle",
+            );
             if let (Some(a), Some(b)) = (coarse.battery_energy_j, fine.battery_energy_j) {
                 close(a, b, 0.01 * b.abs(), "energy");
             }
@@ -212,18 +248,53 @@ fn halving_the_plant_step_changes_the_metrics_by_less_than_the_tolerance() {
 #[test]
 fn on_the_dynamic_plant_the_rear_converges_and_the_better_laws_spend_less() {
     for speed in [0.08, 0.2] {
-        let paper = metrics(&scenario(PlantKind::Dynamic, speed, Law::Paper, Gains::SIMULATION));
-        let ff = metrics(&scenario(PlantKind::Dynamic, speed, Law::Feedforward, Gains::SIMULATION));
-        let path = metrics(&scenario(PlantKind::Dynamic, speed, Law::Path, Gains::SIMULATION));
+        let paper = metrics(&scenario(
+            PlantKind::Dynamic,
+            speed,
+            Law::Paper,
+            Gains::SIMULATION,
+        ));
+        let ff = metrics(&scenario(
+            PlantKind::Dynamic,
+            speed,
+            Law::Feedforward,
+            Gains::SIMULATION,
+        ));
+        let path = metrics(&scenario(
+            PlantKind::Dynamic,
+            speed,
+            Law::Path,
+            Gains::SIMULATION,
+        ));
         for (name, m) in [("paper", &paper), ("feedforward", &ff), ("path", &path)] {
             assert!(m.settle_time_s.is_some(), "{name} at {speed}: {m:?}");
-            assert!(m.rear_xtrack_final_m.abs() < 0.002, "{name} at {speed}: {m:?}");
+            assert!(
+                m.rear_xtrack_final_m.abs() < 0.002,
+                "{name} at {speed}: {m:?}"
+            );
             // The rear must not push the front more than 2 cm off its commanded circle.
-            assert!(m.front_radius_error_m.expect("fit").abs() < 0.02, "{name} at {speed}: {m:?}");
-            assert!(m.joint_max_rad < 0.8 * std::f64::consts::FRAC_PI_4 + 0.2, "{name} at {speed}: {m:?}");
+            assert!(
+                m.front_radius_error_m.expect("fit").abs() < 0.02,
+                "{name} at {speed}: {m:?}"
+            );
+            assert!(
+                m.joint_max_rad < 0.8 * std::f64::consts::FRAC_PI_4 + 0.2,
+                "{name} at {speed}: {m:?}"
+            );
         }
-        let energy = |m: &Metrics| m.battery_energy_j.expect("the dynamic plant meters its battery");
-        assert!(energy(&ff) < energy(&paper), "at {speed}: feedforward {} J vs paper {} J", energy(&ff), energy(&paper));
-        assert!(path.rear_xtrack_max_m <= paper.rear_xtrack_max_m, "at {speed}");
+        let energy = |m: &Metrics| {
+            m.battery_energy_j
+                .expect("the dynamic plant meters its battery")
+        };
+        assert!(
+            energy(&ff) < energy(&paper),
+            "at {speed}: feedforward {} J vs paper {} J",
+            energy(&ff),
+            energy(&paper)
+        );
+        assert!(
+            path.rear_xtrack_max_m <= paper.rear_xtrack_max_m,
+            "at {speed}"
+        );
     }
 }

@@ -361,12 +361,22 @@ mod tests {
         let mut i = input(Twist::new(0.1, 0.0), 0.0);
         i.follower_yaw_rate_rad_s = 0.2;
         let state = FollowerState {
-            pid: PidState { integral_rad_s: 0.5 },
+            pid: PidState {
+                integral_rad_s: 0.5,
+            },
             previous_turn_rate_rad_s: 0.5,
             ..FollowerState::default()
         };
-        let gains = Gains { kp: 0.0, ki: 0.0, kd: 0.0 };
+        let gains = Gains {
+            kp: 0.0,
+            ki: 0.0,
+            kd: 0.0,
+        };
         let (next, _) = step(Law::Paper, DesiredModel::Paper, state, &i, &gains, &G, 0.01);
-        assert!((next.pid.integral_rad_s - 0.49).abs() < 1e-12, "{}", next.pid.integral_rad_s);
+        assert!(
+            (next.pid.integral_rad_s - 0.49).abs() < 1e-12,
+            "{}",
+            next.pid.integral_rad_s
+        );
     }
 }

@@ -78,11 +78,13 @@ impl PathHistory {
         hitch: Point2<f64>,
         radius_m: f64,
     ) -> Option<Point2<f64>> {
+        // Squared distances: no square root per point on the walk.
+        let r2 = radius_m * radius_m;
         let mut newer = current;
-        let mut inside = (newer - hitch).norm() < radius_m;
+        let mut inside = (newer - hitch).norm_squared() < r2;
         for age in 0..self.len {
             let older = self.nth_newest(age);
-            let outside = (older - hitch).norm() >= radius_m;
+            let outside = (older - hitch).norm_squared() >= r2;
             if inside && outside {
                 return Some(circle_exit(newer, older, hitch, radius_m));
             }

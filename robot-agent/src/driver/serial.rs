@@ -1,0 +1,878 @@
+//! [`SerialDrive`]: the robot's real [`Drive`], speaking the serial protocol to its MCU.
+//!
+//! `docs/serial-protocol.md` is the contract; this is the host's side of it.
+//!
+//! - [`SerialDrive::open`] opens the device (a UART, a USB CDC port, or the slave of a
+//!   pseudo-terminal such as the [emulator](super::emulator)'s) with `O_NONBLOCK | O_NOCTTY`,
+//!   takes an exclusive `flock` on it (a second agent on the same port fails with
+//!   [`SerialError::Busy`]; unlike `TIOCEXCL` the lock dies with the process, even when the
+//!   other end keeps the terminal open, as the emulator does), sets it raw 8N1 with no flow
+//!   control, throws away the input queued before it was opened, and does the start-up
+//!   exchange on the caller's thread:
+//!   a HelloRequest every 100 ms until a Hello arrives, whose version and module count must
+//!   match ([`SerialError::VersionMismatch`], [`SerialError::ModuleMismatch`]).
+//! - Two threads then own the port. `serial-rx` polls it (waking at least every 20 ms to check
+//!   its stop flag), feeds a [`FrameDecoder`] and publishes the newest valid telemetry through a
+//!   triple buffer; its counters live in atomics. `serial-tx` writes the setpoint frames it is
+//!   handed through a bounded channel, newest first (stale ones still queued are skipped); it
+//!   ends when the channel closes, after writing what was queued, so the control loop's final
+//!   zero setpoints still go out on shutdown.
+//! - [`Drive::step`] never waits on the port: it validates and encodes the setpoints, hands
+//!   them over with `try_send`, copies the newest telemetry into the [`Reading`], and fails with
+//!   [`DriveError::Link`] when the port failed, when no valid telemetry arrived for
+//!   [`SerialConfig::telemetry_timeout`], when the MCU restarted (a Hello mid-session), or when
+//!   the telemetry carries a fault flag. The control loop then halts (zero setpoints keep going
+//!   out) and recovers by itself once the link is healthy again. A failed port stays failed:
+//!   the drive does not reopen the device.
+//!
+//! `WATCHDOG_TRIPPED` is expected at start-up, before the MCU has seen any setpoints of this
+//! session, so it counts as a fault only once [`SerialConfig::telemetry_timeout`] has passed
+//! since the first setpoints were handed over (and since the last MCU restart).
+//!
+//! Port access uses `rustix` (termios, `poll`, and for the emulator the pty calls): its API is
+//! safe, so the workspace's `unsafe_code = "forbid"` holds; it is already in the dependency
+//! graph and needs no C library such as libudev; and `poll` with a timeout is what lets each
+//! I/O thread notice its stop flag. The `serialport` crate would add a second layer (and its
+//! own `nix`) over the same termios calls without the pty side the emulator needs.
+
+use crate::control::kinematics::WheelPair;
+use crate::driver::protocol::{
+    FrameDecoder, Hello, HelloRequest, MAX_ENCODED_FRAME_BYTES, MIN_MODULES, Message,
+    PROTOCOL_VERSION, ProtocolError, Setpoints, StatusFlags, Telemetry, encode,
+};
+use crate::params::{MAX_MODULES, Params};
+use crate::plant::{Drive, DriveError, Reading, check_setpoints};
+use rustix::event::{PollFd, PollFlags, Timespec};
+use rustix::fs::{FlockOperation, Mode, OFlags};
+use rustix::io::Errno;
+use rustix::termios::{ControlModes, InputModes, OptionalActions, QueueSelector, SpecialCodeIndex};
+use std::os::fd::{AsFd, OwnedFd};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Default line rate, baud: the slowest that carries 8-module telemetry above the control rate
+/// (the specification's section 1); ignored by USB CDC ports and pseudo-terminals.
+pub const DEFAULT_BAUD: u32 = 921_600;
+
+/// Default telemetry timeout: ten control periods at 100 Hz, the MCU's own watchdog time.
+pub const DEFAULT_TELEMETRY_TIMEOUT: Duration = Duration::from_millis(100);
+
+/// Default time to wait for the MCU's Hello at open (twenty HelloRequests).
+pub const DEFAULT_HELLO_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Interval between HelloRequests at start-up (the specification's section 8).
+pub const HELLO_RETRY: Duration = Duration::from_millis(100);
+
+/// The longest the receive thread sleeps in `poll` before it looks at its stop flag again.
+const POLL_INTERVAL: Duration = Duration::from_millis(20);
+
+/// Setpoint frames the transmit thread may have queued; more means it is stuck on the port.
+const SETPOINTS_QUEUE: usize = 4;
+
+/// Bytes read from the port per call: several telemetry frames.
+const READ_CHUNK_BYTES: usize = 1024;
+
+/// One encoded, delimited frame on its way to the transmit thread (no heap).
+type WireFrame = heapless::Vec<u8, { MAX_ENCODED_FRAME_BYTES + 2 }>;
+
+/// How the port is driven.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SerialConfig {
+    /// Line rate, baud (ignored by USB CDC ports and pseudo-terminals).
+    pub baud: u32,
+    /// No valid telemetry for this long and [`Drive::step`] fails.
+    pub telemetry_timeout: Duration,
+    /// How long [`SerialDrive::open`] waits for the MCU's Hello.
+    pub hello_timeout: Duration,
+}
+
+impl Default for SerialConfig {
+    fn default() -> Self {
+        Self {
+            baud: DEFAULT_BAUD,
+            telemetry_timeout: DEFAULT_TELEMETRY_TIMEOUT,
+            hello_timeout: DEFAULT_HELLO_TIMEOUT,
+        }
+    }
+}
+
+/// Why the serial drive could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SerialError {
+    /// The configured module count cannot travel in the protocol.
+    #[error("module count {modules} outside {MIN_MODULES}..={MAX_MODULES}")]
+    BadModuleCount {
+        /// The configured count.
+        modules: usize,
+    },
+    /// The device could not be opened.
+    #[error("cannot open serial device {}", path.display())]
+    Open {
+        /// The device.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Another process (another agent) holds the device.
+    #[error("serial device {} is in use by another process", path.display())]
+    Busy {
+        /// The device.
+        path: PathBuf,
+    },
+    /// The device is not a terminal, or refused the raw 8N1 settings or the line rate.
+    #[error("cannot configure serial device {}", path.display())]
+    Configure {
+        /// The device.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Reading or writing failed during the start-up exchange.
+    #[error("serial device {}", path.display())]
+    Io {
+        /// The device.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The device hung up during the start-up exchange.
+    #[error("serial device {} hung up", path.display())]
+    HungUp {
+        /// The device.
+        path: PathBuf,
+    },
+    /// No Hello arrived in time.
+    #[error("no Hello from the MCU on {} within {waited_ms} ms", path.display())]
+    NoHello {
+        /// The device.
+        path: PathBuf,
+        /// How long the drive waited, ms.
+        waited_ms: u64,
+    },
+    /// The MCU speaks another protocol version; the host refuses to drive it.
+    #[error("the MCU speaks protocol version {mcu}, this agent speaks version {host}")]
+    VersionMismatch {
+        /// The version in the MCU's Hello.
+        mcu: u8,
+        /// [`PROTOCOL_VERSION`].
+        host: u8,
+    },
+    /// The MCU drives another number of modules than the configuration says.
+    #[error("the MCU drives {mcu} modules, the configuration says {configured}")]
+    ModuleMismatch {
+        /// Modules in the MCU's Hello.
+        mcu: usize,
+        /// Modules configured.
+        configured: usize,
+    },
+    /// A start-up frame could not be encoded.
+    #[error("start-up frame")]
+    Protocol(#[from] ProtocolError),
+    /// An I/O thread could not be started.
+    #[error("cannot start the serial I/O threads")]
+    Thread(#[source] std::io::Error),
+}
+
+/// What the link has seen since [`SerialDrive::open`] (the decoder's counters include the
+/// start-up exchange).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LinkStats {
+    /// Frames decoded into a message.
+    pub frames_ok: u64,
+    /// Frames refused by the decoder (bad COBS, CRC, version, type, length).
+    pub frames_corrupt: u64,
+    /// Bytes the decoder discarded.
+    pub bytes_dropped: u64,
+    /// Valid telemetry frames taken.
+    pub telemetry_frames: u64,
+    /// Telemetry frames missing from the sequence numbers (lost or corrupt on the way).
+    pub telemetry_lost: u64,
+    /// Valid frames refused all the same: telemetry for another module count, or a message
+    /// that only a host sends.
+    pub frames_refused: u64,
+    /// Setpoint frames written to the port.
+    pub setpoints_sent: u64,
+    /// Setpoint frames dropped: superseded while queued, refused by a full queue, or not
+    /// written within the telemetry timeout.
+    pub setpoints_dropped: u64,
+    /// Hellos received after the start-up exchange (MCU restarts).
+    pub mcu_restarts: u64,
+    /// Time since the newest valid telemetry (since the Hello while none has arrived).
+    pub telemetry_age: Duration,
+    /// Status flags of the newest telemetry.
+    pub status: StatusFlags,
+    /// The MCU's `last_setpoints_seq` in the newest telemetry.
+    pub last_setpoints_seq: u16,
+}
+
+/// State shared by the drive and its I/O threads.
+#[derive(Debug, Default)]
+struct Shared {
+    /// Tells the receive thread to end.
+    stop: AtomicBool,
+    /// The port failed; the reason is in `failure`.
+    failed: AtomicBool,
+    failure: Mutex<Option<String>>,
+    frames_ok: AtomicU64,
+    frames_corrupt: AtomicU64,
+    bytes_dropped: AtomicU64,
+    telemetry_frames: AtomicU64,
+    telemetry_lost: AtomicU64,
+    frames_refused: AtomicU64,
+    setpoints_sent: AtomicU64,
+    setpoints_dropped: AtomicU64,
+    mcu_restarts: AtomicU64,
+    /// When the newest valid telemetry arrived, ns since the drive's epoch.
+    last_telemetry_ns: AtomicU64,
+    status_bits: AtomicU16,
+    last_setpoints_seq: AtomicU16,
+}
+
+impl Shared {
+    /// Records the first failure of the port; later ones are consequences of it.
+    fn fail(&self, why: String) {
+        let mut failure = self.failure.lock().unwrap_or_else(PoisonError::into_inner);
+        if failure.is_none() {
+            *failure = Some(why);
+        }
+        self.failed.store(true, Ordering::Release);
+    }
+
+    fn failure(&self) -> String {
+        self.failure
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+            .unwrap_or_default()
+    }
+}
+
+/// The newest telemetry, handed from the receive thread to `step`.
+#[derive(Debug, Clone, Default)]
+struct Latest {
+    telemetry: Telemetry,
+    /// Telemetry frames published so far: tells `step` whether this one is new.
+    count: u64,
+}
+
+/// The hardware [`Drive`]: wheel setpoints out over a serial port, MCU telemetry back.
+pub struct SerialDrive {
+    path: PathBuf,
+    modules: usize,
+    config: SerialConfig,
+    hello: Hello,
+    epoch: Instant,
+    /// Held so that the device, and its lock, stay open for as long as the drive, even after
+    /// an I/O thread ended on a failure.
+    _port: Arc<OwnedFd>,
+    shared: Arc<Shared>,
+    telemetry: triple_buffer::Output<Latest>,
+    seen_telemetry: u64,
+    seen_restarts: u64,
+    status: StatusFlags,
+    setpoints_tx: Option<SyncSender<WireFrame>>,
+    setpoints_seq: u16,
+    /// Encoding buffer, reused so that a step does not allocate.
+    scratch: Vec<u8>,
+    reading: Reading,
+    /// Until when a `WATCHDOG_TRIPPED` flag is still the MCU's state from before this session's
+    /// setpoints; `None` until the first setpoints are handed over.
+    watchdog_grace_until: Option<Instant>,
+    receiver: Option<JoinHandle<()>>,
+    transmitter: Option<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for SerialDrive {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SerialDrive")
+            .field("path", &self.path)
+            .field("modules", &self.modules)
+            .field("hello", &self.hello)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SerialDrive {
+    /// Opens `path`, checks the MCU's Hello against `params.modules` and starts the I/O
+    /// threads.
+    pub fn open(path: &Path, params: &Params, config: SerialConfig) -> Result<Self, SerialError> {
+        let modules = params.modules;
+        if !(MIN_MODULES..=MAX_MODULES).contains(&modules) {
+            return Err(SerialError::BadModuleCount { modules });
+        }
+        let path = path.to_path_buf();
+        let port = rustix::fs::open(
+            &path,
+            OFlags::RDWR | OFlags::NOCTTY | OFlags::NONBLOCK | OFlags::CLOEXEC,
+            Mode::empty(),
+        )
+        .map_err(|e| SerialError::Open {
+            path: path.clone(),
+            source: e.into(),
+        })?;
+        // Exclusive: a second agent on the same port would interleave its setpoints with ours.
+        match rustix::fs::flock(&port, FlockOperation::NonBlockingLockExclusive) {
+            Ok(()) => {}
+            Err(Errno::WOULDBLOCK) => return Err(SerialError::Busy { path }),
+            Err(e) => {
+                return Err(SerialError::Open {
+                    path,
+                    source: e.into(),
+                });
+            }
+        }
+        let configure = |result: rustix::io::Result<()>| {
+            result.map_err(|e| SerialError::Configure {
+                path: path.clone(),
+                source: e.into(),
+            })
+        };
+        configure(configure_raw(&port, Some(config.baud)))?;
+        // Whatever the MCU sent before we listened is stale.
+        configure(rustix::termios::tcflush(&port, QueueSelector::IFlush))?;
+
+        let mut decoder = FrameDecoder::new();
+        let (hello, requests_sent) = handshake(&port, &path, &mut decoder, config.hello_timeout)?;
+        if hello.protocol_version != PROTOCOL_VERSION {
+            return Err(SerialError::VersionMismatch {
+                mcu: hello.protocol_version,
+                host: PROTOCOL_VERSION,
+            });
+        }
+        if hello.modules != modules {
+            return Err(SerialError::ModuleMismatch {
+                mcu: hello.modules,
+                configured: modules,
+            });
+        }
+
+        let epoch = Instant::now();
+        let port = Arc::new(port);
+        let shared = Arc::new(Shared::default());
+        let (latest_in, latest_out) = triple_buffer::triple_buffer(&Latest::default());
+        let (setpoints_tx, setpoints_rx) = sync_channel(SETPOINTS_QUEUE);
+        let receiver = {
+            let (port, shared) = (port.clone(), shared.clone());
+            std::thread::Builder::new()
+                .name("serial-rx".into())
+                .spawn(move || {
+                    Receive {
+                        port,
+                        decoder,
+                        shared,
+                        latest: latest_in,
+                        modules,
+                        epoch,
+                        count: 0,
+                        last_seq: None,
+                        last_hello_seq: hello.seq,
+                        answers_pending: requests_sent,
+                    }
+                    .run();
+                })
+                .map_err(SerialError::Thread)?
+        };
+        let transmitter = {
+            let (port, shared) = (port.clone(), shared.clone());
+            let write_timeout = config.telemetry_timeout;
+            std::thread::Builder::new()
+                .name("serial-tx".into())
+                .spawn(move || transmit(&port, &setpoints_rx, &shared, write_timeout))
+        };
+        let transmitter = match transmitter {
+            Ok(t) => t,
+            Err(e) => {
+                shared.stop.store(true, Ordering::Release);
+                if receiver.join().is_err() {
+                    eprintln!("serial-rx thread panicked");
+                }
+                return Err(SerialError::Thread(e));
+            }
+        };
+        Ok(Self {
+            path,
+            modules,
+            config,
+            hello,
+            epoch,
+            _port: port,
+            shared,
+            telemetry: latest_out,
+            seen_telemetry: 0,
+            seen_restarts: 0,
+            status: StatusFlags::empty(),
+            setpoints_tx: Some(setpoints_tx),
+            setpoints_seq: 0,
+            scratch: Vec::with_capacity(MAX_ENCODED_FRAME_BYTES + 2),
+            reading: Reading::zeroed(modules),
+            watchdog_grace_until: None,
+            receiver: Some(receiver),
+            transmitter: Some(transmitter),
+        })
+    }
+
+    /// The MCU's Hello from the start-up exchange.
+    pub fn hello(&self) -> Hello {
+        self.hello
+    }
+
+    /// The device this drive talks to.
+    pub fn device_path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The settings the drive was opened with.
+    pub fn config(&self) -> &SerialConfig {
+        &self.config
+    }
+
+    /// The link's counters and the newest telemetry's age and status.
+    pub fn stats(&self) -> LinkStats {
+        let s = &self.shared;
+        let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        LinkStats {
+            frames_ok: load(&s.frames_ok),
+            frames_corrupt: load(&s.frames_corrupt),
+            bytes_dropped: load(&s.bytes_dropped),
+            telemetry_frames: load(&s.telemetry_frames),
+            telemetry_lost: load(&s.telemetry_lost),
+            frames_refused: load(&s.frames_refused),
+            setpoints_sent: load(&s.setpoints_sent),
+            setpoints_dropped: load(&s.setpoints_dropped),
+            mcu_restarts: load(&s.mcu_restarts),
+            telemetry_age: self.telemetry_age(),
+            status: StatusFlags::from_bits_retain(s.status_bits.load(Ordering::Relaxed)),
+            last_setpoints_seq: s.last_setpoints_seq.load(Ordering::Relaxed),
+        }
+    }
+
+    fn telemetry_age(&self) -> Duration {
+        let last_ns = self.shared.last_telemetry_ns.load(Ordering::Acquire);
+        Duration::from_nanos(nanos_since(self.epoch).saturating_sub(last_ns))
+    }
+
+    /// Encodes the setpoints and hands them to the transmit thread without waiting.
+    fn hand_over(&mut self, setpoints: &[WheelPair]) -> Result<(), DriveError> {
+        let refused = |e: ProtocolError| DriveError::Step(format!("setpoints not sendable: {e}"));
+        let message = Setpoints::all_enabled(self.setpoints_seq, setpoints).map_err(refused)?;
+        self.scratch.clear();
+        encode(&Message::Setpoints(message), &mut self.scratch).map_err(refused)?;
+        let frame = WireFrame::from_slice(&self.scratch).map_err(|_| {
+            refused(ProtocolError::FrameTooLong {
+                max_bytes: MAX_ENCODED_FRAME_BYTES,
+            })
+        })?;
+        self.setpoints_seq = self.setpoints_seq.wrapping_add(1);
+        if let Some(tx) = &self.setpoints_tx {
+            match tx.try_send(frame) {
+                Ok(()) => {}
+                Err(TrySendError::Full(_)) => {
+                    self.shared
+                        .setpoints_dropped
+                        .fetch_add(1, Ordering::Relaxed);
+                }
+                Err(TrySendError::Disconnected(_)) => {
+                    self.shared.fail("the transmit thread ended".into());
+                }
+            }
+        }
+        if self.watchdog_grace_until.is_none() {
+            self.watchdog_grace_until = Some(Instant::now() + self.config.telemetry_timeout);
+        }
+        Ok(())
+    }
+
+    /// Copies the newest telemetry, if there is a new one, into the reading.
+    fn take_telemetry(&mut self) {
+        let latest = self.telemetry.read();
+        if latest.count != self.seen_telemetry {
+            self.seen_telemetry = latest.count;
+            latest.telemetry.fill_reading(&mut self.reading);
+            self.status = latest.telemetry.status;
+        }
+    }
+
+    /// Whether the link and the MCU are fit to drive.
+    fn health(&mut self) -> Result<(), DriveError> {
+        if self.shared.failed.load(Ordering::Acquire) {
+            return Err(DriveError::Link(format!(
+                "{}: {}",
+                self.path.display(),
+                self.shared.failure()
+            )));
+        }
+        let restarts = self.shared.mcu_restarts.load(Ordering::Acquire);
+        if restarts != self.seen_restarts {
+            self.seen_restarts = restarts;
+            // The restarted MCU's watchdog is tripped until our setpoints reach it again.
+            self.watchdog_grace_until = None;
+            return Err(DriveError::Link(format!(
+                "{}: the MCU restarted (Hello mid-session)",
+                self.path.display()
+            )));
+        }
+        let age = self.telemetry_age();
+        if age > self.config.telemetry_timeout {
+            return Err(DriveError::Link(format!(
+                "{}: no valid telemetry for {:.1} ms (timeout {} ms)",
+                self.path.display(),
+                age.as_secs_f64() * 1e3,
+                self.config.telemetry_timeout.as_millis()
+            )));
+        }
+        let mut faults = self.status & StatusFlags::FAULTS;
+        let in_grace = self
+            .watchdog_grace_until
+            .is_none_or(|until| Instant::now() < until);
+        if in_grace {
+            faults.remove(StatusFlags::WATCHDOG_TRIPPED);
+        }
+        if !faults.is_empty() {
+            return Err(DriveError::Link(format!(
+                "{}: the MCU reports {faults:?}",
+                self.path.display()
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl Drive for SerialDrive {
+    fn modules(&self) -> usize {
+        self.modules
+    }
+
+    /// Hands `setpoints` to the transmit thread and takes the newest telemetry; `dt_s` is not
+    /// used (the MCU keeps its own time).
+    fn step(&mut self, setpoints: &[WheelPair], _dt_s: f64) -> Result<(), DriveError> {
+        check_setpoints(setpoints, self.modules)?;
+        self.hand_over(setpoints)?;
+        self.take_telemetry();
+        self.health()
+    }
+
+    fn reading(&self) -> &Reading {
+        &self.reading
+    }
+}
+
+impl Drop for SerialDrive {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Release);
+        // Closing the channel ends the transmit thread once it has written what is queued.
+        self.setpoints_tx = None;
+        for (name, thread) in [
+            ("serial-tx", self.transmitter.take()),
+            ("serial-rx", self.receiver.take()),
+        ] {
+            if let Some(t) = thread
+                && t.join().is_err()
+            {
+                eprintln!("{name} thread panicked");
+            }
+        }
+    }
+}
+
+/// Sets a terminal raw: 8 data bits, no parity, 1 stop bit, no flow control, no echo and no
+/// byte translation, the receiver on and the modem lines ignored; at `baud` if given.
+pub(crate) fn configure_raw<Fd: AsFd>(fd: &Fd, baud: Option<u32>) -> rustix::io::Result<()> {
+    let mut t = rustix::termios::tcgetattr(fd)?;
+    t.make_raw();
+    // Software flow control would swallow the bytes 0x11 and 0x13 of our binary frames.
+    t.input_modes
+        .remove(InputModes::IXON | InputModes::IXOFF | InputModes::IXANY);
+    t.control_modes
+        .remove(ControlModes::CSTOPB | ControlModes::CRTSCTS);
+    t.control_modes
+        .insert(ControlModes::CLOCAL | ControlModes::CREAD);
+    // A read returns whatever has arrived; the threads wait in poll, not in read.
+    t.special_codes[SpecialCodeIndex::VMIN] = 1;
+    t.special_codes[SpecialCodeIndex::VTIME] = 0;
+    if let Some(baud) = baud {
+        t.set_speed(baud)?;
+    }
+    rustix::termios::tcsetattr(fd, OptionalActions::Now, &t)
+}
+
+/// Waits until `fd` reports one of `events` (or an error or hang-up) or `timeout` passes;
+/// returns what it reported (empty on timeout or interruption).
+pub(crate) fn wait_for<Fd: AsFd>(
+    fd: &Fd,
+    events: PollFlags,
+    timeout: Duration,
+) -> std::io::Result<PollFlags> {
+    let timeout = Timespec {
+        tv_sec: i64::try_from(timeout.as_secs()).unwrap_or(i64::MAX),
+        tv_nsec: timeout.subsec_nanos().into(),
+    };
+    let mut fds = [PollFd::new(fd, events)];
+    match rustix::event::poll(&mut fds, Some(&timeout)) {
+        Ok(_) => Ok(fds[0].revents()),
+        Err(Errno::INTR) => Ok(PollFlags::empty()),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Poll results that mean the device is gone.
+pub(crate) const HANG_UP: PollFlags = PollFlags::HUP.union(PollFlags::ERR).union(PollFlags::NVAL);
+
+/// Writes all of `bytes` to a non-blocking `fd`, waiting for room until `deadline`; `Ok(false)`
+/// if the deadline passed first (the rest of the frame is not written, and the receiver drops
+/// the part that was as a corrupt frame).
+pub(crate) fn write_frame<Fd: AsFd>(
+    fd: &Fd,
+    bytes: &[u8],
+    deadline: Instant,
+) -> std::io::Result<bool> {
+    let mut rest = bytes;
+    while !rest.is_empty() {
+        match rustix::io::write(fd, rest) {
+            Ok(written) if written > 0 => rest = rest.get(written..).unwrap_or_default(),
+            Ok(_) | Err(Errno::AGAIN) => {
+                let now = Instant::now();
+                if now >= deadline {
+                    return Ok(false);
+                }
+                let ready = wait_for(fd, PollFlags::OUT, deadline - now)?;
+                if ready.intersects(HANG_UP) && !ready.contains(PollFlags::OUT) {
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::BrokenPipe,
+                        "the device hung up",
+                    ));
+                }
+            }
+            Err(Errno::INTR) => {}
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(true)
+}
+
+/// Nanoseconds since `epoch`.
+fn nanos_since(epoch: Instant) -> u64 {
+    u64::try_from(epoch.elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// The start-up exchange: a HelloRequest every [`HELLO_RETRY`] until a Hello arrives; returns
+/// it and the number of requests sent (each of which the MCU may still answer).
+fn handshake(
+    port: &OwnedFd,
+    path: &Path,
+    decoder: &mut FrameDecoder,
+    timeout: Duration,
+) -> Result<(Hello, u16), SerialError> {
+    let io = |source: std::io::Error| SerialError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let start = Instant::now();
+    let deadline = start + timeout;
+    let mut next_request = start;
+    let mut seq = 0u16;
+    let mut frame = Vec::new();
+    let mut buf = [0u8; READ_CHUNK_BYTES];
+    loop {
+        let now = Instant::now();
+        if now >= deadline {
+            return Err(SerialError::NoHello {
+                path: path.to_path_buf(),
+                waited_ms: u64::try_from(timeout.as_millis()).unwrap_or(u64::MAX),
+            });
+        }
+        if now >= next_request {
+            frame.clear();
+            encode(&Message::HelloRequest(HelloRequest { seq }), &mut frame)?;
+            seq = seq.wrapping_add(1);
+            // A request that cannot be written in time is simply retried.
+            write_frame(port, &frame, deadline).map_err(io)?;
+            next_request += HELLO_RETRY;
+        }
+        let wait = next_request
+            .min(deadline)
+            .saturating_duration_since(Instant::now());
+        let ready = wait_for(port, PollFlags::IN, wait).map_err(io)?;
+        if ready.contains(PollFlags::IN) {
+            match rustix::io::read(port, &mut buf[..]) {
+                Ok(0) => {
+                    return Err(SerialError::HungUp {
+                        path: path.to_path_buf(),
+                    });
+                }
+                Ok(n) => decoder.push(buf.get(..n).unwrap_or_default()),
+                Err(Errno::AGAIN | Errno::INTR) => {}
+                Err(e) => return Err(io(e.into())),
+            }
+        } else if ready.intersects(HANG_UP) {
+            return Err(SerialError::HungUp {
+                path: path.to_path_buf(),
+            });
+        }
+        // Telemetry before the Hello is the MCU running on: not ours to act on yet.
+        while let Some(frame) = decoder.next_frame() {
+            if let Ok(Message::Hello(hello)) = frame {
+                return Ok((hello, seq));
+            }
+        }
+    }
+}
+
+/// The receive thread's state.
+struct Receive {
+    port: Arc<OwnedFd>,
+    decoder: FrameDecoder,
+    shared: Arc<Shared>,
+    latest: triple_buffer::Input<Latest>,
+    modules: usize,
+    epoch: Instant,
+    count: u64,
+    last_seq: Option<u16>,
+    /// `seq` of the newest Hello.
+    last_hello_seq: u16,
+    /// Start-up HelloRequests the MCU may still answer.
+    answers_pending: u16,
+}
+
+impl Receive {
+    /// Reads and decodes until told to stop or the port fails.
+    fn run(mut self) {
+        // The drive counts the Hello as the first sign of life.
+        self.shared
+            .last_telemetry_ns
+            .store(nanos_since(self.epoch), Ordering::Release);
+        let mut buf = [0u8; READ_CHUNK_BYTES];
+        while !self.shared.stop.load(Ordering::Acquire) {
+            let ready = match wait_for(&*self.port, PollFlags::IN, POLL_INTERVAL) {
+                Ok(ready) => ready,
+                Err(e) => return self.shared.fail(format!("poll: {e}")),
+            };
+            if ready.is_empty() {
+                continue;
+            }
+            // Bytes that arrived before a hang-up are still read first.
+            match rustix::io::read(&*self.port, &mut buf[..]) {
+                Ok(0) => return self.shared.fail("the device hung up".into()),
+                Ok(n) => self.decoder.push(buf.get(..n).unwrap_or_default()),
+                Err(Errno::AGAIN | Errno::INTR) => {
+                    if ready.intersects(HANG_UP) {
+                        return self.shared.fail("the device hung up".into());
+                    }
+                    continue;
+                }
+                Err(e) => return self.shared.fail(format!("read: {e}")),
+            }
+            while let Some(frame) = self.decoder.next_frame() {
+                match frame {
+                    Ok(Message::Telemetry(telemetry)) => self.take(telemetry),
+                    Ok(Message::Hello(hello)) => {
+                        if let Err(why) = self.restarted(hello) {
+                            self.publish_counters();
+                            return self.shared.fail(why);
+                        }
+                    }
+                    Ok(Message::Setpoints(_) | Message::HelloRequest(_)) => {
+                        self.shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                    }
+                    // Counted by the decoder; a corrupt frame costs only itself.
+                    Err(_) => {}
+                }
+            }
+            self.publish_counters();
+        }
+    }
+
+    fn take(&mut self, telemetry: Telemetry) {
+        let s = &self.shared;
+        if telemetry.modules.len() != self.modules {
+            s.frames_refused.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if let Some(previous) = self.last_seq {
+            let missing = telemetry.seq.wrapping_sub(previous).wrapping_sub(1);
+            s.telemetry_lost
+                .fetch_add(u64::from(missing), Ordering::Relaxed);
+        }
+        self.last_seq = Some(telemetry.seq);
+        s.status_bits
+            .store(telemetry.status.bits(), Ordering::Relaxed);
+        s.last_setpoints_seq
+            .store(telemetry.last_setpoints_seq, Ordering::Relaxed);
+        self.count += 1;
+        self.latest.write(Latest {
+            telemetry,
+            count: self.count,
+        });
+        s.telemetry_frames.fetch_add(1, Ordering::Relaxed);
+        s.last_telemetry_ns
+            .store(nanos_since(self.epoch), Ordering::Release);
+    }
+
+    /// A Hello after the start-up exchange. If it continues the MCU's count of Hellos within
+    /// the requests still unanswered, it is a late answer to one of them (the MCU may also have
+    /// sent its boot Hello just after the port was flushed). Otherwise the MCU restarted and
+    /// counts from zero again: the drive faults once, and an MCU that came back speaking another
+    /// version or driving another chain fails the port for good.
+    fn restarted(&mut self, hello: Hello) -> Result<(), String> {
+        let ahead = hello.seq.wrapping_sub(self.last_hello_seq);
+        self.last_hello_seq = hello.seq;
+        if (1..=self.answers_pending).contains(&ahead)
+            && hello.protocol_version == PROTOCOL_VERSION
+            && hello.modules == self.modules
+        {
+            self.answers_pending -= ahead;
+            return Ok(());
+        }
+        self.answers_pending = 0;
+        if hello.protocol_version != PROTOCOL_VERSION || hello.modules != self.modules {
+            return Err(format!(
+                "the MCU restarted speaking protocol version {} for {} modules (expected {} and {})",
+                hello.protocol_version, hello.modules, PROTOCOL_VERSION, self.modules
+            ));
+        }
+        self.last_seq = None;
+        self.shared.mcu_restarts.fetch_add(1, Ordering::Release);
+        Ok(())
+    }
+
+    fn publish_counters(&self) {
+        let stats = self.decoder.stats();
+        let s = &self.shared;
+        s.frames_ok.store(stats.frames_ok, Ordering::Relaxed);
+        s.frames_corrupt
+            .store(stats.frames_corrupt, Ordering::Relaxed);
+        s.bytes_dropped
+            .store(stats.bytes_dropped, Ordering::Relaxed);
+    }
+}
+
+/// The transmit thread: writes each frame it receives, the newest when several are queued,
+/// until the channel closes.
+fn transmit(
+    port: &OwnedFd,
+    frames: &Receiver<WireFrame>,
+    shared: &Shared,
+    write_timeout: Duration,
+) {
+    while let Ok(mut frame) = frames.recv() {
+        while let Ok(newer) = frames.try_recv() {
+            frame = newer;
+            shared.setpoints_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        if shared.failed.load(Ordering::Acquire) {
+            continue;
+        }
+        match write_frame(port, &frame, Instant::now() + write_timeout) {
+            Ok(true) => {
+                shared.setpoints_sent.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(false) => {
+                shared.setpoints_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => shared.fail(format!("write: {e}")),
+        }
+    }
+}
