@@ -251,7 +251,9 @@ fn a_chain_free_of_friction_keeps_its_energy() {
     let mut params = Params::default();
     params.contact.lateral_friction_limit_n = 1e-9;
     params.contact.wheel_traction_max_n = 1e-9;
-    let mut plant = DynamicPlant::new(&params, 0.0);
+    // At 1 ms, where the O(h) energy error of symplectic Euler stays under 0.1% (the test is
+    // about the centripetal terms, not the default step).
+    let mut plant = DynamicPlant::with_step(&params, 0.0, 1e-3);
     plant.set_supply_enabled(false);
     plant
         .set_velocities(&[0.1, 0.05, 1.5, 1.5], &[pair(0.0, 0.0); 2])

@@ -80,8 +80,7 @@ pub fn left(theta_rad: f64) -> Vector2<f64> {
 
 /// The yaw joint behind a module: `p - d1 e`.
 pub fn hitch_behind(leader: &Isometry2<f64>, g: &Geometry) -> Point2<f64> {
-    let theta = leader.rotation.angle();
-    Point2::from(leader.translation.vector - g.d1_m * forward(theta))
+    Point2::from(leader.translation.vector - g.d1_m * (leader.rotation * Vector2::x()))
 }
 
 /// Pose of the module trailing `leader` with heading `theta_follower` (corrected Eq. 2):

@@ -5,12 +5,16 @@
 //! the midpoint heading. Every other module's pose follows from the rigid chain (corrected
 //! Eq. 2) and the joint encoders, so the chain estimate never breaks its own geometry.
 
-use crate::control::kinematics::{follower_pose, forward, twist_from_wheels, wrap_angle};
+use crate::control::kinematics::twist_from_wheels;
 use crate::params::Geometry;
 use crate::plant::Reading;
-use nalgebra::Isometry2;
+use nalgebra::{Isometry2, Translation2, UnitComplex, Vector2};
 
 /// Advances the front pose by one step of `dt_s` from a sensor reading.
+///
+/// Headings stay unit complex numbers: one rotation per step (a single sine and cosine), and the
+/// midpoint heading is the bisector of the old and new headings, which is exact for a constant
+/// turn rate.
 pub fn advance_front(
     front: &Isometry2<f64>,
     reading: &Reading,
@@ -23,27 +27,33 @@ pub fn advance_front(
         return *front;
     };
     let v = twist_from_wheels(*wheels, g).v_m_s;
-    let theta = front.rotation.angle();
-    let mid = theta + 0.5 * yaw_rate * dt_s;
-    let position = front.translation.vector + v * dt_s * forward(mid);
-    Isometry2::new(position, wrap_angle(theta + yaw_rate * dt_s))
+    let mut rotation = front.rotation * UnitComplex::new(yaw_rate * dt_s);
+    rotation.renormalize();
+    let mid = (front.rotation * Vector2::x() + rotation * Vector2::x()).normalize();
+    let position = front.translation.vector + v * dt_s * mid;
+    Isometry2::from_parts(Translation2::from(position), rotation)
 }
 
-/// Fills `poses[1..]` from `poses[0]` and the joint encoder angles.
+/// Fills `poses[1..]` from `poses[0]` and the joint encoder angles (corrected Eq. 2:
+/// `p_f = p_l - d1 e_l - d2 e_f`, `theta_f = theta_l - joint`).
 pub fn chain_from_front(poses: &mut [Isometry2<f64>], joint_rad: &[f64], g: &Geometry) {
     for k in 1..poses.len() {
         let Some(joint) = joint_rad.get(k - 1) else {
             return;
         };
         let leader = poses[k - 1];
-        poses[k] = follower_pose(&leader, leader.rotation.angle() - joint, g);
+        let rotation = leader.rotation * UnitComplex::new(-joint);
+        let centre = leader.translation.vector
+            - g.d1_m * (leader.rotation * Vector2::x())
+            - g.d2_m * (rotation * Vector2::x());
+        poses[k] = Isometry2::from_parts(Translation2::from(centre), rotation);
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::{Twist, wheels_from_twist};
+    use crate::control::kinematics::{Twist, follower_pose, wheels_from_twist};
 
     #[test]
     fn a_circle_closes() {
@@ -74,5 +84,8 @@ mod tests {
         chain_from_front(&mut poses, &[0.3, -0.1], &g);
         assert!((poses[1].rotation.angle() + 0.3).abs() < 1e-12);
         assert!((poses[2].rotation.angle() + 0.2).abs() < 1e-12);
+        // The same as corrected Eq. 2 written with angles.
+        let expected = follower_pose(&poses[1], -0.2, &g);
+        assert!((expected.translation.vector - poses[2].translation.vector).norm() < 1e-12);
     }
 }

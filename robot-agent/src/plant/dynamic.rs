@@ -70,13 +70,14 @@
 //! but for the O(h^2) change of `M(q)` along the step, which the dissipation outweighs. The
 //! integration tests check this, and that a frictionless chain keeps its energy.
 //!
-//! Step size: 1 ms. Everything faster is collapsed stably onto its slow manifold (the current
-//! keeps `1 / (1 + h R / L)` = 11 % of a transient per step and transfers exactly its charge);
-//! the speed loops (30 ms) and the body motion are resolved to first order: halving the step
-//! moves the poses of a 10 s turn by 12 um (a violent stick-slip fight by about 1 mm), and a step
-//! of the two-module robot costs about 0.6 us in a release build (some 1700 times faster than
-//! real time on one core; about 800 times in the dev profile). Half a millisecond would double
-//! the cost for no visible gain.
+//! Step size: 2 ms (five steps per 100 Hz control tick). Everything faster is collapsed stably
+//! onto its slow manifold (at 1 ms the current keeps `1 / (1 + h R / L)` = 11 % of a transient
+//! per step and transfers exactly its charge; at 2 ms 6 %); the speed loops (30 ms) and the body
+//! motion are resolved to first order: going from 1 ms to 0.5 ms moves the poses of a 10 s turn by
+//! 12 um (a violent stick-slip fight by about 1 mm), and going from 2 ms to 1 ms changes every
+//! metric of the paper's scenarios by less than the tolerances of the simulator's step-halving
+//! test (0.1 mm, 1 mrad, 1 % energy). A 1 ms step of the two-module robot costs about 0.6 us in a
+//! release build; 2 ms halves the cost of a simulated second.
 //!
 //! Outputs: the truth's forward and sideways speeds are the velocities the last step solved for,
 //! in the frame it solved them in (so a sticking module reports exactly zero slip); poses are at
@@ -98,7 +99,7 @@ use crate::params::Params;
 use nalgebra::{DVector, Isometry2, Vector2};
 
 /// Default internal integration step, s (see the module docs for the choice).
-pub const DEFAULT_STEP_S: f64 = 1e-3;
+pub const DEFAULT_STEP_S: f64 = 2e-3;
 
 /// Tolerance on the joint angle for reporting a joint as resting on its stop, rad.
 const AT_STOP_TOLERANCE_RAD: f64 = 1e-9;

@@ -204,8 +204,8 @@ impl<const N: usize> KinematicPlant<N> {
                 - g.d2_m * r * left_of(&s.heading[k]);
         }
         d.position_m = vel[0];
-        for k in 0..N {
-            d.heading[k] = rate[k] * left_of(&s.heading[k]);
+        for ((dh, h), r) in d.heading.iter_mut().zip(&s.heading).zip(&rate) {
+            *dh = *r * left_of(h);
         }
         (d, (rate, vel))
     }
