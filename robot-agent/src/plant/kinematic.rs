@@ -8,7 +8,9 @@
 //! (`Passive`); its position follows from the rigid joint (corrected Eq. 2), so a steered
 //! follower whose heading disagrees with the chain slides sideways, and the plant reports that
 //! lateral slip speed. The joints' end stops are enforced: at a stop, the follower is dragged
-//! round with its leader. Fixed-step RK4 at 1 ms; setpoints are held over a `step` call.
+//! round with its leader. Fixed-step RK4 at 1 ms for the pose, with the wheels' lag solved
+//! exactly at the stage times (it is linear and held setpoints make it exact); setpoints are held
+//! over a `step` call.
 
 use crate::control::kinematics::{Twist, WheelPair, follower_pose, forward};
 use crate::params::{Geometry, Params};
@@ -35,7 +37,6 @@ pub const STEP_S: f64 = 1e-3;
 struct State<const N: usize> {
     position_m: Vector2<f64>,
     heading: [Vector2<f64>; N],
-    wheel_rad_s: [WheelPair; N],
 }
 
 impl<const N: usize> State<N> {
@@ -44,8 +45,6 @@ impl<const N: usize> State<N> {
         s.position_m += h * d.position_m;
         for k in 0..N {
             s.heading[k] += h * d.heading[k];
-            s.wheel_rad_s[k].right += h * d.wheel_rad_s[k].right;
-            s.wheel_rad_s[k].left += h * d.wheel_rad_s[k].left;
         }
         s
     }
@@ -77,6 +76,11 @@ pub fn boxed(
     }
 }
 
+/// The wheel lag's decay over half a step and a whole step `h`.
+fn decays(h: f64, tau_s: f64) -> (f64, f64) {
+    ((-h / (2.0 * tau_s)).exp(), (-h / tau_s).exp())
+}
+
 /// The left unit vector of a heading vector.
 fn left_of(e: &Vector2<f64>) -> Vector2<f64> {
     Vector2::new(-e.y, e.x)
@@ -95,8 +99,13 @@ fn joint_cos_sin(leader: &Vector2<f64>, follower: &Vector2<f64>) -> (f64, f64) {
 pub struct KinematicPlant<const N: usize> {
     followers: Followers,
     geometry: Geometry,
-    /// `1 / tau`, 1/s (multiplications, not divisions, in the derivative: it is the hot loop).
-    inv_tau_per_s: f64,
+    /// The speed loop's time constant, s.
+    tau_s: f64,
+    /// `exp(-h / (2 tau))` and `exp(-h / tau)` for the RK4 step `h`: the wheels' first-order lag
+    /// is solved exactly at the stage times, so only the pose goes through RK4.
+    decay_half_full: (f64, f64),
+    /// Wheel speeds, rad/s.
+    wheel_rad_s: [WheelPair; N],
     /// `r_w / 2`, m.
     half_radius_m: f64,
     /// `r_w / w`.
@@ -128,7 +137,9 @@ impl<const N: usize> KinematicPlant<N> {
         let mut plant = Self {
             followers,
             geometry: params.geometry,
-            inv_tau_per_s: 1.0 / params.motor.speed_loop_time_constant_s,
+            tau_s: params.motor.speed_loop_time_constant_s,
+            decay_half_full: decays(STEP_S, params.motor.speed_loop_time_constant_s),
+            wheel_rad_s: [wheels; N],
             half_radius_m: params.geometry.wheel_radius_m / 2.0,
             radius_over_width: params.geometry.wheel_radius_m / params.geometry.width_m,
             inv_d2_per_m: 1.0 / params.geometry.d2_m,
@@ -138,7 +149,6 @@ impl<const N: usize> KinematicPlant<N> {
             state: State {
                 position_m: Vector2::zeros(),
                 heading: [Vector2::x(); N],
-                wheel_rad_s: [wheels; N],
             },
             setpoints: [wheels; N],
             time_s: 0.0,
@@ -153,37 +163,28 @@ impl<const N: usize> KinematicPlant<N> {
     pub fn with_step(mut self, step_s: f64) -> Self {
         if step_s.is_finite() && step_s > 0.0 {
             self.step_s = step_s;
+            self.decay_half_full = decays(step_s, self.tau_s);
         }
         self
     }
 
     /// Time derivative of the state, with each module's turn rate and world velocity.
-    fn derivative(&self, s: &State<N>) -> (State<N>, Rates<N>) {
+    fn derivative(&self, s: &State<N>, wheels: &[WheelPair; N]) -> (State<N>, Rates<N>) {
         let g = &self.geometry;
-        let zero = WheelPair::default();
         let mut d = State {
             position_m: Vector2::zeros(),
             heading: [Vector2::zeros(); N],
-            wheel_rad_s: [zero; N],
         };
         let mut rate = [0.0; N];
         let mut vel = [Vector2::zeros(); N];
-        for k in 0..N {
-            d.wheel_rad_s[k] = WheelPair {
-                right: (self.setpoints[k].right - s.wheel_rad_s[k].right) * self.inv_tau_per_s,
-                left: (self.setpoints[k].left - s.wheel_rad_s[k].left) * self.inv_tau_per_s,
-            };
-        }
         // Eq. 6 and 7 with the constants folded.
-        let w0 = s.wheel_rad_s[0];
+        let w0 = wheels[0];
         vel[0] = (self.half_radius_m * (w0.right + w0.left)) * s.heading[0];
         rate[0] = self.radius_over_width * (w0.right - w0.left);
         for k in 1..N {
             let (cos_j, sin_j) = joint_cos_sin(&s.heading[k - 1], &s.heading[k]);
             let mut r = match self.followers {
-                Followers::Steered => {
-                    self.radius_over_width * (s.wheel_rad_s[k].right - s.wheel_rad_s[k].left)
-                }
+                Followers::Steered => self.radius_over_width * (wheels[k].right - wheels[k].left),
                 Followers::Passive => {
                     // Trailer kinematics: (v_l sin(phi) - d1 w_l cos(phi)) / d2.
                     let v_leader = vel[k - 1].dot(&s.heading[k - 1]);
@@ -211,11 +212,26 @@ impl<const N: usize> KinematicPlant<N> {
     }
 
     fn rk4(&mut self, h: f64) {
+        let (half, full) = if h == self.step_s {
+            self.decay_half_full
+        } else {
+            decays(h, self.tau_s)
+        };
+        let lag = |decay: f64| {
+            let mut w = self.wheel_rad_s;
+            for (w, sp) in w.iter_mut().zip(&self.setpoints) {
+                w.right = sp.right + (w.right - sp.right) * decay;
+                w.left = sp.left + (w.left - sp.left) * decay;
+            }
+            w
+        };
+        let (w_mid, w_end) = (lag(half), lag(full));
         let s = self.state;
-        let (k1, _) = self.derivative(&s);
-        let (k2, _) = self.derivative(&s.axpy(h / 2.0, &k1));
-        let (k3, _) = self.derivative(&s.axpy(h / 2.0, &k2));
-        let (k4, _) = self.derivative(&s.axpy(h, &k3));
+        let (k1, _) = self.derivative(&s, &self.wheel_rad_s);
+        let (k2, _) = self.derivative(&s.axpy(h / 2.0, &k1), &w_mid);
+        let (k3, _) = self.derivative(&s.axpy(h / 2.0, &k2), &w_mid);
+        let (k4, _) = self.derivative(&s.axpy(h, &k3), &w_end);
+        self.wheel_rad_s = w_end;
         let mut next = s
             .axpy(h / 6.0, &k1)
             .axpy(h / 3.0, &k2)
@@ -242,7 +258,7 @@ impl<const N: usize> KinematicPlant<N> {
     fn observe(&mut self) {
         let g = self.geometry;
         let s = self.state;
-        let (_, (rate, vel)) = self.derivative(&s);
+        let (_, (rate, vel)) = self.derivative(&s, &self.wheel_rad_s);
         let theta = |k: usize| s.heading[k].y.atan2(s.heading[k].x);
         self.truth.time_s = self.time_s;
         self.truth.poses[0] = Isometry2::new(s.position_m, theta(0));
@@ -256,7 +272,7 @@ impl<const N: usize> KinematicPlant<N> {
             }
             self.truth.twists[k] = Twist::new(vel[k].dot(&s.heading[k]), rate[k]);
             self.truth.lateral_slip_m_s[k] = vel[k].dot(&left_of(&s.heading[k]));
-            self.reading.wheel_rad_s[k] = s.wheel_rad_s[k];
+            self.reading.wheel_rad_s[k] = self.wheel_rad_s[k];
             self.reading.yaw_rate_rad_s[k] = rate[k];
         }
     }
