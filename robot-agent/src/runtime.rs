@@ -23,6 +23,10 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 pub use supervisor::{CommandSource, Mode, Supervisor};
 
+/// How long before each deadline the loop stops sleeping and spins (costs this much CPU per
+/// tick: 2% of a core at 100 Hz, 20% at 1 kHz).
+const SPIN_BEFORE_DEADLINE: Duration = Duration::from_micros(200);
+
 /// Capacity of the input and event channels.
 const CHANNEL_CAPACITY: usize = 256;
 
@@ -332,9 +336,16 @@ impl LoopCore {
             snapshots.write(self.snapshot);
             // Absolute deadlines: the next tick is due one period after the last deadline, not
             // one period after now, so the loop does not drift.
+            // Sleep to just before the deadline, then spin: the kernel's timer slack and the
+            // VM's wake-up latency are 50-100 us, more than the jitter a 1 kHz loop can take.
             let now = Instant::now();
-            if now < deadline {
-                std::thread::sleep(deadline - now);
+            if let Some(left) = deadline.checked_duration_since(now)
+                && left > SPIN_BEFORE_DEADLINE
+            {
+                std::thread::sleep(left - SPIN_BEFORE_DEADLINE);
+            }
+            while Instant::now() < deadline {
+                std::hint::spin_loop();
             }
             let woke = Instant::now();
             let late = woke.saturating_duration_since(deadline);

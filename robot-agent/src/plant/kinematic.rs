@@ -169,7 +169,14 @@ impl<const N: usize> KinematicPlant<N> {
     }
 
     /// Time derivative of the state, with each module's turn rate and world velocity.
-    fn derivative(&self, s: &State<N>, wheels: &[WheelPair; N]) -> (State<N>, Rates<N>) {
+    /// `all_velocities`: also the followers' world velocities (the trailer model and the
+    /// outputs need them; the steered model's RK4 stages do not).
+    fn derivative(
+        &self,
+        s: &State<N>,
+        wheels: &[WheelPair; N],
+        all_velocities: bool,
+    ) -> (State<N>, Rates<N>) {
         let g = &self.geometry;
         let mut d = State {
             position_m: Vector2::zeros(),
@@ -199,6 +206,9 @@ impl<const N: usize> KinematicPlant<N> {
                 r = rate[k - 1];
             }
             rate[k] = r;
+            if !all_velocities {
+                continue;
+            }
             // Corrected Eq. 3: v_f = v_l - d1 w_l n_l - d2 w_f n_f.
             vel[k] = vel[k - 1]
                 - g.d1_m * rate[k - 1] * left_of(&s.heading[k - 1])
@@ -227,19 +237,17 @@ impl<const N: usize> KinematicPlant<N> {
         };
         let (w_mid, w_end) = (lag(half), lag(full));
         let s = self.state;
-        let (k1, _) = self.derivative(&s, &self.wheel_rad_s);
-        let (k2, _) = self.derivative(&s.axpy(h / 2.0, &k1), &w_mid);
-        let (k3, _) = self.derivative(&s.axpy(h / 2.0, &k2), &w_mid);
-        let (k4, _) = self.derivative(&s.axpy(h, &k3), &w_end);
+        let vel = self.followers == Followers::Passive;
+        let (k1, _) = self.derivative(&s, &self.wheel_rad_s, vel);
+        let (k2, _) = self.derivative(&s.axpy(h / 2.0, &k1), &w_mid, vel);
+        let (k3, _) = self.derivative(&s.axpy(h / 2.0, &k2), &w_mid, vel);
+        let (k4, _) = self.derivative(&s.axpy(h, &k3), &w_end, vel);
         self.wheel_rad_s = w_end;
         let mut next = s
             .axpy(h / 6.0, &k1)
             .axpy(h / 3.0, &k2)
             .axpy(h / 3.0, &k3)
             .axpy(h / 6.0, &k4);
-        for k in 0..N {
-            next.heading[k] = next.heading[k].normalize();
-        }
         // Project each joint back into its range (RK4 stages may step past a stop).
         for k in 1..N {
             let (_, sin_j) = joint_cos_sin(&next.heading[k - 1], &next.heading[k]);
@@ -258,7 +266,7 @@ impl<const N: usize> KinematicPlant<N> {
     fn observe(&mut self) {
         let g = self.geometry;
         let s = self.state;
-        let (_, (rate, vel)) = self.derivative(&s, &self.wheel_rad_s);
+        let (_, (rate, vel)) = self.derivative(&s, &self.wheel_rad_s, true);
         let theta = |k: usize| s.heading[k].y.atan2(s.heading[k].x);
         self.truth.time_s = self.time_s;
         self.truth.poses[0] = Isometry2::new(s.position_m, theta(0));
@@ -291,6 +299,11 @@ impl<const N: usize> Drive for KinematicPlant<N> {
             let h = remaining.min(self.step_s);
             self.rk4(h);
             remaining -= h;
+        }
+        // RK4 keeps the headings' length to O(h^5) per step: renormalising once per call is
+        // enough, and saves a square root per module per step.
+        for e in &mut self.state.heading {
+            *e = e.normalize();
         }
         self.observe();
         Ok(())
