@@ -47,7 +47,7 @@ fn main() {
         .and_then(|t| t.parse().ok())
         .unwrap_or(10_000);
     let cores = std::thread::available_parallelism().map_or(2, usize::from);
-    println!("rate     load    ticks   lateness p50   p99       max       overruns");
+    println!("rate     load    ticks   lateness p50   p99       max       overruns  SCHED_FIFO");
     for loaded in [false, true] {
         let stop = Arc::new(AtomicBool::new(false));
         let spinners: Vec<_> = (0..if loaded { cores } else { 0 })
@@ -66,14 +66,15 @@ fn main() {
         for hz in [100.0, 1000.0] {
             let s = measure(hz, ticks);
             println!(
-                "{:>5.0} Hz  {:<6} {:>6}   {:>8.1} us  {:>7.1} us  {:>7.1} us  {}",
+                "{:>5.0} Hz  {:<6} {:>6}   {:>8.1} us  {:>7.1} us  {:>7.1} us  {:<9} {}",
                 hz,
                 if loaded { "busy" } else { "idle" },
                 s.ticks,
                 s.lateness_p50_ns as f64 / 1e3,
                 s.lateness_p99_ns as f64 / 1e3,
                 s.lateness_max_ns as f64 / 1e3,
-                s.overruns
+                s.overruns,
+                s.realtime
             );
         }
         stop.store(true, Ordering::Relaxed);

@@ -7,31 +7,20 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// How the agent joins the Zenoh network.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohSettings {
-    /// `peer` (default) or `client` (to a `zenohd` router).
-    pub mode: String,
+    /// `peer` or `client` (to a `zenohd` router); unset: the config file's, else `peer`.
+    pub mode: Option<String>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
     pub listen: Vec<String>,
     /// Endpoints to connect to.
     pub connect: Vec<String>,
-    /// Whether to discover peers by UDP multicast (off in tests).
-    pub multicast_scouting: bool,
+    /// Whether to discover peers by UDP multicast (off in tests); unset: the config file's,
+    /// else Zenoh's default (on).
+    pub multicast_scouting: Option<bool>,
     /// A Zenoh JSON5 configuration file to start from; the fields above override it.
     pub config_file: Option<PathBuf>,
-}
-
-impl Default for ZenohSettings {
-    fn default() -> Self {
-        Self {
-            mode: "peer".into(),
-            listen: Vec::new(),
-            connect: Vec::new(),
-            multicast_scouting: true,
-            config_file: None,
-        }
-    }
 }
 
 /// Everything `robot-agent run` needs.
@@ -118,10 +107,11 @@ impl AgentConfig {
                 self.state_hz
             )));
         }
-        if !["peer", "client"].contains(&self.zenoh.mode.as_str()) {
+        if let Some(mode) = &self.zenoh.mode
+            && !["peer", "client"].contains(&mode.as_str())
+        {
             return Err(ConfigError::Invalid(format!(
-                "zenoh.mode must be peer or client, got {}",
-                self.zenoh.mode
+                "zenoh.mode must be peer or client, got {mode}"
             )));
         }
         self.robot

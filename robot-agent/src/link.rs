@@ -52,7 +52,16 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError
                 reason: e.to_string(),
             })
     };
-    set(&mut config, "mode", format!("{:?}", settings.mode))?;
+    // A value given here wins over the file; what is not given keeps the file's (or Zenoh's
+    // default), so `--zenoh-config` can set client mode to a router.
+    let mode = match (&settings.mode, &settings.config_file) {
+        (Some(mode), _) => Some(mode.clone()),
+        (None, None) => Some("peer".to_string()),
+        (None, Some(_)) => None,
+    };
+    if let Some(mode) = mode {
+        set(&mut config, "mode", format!("{mode:?}"))?;
+    }
     if !settings.listen.is_empty() {
         set(
             &mut config,
@@ -67,11 +76,13 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError
             serde_json::json!(settings.connect).to_string(),
         )?;
     }
-    set(
-        &mut config,
-        "scouting/multicast/enabled",
-        settings.multicast_scouting.to_string(),
-    )?;
+    if let Some(multicast) = settings.multicast_scouting {
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            multicast.to_string(),
+        )?;
+    }
     Ok(config)
 }
 
@@ -345,4 +356,50 @@ pub async fn serve(
     .await;
     token.undeclare().await.map_err(zerr)?;
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_override_the_file_and_the_file_keeps_what_flags_leave_alone() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let file = dir.path().join("zenoh.json5");
+        std::fs::write(
+            &file,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } }"#,
+        )
+        .expect("write config");
+        let from_file = ZenohSettings {
+            config_file: Some(file.clone()),
+            ..ZenohSettings::default()
+        };
+        let c = zenoh_config(&from_file).expect("valid");
+        assert_eq!(c.get_json("mode").expect("mode"), "\"client\"");
+        let overridden = ZenohSettings {
+            mode: Some("peer".into()),
+            multicast_scouting: Some(false),
+            config_file: Some(file),
+            ..ZenohSettings::default()
+        };
+        let c = zenoh_config(&overridden).expect("valid");
+        assert_eq!(c.get_json("mode").expect("mode"), "\"peer\"");
+        assert_eq!(
+            c.get_json("scouting/multicast/enabled").expect("scouting"),
+            "false"
+        );
+        // No file and no mode: an embedded peer.
+        let c = zenoh_config(&ZenohSettings::default()).expect("valid");
+        assert_eq!(c.get_json("mode").expect("mode"), "\"peer\"");
+    }
+
+    #[test]
+    fn a_bad_endpoint_is_a_config_error() {
+        let bad = ZenohSettings {
+            listen: vec!["nonsense".into()],
+            ..ZenohSettings::default()
+        };
+        assert!(matches!(zenoh_config(&bad), Err(LinkError::Config { .. })));
+    }
 }

@@ -273,7 +273,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
         config.zenoh.config_file = args.zenoh_config;
     }
     if args.no_multicast {
-        config.zenoh.multicast_scouting = false;
+        config.zenoh.multicast_scouting = Some(false);
     }
     config.validate()?;
     let (drive, backend): (Box<dyn robot_agent::plant::Drive>, String) = match args.serial {

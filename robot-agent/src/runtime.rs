@@ -33,6 +33,24 @@ const CHANNEL_CAPACITY: usize = 256;
 /// Joint readings beyond the range by more than this are implausible, rad.
 const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
 
+/// Puts the calling thread under SCHED_FIFO at a middle priority (leaving room above for the
+/// kernel's own real-time threads); `false` if the system does not allow it.
+fn make_realtime() -> bool {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id,
+    };
+    let Ok(value) = 50u8.try_into() else {
+        return false;
+    };
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .is_ok()
+}
+
 /// Nanoseconds since the Unix epoch from the system clock.
 pub fn now_ns() -> u64 {
     SystemTime::now()
@@ -103,6 +121,9 @@ pub struct LoopStats {
     pub lateness_max_ns: u64,
     /// Inputs refused because the channel was full.
     pub inputs_dropped: u64,
+    /// Whether the loop runs under a real-time scheduling policy (SCHED_FIFO); without the
+    /// privilege it runs as a normal thread and a busy machine delays it by milliseconds.
+    pub realtime: bool,
 }
 
 /// Everything the network side publishes about one tick, in fixed-size storage.
@@ -329,6 +350,7 @@ impl LoopCore {
         events: &SyncSender<LoopEvent>,
         stop: &AtomicBool,
     ) {
+        self.snapshot.stats.realtime = make_realtime();
         let period = Duration::from_secs_f64(self.params.control_period_s());
         let mut deadline = Instant::now() + period;
         while !stop.load(Ordering::Acquire) {
