@@ -7,10 +7,10 @@
 //! reported on the `event` key, and changes nothing.
 
 use crate::config::ZenohSettings;
-use crate::runtime::{CommandSource, Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
+use crate::runtime::{Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
 use proto::keys::{KeySpace, RobotId};
 use proto::state::{CmdInForce, JointState, LastCmd, ModuleState, PidTerms, WheelSpeeds};
-use proto::{DriveCommand, EstopRequest, Event, Message, RobotInfo, RobotState, Source};
+use proto::{DriveCommand, EstopRequest, Event, Message, RobotInfo, RobotState};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -102,22 +102,46 @@ pub struct LinkStats {
     pub bad_inputs: u64,
 }
 
-/// The contract's mode for the supervisor's.
-pub fn proto_mode(mode: Mode) -> proto::state::Mode {
-    match mode {
-        Mode::Idle => proto::state::Mode::Idle,
-        Mode::Teleop => proto::state::Mode::Teleop,
-        Mode::Api => proto::state::Mode::Api,
-        Mode::Watchdog => proto::state::Mode::Watchdog,
-        Mode::Estop => proto::state::Mode::Estop,
-        Mode::Fault => proto::state::Mode::Fault,
+/// The contract's `ModuleState` for a module's pose, twist, measured and commanded wheels.
+pub fn module_state(
+    pose: &nalgebra::Isometry2<f64>,
+    twist: crate::control::kinematics::Twist,
+    wheel: crate::control::kinematics::WheelPair,
+    wheel_cmd: crate::control::kinematics::WheelPair,
+) -> ModuleState {
+    ModuleState {
+        x: pose.translation.x,
+        y: pose.translation.y,
+        theta: pose.rotation.angle(),
+        v: twist.v_m_s,
+        omega: twist.omega_rad_s,
+        wheel: WheelSpeeds {
+            right: wheel.right,
+            left: wheel.left,
+        },
+        wheel_cmd: Some(WheelSpeeds {
+            right: wheel_cmd.right,
+            left: wheel_cmd.left,
+        }),
     }
 }
 
-fn proto_source(source: CommandSource) -> Source {
-    match source {
-        CommandSource::Teleop => Source::Teleop,
-        CommandSource::Api => Source::Api,
+/// The contract's `JointState` for a joint's measured angle, target and PID terms.
+pub fn joint_state(
+    angle_rad: f64,
+    desired_rad: f64,
+    t: &crate::control::pid::PidTerms,
+) -> JointState {
+    JointState {
+        angle: angle_rad,
+        desired: desired_rad,
+        error: angle_rad - desired_rad,
+        terms: Some(PidTerms {
+            p: t.p,
+            i: t.i,
+            d: t.d,
+            output: t.output,
+        }),
     }
 }
 
@@ -128,40 +152,20 @@ pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
         robot: robot.clone(),
         seq: s.seq,
         stamp_ns: s.stamp_ns,
-        mode: proto_mode(s.mode),
+        mode: s.mode,
         modules: (0..n)
-            .map(|k| ModuleState {
-                x: s.poses[k].translation.x,
-                y: s.poses[k].translation.y,
-                theta: s.poses[k].rotation.angle(),
-                v: s.twists[k].v_m_s,
-                omega: s.twists[k].omega_rad_s,
-                wheel: WheelSpeeds {
-                    right: s.wheel_rad_s[k].right,
-                    left: s.wheel_rad_s[k].left,
-                },
-                wheel_cmd: Some(WheelSpeeds {
-                    right: s.wheel_cmd_rad_s[k].right,
-                    left: s.wheel_cmd_rad_s[k].left,
-                }),
+            .map(|k| {
+                module_state(
+                    &s.poses[k],
+                    s.twists[k],
+                    s.wheel_rad_s[k],
+                    s.wheel_cmd_rad_s[k],
+                )
             })
             .collect(),
-        joints: (0..n.saturating_sub(1))
-            .map(|j| {
-                let joint = &s.joints[j];
-                let t = joint.terms;
-                JointState {
-                    angle: joint.angle_rad,
-                    desired: joint.desired_rad,
-                    error: joint.angle_rad - joint.desired_rad,
-                    terms: Some(PidTerms {
-                        p: t.p,
-                        i: t.i,
-                        d: t.d,
-                        output: t.output,
-                    }),
-                }
-            })
+        joints: s.joints[..n.saturating_sub(1)]
+            .iter()
+            .map(|j| joint_state(j.angle_rad, j.desired_rad, &j.terms))
             .collect(),
         cmd: CmdInForce {
             v: s.cmd.v_m_s,
@@ -169,7 +173,7 @@ pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
         },
         last_cmd: s.last_cmd.map(|c| LastCmd {
             seq: c.seq,
-            source: proto_source(c.source),
+            source: c.source,
             sent_ns: c.sent_ns,
             received_ns: c.received_ns,
             applied_ns: c.applied_ns,
@@ -178,7 +182,7 @@ pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
 }
 
 fn mode_name(mode: Mode) -> &'static str {
-    proto_mode(mode).as_str()
+    mode.as_str()
 }
 
 /// The `Event` for a loop event.
@@ -282,7 +286,7 @@ pub async fn serve(
                 let received_ns = now_ns();
                 match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(cmd) => {
-                        let source = match cmd.source { Source::Teleop => CommandSource::Teleop, Source::Api => CommandSource::Api };
+                        let source = cmd.source;
                         let input = Input::Command {
                             cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
                             source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns,

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-pub use supervisor::{CommandSource, Mode, Supervisor};
+pub use supervisor::{Mode, Source, Supervisor};
 
 /// How long before each deadline the loop stops sleeping and spins (costs this much CPU per
 /// tick: 2% of a core at 100 Hz, 20% at 1 kHz).
@@ -66,7 +66,7 @@ pub enum Input {
         /// Requested front twist (validated, not yet clamped).
         cmd: Twist,
         /// Who sent it.
-        source: CommandSource,
+        source: Source,
         /// The sender's sequence number.
         seq: Option<u64>,
         /// The sender's stamp, ns.
@@ -86,7 +86,7 @@ pub struct AppliedCmd {
     /// Sender's sequence number.
     pub seq: Option<u64>,
     /// Who sent it.
-    pub source: CommandSource,
+    pub source: Source,
     /// Sender's stamp, ns.
     pub sent_ns: Option<u64>,
     /// When the agent received it, ns.

@@ -4,10 +4,11 @@
 //! and events at the start and at the turn entry. Stamps are the wall clock at the start of the
 //! write plus simulated time, so a log viewer shows the run at its real pace.
 
+use crate::link::{joint_state, module_state};
 use crate::sim::{Run, Sample};
 use proto::keys::RobotId;
 use proto::log::{LogError, SessionWriter};
-use proto::state::{CmdInForce, JointState, LastCmd, Mode, ModuleState, PidTerms, WheelSpeeds};
+use proto::state::{CmdInForce, LastCmd, Mode};
 use proto::{DriveCommand, Event, RobotState, Source};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -60,20 +61,14 @@ pub fn robot_state(
             .poses
             .iter()
             .enumerate()
-            .map(|(i, &(x, y, theta))| ModuleState {
-                x,
-                y,
-                theta,
-                v: sample.twists[i].v_m_s,
-                omega: sample.twists[i].omega_rad_s,
-                wheel: WheelSpeeds {
-                    right: sample.wheel_rad_s[i].right,
-                    left: sample.wheel_rad_s[i].left,
-                },
-                wheel_cmd: Some(WheelSpeeds {
-                    right: sample.wheel_cmd[i].right,
-                    left: sample.wheel_cmd[i].left,
-                }),
+            .map(|(i, &(x, y, theta))| {
+                let pose = nalgebra::Isometry2::new(nalgebra::Vector2::new(x, y), theta);
+                module_state(
+                    &pose,
+                    sample.twists[i],
+                    sample.wheel_rad_s[i],
+                    sample.wheel_cmd[i],
+                )
             })
             .collect(),
         joints: sample
@@ -81,17 +76,7 @@ pub fn robot_state(
             .iter()
             .zip(&sample.desired_rad)
             .zip(&sample.terms)
-            .map(|((&angle, &desired), t)| JointState {
-                angle,
-                desired,
-                error: angle - desired,
-                terms: Some(PidTerms {
-                    p: t.p,
-                    i: t.i,
-                    d: t.d,
-                    output: t.output,
-                }),
-            })
+            .map(|((&angle, &desired), t)| joint_state(angle, desired, t))
             .collect(),
         cmd: CmdInForce {
             v: sample.cmd.v_m_s,

@@ -4,9 +4,7 @@ use robot_agent::control::controller::Strategy;
 use robot_agent::control::kinematics::Twist;
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::{self, PlantKind};
-use robot_agent::runtime::{
-    self, CommandSource, Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns,
-};
+use robot_agent::runtime::{self, Input, LoopEvent, LoopHandle, Mode, Snapshot, Source, now_ns};
 use std::time::{Duration, Instant};
 
 fn start(control_hz: f64) -> LoopHandle {
@@ -41,7 +39,7 @@ fn wait_for(h: &mut LoopHandle, timeout: Duration, done: impl Fn(&Snapshot) -> b
 fn command(v: f64, omega: f64, seq: u64) -> Input {
     Input::Command {
         cmd: Twist::new(v, omega),
-        source: CommandSource::Teleop,
+        source: Source::Teleop,
         seq: Some(seq),
         sent_ns: None,
         received_ns: now_ns(),

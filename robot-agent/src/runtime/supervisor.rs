@@ -10,31 +10,9 @@
 
 use crate::control::kinematics::Twist;
 
-/// The robot's mode (the contract's `RobotState.mode`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    /// Nothing commanded yet (or waiting for a fresh command after a fault).
-    Idle,
-    /// Driven by a person.
-    Teleop,
-    /// Driven by an autonomy computer over the API.
-    Api,
-    /// Stopped: no command for the watchdog time.
-    Watchdog,
-    /// Stopped by an e-stop until released.
-    Estop,
-    /// Stopped by a fault.
-    Fault,
-}
-
-/// Who sent a command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CommandSource {
-    /// A person (joystick).
-    Teleop,
-    /// An autonomy computer.
-    Api,
-}
+pub use proto::Source;
+/// The robot's mode: the contract's `RobotState.mode`, used as is.
+pub use proto::state::Mode;
 
 /// Something the supervisor noticed, for the `event` key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,7 +43,7 @@ pub struct Supervisor {
     estop: bool,
     fault: bool,
     /// The newest valid command and when it arrived.
-    command: Option<(Twist, CommandSource, u64)>,
+    command: Option<(Twist, Source, u64)>,
 }
 
 impl Supervisor {
@@ -86,7 +64,7 @@ impl Supervisor {
     }
 
     /// A validated command arrived at `now_ns`.
-    pub fn command(&mut self, cmd: Twist, source: CommandSource, now_ns: u64) {
+    pub fn command(&mut self, cmd: Twist, source: Source, now_ns: u64) {
         self.command = Some((cmd, source, now_ns));
     }
 
@@ -123,8 +101,8 @@ impl Supervisor {
                 Some((_, _, at)) if now_ns.saturating_sub(at) > self.watchdog_ns => {
                     (Mode::Watchdog, Action::Halt)
                 }
-                Some((cmd, CommandSource::Teleop, _)) => (Mode::Teleop, Action::Drive(cmd)),
-                Some((cmd, CommandSource::Api, _)) => (Mode::Api, Action::Drive(cmd)),
+                Some((cmd, Source::Teleop, _)) => (Mode::Teleop, Action::Drive(cmd)),
+                Some((cmd, Source::Api, _)) => (Mode::Api, Action::Drive(cmd)),
             }
         };
         let notice = (mode != self.mode).then_some(Notice::ModeChanged {
@@ -148,7 +126,7 @@ mod tests {
         let mut s = Supervisor::new(250 * MS);
         assert_eq!(s.tick(0, false).0, Action::Halt);
         assert_eq!(s.mode(), Mode::Idle);
-        s.command(GO, CommandSource::Teleop, 10 * MS);
+        s.command(GO, Source::Teleop, 10 * MS);
         let (action, notice) = s.tick(10 * MS, false);
         assert_eq!(action, Action::Drive(GO));
         assert_eq!(
@@ -163,7 +141,7 @@ mod tests {
     #[test]
     fn watchdog_trips_after_silence_and_the_next_command_resumes() {
         let mut s = Supervisor::new(250 * MS);
-        s.command(GO, CommandSource::Api, 0);
+        s.command(GO, Source::Api, 0);
         assert_eq!(s.tick(250 * MS, false).0, Action::Drive(GO));
         let (action, notice) = s.tick(251 * MS, false);
         assert_eq!(action, Action::Halt);
@@ -175,17 +153,17 @@ mod tests {
             })
         );
         assert_eq!(s.tick(400 * MS, false), (Action::Halt, None));
-        s.command(GO, CommandSource::Api, 500 * MS);
+        s.command(GO, Source::Api, 500 * MS);
         assert_eq!(s.tick(500 * MS, false).0, Action::Drive(GO));
     }
 
     #[test]
     fn estop_wins_and_latches_until_released() {
         let mut s = Supervisor::new(250 * MS);
-        s.command(GO, CommandSource::Teleop, 0);
+        s.command(GO, Source::Teleop, 0);
         s.estop(true);
         for t in 0..10 {
-            s.command(GO, CommandSource::Teleop, t * MS);
+            s.command(GO, Source::Teleop, t * MS);
             assert_eq!(s.tick(t * MS, false).0, Action::Halt);
             assert_eq!(s.mode(), Mode::Estop);
         }
@@ -193,19 +171,19 @@ mod tests {
         // Released: the old command does not resume by itself.
         assert_eq!(s.tick(11 * MS, false).0, Action::Halt);
         assert_eq!(s.mode(), Mode::Idle);
-        s.command(GO, CommandSource::Teleop, 12 * MS);
+        s.command(GO, Source::Teleop, 12 * MS);
         assert_eq!(s.tick(12 * MS, false).0, Action::Drive(GO));
     }
 
     #[test]
     fn fault_stops_and_waits_for_a_fresh_command() {
         let mut s = Supervisor::new(250 * MS);
-        s.command(GO, CommandSource::Api, 0);
+        s.command(GO, Source::Api, 0);
         assert_eq!(s.tick(MS, true).0, Action::Halt);
         assert_eq!(s.mode(), Mode::Fault);
         assert_eq!(s.tick(2 * MS, false).0, Action::Halt);
         assert_eq!(s.mode(), Mode::Idle);
-        s.command(GO, CommandSource::Api, 3 * MS);
+        s.command(GO, Source::Api, 3 * MS);
         assert_eq!(s.tick(3 * MS, false).0, Action::Drive(GO));
     }
 
