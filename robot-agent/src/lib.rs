@@ -7,7 +7,8 @@
 //!   shaping, odometry, the chain controller): functions of (state, params, dt), no I/O, no
 //!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
-//! - [`driver`]: the hardware side, starting with the serial protocol to the motor controller.
+//! - [`driver`]: the hardware side: the serial protocol, [`driver::serial::SerialDrive`] and the
+//!   MCU emulator on a pseudo-terminal.
 //! - [`agent`], [`config`], [`link`]: `robot-agent run`: its typed configuration and the Zenoh
 //!   side (state, events, liveliness, info; cmd, estop, gains in).
 //! - [`runtime`]: the real-time control loop (deadlines, supervisor: watchdog, e-stop,

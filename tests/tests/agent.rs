@@ -81,6 +81,20 @@ async fn state_until(
     }
 }
 
+/// Asks the agent's `info` queryable.
+async fn query_info(session: &Session, id: &str) -> Result<RobotInfo> {
+    let replies = session
+        .get(format!("msmr/robot/{id}/info"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sample = reply.result().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok(RobotInfo::from_json(&sample.payload().to_bytes())?)
+}
+
 async fn put(session: &Session, key: &str, payload: &str) -> Result<()> {
     session
         .put(key, payload.to_string())
@@ -119,21 +133,7 @@ async fn agent_over_zenoh() -> Result<()> {
     );
 
     // The info queryable answers with the contract's RobotInfo.
-    let replies = s
-        .get(format!("msmr/robot/{id}/info"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let info = RobotInfo::from_json(
-        &reply
-            .result()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?
-            .payload()
-            .to_bytes(),
-    )?;
+    let info = query_info(s, id).await?;
     ensure!(
         info.modules == 2 && info.gains.kp == 1.0 && info.limits.watchdog_ms == 250,
         "{info:?}"
@@ -263,21 +263,7 @@ async fn agent_over_zenoh() -> Result<()> {
     .await?;
     let until = Instant::now() + Duration::from_secs(5);
     loop {
-        let replies = s
-            .get(format!("msmr/robot/{id}/info"))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let reply = replies
-            .recv_async()
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let info = RobotInfo::from_json(
-            &reply
-                .result()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?
-                .payload()
-                .to_bytes(),
-        )?;
+        let info = query_info(s, id).await?;
         if info.gains.kp == 0.35 {
             break;
         }
