@@ -1,1 +1,116 @@
-fn main() {}
+//! `msmr-server`: parses flags and the configuration, then runs [`server::run`] until Ctrl-C or
+//! SIGTERM.
+
+use clap::Parser;
+use server::ServerConfig;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tokio_util::sync::CancellationToken;
+
+/// MSMR server: fleet registry and HTTP API; with no arguments, the demo (embedded Zenoh, two
+/// simulated robots, http://127.0.0.1:8080).
+#[derive(Debug, Parser)]
+#[command(name = "msmr-server", version)]
+struct Args {
+    /// Server configuration (TOML); flags override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// HTTP address [default: 127.0.0.1:8080].
+    #[arg(long)]
+    bind: Option<SocketAddr>,
+    /// Simulated robots started in-process, sim-1..sim-N; 0 for a real fleet [default: 2].
+    #[arg(long)]
+    sim_robots: Option<usize>,
+    /// Directory for session logs [default: ./msmr-data].
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh JSON5 configuration file.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Disable Zenoh's UDP multicast scouting.
+    #[arg(long)]
+    no_multicast: bool,
+}
+
+fn config_from(args: Args) -> Result<ServerConfig, server::config::ConfigError> {
+    let mut config = match &args.config {
+        Some(path) => ServerConfig::load(path)?,
+        None => ServerConfig::default(),
+    };
+    config.add_env_tokens(|name| std::env::var(name).ok());
+    if let Some(bind) = args.bind {
+        config.bind = bind;
+    }
+    if let Some(n) = args.sim_robots {
+        config.sim_robots = n;
+    }
+    if let Some(dir) = args.data_dir {
+        config.data_dir = dir;
+    }
+    config.zenoh.listen.extend(args.listen);
+    config.zenoh.connect.extend(args.connect);
+    if args.zenoh_config.is_some() {
+        config.zenoh.config_file = args.zenoh_config;
+    }
+    if args.no_multicast {
+        config.zenoh.multicast_scouting = Some(false);
+    }
+    Ok(config)
+}
+
+#[tokio::main]
+async fn main() -> ExitCode {
+    let config = match config_from(Args::parse()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("msmr-server: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let shutdown = CancellationToken::new();
+    let signal = shutdown.clone();
+    tokio::spawn(async move {
+        wait_for_signal().await;
+        signal.cancel();
+    });
+    match server::run(config, shutdown).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("msmr-server: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn wait_for_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(e) => {
+                eprintln!("msmr-server: no SIGTERM handler ({e}); Ctrl-C only");
+                if let Err(e) = ctrl_c.await {
+                    eprintln!("msmr-server: no Ctrl-C handler: {e}");
+                }
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    if let Err(e) = ctrl_c.await {
+        eprintln!("msmr-server: no Ctrl-C handler: {e}");
+    }
+}

@@ -1,0 +1,264 @@
+//! The server's configuration: one typed struct, loaded from TOML, then the environment, then flags.
+
+use robot_agent::config::ZenohSettings;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::net::{Ipv4Addr, SocketAddr};
+use std::path::{Path, PathBuf};
+
+/// Environment variables holding comma-separated tokens, per role.
+pub const ADMIN_TOKEN_ENV: &str = "MSMR_ADMIN_TOKEN";
+/// See [`ADMIN_TOKEN_ENV`].
+pub const OPERATOR_TOKEN_ENV: &str = "MSMR_OPERATOR_TOKEN";
+/// See [`ADMIN_TOKEN_ENV`].
+pub const VIEWER_TOKEN_ENV: &str = "MSMR_VIEWER_TOKEN";
+
+/// The bearer tokens accepted, per role. `Debug` never shows them.
+#[derive(Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TokenLists {
+    /// May do everything, including overriding another operator's lease.
+    pub admin: Vec<String>,
+    /// May command, take the control lease and e-stop.
+    pub operator: Vec<String>,
+    /// May read and watch.
+    pub viewer: Vec<String>,
+}
+
+impl TokenLists {
+    /// Whether no token is configured for any role.
+    pub fn is_empty(&self) -> bool {
+        self.admin.is_empty() && self.operator.is_empty() && self.viewer.is_empty()
+    }
+}
+
+impl fmt::Debug for TokenLists {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        // Counts only: tokens must never reach a log line.
+        f.debug_struct("TokenLists")
+            .field("admin", &self.admin.len())
+            .field("operator", &self.operator.len())
+            .field("viewer", &self.viewer.len())
+            .finish()
+    }
+}
+
+/// Everything `msmr-server` needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// HTTP address.
+    pub bind: SocketAddr,
+    /// Where session logs go.
+    pub data_dir: PathBuf,
+    /// Simulated robots started in-process (`sim-1` .. `sim-N`); 0 for a real fleet.
+    pub sim_robots: usize,
+    /// How long a control lease lasts without commands, ms.
+    pub lease_ms: u64,
+    /// Accepted tokens.
+    pub tokens: TokenLists,
+    /// Zenoh.
+    pub zenoh: ZenohSettings,
+    /// Key-expression prefix.
+    pub prefix: String,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from((Ipv4Addr::LOCALHOST, 8080)),
+            data_dir: PathBuf::from("./msmr-data"),
+            sim_robots: 2,
+            lease_ms: 2000,
+            tokens: TokenLists::default(),
+            zenoh: ZenohSettings::default(),
+            prefix: proto::keys::DEFAULT_PREFIX.into(),
+        }
+    }
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable file.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Malformed TOML or unknown keys.
+    #[error("cannot parse {path}: {source}")]
+    Toml {
+        /// The file.
+        path: String,
+        /// Why.
+        source: toml::de::Error,
+    },
+    /// A value out of range.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+    /// The operating system gave no randomness for a token.
+    #[error("cannot generate a token: {0}")]
+    Random(String),
+}
+
+/// Length of a generated token in bytes (printed as twice as many hex digits).
+const GENERATED_TOKEN_BYTES: usize = 16;
+
+impl ServerConfig {
+    /// Reads a TOML file; keys left out keep their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let shown = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        toml::from_str(&text).map_err(|source| ConfigError::Toml {
+            path: shown,
+            source,
+        })
+    }
+
+    /// Adds the tokens of the `MSMR_*_TOKEN` variables, read through `var` (so tests need not
+    /// touch the process environment).
+    pub fn add_env_tokens(&mut self, var: impl Fn(&str) -> Option<String>) {
+        let lists = [
+            (ADMIN_TOKEN_ENV, &mut self.tokens.admin),
+            (OPERATOR_TOKEN_ENV, &mut self.tokens.operator),
+            (VIEWER_TOKEN_ENV, &mut self.tokens.viewer),
+        ];
+        for (name, list) in lists {
+            if let Some(value) = var(name) {
+                list.extend(
+                    value
+                        .split(',')
+                        .map(str::trim)
+                        .filter(|t| !t.is_empty())
+                        .map(String::from),
+                );
+            }
+        }
+    }
+
+    /// With no token configured, generates one operator token, returns it, and moves the bind
+    /// address to loopback (keeping the port): an unprotected server must not face a network.
+    pub fn ensure_token(&mut self) -> Result<Option<String>, ConfigError> {
+        if !self.tokens.is_empty() {
+            return Ok(None);
+        }
+        let token = generate_token()?;
+        self.tokens.operator.push(token.clone());
+        if !self.bind.ip().is_loopback() {
+            self.bind = SocketAddr::from((Ipv4Addr::LOCALHOST, self.bind.port()));
+        }
+        Ok(Some(token))
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        proto::keys::KeySpace::new(&self.prefix)
+            .map_err(|e| ConfigError::Invalid(format!("prefix: {e}")))?;
+        if self.lease_ms == 0 {
+            return Err(ConfigError::Invalid("lease_ms must be positive".into()));
+        }
+        let all = [
+            &self.tokens.admin,
+            &self.tokens.operator,
+            &self.tokens.viewer,
+        ];
+        if all
+            .iter()
+            .flat_map(|l| l.iter())
+            .any(|t| t.trim().is_empty())
+        {
+            return Err(ConfigError::Invalid("tokens must not be empty".into()));
+        }
+        if let Some(mode) = &self.zenoh.mode
+            && !["peer", "client"].contains(&mode.as_str())
+        {
+            return Err(ConfigError::Invalid(format!(
+                "zenoh.mode must be peer or client, got {mode}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A random token of 32 hex digits.
+pub fn generate_token() -> Result<String, ConfigError> {
+    let mut bytes = [0u8; GENERATED_TOKEN_BYTES];
+    getrandom::fill(&mut bytes).map_err(|e| ConfigError::Random(e.to_string()))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_demo() {
+        let c = ServerConfig::default();
+        assert_eq!(c.bind.to_string(), "127.0.0.1:8080");
+        assert_eq!(c.sim_robots, 2);
+        assert_eq!(c.lease_ms, 2000);
+        assert_eq!(c.data_dir, PathBuf::from("./msmr-data"));
+        c.validate().expect("valid");
+    }
+
+    #[test]
+    fn toml_overrides_nested_fields_and_refuses_unknown_keys() {
+        let c: ServerConfig = toml::from_str(
+            "bind = \"0.0.0.0:9000\"\nsim_robots = 0\n[tokens]\nviewer = [\"v1\"]\n[zenoh]\nconnect = [\"tcp/10.0.0.1:7447\"]\n",
+        )
+        .expect("valid");
+        assert_eq!(c.bind.port(), 9000);
+        assert_eq!(c.sim_robots, 0);
+        assert_eq!(c.tokens.viewer, vec!["v1".to_string()]);
+        assert_eq!(c.zenoh.connect, vec!["tcp/10.0.0.1:7447".to_string()]);
+        assert!(toml::from_str::<ServerConfig>("bindd = \"x\"\n").is_err());
+        assert!(toml::from_str::<ServerConfig>("[tokens]\nroot = [\"x\"]\n").is_err());
+    }
+
+    #[test]
+    fn env_tokens_are_split_on_commas() {
+        let mut c = ServerConfig::default();
+        c.add_env_tokens(|name| match name {
+            OPERATOR_TOKEN_ENV => Some("a, b,,".into()),
+            VIEWER_TOKEN_ENV => Some("v".into()),
+            _ => None,
+        });
+        assert_eq!(c.tokens.operator, vec!["a".to_string(), "b".to_string()]);
+        assert_eq!(c.tokens.viewer, vec!["v".to_string()]);
+        assert!(c.tokens.admin.is_empty());
+    }
+
+    #[test]
+    fn no_token_generates_one_operator_token_and_forces_loopback() {
+        let mut c = ServerConfig {
+            bind: "0.0.0.0:9000".parse().expect("address"),
+            ..ServerConfig::default()
+        };
+        let token = c.ensure_token().expect("random").expect("generated");
+        assert_eq!(token.len(), 32);
+        assert!(token.chars().all(|ch| ch.is_ascii_hexdigit()));
+        assert_eq!(c.tokens.operator, vec![token]);
+        assert_eq!(c.bind.to_string(), "127.0.0.1:9000");
+        // Configured tokens: nothing generated, the bind address is left alone.
+        let mut c = ServerConfig {
+            bind: "0.0.0.0:9000".parse().expect("address"),
+            ..ServerConfig::default()
+        };
+        c.tokens.viewer.push("v".into());
+        assert!(c.ensure_token().expect("random").is_none());
+        assert_eq!(c.bind.to_string(), "0.0.0.0:9000");
+    }
+
+    #[test]
+    fn token_values_never_appear_in_debug_output() {
+        let mut c = ServerConfig::default();
+        c.tokens.admin.push("secret-admin-token".into());
+        assert!(!format!("{c:?}").contains("secret-admin-token"));
+    }
+}

@@ -1,0 +1,121 @@
+//! The one HTTP error type: every failure is `{"error": "..."}` with a 4xx status.
+
+use axum::Json;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+/// Why a request failed; each variant maps to one status code.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ApiError {
+    /// No token, or one the server does not know (401).
+    #[error("missing or unknown token: send `Authorization: Bearer <token>`")]
+    Unauthorized,
+    /// The token's role is too low (403).
+    #[error("this needs the {needed} role; your token has {held}")]
+    Forbidden {
+        /// The role the endpoint needs.
+        needed: crate::auth::Role,
+        /// The caller's role.
+        held: crate::auth::Role,
+    },
+    /// No robot by that id has been seen (404).
+    #[error("unknown robot `{0}`")]
+    UnknownRobot(String),
+    /// The robot is known but has not published a state yet (404).
+    #[error("robot `{0}` has not reported a state yet")]
+    NoState(String),
+    /// A malformed request (400).
+    #[error("bad request: {0}")]
+    BadRequest(String),
+    /// A well-formed body with invalid values (422).
+    #[error("invalid body: {0}")]
+    Unprocessable(String),
+    /// Conflicts with the current state, e.g. another lease holder (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// The robot or a service is not available now (503).
+    #[error("{0}")]
+    Unavailable(String),
+}
+
+impl ApiError {
+    /// The HTTP status of this error.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
+            ApiError::UnknownRobot(_) | ApiError::NoState(_) => StatusCode::NOT_FOUND,
+            ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            ApiError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Conflict(_) => StatusCode::CONFLICT,
+            ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+        }
+    }
+}
+
+/// The JSON body of every error.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// A message a person can act on.
+    pub error: String,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let mut response = (
+            self.status(),
+            Json(ErrorBody {
+                error: self.to_string(),
+            }),
+        )
+            .into_response();
+        if self == ApiError::Unauthorized {
+            response.headers_mut().insert(
+                axum::http::header::WWW_AUTHENTICATE,
+                axum::http::HeaderValue::from_static("Bearer"),
+            );
+        }
+        response
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::auth::Role;
+
+    #[test]
+    fn each_error_has_its_status() {
+        assert_eq!(ApiError::Unauthorized.status(), StatusCode::UNAUTHORIZED);
+        let forbidden = ApiError::Forbidden {
+            needed: Role::Operator,
+            held: Role::Viewer,
+        };
+        assert_eq!(forbidden.status(), StatusCode::FORBIDDEN);
+        assert_eq!(
+            forbidden.to_string(),
+            "this needs the operator role; your token has viewer"
+        );
+        assert_eq!(
+            ApiError::UnknownRobot("x".into()).status(),
+            StatusCode::NOT_FOUND
+        );
+        assert_eq!(
+            ApiError::BadRequest("x".into()).status(),
+            StatusCode::BAD_REQUEST
+        );
+        assert_eq!(
+            ApiError::Unprocessable("x".into()).status(),
+            StatusCode::UNPROCESSABLE_ENTITY
+        );
+        assert_eq!(
+            ApiError::Conflict("x".into()).status(),
+            StatusCode::CONFLICT
+        );
+        assert_eq!(
+            ApiError::Unavailable("x".into()).status(),
+            StatusCode::SERVICE_UNAVAILABLE
+        );
+    }
+}

@@ -1,0 +1,170 @@
+//! The fleet registry: which robots are online (Zenoh liveliness) and each one's latest state.
+
+use proto::keys::{KeySpace, Topic};
+use proto::{Message, Mode, RobotId, RobotState};
+use std::collections::BTreeMap;
+use std::sync::{Arc, RwLock};
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+use zenoh::sample::{Sample, SampleKind};
+
+/// What the server knows about one robot.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RobotEntry {
+    /// Whether its liveliness token is present.
+    pub online: bool,
+    /// The newest state received, if any.
+    pub state: Option<RobotState>,
+}
+
+impl RobotEntry {
+    /// The mode of the newest state, if any.
+    pub fn mode(&self) -> Option<Mode> {
+        self.state.as_ref().map(|s| s.mode)
+    }
+}
+
+/// Every robot seen since start-up, shared between the Zenoh task and the HTTP handlers.
+///
+/// The lock is a `std` one: it is only taken for a map update or a copy, never across an
+/// `.await`.
+#[derive(Debug, Clone, Default)]
+pub struct Fleet {
+    robots: Arc<RwLock<BTreeMap<RobotId, RobotEntry>>>,
+}
+
+impl Fleet {
+    /// Every robot, ordered by id.
+    pub fn list(&self) -> Vec<(RobotId, RobotEntry)> {
+        self.read(|m| m.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
+    }
+
+    /// One robot, if it has been seen.
+    pub fn get(&self, robot: &str) -> Option<RobotEntry> {
+        let robot = RobotId::new(robot).ok()?;
+        self.read(|m| m.get(&robot).cloned())
+    }
+
+    /// Marks a robot online or offline.
+    pub fn set_online(&self, robot: RobotId, online: bool) {
+        self.write(|m| m.entry(robot).or_default().online = online);
+    }
+
+    /// Stores a robot's newest state.
+    pub fn set_state(&self, state: RobotState) {
+        let robot = state.robot.clone();
+        self.write(|m| m.entry(robot).or_default().state = Some(state));
+    }
+
+    fn read<T>(&self, f: impl FnOnce(&BTreeMap<RobotId, RobotEntry>) -> T) -> T {
+        // A poisoned lock only means a writer panicked mid-update of plain data; keep serving.
+        let guard = self.robots.read().unwrap_or_else(|e| e.into_inner());
+        f(&guard)
+    }
+
+    fn write(&self, f: impl FnOnce(&mut BTreeMap<RobotId, RobotEntry>)) {
+        let mut guard = self.robots.write().unwrap_or_else(|e| e.into_inner());
+        f(&mut guard);
+    }
+
+    /// Applies one liveliness sample: a put is a robot coming online, a delete one leaving.
+    pub fn on_alive(&self, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+        let (robot, topic) = keys
+            .parse(sample.key_expr().as_str())
+            .map_err(|e| FleetError::BadKey(e.to_string()))?;
+        if topic != Topic::Alive {
+            return Err(FleetError::BadKey(sample.key_expr().to_string()));
+        }
+        self.set_online(robot, sample.kind() == SampleKind::Put);
+        Ok(())
+    }
+
+    /// Applies one state sample; the state must come from the robot its key names.
+    pub fn on_state(&self, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+        let (robot, _) = keys
+            .parse(sample.key_expr().as_str())
+            .map_err(|e| FleetError::BadKey(e.to_string()))?;
+        let state = RobotState::from_json(&sample.payload().to_bytes())
+            .map_err(|e| FleetError::BadState(e.to_string()))?;
+        if state.robot != robot {
+            return Err(FleetError::BadState(format!(
+                "key names {robot} but the state is {}",
+                state.robot
+            )));
+        }
+        self.set_state(state);
+        Ok(())
+    }
+}
+
+/// A failure of the fleet task.
+#[derive(Debug, thiserror::Error)]
+pub enum FleetError {
+    /// Zenoh refused a declaration.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// A sample on a key outside the key space.
+    #[error("unexpected key: {0}")]
+    BadKey(String),
+    /// A state that does not decode or validate.
+    #[error("bad state: {0}")]
+    BadState(String),
+}
+
+/// Follows liveliness and state on `session` into `fleet` until `shutdown` fires. Bad samples
+/// are reported on stderr and change nothing.
+pub async fn track(
+    session: Session,
+    keys: KeySpace,
+    fleet: Fleet,
+    shutdown: CancellationToken,
+) -> Result<(), FleetError> {
+    let zerr = |e: zenoh::Error| FleetError::Zenoh(e.to_string());
+    // `history(true)`: tokens declared before this subscriber arrive as puts first.
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.all_alive())
+        .history(true)
+        .await
+        .map_err(zerr)?;
+    let states = session
+        .declare_subscriber(keys.all_state())
+        .await
+        .map_err(zerr)?;
+    loop {
+        tokio::select! {
+            () = shutdown.cancelled() => break,
+            sample = alive.recv_async() => {
+                let Ok(sample) = sample else { break };
+                if let Err(e) = fleet.on_alive(&keys, &sample) {
+                    eprintln!("fleet: ignoring liveliness sample: {e}");
+                }
+            }
+            sample = states.recv_async() => {
+                let Ok(sample) = sample else { break };
+                if let Err(e) = fleet.on_state(&keys, &sample) {
+                    eprintln!("fleet: ignoring state sample: {e}");
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn online_and_state_are_kept_per_robot() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        assert_eq!(fleet.get("a").map(|e| e.online), Some(true));
+        assert_eq!(fleet.get("a").and_then(|e| e.mode()), None);
+        fleet.set_online(a, false);
+        assert_eq!(fleet.get("a").map(|e| e.online), Some(false));
+        assert!(fleet.get("b").is_none());
+        assert!(fleet.get("Not An Id").is_none());
+    }
+}
