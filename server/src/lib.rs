@@ -49,8 +49,8 @@ pub enum ServerError {
     Sim {
         /// Its id.
         robot: String,
-        /// Why.
-        source: robot_agent::agent::AgentError,
+        /// Why (boxed: the agent's error is large and this variant is rare).
+        source: Box<robot_agent::agent::AgentError>,
     },
     /// The fleet task failed.
     #[error(transparent)]
@@ -127,7 +127,7 @@ pub async fn start(
                 .map(|_stats| ())
                 .map_err(|source| ServerError::Sim {
                     robot: agent.robot_id.clone(),
-                    source,
+                    source: Box::new(source),
                 })
         });
     }
