@@ -1,39 +1,12 @@
-//! The HTTP API: the router, its handlers and the OpenAPI description generated from them.
+//! Fleet reads: the robot list and each robot's newest state.
 
-use crate::auth::{Caller, Role, TokenTable};
+use crate::auth::{Caller, Role};
 use crate::error::{ApiError, ErrorBody};
 use crate::fleet::Fleet;
-use axum::extract::{FromRef, Path, State};
-use axum::routing::get;
-use axum::{Json, Router};
+use axum::Json;
+use axum::extract::{Path, State};
 use proto::RobotState;
 use serde::Serialize;
-use std::sync::Arc;
-use utoipa::OpenApi;
-use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
-use utoipa_axum::router::OpenApiRouter;
-use utoipa_axum::routes;
-
-/// What every handler can reach.
-#[derive(Debug, Clone)]
-pub struct AppState {
-    /// Accepted tokens.
-    pub tokens: Arc<TokenTable>,
-    /// The fleet registry.
-    pub fleet: Fleet,
-}
-
-impl FromRef<AppState> for Arc<TokenTable> {
-    fn from_ref(state: &AppState) -> Self {
-        state.tokens.clone()
-    }
-}
-
-impl FromRef<AppState> for Fleet {
-    fn from_ref(state: &AppState) -> Self {
-        state.fleet.clone()
-    }
-}
 
 /// Who holds a robot's control lease.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
@@ -72,7 +45,7 @@ pub struct RobotSummary {
         (status = 401, description = "no or bad token", body = ErrorBody),
     )
 )]
-async fn list_robots(
+pub(super) async fn list_robots(
     caller: Caller,
     State(fleet): State<Fleet>,
 ) -> Result<Json<Vec<RobotSummary>>, ApiError> {
@@ -104,7 +77,7 @@ async fn list_robots(
         (status = 404, description = "unknown robot, or no state yet", body = ErrorBody),
     )
 )]
-async fn robot_state(
+pub(super) async fn robot_state(
     caller: Caller,
     State(fleet): State<Fleet>,
     Path(robot_id): Path<String>,
@@ -116,48 +89,12 @@ async fn robot_state(
     entry.state.map(Json).ok_or(ApiError::NoState(robot_id))
 }
 
-struct BearerScheme;
-
-impl utoipa::Modify for BearerScheme {
-    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
-        openapi
-            .components
-            .get_or_insert_with(Default::default)
-            .add_security_scheme(
-                "bearer",
-                SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
-            );
-    }
-}
-
-#[derive(OpenApi)]
-#[openapi(
-    info(title = "MSMR server", description = "Fleet, teleoperation and session logs of MSMR crawler robots."),
-    modifiers(&BearerScheme)
-)]
-struct ApiDoc;
-
-/// The router and the OpenAPI description of its endpoints.
-pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
-    let (router, openapi) = OpenApiRouter::with_openapi(ApiDoc::openapi())
-        .routes(routes!(list_robots))
-        .routes(routes!(robot_state))
-        .split_for_parts();
-    let served = openapi.clone();
-    let router = router
-        .route("/openapi.json", get(move || async move { Json(served) }))
-        .with_state(state);
-    (router, openapi)
-}
-
-/// The whole HTTP API.
-pub fn app(state: AppState) -> Router {
-    app_and_openapi(state).0
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::api::{AppState, app};
+    use crate::auth::TokenTable;
+    use std::sync::Arc;
     use crate::config::TokenLists;
     use axum::body::Body;
     use axum::http::{Request, StatusCode};
