@@ -31,6 +31,15 @@ pub struct Limits {
     pub joint_max: f64,
     /// Silence on the command key after which the agent stops the robot, ms.
     pub watchdog_ms: u64,
+    /// Largest |omega / v| the agent allows the front module, 1/m: the steady turn limit that
+    /// keeps every joint inside its range (Eq. 16 for the whole chain). Left out by agents that
+    /// do not report it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curvature_max: Option<f64>,
+    /// Largest wheel speed the agent commands, rad/s: turning may not push the outer wheel past
+    /// it. Left out by agents that do not report it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel_speed_max: Option<f64>,
 }
 
 /// A robot's description, the answer of its `info` queryable.
@@ -82,6 +91,15 @@ impl RobotInfo {
             [
                 ("v_max", self.limits.v_max),
                 ("joint_max", self.limits.joint_max),
+            ],
+            is_finite_positive,
+            MUST_BE_FINITE_POSITIVE,
+        )?;
+        check_each(
+            || "limits".to_owned(),
+            [
+                ("curvature_max", self.limits.curvature_max.unwrap_or(1.0)),
+                ("wheel_speed_max", self.limits.wheel_speed_max.unwrap_or(1.0)),
             ],
             is_finite_positive,
             MUST_BE_FINITE_POSITIVE,

@@ -2,6 +2,7 @@
 
 use crate::config::AgentConfig;
 use crate::control::controller::Strategy;
+use crate::control::shaping::ShapingLimits;
 use crate::link::{self, LinkError, LinkStats};
 use crate::plant::Drive;
 use crate::runtime;
@@ -27,6 +28,7 @@ pub enum AgentError {
 /// The contract's `RobotInfo` for a configuration.
 pub fn robot_info(config: &AgentConfig, robot: &RobotId) -> RobotInfo {
     let p = &config.robot;
+    let shaping = ShapingLimits::from_params(p);
     RobotInfo {
         robot: robot.clone(),
         modules: p.modules,
@@ -45,6 +47,8 @@ pub fn robot_info(config: &AgentConfig, robot: &RobotId) -> RobotInfo {
             v_max: p.limits.v_max_m_s,
             joint_max: p.limits.joint_max_rad,
             watchdog_ms: p.limits.watchdog_ms,
+            curvature_max: Some(shaping.curvature_max_per_m),
+            wheel_speed_max: Some(shaping.wheel_speed_max_rad_s),
         },
         control_hz: p.control_hz,
         state_hz: config.state_hz,

@@ -7,7 +7,7 @@
 
 use crate::control::desired::chain_curvature_max_per_m;
 use crate::control::kinematics::Twist;
-use crate::params::Params;
+use crate::params::{Geometry, Params};
 
 /// The shaper's memory: the command in force after the previous step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -54,6 +54,35 @@ impl ShapingLimits {
             wheel_speed_max_rad_s: l.wheel_speed_max_rad_s,
             half_track_per_radius: p.geometry.width_m / (2.0 * p.geometry.wheel_radius_m),
             wheel_radius_m: p.geometry.wheel_radius_m,
+        }
+    }
+
+    /// The clamping limits a robot reports in its `RobotInfo`, for a client (the server) that
+    /// must know what the agent will make of a command. Agents that do not report
+    /// `curvature_max` get the whole joint range as the limit; those that do not report
+    /// `wheel_speed_max` get no wheel budget. The acceleration and turn-rate rate limits are
+    /// not reported and are left unbounded: [`clamp_only`] does not use them.
+    pub fn from_info(info: &proto::RobotInfo) -> Self {
+        let g = Geometry {
+            d1_m: info.geometry.d1,
+            d2_m: info.geometry.d2,
+            width_m: info.geometry.w,
+            wheel_radius_m: info.geometry.r_w,
+        };
+        let wheel_speed_max_rad_s = info.limits.wheel_speed_max.unwrap_or(f64::INFINITY);
+        Self {
+            v_max_m_s: info
+                .limits
+                .v_max
+                .min(wheel_speed_max_rad_s * g.wheel_radius_m),
+            a_max_m_s2: f64::INFINITY,
+            curvature_max_per_m: info.limits.curvature_max.unwrap_or_else(|| {
+                chain_curvature_max_per_m(info.limits.joint_max, info.modules, &g)
+            }),
+            omega_rate_max_rad_s2: f64::INFINITY,
+            wheel_speed_max_rad_s,
+            half_track_per_radius: g.width_m / (2.0 * g.wheel_radius_m),
+            wheel_radius_m: g.wheel_radius_m,
         }
     }
 
@@ -157,5 +186,28 @@ mod tests {
         );
         assert!(s.cmd.v_m_s.is_finite() && s.cmd.omega_rad_s.is_finite());
         assert!(s.cmd.v_m_s < 0.1);
+    }
+
+    #[test]
+    fn limits_from_the_reported_info_clamp_as_the_agent_does() {
+        let config = crate::config::AgentConfig::default();
+        let robot = proto::RobotId::new("r").expect("id");
+        let mut info = crate::agent::robot_info(&config, &robot);
+        let own = ShapingLimits::from_params(&config.robot);
+        let reported = ShapingLimits::from_info(&info);
+        for (v, omega) in [(0.1, 2.0), (-0.5, -3.0), (0.28, 0.5), (0.02, -0.01)] {
+            assert_eq!(
+                clamp_only(Twist::new(v, omega), &own),
+                clamp_only(Twist::new(v, omega), &reported)
+            );
+        }
+        // An agent that reports neither optional limit: the full joint range, no wheel budget,
+        // so the clamp is looser than the agent's but still bounded.
+        info.limits.curvature_max = None;
+        info.limits.wheel_speed_max = None;
+        let old = ShapingLimits::from_info(&info);
+        let loose = clamp_only(Twist::new(0.1, 9.0), &old);
+        assert!(loose.omega_rad_s > clamp_only(Twist::new(0.1, 9.0), &own).omega_rad_s);
+        assert!(loose.omega_rad_s < 9.0);
     }
 }
