@@ -12,7 +12,8 @@
 //! - [`info`]: what the robot says about itself: [`RobotInfo`].
 //! - [`event`]: what happens: [`Event`], [`EventKind`].
 //! - [`schema`]: JSON Schemas of every message and their MCAP names (`msmr.RobotState`, ...).
-//! - [`log`]: the MCAP session layout and [`log::SessionWriter`].
+//! - [`log`]: the MCAP session layout, [`log::SessionWriter`] and [`log::read_session_file`].
+//! - [`foxglove`]: Foxglove's well-known messages, derived from each state for the session log.
 //!
 //! Units are SI (m, s, rad, rad/s); timestamps are `u64` ns since the Unix epoch.
 //!
@@ -30,6 +31,7 @@
 
 pub mod command;
 pub mod event;
+pub mod foxglove;
 pub mod info;
 pub mod keys;
 pub mod log;

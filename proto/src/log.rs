@@ -5,14 +5,22 @@
 //! summary and indexes are written by [`SessionWriter::finish`]. `log_time` is when the writer's
 //! process received the message, `publish_time` the sender's stamp, both ns since the Unix epoch.
 //!
+//! With [`SessionWriter::enable_foxglove`], each state also goes out as Foxglove's
+//! `foxglove.FrameTransforms` on `/robot/{id}/tf` and, about once a second, as a
+//! `foxglove.SceneUpdate` on `/robot/{id}/scene` (see [`crate::foxglove`]).
+//!
 //! Readers are independent of this crate: any MCAP library can read the file.
 
 use std::collections::BTreeMap;
-use std::io::{Seek, Write};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::Path;
 
-use mcap::records::{MessageHeader, Metadata};
+use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, SummaryReadEvent, SummaryReader};
 use mcap::{Compression, WriteOptions, Writer};
 
+use crate::foxglove::{self, ModuleShape, SceneBuilder};
 use crate::keys::RobotId;
 use crate::message::{Message, ProtoError};
 use crate::schema;
@@ -24,10 +32,22 @@ pub const MESSAGE_ENCODING: &str = "json";
 pub const SCHEMA_ENCODING: &str = "jsonschema";
 /// Name of the metadata record describing the session.
 pub const SESSION_METADATA_NAME: &str = "msmr.session";
+/// Name of the metadata record a recorder writes just before finishing a session: how and when
+/// it ended.
+pub const SESSION_END_METADATA_NAME: &str = "msmr.session_end";
 /// Metadata key holding the robot id.
 pub const METADATA_ROBOT: &str = "robot";
 /// Metadata key holding the version of this crate (the workspace version) that wrote the file.
 pub const METADATA_PROTO_VERSION: &str = "proto_version";
+/// Metadata key (of `msmr.session`) holding a recorder's session id.
+pub const METADATA_SESSION_ID: &str = "session_id";
+/// Metadata key (of `msmr.session`) holding when a recorder opened the session, ns since the
+/// Unix epoch.
+pub const METADATA_START_NS: &str = "start_ns";
+/// Metadata key (of `msmr.session_end`) holding when the session ended, ns since the Unix epoch.
+pub const METADATA_END_NS: &str = "end_ns";
+/// Metadata key (of `msmr.session_end`) holding why it ended, e.g. `offline` or `shutdown`.
+pub const METADATA_END_REASON: &str = "reason";
 /// Target uncompressed chunk size, bytes (256 KiB: about 8 s of 50 Hz state). Smaller chunks
 /// lose less when a recording is cut off; larger ones compress a little better.
 pub const CHUNK_SIZE_BYTES: u64 = 256 * 1024;
@@ -45,6 +65,17 @@ pub fn cmd_topic(robot: &RobotId) -> String {
 /// `/robot/{id}/event`: events and lease changes, schema `msmr.Event`.
 pub fn event_topic(robot: &RobotId) -> String {
     format!("/robot/{robot}/event")
+}
+
+/// `/robot/{id}/tf`: every module's pose as a transform from `world`, schema
+/// `foxglove.FrameTransforms`.
+pub fn tf_topic(robot: &RobotId) -> String {
+    format!("/robot/{robot}/tf")
+}
+
+/// `/robot/{id}/scene`: the modules drawn as boxes and the paths, schema `foxglove.SceneUpdate`.
+pub fn scene_topic(robot: &RobotId) -> String {
+    format!("/robot/{robot}/scene")
 }
 
 /// Why a session could not be written.
@@ -67,6 +98,9 @@ pub enum LogError {
     /// [`SessionWriter::write_raw`] was given a channel this writer did not add.
     #[error("unknown channel {0:?}")]
     UnknownChannel(ChannelId),
+    /// A Foxglove message could not be serialised; nothing was written for it.
+    #[error("foxglove message not written: {0}")]
+    Foxglove(serde_json::Error),
 }
 
 /// A channel of a session file, as returned by [`SessionWriter::add_channel`].
@@ -87,6 +121,19 @@ pub struct SessionWriter<W: Write + Seek> {
     /// Next MCAP sequence number of every channel the recorder numbers itself.
     sequences: BTreeMap<ChannelId, u32>,
     /// Reused for every message so that writing does not allocate once it has grown.
+    buf: Vec<u8>,
+    /// Messages written so far, on every channel.
+    messages: u64,
+    /// The Foxglove channels and what derives their messages, once enabled.
+    foxglove: Option<FoxgloveChannels>,
+}
+
+/// The Foxglove channels of a session and the builder that feeds them.
+struct FoxgloveChannels {
+    tf: ChannelId,
+    scene: ChannelId,
+    builder: SceneBuilder,
+    /// The Foxglove messages' own buffer: a state's JSON may still be in `buf`.
     buf: Vec<u8>,
 }
 
@@ -131,6 +178,8 @@ impl<W: Write + Seek> SessionWriter<W> {
             event: ChannelId(0),
             sequences: BTreeMap::new(),
             buf: Vec::with_capacity(4096),
+            messages: 0,
+            foxglove: None,
         };
         session.state = session.add_message_channel::<RobotState>(&state_topic(robot))?;
         session.cmd = session.add_message_channel::<DriveCommand>(&cmd_topic(robot))?;
@@ -156,6 +205,50 @@ impl<W: Write + Seek> SessionWriter<W> {
     /// The `/robot/{id}/event` channel.
     pub fn event_channel(&self) -> ChannelId {
         self.event
+    }
+
+    /// Messages written so far, on every channel (Foxglove ones included).
+    pub fn message_count(&self) -> u64 {
+        self.messages
+    }
+
+    /// Adds the Foxglove channels (`/robot/{id}/tf`, `/robot/{id}/scene`); from now on every
+    /// state written also becomes a `foxglove.FrameTransforms` and, once per
+    /// [`foxglove::SCENE_PERIOD_NS`] of log time, a `foxglove.SceneUpdate` drawing each module
+    /// as `shape`. Calling it again changes nothing.
+    pub fn enable_foxglove(&mut self, shape: ModuleShape) -> Result<(), LogError> {
+        if self.foxglove.is_some() {
+            return Ok(());
+        }
+        let tf = self.add_channel(
+            &tf_topic(&self.robot),
+            foxglove::FRAME_TRANSFORMS,
+            foxglove::frame_transforms_schema(),
+        )?;
+        let scene = self.add_channel(
+            &scene_topic(&self.robot),
+            foxglove::SCENE_UPDATE,
+            foxglove::scene_update_schema(),
+        )?;
+        self.foxglove = Some(FoxgloveChannels {
+            tf,
+            scene,
+            builder: SceneBuilder::new(self.robot.clone(), shape),
+            buf: Vec::with_capacity(4096),
+        });
+        Ok(())
+    }
+
+    /// Writes a metadata record (e.g. [`SESSION_END_METADATA_NAME`]).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
+        Ok(self.mcap.write_metadata(&Metadata {
+            name: name.to_owned(),
+            metadata: entries,
+        })?)
     }
 
     /// Adds a further JSON channel on `topic` whose schema is the JSON Schema `schema` named
@@ -190,7 +283,32 @@ impl<W: Write + Seek> SessionWriter<W> {
         state.to_json_into(&mut self.buf)?;
         // Truncation is intended: MCAP sequences are 32-bit and only used to spot gaps.
         let sequence = state.seq as u32;
-        self.write_buf(self.state, sequence, log_time_ns, publish_time_ns)
+        self.write_buf(self.state, sequence, log_time_ns, publish_time_ns)?;
+        self.write_foxglove(state, log_time_ns)
+    }
+
+    /// Writes a `RobotState` as the JSON it arrived in (`json`, which the caller decoded and
+    /// validated into `state`), so that the file holds each state exactly as received, fields
+    /// this version does not know included. Sequence and Foxglove messages as
+    /// [`Self::write_state`].
+    pub fn write_state_json(
+        &mut self,
+        state: &RobotState,
+        json: &[u8],
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<(), LogError> {
+        self.check_robot(&state.robot)?;
+        let header = MessageHeader {
+            channel_id: self.state.0,
+            // Truncation is intended, as in `write_state`.
+            sequence: state.seq as u32,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
+        self.mcap.write_to_known_channel(&header, json)?;
+        self.messages += 1;
+        self.write_foxglove(state, log_time_ns)
     }
 
     /// Writes a `DriveCommand` (validated first) on the cmd channel.
@@ -234,7 +352,9 @@ impl<W: Write + Seek> SessionWriter<W> {
             log_time: log_time_ns,
             publish_time: publish_time_ns,
         };
-        Ok(self.mcap.write_to_known_channel(&header, json)?)
+        self.mcap.write_to_known_channel(&header, json)?;
+        self.messages += 1;
+        Ok(())
     }
 
     /// Closes the current chunk and flushes the underlying writer, so that a reader of the
@@ -248,6 +368,36 @@ impl<W: Write + Seek> SessionWriter<W> {
     pub fn finish(mut self) -> Result<W, LogError> {
         self.mcap.finish()?;
         Ok(self.mcap.into_inner())
+    }
+
+    /// The Foxglove messages derived from `state`, if enabled.
+    fn write_foxglove(&mut self, state: &RobotState, log_time_ns: u64) -> Result<(), LogError> {
+        // Taken out for the call so that the builder and the MCAP writer can both be borrowed.
+        let Some(mut fox) = self.foxglove.take() else {
+            return Ok(());
+        };
+        let written = self.write_foxglove_with(&mut fox, state, log_time_ns);
+        self.foxglove = Some(fox);
+        written
+    }
+
+    /// Their publish time is the state's stamp, like their own `timestamp`s.
+    fn write_foxglove_with(
+        &mut self,
+        fox: &mut FoxgloveChannels,
+        state: &RobotState,
+        log_time_ns: u64,
+    ) -> Result<(), LogError> {
+        fox.buf.clear();
+        serde_json::to_writer(&mut fox.buf, &fox.builder.frame_transforms(state))
+            .map_err(LogError::Foxglove)?;
+        self.write_raw(fox.tf, &fox.buf, log_time_ns, state.stamp_ns)?;
+        if let Some(scene) = fox.builder.observe(state, log_time_ns) {
+            fox.buf.clear();
+            serde_json::to_writer(&mut fox.buf, &scene).map_err(LogError::Foxglove)?;
+            self.write_raw(fox.scene, &fox.buf, log_time_ns, state.stamp_ns)?;
+        }
+        Ok(())
     }
 
     fn add_message_channel<T: Message>(&mut self, topic: &str) -> Result<ChannelId, LogError> {
@@ -289,6 +439,305 @@ impl<W: Write + Seek> SessionWriter<W> {
             log_time: log_time_ns,
             publish_time: publish_time_ns,
         };
-        Ok(self.mcap.write_to_known_channel(&header, &self.buf)?)
+        self.mcap.write_to_known_channel(&header, &self.buf)?;
+        self.messages += 1;
+        Ok(())
+    }
+}
+
+/// What [`read_session_file`] found in a session file.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct SessionFileInfo {
+    /// Whether the file has its summary (it was finished); if not, everything else comes from
+    /// reading the file through up to its first damaged or missing record.
+    pub finished: bool,
+    /// Messages on every channel.
+    pub messages: u64,
+    /// Log time of the earliest and the latest message, ns, or `None` without messages.
+    pub log_time_range_ns: Option<(u64, u64)>,
+    /// The entries of the `msmr.session` record (empty without one).
+    pub session: BTreeMap<String, String>,
+    /// The entries of the `msmr.session_end` record, if the recorder wrote one.
+    pub session_end: Option<BTreeMap<String, String>>,
+}
+
+/// Why a session file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The file could not be opened or read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not an MCAP file, or one damaged before its first message.
+    #[error("{path} is not a readable MCAP file: {source}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// Why.
+        source: mcap::McapError,
+    },
+}
+
+/// Reads what a session index needs from an MCAP file without loading it: for a finished file
+/// only its summary and its metadata records; an unfinished one (a recorder that crashed) is
+/// read through, counting messages up to where it breaks off.
+pub fn read_session_file(path: &Path) -> Result<SessionFileInfo, ReadError> {
+    let shown = || path.display().to_string();
+    let io = |source| ReadError::Io {
+        path: shown(),
+        source,
+    };
+    let mut file = File::open(path).map_err(io)?;
+    // A file without a footer (never finished) makes the summary reader fail: read it through.
+    if let Ok(Some(summary)) = read_summary(&mut file) {
+        let mut info = SessionFileInfo {
+            finished: true,
+            ..SessionFileInfo::default()
+        };
+        if let Some(stats) = &summary.stats {
+            info.messages = stats.message_count;
+            info.log_time_range_ns = (stats.message_count > 0)
+                .then_some((stats.message_start_time, stats.message_end_time));
+        }
+        for index in &summary.metadata_indexes {
+            if index.name != SESSION_METADATA_NAME && index.name != SESSION_END_METADATA_NAME {
+                continue;
+            }
+            let metadata =
+                read_metadata_at(&mut file, index.offset, index.length).map_err(|source| {
+                    ReadError::Mcap {
+                        path: shown(),
+                        source,
+                    }
+                })?;
+            info.keep_metadata(metadata);
+        }
+        return Ok(info);
+    }
+    file.seek(SeekFrom::Start(0)).map_err(io)?;
+    read_through(&mut file).map_err(|source| ReadError::Mcap {
+        path: shown(),
+        source,
+    })
+}
+
+impl SessionFileInfo {
+    fn keep_metadata(&mut self, metadata: Metadata) {
+        if metadata.name == SESSION_METADATA_NAME {
+            self.session = metadata.metadata;
+        } else if metadata.name == SESSION_END_METADATA_NAME {
+            self.session_end = Some(metadata.metadata);
+        }
+    }
+
+    fn count_message(&mut self, log_time_ns: u64) {
+        self.messages += 1;
+        self.log_time_range_ns = Some(match self.log_time_range_ns {
+            None => (log_time_ns, log_time_ns),
+            Some((first, last)) => (first.min(log_time_ns), last.max(log_time_ns)),
+        });
+    }
+}
+
+fn read_summary(file: &mut File) -> mcap::McapResult<Option<mcap::Summary>> {
+    let size = file.seek(SeekFrom::End(0))?;
+    let mut reader = SummaryReader::new_with_options(
+        mcap::sans_io::SummaryReaderOptions::default().with_file_size(size),
+    );
+    while let Some(event) = reader.next_event() {
+        match event? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n))?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let at = file.seek(to)?;
+                reader.notify_seeked(at);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+/// The metadata record at `offset`, `length` bytes long including its opcode and length prefix.
+fn read_metadata_at(file: &mut File, offset: u64, length: u64) -> mcap::McapResult<Metadata> {
+    /// Opcode (1 byte) and record length (8 bytes) before the body.
+    const PREFIX_BYTES: u64 = 9;
+    let body_len = length
+        .checked_sub(PREFIX_BYTES)
+        .and_then(|n| usize::try_from(n).ok())
+        .ok_or(mcap::McapError::BadIndex)?;
+    // A metadata record of a session is a few hundred bytes; anything huge is a broken index.
+    if body_len > crate::MAX_PAYLOAD_BYTES {
+        return Err(mcap::McapError::BadIndex);
+    }
+    file.seek(SeekFrom::Start(offset))?;
+    let mut record = vec![0u8; body_len + PREFIX_BYTES as usize];
+    file.read_exact(&mut record)?;
+    match mcap::parse_record(record[0], &record[PREFIX_BYTES as usize..])? {
+        Record::Metadata(metadata) => Ok(metadata),
+        _ => Err(mcap::McapError::BadIndex),
+    }
+}
+
+/// Counts messages and keeps the metadata of a file read from the start, stopping quietly at
+/// the first record that is cut off or damaged (the tail of an interrupted recording).
+fn read_through(file: &mut File) -> mcap::McapResult<SessionFileInfo> {
+    let mut info = SessionFileInfo::default();
+    let mut reader = LinearReader::new();
+    let mut records = 0u64;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(event) => event,
+            // Nothing readable at all: not an MCAP file.
+            Err(e) if records == 0 => return Err(e),
+            Err(_) => break,
+        };
+        match event {
+            LinearReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n))?;
+                reader.notify_read(read);
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                records += 1;
+                match mcap::parse_record(opcode, data) {
+                    Ok(Record::Message { header, .. }) => info.count_message(header.log_time),
+                    Ok(Record::Metadata(metadata)) => info.keep_metadata(metadata),
+                    Ok(_) => {}
+                    Err(_) => break,
+                }
+            }
+        }
+    }
+    Ok(info)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::state::ModuleState;
+    use crate::{CmdInForce, Mode};
+    use std::io::BufWriter;
+
+    type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+    fn state(robot: &RobotId, seq: u64) -> RobotState {
+        let x = seq as f64 * 0.002;
+        RobotState {
+            robot: robot.clone(),
+            seq,
+            stamp_ns: 1_000 + seq * 20_000_000,
+            mode: Mode::Teleop,
+            modules: vec![
+                ModuleState {
+                    x,
+                    ..ModuleState::default()
+                },
+                ModuleState {
+                    x: x - 0.258,
+                    ..ModuleState::default()
+                },
+            ],
+            joints: vec![crate::JointState::default()],
+            cmd: CmdInForce { v: 0.1, omega: 0.0 },
+            last_cmd: None,
+        }
+    }
+
+    /// Writes `n` states 20 ms apart with Foxglove channels on, flushed but not finished.
+    fn recording(
+        file: &tempfile::NamedTempFile,
+        n: u64,
+    ) -> Result<SessionWriter<BufWriter<File>>, Box<dyn std::error::Error>> {
+        let robot = RobotId::new("r1")?;
+        let metadata = BTreeMap::from([(METADATA_SESSION_ID.to_owned(), "r1-x".to_owned())]);
+        let mut writer = SessionWriter::new(BufWriter::new(file.reopen()?), &robot, &metadata)?;
+        writer.enable_foxglove(ModuleShape::default())?;
+        writer.enable_foxglove(ModuleShape::default())?;
+        for seq in 0..n {
+            let s = state(&robot, seq);
+            let json = s.to_json()?;
+            writer.write_state_json(&s, &json, s.stamp_ns + 5, s.stamp_ns)?;
+        }
+        writer.flush()?;
+        Ok(writer)
+    }
+
+    #[test]
+    fn each_state_adds_a_transform_and_a_scene_comes_each_second() -> TestResult {
+        let file = tempfile::NamedTempFile::new()?;
+        // 101 states over 2 s of log time: scenes at 0 s, 1 s and 2 s.
+        let writer = recording(&file, 101)?;
+        assert_eq!(writer.message_count(), 101 + 101 + 3);
+        writer.finish()?;
+        let bytes = std::fs::read(file.path())?;
+        let mut counts = BTreeMap::<String, u64>::new();
+        for message in mcap::MessageStream::new(&bytes)? {
+            let message = message?;
+            *counts.entry(message.channel.topic.clone()).or_default() += 1;
+            let schema = message.channel.schema.as_ref().ok_or("no schema")?;
+            if message.channel.topic == "/robot/r1/tf" {
+                assert_eq!(schema.name, "foxglove.FrameTransforms");
+                let tf: serde_json::Value = serde_json::from_slice(&message.data)?;
+                assert_eq!(tf["transforms"].as_array().map(Vec::len), Some(2));
+            }
+            if message.channel.topic == "/robot/r1/scene" {
+                assert_eq!(schema.name, "foxglove.SceneUpdate");
+            }
+        }
+        assert_eq!(counts.get("/robot/r1/state"), Some(&101));
+        assert_eq!(counts.get("/robot/r1/tf"), Some(&101));
+        assert_eq!(counts.get("/robot/r1/scene"), Some(&3));
+        Ok(())
+    }
+
+    #[test]
+    fn an_unfinished_file_is_read_through_and_a_finished_one_by_its_summary() -> TestResult {
+        let file = tempfile::NamedTempFile::new()?;
+        let mut writer = recording(&file, 10)?;
+        let unfinished = read_session_file(file.path())?;
+        assert!(!unfinished.finished);
+        // 10 states, 10 transforms, 1 scene (all within the first second).
+        assert_eq!(unfinished.messages, 21);
+        assert_eq!(unfinished.session[METADATA_SESSION_ID], "r1-x");
+        assert_eq!(unfinished.session[METADATA_ROBOT], "r1");
+        assert_eq!(
+            unfinished.log_time_range_ns,
+            Some((1_005, 1_005 + 9 * 20_000_000))
+        );
+        assert_eq!(unfinished.session_end, None);
+
+        writer.write_metadata(
+            SESSION_END_METADATA_NAME,
+            BTreeMap::from([(METADATA_END_REASON.to_owned(), "shutdown".to_owned())]),
+        )?;
+        writer.finish()?;
+        let finished = read_session_file(file.path())?;
+        assert!(finished.finished);
+        assert_eq!(finished.messages, 21);
+        assert_eq!(finished.log_time_range_ns, unfinished.log_time_range_ns);
+        assert_eq!(finished.session, unfinished.session);
+        let end = finished.session_end.ok_or("no session_end")?;
+        assert_eq!(end[METADATA_END_REASON], "shutdown");
+        Ok(())
+    }
+
+    #[test]
+    fn a_file_that_is_not_mcap_is_an_error() -> TestResult {
+        let file = tempfile::NamedTempFile::new()?;
+        std::fs::write(file.path(), b"definitely not an mcap file, just text")?;
+        assert!(matches!(
+            read_session_file(file.path()),
+            Err(ReadError::Mcap { .. })
+        ));
+        assert!(matches!(
+            read_session_file(Path::new("/nonexistent/x.mcap")),
+            Err(ReadError::Io { .. })
+        ));
+        Ok(())
     }
 }
