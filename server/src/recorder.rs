@@ -1,0 +1,311 @@
+//! Session logs: one MCAP file per robot per stretch online, recorded from Zenoh and the
+//! server's own events, indexed for `GET /api/sessions`.
+//!
+//! [`run`] is the async side: it follows liveliness and the `state`, `cmd` and `event` keys of
+//! every robot, stamps each message with its receive time (the MCAP `log_time`) and hands it to
+//! the writer thread ([`writer`]) over a bounded queue. Writing, compression and `fsync` never
+//! run on the Tokio runtime; when the thread falls behind, messages are dropped and counted
+//! (never queued without bound), while the rarer liveliness, flush and shutdown records wait
+//! for room so that no session is left open. [`index`] holds the shared [`Sessions`] index,
+//! rebuilt from the data directory at start-up.
+//!
+//! A session opens when the robot's liveliness token appears (or its first message arrives)
+//! and is finished (end metadata, summary, indexes) when the token goes away and at shutdown.
+//! Files are flushed every [`FLUSH_PERIOD`], so a download of a file being recorded has every
+//! message up to the last flush.
+
+pub mod index;
+mod writer;
+
+pub use index::{RecorderStats, SessionInfo, Sessions, is_session_id};
+pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
+
+use proto::keys::{KeySpace, Topic};
+use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc};
+use tokio_util::sync::CancellationToken;
+use writer::{Record, Writer};
+use zenoh::Session;
+use zenoh::sample::{Sample, SampleKind};
+
+/// How often open files are flushed (and their listed size updated).
+pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+/// Records the writer thread may be behind by: about 40 s of one robot's 50 Hz state, or 4 s
+/// of ten robots with their commands and Foxglove messages.
+pub const QUEUE_CAPACITY: usize = 2048;
+
+/// Why the recorder stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// Zenoh refused a subscription.
+    #[error("recorder: zenoh: {0}")]
+    Zenoh(String),
+    /// The data directory cannot be created or listed.
+    #[error("recorder: data directory {path}: {source}")]
+    DataDir {
+        /// The directory.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The writer thread could not start or panicked.
+    #[error("recorder: writer thread: {0}")]
+    Thread(String),
+}
+
+/// Records every robot's sessions into `data_dir` until `shutdown` fires, then finishes every
+/// open file before returning. `server_events` carries events the server makes itself (lease
+/// changes); each goes to the event topic of the robot it names. `sessions` is filled with the
+/// files already in `data_dir` before anything new is recorded.
+pub async fn run(
+    session: Session,
+    keys: KeySpace,
+    data_dir: PathBuf,
+    mut server_events: broadcast::Receiver<Event>,
+    sessions: Sessions,
+    shutdown: CancellationToken,
+) -> Result<(), RecorderError> {
+    let thread = start_writer(data_dir, sessions.clone()).await?;
+    let queue = thread.queue.clone();
+    let recorded = follow(
+        &session,
+        &keys,
+        &queue,
+        &mut server_events,
+        &sessions,
+        &shutdown,
+    )
+    .await;
+    // Whatever ended the loop, the files are finished: shutdown first, then the thread's end.
+    let stop = Record::Shutdown {
+        at_ns: robot_agent::runtime::now_ns(),
+    };
+    // A closed queue means the thread is gone already; joining it tells why.
+    let _unsent = queue.send(stop).await;
+    drop(queue);
+    let joined = thread.join().await;
+    recorded.and(joined)
+}
+
+/// The writer thread and its queue.
+struct WriterThread {
+    queue: mpsc::Sender<Record>,
+    handle: std::thread::JoinHandle<()>,
+}
+
+impl WriterThread {
+    async fn join(self) -> Result<(), RecorderError> {
+        let Self { queue, handle } = self;
+        drop(queue);
+        tokio::task::spawn_blocking(move || handle.join())
+            .await
+            .map_err(|e| RecorderError::Thread(e.to_string()))?
+            .map_err(|_panic| RecorderError::Thread("panicked".into()))
+    }
+}
+
+/// Creates the data directory, indexes what is in it, and starts the writer thread; returns
+/// once the index is complete, so no new session can take an existing file's id.
+async fn start_writer(
+    data_dir: PathBuf,
+    sessions: Sessions,
+) -> Result<WriterThread, RecorderError> {
+    let (queue, records) = mpsc::channel(QUEUE_CAPACITY);
+    let (ready_tx, ready) = tokio::sync::oneshot::channel();
+    let handle = std::thread::Builder::new()
+        .name("msmr-recorder".into())
+        .spawn(move || {
+            let dir_error = |source| RecorderError::DataDir {
+                path: data_dir.display().to_string(),
+                source,
+            };
+            let indexed = std::fs::create_dir_all(&data_dir)
+                .and_then(|()| index::scan_dir(&data_dir, &sessions))
+                .map_err(dir_error);
+            let ok = indexed.is_ok();
+            match &indexed {
+                Ok(report) => {
+                    for (path, why) in &report.skipped {
+                        eprintln!("recorder: not indexing {}: {why}", path.display());
+                    }
+                }
+                Err(e) => eprintln!("{e}"),
+            }
+            // The receiver only goes away if `run` was dropped mid-start; nothing to tell then.
+            let _unheard = ready_tx.send(indexed.map(|_| ()));
+            if ok {
+                Writer::new(data_dir, sessions).run(records);
+            }
+        })
+        .map_err(|e| RecorderError::Thread(e.to_string()))?;
+    let thread = WriterThread { queue, handle };
+    match ready.await {
+        Ok(Ok(())) => Ok(thread),
+        Ok(Err(e)) => {
+            thread.join().await?;
+            Err(e)
+        }
+        Err(_) => Err(thread
+            .join()
+            .await
+            .err()
+            .unwrap_or_else(|| RecorderError::Thread("stopped before indexing".into()))),
+    }
+}
+
+/// Log times in the order messages arrive: the system clock, but never earlier than the last
+/// stamp given, so a file's log times stay ordered even if the clock steps back.
+#[derive(Debug, Default)]
+struct LogClock {
+    last_ns: u64,
+}
+
+impl LogClock {
+    fn stamp(&mut self, now_ns: u64) -> u64 {
+        self.last_ns = self.last_ns.max(now_ns);
+        self.last_ns
+    }
+}
+
+/// The subscription loop; returns when `shutdown` fires, Zenoh closes, or the thread is gone.
+async fn follow(
+    session: &Session,
+    keys: &KeySpace,
+    queue: &mpsc::Sender<Record>,
+    server_events: &mut broadcast::Receiver<Event>,
+    sessions: &Sessions,
+    shutdown: &CancellationToken,
+) -> Result<(), RecorderError> {
+    let zerr = |e: zenoh::Error| RecorderError::Zenoh(e.to_string());
+    // Data subscribers first, then liveliness with history: a robot already online is seen
+    // as a put at once, and none of its messages after that is missed.
+    let states = session
+        .declare_subscriber(keys.all(Topic::State))
+        .await
+        .map_err(zerr)?;
+    let cmds = session
+        .declare_subscriber(keys.all(Topic::Cmd))
+        .await
+        .map_err(zerr)?;
+    let events = session
+        .declare_subscriber(keys.all(Topic::Event))
+        .await
+        .map_err(zerr)?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.all_alive())
+        .history(true)
+        .await
+        .map_err(zerr)?;
+    let mut flush = tokio::time::interval(FLUSH_PERIOD);
+    flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut clock = LogClock::default();
+    let mut server_events_open = true;
+    let stats = sessions.stats();
+    loop {
+        let record = tokio::select! {
+            () = shutdown.cancelled() => return Ok(()),
+            _ = flush.tick() => Some(Record::Flush),
+            sample = alive.recv_async() => {
+                let Ok(sample) = sample else { return Ok(()) };
+                liveliness(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()))
+            }
+            sample = states.recv_async() => {
+                let Ok(sample) = sample else { return Ok(()) };
+                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+            }
+            sample = cmds.recv_async() => {
+                let Ok(sample) = sample else { return Ok(()) };
+                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+            }
+            sample = events.recv_async() => {
+                let Ok(sample) = sample else { return Ok(()) };
+                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+            }
+            event = server_events.recv(), if server_events_open => match event {
+                Ok(event) => Some(Record::ServerEvent {
+                    event,
+                    log_ns: clock.stamp(robot_agent::runtime::now_ns()),
+                }),
+                Err(broadcast::error::RecvError::Lagged(missed)) => {
+                    stats.dropped.fetch_add(missed, std::sync::atomic::Ordering::Relaxed);
+                    eprintln!("recorder: fell behind the server's events, {missed} not recorded");
+                    None
+                }
+                Err(broadcast::error::RecvError::Closed) => {
+                    server_events_open = false;
+                    None
+                }
+            },
+        };
+        let Some(record) = record else { continue };
+        if !hand_over(queue, record, stats).await {
+            return Ok(());
+        }
+    }
+}
+
+/// Queues a record; data is dropped (and counted) when the queue is full, the rest waits for
+/// room. Returns false once the writer thread is gone.
+async fn hand_over(queue: &mpsc::Sender<Record>, record: Record, stats: &RecorderStats) -> bool {
+    let droppable = matches!(record, Record::Sample { .. } | Record::ServerEvent { .. });
+    if !droppable {
+        return queue.send(record).await.is_ok();
+    }
+    match queue.try_send(record) {
+        Ok(()) => true,
+        Err(mpsc::error::TrySendError::Full(_)) => {
+            let n = RecorderStats::count(&stats.dropped);
+            if n == 1 || n.is_multiple_of(1000) {
+                eprintln!("recorder: the writer is behind; {n} messages dropped so far");
+            }
+            true
+        }
+        Err(mpsc::error::TrySendError::Closed(_)) => false,
+    }
+}
+
+fn liveliness(keys: &KeySpace, sample: &Sample, at_ns: u64) -> Option<Record> {
+    match keys.parse(sample.key_expr().as_str()) {
+        Ok((robot, Topic::Alive)) => Some(match sample.kind() {
+            SampleKind::Put => Record::Online { robot, at_ns },
+            SampleKind::Delete => Record::Offline { robot, at_ns },
+        }),
+        _ => {
+            eprintln!("recorder: ignoring liveliness on {}", sample.key_expr());
+            None
+        }
+    }
+}
+
+fn data(keys: &KeySpace, sample: &Sample, log_ns: u64, stats: &RecorderStats) -> Option<Record> {
+    let parsed: Option<(RobotId, Topic)> = keys.parse(sample.key_expr().as_str()).ok();
+    let payload = sample.payload();
+    let Some((robot, topic)) = parsed.filter(|_| payload.len() <= MAX_PAYLOAD_BYTES) else {
+        // Not worth a line each: an oversized or misaddressed payload is a client's bug.
+        RecorderStats::count(&stats.bad_payloads);
+        return None;
+    };
+    Some(Record::Sample {
+        robot,
+        topic,
+        payload: payload.to_bytes().into_owned(),
+        log_ns,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_times_never_go_back() {
+        let mut clock = LogClock::default();
+        assert_eq!(clock.stamp(100), 100);
+        // The system clock stepped back 50 ns: the stamp stays at 100.
+        assert_eq!(clock.stamp(50), 100);
+        assert_eq!(clock.stamp(120), 120);
+    }
+}
