@@ -99,7 +99,10 @@ impl RobotInfo {
             || "limits".to_owned(),
             [
                 ("curvature_max", self.limits.curvature_max.unwrap_or(1.0)),
-                ("wheel_speed_max", self.limits.wheel_speed_max.unwrap_or(1.0)),
+                (
+                    "wheel_speed_max",
+                    self.limits.wheel_speed_max.unwrap_or(1.0),
+                ),
             ],
             is_finite_positive,
             MUST_BE_FINITE_POSITIVE,

@@ -34,10 +34,21 @@ impl fmt::Display for Role {
     }
 }
 
-/// Every accepted token with its role.
+/// Who a token belongs to: its role and a name that identifies it without revealing it
+/// (`operator-2` is the second operator token of the configuration). Lease holders are named
+/// this way.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Principal {
+    /// The token's role.
+    pub role: Role,
+    /// `{role}-{n}`, n counting from 1 in the order of the configuration.
+    pub name: std::sync::Arc<str>,
+}
+
+/// Every accepted token with its owner.
 #[derive(Clone, Default)]
 pub struct TokenTable {
-    entries: Vec<(Vec<u8>, Role)>,
+    entries: Vec<(Vec<u8>, Principal)>,
 }
 
 impl fmt::Debug for TokenTable {
@@ -55,30 +66,40 @@ impl TokenTable {
             (&lists.operator, Role::Operator),
             (&lists.viewer, Role::Viewer),
         ] {
-            entries.extend(list.iter().map(|t| (t.as_bytes().to_vec(), role)));
+            entries.extend(list.iter().enumerate().map(|(i, t)| {
+                let name = format!("{role}-{}", i + 1).into();
+                (t.as_bytes().to_vec(), Principal { role, name })
+            }));
         }
         Self { entries }
     }
 
-    /// The role of `token`, or `None`. Every entry is compared in constant time (and all of
+    /// The owner of `token`, or `None`. Every entry is compared in constant time (and all of
     /// them are visited) so the timing tells nothing about which bytes matched; a token listed
     /// under several roles gets the highest.
-    pub fn role_of(&self, token: &str) -> Option<Role> {
+    pub fn identify(&self, token: &str) -> Option<Principal> {
         let token = token.as_bytes();
-        let mut found = None;
-        for (known, role) in &self.entries {
-            if bool::from(known.as_slice().ct_eq(token)) {
-                found = found.max(Some(*role));
+        let mut found: Option<&Principal> = None;
+        for (known, owner) in &self.entries {
+            if bool::from(known.as_slice().ct_eq(token))
+                && found.is_none_or(|f| f.role < owner.role)
+            {
+                found = Some(owner);
             }
         }
-        found
+        found.cloned()
     }
 
-    /// The caller's role from a request: `Authorization: Bearer <token>`, else `?token=`.
-    pub fn authenticate(&self, parts: &Parts) -> Result<Role, ApiError> {
+    /// The role of `token`, or `None` (see [`Self::identify`]).
+    pub fn role_of(&self, token: &str) -> Option<Role> {
+        self.identify(token).map(|p| p.role)
+    }
+
+    /// The caller from a request: `Authorization: Bearer <token>`, else `?token=`.
+    pub fn authenticate(&self, parts: &Parts) -> Result<Principal, ApiError> {
         let token = bearer(parts).or_else(|| query_token(parts));
         token
-            .and_then(|t| self.role_of(&t))
+            .and_then(|t| self.identify(&t))
             .ok_or(ApiError::Unauthorized)
     }
 }
@@ -104,16 +125,47 @@ fn query_token(parts: &Parts) -> Option<String> {
     })
 }
 
+/// Refuses a browser's WebSocket from a page of another site (cross-site WebSocket hijacking:
+/// a browser sends the `?token=` of a link, or cookies, whatever page opens the socket).
+/// Allowed: no `Origin` (not a browser), an origin whose host is the request's `Host`, and the
+/// origins listed in the configuration.
+pub fn check_origin(headers: &axum::http::HeaderMap, allowed: &[String]) -> Result<(), ApiError> {
+    let Some(origin) = headers.get(axum::http::header::ORIGIN) else {
+        return Ok(());
+    };
+    let refused = || {
+        ApiError::ForeignOrigin(
+            "WebSocket from another site's page refused (Origin does not match the server)".into(),
+        )
+    };
+    let origin = origin.to_str().map_err(|_| refused())?;
+    if allowed.iter().any(|a| a == origin) {
+        return Ok(());
+    }
+    let host = headers
+        .get(axum::http::header::HOST)
+        .and_then(|h| h.to_str().ok());
+    let origin_host = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    match (origin_host, host) {
+        (Some(o), Some(h)) if o.eq_ignore_ascii_case(h) => Ok(()),
+        _ => Err(refused()),
+    }
+}
+
 /// The authenticated caller, as a handler argument; rejects with 401 on no or bad token.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Caller {
     /// The caller's role.
     pub role: Role,
+    /// The caller's token name, e.g. `operator-1`.
+    pub name: std::sync::Arc<str>,
 }
 
 impl Caller {
     /// `Ok` if the caller has at least `needed`, else 403.
-    pub fn require(self, needed: Role) -> Result<(), ApiError> {
+    pub fn require(&self, needed: Role) -> Result<(), ApiError> {
         if self.role >= needed {
             Ok(())
         } else {
@@ -134,7 +186,10 @@ where
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
         let table: std::sync::Arc<TokenTable> = axum::extract::FromRef::from_ref(state);
-        table.authenticate(parts).map(|role| Caller { role })
+        table.authenticate(parts).map(|p| Caller {
+            role: p.role,
+            name: p.name,
+        })
     }
 }
 
@@ -170,22 +225,25 @@ mod tests {
         assert_eq!(t.role_of("op2"), Some(Role::Operator));
         assert_eq!(t.role_of("view"), Some(Role::Viewer));
         assert_eq!(t.role_of("op"), None);
+        assert_eq!(t.identify("op2").map(|p| p.name), Some("operator-2".into()));
+        assert_eq!(t.identify("adm").map(|p| p.name), Some("admin-1".into()));
         assert_eq!(t.role_of(""), None);
     }
 
     #[test]
     fn header_and_query_are_accepted() {
         let t = table();
+        let role = |p: Result<Principal, ApiError>| p.map(|p| p.role);
         assert_eq!(
-            t.authenticate(&parts("/x", Some("Bearer op1"))),
+            role(t.authenticate(&parts("/x", Some("Bearer op1")))),
             Ok(Role::Operator)
         );
         assert_eq!(
-            t.authenticate(&parts("/x", Some("bearer view"))),
+            role(t.authenticate(&parts("/x", Some("bearer view")))),
             Ok(Role::Viewer)
         );
         assert_eq!(
-            t.authenticate(&parts("/x?a=1&token=adm", None)),
+            role(t.authenticate(&parts("/x?a=1&token=adm", None))),
             Ok(Role::Admin)
         );
         assert_eq!(
@@ -203,13 +261,36 @@ mod tests {
     }
 
     #[test]
+    fn origins_must_match_the_host_or_the_allowed_list() {
+        let headers = |origin: Option<&str>| {
+            let mut h = axum::http::HeaderMap::new();
+            h.insert("host", "127.0.0.1:8080".parse().expect("header"));
+            if let Some(o) = origin {
+                h.insert("origin", o.parse().expect("header"));
+            }
+            h
+        };
+        let allowed = vec!["https://console.example".to_string()];
+        assert!(check_origin(&headers(None), &allowed).is_ok());
+        assert!(check_origin(&headers(Some("http://127.0.0.1:8080")), &allowed).is_ok());
+        assert!(check_origin(&headers(Some("https://console.example")), &allowed).is_ok());
+        assert!(check_origin(&headers(Some("http://127.0.0.1:9999")), &allowed).is_err());
+        assert!(check_origin(&headers(Some("https://evil.example")), &[]).is_err());
+        assert!(check_origin(&headers(Some("null")), &[]).is_err());
+    }
+
+    #[test]
     fn require_refuses_a_lower_role() {
-        let viewer = Caller { role: Role::Viewer };
+        let caller = |role| Caller {
+            role,
+            name: "x-1".into(),
+        };
+        let viewer = caller(Role::Viewer);
         assert!(viewer.require(Role::Viewer).is_ok());
         assert!(matches!(
             viewer.require(Role::Operator),
             Err(ApiError::Forbidden { .. })
         ));
-        assert!(Caller { role: Role::Admin }.require(Role::Operator).is_ok());
+        assert!(caller(Role::Admin).require(Role::Operator).is_ok());
     }
 }

@@ -61,6 +61,9 @@ pub struct ServerConfig {
     pub zenoh: ZenohSettings,
     /// Key-expression prefix.
     pub prefix: String,
+    /// Web origins (e.g. `https://console.example`) whose pages may open the WebSockets,
+    /// besides the server's own.
+    pub allowed_origins: Vec<String>,
 }
 
 impl Default for ServerConfig {
@@ -73,6 +76,7 @@ impl Default for ServerConfig {
             tokens: TokenLists::default(),
             zenoh: ZenohSettings::default(),
             prefix: proto::keys::DEFAULT_PREFIX.into(),
+            allowed_origins: Vec::new(),
         }
     }
 }

@@ -19,18 +19,27 @@ pub enum ApiError {
         /// The caller's role.
         held: crate::auth::Role,
     },
+    /// A WebSocket opened by a page of another site (403).
+    #[error("{0}")]
+    ForeignOrigin(String),
     /// No robot by that id has been seen (404).
     #[error("unknown robot `{0}`")]
     UnknownRobot(String),
     /// The robot is known but has not published a state yet (404).
     #[error("robot `{0}` has not reported a state yet")]
     NoState(String),
+    /// No session by that id is indexed (404).
+    #[error("unknown session `{0}`: GET /api/sessions lists them")]
+    UnknownSession(String),
     /// A malformed request (400).
     #[error("bad request: {0}")]
     BadRequest(String),
     /// A well-formed body with invalid values (422).
     #[error("invalid body: {0}")]
     Unprocessable(String),
+    /// A body over the size limit (413).
+    #[error("body too large: at most {0} bytes")]
+    TooLarge(usize),
     /// Conflicts with the current state, e.g. another lease holder (409).
     #[error("{0}")]
     Conflict(String),
@@ -44,10 +53,13 @@ impl ApiError {
     pub fn status(&self) -> StatusCode {
         match self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
-            ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
-            ApiError::UnknownRobot(_) | ApiError::NoState(_) => StatusCode::NOT_FOUND,
+            ApiError::Forbidden { .. } | ApiError::ForeignOrigin(_) => StatusCode::FORBIDDEN,
+            ApiError::UnknownRobot(_) | ApiError::NoState(_) | ApiError::UnknownSession(_) => {
+                StatusCode::NOT_FOUND
+            }
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
         }
@@ -108,6 +120,10 @@ mod tests {
         assert_eq!(
             ApiError::Unprocessable("x".into()).status(),
             StatusCode::UNPROCESSABLE_ENTITY
+        );
+        assert_eq!(
+            ApiError::TooLarge(1).status(),
+            StatusCode::PAYLOAD_TOO_LARGE
         );
         assert_eq!(
             ApiError::Conflict("x".into()).status(),

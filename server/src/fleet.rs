@@ -1,7 +1,10 @@
-//! The fleet registry: which robots are online (Zenoh liveliness) and each one's latest state.
+//! The fleet registry: which robots are online (Zenoh liveliness), each one's latest state and
+//! self-description, and whether the server latched its e-stop.
 
+use crate::fanout::{Fanout, Frame};
+use crate::relay::Relay;
 use proto::keys::{KeySpace, Topic};
-use proto::{Message, Mode, RobotId, RobotState};
+use proto::{Message, Mode, RobotId, RobotInfo, RobotState};
 use std::collections::BTreeMap;
 use std::sync::{Arc, RwLock};
 use tokio_util::sync::CancellationToken;
@@ -15,12 +18,21 @@ pub struct RobotEntry {
     pub online: bool,
     /// The newest state received, if any.
     pub state: Option<RobotState>,
+    /// The robot's answer to its `info` query, once it has answered.
+    pub info: Option<RobotInfo>,
+    /// Whether an e-stop was engaged through this server and not yet released.
+    pub estop_latched: bool,
 }
 
 impl RobotEntry {
     /// The mode of the newest state, if any.
     pub fn mode(&self) -> Option<Mode> {
         self.state.as_ref().map(|s| s.mode)
+    }
+
+    /// Whether the robot is stopped by an e-stop: latched here, or reported by the robot.
+    pub fn estopped(&self) -> bool {
+        self.estop_latched || self.mode() == Some(Mode::Estop)
     }
 }
 
@@ -50,6 +62,17 @@ impl Fleet {
         self.write(|m| m.entry(robot).or_default().online = online);
     }
 
+    /// Stores a robot's self-description.
+    pub fn set_info(&self, info: RobotInfo) {
+        let robot = info.robot.clone();
+        self.write(|m| m.entry(robot).or_default().info = Some(info));
+    }
+
+    /// Records that this server engaged (`true`) or released the robot's e-stop.
+    pub fn set_estop_latched(&self, robot: RobotId, latched: bool) {
+        self.write(|m| m.entry(robot).or_default().estop_latched = latched);
+    }
+
     /// Stores a robot's newest state.
     pub fn set_state(&self, state: RobotState) {
         let robot = state.robot.clone();
@@ -68,24 +91,31 @@ impl Fleet {
     }
 
     /// Applies one liveliness sample: a put is a robot coming online, a delete one leaving.
-    pub fn on_alive(&self, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+    /// Returns the robot.
+    pub fn on_alive(&self, keys: &KeySpace, sample: &Sample) -> Result<RobotId, FleetError> {
         let (robot, topic) = keys
             .parse(sample.key_expr().as_str())
             .map_err(|e| FleetError::BadKey(e.to_string()))?;
         if topic != Topic::Alive {
             return Err(FleetError::BadKey(sample.key_expr().to_string()));
         }
-        self.set_online(robot, sample.kind() == SampleKind::Put);
-        Ok(())
+        self.set_online(robot.clone(), sample.kind() == SampleKind::Put);
+        Ok(robot)
     }
 
-    /// Applies one state sample; the state must come from the robot its key names.
-    pub fn on_state(&self, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+    /// Applies one state sample; the state must come from the robot its key names. Returns
+    /// the robot and the state's JSON text, for the viewers.
+    pub fn on_state(
+        &self,
+        keys: &KeySpace,
+        sample: &Sample,
+    ) -> Result<(RobotId, Frame), FleetError> {
         let (robot, _) = keys
             .parse(sample.key_expr().as_str())
             .map_err(|e| FleetError::BadKey(e.to_string()))?;
-        let state = RobotState::from_json(&sample.payload().to_bytes())
-            .map_err(|e| FleetError::BadState(e.to_string()))?;
+        let bytes = sample.payload().to_bytes();
+        let state =
+            RobotState::from_json(&bytes).map_err(|e| FleetError::BadState(e.to_string()))?;
         if state.robot != robot {
             return Err(FleetError::BadState(format!(
                 "key names {robot} but the state is {}",
@@ -93,7 +123,10 @@ impl Fleet {
             )));
         }
         self.set_state(state);
-        Ok(())
+        // Valid JSON is valid UTF-8; the check is for the type system.
+        let text =
+            Frame::try_from(bytes.into_owned()).map_err(|e| FleetError::BadState(e.to_string()))?;
+        Ok((robot, text))
     }
 }
 
@@ -111,14 +144,17 @@ pub enum FleetError {
     BadState(String),
 }
 
-/// Follows liveliness and state on `session` into `fleet` until `shutdown` fires. Bad samples
-/// are reported on stderr and change nothing.
+/// Follows liveliness and state on the relay's session into `fleet` until `shutdown` fires,
+/// offers each state to the viewers on `fanout`, and asks each robot that comes online for its
+/// `info`. Bad samples are reported on stderr and change nothing.
 pub async fn track(
-    session: Session,
-    keys: KeySpace,
+    relay: Relay,
     fleet: Fleet,
+    fanout: Fanout,
     shutdown: CancellationToken,
 ) -> Result<(), FleetError> {
+    let session: &Session = relay.session();
+    let keys = relay.keys().clone();
     let zerr = |e: zenoh::Error| FleetError::Zenoh(e.to_string());
     // `history(true)`: tokens declared before this subscriber arrive as puts first.
     let alive = session
@@ -131,21 +167,35 @@ pub async fn track(
         .declare_subscriber(keys.all_state())
         .await
         .map_err(zerr)?;
+    // Info queries run beside the loop, so a silent robot delays nobody; they end with it.
+    let mut queries = tokio::task::JoinSet::new();
     loop {
         tokio::select! {
             () = shutdown.cancelled() => break,
             sample = alive.recv_async() => {
                 let Ok(sample) = sample else { break };
-                if let Err(e) = fleet.on_alive(&keys, &sample) {
-                    eprintln!("fleet: ignoring liveliness sample: {e}");
+                match fleet.on_alive(&keys, &sample) {
+                    Ok(robot) if sample.kind() == SampleKind::Put => {
+                        let (relay, fleet) = (relay.clone(), fleet.clone());
+                        queries.spawn(async move {
+                            match relay.info(&robot).await {
+                                Ok(info) => fleet.set_info(info),
+                                Err(e) => eprintln!("fleet: {e}"),
+                            }
+                        });
+                    }
+                    Ok(_) => {}
+                    Err(e) => eprintln!("fleet: ignoring liveliness sample: {e}"),
                 }
             }
             sample = states.recv_async() => {
                 let Ok(sample) = sample else { break };
-                if let Err(e) = fleet.on_state(&keys, &sample) {
-                    eprintln!("fleet: ignoring state sample: {e}");
+                match fleet.on_state(&keys, &sample) {
+                    Ok((robot, frame)) => fanout.publish(&robot, frame),
+                    Err(e) => eprintln!("fleet: ignoring state sample: {e}"),
                 }
             }
+            Some(_) = queries.join_next(), if !queries.is_empty() => {}
         }
     }
     Ok(())

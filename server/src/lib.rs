@@ -5,17 +5,27 @@
 //! - [`config`]: [`ServerConfig`], from TOML, the environment and flags; token generation.
 //! - [`auth`]: roles ([`auth::Role`]), the token table, the [`auth::Caller`] extractor.
 //! - [`error`]: [`error::ApiError`], the one HTTP error type (`{"error": "..."}`).
-//! - [`fleet`]: which robots are online and their newest states, from Zenoh.
-//! - [`api`]: the router ([`api::app`]) and its OpenAPI description.
+//! - [`fleet`]: which robots are online, their newest states and descriptions, from Zenoh.
+//! - [`lease`]: the control lease rules ([`lease::LeaseBook`]) and their shared book.
+//! - [`relay`]: what the server puts on the robots' keys.
+//! - [`command`]: the one path of every drive command (HTTP and teleop socket).
+//! - [`fanout`]: telemetry to many viewers, with bounded queues.
+//! - [`recorder`]: the MCAP session logs and their index ([`recorder::Sessions`]).
+//! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
 //!
 //! [`start`] brings everything up and returns a [`Running`] server; [`run`] also prints the
 //! URL and waits for shutdown.
 
 pub mod api;
 pub mod auth;
+pub mod command;
 pub mod config;
 pub mod error;
+pub mod fanout;
 pub mod fleet;
+pub mod lease;
+pub mod recorder;
+pub mod relay;
 
 pub use config::ServerConfig;
 
@@ -24,8 +34,18 @@ use robot_agent::config::AgentConfig;
 use robot_agent::plant::{self, PlantKind};
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::broadcast;
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// How often lapsed leases are noticed and announced.
+const LEASE_SWEEP: Duration = Duration::from_millis(100);
+/// How long shutdown waits for open WebSockets to stop their robots.
+const SOCKET_DRAIN: Duration = Duration::from_secs(2);
+/// Server events a slow listener may fall behind by.
+const EVENT_QUEUE: usize = 256;
 
 /// Why the server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -55,6 +75,9 @@ pub enum ServerError {
     /// The fleet task failed.
     #[error(transparent)]
     Fleet(#[from] fleet::FleetError),
+    /// The session recorder failed.
+    #[error(transparent)]
+    Recorder(#[from] recorder::RecorderError),
     /// A task panicked.
     #[error("a server task panicked: {0}")]
     Panic(String),
@@ -69,6 +92,12 @@ pub struct Running {
     pub generated_token: Option<String>,
     /// The fleet registry.
     pub fleet: fleet::Fleet,
+    /// Events the server itself makes (lease changes), as they happen.
+    pub events: broadcast::Sender<proto::Event>,
+    /// The session logs.
+    pub sessions: recorder::Sessions,
+    /// The embedded Zenoh session (tests and embedders may run more agents on it).
+    pub session: zenoh::Session,
     tasks: JoinSet<Result<(), ServerError>>,
     stop: CancellationToken,
 }
@@ -109,8 +138,33 @@ pub async fn start(
     let mut tasks = JoinSet::new();
 
     let fleet = fleet::Fleet::default();
-    let tracked = fleet::track(session.clone(), keys, fleet.clone(), stop.clone());
+    let fanout = fanout::Fanout::default();
+    let relay = relay::Relay::new(session.clone(), keys.clone());
+    let commander = command::Commander {
+        relay: relay.clone(),
+        fleet: fleet.clone(),
+        leases: lease::Leases::new(config.lease_ms.saturating_mul(1_000_000)),
+    };
+    let (events, _) = broadcast::channel(EVENT_QUEUE);
+    let sessions = recorder::Sessions::default();
+    let recording = recorder::run(
+        session.clone(),
+        keys,
+        config.data_dir.clone(),
+        events.subscribe(),
+        sessions.clone(),
+        stop.clone(),
+    );
+    tasks.spawn(async move { Ok(recording.await?) });
+    let sockets = TaskTracker::new();
+    let tracked = fleet::track(relay, fleet.clone(), fanout.clone(), stop.clone());
     tasks.spawn(async move { Ok(tracked.await?) });
+    tasks.spawn(lease_keeper(
+        commander.clone(),
+        events.clone(),
+        stop.clone(),
+    ));
+    tasks.spawn(drain(commander.clone(), sockets.clone(), stop.clone()));
 
     for n in 1..=config.sim_robots {
         let agent = AgentConfig {
@@ -145,6 +199,13 @@ pub async fn start(
     let app = api::app(api::AppState {
         tokens: Arc::new(auth::TokenTable::new(&config.tokens)),
         fleet: fleet.clone(),
+        commander,
+        fanout,
+        allowed_origins: config.allowed_origins.clone().into(),
+        stop: stop.clone(),
+        sockets,
+        server_events: events.clone(),
+        sessions: sessions.clone(),
     });
     let http_stop = stop.clone();
     tasks.spawn(async move {
@@ -161,9 +222,66 @@ pub async fn start(
         local_addr,
         generated_token,
         fleet,
+        events,
+        sessions,
+        session,
         tasks,
         stop,
     })
+}
+
+/// Announces lapsed leases, and forwards every lease change as a server event (for the session
+/// logs), until `stop` fires.
+async fn lease_keeper(
+    commander: command::Commander,
+    events: broadcast::Sender<proto::Event>,
+    stop: CancellationToken,
+) -> Result<(), ServerError> {
+    let mut changes = commander.leases.subscribe();
+    let mut sweep = tokio::time::interval(LEASE_SWEEP);
+    sweep.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tokio::select! {
+            () = stop.cancelled() => return Ok(()),
+            _ = sweep.tick() => commander.leases.sweep(command::now_ns()),
+            change = changes.recv() => match change {
+                // No listener is fine: nothing records right now.
+                Ok(change) => { let _ = events.send(change.to_event()); }
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    eprintln!("server: {n} lease changes were not logged (listener too slow)");
+                }
+                Err(broadcast::error::RecvError::Closed) => return Ok(()),
+            },
+        }
+    }
+}
+
+/// At shutdown: lets every WebSocket stop its robot and close, then sends one zero command to
+/// each robot still leased through this server (HTTP clients), so nothing this server drove is
+/// left moving on its last command.
+async fn drain(
+    commander: command::Commander,
+    sockets: TaskTracker,
+    stop: CancellationToken,
+) -> Result<(), ServerError> {
+    stop.cancelled().await;
+    sockets.close();
+    if tokio::time::timeout(SOCKET_DRAIN, sockets.wait())
+        .await
+        .is_err()
+    {
+        eprintln!("server: some WebSockets did not close in time");
+    }
+    let now = command::now_ns();
+    for robot in commander.fleet.list().into_iter().map(|(id, _)| id) {
+        if let Some(lease) = commander.leases.current(&robot, now) {
+            if let Err(e) = commander.zero(&robot, lease.holder.source).await {
+                eprintln!("server: cannot stop {robot}: {e}");
+            }
+            commander.leases.release(&robot, &lease.holder.name, now);
+        }
+    }
+    Ok(())
 }
 
 /// [`start`], print where to reach the server, and wait until shutdown.

@@ -1,87 +1,9 @@
 //! A real server on port 0 with two simulated robots, spoken to over real HTTP.
 
+mod common;
+
 use anyhow::{Context, Result, ensure};
-use server::ServerConfig;
-use server::config::TokenLists;
-use std::time::{Duration, Instant};
-use tokio_util::sync::CancellationToken;
-
-const OPERATOR: &str = "test-operator-token";
-const VIEWER: &str = "test-viewer-token";
-
-struct TestServer {
-    base: String,
-    http: reqwest::Client,
-    shutdown: CancellationToken,
-    running: tokio::task::JoinHandle<Result<(), server::ServerError>>,
-}
-
-async fn start() -> Result<TestServer> {
-    let mut config = ServerConfig {
-        bind: "127.0.0.1:0".parse()?,
-        sim_robots: 2,
-        tokens: TokenLists {
-            operator: vec![OPERATOR.into()],
-            viewer: vec![VIEWER.into()],
-            ..TokenLists::default()
-        },
-        ..ServerConfig::default()
-    };
-    config.zenoh.multicast_scouting = Some(false);
-    config.zenoh.listen = vec!["tcp/127.0.0.1:0".into()];
-    let shutdown = CancellationToken::new();
-    let running = server::start(config, shutdown.clone()).await?;
-    ensure!(running.generated_token.is_none(), "tokens were configured");
-    let base = format!("http://{}", running.local_addr);
-    Ok(TestServer {
-        base,
-        http: reqwest::Client::new(),
-        shutdown,
-        running: tokio::spawn(running.wait()),
-    })
-}
-
-impl TestServer {
-    async fn get(&self, path: &str, token: Option<&str>) -> Result<(u16, serde_json::Value)> {
-        let mut req = self.http.get(format!("{}{path}", self.base));
-        if let Some(t) = token {
-            req = req.bearer_auth(t);
-        }
-        let response = req.send().await.context("request")?;
-        let status = response.status().as_u16();
-        let body = response.json().await.context("JSON body")?;
-        Ok((status, body))
-    }
-
-    /// Polls `path` until `done` holds for its body, or fails after a deadline.
-    async fn get_until(
-        &self,
-        path: &str,
-        what: &str,
-        done: impl Fn(u16, &serde_json::Value) -> bool,
-    ) -> Result<serde_json::Value> {
-        let until = Instant::now() + Duration::from_secs(20);
-        loop {
-            let (status, body) = self.get(path, Some(VIEWER)).await?;
-            if done(status, &body) {
-                return Ok(body);
-            }
-            ensure!(
-                Instant::now() < until,
-                "timed out waiting for {what}; last {status} {body}"
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-
-    async fn stop(self) -> Result<()> {
-        self.shutdown.cancel();
-        tokio::time::timeout(Duration::from_secs(10), self.running)
-            .await
-            .context("server did not stop")???;
-        Ok(())
-    }
-}
+use common::{OPERATOR, VIEWER, start};
 
 fn online_with_mode(robots: &serde_json::Value, id: &str) -> bool {
     robots.as_array().is_some_and(|list| {
@@ -92,7 +14,7 @@ fn online_with_mode(robots: &serde_json::Value, id: &str) -> bool {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
-    let server = start().await?;
+    let server = start(2).await?;
 
     // Both simulated robots come online and report a mode; nobody holds a lease.
     let robots = server

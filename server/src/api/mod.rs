@@ -1,17 +1,33 @@
 //! The HTTP API: the router and the OpenAPI description generated from its handlers.
 //!
-//! - [`robots`]: fleet reads (`GET /api/robots`, `GET /api/robots/{id}/state`).
+//! - [`robots`]: fleet reads (`GET /api/robots`, `GET /api/robots/{id}/state`, `GET /api/stats`).
+//! - [`command`]: commands over HTTP (drive, e-stop and release, gains, lease release).
+//! - [`telemetry`] and [`teleop`]: the two WebSockets, over what [`socket`] gives both.
+//! - [`body`]: strict JSON bodies with one error per kind of mistake.
+//! - [`sessions`]: the session logs (`GET /api/sessions`, `GET /api/sessions/{id}/mcap`).
 
+pub mod body;
+mod command;
 mod robots;
+mod sessions;
+mod socket;
+mod telemetry;
+pub mod teleop;
 
+pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased};
 pub use robots::{LeaseView, RobotSummary};
+pub use sessions::SessionSummary;
 
 use crate::auth::TokenTable;
+use crate::command::Commander;
+use crate::fanout::Fanout;
 use crate::fleet::Fleet;
-use axum::extract::FromRef;
+use axum::extract::{DefaultBodyLimit, FromRef};
 use axum::routing::get;
 use axum::{Json, Router};
 use std::sync::Arc;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
 use utoipa::OpenApi;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 use utoipa_axum::router::OpenApiRouter;
@@ -24,6 +40,20 @@ pub struct AppState {
     pub tokens: Arc<TokenTable>,
     /// The fleet registry.
     pub fleet: Fleet,
+    /// The command path (relay, fleet, leases).
+    pub commander: Commander,
+    /// The telemetry hub.
+    pub fanout: Fanout,
+    /// Origins allowed to open WebSockets besides the server's own.
+    pub allowed_origins: Arc<[String]>,
+    /// Fires at shutdown; sockets close on it.
+    pub stop: CancellationToken,
+    /// Every open WebSocket, so shutdown can wait for them to stop their robots.
+    pub sockets: TaskTracker,
+    /// Events the server itself makes (lease changes), for the session logs.
+    pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
+    /// The session logs' index.
+    pub sessions: crate::recorder::Sessions,
 }
 
 impl FromRef<AppState> for Arc<TokenTable> {
@@ -35,6 +65,12 @@ impl FromRef<AppState> for Arc<TokenTable> {
 impl FromRef<AppState> for Fleet {
     fn from_ref(state: &AppState) -> Self {
         state.fleet.clone()
+    }
+}
+
+impl FromRef<AppState> for crate::recorder::Sessions {
+    fn from_ref(state: &AppState) -> Self {
+        state.sessions.clone()
     }
 }
 
@@ -64,10 +100,21 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let (router, openapi) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(robots::list_robots))
         .routes(routes!(robots::robot_state))
+        .routes(routes!(robots::stats))
+        .routes(routes!(command::post_cmd))
+        .routes(routes!(command::post_estop))
+        .routes(routes!(command::post_estop_release))
+        .routes(routes!(command::put_gains))
+        .routes(routes!(command::delete_lease))
+        .routes(routes!(telemetry::telemetry))
+        .routes(routes!(teleop::teleop))
+        .routes(routes!(sessions::list_sessions))
+        .routes(routes!(sessions::session_mcap))
         .split_for_parts();
     let served = openapi.clone();
     let router = router
         .route("/openapi.json", get(move || async move { Json(served) }))
+        .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
         .with_state(state);
     (router, openapi)
 }
@@ -76,4 +123,3 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
 pub fn app(state: AppState) -> Router {
     app_and_openapi(state).0
 }
-

@@ -34,6 +34,18 @@ pub struct RobotSummary {
     pub lease: Option<LeaseView>,
 }
 
+/// A robot the fleet has seen, or 404.
+pub(super) fn known_robot(
+    state: &crate::api::AppState,
+    robot: &str,
+) -> Result<proto::RobotId, ApiError> {
+    state
+        .fleet
+        .get(robot)
+        .and_then(|_| proto::RobotId::new(robot).ok())
+        .ok_or_else(|| ApiError::UnknownRobot(robot.to_owned()))
+}
+
 /// Every robot seen since start-up, ordered by id.
 #[utoipa::path(
     get,
@@ -47,18 +59,27 @@ pub struct RobotSummary {
 )]
 pub(super) async fn list_robots(
     caller: Caller,
-    State(fleet): State<Fleet>,
+    State(state): State<crate::api::AppState>,
 ) -> Result<Json<Vec<RobotSummary>>, ApiError> {
     caller.require(Role::Viewer)?;
-    let robots = fleet
+    let now = crate::command::now_ns();
+    let robots = state
+        .fleet
         .list()
         .into_iter()
         .map(|(robot_id, entry)| RobotSummary {
+            lease: state
+                .commander
+                .leases
+                .current(&robot_id, now)
+                .map(|l| LeaseView {
+                    holder: l.holder.name.to_string(),
+                    source: l.holder.source.as_str().to_owned(),
+                    expires_ns: l.expires_ns,
+                }),
             id: robot_id.to_string(),
             online: entry.online,
             mode: entry.mode(),
-            // Leases are not granted yet, so nobody holds one.
-            lease: None,
         })
         .collect();
     Ok(Json(robots))
@@ -89,62 +110,30 @@ pub(super) async fn robot_state(
     entry.state.map(Json).ok_or(ApiError::NoState(robot_id))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::api::{AppState, app};
-    use crate::auth::TokenTable;
-    use std::sync::Arc;
-    use crate::config::TokenLists;
-    use axum::body::Body;
-    use axum::http::{Request, StatusCode};
-    use tower::ServiceExt;
+/// What the server has done since start-up.
+#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+pub struct ServerStats {
+    /// The telemetry fan-out.
+    pub telemetry: crate::fanout::FanoutStats,
+}
 
-    fn state() -> AppState {
-        let fleet = Fleet::default();
-        fleet.set_online(proto::RobotId::new("r1").expect("id"), true);
-        AppState {
-            tokens: Arc::new(TokenTable::new(&TokenLists {
-                viewer: vec!["v".into()],
-                ..TokenLists::default()
-            })),
-            fleet,
-        }
-    }
-
-    async fn get_json(uri: &str, token: Option<&str>) -> (StatusCode, serde_json::Value) {
-        let mut req = Request::get(uri);
-        if let Some(t) = token {
-            req = req.header("authorization", format!("Bearer {t}"));
-        }
-        let response = app(state())
-            .oneshot(req.body(Body::empty()).expect("request"))
-            .await
-            .expect("infallible");
-        let status = response.status();
-        let bytes = axum::body::to_bytes(response.into_body(), 1 << 20)
-            .await
-            .expect("body");
-        (status, serde_json::from_slice(&bytes).expect("json"))
-    }
-
-    #[tokio::test]
-    async fn robots_are_listed_with_no_mode_before_a_state() {
-        let (status, body) = get_json("/api/robots", Some("v")).await;
-        assert_eq!(status, StatusCode::OK);
-        assert_eq!(
-            body,
-            serde_json::json!([{"id": "r1", "online": true, "mode": null, "lease": null}])
-        );
-    }
-
-    #[tokio::test]
-    async fn a_known_robot_without_state_is_404_and_no_token_is_401() {
-        let (status, body) = get_json("/api/robots/r1/state", Some("v")).await;
-        assert_eq!(status, StatusCode::NOT_FOUND);
-        assert!(body["error"].is_string());
-        let (status, body) = get_json("/api/robots", None).await;
-        assert_eq!(status, StatusCode::UNAUTHORIZED);
-        assert!(body["error"].is_string());
-    }
+/// Counters of the server: telemetry viewers, frames delivered and frames slow viewers lost.
+#[utoipa::path(
+    get,
+    path = "/api/stats",
+    tag = "fleet",
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "the counters", body = ServerStats),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+    )
+)]
+pub(super) async fn stats(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+) -> Result<Json<ServerStats>, ApiError> {
+    caller.require(Role::Viewer)?;
+    Ok(Json(ServerStats {
+        telemetry: state.fanout.stats(),
+    }))
 }

@@ -1,0 +1,76 @@
+//! `GET /api/robots/{id}/telemetry`: a WebSocket that sends each `RobotState` of one robot as a
+//! JSON text frame, from the fan-out hub. A viewer too slow for its socket loses its oldest
+//! frames (counted in `GET /api/stats`); the others and the relay do not notice.
+
+use crate::api::AppState;
+use crate::api::socket::{Upgrade, known_robot, upgrade};
+use crate::auth::{Caller, Role, check_origin};
+use crate::error::{ApiError, ErrorBody};
+use crate::fanout::Viewer;
+use axum::extract::ws::{Message, WebSocket};
+use axum::extract::{Path, State};
+use axum::http::HeaderMap;
+use axum::response::Response;
+use tokio_util::sync::CancellationToken;
+
+/// Largest frame a viewer may send (viewers only listen; this bounds what is read).
+const VIEWER_FRAME_LIMIT: usize = 1024;
+
+/// Watch one robot's states live.
+#[utoipa::path(
+    get,
+    path = "/api/robots/{id}/telemetry",
+    tag = "fleet",
+    security(("bearer" = [])),
+    params(
+        ("id" = String, Path, description = "robot id"),
+        ("token" = Option<String>, Query, description = "the token, for browsers (they cannot set headers on WebSockets)"),
+    ),
+    responses(
+        (status = 101, description = "WebSocket: one RobotState JSON text frame per state"),
+        (status = 400, description = "not a WebSocket request", body = ErrorBody),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 403, description = "page of another site (Origin)", body = ErrorBody),
+        (status = 404, description = "unknown robot", body = ErrorBody),
+    )
+)]
+pub(super) async fn telemetry(
+    caller: Caller,
+    State(state): State<AppState>,
+    Path(robot): Path<String>,
+    headers: HeaderMap,
+    ws: Upgrade,
+) -> Result<Response, ApiError> {
+    caller.require(Role::Viewer)?;
+    check_origin(&headers, &state.allowed_origins)?;
+    let id = known_robot(&state, &robot)?;
+    let viewer = state.fanout.watch(&id);
+    let stop = state.stop.clone();
+    Ok(upgrade(&state, ws, VIEWER_FRAME_LIMIT, move |socket| {
+        watch(socket, viewer, stop)
+    }))
+}
+
+/// Forwards frames until the viewer leaves or the server stops.
+async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToken) {
+    loop {
+        tokio::select! {
+            () = stop.cancelled() => {
+                // Best effort: the viewer may be gone already.
+                let _ = socket.send(Message::Close(None)).await;
+                break;
+            }
+            frame = viewer.next() => {
+                let Some(frame) = frame else { break };
+                if socket.send(Message::Text(frame)).await.is_err() {
+                    break;
+                }
+            }
+            incoming = socket.recv() => match incoming {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                // Viewers have nothing to say; pings are answered by the socket itself.
+                Some(Ok(_)) => {}
+            },
+        }
+    }
+}

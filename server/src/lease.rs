@@ -1,0 +1,436 @@
+//! The control lease: who may command each robot.
+//!
+//! The rules of the interface, in one place:
+//! - the first operator to command a robot holds its lease; each command renews it, and it
+//!   lapses after the lease time (2 s by default) without one;
+//! - a `teleop` command (a person) takes the lease from an `api` holder (an autonomy client);
+//!   an `api` command gets a conflict while a person holds it;
+//! - an admin takes any lease; only an admin takes an admin's;
+//! - the holder may release it at once (a teleop socket closing or falling silent does).
+//!
+//! [`LeaseBook`] is the pure rule set with time passed in; [`Leases`] shares one book between
+//! the handlers and announces every change on a broadcast channel.
+
+use crate::auth::Role;
+use proto::{Event, EventKind, RobotId, Source};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use tokio::sync::broadcast;
+
+/// Who asks for a lease.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Claimant {
+    /// The token's name, e.g. `operator-1`.
+    pub name: Arc<str>,
+    /// The token's role.
+    pub role: Role,
+    /// Whether a person (`teleop`) or a program (`api`) is commanding.
+    pub source: Source,
+}
+
+/// A robot's lease.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Lease {
+    /// Who holds it.
+    pub holder: Claimant,
+    /// When it lapses without another command, ns since the Unix epoch.
+    pub expires_ns: u64,
+}
+
+/// What happened to a lease.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChangeKind {
+    /// Nobody held it; now someone does.
+    Granted,
+    /// Someone else held it and lost it to the new holder.
+    TakenFrom(Claimant),
+    /// The holder kept it but now commands from another source.
+    SourceChanged,
+    /// The holder gave it up.
+    Released,
+    /// It lapsed without commands.
+    Expired,
+}
+
+/// A change of a robot's lease.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LeaseChange {
+    /// Which robot.
+    pub robot: RobotId,
+    /// What happened.
+    pub kind: ChangeKind,
+    /// The lease after the change (`None` once released or expired).
+    pub lease: Option<Lease>,
+    /// The holder before the change.
+    pub previous: Option<Claimant>,
+    /// When, ns since the Unix epoch.
+    pub stamp_ns: u64,
+}
+
+impl LeaseChange {
+    /// The change as a contract `Event` (kind `lease`) for the session log.
+    pub fn to_event(&self) -> Event {
+        let who = |c: &Claimant| format!("{} ({})", c.name, c.source.as_str());
+        let detail = match (&self.kind, &self.lease, &self.previous) {
+            (ChangeKind::Granted, Some(l), _) => format!("granted to {}", who(&l.holder)),
+            (ChangeKind::TakenFrom(from), Some(l), _) => {
+                format!("{} took it from {}", who(&l.holder), who(from))
+            }
+            (ChangeKind::SourceChanged, Some(l), _) => {
+                format!(
+                    "{} now commands as {}",
+                    l.holder.name,
+                    l.holder.source.as_str()
+                )
+            }
+            (ChangeKind::Released, _, Some(p)) => format!("released by {}", who(p)),
+            (ChangeKind::Expired, _, Some(p)) => format!("expired for {}", who(p)),
+            _ => "changed".to_owned(),
+        };
+        Event {
+            robot: self.robot.clone(),
+            stamp_ns: self.stamp_ns,
+            kind: EventKind::Lease,
+            detail,
+        }
+    }
+}
+
+/// A refused claim: someone else holds the lease with priority.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{} holds the control lease ({}) until it lapses or is released; {}",
+    holder.name, holder.source.as_str(), why
+)]
+pub struct Conflict {
+    /// The holder.
+    pub holder: Claimant,
+    /// Why the claimant may not take it.
+    pub why: &'static str,
+}
+
+/// Every robot's lease, and the rules; time is passed in, so this is pure.
+#[derive(Debug, Clone)]
+pub struct LeaseBook {
+    duration_ns: u64,
+    leases: HashMap<RobotId, Lease>,
+}
+
+impl LeaseBook {
+    /// A book whose leases last `duration_ns` after each command.
+    pub fn new(duration_ns: u64) -> Self {
+        Self {
+            duration_ns,
+            leases: HashMap::new(),
+        }
+    }
+
+    /// The robot's lease if it has not lapsed at `now_ns`.
+    pub fn current(&self, robot: &RobotId, now_ns: u64) -> Option<&Lease> {
+        self.leases.get(robot).filter(|l| l.expires_ns > now_ns)
+    }
+
+    /// Claims (or renews) the lease for one command at `now_ns`. `Ok(Some(change))` when the
+    /// holder or its source changed, `Ok(None)` for a renewal, `Err` when refused (nothing
+    /// changes then).
+    pub fn claim(
+        &mut self,
+        robot: &RobotId,
+        claimant: &Claimant,
+        now_ns: u64,
+    ) -> Result<Option<LeaseChange>, Conflict> {
+        let expires_ns = now_ns.saturating_add(self.duration_ns);
+        let previous = self.current(robot, now_ns).map(|l| l.holder.clone());
+        let kind = match &previous {
+            None => ChangeKind::Granted,
+            Some(holder) if holder.name == claimant.name => {
+                if holder.source == claimant.source && holder.role == claimant.role {
+                    if let Some(lease) = self.leases.get_mut(robot) {
+                        lease.expires_ns = expires_ns;
+                    }
+                    return Ok(None);
+                }
+                ChangeKind::SourceChanged
+            }
+            Some(holder) => {
+                Self::may_take(claimant, holder)?;
+                ChangeKind::TakenFrom(holder.clone())
+            }
+        };
+        let lease = Lease {
+            holder: claimant.clone(),
+            expires_ns,
+        };
+        self.leases.insert(robot.clone(), lease.clone());
+        Ok(Some(LeaseChange {
+            robot: robot.clone(),
+            kind,
+            lease: Some(lease),
+            previous,
+            stamp_ns: now_ns,
+        }))
+    }
+
+    /// Whether `claimant` may take a live lease from `holder` (a different token).
+    fn may_take(claimant: &Claimant, holder: &Claimant) -> Result<(), Conflict> {
+        let refuse = |why| {
+            Err(Conflict {
+                holder: holder.clone(),
+                why,
+            })
+        };
+        if claimant.role == Role::Admin {
+            return Ok(());
+        }
+        if holder.role == Role::Admin {
+            return refuse("only an admin may take an admin's lease");
+        }
+        match (claimant.source, holder.source) {
+            (Source::Teleop, Source::Api) => Ok(()),
+            (Source::Api, Source::Teleop) => {
+                refuse("a person is driving; api commands wait until the lease is free")
+            }
+            _ => refuse("wait until it is released or lapses, or ask an admin"),
+        }
+    }
+
+    /// Gives up `claimant`'s lease on `robot`, if it holds it.
+    pub fn release(
+        &mut self,
+        robot: &RobotId,
+        claimant_name: &str,
+        now_ns: u64,
+    ) -> Option<LeaseChange> {
+        let held = self
+            .current(robot, now_ns)
+            .is_some_and(|l| &*l.holder.name == claimant_name);
+        if !held {
+            return None;
+        }
+        let lease = self.leases.remove(robot)?;
+        Some(LeaseChange {
+            robot: robot.clone(),
+            kind: ChangeKind::Released,
+            lease: None,
+            previous: Some(lease.holder),
+            stamp_ns: now_ns,
+        })
+    }
+
+    /// Removes the leases that have lapsed by `now_ns` and reports each.
+    pub fn sweep(&mut self, now_ns: u64) -> Vec<LeaseChange> {
+        let lapsed: Vec<RobotId> = self
+            .leases
+            .iter()
+            .filter(|(_, l)| l.expires_ns <= now_ns)
+            .map(|(r, _)| r.clone())
+            .collect();
+        lapsed
+            .into_iter()
+            .filter_map(|robot| {
+                let lease = self.leases.remove(&robot)?;
+                Some(LeaseChange {
+                    stamp_ns: lease.expires_ns,
+                    robot,
+                    kind: ChangeKind::Expired,
+                    lease: None,
+                    previous: Some(lease.holder),
+                })
+            })
+            .collect()
+    }
+}
+
+/// One [`LeaseBook`] shared by every handler, with every change announced.
+#[derive(Debug, Clone)]
+pub struct Leases {
+    book: Arc<Mutex<LeaseBook>>,
+    changes: broadcast::Sender<LeaseChange>,
+}
+
+/// How many lease changes a slow listener may fall behind before it loses the oldest.
+const CHANGE_QUEUE: usize = 64;
+
+impl Leases {
+    /// Leases lasting `duration_ns` after each command.
+    pub fn new(duration_ns: u64) -> Self {
+        Self {
+            book: Arc::new(Mutex::new(LeaseBook::new(duration_ns))),
+            changes: broadcast::channel(CHANGE_QUEUE).0,
+        }
+    }
+
+    /// Every change from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<LeaseChange> {
+        self.changes.subscribe()
+    }
+
+    fn with<T>(&self, f: impl FnOnce(&mut LeaseBook) -> T) -> T {
+        // A poisoned lock only means a panic mid-update of plain data; keep serving.
+        let mut book = self.book.lock().unwrap_or_else(|e| e.into_inner());
+        f(&mut book)
+    }
+
+    fn announce(&self, change: LeaseChange) {
+        // No listener is fine: nobody is watching leases right now.
+        let _ = self.changes.send(change);
+    }
+
+    /// The robot's live lease.
+    pub fn current(&self, robot: &RobotId, now_ns: u64) -> Option<Lease> {
+        self.with(|b| b.current(robot, now_ns).cloned())
+    }
+
+    /// [`LeaseBook::claim`], announcing the change.
+    pub fn claim(&self, robot: &RobotId, claimant: &Claimant, now_ns: u64) -> Result<(), Conflict> {
+        let change = self.with(|b| b.claim(robot, claimant, now_ns))?;
+        if let Some(change) = change {
+            self.announce(change);
+        }
+        Ok(())
+    }
+
+    /// [`LeaseBook::release`], announcing the change; whether the claimant held it.
+    pub fn release(&self, robot: &RobotId, claimant_name: &str, now_ns: u64) -> bool {
+        match self.with(|b| b.release(robot, claimant_name, now_ns)) {
+            Some(change) => {
+                self.announce(change);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// [`LeaseBook::sweep`], announcing each lapse.
+    pub fn sweep(&self, now_ns: u64) {
+        for change in self.with(|b| b.sweep(now_ns)) {
+            self.announce(change);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn robot() -> RobotId {
+        RobotId::new("r").expect("id")
+    }
+
+    fn who(name: &str, role: Role, source: Source) -> Claimant {
+        Claimant {
+            name: name.into(),
+            role,
+            source,
+        }
+    }
+
+    #[test]
+    fn first_claim_is_granted_and_renewed_by_each_command() {
+        let mut book = LeaseBook::new(2 * S);
+        let op = who("operator-1", Role::Operator, Source::Api);
+        let change = book.claim(&robot(), &op, 10 * S).expect("free");
+        assert_eq!(change.map(|c| c.kind), Some(ChangeKind::Granted));
+        assert_eq!(book.claim(&robot(), &op, 11 * S), Ok(None));
+        assert_eq!(
+            book.current(&robot(), 11 * S).map(|l| l.expires_ns),
+            Some(13 * S)
+        );
+        // Lapsed after 2 s of silence.
+        assert!(book.current(&robot(), 13 * S).is_none());
+    }
+
+    #[test]
+    fn teleop_takes_from_api_but_api_waits_for_teleop() {
+        let mut book = LeaseBook::new(2 * S);
+        let autonomy = who("operator-1", Role::Operator, Source::Api);
+        let person = who("operator-2", Role::Operator, Source::Teleop);
+        book.claim(&robot(), &autonomy, 0).expect("free");
+        let change = book.claim(&robot(), &person, S).expect("teleop over api");
+        assert_eq!(
+            change.map(|c| c.kind),
+            Some(ChangeKind::TakenFrom(autonomy.clone()))
+        );
+        let refused = book.claim(&robot(), &autonomy, S + 1).expect_err("409");
+        assert_eq!(refused.holder, person);
+        // Once the person's lease lapses, the autonomy gets it back.
+        assert!(book.claim(&robot(), &autonomy, 3 * S + 1).is_ok());
+    }
+
+    #[test]
+    fn two_people_or_two_programs_do_not_take_from_each_other() {
+        let mut book = LeaseBook::new(2 * S);
+        for source in [Source::Teleop, Source::Api] {
+            let mut book2 = book.clone();
+            book2
+                .claim(&robot(), &who("operator-1", Role::Operator, source), 0)
+                .expect("free");
+            assert!(
+                book2
+                    .claim(&robot(), &who("operator-2", Role::Operator, source), 1)
+                    .is_err()
+            );
+        }
+        book.claim(
+            &robot(),
+            &who("operator-1", Role::Operator, Source::Teleop),
+            0,
+        )
+        .expect("free");
+        assert!(book.current(&robot(), 1).is_some());
+    }
+
+    #[test]
+    fn admins_take_any_lease_and_only_admins_take_theirs() {
+        let mut book = LeaseBook::new(2 * S);
+        let person = who("operator-1", Role::Operator, Source::Teleop);
+        let admin = who("admin-1", Role::Admin, Source::Api);
+        book.claim(&robot(), &person, 0).expect("free");
+        assert!(book.claim(&robot(), &admin, 1).is_ok());
+        let refused = book
+            .claim(&robot(), &person, 2)
+            .expect_err("admin holds it");
+        assert_eq!(refused.why, "only an admin may take an admin's lease");
+        assert!(
+            book.claim(&robot(), &who("admin-2", Role::Admin, Source::Api), 3)
+                .is_ok()
+        );
+    }
+
+    #[test]
+    fn only_the_holder_releases_and_sweep_reports_lapses() {
+        let mut book = LeaseBook::new(2 * S);
+        let op = who("operator-1", Role::Operator, Source::Teleop);
+        book.claim(&robot(), &op, 0).expect("free");
+        assert!(book.release(&robot(), "operator-2", 1).is_none());
+        let released = book.release(&robot(), "operator-1", 1).expect("held");
+        assert_eq!(released.kind, ChangeKind::Released);
+        assert!(released.to_event().detail.contains("operator-1"));
+        assert!(book.current(&robot(), 1).is_none());
+
+        book.claim(&robot(), &op, 10 * S).expect("free");
+        assert!(book.sweep(11 * S).is_empty());
+        let lapsed = book.sweep(12 * S);
+        assert_eq!(lapsed.len(), 1);
+        assert_eq!(lapsed[0].kind, ChangeKind::Expired);
+        assert_eq!(lapsed[0].to_event().kind, EventKind::Lease);
+        assert!(book.sweep(13 * S).is_empty());
+    }
+
+    #[test]
+    fn a_holder_switching_source_is_a_change_not_a_conflict() {
+        let mut book = LeaseBook::new(2 * S);
+        book.claim(&robot(), &who("operator-1", Role::Operator, Source::Api), 0)
+            .expect("free");
+        let change = book
+            .claim(
+                &robot(),
+                &who("operator-1", Role::Operator, Source::Teleop),
+                1,
+            )
+            .expect("own lease");
+        assert_eq!(change.map(|c| c.kind), Some(ChangeKind::SourceChanged));
+    }
+}

@@ -1,0 +1,637 @@
+//! Commands through a real server: the HTTP command API's statuses, the lease rules, e-stop,
+//! gains, and both WebSockets, against simulated robots on real Zenoh.
+
+mod common;
+
+use anyhow::{Context, Result, ensure};
+use common::{
+    ADMIN, OPERATOR, OPERATOR_2, PATIENCE, Socket, TestServer, VIEWER, next_json, send_json, start,
+};
+use futures_util::SinkExt;
+use proto::Message as _;
+use reqwest::Method;
+use serde_json::{Value, json};
+use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_util::sync::CancellationToken;
+
+/// Starts an extra simulated agent on the server's own Zenoh session; cancel the token to take
+/// it offline.
+fn extra_robot(server: &TestServer, id: &str) -> CancellationToken {
+    let stop = CancellationToken::new();
+    let config = robot_agent::config::AgentConfig {
+        robot_id: id.into(),
+        ..Default::default()
+    };
+    let drive =
+        robot_agent::plant::build(robot_agent::plant::PlantKind::Kinematic, &config.robot, 0.0);
+    let (session, agent_stop) = (server.session.clone(), stop.clone());
+    tokio::spawn(async move {
+        if let Err(e) = robot_agent::agent::run_on(&session, &config, drive, agent_stop).await {
+            eprintln!("extra robot failed: {e}");
+        }
+    });
+    stop
+}
+
+/// The newest state of `robot` once `done` holds for it.
+async fn state_until(
+    server: &TestServer,
+    robot: &str,
+    what: &str,
+    done: impl Fn(&Value) -> bool,
+) -> Result<Value> {
+    server
+        .get_until(&format!("/api/robots/{robot}/state"), what, |status, s| {
+            status == 200 && done(s)
+        })
+        .await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_status_of_the_command_api() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let cmd = "/api/robots/sim-1/cmd";
+    let post_raw = |token: Option<&'static str>, body: &str| {
+        server.send(Method::POST, cmd, token, Some(body.to_owned()))
+    };
+
+    // 200, clamped: far over the speed limit (at top speed nothing is left for turning)...
+    let (status, body) = server
+        .post(cmd, OPERATOR, json!({"v": 5.0, "omega": 3.0}))
+        .await?;
+    ensure!(status == 200 && body["accepted"] == true, "{status} {body}");
+    let v = body["cmd"]["v"].as_f64().context("v")?;
+    ensure!(
+        v <= 0.28 && v > 0.27,
+        "speed clamped to v_max (or the wheels' top speed): {body}"
+    );
+    ensure!(
+        body["cmd"]["omega"] == 0.0,
+        "no turn left at top speed: {body}"
+    );
+    // ...and over the turn limit the joint range allows.
+    let (status, body) = server
+        .post(cmd, OPERATOR, json!({"v": 0.1, "omega": 3.0}))
+        .await?;
+    ensure!(status == 200 && body["cmd"]["v"] == 0.1, "{status} {body}");
+    let omega = body["cmd"]["omega"].as_f64().context("omega")?;
+    ensure!(omega > 0.0 && omega < 1.0, "turn clamped: {body}");
+
+    // Bad bodies: 400 for not JSON, 422 for wrong fields or values, 413 for oversized.
+    for (body, want) in [
+        ("{\"v\": 0.1,", 400),
+        ("[0.1, 0.0]", 400),
+        ("{\"v\": NaN, \"omega\": 0}", 400),
+        ("{\"v\": \"fast\", \"omega\": 0}", 422),
+        ("{\"v\": 0.1}", 422),
+        ("{\"v\": 0.1, \"omgea\": 0}", 422),
+        ("{\"v\": 0.1, \"omega\": 0, \"source\": \"robot\"}", 422),
+    ] {
+        let (status, answer) = post_raw(Some(OPERATOR), body).await?;
+        ensure!(status == want, "{body}: {status} {answer}, wanted {want}");
+        ensure!(answer["error"].is_string(), "{answer}");
+    }
+    let huge = format!(
+        "{{\"v\": 0.1, \"omega\": 0.0, \"pad\": \"{}\"}}",
+        "x".repeat(100_000)
+    );
+    let (status, answer) = post_raw(Some(OPERATOR), &huge).await?;
+    ensure!(
+        status == 413 && answer["error"].is_string(),
+        "{status} {answer}"
+    );
+
+    // Auth: 401 without or with a wrong token, 403 for a viewer.
+    let good = r#"{"v": 0.05, "omega": 0.0}"#;
+    for token in [None, Some("wrong-token")] {
+        let (status, answer) = post_raw(token, good).await?;
+        ensure!(
+            status == 401 && answer["error"].is_string(),
+            "{status} {answer}"
+        );
+    }
+    let (status, answer) = post_raw(Some(VIEWER), good).await?;
+    ensure!(
+        status == 403 && answer["error"].is_string(),
+        "{status} {answer}"
+    );
+
+    // 404 unknown robot (also for an id that is not even valid).
+    for robot in ["sim-9", "Not%20An%20Id"] {
+        let (status, answer) = server
+            .post(
+                &format!("/api/robots/{robot}/cmd"),
+                OPERATOR,
+                json!({"v": 0, "omega": 0}),
+            )
+            .await?;
+        ensure!(
+            status == 404 && answer["error"].is_string(),
+            "{status} {answer}"
+        );
+    }
+
+    // 409: another operator's program while the first one's lease is live.
+    let (status, answer) = server
+        .post(cmd, OPERATOR_2, json!({"v": 0.05, "omega": 0}))
+        .await?;
+    ensure!(status == 409, "{status} {answer}");
+    ensure!(
+        answer["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("operator-1")),
+        "the holder is named: {answer}"
+    );
+
+    // 503: a robot that went offline.
+    let gone = extra_robot(&server, "gone");
+    server.wait_online(&["gone"]).await?;
+    gone.cancel();
+    server
+        .get_until("/api/robots", "robot gone offline", |_, body| {
+            body.as_array()
+                .is_some_and(|l| l.iter().any(|r| r["id"] == "gone" && r["online"] == false))
+        })
+        .await?;
+    let (status, answer) = server
+        .post(
+            "/api/robots/gone/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0}),
+        )
+        .await?;
+    ensure!(
+        status == 503 && answer["error"].is_string(),
+        "{status} {answer}"
+    );
+
+    // Refused requests changed nothing: the lease is still the first operator's.
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    let sim = robots
+        .as_array()
+        .and_then(|l| l.iter().find(|r| r["id"] == "sim-1"))
+        .context("sim-1 listed")?;
+    ensure!(sim["lease"]["holder"] == "operator-1", "{sim}");
+    ensure!(sim["lease"]["source"] == "api", "{sim}");
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn lease_priority_teleop_over_api_admin_over_all_and_release() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let cmd = "/api/robots/sim-1/cmd";
+    let drive = |token: &'static str, source: &'static str| {
+        server.post(
+            cmd,
+            token,
+            json!({"v": 0.05, "omega": 0.0, "source": source}),
+        )
+    };
+    let holder = || async {
+        let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+        let lease = robots
+            .as_array()
+            .and_then(|l| l.iter().find(|r| r["id"] == "sim-1"))
+            .map(|r| r["lease"].clone())
+            .context("sim-1 listed")?;
+        anyhow::Ok(lease)
+    };
+
+    ensure!(
+        drive(OPERATOR, "api").await?.0 == 200,
+        "first operator gets the lease"
+    );
+    ensure!(drive(OPERATOR, "api").await?.0 == 200, "and renews it");
+    ensure!(
+        drive(OPERATOR_2, "api").await?.0 == 409,
+        "api does not take from api"
+    );
+    // A person overrides the autonomy...
+    ensure!(
+        drive(OPERATOR_2, "teleop").await?.0 == 200,
+        "teleop takes from api"
+    );
+    ensure!(holder().await?["holder"] == "operator-2");
+    ensure!(holder().await?["source"] == "teleop");
+    // ...and the autonomy waits while the person drives.
+    let (status, answer) = drive(OPERATOR, "api").await?;
+    ensure!(status == 409, "api waits for teleop: {status} {answer}");
+    // An admin takes any lease.
+    ensure!(drive(ADMIN, "api").await?.0 == 200, "admin over all");
+    ensure!(holder().await?["holder"] == "admin-1");
+    ensure!(
+        drive(OPERATOR_2, "teleop").await?.0 == 409,
+        "only an admin takes an admin's"
+    );
+
+    // Only the holder releases; then the lease is free for anyone.
+    let release = |token| server.send(Method::DELETE, "/api/robots/sim-1/lease", Some(token), None);
+    let (status, answer) = release(OPERATOR).await?;
+    ensure!(
+        status == 200 && answer["released"] == false,
+        "{status} {answer}"
+    );
+    let (status, answer) = release(ADMIN).await?;
+    ensure!(
+        status == 200 && answer["released"] == true,
+        "{status} {answer}"
+    );
+    ensure!(holder().await?.is_null());
+    ensure!(drive(OPERATOR, "api").await?.0 == 200, "free again");
+
+    // A lease lapses after 2 s without commands (the server's default lease time).
+    let lapse_by = Instant::now() + Duration::from_millis(2000) + PATIENCE;
+    loop {
+        if holder().await?.is_null() {
+            break;
+        }
+        ensure!(Instant::now() < lapse_by, "lease never lapsed");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    ensure!(
+        drive(OPERATOR_2, "api").await?.0 == 200,
+        "a lapsed lease is free"
+    );
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn viewers_are_refused_on_every_command_route_and_socket() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let gains = json!({"kp": 1.0, "ki": 0.0, "kd": 0.0}).to_string();
+    let cmd = json!({"v": 0.05, "omega": 0.0}).to_string();
+    for (method, path, body) in [
+        (Method::POST, "/api/robots/sim-1/cmd", Some(cmd)),
+        (Method::POST, "/api/robots/sim-1/estop", None),
+        (Method::POST, "/api/robots/sim-1/estop/release", None),
+        (Method::PUT, "/api/robots/sim-1/gains", Some(gains)),
+        (Method::DELETE, "/api/robots/sim-1/lease", None),
+    ] {
+        let (status, answer) = server
+            .send(method.clone(), path, Some(VIEWER), body)
+            .await?;
+        ensure!(
+            status == 403 && answer["error"].is_string(),
+            "{method} {path}: {status} {answer}"
+        );
+    }
+    ensure!(
+        server.ws("/api/robots/sim-1/teleop", VIEWER).await.err() == Some(403),
+        "viewer teleop socket refused"
+    );
+    ensure!(
+        server.ws("/api/robots/sim-1/teleop", "wrong").await.err() == Some(401),
+        "bad token refused"
+    );
+    ensure!(
+        server.ws("/api/robots/sim-9/teleop", OPERATOR).await.err() == Some(404),
+        "unknown robot refused"
+    );
+    // A page of another site may not open a socket, whatever token it carries.
+    let mut request =
+        tokio_tungstenite::tungstenite::client::IntoClientRequest::into_client_request(
+            server.ws_url("/api/robots/sim-1/telemetry", VIEWER),
+        )?;
+    request
+        .headers_mut()
+        .insert("origin", "http://evil.example".parse()?);
+    match tokio_tungstenite::connect_async(request).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            ensure!(r.status().as_u16() == 403, "{}", r.status());
+        }
+        other => anyhow::bail!("foreign origin accepted: {:?}", other.map(|_| ())),
+    }
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn gains_are_validated_and_applied_live() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let put = |body: Value| {
+        server.send(
+            Method::PUT,
+            "/api/robots/sim-1/gains",
+            Some(OPERATOR),
+            Some(body.to_string()),
+        )
+    };
+    for bad in [
+        json!({"kp": -1.0, "ki": 0.0, "kd": 0.0}),
+        json!({"kp": 1.0, "ki": 0.0}),
+        json!({"kp": 1.0, "ki": 0.0, "kd": 0.0, "kf": 2.0}),
+        json!({"kp": "1", "ki": 0.0, "kd": 0.0}),
+    ] {
+        let (status, answer) = put(bad.clone()).await?;
+        ensure!(
+            status == 422 && answer["error"].is_string(),
+            "{bad}: {status} {answer}"
+        );
+    }
+    let (status, answer) = put(json!({"kp": 0.7, "ki": 0.1, "kd": 0.05})).await?;
+    ensure!(
+        status == 200 && answer["accepted"] == true,
+        "{status} {answer}"
+    );
+
+    // The robot says it applied them: its info now carries the new gains.
+    let keys = proto::keys::KeySpace::new(proto::keys::DEFAULT_PREFIX)?;
+    let robot = proto::RobotId::new("sim-1")?;
+    let until = Instant::now() + PATIENCE;
+    loop {
+        let replies = server
+            .session
+            .get(keys.info(&robot))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Ok(reply) = replies.recv_async().await
+            && let Ok(sample) = reply.result()
+        {
+            let info = proto::RobotInfo::from_json(&sample.payload().to_bytes())?;
+            if info.gains.kp == 0.7 && info.gains.ki == 0.1 && info.gains.kd == 0.05 {
+                break;
+            }
+        }
+        ensure!(Instant::now() < until, "gains never applied");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    server.stop().await
+}
+
+/// Sends teleop commands at 50 Hz until cancelled, with increasing `seq` from `first_seq`.
+fn stream_teleop(
+    mut socket: Socket,
+    first_seq: u64,
+    stop: CancellationToken,
+) -> tokio::task::JoinHandle<Socket> {
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_millis(20));
+        let mut seq = first_seq;
+        loop {
+            tokio::select! {
+                () = stop.cancelled() => break,
+                _ = tick.tick() => {
+                    let frame = json!({"v": 0.08, "omega": 0.0, "seq": seq});
+                    if socket.send(Message::text(frame.to_string())).await.is_err() {
+                        break;
+                    }
+                    seq += 1;
+                }
+            }
+        }
+        socket
+    })
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn teleop_commands_reach_the_robot_and_a_closed_socket_stops_it() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server
+        .ws("/api/robots/sim-1/teleop", OPERATOR)
+        .await
+        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let hello = next_json(&mut socket, "lease frame", |f| f["type"] == "lease").await?;
+    ensure!(hello["lease"].is_null() && hello["you"] == false, "{hello}");
+
+    // A command shows up in the robot's last_cmd with its seq, as a teleop command.
+    send_json(&mut socket, &json!({"v": 0.06, "omega": 0.02, "seq": 4242})).await?;
+    let granted = next_json(&mut socket, "lease granted", |f| f["type"] == "lease").await?;
+    ensure!(
+        granted["you"] == true && granted["lease"]["source"] == "teleop",
+        "{granted}"
+    );
+    let state = state_until(&server, "sim-1", "seq 4242 applied", |s| {
+        s["last_cmd"]["seq"] == 4242
+    })
+    .await?;
+    ensure!(state["last_cmd"]["source"] == "teleop", "{state}");
+    ensure!(state["mode"] == "teleop", "{state}");
+
+    // Closing the socket stops the robot: one zero command (no seq) from the server, so the
+    // robot is commanded to rest before its own watchdog would fire.
+    let streaming = CancellationToken::new();
+    let streamer = stream_teleop(socket, 5000, streaming.clone());
+    state_until(&server, "sim-1", "streamed commands applied", |s| {
+        s["last_cmd"]["seq"].as_u64().is_some_and(|q| q >= 5000)
+    })
+    .await?;
+    streaming.cancel();
+    let mut socket = streamer.await?;
+    socket.close(None).await?;
+    // The zero command (no seq) applied, and the robot slowed to rest under its own
+    // acceleration limit.
+    state_until(&server, "sim-1", "zero command after close", |s| {
+        s["last_cmd"].is_object()
+            && s["last_cmd"]["seq"].is_null()
+            && s["cmd"]["v"] == 0.0
+            && s["cmd"]["omega"] == 0.0
+    })
+    .await?;
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    ensure!(
+        robots
+            .as_array()
+            .is_some_and(|l| l.iter().all(|r| r["lease"].is_null())),
+        "lease released on close: {robots}"
+    );
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_silent_teleop_socket_stops_the_robot_and_gives_up_the_lease() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server
+        .ws("/api/robots/sim-1/teleop", OPERATOR)
+        .await
+        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    send_json(&mut socket, &json!({"v": 0.06, "omega": 0.0, "seq": 1})).await?;
+    next_json(&mut socket, "lease granted", |f| {
+        f["type"] == "lease" && f["you"] == true
+    })
+    .await?;
+    let sent = Instant::now();
+    // No more commands: after the silence time the server releases the lease and says so.
+    let released = next_json(&mut socket, "lease released", |f| {
+        f["type"] == "lease" && f["change"] == "released"
+    })
+    .await?;
+    ensure!(released["lease"].is_null(), "{released}");
+    ensure!(
+        sent.elapsed() >= server::api::teleop::SILENCE,
+        "released only after the silence time"
+    );
+    state_until(&server, "sim-1", "zero command after silence", |s| {
+        s["last_cmd"].is_object() && s["last_cmd"]["seq"].is_null() && s["cmd"]["v"] == 0.0
+    })
+    .await?;
+    // The socket still works: the next command takes the lease again.
+    send_json(&mut socket, &json!({"v": 0.05, "omega": 0.0, "seq": 2})).await?;
+    next_json(&mut socket, "lease again", |f| {
+        f["type"] == "lease" && f["you"] == true
+    })
+    .await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server
+        .ws("/api/robots/sim-1/teleop", OPERATOR)
+        .await
+        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
+    for bad in [
+        "not json",
+        "{\"v\": NaN, \"omega\": 0}",
+        "{\"v\": \"fast\", \"omega\": 0}",
+        "{\"v\": 1e999, \"omega\": 0}",
+        "{\"v\": 0.1, \"omgea\": 0}",
+        "[]",
+    ] {
+        socket.send(Message::text(bad)).await?;
+        let error = next_json(&mut socket, "error frame", |f| f["type"] == "error").await?;
+        ensure!(error["error"].is_string(), "{bad}: {error}");
+    }
+    socket.send(Message::binary(vec![1u8, 2, 3])).await?;
+    next_json(&mut socket, "binary refused", |f| f["type"] == "error").await?;
+    // None of it took the lease or moved the robot; a good frame still works.
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    ensure!(
+        robots
+            .as_array()
+            .is_some_and(|l| l.iter().all(|r| r["lease"].is_null())),
+        "{robots}"
+    );
+    send_json(&mut socket, &json!({"v": 0.05, "omega": 0.0, "seq": 77})).await?;
+    state_until(&server, "sim-1", "seq 77", |s| s["last_cmd"]["seq"] == 77).await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let socket = server
+        .ws("/api/robots/sim-1/teleop", OPERATOR)
+        .await
+        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let streaming = CancellationToken::new();
+    let streamer = stream_teleop(socket, 1, streaming.clone());
+    state_until(&server, "sim-1", "robot driving", |s| {
+        s["mode"] == "teleop" && s["cmd"]["v"].as_f64().is_some_and(|v| v > 0.0)
+    })
+    .await?;
+
+    // Another operator e-stops while the first keeps streaming.
+    let (status, answer) = server
+        .post("/api/robots/sim-1/estop", OPERATOR_2, json!({}))
+        .await?;
+    ensure!(
+        status == 200 && answer["estop"] == true,
+        "{status} {answer}"
+    );
+    let stopped = state_until(&server, "sim-1", "estop mode", |s| s["mode"] == "estop").await?;
+    ensure!(stopped["cmd"]["v"] == 0.0, "{stopped}");
+    // It stays stopped while the commands keep coming: the server refuses them (409) and the
+    // robot holds its latch.
+    let (status, answer) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            ADMIN,
+            json!({"v": 0.05, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(
+        status == 409,
+        "commands refused while e-stopped: {status} {answer}"
+    );
+    let later = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < later {
+        let (_, s) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
+        ensure!(
+            s["mode"] == "estop",
+            "e-stop held against streaming teleop: {s}"
+        );
+        ensure!(
+            s["modules"][0]["wheel_cmd"]["left"].as_f64().unwrap_or(0.0) == 0.0,
+            "wheels stay commanded to zero: {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    streaming.cancel();
+    let mut socket = streamer.await?;
+    let refused = next_json(&mut socket, "e-stop error frame", |f| {
+        f["type"] == "error" && f["error"].as_str().is_some_and(|e| e.contains("e-stopped"))
+    })
+    .await?;
+    ensure!(
+        refused["seq"].is_u64(),
+        "the refused frame's seq is echoed: {refused}"
+    );
+
+    // Explicit release; then commands drive again.
+    let (status, answer) = server
+        .post("/api/robots/sim-1/estop/release", OPERATOR_2, json!({}))
+        .await?;
+    ensure!(
+        status == 200 && answer["estop"] == false,
+        "{status} {answer}"
+    );
+    state_until(&server, "sim-1", "estop released", |s| s["mode"] != "estop").await?;
+    send_json(&mut socket, &json!({"v": 0.05, "omega": 0.0, "seq": 900})).await?;
+    state_until(&server, "sim-1", "driving after release", |s| {
+        s["last_cmd"]["seq"] == 900 && s["mode"] == "teleop"
+    })
+    .await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn telemetry_reaches_every_viewer_as_robot_states() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut viewers = Vec::new();
+    for _ in 0..3 {
+        viewers.push(
+            server
+                .ws("/api/robots/sim-1/telemetry", VIEWER)
+                .await
+                .map_err(|s| anyhow::anyhow!("telemetry refused: {s}"))?,
+        );
+    }
+    for viewer in &mut viewers {
+        let mut last_seq = None;
+        for _ in 0..5 {
+            let state = next_json(viewer, "a state", |_| true).await?;
+            let parsed = proto::RobotState::from_json(state.to_string().as_bytes())?;
+            ensure!(parsed.robot.as_str() == "sim-1");
+            if let Some(prev) = last_seq {
+                ensure!(parsed.seq > prev, "states in order");
+            }
+            last_seq = Some(parsed.seq);
+        }
+    }
+    let (status, stats) = server.get("/api/stats", Some(VIEWER)).await?;
+    ensure!(status == 200, "{status} {stats}");
+    ensure!(stats["telemetry"]["viewers"] == 3, "{stats}");
+    ensure!(
+        stats["telemetry"]["delivered"]
+            .as_u64()
+            .is_some_and(|d| d >= 15),
+        "{stats}"
+    );
+    ensure!(
+        server.ws("/api/robots/sim-9/telemetry", VIEWER).await.err() == Some(404),
+        "unknown robot"
+    );
+    drop(viewers);
+    server.stop().await
+}
