@@ -1,0 +1,150 @@
+//! `msmr-server` records a session log as an operator would meet it: the real binary with one
+//! simulated robot, its sessions listed and downloaded over real HTTP while recording, stopped
+//! with SIGTERM, and every file read back by the official Python MCAP reader.
+
+use anyhow::{Context, Result, ensure};
+use msmr_tests::{ChildGuard, binary, free_port, workspace_root};
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const VIEWER: &str = "e2e-viewer-token";
+const OPERATOR: &str = "e2e-operator-token";
+/// How long the server may take to come up and record its first flush.
+const PATIENCE: Duration = Duration::from_secs(30);
+
+/// Runs one of the Python readers in `tests/python` on `file` and parses its JSON output.
+fn python_reader(script: &str, file: &Path) -> Result<Value> {
+    let out = Command::new("python3")
+        .arg(workspace_root().join("tests/python").join(script))
+        .arg(file)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "{script}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(serde_json::from_slice(&out.stdout)?)
+}
+
+fn recording_with_messages(sessions: &Value) -> Option<Value> {
+    sessions
+        .as_array()?
+        .iter()
+        .find(|s| {
+            s["robot"] == "sim-1" && s["end_ns"].is_null() && s["messages"].as_u64() > Some(0)
+        })
+        .cloned()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_server_records_a_session_readable_while_recording_and_finished_at_sigterm()
+-> Result<()> {
+    let data = tempfile::tempdir()?;
+    let port = free_port()?;
+    let base = format!("http://127.0.0.1:{port}");
+    let mut server = ChildGuard(
+        Command::new(binary("msmr-server")?)
+            .args(["--bind", &format!("127.0.0.1:{port}")])
+            .args(["--sim-robots", "1", "--no-multicast"])
+            .arg("--data-dir")
+            .arg(data.path())
+            .env("MSMR_VIEWER_TOKEN", VIEWER)
+            .env("MSMR_OPERATOR_TOKEN", OPERATOR)
+            .stdin(Stdio::null())
+            .spawn()?,
+    );
+    let http = reqwest::Client::new();
+
+    // Wait for the first flush of sim-1's session (the server may still be starting: a
+    // refused connection is retried until the deadline).
+    let until = Instant::now() + PATIENCE;
+    let session = loop {
+        let answer = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await;
+        if let Ok(response) = answer {
+            ensure!(response.status() == 200, "{}", response.status());
+            let sessions: Value = response.json().await?;
+            if let Some(session) = recording_with_messages(&sessions) {
+                break session;
+            }
+        }
+        ensure!(Instant::now() < until, "no recording session listed");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let id = session["id"].as_str().context("session id")?.to_owned();
+
+    // Download it while it records: every record up to the last flush, nothing cut off.
+    let response = http
+        .get(format!("{base}/api/sessions/{id}/mcap"))
+        .bearer_auth(VIEWER)
+        .send()
+        .await?;
+    ensure!(response.status() == 200, "{}", response.status());
+    let partial_path = data.path().join("downloaded-while-recording.mcap.part");
+    std::fs::write(&partial_path, response.bytes().await?)?;
+    let partial = python_reader("mcap_partial.py", &partial_path)?;
+    ensure!(partial["ends_at_record_boundary"] == true, "{partial}");
+    ensure!(
+        partial["footer"] == false,
+        "a recording has no footer yet: {partial}"
+    );
+    ensure!(partial["states_decoded"].as_u64() > Some(0), "{partial}");
+    ensure!(partial["log_times_ordered"] == true, "{partial}");
+    ensure!(
+        partial["channels"]["/robot/sim-1/state"]["schema_name"] == "msmr.RobotState",
+        "{partial}"
+    );
+
+    // SIGTERM: a graceful shutdown finishes the file.
+    let status = server.terminate()?;
+    ensure!(status.success(), "msmr-server exited with {status}");
+
+    let finished = python_reader("mcap_summary.py", &data.path().join(format!("{id}.mcap")))?;
+    for (topic, schema) in [
+        ("/robot/sim-1/state", "msmr.RobotState"),
+        ("/robot/sim-1/cmd", "msmr.DriveCommand"),
+        ("/robot/sim-1/event", "msmr.Event"),
+        ("/robot/sim-1/tf", "foxglove.FrameTransforms"),
+        ("/robot/sim-1/scene", "foxglove.SceneUpdate"),
+    ] {
+        let channel = &finished["channels"][topic];
+        ensure!(
+            channel["schema_name"] == schema
+                && channel["message_encoding"] == "json"
+                && channel["schema_encoding"] == "jsonschema",
+            "{topic}: {channel}"
+        );
+    }
+    ensure!(
+        finished["chunked"] == true && finished["compression"] == serde_json::json!(["zstd"]),
+        "{finished}"
+    );
+    ensure!(finished["log_times_ordered"] == true, "{finished}");
+    let states = finished["counts"]["/robot/sim-1/state"]
+        .as_u64()
+        .context("state count")?;
+    ensure!(
+        states
+            >= partial["counts"]["/robot/sim-1/state"]
+                .as_u64()
+                .unwrap_or(0)
+            && states > 0,
+        "{states} states in the finished file; {partial}"
+    );
+    ensure!(
+        finished["counts"]["/robot/sim-1/tf"].as_u64() == Some(states),
+        "one transform set per state: {finished}"
+    );
+    let last: proto::RobotState = serde_json::from_value(finished["last_state"].clone())?;
+    ensure!(last.robot.as_str() == "sim-1" && last.modules.len() == 2);
+    let metadata = finished["metadata"].as_array().context("metadata")?;
+    for name in ["msmr.session", "msmr.session_end"] {
+        ensure!(metadata.iter().any(|m| m == name), "no {name}: {finished}");
+    }
+    Ok(())
+}
