@@ -31,6 +31,9 @@ pub enum ApiError {
     /// No session by that id is indexed (404).
     #[error("unknown session `{0}`: GET /api/sessions lists them")]
     UnknownSession(String),
+    /// No endpoint at that method and path (404).
+    #[error("no endpoint {0}; the API is described at /openapi.json")]
+    NoEndpoint(String),
     /// A malformed request (400).
     #[error("bad request: {0}")]
     BadRequest(String),
@@ -54,9 +57,10 @@ impl ApiError {
         match self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden { .. } | ApiError::ForeignOrigin(_) => StatusCode::FORBIDDEN,
-            ApiError::UnknownRobot(_) | ApiError::NoState(_) | ApiError::UnknownSession(_) => {
-                StatusCode::NOT_FOUND
-            }
+            ApiError::UnknownRobot(_)
+            | ApiError::NoState(_)
+            | ApiError::UnknownSession(_)
+            | ApiError::NoEndpoint(_) => StatusCode::NOT_FOUND,
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,

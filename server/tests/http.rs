@@ -70,7 +70,14 @@ async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
         .await?;
     ensure!(response.status().as_u16() == 200);
 
-    // The OpenAPI description needs no token and lists both endpoints.
+    // An unknown path is a JSON 404 too.
+    let (status, body) = server.get("/api/robtos", Some(VIEWER)).await?;
+    ensure!(
+        status == 404 && body["error"].as_str().is_some_and(|e| e.contains("/api/robtos")),
+        "{status} {body}"
+    );
+
+    // The OpenAPI description needs no token and lists every endpoint of the contract.
     let (status, openapi) = server.get("/openapi.json", None).await?;
     ensure!(status == 200);
     ensure!(
@@ -80,8 +87,24 @@ async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
         "{openapi}"
     );
     let paths = openapi["paths"].as_object().context("paths")?;
-    ensure!(paths.contains_key("/api/robots"), "{paths:?}");
-    ensure!(paths.contains_key("/api/robots/{id}/state"), "{paths:?}");
+    for (path, method) in [
+        ("/api/robots", "get"),
+        ("/api/robots/{id}/state", "get"),
+        ("/api/robots/{id}/cmd", "post"),
+        ("/api/robots/{id}/estop", "post"),
+        ("/api/robots/{id}/estop/release", "post"),
+        ("/api/robots/{id}/gains", "put"),
+        ("/api/robots/{id}/telemetry", "get"),
+        ("/api/robots/{id}/teleop", "get"),
+        ("/api/sessions", "get"),
+        ("/api/sessions/{id}/mcap", "get"),
+    ] {
+        ensure!(
+            paths.get(path).is_some_and(|p| p.get(method).is_some()),
+            "{method} {path} missing from {:?}",
+            paths.keys().collect::<Vec<_>>()
+        );
+    }
 
     server.stop().await
 }

@@ -114,9 +114,15 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let served = openapi.clone();
     let router = router
         .route("/openapi.json", get(move || async move { Json(served) }))
+        .fallback(no_endpoint)
         .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
         .with_state(state);
     (router, openapi)
+}
+
+/// Every unknown path answers a JSON 404 too.
+async fn no_endpoint(method: axum::http::Method, uri: axum::http::Uri) -> crate::error::ApiError {
+    crate::error::ApiError::NoEndpoint(format!("{method} {}", uri.path()))
 }
 
 /// The whole HTTP API.
