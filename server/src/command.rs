@@ -55,10 +55,11 @@ pub fn now_ns() -> u64 {
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
-/// Clamps `cmd` to what the robot reported it allows.
-pub fn clamp(cmd: &DriveCommand, info: &RobotInfo) -> DriveCommand {
+/// Clamps `cmd` to the site-wide speed cap `v_cap` and to what the robot reported it allows
+/// (the turn limit then follows the capped speed).
+pub fn clamp(cmd: &DriveCommand, info: &RobotInfo, v_cap: f64) -> DriveCommand {
     let limits = ShapingLimits::from_info(info);
-    let twist = clamp_only(Twist::new(cmd.v, cmd.omega), &limits);
+    let twist = clamp_only(Twist::new(cmd.v.clamp(-v_cap, v_cap), cmd.omega), &limits);
     DriveCommand {
         v: twist.v_m_s,
         omega: twist.omega_rad_s,
@@ -75,6 +76,8 @@ pub struct Commander {
     pub fleet: Fleet,
     /// Who may command them.
     pub leases: Leases,
+    /// The site-wide cap on |v|, m/s (`f64::INFINITY` for none).
+    pub v_cap: f64,
 }
 
 impl Commander {
@@ -112,7 +115,7 @@ impl Commander {
         self.leases.claim(&id, who, now_ns())?;
         let sent = DriveCommand {
             source: who.source,
-            ..clamp(cmd, &info)
+            ..clamp(cmd, &info, self.v_cap)
         };
         self.relay.command(&id, &sent).await?;
         Ok(sent)
@@ -142,19 +145,22 @@ mod tests {
             source: Source::Teleop,
             sent_ns: Some(42),
         };
-        let out = clamp(&cmd, &info);
+        let out = clamp(&cmd, &info, f64::INFINITY);
         // The speed limit is v_max, or less when the wheels cannot reach it.
         assert_eq!(out.v, ShapingLimits::from_info(&info).v_max_m_s);
         assert!(out.v <= info.limits.v_max && out.v > 0.9 * info.limits.v_max);
         // At top speed the outer wheel has nothing left for turning.
         assert_eq!(out.omega, 0.0);
-        let turning = clamp(&DriveCommand { v: 0.1, ..cmd }, &info);
+        let turning = clamp(&DriveCommand { v: 0.1, ..cmd }, &info, f64::INFINITY);
         assert!(turning.omega < 0.0 && turning.omega > -5.0, "{turning:?}");
         assert_eq!(
             (out.seq, out.source, out.sent_ns),
             (Some(7), Source::Teleop, Some(42))
         );
         let gentle = DriveCommand::new(0.05, 0.01, Source::Api);
-        assert_eq!(clamp(&gentle, &info), gentle);
+        assert_eq!(clamp(&gentle, &info, f64::INFINITY), gentle);
+        // A site cap below the robot's limit wins, in both directions.
+        let capped = clamp(&DriveCommand { v: -0.2, ..gentle }, &info, 0.1);
+        assert_eq!(capped.v, -0.1);
     }
 }

@@ -43,6 +43,15 @@ impl fmt::Debug for TokenLists {
     }
 }
 
+/// Limits the server enforces on top of each robot's own.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerLimits {
+    /// A site-wide cap on |v|, m/s (e.g. a slower speed while people work near a hull); the
+    /// robot's own `v_max` still applies when lower. `None`: the robots' limits only.
+    pub v_max: Option<f64>,
+}
+
 /// Everything `msmr-server` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -55,6 +64,8 @@ pub struct ServerConfig {
     pub sim_robots: usize,
     /// How long a control lease lasts without commands, ms.
     pub lease_ms: u64,
+    /// Command limits on top of the robots' own.
+    pub limits: ServerLimits,
     /// Accepted tokens.
     pub tokens: TokenLists,
     /// Zenoh.
@@ -73,6 +84,7 @@ impl Default for ServerConfig {
             data_dir: PathBuf::from("./msmr-data"),
             sim_robots: 2,
             lease_ms: 2000,
+            limits: ServerLimits::default(),
             tokens: TokenLists::default(),
             zenoh: ZenohSettings::default(),
             prefix: proto::keys::DEFAULT_PREFIX.into(),
@@ -164,6 +176,13 @@ impl ServerConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         proto::keys::KeySpace::new(&self.prefix)
             .map_err(|e| ConfigError::Invalid(format!("prefix: {e}")))?;
+        if let Some(v) = self.limits.v_max
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "limits.v_max must be finite and > 0, got {v}"
+            )));
+        }
         if self.lease_ms == 0 {
             return Err(ConfigError::Invalid("lease_ms must be positive".into()));
         }
@@ -223,6 +242,11 @@ mod tests {
         assert_eq!(c.zenoh.connect, vec!["tcp/10.0.0.1:7447".to_string()]);
         assert!(toml::from_str::<ServerConfig>("bindd = \"x\"\n").is_err());
         assert!(toml::from_str::<ServerConfig>("[tokens]\nroot = [\"x\"]\n").is_err());
+        let capped: ServerConfig = toml::from_str("[limits]\nv_max = 0.1\n").expect("valid");
+        assert_eq!(capped.limits.v_max, Some(0.1));
+        capped.validate().expect("a positive cap");
+        let bad: ServerConfig = toml::from_str("[limits]\nv_max = -0.1\n").expect("parses");
+        assert!(bad.validate().is_err());
     }
 
     #[test]

@@ -144,6 +144,7 @@ pub async fn start(
         relay: relay.clone(),
         fleet: fleet.clone(),
         leases: lease::Leases::new(config.lease_ms.saturating_mul(1_000_000)),
+        v_cap: config.limits.v_max.unwrap_or(f64::INFINITY),
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);
     let sessions = recorder::Sessions::default();
