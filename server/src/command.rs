@@ -12,6 +12,7 @@ use crate::relay::{Relay, RelayError};
 use proto::{DriveCommand, RobotId, RobotInfo, Source};
 use robot_agent::control::kinematics::Twist;
 use robot_agent::control::shaping::{ShapingLimits, clamp_only};
+use std::sync::Arc;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 /// Why a command was refused; nothing was sent then.
@@ -82,17 +83,17 @@ pub struct Commander {
 
 impl Commander {
     /// The robot, if it has been seen, is online and is not e-stopped.
-    fn commandable(&self, robot: &str) -> Result<(RobotId, Option<RobotInfo>), CommandError> {
+    fn commandable(&self, robot: &str) -> Result<(RobotId, Option<Arc<RobotInfo>>), CommandError> {
         let unknown = || CommandError::UnknownRobot(robot.to_owned());
         let id = RobotId::new(robot).map_err(|_| unknown())?;
-        let entry = self.fleet.get(robot).ok_or_else(unknown)?;
-        if !entry.online {
+        let view = self.fleet.command_view(&id).ok_or_else(unknown)?;
+        if !view.online {
             return Err(CommandError::Offline(id));
         }
-        if entry.estopped() {
+        if view.estopped {
             return Err(CommandError::Estopped(id));
         }
-        Ok((id, entry.info))
+        Ok((id, view.info))
     }
 
     /// Validated `cmd` from `who`: checks the robot and the lease, clamps, relays; returns the
@@ -109,7 +110,7 @@ impl Commander {
             None => {
                 let info = self.relay.info(&id).await?;
                 self.fleet.set_info(info.clone());
-                info
+                Arc::new(info)
             }
         };
         self.leases.claim(&id, who, now_ns())?;

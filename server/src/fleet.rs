@@ -19,7 +19,7 @@ pub struct RobotEntry {
     /// The newest state received, if any.
     pub state: Option<RobotState>,
     /// The robot's answer to its `info` query, once it has answered.
-    pub info: Option<RobotInfo>,
+    pub info: Option<Arc<RobotInfo>>,
     /// Whether an e-stop was engaged through this server and not yet released.
     pub estop_latched: bool,
 }
@@ -34,6 +34,17 @@ impl RobotEntry {
     pub fn estopped(&self) -> bool {
         self.estop_latched || self.mode() == Some(Mode::Estop)
     }
+}
+
+/// See [`Fleet::command_view`].
+#[derive(Debug, Clone)]
+pub struct CommandView {
+    /// Whether its liveliness token is present.
+    pub online: bool,
+    /// See [`RobotEntry::estopped`].
+    pub estopped: bool,
+    /// Its description, once it has answered.
+    pub info: Option<Arc<RobotInfo>>,
 }
 
 /// Every robot seen since start-up, shared between the Zenoh task and the HTTP handlers.
@@ -57,6 +68,23 @@ impl Fleet {
         self.read(|m| m.get(&robot).cloned())
     }
 
+    /// Whether the robot has been seen.
+    pub fn contains(&self, robot: &RobotId) -> bool {
+        self.read(|m| m.contains_key(robot))
+    }
+
+    /// What commanding a robot needs to know, without copying its state: whether it is
+    /// online, whether it is e-stopped, and its description. `None` for a robot never seen.
+    pub fn command_view(&self, robot: &RobotId) -> Option<CommandView> {
+        self.read(|m| {
+            m.get(robot).map(|e| CommandView {
+                online: e.online,
+                estopped: e.estopped(),
+                info: e.info.clone(),
+            })
+        })
+    }
+
     /// Marks a robot online or offline.
     pub fn set_online(&self, robot: RobotId, online: bool) {
         self.write(|m| m.entry(robot).or_default().online = online);
@@ -65,7 +93,7 @@ impl Fleet {
     /// Stores a robot's self-description.
     pub fn set_info(&self, info: RobotInfo) {
         let robot = info.robot.clone();
-        self.write(|m| m.entry(robot).or_default().info = Some(info));
+        self.write(|m| m.entry(robot).or_default().info = Some(Arc::new(info)));
     }
 
     /// Records that this server engaged (`true`) or released the robot's e-stop.

@@ -39,10 +39,9 @@ pub(super) fn known_robot(
     state: &crate::api::AppState,
     robot: &str,
 ) -> Result<proto::RobotId, ApiError> {
-    state
-        .fleet
-        .get(robot)
-        .and_then(|_| proto::RobotId::new(robot).ok())
+    proto::RobotId::new(robot)
+        .ok()
+        .filter(|id| state.fleet.contains(id))
         .ok_or_else(|| ApiError::UnknownRobot(robot.to_owned()))
 }
 
