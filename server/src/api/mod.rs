@@ -23,8 +23,7 @@ use crate::command::Commander;
 use crate::fanout::Fanout;
 use crate::fleet::Fleet;
 use axum::extract::{DefaultBodyLimit, FromRef};
-use axum::routing::get;
-use axum::{Json, Router};
+use axum::Router;
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -111,9 +110,10 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(sessions::list_sessions))
         .routes(routes!(sessions::session_mcap))
         .split_for_parts();
-    let served = openapi.clone();
+    // Swagger UI at /docs, reading the description it also serves at /openapi.json.
+    let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());
     let router = router
-        .route("/openapi.json", get(move || async move { Json(served) }))
+        .merge(docs)
         .fallback(no_endpoint)
         .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
         .with_state(state);
