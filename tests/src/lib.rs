@@ -1,6 +1,8 @@
 //! End-to-end tests of MSMR live in `tests/`: each one starts real binaries of the workspace and
 //! talks to them over real sockets and files. This library holds the helpers they share.
 
+pub mod bench;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 

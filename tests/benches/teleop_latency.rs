@@ -1,0 +1,417 @@
+//! Teleop latency through the server, end to end across processes: a `DriveCommand` text frame
+//! on the teleop WebSocket of a real `msmr-server` process, relayed on Zenoh to a real
+//! `robot-agent run` process, to the agent's `received_ns` (echoed in its state's `last_cmd`,
+//! read back on the telemetry WebSocket). Beside it in the same run, at the same rate: the raw
+//! Zenoh one-way floor (a bare publisher here, a bare subscriber in a child process).
+//! Goal: the teleop p99 within 1.5 times the floor's p99, with 1 and with 50 robots online.
+//!
+//! Cases:
+//! - `1`: the server and the commanded agent only.
+//! - `50`: 49 more robots as the server sees them on the network, from one child process: each
+//!   its own Zenoh session (client mode, connected to the server), with a liveliness token, an
+//!   `info` queryable, a `cmd` subscriber and a 2-module `RobotState` at 50 Hz (staggered), so
+//!   the server tracks, fans out and records 2,450 more states a second. The fakes have no
+//!   control loops: 49 real ones (SCHED_FIFO, spinning 200 us before each tick) would load this
+//!   2-core machine in a way the robots' own computers spare a real server.
+//! - `sim49`: the other way, for comparison: `--sim-robots 49` inside the server process,
+//!   control loops and all.
+//!
+//! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench teleop_latency`
+//! (5,000 commands at 50 Hz per case, 100 s each; `MSMR_BENCH_COMMANDS=500` shortens it,
+//! `MSMR_BENCH_CASES=1,50` picks cases).
+
+use anyhow::{Context, Result, anyhow, bail};
+use futures_util::{SinkExt, StreamExt};
+use msmr_tests::ChildGuard;
+use msmr_tests::bench::{
+    Floor, OPERATOR, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
+    now_ns, spawn_agent, zenoh_config,
+};
+use proto::keys::KeySpace;
+use proto::state::{CmdInForce, JointState, Mode, ModuleState, PidTerms, WheelSpeeds};
+use proto::{Message, RobotId, RobotState};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use tokio::time::Instant;
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+
+/// The commanded robot.
+const ROBOT: &str = "bench";
+/// Its state rate: fast enough that nearly every command shows up in some state's `last_cmd`.
+const AGENT_STATE_HZ: u32 = 200;
+/// One command every 20 ms.
+const PERIOD: Duration = Duration::from_millis(20);
+/// Commands sent (and not counted) before the measured ones.
+const WARMUP_COMMANDS: u64 = 50;
+/// Where warm-up commands' `seq` starts, far from the measured ones.
+const WARMUP_SEQ: u64 = 1 << 40;
+/// The other robots of the 50-robot cases.
+const OTHERS: usize = 49;
+/// The child-process flag that runs the fake fleet.
+const FLEET_FLAG: &str = "--fleet";
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Others {
+    None,
+    Fleet,
+    Sim,
+}
+
+struct Case {
+    key: &'static str,
+    name: &'static str,
+    others: Others,
+}
+
+const CASES: [Case; 3] = [
+    Case {
+        key: "1",
+        name: "1 robot",
+        others: Others::None,
+    },
+    Case {
+        key: "50",
+        name: "50 robots (agent + 49 on the wire)",
+        others: Others::Fleet,
+    },
+    Case {
+        key: "sim49",
+        name: "50 robots (agent + --sim-robots 49)",
+        others: Others::Sim,
+    },
+];
+
+struct Outcome {
+    teleop: Summary,
+    floor: Summary,
+    sent: u64,
+    errors: u64,
+    server_cpu_pct: f64,
+    server_hwm_mib: f64,
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |i: usize| args.get(i).cloned().unwrap_or_default();
+    if let Some(i) = args.iter().position(|a| a == Floor::ECHO_FLAG) {
+        return floor_echo(&arg(i + 1)).await;
+    }
+    if let Some(i) = args.iter().position(|a| a == FLEET_FLAG) {
+        let n = arg(i + 2).parse().context("fleet size")?;
+        return fleet(&arg(i + 1), n).await;
+    }
+    if !args.iter().any(|a| a == "--bench") {
+        return Ok(()); // `cargo test --benches` only checks that it builds
+    }
+    let commands = env_count("MSMR_BENCH_COMMANDS", 5_000);
+    let chosen = std::env::var("MSMR_BENCH_CASES").unwrap_or_else(|_| "1,50,sim49".into());
+    let mut results = Vec::new();
+    for case in CASES
+        .iter()
+        .filter(|c| chosen.split(',').any(|k| k.trim() == c.key))
+    {
+        println!(
+            "== {}: {commands} commands at 50 Hz; load average {}",
+            case.name,
+            load_average()
+        );
+        let outcome = run_case(case, commands)
+            .await
+            .with_context(|| case.name.to_string())?;
+        results.push((case, outcome));
+    }
+    println!();
+    println!(
+        "{commands} commands per case at 50 Hz; teleop = WebSocket send -> agent received_ns; \
+         load average at the end {}",
+        load_average()
+    );
+    for (case, o) in &results {
+        println!(
+            "{}",
+            o.floor.row(&format!("[{}] raw zenoh floor", case.key))
+        );
+        println!(
+            "{}",
+            o.teleop
+                .row(&format!("[{}] teleop ws -> received_ns", case.key))
+        );
+        println!(
+            "[{}] p99 ratio {:.2} (goal <= 1.5); {} of {} commands seen in last_cmd, {} refused; \
+             server CPU {:.1}% of a core, VmHWM {:.1} MiB",
+            case.key,
+            o.teleop.p99_us / o.floor.p99_us,
+            o.teleop.n,
+            o.sent,
+            o.errors,
+            o.server_cpu_pct,
+            o.server_hwm_mib,
+        );
+    }
+    Ok(())
+}
+
+async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
+    let sim = if case.others == Others::Sim {
+        OTHERS
+    } else {
+        0
+    };
+    let mut server = ServerProc::spawn(sim).await?;
+    let _agent = spawn_agent(ROBOT, &server.zenoh, AGENT_STATE_HZ)?;
+    let mut ids = vec![ROBOT.to_string()];
+    let _fleet = match case.others {
+        Others::None => None,
+        Others::Sim => {
+            ids.extend((1..=OTHERS).map(|i| format!("sim-{i}")));
+            None
+        }
+        Others::Fleet => {
+            ids.extend((1..=OTHERS).map(|i| format!("fleet-{i}")));
+            let child = Command::new(std::env::current_exe()?)
+                .args([FLEET_FLAG, &server.zenoh, &OTHERS.to_string()])
+                .stdin(Stdio::null())
+                .spawn()?;
+            Some(ChildGuard(child))
+        }
+    };
+    server.wait_online(&ids).await?;
+    let floor = Floor::start().await?;
+    let (mut telemetry, _) = tokio_tungstenite::connect_async(
+        server.ws_url(&format!("/api/robots/{ROBOT}/telemetry"), VIEWER),
+    )
+    .await
+    .context("telemetry socket")?;
+    let (mut teleop, _) = tokio_tungstenite::connect_async(
+        server.ws_url(&format!("/api/robots/{ROBOT}/teleop"), OPERATOR),
+    )
+    .await
+    .context("teleop socket")?;
+
+    let slots = usize::try_from(commands)?;
+    let mut run = Run {
+        sent: vec![0; slots],
+        received: vec![0; slots],
+        errors: 0,
+    };
+    // Warm-up: the lease, the robot's description, every connection's buffers.
+    let mut next = Instant::now();
+    for seq in WARMUP_SEQ..WARMUP_SEQ + WARMUP_COMMANDS {
+        send(&mut teleop, seq).await?;
+        next += PERIOD;
+        run.listen_until(next, &mut telemetry, &mut teleop).await?;
+    }
+    run.errors = 0;
+    let before = ProcUsage::sample(server.pid())?;
+    let started = Instant::now();
+    for seq in 0..commands {
+        let t = send(&mut teleop, seq).await?;
+        floor.put().await?;
+        if let Some(slot) = usize::try_from(seq).ok().and_then(|i| run.sent.get_mut(i)) {
+            *slot = t;
+        }
+        next += PERIOD;
+        run.listen_until(next, &mut telemetry, &mut teleop).await?;
+    }
+    // The last commands' states.
+    run.listen_until(
+        Instant::now() + Duration::from_millis(300),
+        &mut telemetry,
+        &mut teleop,
+    )
+    .await?;
+    let after = ProcUsage::sample(server.pid())?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let floor = floor.finish().await?;
+    teleop.close(None).await.ok();
+    telemetry.close(None).await.ok();
+    let status = server.stop()?;
+    if !status.success() {
+        println!("note: msmr-server exited with {status}");
+    }
+    let latencies = run
+        .sent
+        .iter()
+        .zip(&run.received)
+        .filter(|&(&t, &r)| t > 0 && r > 0)
+        .map(|(&t, &r)| r.saturating_sub(t))
+        .collect();
+    Ok(Outcome {
+        teleop: Summary::of(latencies),
+        floor: Summary::of(floor),
+        sent: commands,
+        errors: run.errors,
+        server_cpu_pct: 100.0 * (after.cpu_s - before.cpu_s) / elapsed,
+        server_hwm_mib: after.hwm_kib as f64 / 1024.0,
+    })
+}
+
+/// Sends one teleop command stamped now; returns the stamp.
+async fn send(teleop: &mut Socket, seq: u64) -> Result<u64> {
+    let t = now_ns();
+    let cmd =
+        format!(r#"{{"v": 0.05, "omega": 0.0, "seq": {seq}, "source": "teleop", "sent_ns": {t}}}"#);
+    teleop.send(WsMessage::text(cmd)).await?;
+    Ok(t)
+}
+
+/// What one case has seen so far.
+struct Run {
+    /// `sent_ns` per measured `seq` (0: not sent).
+    sent: Vec<u64>,
+    /// `received_ns` per measured `seq`, from the first state that echoed it (0: never seen).
+    received: Vec<u64>,
+    /// Error frames on the teleop socket.
+    errors: u64,
+}
+
+impl Run {
+    /// Reads both sockets until `deadline`.
+    async fn listen_until(
+        &mut self,
+        deadline: Instant,
+        telemetry: &mut Socket,
+        teleop: &mut Socket,
+    ) -> Result<()> {
+        loop {
+            tokio::select! {
+                () = tokio::time::sleep_until(deadline) => return Ok(()),
+                frame = telemetry.next() => self.on_state(frame)?,
+                frame = teleop.next() => self.on_teleop(frame)?,
+            }
+        }
+    }
+
+    fn on_state(
+        &mut self,
+        frame: Option<Result<WsMessage, tokio_tungstenite::tungstenite::Error>>,
+    ) -> Result<()> {
+        let text = match frame {
+            Some(Ok(WsMessage::Text(text))) => text,
+            Some(Ok(_)) => return Ok(()),
+            Some(Err(e)) => bail!("telemetry socket: {e}"),
+            None => bail!("telemetry socket closed"),
+        };
+        let state = RobotState::from_json(text.as_bytes())?;
+        if let Some(c) = state.last_cmd
+            && let Some(slot) = c
+                .seq
+                .and_then(|seq| usize::try_from(seq).ok())
+                .and_then(|i| self.received.get_mut(i))
+            && *slot == 0
+        {
+            *slot = c.received_ns;
+        }
+        Ok(())
+    }
+
+    fn on_teleop(
+        &mut self,
+        frame: Option<Result<WsMessage, tokio_tungstenite::tungstenite::Error>>,
+    ) -> Result<()> {
+        match frame {
+            Some(Ok(WsMessage::Text(text))) => {
+                let value: serde_json::Value = serde_json::from_str(&text)?;
+                if value["type"] == "error" {
+                    if self.errors < 5 {
+                        println!("teleop error frame: {value}");
+                    }
+                    self.errors += 1;
+                }
+                Ok(())
+            }
+            Some(Ok(_)) => Ok(()),
+            Some(Err(e)) => Err(anyhow!("teleop socket: {e}")),
+            None => Err(anyhow!("teleop socket closed")),
+        }
+    }
+}
+
+/// The fake fleet (child process): `n` robots as the server sees them on the network, until
+/// killed.
+async fn fleet(endpoint: &str, n: usize) -> Result<()> {
+    let mut robots = tokio::task::JoinSet::new();
+    for i in 1..=n {
+        let endpoint = endpoint.to_string();
+        // Staggered over one state period, as independent robots would be.
+        let offset = PERIOD.mul_f64(i as f64 / n as f64);
+        robots.spawn(async move { fake_robot(&endpoint, i, offset).await });
+    }
+    while let Some(done) = robots.join_next().await {
+        done??;
+    }
+    Ok(())
+}
+
+async fn fake_robot(endpoint: &str, i: usize, offset: Duration) -> Result<()> {
+    let zerr = |e: zenoh::Error| anyhow!("fleet-{i}: {e}");
+    let session = zenoh::open(zenoh_config("client", "connect", endpoint)?)
+        .await
+        .map_err(zerr)?;
+    let keys = KeySpace::default();
+    let id = RobotId::new(&format!("fleet-{i}"))?;
+    let info = robot_agent::agent::robot_info(&robot_agent::config::AgentConfig::default(), &id)
+        .to_json()?;
+    let queryable = session
+        .declare_queryable(keys.info(&id))
+        .await
+        .map_err(zerr)?;
+    let _cmd = session
+        .declare_subscriber(keys.cmd(&id))
+        .callback(|_| {})
+        .await
+        .map_err(zerr)?;
+    let publisher = session
+        .declare_publisher(keys.state(&id))
+        .await
+        .map_err(zerr)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(&id))
+        .await
+        .map_err(zerr)?;
+    let module = ModuleState {
+        wheel_cmd: Some(WheelSpeeds::default()),
+        ..ModuleState::default()
+    };
+    let mut state = RobotState {
+        robot: id.clone(),
+        seq: 0,
+        stamp_ns: 0,
+        mode: Mode::Idle,
+        modules: vec![
+            module,
+            ModuleState {
+                x: -0.258,
+                ..module
+            },
+        ],
+        joints: vec![JointState {
+            terms: Some(PidTerms::default()),
+            ..JointState::default()
+        }],
+        cmd: CmdInForce::default(),
+        last_cmd: None,
+    };
+    let mut buf = Vec::new();
+    let mut tick = tokio::time::interval_at(Instant::now() + offset, PERIOD);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                state.seq += 1;
+                state.stamp_ns = now_ns();
+                state.to_json_into(&mut buf)?;
+                publisher.put(buf.clone()).await.map_err(zerr)?;
+            }
+            query = queryable.recv_async() => {
+                let query = query.map_err(|e| anyhow!("fleet-{i}: {e}"))?;
+                query.reply(keys.info(&id), info.clone()).await.map_err(zerr)?;
+            }
+        }
+    }
+}
