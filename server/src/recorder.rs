@@ -133,6 +133,7 @@ async fn start_writer(
                 }
                 Err(e) => eprintln!("{e}"),
             }
+            sessions.mark_indexed();
             // The receiver only goes away if `run` was dropped mid-start; nothing to tell then.
             let _unheard = ready_tx.send(indexed.map(|_| ()));
             if ok {

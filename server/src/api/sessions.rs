@@ -17,6 +17,9 @@ use tokio::io::AsyncReadExt;
 pub const MCAP_CONTENT_TYPE: &str = "application/octet-stream";
 /// Read size of a download, bytes.
 const DOWNLOAD_CHUNK_BYTES: usize = 64 * 1024;
+/// How long a request in the first moments after start-up waits for the data directory's
+/// sessions to be indexed.
+const INDEX_PATIENCE: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// One session in `GET /api/sessions`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
@@ -64,6 +67,7 @@ pub(super) async fn list_sessions(
     State(sessions): State<Sessions>,
 ) -> Result<Json<Vec<SessionSummary>>, ApiError> {
     caller.require(Role::Viewer)?;
+    sessions.wait_indexed(INDEX_PATIENCE).await;
     Ok(Json(
         sessions
             .list()
@@ -94,6 +98,7 @@ pub(super) async fn session_mcap(
     Path(session_id): Path<String>,
 ) -> Result<Response, ApiError> {
     caller.require(Role::Viewer)?;
+    sessions.wait_indexed(INDEX_PATIENCE).await;
     // Only ids in the index lead to a file; the check first keeps odd strings out of the
     // lookup and the error message.
     let info = is_session_id(&session_id)

@@ -69,9 +69,25 @@ impl RecorderStats {
 pub struct Sessions {
     entries: Arc<RwLock<BTreeMap<String, SessionInfo>>>,
     stats: Arc<RecorderStats>,
+    /// Whether the files already in the data directory have been indexed.
+    indexed: Arc<tokio::sync::watch::Sender<bool>>,
 }
 
 impl Sessions {
+    /// Marks the start-up scan of the data directory done (whether or not it succeeded), so
+    /// that [`Self::wait_indexed`] returns.
+    pub fn mark_indexed(&self) {
+        self.indexed.send_replace(true);
+    }
+
+    /// Waits until the start-up scan is done, at most `patience`: a list asked for in the first
+    /// moments after start-up still shows the sessions of earlier runs.
+    pub async fn wait_indexed(&self, patience: std::time::Duration) {
+        let mut indexed = self.indexed.subscribe();
+        // Timing out (a recorder that never started) serves what is there.
+        let _waited = tokio::time::timeout(patience, indexed.wait_for(|done| *done)).await;
+    }
+
     /// Every session, oldest first (by start, then id).
     pub fn list(&self) -> Vec<SessionInfo> {
         let mut all: Vec<SessionInfo> = self.read(|m| m.values().cloned().collect());
@@ -329,6 +345,28 @@ mod tests {
         let a = sessions.get("a").expect("indexed");
         assert_eq!((a.end_ns, a.messages, a.recording()), (Some(9), 4, false));
         assert!(sessions.get("../a").is_none());
+    }
+
+    #[tokio::test]
+    async fn a_list_waits_for_the_start_up_scan_but_not_forever() {
+        use std::time::Duration;
+        let sessions = Sessions::default();
+        // Nobody marks it: the wait gives up after its patience.
+        tokio::time::timeout(
+            Duration::from_secs(5),
+            sessions.wait_indexed(Duration::from_millis(20)),
+        )
+        .await
+        .expect("gave up after 20 ms");
+        let waiting = sessions.clone();
+        let waiter = tokio::spawn(async move {
+            waiting.wait_indexed(Duration::from_secs(3600)).await;
+        });
+        sessions.mark_indexed();
+        tokio::time::timeout(Duration::from_secs(5), waiter)
+            .await
+            .expect("the wait ends once marked")
+            .expect("no panic");
     }
 
     #[test]
