@@ -588,32 +588,102 @@ fn read_metadata_at(file: &mut File, offset: u64, length: u64) -> mcap::McapResu
 /// the first record that is cut off or damaged (the tail of an interrupted recording).
 fn read_through(file: &mut File) -> mcap::McapResult<SessionFileInfo> {
     let mut info = SessionFileInfo::default();
-    let mut reader = LinearReader::new();
+    visit_records(file, |record| match record {
+        FileRecord::Message { log_time_ns, .. } => info.count_message(log_time_ns),
+        FileRecord::Metadata(metadata) => info.keep_metadata(metadata),
+    })?;
+    Ok(info)
+}
+
+/// A record met by [`visit_records`].
+#[derive(Debug)]
+pub enum FileRecord<'a> {
+    /// A message, with its channel's topic and schema name resolved.
+    Message {
+        /// The channel's topic, e.g. `/robot/sim-1/state`.
+        topic: &'a str,
+        /// The channel's schema name, e.g. `msmr.RobotState` (empty without a schema).
+        schema_name: &'a str,
+        /// When the writer received it, ns since the Unix epoch.
+        log_time_ns: u64,
+        /// The sender's stamp, ns since the Unix epoch.
+        publish_time_ns: u64,
+        /// The encoded message (JSON in a session file).
+        data: &'a [u8],
+    },
+    /// A metadata record.
+    Metadata(Metadata),
+}
+
+/// How far [`visit_records`] got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReadEnd {
+    /// The file ended cleanly (after its footer, or at a record boundary of a recording).
+    Complete,
+    /// The file broke off inside a record, or a record was damaged; everything before it was
+    /// visited.
+    CutOff,
+}
+
+/// Reads a session file (or any MCAP stream) from the start, finished or not, calling `visit`
+/// for each message and metadata record in file order, in constant memory (one chunk at a
+/// time). Stops quietly at a cut-off or damaged record; a stream with no readable record at
+/// all is an error.
+pub fn visit_records(
+    input: &mut impl Read,
+    mut visit: impl FnMut(FileRecord<'_>),
+) -> mcap::McapResult<ReadEnd> {
+    // End magic not expected: a recording's download ends at a record boundary without one,
+    // and a finished file stops being read at its footer.
+    let mut reader = LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(true),
+    );
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
     let mut records = 0u64;
     while let Some(event) = reader.next_event() {
         let event = match event {
             Ok(event) => event,
-            // Nothing readable at all: not an MCAP file.
             Err(e) if records == 0 => return Err(e),
-            Err(_) => break,
+            Err(_) => return Ok(ReadEnd::CutOff),
         };
-        match event {
+        let (opcode, data) = match event {
             LinearReadEvent::ReadRequest(n) => {
-                let read = file.read(reader.insert(n))?;
+                let read = input.read(reader.insert(n))?;
                 reader.notify_read(read);
+                continue;
             }
-            LinearReadEvent::Record { data, opcode } => {
-                records += 1;
-                match mcap::parse_record(opcode, data) {
-                    Ok(Record::Message { header, .. }) => info.count_message(header.log_time),
-                    Ok(Record::Metadata(metadata)) => info.keep_metadata(metadata),
-                    Ok(_) => {}
-                    Err(_) => break,
-                }
+            LinearReadEvent::Record { data, opcode } => (opcode, data),
+        };
+        records += 1;
+        let Ok(record) = mcap::parse_record(opcode, data) else {
+            return Ok(ReadEnd::CutOff);
+        };
+        match record {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
             }
+            Record::Channel(channel) => {
+                channels.insert(channel.id, (channel.topic, channel.schema_id));
+            }
+            Record::Message { header, data } => {
+                let (topic, schema_id) = channels
+                    .get(&header.channel_id)
+                    .map_or(("", 0), |(t, s)| (t.as_str(), *s));
+                let schema_name = schemas.get(&schema_id).map_or("", String::as_str);
+                visit(FileRecord::Message {
+                    topic,
+                    schema_name,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data: data.as_ref(),
+                });
+            }
+            Record::Metadata(metadata) => visit(FileRecord::Metadata(metadata)),
+            _ => {}
         }
     }
-    Ok(info)
+    Ok(ReadEnd::Complete)
 }
 
 #[cfg(test)]

@@ -11,6 +11,7 @@
 //! - [`command`]: the one path of every drive command (HTTP and teleop socket).
 //! - [`fanout`]: telemetry to many viewers, with bounded queues.
 //! - [`recorder`]: the MCAP session logs and their index ([`recorder::Sessions`]).
+//! - [`logtool`]: `msmr-server log info|summary|export|report`, session logs read offline.
 //! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
 //!
 //! [`start`] brings everything up and returns a [`Running`] server; [`run`] also prints the
@@ -24,6 +25,7 @@ pub mod error;
 pub mod fanout;
 pub mod fleet;
 pub mod lease;
+pub mod logtool;
 pub mod recorder;
 pub mod relay;
 

@@ -1,0 +1,777 @@
+//! `msmr-server log info|summary|export|report FILE ...`: session logs read offline, finished
+//! or cut off, in one pass and constant memory.
+//!
+//! - `info`: what the file holds (finished or not, metadata, channels with their counts, times).
+//! - `summary`: what the robot did, as JSON: distance, time in each mode, joint angles, commands
+//!   by source, events by kind.
+//! - `export`: one topic's messages as JSON lines, or the states as CSV.
+//! - `report --out DIR`: `summary.json`, `track.csv` and `path.svg` (front blue, rear red).
+
+use crate::recorder::index::utc_stamp;
+use proto::log::{self, FileRecord, ReadEnd};
+use proto::{DriveCommand, Event, Message, RobotState};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// The `log` subcommands.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum LogCommand {
+    /// What a session file holds: finished or not, metadata, channels and counts, times.
+    Info {
+        /// The MCAP file.
+        file: PathBuf,
+    },
+    /// What the robot did, as JSON: distance, modes, joints, commands, events.
+    Summary {
+        /// The MCAP file.
+        file: PathBuf,
+    },
+    /// One topic's messages as JSON lines (`{"log_time_ns", "publish_time_ns", "message"}`), or
+    /// the states as CSV.
+    Export {
+        /// The MCAP file.
+        file: PathBuf,
+        /// Topic to export [default: the file's state topic].
+        #[arg(long)]
+        topic: Option<String>,
+        /// `jsonl`, or `csv` (states only: time, poses, joints, command).
+        #[arg(long, value_enum, default_value_t = ExportFormat::Jsonl)]
+        format: ExportFormat,
+        /// Write here instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// `summary.json`, `track.csv` and `path.svg` into a directory.
+    Report {
+        /// The MCAP file.
+        file: PathBuf,
+        /// Directory to write into (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// What `export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// One JSON object per message.
+    Jsonl,
+    /// States as CSV rows.
+    Csv,
+}
+
+/// Why a log command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LogToolError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not a readable MCAP file.
+    #[error("{path} is not a readable MCAP file: {reason}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// Why.
+        reason: String,
+    },
+    /// The file has no messages on the topic asked for.
+    #[error("{0}")]
+    Empty(String),
+}
+
+/// Runs one `log` subcommand, writing its text output to `stdout`.
+pub fn run(command: &LogCommand, stdout: &mut dyn Write) -> Result<(), LogToolError> {
+    match command {
+        LogCommand::Info { file } => {
+            let digest = Digest::read(file)?;
+            let text = digest.info_text(file);
+            stdout.write_all(text.as_bytes()).map_err(io_at("stdout"))
+        }
+        LogCommand::Summary { file } => {
+            let summary = Digest::read(file)?.summary();
+            write_json(stdout, &summary).map_err(io_at("stdout"))
+        }
+        LogCommand::Export {
+            file,
+            topic,
+            format,
+            out,
+        } => match out {
+            Some(path) => {
+                let mut sink = BufWriter::new(create(path)?);
+                export(file, topic.as_deref(), *format, &mut sink)?;
+                sink.flush().map_err(io_at(path))
+            }
+            None => export(file, topic.as_deref(), *format, stdout),
+        },
+        LogCommand::Report { file, out } => {
+            std::fs::create_dir_all(out).map_err(io_at(out))?;
+            let digest = Digest::read(file)?;
+            let summary_path = out.join("summary.json");
+            let mut summary = BufWriter::new(create(&summary_path)?);
+            write_json(&mut summary, &digest.summary()).map_err(io_at(&summary_path))?;
+            summary.flush().map_err(io_at(&summary_path))?;
+            let track_path = out.join("track.csv");
+            let mut track = BufWriter::new(create(&track_path)?);
+            export(file, None, ExportFormat::Csv, &mut track)?;
+            track.flush().map_err(io_at(&track_path))?;
+            let svg_path = out.join("path.svg");
+            std::fs::write(&svg_path, digest.path_svg()).map_err(io_at(&svg_path))?;
+            writeln!(
+                stdout,
+                "wrote {}, {} and {}",
+                summary_path.display(),
+                track_path.display(),
+                svg_path.display()
+            )
+            .map_err(io_at("stdout"))
+        }
+    }
+}
+
+fn io_at(path: impl AsRef<Path>) -> impl FnOnce(std::io::Error) -> LogToolError {
+    let path = path.as_ref().display().to_string();
+    move |source| LogToolError::Io { path, source }
+}
+
+fn create(path: &Path) -> Result<File, LogToolError> {
+    File::create(path).map_err(io_at(path))
+}
+
+fn write_json(out: &mut dyn Write, value: &impl Serialize) -> std::io::Result<()> {
+    serde_json::to_writer_pretty(&mut *out, value).map_err(std::io::Error::other)?;
+    writeln!(out)
+}
+
+/// Reads `file` through, calling `visit` for every record.
+fn visit(file: &Path, visit: impl FnMut(FileRecord<'_>)) -> Result<ReadEnd, LogToolError> {
+    let mut input = BufReader::new(File::open(file).map_err(io_at(file))?);
+    log::visit_records(&mut input, visit).map_err(|e| LogToolError::Mcap {
+        path: file.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// Least distance between two points drawn in `path.svg`, m.
+const SVG_STEP_M: f64 = 0.005;
+
+/// One pass over a file: what `info`, `summary` and `report` need.
+#[derive(Debug, Default)]
+struct Digest {
+    finished: bool,
+    end: Option<ReadEnd>,
+    messages: u64,
+    log_time_range_ns: Option<(u64, u64)>,
+    metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// Per topic: schema name and message count.
+    channels: BTreeMap<String, (String, u64)>,
+    robot: Option<String>,
+    states: u64,
+    undecoded: u64,
+    first_stamp_ns: Option<u64>,
+    last: Option<RobotState>,
+    front_distance_m: f64,
+    mode_seconds: BTreeMap<String, f64>,
+    joint_max_rad: f64,
+    joint_error_sq_sum: f64,
+    joint_samples: u64,
+    commands: BTreeMap<String, u64>,
+    events: BTreeMap<String, u64>,
+    /// The front and last module's centres, thinned to [`SVG_STEP_M`].
+    front_path: Vec<(f64, f64)>,
+    rear_path: Vec<(f64, f64)>,
+}
+
+/// `summary`'s output.
+#[derive(Debug, Serialize)]
+struct Summary {
+    robot: Option<String>,
+    finished: bool,
+    messages: u64,
+    start_ns: Option<u64>,
+    end_ns: Option<u64>,
+    duration_s: f64,
+    states: u64,
+    /// States that did not decode as the contract's `RobotState`.
+    states_undecoded: u64,
+    state_rate_hz: f64,
+    /// Path length of the front module's centre, m.
+    front_distance_m: f64,
+    /// Straight-line distance of the front module's centre from its first position, m.
+    front_displacement_m: f64,
+    /// Seconds in each mode (each state's mode until the next state).
+    mode_s: BTreeMap<String, f64>,
+    joint_max_rad: f64,
+    joint_error_rms_rad: f64,
+    /// Commands by source.
+    commands: BTreeMap<String, u64>,
+    /// Events by kind (lease changes included).
+    events: BTreeMap<String, u64>,
+}
+
+impl Digest {
+    fn read(file: &Path) -> Result<Self, LogToolError> {
+        let mut digest = Digest {
+            finished: log::read_session_file(file)
+                .map(|info| info.finished)
+                .unwrap_or(false),
+            ..Digest::default()
+        };
+        let end = visit(file, |record| digest.add(record))?;
+        digest.end = Some(end);
+        Ok(digest)
+    }
+
+    fn add(&mut self, record: FileRecord<'_>) {
+        let (topic, schema_name, log_time_ns, data) = match record {
+            FileRecord::Metadata(m) => {
+                if m.name == log::SESSION_METADATA_NAME {
+                    self.robot = m.metadata.get(log::METADATA_ROBOT).cloned();
+                }
+                self.metadata.push((m.name, m.metadata));
+                return;
+            }
+            FileRecord::Message {
+                topic,
+                schema_name,
+                log_time_ns,
+                data,
+                ..
+            } => (topic, schema_name, log_time_ns, data),
+        };
+        self.messages += 1;
+        self.log_time_range_ns = Some(match self.log_time_range_ns {
+            None => (log_time_ns, log_time_ns),
+            Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
+        });
+        self.channels
+            .entry(topic.to_owned())
+            .or_insert_with(|| (schema_name.to_owned(), 0))
+            .1 += 1;
+        match schema_name {
+            RobotState::SCHEMA_NAME => match RobotState::from_json(data) {
+                Ok(state) => self.add_state(state),
+                Err(_) => self.undecoded += 1,
+            },
+            DriveCommand::SCHEMA_NAME => {
+                if let Ok(cmd) = DriveCommand::from_json(data) {
+                    *self.commands.entry(cmd.source.as_str().to_owned()).or_default() += 1;
+                }
+            }
+            Event::SCHEMA_NAME => {
+                if let Ok(event) = Event::from_json(data) {
+                    *self.events.entry(event.kind.to_string()).or_default() += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn add_state(&mut self, state: RobotState) {
+        self.states += 1;
+        self.first_stamp_ns.get_or_insert(state.stamp_ns);
+        if let Some(previous) = &self.last {
+            let dt_s = state.stamp_ns.saturating_sub(previous.stamp_ns) as f64 * 1e-9;
+            *self
+                .mode_seconds
+                .entry(previous.mode.to_string())
+                .or_default() += dt_s;
+            if let (Some(a), Some(b)) = (previous.modules.first(), state.modules.first()) {
+                self.front_distance_m += (b.x - a.x).hypot(b.y - a.y);
+            }
+        }
+        for joint in &state.joints {
+            self.joint_max_rad = self.joint_max_rad.max(joint.angle.abs());
+            self.joint_error_sq_sum += joint.error * joint.error;
+            self.joint_samples += 1;
+        }
+        if let (Some(front), Some(rear)) = (state.modules.first(), state.modules.last()) {
+            push_if_moved(&mut self.front_path, front.x, front.y);
+            push_if_moved(&mut self.rear_path, rear.x, rear.y);
+        }
+        self.last = Some(state);
+    }
+
+    fn duration_s(&self) -> f64 {
+        self.log_time_range_ns
+            .map_or(0.0, |(a, b)| (b - a) as f64 * 1e-9)
+    }
+
+    fn summary(&self) -> Summary {
+        let state_span_s = match (&self.first_stamp_ns, &self.last) {
+            (Some(first), Some(last)) => last.stamp_ns.saturating_sub(*first) as f64 * 1e-9,
+            _ => 0.0,
+        };
+        let displacement = match (self.front_path.first(), &self.last) {
+            (Some(&(x0, y0)), Some(last)) => last
+                .modules
+                .first()
+                .map_or(0.0, |m| (m.x - x0).hypot(m.y - y0)),
+            _ => 0.0,
+        };
+        Summary {
+            robot: self.robot.clone(),
+            finished: self.finished,
+            messages: self.messages,
+            start_ns: self.log_time_range_ns.map(|r| r.0),
+            end_ns: self.log_time_range_ns.map(|r| r.1),
+            duration_s: self.duration_s(),
+            states: self.states,
+            states_undecoded: self.undecoded,
+            // n states span n - 1 periods.
+            state_rate_hz: if state_span_s > 0.0 {
+                (self.states - 1) as f64 / state_span_s
+            } else {
+                0.0
+            },
+            front_distance_m: self.front_distance_m,
+            front_displacement_m: displacement,
+            mode_s: self.mode_seconds.clone(),
+            joint_max_rad: self.joint_max_rad,
+            joint_error_rms_rad: if self.joint_samples > 0 {
+                (self.joint_error_sq_sum / self.joint_samples as f64).sqrt()
+            } else {
+                0.0
+            },
+            commands: self.commands.clone(),
+            events: self.events.clone(),
+        }
+    }
+
+    fn info_text(&self, file: &Path) -> String {
+        let ending = match (self.finished, self.end) {
+            (true, _) => "yes (summary and indexes)",
+            (false, Some(ReadEnd::CutOff)) => "no: cut off inside a record (read up to there)",
+            (false, _) => "no summary (still recording, or interrupted at a record boundary)",
+        };
+        let mut lines = vec![
+            format!("file: {}", file.display()),
+            format!("finished: {ending}"),
+            match self.log_time_range_ns {
+                Some((a, b)) => format!(
+                    "messages: {} from {} to {} ({:.1} s)",
+                    self.messages,
+                    utc_stamp(a),
+                    utc_stamp(b),
+                    self.duration_s()
+                ),
+                None => "messages: 0".to_owned(),
+            },
+        ];
+        for (name, entries) in &self.metadata {
+            let pairs: Vec<String> = entries.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            lines.push(format!("metadata {name}: {}", pairs.join(", ")));
+        }
+        lines.push("channels:".to_owned());
+        let width = self.channels.keys().map(String::len).max().unwrap_or(0);
+        for (topic, (schema, count)) in &self.channels {
+            lines.push(format!("  {topic:<width$}  {schema:<26}  {count}"));
+        }
+        lines.push(String::new());
+        lines.join("\n")
+    }
+
+    /// The front (blue) and rear (red) paths, world y up, with a 0.5 m scale bar.
+    fn path_svg(&self) -> String {
+        let all = self.front_path.iter().chain(&self.rear_path);
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for &(x, y) in all {
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        if x0 > x1 {
+            (x0, y0, x1, y1) = (0.0, 0.0, 1.0, 1.0);
+        }
+        let margin_m = 0.1;
+        let (x0, y0, x1, y1) = (x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m);
+        let (w, h) = (x1 - x0, y1 - y0);
+        // SVG y grows downwards: world y maps to y1 + y0 - y.
+        let points = |path: &[(f64, f64)]| -> String {
+            path.iter()
+                .map(|&(x, y)| format!("{x:.4},{:.4}", y1 + y0 - y))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let mut svg = format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"{x0:.4} {y0:.4} {w:.4} {h:.4}\" \
+             width=\"800\" height=\"{:.0}\">\n",
+            800.0 * h / w
+        );
+        for (path, colour) in [(&self.rear_path, "red"), (&self.front_path, "blue")] {
+            svg.push_str(&format!(
+                "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" \
+                 stroke-width=\"0.006\"/>\n",
+                points(path)
+            ));
+        }
+        let bar_y = y1 - 0.04;
+        svg.push_str(&format!("<line x1=\"{:.4}\" y1=\"{bar_y:.4}\" x2=\"{:.4}\" y2=\"{bar_y:.4}\" stroke=\"black\" \
+             stroke-width=\"0.006\"/>\n<text x=\"{:.4}\" y=\"{:.4}\" font-size=\"0.04\">0.5 m</text>\n",
+            x0 + 0.05,
+            x0 + 0.55,
+            x0 + 0.6,
+            bar_y + 0.01
+        ));
+        svg.push_str("</svg>\n");
+        svg
+    }
+}
+
+fn push_if_moved(path: &mut Vec<(f64, f64)>, x: f64, y: f64) {
+    if path
+        .last()
+        .is_none_or(|&(px, py)| (px - x).hypot(py - y) >= SVG_STEP_M)
+    {
+        path.push((x, y));
+    }
+}
+
+/// Writes `topic`'s messages (default: the first state topic) in `format`.
+fn export(
+    file: &Path,
+    topic: Option<&str>,
+    format: ExportFormat,
+    out: &mut dyn Write,
+) -> Result<(), LogToolError> {
+    let mut written = 0u64;
+    let mut failure: Option<std::io::Error> = None;
+    let mut chosen: Option<String> = topic.map(str::to_owned);
+    let mut csv = CsvTrack::default();
+    visit(file, |record| {
+        let FileRecord::Message {
+            topic,
+            schema_name,
+            log_time_ns,
+            publish_time_ns,
+            data,
+        } = record
+        else {
+            return;
+        };
+        if failure.is_some() {
+            return;
+        }
+        let wanted = match &chosen {
+            Some(t) => t == topic,
+            None if schema_name == RobotState::SCHEMA_NAME => {
+                chosen = Some(topic.to_owned());
+                true
+            }
+            None => false,
+        };
+        if !wanted {
+            return;
+        }
+        let result = match format {
+            ExportFormat::Jsonl => jsonl_line(out, log_time_ns, publish_time_ns, data),
+            ExportFormat::Csv => match RobotState::from_json(data) {
+                Ok(state) => csv.row(out, &state),
+                // Not a state: nothing a state CSV can hold.
+                Err(_) => Ok(()),
+            },
+        };
+        match result {
+            Ok(()) => written += 1,
+            Err(e) => failure = Some(e),
+        }
+    })?;
+    if let Some(e) = failure {
+        return Err(LogToolError::Io {
+            path: "output".into(),
+            source: e,
+        });
+    }
+    if written == 0 {
+        return Err(LogToolError::Empty(match chosen {
+            Some(t) => format!("{}: no messages on {t}", file.display()),
+            None => format!("{}: no state topic", file.display()),
+        }));
+    }
+    Ok(())
+}
+
+fn jsonl_line(
+    out: &mut dyn Write,
+    log_ns: u64,
+    publish_ns: u64,
+    data: &[u8],
+) -> std::io::Result<()> {
+    // A session file's messages are JSON: embedded as they are; anything else as a string.
+    let message = std::str::from_utf8(data)
+        .ok()
+        .filter(|text| serde_json::from_str::<serde::de::IgnoredAny>(text).is_ok());
+    match message {
+        Some(json) => writeln!(
+            out,
+            "{{\"log_time_ns\":{log_ns},\"publish_time_ns\":{publish_ns},\"message\":{json}}}"
+        ),
+        None => writeln!(
+            out,
+            "{{\"log_time_ns\":{log_ns},\"publish_time_ns\":{publish_ns},\"message\":{}}}",
+            serde_json::Value::String(String::from_utf8_lossy(data).into_owned())
+        ),
+    }
+}
+
+/// States as CSV rows, columns fixed by the first state's chain length (rows of another length
+/// are skipped): `t_s` from the first state's stamp, `seq`, `mode`, each module's pose, each
+/// joint's angle, and the command in force.
+#[derive(Debug, Default)]
+struct CsvTrack {
+    columns: Option<(usize, usize, u64)>,
+}
+
+impl CsvTrack {
+    fn row(&mut self, out: &mut dyn Write, state: &RobotState) -> std::io::Result<()> {
+        let (modules, joints, t0_ns) = match self.columns {
+            Some(c) => c,
+            None => {
+                let c = (state.modules.len(), state.joints.len(), state.stamp_ns);
+                let mut header = vec!["t_s".to_owned(), "seq".into(), "mode".into()];
+                for i in 0..c.0 {
+                    header.extend([
+                        format!("x{i}_m"),
+                        format!("y{i}_m"),
+                        format!("theta{i}_rad"),
+                    ]);
+                }
+                header.extend((0..c.1).map(|i| format!("joint{i}_rad")));
+                header.extend(["cmd_v_m_s".to_owned(), "cmd_omega_rad_s".into()]);
+                writeln!(out, "{}", header.join(","))?;
+                self.columns = Some(c);
+                c
+            }
+        };
+        if state.modules.len() != modules || state.joints.len() != joints {
+            return Ok(());
+        }
+        let mut row = format!(
+            "{:.6},{},{}",
+            state.stamp_ns.saturating_sub(t0_ns) as f64 * 1e-9,
+            state.seq,
+            state.mode
+        );
+        for m in &state.modules {
+            row.push_str(&format!(",{},{},{}", m.x, m.y, m.theta));
+        }
+        for j in &state.joints {
+            row.push_str(&format!(",{}", j.angle));
+        }
+        row.push_str(&format!(",{},{}", state.cmd.v, state.cmd.omega));
+        writeln!(out, "{row}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::log::SessionWriter;
+    use proto::{CmdInForce, EventKind, JointState, Mode, ModuleState, RobotId, Source};
+
+    const T0_NS: u64 = 1_765_700_000_000_000_000;
+    const PERIOD_NS: u64 = 20_000_000;
+
+    /// 51 states of a 2-module robot driving 1 m along +x in 1 s (teleop for the first half,
+    /// then api), a command of each source and a lease event; finished when `finish`.
+    fn session(dir: &Path, finish: bool) -> PathBuf {
+        let path = dir.join("r1-test.mcap");
+        let robot = RobotId::new("r1").expect("id");
+        let file = File::create(&path).expect("create");
+        let mut log =
+            SessionWriter::new(BufWriter::new(file), &robot, &BTreeMap::new()).expect("header");
+        log.enable_foxglove(proto::foxglove::ModuleShape::default())
+            .expect("foxglove");
+        for seq in 0..=50u64 {
+            let x = seq as f64 * 0.02;
+            let state = RobotState {
+                robot: robot.clone(),
+                seq,
+                stamp_ns: T0_NS + seq * PERIOD_NS,
+                mode: if seq < 25 { Mode::Teleop } else { Mode::Api },
+                modules: vec![
+                    ModuleState {
+                        x,
+                        ..ModuleState::default()
+                    },
+                    ModuleState {
+                        x: x - 0.258,
+                        ..ModuleState::default()
+                    },
+                ],
+                joints: vec![JointState {
+                    angle: if seq == 10 { -0.3 } else { 0.1 },
+                    error: 0.01,
+                    ..JointState::default()
+                }],
+                cmd: CmdInForce { v: 1.0, omega: 0.0 },
+                last_cmd: None,
+            };
+            log.write_state(&state, state.stamp_ns + 1, state.stamp_ns)
+                .expect("state");
+        }
+        for source in [Source::Teleop, Source::Api] {
+            let cmd = DriveCommand::new(1.0, 0.0, source);
+            log.write_cmd(&cmd, T0_NS + 2 * PERIOD_NS, T0_NS)
+                .expect("cmd");
+        }
+        let event = Event {
+            robot: robot.clone(),
+            stamp_ns: T0_NS,
+            kind: EventKind::Lease,
+            detail: "taken".into(),
+        };
+        log.write_event(&event, T0_NS + 3 * PERIOD_NS, T0_NS)
+            .expect("event");
+        if finish {
+            log.finish().expect("finish");
+        } else {
+            log.flush().expect("flush");
+            // Dropping would finish the file: keep it as a recording would leave it.
+            std::mem::forget(log);
+        }
+        path
+    }
+
+    fn output(command: LogCommand) -> String {
+        let mut out = Vec::new();
+        run(&command, &mut out).expect("command runs");
+        String::from_utf8(out).expect("utf-8")
+    }
+
+    #[test]
+    fn summary_adds_up_distance_modes_joints_commands_and_events() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = session(dir.path(), true);
+        let summary: serde_json::Value =
+            serde_json::from_str(&output(LogCommand::Summary { file })).expect("json");
+        assert_eq!(summary["robot"], "r1");
+        assert_eq!(summary["finished"], true);
+        assert_eq!(summary["states"], 51);
+        // 50 steps of 2 cm: 1 m of path, 1 m from the start.
+        assert!((summary["front_distance_m"].as_f64().expect("m") - 1.0).abs() < 1e-9);
+        assert!((summary["front_displacement_m"].as_f64().expect("m") - 1.0).abs() < 1e-9);
+        // 50 periods of 20 ms; states 0..=24 are teleop (25 periods), the rest api.
+        assert!((summary["state_rate_hz"].as_f64().expect("hz") - 50.0).abs() < 1e-6);
+        assert!((summary["mode_s"]["teleop"].as_f64().expect("s") - 0.5).abs() < 1e-9);
+        assert!((summary["mode_s"]["api"].as_f64().expect("s") - 0.5).abs() < 1e-9);
+        assert_eq!(summary["joint_max_rad"], 0.3);
+        assert!((summary["joint_error_rms_rad"].as_f64().expect("rad") - 0.01).abs() < 1e-12);
+        assert_eq!(
+            summary["commands"],
+            serde_json::json!({"api": 1, "teleop": 1})
+        );
+        assert_eq!(summary["events"], serde_json::json!({"lease": 1}));
+    }
+
+    #[test]
+    fn info_reads_a_recording_without_summary_as_well() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = session(dir.path(), false);
+        let text = output(LogCommand::Info { file });
+        assert!(text.contains("finished: no summary"), "{text}");
+        assert!(
+            text.contains("metadata msmr.session: proto_version="),
+            "{text}"
+        );
+        // 51 states, 51 transforms, 2 scenes (at 0 s and 1 s of log time), 2 commands, 1 event.
+        assert!(
+            text.contains("messages: 107 from 20251214T081320Z"),
+            "{text}"
+        );
+        let state_line = text
+            .lines()
+            .find(|l| l.contains("/robot/r1/state"))
+            .expect("state channel");
+        assert!(state_line.contains("msmr.RobotState") && state_line.ends_with(" 51"));
+        assert!(text.contains("foxglove.FrameTransforms"), "{text}");
+    }
+
+    #[test]
+    fn export_writes_json_lines_of_any_topic_and_states_as_csv() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = session(dir.path(), true);
+        let jsonl = output(LogCommand::Export {
+            file: file.clone(),
+            topic: Some("/robot/r1/cmd".into()),
+            format: ExportFormat::Jsonl,
+            out: None,
+        });
+        let lines: Vec<serde_json::Value> = jsonl
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("a JSON line"))
+            .collect();
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0]["message"]["source"], "teleop");
+        assert_eq!(lines[0]["publish_time_ns"], T0_NS);
+        let csv = output(LogCommand::Export {
+            file: file.clone(),
+            topic: None,
+            format: ExportFormat::Csv,
+            out: None,
+        });
+        let mut rows = csv.lines();
+        assert_eq!(
+            rows.next(),
+            Some(
+                "t_s,seq,mode,x0_m,y0_m,theta0_rad,x1_m,y1_m,theta1_rad,joint0_rad,cmd_v_m_s,cmd_omega_rad_s"
+            )
+        );
+        let last = rows.last().expect("rows");
+        assert!(last.starts_with("1.000000,50,api,1,0,0,0.742"), "{last}");
+        let mut sink = Vec::new();
+        let none = run(
+            &LogCommand::Export {
+                file,
+                topic: Some("/robot/r9/state".into()),
+                format: ExportFormat::Jsonl,
+                out: None,
+            },
+            &mut sink,
+        );
+        assert!(matches!(none, Err(LogToolError::Empty(_))));
+    }
+
+    #[test]
+    fn report_writes_summary_track_and_path() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = session(dir.path(), true);
+        let out = dir.path().join("report");
+        output(LogCommand::Report {
+            file,
+            out: out.clone(),
+        });
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary"))
+                .expect("json");
+        assert_eq!(summary["states"], 51);
+        let track = std::fs::read_to_string(out.join("track.csv")).expect("track");
+        assert_eq!(track.lines().count(), 52);
+        let svg = std::fs::read_to_string(out.join("path.svg")).expect("svg");
+        assert!(
+            svg.starts_with("<svg")
+                && svg.contains("stroke=\"blue\"")
+                && svg.contains("stroke=\"red\"")
+        );
+        assert!(svg.trim_end().ends_with("</svg>"));
+    }
+
+    #[test]
+    fn a_file_that_is_not_mcap_is_a_clear_error() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = dir.path().join("notes.mcap");
+        std::fs::write(&file, "not an mcap file").expect("write");
+        let mut sink = Vec::new();
+        let result = run(&LogCommand::Info { file }, &mut sink);
+        assert!(
+            matches!(result, Err(LogToolError::Mcap { .. })),
+            "{result:?}"
+        );
+    }
+}
