@@ -263,7 +263,10 @@ impl Digest {
             },
             DriveCommand::SCHEMA_NAME => {
                 if let Ok(cmd) = DriveCommand::from_json(data) {
-                    *self.commands.entry(cmd.source.as_str().to_owned()).or_default() += 1;
+                    *self
+                        .commands
+                        .entry(cmd.source.as_str().to_owned())
+                        .or_default() += 1;
                 }
             }
             Event::SCHEMA_NAME => {
@@ -760,6 +763,38 @@ mod tests {
                 && svg.contains("stroke=\"red\"")
         );
         assert!(svg.trim_end().ends_with("</svg>"));
+    }
+
+    #[test]
+    fn the_subcommands_parse_as_the_contract_names_them() {
+        use clap::Parser;
+        #[derive(Debug, Parser)]
+        struct Cli {
+            #[command(subcommand)]
+            log: LogCommand,
+        }
+        let parsed = Cli::try_parse_from(["log", "export", "a.mcap", "--format", "csv"])
+            .expect("export parses");
+        assert!(matches!(
+            parsed.log,
+            LogCommand::Export {
+                format: ExportFormat::Csv,
+                topic: None,
+                out: None,
+                ..
+            }
+        ));
+        for args in [
+            &["log", "info", "a.mcap"][..],
+            &["log", "summary", "a.mcap"],
+            &["log", "report", "a.mcap", "--out", "dir"],
+        ] {
+            Cli::try_parse_from(args).expect("parses");
+        }
+        assert!(
+            Cli::try_parse_from(["log", "report", "a.mcap"]).is_err(),
+            "--out is required"
+        );
     }
 
     #[test]
