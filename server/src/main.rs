@@ -1,5 +1,5 @@
 //! `msmr-server`: parses flags and the configuration, then runs [`server::run`] until Ctrl-C or
-//! SIGTERM.
+//! SIGTERM; `msmr-server log ...` reads session logs offline ([`server::logtool`]).
 
 use clap::Parser;
 use server::ServerConfig;
@@ -13,6 +13,9 @@ use tokio_util::sync::CancellationToken;
 #[derive(Debug, Parser)]
 #[command(name = "msmr-server", version)]
 struct Args {
+    /// Offline tools; without one, the server runs.
+    #[command(subcommand)]
+    command: Option<Command>,
     /// Server configuration (TOML); flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -37,6 +40,13 @@ struct Args {
     /// Disable Zenoh's UDP multicast scouting.
     #[arg(long)]
     no_multicast: bool,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Read session logs (MCAP files) offline: info, summary, export, report.
+    #[command(subcommand)]
+    Log(server::logtool::LogCommand),
 }
 
 fn config_from(args: Args) -> Result<ServerConfig, server::config::ConfigError> {
@@ -67,7 +77,17 @@ fn config_from(args: Args) -> Result<ServerConfig, server::config::ConfigError> 
 
 #[tokio::main]
 async fn main() -> ExitCode {
-    let config = match config_from(Args::parse()) {
+    let args = Args::parse();
+    if let Some(Command::Log(log)) = &args.command {
+        return match server::logtool::run(log, &mut std::io::stdout().lock()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("msmr-server log: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    let config = match config_from(args) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("msmr-server: {e}");

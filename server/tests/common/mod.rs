@@ -22,6 +22,8 @@ pub type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 pub struct TestServer {
+    /// Session logs of a server from [`start`]; removed with it.
+    pub data_dir: Option<tempfile::TempDir>,
     pub base: String,
     pub addr: std::net::SocketAddr,
     pub http: reqwest::Client,
@@ -34,7 +36,6 @@ pub fn config(sim_robots: usize) -> Result<ServerConfig> {
     let mut config = ServerConfig {
         bind: "127.0.0.1:0".parse()?,
         sim_robots,
-        data_dir: std::env::temp_dir().join(format!("msmr-server-test-{}", std::process::id())),
         tokens: TokenLists {
             admin: vec![ADMIN.into()],
             operator: vec![OPERATOR.into(), OPERATOR_2.into()],
@@ -46,14 +47,24 @@ pub fn config(sim_robots: usize) -> Result<ServerConfig> {
     Ok(config)
 }
 
+/// A server with `sim_robots` simulated robots, its session logs in a fresh temporary directory.
 pub async fn start(sim_robots: usize) -> Result<TestServer> {
-    start_with(config(sim_robots)?).await
+    let data_dir = tempfile::tempdir()?;
+    let mut config = config(sim_robots)?;
+    config.data_dir = data_dir.path().to_path_buf();
+    start_inner(config, Some(data_dir)).await
 }
 
+/// A server of `config` as it is (its `data_dir` is the caller's).
 pub async fn start_with(config: ServerConfig) -> Result<TestServer> {
+    start_inner(config, None).await
+}
+
+async fn start_inner(config: ServerConfig, data_dir: Option<tempfile::TempDir>) -> Result<TestServer> {
     let shutdown = CancellationToken::new();
     let running = server::start(config, shutdown.clone()).await?;
     Ok(TestServer {
+        data_dir,
         base: format!("http://{}", running.local_addr),
         addr: running.local_addr,
         http: reqwest::Client::new(),
