@@ -29,6 +29,11 @@ pub enum Followers {
 /// Default integration step, s.
 pub const STEP_S: f64 = 1e-3;
 
+/// How far below the stop's sine a joint's counts as at the stop. A joint projected onto its
+/// stop has a sine that rounds to either side of the stop's; without this allowance, whether
+/// the follower then reads as dragged round (its turn rate and slip) would be left to rounding.
+const STOP_ROUNDING: f64 = 1e-12;
+
 /// The continuous state: front position, every module's heading as a unit vector
 /// `e = (cos theta, sin theta)`, wheel speeds. Headings as vectors make the derivative free of
 /// trigonometry (`de/dt = omega n`), which is most of the plant's speed; they are renormalised
@@ -114,6 +119,9 @@ pub struct KinematicPlant<const N: usize> {
     inv_d2_per_m: f64,
     joint_max_rad: f64,
     sin_joint_max: f64,
+    /// The sine of the joint angle from which the end stop drags a follower: the stop's, less
+    /// [`STOP_ROUNDING`].
+    sin_stop: f64,
     step_s: f64,
     state: State<N>,
     setpoints: [WheelPair; N],
@@ -145,6 +153,7 @@ impl<const N: usize> KinematicPlant<N> {
             inv_d2_per_m: 1.0 / params.geometry.d2_m,
             joint_max_rad: params.limits.joint_max_rad,
             sin_joint_max: params.limits.joint_max_rad.sin(),
+            sin_stop: params.limits.joint_max_rad.sin() - STOP_ROUNDING,
             step_s: STEP_S,
             state: State {
                 position_m: Vector2::zeros(),
@@ -200,8 +209,8 @@ impl<const N: usize> KinematicPlant<N> {
             };
             // End stop: the joint may not open further, so the follower turns with its leader.
             let opening = rate[k - 1] - r;
-            if (sin_j >= self.sin_joint_max && opening > 0.0)
-                || (sin_j <= -self.sin_joint_max && opening < 0.0)
+            if (sin_j >= self.sin_stop && opening > 0.0)
+                || (sin_j <= -self.sin_stop && opening < 0.0)
             {
                 r = rate[k - 1];
             }
@@ -379,6 +388,25 @@ mod tests {
         run(&mut plant, &[front, rear], 5.0);
         assert!((plant.reading().joint_rad[0] + p.limits.joint_max_rad).abs() < 1e-9);
         assert!(plant.truth().expect("simulated").joint_at_stop[0]);
+    }
+
+    #[test]
+    fn a_follower_dragged_along_its_stop_turns_with_its_leader() {
+        // The front turns left while the rear steers right: the joint opens onto its stop and the
+        // rear is dragged round. Projected onto the stop, the joint's sine rounds to either side
+        // of the stop's; on every tick the rear must read as turning with the front.
+        let p = Params::default();
+        let mut plant = KinematicPlant::<2>::new(&p, Followers::Steered, 0.1);
+        let front = wheels_from_twist(Twist::new(0.1, 0.3), &p.geometry);
+        let rear = wheels_from_twist(Twist::new(0.1, -0.5), &p.geometry);
+        run(&mut plant, &[front, rear], 2.0);
+        for _ in 0..400 {
+            plant.step(&[front, rear], 0.01).expect("valid setpoints");
+            let (reading, truth) = (plant.reading(), plant.truth().expect("simulated"));
+            assert!(truth.joint_at_stop[0], "{}", reading.joint_rad[0]);
+            assert_eq!(reading.yaw_rate_rad_s[1], reading.yaw_rate_rad_s[0]);
+            assert_eq!(truth.twists[1].omega_rad_s, truth.twists[0].omega_rad_s);
+        }
     }
 
     #[test]
