@@ -11,11 +11,17 @@
 //! round with its leader. Fixed-step RK4 at 1 ms for the pose, with the wheels' lag solved
 //! exactly at the stage times (it is linear and held setpoints make it exact); setpoints are held
 //! over a `step` call.
+//!
+//! Speed: with steered followers and no joint within a step's reach of its stop, every module
+//! turns at a rate that depends on time alone, so RK4's stages are the step's start headings
+//! times complex numbers the rates set, and the step is applied in that closed form (the same
+//! RK4 step, its sums regrouped); near a stop, and for passive followers, the stages are
+//! evaluated one by one.
 
-use crate::control::kinematics::{Twist, WheelPair, follower_pose, forward};
+use crate::control::kinematics::{Twist, WheelPair, forward};
 use crate::params::{Geometry, Params};
 use crate::plant::{Drive, DriveError, Reading, Truth, check_setpoints};
-use nalgebra::{Isometry2, Vector2};
+use nalgebra::{Isometry2, Translation2, UnitComplex, Vector2};
 
 /// How the followers' headings evolve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,6 +90,84 @@ pub fn boxed(
 /// The wheel lag's decay over half a step and a whole step `h`.
 fn decays(h: f64, tau_s: f64) -> (f64, f64) {
     ((-h / (2.0 * tau_s)).exp(), (-h / tau_s).exp())
+}
+
+/// A quantity's values at a step's start, midpoint (RK4's stages 2 and 3) and end.
+type Stages = (f64, f64, f64);
+
+/// RK4 over one step of a module that turns at a rate set by time alone, `de/dt = omega(t) i e`
+/// (headings as complex numbers, `i e` the left vector), whose rate is `x1`, `xm` and `xe` times
+/// `1/h` at the step's start, midpoint (stages 2 and 3) and end. The equation is linear in `e`,
+/// so the stages are `z_s e` with `z1 = 1`, `z2 = 1 + i x1/2`, `z3 = 1 + i (xm/2) z2`,
+/// `z4 = 1 + i xm z3`, and the step `e + h/6 (k1 + 2 k2 + 2 k3 + k4)` is `e + d e` with `d` as
+/// returned: `i/6 (x1 + 2 xm (z2 + z3) + xe z4)`, multiplied out.
+fn heading_step((x1, xm, xe): Stages) -> (f64, f64) {
+    // re = (s + 4 xm) / 6 - xm^2 s / 12, im = xm (s + xm - x1 xm xe / 4) / 6, with s = x1 + xe.
+    let s = x1 + xe;
+    let re = s * (1.0 / 6.0 - xm * xm * (1.0 / 12.0)) + xm * (2.0 / 3.0);
+    let im = xm * (1.0 / 6.0) * (s + xm - 0.25 * (x1 * xe) * xm);
+    (-im, re)
+}
+
+/// RK4's position step for a module moving at `u/h` along its heading, `u1`, `um`, `ue` at the
+/// step's start, midpoint and end, while its heading turns as in [`heading_step`] (`turn`): the
+/// stages' velocities are `u_s z_s e / h`, so the step is `p + c e` with `c` as returned:
+/// `(u1 + 2 um (z2 + z3) + ue z4) / 6`, multiplied out.
+fn position_step(turn: Stages, (u1, um, ue): Stages) -> (f64, f64) {
+    // re = (u1 + 4 um + ue) / 6 - xm (um x1 + ue xm) / 12,
+    // im = (um (x1 + xm) + ue xm (1 - x1 xm / 4)) / 6.
+    let (x1, xm, _) = turn;
+    let re = (u1 + ue) * (1.0 / 6.0) + um * (2.0 / 3.0) - xm * (1.0 / 12.0) * (um * x1 + ue * xm);
+    let im = (um * (x1 + xm) + ue * xm * (1.0 - 0.25 * (x1 * xm))) * (1.0 / 6.0);
+    (re, im)
+}
+
+/// The complex product `(re + i im) e`.
+fn times(c: (f64, f64), e: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(c.0 * e.x - c.1 * e.y, c.0 * e.y + c.1 * e.x)
+}
+
+/// What a run of closed-form steps ([`KinematicPlant::rk4_turning`]) carries from step to step,
+/// scaled to one full step `h`: each module's turn `h omega` and the front's travel `h v` are the
+/// setpoints' plus a deviation that decays with the wheels' lag.
+#[derive(Debug, Clone, Copy)]
+struct Turning<const N: usize> {
+    /// `h omega` at each module's setpoint, rad.
+    turn_setpoint: [f64; N],
+    /// `h omega` now, less the setpoint's.
+    turn_lag: [f64; N],
+    /// `h v` at the front's setpoint, m.
+    travel_setpoint: f64,
+    /// `h v` of the front now, less the setpoint's.
+    travel_lag: f64,
+    /// The wheels' decay towards their setpoints since they were last brought up to date.
+    wheel_decay: f64,
+    /// The bound on each joint's `|sin|` that keeps it clear of its stop over a step
+    /// ([`KinematicPlant::clear_sin`]; entry `k` for the joint ahead of module `k`).
+    clear_sin: [f64; N],
+}
+
+impl<const N: usize> Turning<N> {
+    /// The turns and travel over the next full step, each at the step's start, midpoint and
+    /// end, given the lag's decays over half and all of a step; moves the deviations to the
+    /// step's end.
+    fn stages(&mut self, half: f64, full: f64) -> ([Stages; N], Stages) {
+        let at = |setpoint: f64, lag: f64| {
+            (setpoint + lag, setpoint + lag * half, setpoint + lag * full)
+        };
+        let mut turns: [Stages; N] = [(0.0, 0.0, 0.0); N];
+        for (t, (sp, lag)) in turns
+            .iter_mut()
+            .zip(self.turn_setpoint.iter().zip(&mut self.turn_lag))
+        {
+            *t = at(*sp, *lag);
+            *lag *= full;
+        }
+        let travel = at(self.travel_setpoint, self.travel_lag);
+        self.travel_lag *= full;
+        self.wheel_decay *= full;
+        (turns, travel)
+    }
 }
 
 /// The left unit vector of a heading vector.
@@ -230,12 +314,95 @@ impl<const N: usize> KinematicPlant<N> {
         (d, (rate, vel))
     }
 
-    fn rk4(&mut self, h: f64) {
-        let (half, full) = if h == self.step_s {
+    /// The wheel lag's decays over half and all of a step `h`.
+    fn decays_over(&self, h: f64) -> (f64, f64) {
+        if h == self.step_s {
             self.decay_half_full
         } else {
             decays(h, self.tau_s)
-        };
+        }
+    }
+
+    /// The closed-form steps' carry for the present wheels and setpoints.
+    fn turning(&self) -> Turning<N> {
+        let h = self.step_s;
+        let turn = |w: &WheelPair| h * self.radius_over_width * (w.right - w.left);
+        let travel = |w: &WheelPair| h * self.half_radius_m * (w.right + w.left);
+        let turn_setpoint = self.setpoints.each_ref().map(turn);
+        let mut turn_lag = self.wheel_rad_s.each_ref().map(turn);
+        for (lag, sp) in turn_lag.iter_mut().zip(&turn_setpoint) {
+            *lag -= sp;
+        }
+        let travel_setpoint = travel(&self.setpoints[0]);
+        Turning {
+            turn_setpoint,
+            turn_lag,
+            travel_setpoint,
+            travel_lag: travel(&self.wheel_rad_s[0]) - travel_setpoint,
+            wheel_decay: 1.0,
+            clear_sin: self.clear_sin(&turn_setpoint, &turn_lag),
+        }
+    }
+
+    /// For the joint ahead of each module `k >= 1` (entry `k`; entry 0 is unused), how large
+    /// `|sin|` of its angle may be at the start of a step for no RK4 stage of that step, nor its
+    /// result, to reach the stop, while each module turns by at most `x = h |omega|` per step,
+    /// the larger of now's and its setpoint's (the lag moves each rate monotonically from one
+    /// to the other). A stage heading is `z_s e` with `|z_s - 1| <= x (1 + x)` for `x` up to
+    /// 0.1 ([`heading_step`]; the step's result obeys the same bound), so with headings of unit
+    /// length a stage's joint sine is within `eps_l + eps_f + eps_l eps_f` of the start's, for
+    /// `eps = x (1 + x)` of the leader and of the follower; a margin covers rounding.
+    fn clear_sin(&self, turn_setpoint: &[f64; N], turn_lag: &[f64; N]) -> [f64; N] {
+        let reach: [f64; N] = std::array::from_fn(|k| {
+            let x = (turn_setpoint[k] + turn_lag[k])
+                .abs()
+                .max(turn_setpoint[k].abs());
+            if x <= 0.1 {
+                x * (1.0 + x)
+            } else {
+                f64::INFINITY
+            }
+        });
+        let mut bound = [f64::NEG_INFINITY; N];
+        for (b, pair) in bound[1..].iter_mut().zip(reach.windows(2)) {
+            let (lead, follow) = (pair[0], pair[1]);
+            *b = self.sin_stop - (1.01 * (lead + follow + lead * follow) + 1e-9);
+        }
+        bound
+    }
+
+    /// Whether every joint's `|sin|` is below its bound in `t`.
+    fn clear_of_stops(&self, t: &Turning<N>) -> bool {
+        let e = &self.state.heading;
+        (1..N).all(|k| joint_cos_sin(&e[k - 1], &e[k]).1.abs() < t.clear_sin[k])
+    }
+
+    /// Applies the wheels' decay accumulated in `t` (the wheels' exact lag, taken at once over
+    /// a run of closed-form steps).
+    fn settle_wheels(&mut self, t: &mut Turning<N>) {
+        for (w, sp) in self.wheel_rad_s.iter_mut().zip(&self.setpoints) {
+            w.right = sp.right + (w.right - sp.right) * t.wheel_decay;
+            w.left = sp.left + (w.left - sp.left) * t.wheel_decay;
+        }
+        t.wheel_decay = 1.0;
+    }
+
+    /// One full RK4 step for steered followers none of whose joints can reach its stop within it
+    /// ([`Self::clear_of_stops`]): every rate then depends on time alone, and the step follows
+    /// from [`heading_step`] and [`position_step`] with no derivative evaluated.
+    fn rk4_turning(&mut self, t: &mut Turning<N>) {
+        let (half, full) = self.decay_half_full;
+        let (turns, travel) = t.stages(half, full);
+        let e0 = self.state.heading[0];
+        self.state.position_m += times(position_step(turns[0], travel), &e0);
+        for (e, turn) in self.state.heading.iter_mut().zip(turns) {
+            *e += times(heading_step(turn), e);
+        }
+        self.time_s += self.step_s;
+    }
+
+    fn rk4(&mut self, h: f64) {
+        let (half, full) = self.decays_over(h);
         let lag = |decay: f64| {
             let mut w = self.wheel_rad_s;
             for (w, sp) in w.iter_mut().zip(&self.setpoints) {
@@ -270,27 +437,41 @@ impl<const N: usize> KinematicPlant<N> {
         self.time_s += h;
     }
 
-    /// Fills the reading and the truth from the state.
+    /// Fills the reading and the truth from the state (headings of unit length).
     #[allow(clippy::needless_range_loop)] // k indexes poses, velocities, wheels and joints alike
     fn observe(&mut self) {
         let g = self.geometry;
         let s = self.state;
         let (_, (rate, vel)) = self.derivative(&s, &self.wheel_rad_s, true);
-        let theta = |k: usize| s.heading[k].y.atan2(s.heading[k].x);
-        self.truth.time_s = self.time_s;
-        self.truth.poses[0] = Isometry2::new(s.position_m, theta(0));
+        let truth = &mut self.truth;
+        let reading = &mut self.reading;
+        truth.time_s = self.time_s;
+        let poses = &mut truth.poses[..N];
+        let twists = &mut truth.twists[..N];
+        let slip = &mut truth.lateral_slip_m_s[..N];
+        let at_stop = &mut truth.joint_at_stop[..N - 1];
+        let joints = &mut reading.joint_rad[..N - 1];
+        let wheels = &mut reading.wheel_rad_s[..N];
+        let yaw_rates = &mut reading.yaw_rate_rad_s[..N];
+        let mut centre = s.position_m;
         for k in 0..N {
+            let e = s.heading[k];
             if k > 0 {
-                self.truth.poses[k] = follower_pose(&self.truth.poses[k - 1], theta(k), &g);
-                let (cos_j, sin_j) = joint_cos_sin(&s.heading[k - 1], &s.heading[k]);
+                // Corrected Eq. 2: p_f = p_l - d1 e_l - d2 e_f.
+                centre = centre - g.d1_m * s.heading[k - 1] - g.d2_m * e;
+                let (cos_j, sin_j) = joint_cos_sin(&s.heading[k - 1], &e);
                 let joint = sin_j.atan2(cos_j);
-                self.reading.joint_rad[k - 1] = joint;
-                self.truth.joint_at_stop[k - 1] = joint.abs() >= self.joint_max_rad - 1e-9;
+                joints[k - 1] = joint;
+                at_stop[k - 1] = joint.abs() >= self.joint_max_rad - 1e-9;
             }
-            self.truth.twists[k] = Twist::new(vel[k].dot(&s.heading[k]), rate[k]);
-            self.truth.lateral_slip_m_s[k] = vel[k].dot(&left_of(&s.heading[k]));
-            self.reading.wheel_rad_s[k] = self.wheel_rad_s[k];
-            self.reading.yaw_rate_rad_s[k] = rate[k];
+            poses[k] = Isometry2::from_parts(
+                Translation2::from(centre),
+                UnitComplex::from_cos_sin_unchecked(e.x, e.y),
+            );
+            twists[k] = Twist::new(vel[k].dot(&e), rate[k]);
+            slip[k] = vel[k].dot(&left_of(&e));
+            wheels[k] = self.wheel_rad_s[k];
+            yaw_rates[k] = rate[k];
         }
     }
 }
@@ -301,21 +482,7 @@ impl<const N: usize> Drive for KinematicPlant<N> {
     }
 
     fn step(&mut self, setpoints: &[WheelPair], dt_s: f64) -> Result<(), DriveError> {
-        check_setpoints(setpoints, N)?;
-        self.setpoints[..N].copy_from_slice(setpoints);
-        let mut remaining = dt_s;
-        while remaining > 1e-12 {
-            let h = remaining.min(self.step_s);
-            self.rk4(h);
-            remaining -= h;
-        }
-        // RK4 keeps the headings' length to O(h^5) per step: renormalising once per call is
-        // enough, and saves a square root per module per step.
-        for e in &mut self.state.heading {
-            *e = e.normalize();
-        }
-        self.observe();
-        Ok(())
+        self.advance(setpoints, dt_s, true)
     }
 
     fn reading(&self) -> &Reading {
@@ -327,10 +494,55 @@ impl<const N: usize> Drive for KinematicPlant<N> {
     }
 }
 
+impl<const N: usize> KinematicPlant<N> {
+    /// [`Drive::step`]; `closed_form`: take [`Self::rk4_turning`] where it applies (always, but
+    /// for the tests that compare it with the stage-by-stage steps).
+    fn advance(
+        &mut self,
+        setpoints: &[WheelPair],
+        dt_s: f64,
+        closed_form: bool,
+    ) -> Result<(), DriveError> {
+        check_setpoints(setpoints, N)?;
+        self.setpoints[..N].copy_from_slice(setpoints);
+        let mut turning =
+            (closed_form && self.followers == Followers::Steered).then(|| self.turning());
+        let mut remaining = dt_s;
+        while remaining > 1e-12 {
+            // `remaining.min(self.step_s)`, for a `remaining` that cannot be NaN here.
+            let h = if remaining < self.step_s {
+                remaining
+            } else {
+                self.step_s
+            };
+            match &mut turning {
+                Some(t) if h == self.step_s && self.clear_of_stops(t) => self.rk4_turning(t),
+                Some(t) => {
+                    self.settle_wheels(t);
+                    self.rk4(h);
+                    *t = self.turning();
+                }
+                None => self.rk4(h),
+            }
+            remaining -= h;
+        }
+        if let Some(t) = &mut turning {
+            self.settle_wheels(t);
+        }
+        // RK4 keeps the headings' length to O(h^5) per step: renormalising once per call is
+        // enough, and saves a square root per module per step.
+        for e in &mut self.state.heading {
+            *e = e.normalize();
+        }
+        self.observe();
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::wheels_from_twist;
+    use crate::control::kinematics::{follower_pose, wheels_from_twist};
 
     fn run(plant: &mut KinematicPlant<2>, setpoints: &[WheelPair], seconds: f64) {
         for _ in 0..(seconds / 0.01).round() as usize {
@@ -406,6 +618,109 @@ mod tests {
             assert!(truth.joint_at_stop[0], "{}", reading.joint_rad[0]);
             assert_eq!(reading.yaw_rate_rad_s[1], reading.yaw_rate_rad_s[0]);
             assert_eq!(truth.twists[1].omega_rad_s, truth.twists[0].omega_rad_s);
+        }
+    }
+
+    #[test]
+    fn a_closed_form_step_is_the_stage_by_stage_step() {
+        // A three-module chain mid-turn, its wheels lagging new setpoints, joints clear of stops.
+        let p = Params {
+            modules: 3,
+            ..Params::default()
+        };
+        let mut plant = KinematicPlant::<3>::new(&p, Followers::Steered, 0.1);
+        let twist = |v, omega| wheels_from_twist(Twist::new(v, omega), &p.geometry);
+        plant
+            .advance(
+                &[twist(0.1, 0.4), twist(0.1, 0.1), twist(0.1, -0.2)],
+                1.0,
+                false,
+            )
+            .expect("valid setpoints");
+        plant.setpoints = [twist(0.2, -0.3), twist(0.15, 0.5), twist(0.05, 0.8)];
+        let mut staged = plant.clone();
+        let mut t = plant.turning();
+        assert!(plant.clear_of_stops(&t));
+        for _ in 0..10 {
+            plant.rk4_turning(&mut t);
+            staged.rk4(STEP_S);
+        }
+        plant.settle_wheels(&mut t);
+        let (a, b) = (plant.state, staged.state);
+        assert!((a.position_m - b.position_m).norm() < 1e-15);
+        for (ea, eb) in a.heading.iter().zip(&b.heading) {
+            assert!((ea - eb).norm() < 1e-15, "{ea} vs {eb}");
+        }
+        for (wa, wb) in plant.wheel_rad_s.iter().zip(&staged.wheel_rad_s) {
+            assert!((wa.right - wb.right).abs() < 1e-13 && (wa.left - wb.left).abs() < 1e-13);
+        }
+        assert_eq!(plant.time_s, staged.time_s);
+    }
+
+    /// Runs two chains side by side, one with the closed-form steps where they apply and one
+    /// stage by stage, through turns, disagreeing followers, stops and odd call lengths, and
+    /// returns the largest difference in any pose, joint, twist, slip or wheel speed.
+    fn closed_form_gap<const N: usize>(followers: Followers) -> f64 {
+        let p = Params {
+            modules: N,
+            ..Params::default()
+        };
+        let mut fast = KinematicPlant::<N>::new(&p, followers, 0.1);
+        let mut staged = fast.clone();
+        let mut gap: f64 = 0.0;
+        for tick in 0..3000 {
+            let t = tick as f64 * 0.01;
+            let dt = if tick % 7 == 3 { 0.0125 } else { 0.01 };
+            let mut setpoints = [WheelPair::default(); N];
+            for (k, sp) in setpoints.iter_mut().enumerate() {
+                // The front weaves; followers steer their own way, hard enough to reach the stops.
+                let omega = 0.6 * (0.3 * t).sin() + 0.8 * k as f64 * (0.17 * t + k as f64).cos();
+                *sp =
+                    wheels_from_twist(Twist::new(0.1 + 0.05 * (0.1 * t).sin(), omega), &p.geometry);
+            }
+            fast.advance(&setpoints, dt, true).expect("valid setpoints");
+            staged
+                .advance(&setpoints, dt, false)
+                .expect("valid setpoints");
+            let (a, b) = (fast.truth().expect("sim"), staged.truth().expect("sim"));
+            for k in 0..N {
+                let (pa, pb) = (a.poses[k], b.poses[k]);
+                gap = gap
+                    .max((pa.translation.vector - pb.translation.vector).norm())
+                    .max(pa.rotation.angle_to(&pb.rotation).abs())
+                    .max((a.twists[k].v_m_s - b.twists[k].v_m_s).abs())
+                    .max((a.twists[k].omega_rad_s - b.twists[k].omega_rad_s).abs())
+                    .max((a.lateral_slip_m_s[k] - b.lateral_slip_m_s[k]).abs());
+                let (wa, wb) = (
+                    fast.reading().wheel_rad_s[k],
+                    staged.reading().wheel_rad_s[k],
+                );
+                gap = gap
+                    .max((wa.right - wb.right).abs())
+                    .max((wa.left - wb.left).abs());
+            }
+            for (ja, jb) in fast
+                .reading()
+                .joint_rad
+                .iter()
+                .zip(&staged.reading().joint_rad)
+            {
+                gap = gap.max((ja - jb).abs());
+            }
+            assert_eq!(a.joint_at_stop, b.joint_at_stop, "at {t} s");
+        }
+        gap
+    }
+
+    #[test]
+    fn closed_form_steps_are_the_stage_by_stage_steps() {
+        // The same RK4 steps with their sums regrouped: they agree to rounding.
+        for gap in [
+            closed_form_gap::<2>(Followers::Steered),
+            closed_form_gap::<5>(Followers::Steered),
+            closed_form_gap::<2>(Followers::Passive),
+        ] {
+            assert!(gap < 1e-10, "{gap}");
         }
     }
 
