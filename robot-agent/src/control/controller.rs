@@ -180,23 +180,8 @@ impl Controller {
             self.shaper = ShaperState { cmd: clamped };
             clamped
         };
-        let g = self.params.geometry;
-        // The front module leads joint 0: near that joint's stop, the operator's turn may not
-        // drive it further than the guard allows (whatever the follower can do, e.g. when
-        // reversing into a jackknife). The shaper keeps its own state, so the command resumes
-        // smoothly once the joint is clear.
-        let cmd = if self.output.modules > 1 {
-            let joint = reading.joint_rad.first().copied().unwrap_or(0.0);
-            let follower_rate = reading
-                .wheel_rad_s
-                .get(1)
-                .map_or(0.0, |w| twist_from_wheels(*w, &g).omega_rad_s);
-            let (lo, hi) = self.leader_guard(joint, follower_rate);
-            Twist::new(cmd.v_m_s, cmd.omega_rad_s.clamp(lo.min(hi), hi.max(lo)))
-        } else {
-            cmd
-        };
         self.output.cmd = cmd;
+        let g = self.params.geometry;
         let wheel_max = self.params.limits.wheel_speed_max_rad_s;
         self.output.wheels[0] = clamp_wheels(wheels_from_twist(cmd, &g), wheel_max);
         let mut leader_cmd = cmd;
