@@ -13,6 +13,9 @@ use axum::http::HeaderMap;
 use axum::response::Response;
 use tokio_util::sync::CancellationToken;
 
+/// How long one frame may wait for a viewer's socket before the viewer is dropped.
+const STUCK_VIEWER: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// Largest frame a viewer may send (viewers only listen; this bounds what is read).
 const VIEWER_FRAME_LIMIT: usize = 1024;
 
@@ -62,8 +65,11 @@ async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToke
             }
             frame = viewer.next() => {
                 let Some(frame) = frame else { break };
-                if socket.send(Message::Text(frame)).await.is_err() {
-                    break;
+                // A viewer whose socket takes no data for this long is gone; it must not hold
+                // its task (and shutdown) forever.
+                match tokio::time::timeout(STUCK_VIEWER, socket.send(Message::Text(frame))).await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(_)) | Err(_) => break,
                 }
             }
             incoming = socket.recv() => match incoming {
