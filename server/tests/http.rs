@@ -71,14 +71,21 @@ async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
     ensure!(response.status().as_u16() == 200);
 
     // Swagger UI, for people exploring the API.
-    let docs = server.http.get(format!("{}/docs/", server.base)).send().await?;
+    let docs = server
+        .http
+        .get(format!("{}/docs/", server.base))
+        .send()
+        .await?;
     ensure!(docs.status().as_u16() == 200, "docs: {}", docs.status());
     ensure!(docs.text().await?.contains("swagger"), "Swagger UI page");
 
     // An unknown path is a JSON 404 too.
     let (status, body) = server.get("/api/robtos", Some(VIEWER)).await?;
     ensure!(
-        status == 404 && body["error"].as_str().is_some_and(|e| e.contains("/api/robtos")),
+        status == 404
+            && body["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("/api/robtos")),
         "{status} {body}"
     );
 

@@ -126,11 +126,7 @@ async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() ->
     }
 
     // Only indexed ids are served; nothing a caller sends becomes a path.
-    for bad in [
-        "nope",
-        "..%2F..%2Fetc%2Fpasswd",
-        "sim-1-20000101T000000Z",
-    ] {
+    for bad in ["nope", "..%2F..%2Fetc%2Fpasswd", "sim-1-20000101T000000Z"] {
         let (status, body) = server
             .get(&format!("/api/sessions/{bad}/mcap"), Some(VIEWER))
             .await?;

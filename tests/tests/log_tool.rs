@@ -28,18 +28,32 @@ fn summary_export_and_report_of_a_session_file() -> Result<()> {
     let file = simulated_log(dir.path())?;
 
     let out = log(&["summary"], &file)?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-    ensure!(summary["robot"] == "sim" && summary["finished"] == true, "{summary}");
+    ensure!(
+        summary["robot"] == "sim" && summary["finished"] == true,
+        "{summary}"
+    );
     let states = summary["states"].as_u64().context("states")?;
     ensure!((495..=505).contains(&states), "50 Hz for 10 s: {summary}");
     let distance = summary["front_distance_m"].as_f64().context("distance")?;
     ensure!((distance - 0.8).abs() < 0.01, "8 cm/s for 10 s: {summary}");
 
     let out = log(&["export", "--format", "csv"], &file)?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = String::from_utf8(out.stdout)?;
-    ensure!(csv.lines().count() as u64 == states + 1, "a header and a row per state");
+    ensure!(
+        csv.lines().count() as u64 == states + 1,
+        "a header and a row per state"
+    );
 
     let report = dir.path().join("report");
     let out = Command::new(binary("msmr-server")?)
@@ -48,7 +62,11 @@ fn summary_export_and_report_of_a_session_file() -> Result<()> {
         .arg("--out")
         .arg(&report)
         .output()?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for name in ["summary.json", "track.csv", "path.svg"] {
         let len = std::fs::metadata(report.join(name))
             .with_context(|| format!("{name} written"))?
@@ -63,7 +81,10 @@ fn summary_export_and_report_of_a_session_file() -> Result<()> {
         let out = log(&["info"], &bad)?;
         ensure!(!out.status.success(), "{} accepted", bad.display());
         let message = String::from_utf8_lossy(&out.stderr);
-        ensure!(message.contains(&*bad.to_string_lossy()), "names the file: {message}");
+        ensure!(
+            message.contains(&*bad.to_string_lossy()),
+            "names the file: {message}"
+        );
     }
     Ok(())
 }

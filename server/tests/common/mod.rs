@@ -60,7 +60,10 @@ pub async fn start_with(config: ServerConfig) -> Result<TestServer> {
     start_inner(config, None).await
 }
 
-async fn start_inner(config: ServerConfig, data_dir: Option<tempfile::TempDir>) -> Result<TestServer> {
+async fn start_inner(
+    config: ServerConfig,
+    data_dir: Option<tempfile::TempDir>,
+) -> Result<TestServer> {
     let shutdown = CancellationToken::new();
     let running = server::start(config, shutdown.clone()).await?;
     Ok(TestServer {
