@@ -4,7 +4,9 @@
 //! in fixed-size storage, so [`Controller::step`] never allocates. It also owns the joint
 //! guard: near the end of its range a joint's follower may not turn so as to drive it further
 //! (a rate barrier `|d phi / dt| <= gamma (phi_max - |phi|)` toward the stop), which is a limit
-//! of the loop around the law rather than part of any law.
+//! of the loop around the law rather than part of any law. The joint's leader (the front
+//! module, or a middle module for the joint behind it) has a looser barrier of its own, the
+//! second line for when the follower has no room left to hold the joint.
 
 use crate::control::desired::DesiredModel;
 use crate::control::follower::{
@@ -33,6 +35,16 @@ pub struct Strategy {
 
 /// Rate (1/s) at which the joint guard lets a joint approach its end stop.
 const JOINT_GUARD_RATE_PER_S: f64 = 4.0;
+
+/// The same for the joint's leader, the second line: looser than the follower's guard, so it
+/// stays out of the way while the follower holds the joint (the follower's measured rate lags
+/// its command by the wheels' time constant, which a guard as tight as the follower's reads as
+/// a violation, slowing the operator's turn for nothing), and acts when the follower cannot:
+/// when its wheels or the joint behind it leave it no room, as when a long chain reverses into
+/// a jackknife. Through the wheels' first-order lag `tau` the guarded approach obeys
+/// `tau phi'' + phi' = gamma (phi_max - phi)`, which does not overshoot while
+/// `gamma tau <= 1/4`: 8/s with tau = 30 ms gives 0.24.
+const LEADER_GUARD_RATE_PER_S: f64 = 8.0;
 
 /// The guard's barrier sits this far inside the end stop, rad, so that the wheels' lag cannot
 /// carry the joint onto the stop while it approaches the barrier.
@@ -180,8 +192,23 @@ impl Controller {
             self.shaper = ShaperState { cmd: clamped };
             clamped
         };
-        self.output.cmd = cmd;
         let g = self.params.geometry;
+        // The front module leads joint 0: near that joint's stop, the operator's turn may not
+        // drive it further than the guard allows (whatever the follower can do, e.g. when
+        // reversing into a jackknife). The shaper keeps its own state, so the command resumes
+        // smoothly once the joint is clear.
+        let cmd = if self.output.modules > 1 {
+            let joint = reading.joint_rad.first().copied().unwrap_or(0.0);
+            let follower_rate = reading
+                .wheel_rad_s
+                .get(1)
+                .map_or(0.0, |w| twist_from_wheels(*w, &g).omega_rad_s);
+            let (lo, hi) = self.leader_guard(joint, follower_rate);
+            Twist::new(cmd.v_m_s, cmd.omega_rad_s.clamp(lo.min(hi), hi.max(lo)))
+        } else {
+            cmd
+        };
+        self.output.cmd = cmd;
         let wheel_max = self.params.limits.wheel_speed_max_rad_s;
         self.output.wheels[0] = clamp_wheels(wheels_from_twist(cmd, &g), wheel_max);
         let mut leader_cmd = cmd;
@@ -267,7 +294,7 @@ impl Controller {
     /// `follower_rate`: `phi_dot = u - w_f` must respect the same barrier.
     fn leader_guard(&self, joint_rad: f64, follower_rate_rad_s: f64) -> (f64, f64) {
         let max = self.params.limits.joint_max_rad - JOINT_GUARD_MARGIN_RAD;
-        let gamma = JOINT_GUARD_RATE_PER_S;
+        let gamma = LEADER_GUARD_RATE_PER_S;
         (
             follower_rate_rad_s - gamma * (max + joint_rad),
             follower_rate_rad_s + gamma * (max - joint_rad),
