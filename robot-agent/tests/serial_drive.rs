@@ -2,7 +2,7 @@
 //!
 //! Every wait is on a condition with a deadline; the only sleeps are the 10 ms control period
 //! between steps, as the control loop would pace them. The tests take turns ([`exclusive`]):
-//! each runs an emulator at 1 kHz and measures real-time behaviour, which eleven of them
+//! each runs an emulator at 1 kHz and measures real-time behaviour, which a dozen of them
 //! fighting over two cores would distort.
 
 use robot_agent::control::kinematics::WheelPair;
@@ -461,4 +461,42 @@ fn bad_setpoints_are_refused_before_the_port() {
     ));
     assert_eq!(drive.stats().setpoints_sent, 0);
     assert_eq!(mcu.status().setpoints_applied, 0);
+}
+
+#[test]
+fn an_mcu_restart_fails_the_step_once_and_the_drive_recovers() {
+    let _turn = exclusive();
+    let mcu = emulator(2);
+    let mut drive = open(&mcu, 2);
+    let wanted = pairs(2, 1.0, -1.0);
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    assert_eq!(mcu.status().applied_rad_s, wanted);
+    let hellos = mcu.status().hellos_sent;
+
+    // The MCU reboots: it forgets the setpoints and says Hello again, and the host must know,
+    // since the wheels stopped without its say.
+    mcu.reboot();
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "a fault from the restart",
+        |r, _| matches!(r, Err(DriveError::Link(why)) if why.contains("restarted")),
+    );
+    assert_eq!(drive.stats().mcu_restarts, 1);
+    assert_eq!(mcu.status().hellos_sent, hellos + 1);
+
+    // The next setpoints re-arm the restarted MCU: the drive is healthy again, with no second
+    // fault for the same restart, and the wheels turn as commanded.
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "recovery from the restart",
+        |r, _| r.is_ok(),
+    );
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    assert_eq!(drive.stats().mcu_restarts, 1);
+    assert_eq!(mcu.status().applied_rad_s, wanted);
+    assert!(!mcu.status().watchdog_tripped);
 }

@@ -23,7 +23,8 @@
 //! Fault injection for tests: [`Emulator::corrupt_every`] flips one byte of every Nth
 //! telemetry frame, [`Emulator::set_silent`] cuts the link both ways (nothing sent, everything
 //! received discarded, so the watchdog trips too), [`Emulator::set_status`] raises status flags,
-//! and [`EmulatorConfig::protocol_version`] makes it speak another version.
+//! [`Emulator::reboot`] restarts the MCU mid-session, and [`EmulatorConfig::protocol_version`]
+//! makes it speak another version.
 
 use super::protocol::{
     FrameDecoder, Hello, MIN_MODULES, Message, PROTOCOL_VERSION, StatusFlags, Telemetry, Wheel,
@@ -160,6 +161,7 @@ struct Controls {
     corrupt_every: AtomicU32,
     silent: AtomicBool,
     injected_status: AtomicU16,
+    reboot: AtomicBool,
 }
 
 /// A running MCU emulator on a pseudo-terminal; stopped (and the terminal closed, which hangs
@@ -235,6 +237,14 @@ impl Emulator {
         self.controls
             .injected_status
             .store(flags.bits(), Ordering::Relaxed);
+    }
+
+    /// Restarts the emulated MCU, as a brown-out would: its setpoints, watchdog, clock and
+    /// sequence numbers start again from boot and it sends its boot Hello; the plant (the
+    /// robot itself) carries on. The counters in [`EmulatorStatus`] are the emulator's and keep
+    /// counting.
+    pub fn reboot(&self) {
+        self.controls.reboot.store(true, Ordering::Release);
     }
 
     /// What the emulator has done so far.
@@ -370,6 +380,18 @@ impl Mcu {
         }
         while !self.controls.stop.load(Ordering::Acquire) {
             let now = Instant::now();
+            if self.controls.reboot.swap(false, Ordering::AcqRel) {
+                self.boot = now;
+                next_telemetry = now;
+                self.applied.fill(WheelPair::default());
+                self.last_valid_setpoints = None;
+                self.telemetry_seq = 0;
+                self.hello_seq = 0;
+                self.heartbeat = 0;
+                if let Err(why) = self.send_hello() {
+                    return self.fail(why);
+                }
+            }
             if let Err(why) = self.receive(now) {
                 return self.fail(why);
             }
