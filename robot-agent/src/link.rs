@@ -261,6 +261,8 @@ pub async fn serve(
     timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut stats = LinkStats::default();
     let mut buf = Vec::with_capacity(4096);
+    // The control tick of the newest published state: a tick is published at most once.
+    let mut published_tick = 0;
     let events_out = &event_pub;
     let publish_event = move |e: Event| async move {
         match e.to_json() {
@@ -326,8 +328,11 @@ pub async fn serve(
             }
             _ = timer.tick() => {
                 let snapshot = *control.snapshots.read();
-                if snapshot.seq > 0 {
-                    let state = robot_state(robot, &snapshot);
+                if snapshot.seq > published_tick {
+                    published_tick = snapshot.seq;
+                    let mut state = robot_state(robot, &snapshot);
+                    // `seq` counts published states, so that a gap is a lost state.
+                    state.seq = stats.states + 1;
                     buf.clear();
                     match state.to_json_into(&mut buf) {
                         Ok(()) => match state_pub.put(buf.clone()).await {

@@ -118,12 +118,24 @@ async fn agent_over_zenoh() -> Result<()> {
     let cmd_key = format!("msmr/robot/{id}/cmd");
 
     // State arrives at the set rate (50 Hz: stamps 20 ms apart, median of 50) with the fields.
+    // `seq` counts published states (a gap would be a lost state) and no control tick is
+    // published twice.
     let mut stamps = Vec::new();
+    let mut seqs = Vec::new();
     for _ in 0..50 {
         let st: RobotState = next(&state_sub).await?;
         ensure!(st.robot.as_str() == id && st.modules.len() == 2 && st.joints.len() == 1);
         stamps.push(st.stamp_ns);
+        seqs.push(st.seq);
     }
+    ensure!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "state seq does not count published states: {seqs:?}"
+    );
+    ensure!(
+        stamps.windows(2).all(|w| w[1] > w[0]),
+        "a control tick was published twice: {stamps:?}"
+    );
     let mut gaps: Vec<u64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
     gaps.sort_unstable();
     let median_ms = gaps[gaps.len() / 2] as f64 / 1e6;
