@@ -23,6 +23,39 @@ pub struct ZenohSettings {
     pub config_file: Option<PathBuf>,
 }
 
+/// The command-line flags that join a Zenoh network, shared by `robot-agent run` and
+/// `msmr-server` (flatten them into a clap parser); they add to a [`ZenohSettings`] from a file.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohFlags {
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Zenoh JSON5 configuration file (client mode to a router, and anything else).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Disable Zenoh's UDP multicast scouting (use explicit endpoints).
+    #[arg(long)]
+    pub no_multicast: bool,
+}
+
+impl ZenohFlags {
+    /// Applies the flags on top of `settings`: endpoints are added, a file or `--no-multicast`
+    /// replaces what was set.
+    pub fn apply(self, settings: &mut ZenohSettings) {
+        settings.listen.extend(self.listen);
+        settings.connect.extend(self.connect);
+        if self.zenoh_config.is_some() {
+            settings.config_file = self.zenoh_config;
+        }
+        if self.no_multicast {
+            settings.multicast_scouting = Some(false);
+        }
+    }
+}
+
 /// Everything `robot-agent run` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -123,6 +156,48 @@ impl AgentConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        zenoh: ZenohFlags,
+    }
+
+    #[test]
+    fn zenoh_flags_add_endpoints_and_replace_the_rest() {
+        let mut settings = ZenohSettings {
+            listen: vec!["tcp/127.0.0.1:7000".into()],
+            multicast_scouting: Some(true),
+            ..ZenohSettings::default()
+        };
+        let cli = Cli::try_parse_from([
+            "x",
+            "--listen",
+            "tcp/127.0.0.1:7001",
+            "--connect",
+            "tcp/127.0.0.1:7002",
+            "--no-multicast",
+            "--zenoh-config",
+            "z.json5",
+        ])
+        .expect("valid flags");
+        cli.zenoh.apply(&mut settings);
+        assert_eq!(
+            settings.listen,
+            ["tcp/127.0.0.1:7000", "tcp/127.0.0.1:7001"]
+        );
+        assert_eq!(settings.connect, ["tcp/127.0.0.1:7002"]);
+        assert_eq!(settings.multicast_scouting, Some(false));
+        assert_eq!(settings.config_file, Some(PathBuf::from("z.json5")));
+        // No flags change nothing.
+        let before = settings.clone();
+        Cli::try_parse_from(["x"])
+            .expect("valid")
+            .zenoh
+            .apply(&mut settings);
+        assert_eq!(settings, before);
+    }
 
     #[test]
     fn toml_overrides_nested_fields() {

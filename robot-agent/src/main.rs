@@ -112,18 +112,8 @@ struct RunArgs {
     /// Agent configuration (TOML); flags override it.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Zenoh JSON5 configuration file (client mode to a router, and anything else).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Disable Zenoh's UDP multicast scouting (use explicit endpoints).
-    #[arg(long)]
-    no_multicast: bool,
+    #[command(flatten)]
+    zenoh: robot_agent::config::ZenohFlags,
     /// Key-expression prefix [default: msmr].
     #[arg(long)]
     prefix: Option<String>,
@@ -267,14 +257,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
     if let Some(law) = args.law {
         config.law = law;
     }
-    config.zenoh.listen.extend(args.listen);
-    config.zenoh.connect.extend(args.connect);
-    if args.zenoh_config.is_some() {
-        config.zenoh.config_file = args.zenoh_config;
-    }
-    if args.no_multicast {
-        config.zenoh.multicast_scouting = Some(false);
-    }
+    args.zenoh.apply(&mut config.zenoh);
     config.validate()?;
     let (drive, backend): (Box<dyn robot_agent::plant::Drive>, String) = match args.serial {
         Some(port) => {

@@ -28,18 +28,8 @@ struct Args {
     /// Directory for session logs [default: ./msmr-data].
     #[arg(long)]
     data_dir: Option<PathBuf>,
-    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Zenoh JSON5 configuration file.
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Disable Zenoh's UDP multicast scouting.
-    #[arg(long)]
-    no_multicast: bool,
+    #[command(flatten)]
+    zenoh: robot_agent::config::ZenohFlags,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -64,14 +54,7 @@ fn config_from(args: Args) -> Result<ServerConfig, server::config::ConfigError> 
     if let Some(dir) = args.data_dir {
         config.data_dir = dir;
     }
-    config.zenoh.listen.extend(args.listen);
-    config.zenoh.connect.extend(args.connect);
-    if args.zenoh_config.is_some() {
-        config.zenoh.config_file = args.zenoh_config;
-    }
-    if args.no_multicast {
-        config.zenoh.multicast_scouting = Some(false);
-    }
+    args.zenoh.apply(&mut config.zenoh);
     Ok(config)
 }
 
