@@ -13,6 +13,7 @@
 //!   side (state, events, liveliness, info; cmd, estop, gains in).
 //! - [`runtime`]: the real-time control loop (deadlines, supervisor: watchdog, e-stop,
 //!   faults) and its lock-free hand-offs to the network side.
+//! - [`shutdown`]: the signals that end the binaries cleanly.
 //! - [`sim`], [`metrics`], [`report`], [`sim_log`]: headless scenarios, their metrics and output
 //!   files (`run.mcap` with the session log's topics).
 
@@ -26,5 +27,6 @@ pub mod params;
 pub mod plant;
 pub mod report;
 pub mod runtime;
+pub mod shutdown;
 pub mod sim;
 pub mod sim_log;

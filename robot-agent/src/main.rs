@@ -287,7 +287,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
         let shutdown = tokio_util::sync::CancellationToken::new();
         let signal = shutdown.clone();
         tokio::spawn(async move {
-            wait_for_signal().await;
+            robot_agent::shutdown::signal("robot-agent").await;
             signal.cancel();
         });
         eprintln!(
@@ -352,7 +352,7 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
     runtime.block_on(async {
         let mut check = tokio::time::interval(Duration::from_millis(100));
         tokio::select! {
-            () = wait_for_signal() => {}
+            () = robot_agent::shutdown::signal("robot-agent") => {}
             () = async {
                 while emulator.is_running() {
                     check.tick().await;
@@ -369,28 +369,5 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
     match failure {
         Some(why) => bail!("the emulator stopped: {why}"),
         None => Ok(()),
-    }
-}
-
-/// Resolves on Ctrl-C or SIGTERM.
-async fn wait_for_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = ctrl_c => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = ctrl_c.await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
     }
 }

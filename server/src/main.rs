@@ -80,7 +80,7 @@ async fn main() -> ExitCode {
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
     tokio::spawn(async move {
-        wait_for_signal().await;
+        robot_agent::shutdown::signal("msmr-server").await;
         signal.cancel();
     });
     match server::run(config, shutdown).await {
@@ -89,31 +89,5 @@ async fn main() -> ExitCode {
             eprintln!("msmr-server: {e}");
             ExitCode::FAILURE
         }
-    }
-}
-
-/// Resolves on Ctrl-C or SIGTERM.
-async fn wait_for_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = ctrl_c => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(e) => {
-                eprintln!("msmr-server: no SIGTERM handler ({e}); Ctrl-C only");
-                if let Err(e) = ctrl_c.await {
-                    eprintln!("msmr-server: no Ctrl-C handler: {e}");
-                }
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    if let Err(e) = ctrl_c.await {
-        eprintln!("msmr-server: no Ctrl-C handler: {e}");
     }
 }
