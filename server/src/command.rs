@@ -113,11 +113,15 @@ impl Commander {
                 Arc::new(info)
             }
         };
-        self.leases.claim(&id, who, now_ns())?;
+        self.leases.claim(&id, who)?;
         let sent = DriveCommand {
             source: who.source,
             ..clamp(cmd, &info, self.v_cap)
         };
+        // An e-stop may have come in while the robot's info was fetched: it wins.
+        if self.fleet.command_view(&id).is_some_and(|v| v.estopped) {
+            return Err(CommandError::Estopped(id));
+        }
         self.relay.command(&id, &sent).await?;
         Ok(sent)
     }
@@ -127,7 +131,7 @@ impl Commander {
     pub async fn zero(&self, robot: &RobotId, source: Source) -> Result<(), RelayError> {
         let mut stop = DriveCommand::new(0.0, 0.0, source);
         stop.sent_ns = Some(now_ns());
-        self.relay.command(robot, &stop).await
+        self.relay.stop(robot, &stop).await
     }
 }
 

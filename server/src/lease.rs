@@ -8,13 +8,18 @@
 //! - an admin takes any lease; only an admin takes an admin's;
 //! - the holder may release it at once (a teleop socket closing or falling silent does).
 //!
+//! A claimant is a token and, for a teleop socket, the socket: two sockets opened with the same
+//! token are two claimants, so they cannot both drive, and one closing does not stop the other.
+//!
 //! [`LeaseBook`] is the pure rule set with time passed in; [`Leases`] shares one book between
-//! the handlers and announces every change on a broadcast channel.
+//! the handlers, keeps its time on a monotonic clock (a wall-clock step neither stretches nor
+//! cuts a lease) and announces every change on a broadcast channel.
 
 use crate::auth::Role;
 use proto::{Event, EventKind, RobotId, Source};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 use tokio::sync::broadcast;
 
 /// Who asks for a lease.
@@ -26,6 +31,17 @@ pub struct Claimant {
     pub role: Role,
     /// Whether a person (`teleop`) or a program (`api`) is commanding.
     pub source: Source,
+    /// The teleop socket the claim comes from (a number unique in this server); `None` for
+    /// HTTP commands.
+    pub connection: Option<u64>,
+}
+
+impl Claimant {
+    /// Whether `other` is the same claimant: the same token through the same socket (or both
+    /// through HTTP).
+    pub fn is(&self, other: &Claimant) -> bool {
+        self.name == other.name && self.connection == other.connection
+    }
 }
 
 /// A robot's lease.
@@ -143,7 +159,7 @@ impl LeaseBook {
         let previous = self.current(robot, now_ns).map(|l| l.holder.clone());
         let kind = match &previous {
             None => ChangeKind::Granted,
-            Some(holder) if holder.name == claimant.name => {
+            Some(holder) if holder.is(claimant) => {
                 if holder.source == claimant.source && holder.role == claimant.role {
                     if let Some(lease) = self.leases.get_mut(robot) {
                         lease.expires_ns = expires_ns;
@@ -171,7 +187,7 @@ impl LeaseBook {
         }))
     }
 
-    /// Whether `claimant` may take a live lease from `holder` (a different token).
+    /// Whether `claimant` may take a live lease from `holder` (another claimant).
     fn may_take(claimant: &Claimant, holder: &Claimant) -> Result<(), Conflict> {
         let refuse = |why| {
             Err(Conflict {
@@ -194,16 +210,16 @@ impl LeaseBook {
         }
     }
 
-    /// Gives up `claimant`'s lease on `robot`, if it holds it.
+    /// Gives up the lease on `robot` if its holder is one `is_holder` accepts.
     pub fn release(
         &mut self,
         robot: &RobotId,
-        claimant_name: &str,
         now_ns: u64,
+        is_holder: impl FnOnce(&Claimant) -> bool,
     ) -> Option<LeaseChange> {
         let held = self
             .current(robot, now_ns)
-            .is_some_and(|l| &*l.holder.name == claimant_name);
+            .is_some_and(|l| is_holder(&l.holder));
         if !held {
             return None;
         }
@@ -246,6 +262,29 @@ impl LeaseBook {
 pub struct Leases {
     book: Arc<Mutex<LeaseBook>>,
     changes: broadcast::Sender<LeaseChange>,
+    clock: Clock,
+}
+
+/// The leases' time: monotonic, in ns since the Unix epoch as of the server's start plus the
+/// monotonic time since, so `expires_ns` still reads as a wall-clock time.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    start: Instant,
+    wall_at_start_ns: u64,
+}
+
+impl Clock {
+    fn new() -> Self {
+        Self {
+            start: Instant::now(),
+            wall_at_start_ns: crate::command::now_ns(),
+        }
+    }
+
+    fn now_ns(&self) -> u64 {
+        let since = u64::try_from(self.start.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.wall_at_start_ns.saturating_add(since)
+    }
 }
 
 /// How many lease changes a slow listener may fall behind before it loses the oldest.
@@ -257,6 +296,7 @@ impl Leases {
         Self {
             book: Arc::new(Mutex::new(LeaseBook::new(duration_ns))),
             changes: broadcast::channel(CHANGE_QUEUE).0,
+            clock: Clock::new(),
         }
     }
 
@@ -265,47 +305,43 @@ impl Leases {
         self.changes.subscribe()
     }
 
-    fn with<T>(&self, f: impl FnOnce(&mut LeaseBook) -> T) -> T {
+    /// Runs `f` on the book at the clock's now, and announces what it changed while still
+    /// holding the book, so that changes go out in the order they were made.
+    fn with<T>(&self, f: impl FnOnce(&mut LeaseBook, u64) -> (T, Vec<LeaseChange>)) -> T {
         // A poisoned lock only means a panic mid-update of plain data; keep serving.
         let mut book = self.book.lock().unwrap_or_else(|e| e.into_inner());
-        f(&mut book)
-    }
-
-    fn announce(&self, change: LeaseChange) {
-        // No listener is fine: nobody is watching leases right now.
-        let _ = self.changes.send(change);
+        let (out, changes) = f(&mut book, self.clock.now_ns());
+        for change in changes {
+            // No listener is fine: nobody is watching leases right now.
+            let _ = self.changes.send(change);
+        }
+        out
     }
 
     /// The robot's live lease.
-    pub fn current(&self, robot: &RobotId, now_ns: u64) -> Option<Lease> {
-        self.with(|b| b.current(robot, now_ns).cloned())
+    pub fn current(&self, robot: &RobotId) -> Option<Lease> {
+        self.with(|b, now| (b.current(robot, now).cloned(), Vec::new()))
     }
 
     /// [`LeaseBook::claim`], announcing the change.
-    pub fn claim(&self, robot: &RobotId, claimant: &Claimant, now_ns: u64) -> Result<(), Conflict> {
-        let change = self.with(|b| b.claim(robot, claimant, now_ns))?;
-        if let Some(change) = change {
-            self.announce(change);
-        }
-        Ok(())
+    pub fn claim(&self, robot: &RobotId, claimant: &Claimant) -> Result<(), Conflict> {
+        self.with(|b, now| match b.claim(robot, claimant, now) {
+            Ok(change) => (Ok(()), change.into_iter().collect()),
+            Err(conflict) => (Err(conflict), Vec::new()),
+        })
     }
 
-    /// [`LeaseBook::release`], announcing the change; whether the claimant held it.
-    pub fn release(&self, robot: &RobotId, claimant_name: &str, now_ns: u64) -> bool {
-        match self.with(|b| b.release(robot, claimant_name, now_ns)) {
-            Some(change) => {
-                self.announce(change);
-                true
-            }
-            None => false,
-        }
+    /// [`LeaseBook::release`], announcing the change; whether the lease was released.
+    pub fn release(&self, robot: &RobotId, is_holder: impl FnOnce(&Claimant) -> bool) -> bool {
+        self.with(|b, now| match b.release(robot, now, is_holder) {
+            Some(change) => (true, vec![change]),
+            None => (false, Vec::new()),
+        })
     }
 
     /// [`LeaseBook::sweep`], announcing each lapse.
-    pub fn sweep(&self, now_ns: u64) {
-        for change in self.with(|b| b.sweep(now_ns)) {
-            self.announce(change);
-        }
+    pub fn sweep(&self) {
+        self.with(|b, now| ((), b.sweep(now)));
     }
 }
 
@@ -324,6 +360,7 @@ mod tests {
             name: name.into(),
             role,
             source,
+            connection: None,
         }
     }
 
@@ -404,8 +441,13 @@ mod tests {
         let mut book = LeaseBook::new(2 * S);
         let op = who("operator-1", Role::Operator, Source::Teleop);
         book.claim(&robot(), &op, 0).expect("free");
-        assert!(book.release(&robot(), "operator-2", 1).is_none());
-        let released = book.release(&robot(), "operator-1", 1).expect("held");
+        assert!(
+            book.release(&robot(), 1, |h| &*h.name == "operator-2")
+                .is_none()
+        );
+        let released = book
+            .release(&robot(), 1, |h| &*h.name == "operator-1")
+            .expect("held");
         assert_eq!(released.kind, ChangeKind::Released);
         assert!(released.to_event().detail.contains("operator-1"));
         assert!(book.current(&robot(), 1).is_none());
@@ -432,5 +474,46 @@ mod tests {
             )
             .expect("own lease");
         assert_eq!(change.map(|c| c.kind), Some(ChangeKind::SourceChanged));
+    }
+
+    #[test]
+    fn two_sockets_of_one_token_are_two_claimants() {
+        let mut book = LeaseBook::new(2 * S);
+        let socket = |n| Claimant {
+            connection: Some(n),
+            ..who("operator-1", Role::Operator, Source::Teleop)
+        };
+        book.claim(&robot(), &socket(1), 0).expect("free");
+        let refused = book.claim(&robot(), &socket(2), 1).expect_err("held");
+        assert_eq!(refused.holder, socket(1));
+        // The second socket cannot give up the first one's lease.
+        assert!(book.release(&robot(), 1, |h| h.is(&socket(2))).is_none());
+        assert!(book.release(&robot(), 1, |h| h.is(&socket(1))).is_some());
+        // An HTTP command of the same token is a program: it waits while a socket drives.
+        book.claim(&robot(), &socket(2), 2).expect("free");
+        let api = who("operator-1", Role::Operator, Source::Api);
+        assert!(book.claim(&robot(), &api, 3).is_err());
+    }
+
+    #[test]
+    fn changes_are_announced_in_order_with_monotonic_stamps() {
+        let leases = Leases::new(2 * S);
+        let mut changes = leases.subscribe();
+        let program = who("operator-1", Role::Operator, Source::Api);
+        let person = who("operator-2", Role::Operator, Source::Teleop);
+        leases.claim(&robot(), &program).expect("free");
+        leases.claim(&robot(), &person).expect("teleop over api");
+        assert!(leases.release(&robot(), |h| h.is(&person)));
+        let kinds: Vec<_> = std::iter::from_fn(|| changes.try_recv().ok()).collect();
+        assert_eq!(
+            kinds.iter().map(|c| c.kind.clone()).collect::<Vec<_>>(),
+            [
+                ChangeKind::Granted,
+                ChangeKind::TakenFrom(program),
+                ChangeKind::Released
+            ]
+        );
+        assert!(kinds.windows(2).all(|w| w[0].stamp_ns <= w[1].stamp_ns));
+        assert!(leases.current(&robot()).is_none());
     }
 }

@@ -137,6 +137,13 @@ pub async fn start(
     let session = robot_agent::link::open(&config.zenoh).await?;
     // One child token: a failing task stops the rest without touching the caller's token.
     let stop = shutdown.child_token();
+    // Shutdown runs in stages. `stop` ends HTTP and the sockets (each stops its robot) and
+    // starts `drain`, which stops the robots leased over HTTP and fires `drained`; the lease
+    // keeper then forwards the last lease changes to the session logs and fires `logged`. Only
+    // then does the recorder finish its files; the fleet tracker and the simulated robots stop
+    // at `drained`, so the last commands still reach them.
+    let drained = CancellationToken::new();
+    let logged = CancellationToken::new();
     let mut tasks = JoinSet::new();
 
     let fleet = fleet::Fleet::default();
@@ -156,18 +163,24 @@ pub async fn start(
         config.data_dir.clone(),
         events.subscribe(),
         sessions.clone(),
-        stop.clone(),
+        logged.clone(),
     );
     tasks.spawn(async move { Ok(recording.await?) });
     let sockets = TaskTracker::new();
-    let tracked = fleet::track(relay, fleet.clone(), fanout.clone(), stop.clone());
+    let tracked = fleet::track(relay, fleet.clone(), fanout.clone(), drained.clone());
     tasks.spawn(async move { Ok(tracked.await?) });
     tasks.spawn(lease_keeper(
         commander.clone(),
         events.clone(),
-        stop.clone(),
+        drained.clone(),
+        logged.clone(),
     ));
-    tasks.spawn(drain(commander.clone(), sockets.clone(), stop.clone()));
+    tasks.spawn(drain(
+        commander.clone(),
+        sockets.clone(),
+        stop.clone(),
+        drained.clone(),
+    ));
 
     for n in 1..=config.sim_robots {
         let agent = AgentConfig {
@@ -177,7 +190,7 @@ pub async fn start(
         };
         let drive = plant::build(PlantKind::Dynamic, &agent.robot, 0.0);
         let session = session.clone();
-        let stop = stop.clone();
+        let stop = drained.clone();
         tasks.spawn(async move {
             robot_agent::agent::run_on(&session, &agent, drive, stop)
                 .await
@@ -234,22 +247,32 @@ pub async fn start(
 }
 
 /// Announces lapsed leases, and forwards every lease change as a server event (for the session
-/// logs), until `stop` fires.
+/// logs), until `drained` fires; then forwards the changes still queued and fires `logged`.
 async fn lease_keeper(
     commander: command::Commander,
     events: broadcast::Sender<proto::Event>,
-    stop: CancellationToken,
+    drained: CancellationToken,
+    logged: CancellationToken,
 ) -> Result<(), ServerError> {
+    let _logged = logged.drop_guard();
     let mut changes = commander.leases.subscribe();
     let mut sweep = tokio::time::interval(LEASE_SWEEP);
     sweep.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    // No listener is fine: nothing records right now.
+    let forward = |change: lease::LeaseChange| {
+        let _ = events.send(change.to_event());
+    };
     loop {
         tokio::select! {
-            () = stop.cancelled() => return Ok(()),
-            _ = sweep.tick() => commander.leases.sweep(command::now_ns()),
+            () = drained.cancelled() => {
+                while let Ok(change) = changes.try_recv() {
+                    forward(change);
+                }
+                return Ok(());
+            }
+            _ = sweep.tick() => commander.leases.sweep(),
             change = changes.recv() => match change {
-                // No listener is fine: nothing records right now.
-                Ok(change) => { let _ = events.send(change.to_event()); }
+                Ok(change) => forward(change),
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     eprintln!("server: {n} lease changes were not logged (listener too slow)");
                 }
@@ -259,14 +282,16 @@ async fn lease_keeper(
     }
 }
 
-/// At shutdown: lets every WebSocket stop its robot and close, then sends one zero command to
-/// each robot still leased through this server (HTTP clients), so nothing this server drove is
-/// left moving on its last command.
+/// At shutdown (`stop`): lets every WebSocket stop its robot and close, then sends one zero
+/// command to each robot still leased through this server (HTTP clients), so nothing this
+/// server drove is left moving on its last command; fires `drained` when done (or if it fails).
 async fn drain(
     commander: command::Commander,
     sockets: TaskTracker,
     stop: CancellationToken,
+    drained: CancellationToken,
 ) -> Result<(), ServerError> {
+    let _drained = drained.drop_guard();
     stop.cancelled().await;
     sockets.close();
     if tokio::time::timeout(SOCKET_DRAIN, sockets.wait())
@@ -275,13 +300,14 @@ async fn drain(
     {
         eprintln!("server: some WebSockets did not close in time");
     }
-    let now = command::now_ns();
     for robot in commander.fleet.list().into_iter().map(|(id, _)| id) {
-        if let Some(lease) = commander.leases.current(&robot, now) {
+        if let Some(lease) = commander.leases.current(&robot) {
             if let Err(e) = commander.zero(&robot, lease.holder.source).await {
                 eprintln!("server: cannot stop {robot}: {e}");
             }
-            commander.leases.release(&robot, &lease.holder.name, now);
+            commander
+                .leases
+                .release(&robot, |holder| holder.is(&lease.holder));
         }
     }
     Ok(())

@@ -207,7 +207,17 @@ async fn follow(
     let stats = sessions.stats();
     loop {
         let record = tokio::select! {
-            () = shutdown.cancelled() => return Ok(()),
+            () = shutdown.cancelled() => {
+                // The server's last events (the leases released at shutdown) were sent before
+                // the shutdown: record what is queued.
+                while let Ok(event) = server_events.try_recv() {
+                    let log_ns = clock.stamp(robot_agent::runtime::now_ns());
+                    if !hand_over(queue, Record::ServerEvent { event, log_ns }, stats).await {
+                        break;
+                    }
+                }
+                return Ok(());
+            }
             _ = flush.tick() => Some(Record::Flush),
             sample = alive.recv_async() => {
                 let Ok(sample) = sample else { return Ok(()) };

@@ -1,8 +1,9 @@
 //! The server's way to the robots: drive commands, e-stops and gains put on their Zenoh keys,
 //! and the `info` query.
 //!
-//! Commands go out `express` (no batching) at real-time priority, each as it arrives; e-stops
-//! and releases also block on congestion rather than be dropped.
+//! Commands go out `express` (no batching) at real-time priority, each as it arrives; e-stops,
+//! their releases and the safety stop ([`Relay::stop`]) also block on congestion rather than
+//! be dropped.
 
 use proto::keys::KeySpace;
 use proto::{DriveCommand, EstopRequest, Gains, Message, ProtoError, RobotId, RobotInfo};
@@ -65,6 +66,18 @@ impl Relay {
             .put(self.keys.cmd(robot), cmd.to_json()?)
             .express(true)
             .priority(Priority::RealTime)
+            .await
+            .map_err(zerr)
+    }
+
+    /// Puts the zero command that stops a robot when its commander goes away: like
+    /// [`Relay::command`], but it waits out congestion instead of being dropped.
+    pub async fn stop(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
+        self.session
+            .put(self.keys.cmd(robot), cmd.to_json()?)
+            .express(true)
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Block)
             .await
             .map_err(zerr)
     }

@@ -500,6 +500,12 @@ async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Res
         let error = next_json(&mut socket, "error frame", |f| f["type"] == "error").await?;
         ensure!(error["error"].is_string(), "{bad}: {error}");
     }
+    // A refused frame's own seq is echoed, even when the rest of it is wrong.
+    socket
+        .send(Message::text(r#"{"v": 0.1, "omgea": 0, "seq": 5}"#))
+        .await?;
+    let error = next_json(&mut socket, "error frame", |f| f["type"] == "error").await?;
+    ensure!(error["seq"] == 5, "{error}");
     socket.send(Message::binary(vec![1u8, 2, 3])).await?;
     next_json(&mut socket, "binary refused", |f| f["type"] == "error").await?;
     // None of it took the lease or moved the robot; a good frame still works.
@@ -633,5 +639,125 @@ async fn telemetry_reaches_every_viewer_as_robot_states() -> Result<()> {
         "unknown robot"
     );
     drop(viewers);
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn two_teleop_sockets_of_one_token_cannot_both_drive() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let open = || async {
+        let mut socket = server
+            .ws("/api/robots/sim-1/teleop", OPERATOR)
+            .await
+            .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+        next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
+        Ok::<_, anyhow::Error>(socket)
+    };
+    let mut first = open().await?;
+    let mut second = open().await?;
+    send_json(&mut first, &json!({"v": 0.06, "omega": 0.0, "seq": 1})).await?;
+    next_json(&mut first, "lease granted", |f| {
+        f["type"] == "lease" && f["you"] == true
+    })
+    .await?;
+    // The second sees the first holding the lease, not itself.
+    let seen = next_json(&mut second, "the first one's lease", |f| {
+        f["type"] == "lease"
+    })
+    .await?;
+    ensure!(seen["you"] == false, "{seen}");
+
+    // The second socket's commands are refused and never reach the robot.
+    send_json(&mut second, &json!({"v": 0.2, "omega": 0.0, "seq": 2})).await?;
+    let refused = next_json(&mut second, "refusal", |f| f["type"] == "error").await?;
+    ensure!(refused["seq"] == 2, "{refused}");
+
+    // Closing the second one leaves the first one driving: no zero command, no release. The
+    // first keeps its lease alive while the server finishes closing the second (its socket
+    // count drops once the socket's stop has run).
+    second.close(None).await?;
+    drop(second);
+    let until = Instant::now() + PATIENCE;
+    let mut seq = 100;
+    loop {
+        send_json(&mut first, &json!({"v": 0.06, "omega": 0.0, "seq": seq})).await?;
+        seq += 1;
+        let (_, stats) = server.get("/api/stats", Some(VIEWER)).await?;
+        if stats["sockets"] == 1 {
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "the second socket never closed: {stats}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    state_until(
+        &server,
+        "sim-1",
+        "the first socket's commands applied",
+        |s| s["last_cmd"]["seq"].as_u64().is_some_and(|q| q >= 100),
+    )
+    .await?;
+    // An admin's command takes the lease now. Lease frames arrive in order, so had the
+    // second socket's close released the first one's lease, the first would hear of it before
+    // this change.
+    let (status, _) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            ADMIN,
+            json!({"v": 0.0, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 200, "{status}");
+    let heard = std::cell::RefCell::new(Vec::new());
+    next_json(&mut first, "taken by the admin", |f| {
+        heard.borrow_mut().push(f.clone());
+        f["type"] == "lease" && f["change"] == "taken"
+    })
+    .await?;
+    let heard = heard.into_inner();
+    ensure!(
+        heard
+            .iter()
+            .all(|f| f["type"] != "lease" || f["change"] == "taken"),
+        "the first socket's lease changed before the admin took it: {heard:?}"
+    );
+    first.close(None).await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_unseen_robot_can_still_be_estopped() -> Result<()> {
+    let server = start(0).await?;
+    let (status, answer) = server
+        .post("/api/robots/ghost-7/estop", OPERATOR, json!({}))
+        .await?;
+    ensure!(
+        status == 200 && answer["estop"] == true,
+        "{status} {answer}"
+    );
+    // It is listed (offline) from then on, and commands to it are refused.
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    ensure!(
+        robots.as_array().is_some_and(|l| l
+            .iter()
+            .any(|r| r["id"] == "ghost-7" && r["online"] == false)),
+        "{robots}"
+    );
+    let (status, _) = server
+        .post(
+            "/api/robots/ghost-7/cmd",
+            OPERATOR,
+            json!({"v": 0.1, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 503 || status == 409, "{status}");
+    // Not a robot id at all: 404, nothing sent.
+    let (status, _) = server
+        .post("/api/robots/Not%20An%20Id/estop", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 404, "{status}");
     server.stop().await
 }

@@ -5,12 +5,12 @@ use crate::api::AppState;
 use crate::api::body::JsonBody;
 use crate::api::robots::known_robot;
 use crate::auth::{Caller, Role};
-use crate::command::{CommandError, now_ns};
+use crate::command::CommandError;
 use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
 use axum::Json;
 use axum::extract::{Path, State};
-use proto::{DriveCommand, Gains};
+use proto::{DriveCommand, Gains, RobotId};
 use serde::Serialize;
 
 /// The command in force after clamping.
@@ -89,6 +89,7 @@ pub(super) async fn post_cmd(
         name: caller.name,
         role: caller.role,
         source: cmd.source,
+        connection: None,
     };
     let sent = state.commander.drive(&who, &robot, &cmd).await?;
     Ok(Json(CmdAccepted {
@@ -101,7 +102,9 @@ pub(super) async fn post_cmd(
 }
 
 /// Stops the robot at once, whoever holds the lease; it stays stopped (mode `estop`) until
-/// `POST /api/robots/{id}/estop/release`. Sent even when the robot looks offline.
+/// `POST /api/robots/{id}/estop/release`. Sent even when the robot looks offline, or has not
+/// been seen by this server at all (it may be on the network unnoticed): any valid robot id is
+/// stopped and latched, and then listed.
 #[utoipa::path(
     post,
     path = "/api/robots/{id}/estop",
@@ -112,7 +115,7 @@ pub(super) async fn post_cmd(
         (status = 200, description = "engaged", body = EstopAnswer),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
-        (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 404, description = "not a valid robot id", body = ErrorBody),
     )
 )]
 pub(super) async fn post_estop(
@@ -121,7 +124,7 @@ pub(super) async fn post_estop(
     Path(robot): Path<String>,
 ) -> Result<Json<EstopAnswer>, ApiError> {
     caller.require(Role::Operator)?;
-    let id = known_robot(&state, &robot)?;
+    let id = RobotId::new(&robot).map_err(|_| ApiError::UnknownRobot(robot.clone()))?;
     // Latch first: from here on no command of this server reaches the robot.
     state.commander.fleet.set_estop_latched(id.clone(), true);
     state
@@ -231,6 +234,10 @@ pub(super) async fn delete_lease(
 ) -> Result<Json<LeaseReleased>, ApiError> {
     caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
-    let released = state.commander.leases.release(&id, &caller.name, now_ns());
+    // Any claim of the caller's token: HTTP commands, or a teleop socket opened with it.
+    let released = state
+        .commander
+        .leases
+        .release(&id, |holder| holder.name == caller.name);
     Ok(Json(LeaseReleased { released }))
 }

@@ -61,7 +61,6 @@ pub(super) async fn list_robots(
     State(state): State<crate::api::AppState>,
 ) -> Result<Json<Vec<RobotSummary>>, ApiError> {
     caller.require(Role::Viewer)?;
-    let now = crate::command::now_ns();
     let robots = state
         .fleet
         .list()
@@ -70,7 +69,7 @@ pub(super) async fn list_robots(
             lease: state
                 .commander
                 .leases
-                .current(&robot_id, now)
+                .current(&robot_id)
                 .map(|l| LeaseView {
                     holder: l.holder.name.to_string(),
                     source: l.holder.source.as_str().to_owned(),
@@ -114,9 +113,13 @@ pub(super) async fn robot_state(
 pub struct ServerStats {
     /// The telemetry fan-out.
     pub telemetry: crate::fanout::FanoutStats,
+    /// WebSockets (teleop and telemetry) open now, counted until each has finished closing
+    /// (a teleop socket's stop included).
+    pub sockets: usize,
 }
 
-/// Counters of the server: telemetry viewers, frames delivered and frames slow viewers lost.
+/// Counters of the server: telemetry viewers, frames delivered and frames slow viewers lost,
+/// and the WebSockets open.
 #[utoipa::path(
     get,
     path = "/api/stats",
@@ -134,5 +137,6 @@ pub(super) async fn stats(
     caller.require(Role::Viewer)?;
     Ok(Json(ServerStats {
         telemetry: state.fanout.stats(),
+        sockets: state.sockets.len(),
     }))
 }

@@ -4,19 +4,24 @@
 //! through the same path as the HTTP API ([`crate::command::Commander`]). The server sends:
 //! - `{"type": "lease", "robot", "lease": {"holder", "source", "expires_ns"} | null, "you",
 //!   "change"}` on connecting and on every change of the robot's lease (`you`: whether this
-//!   socket's token holds it);
+//!   socket holds it);
 //! - `{"type": "error", "error", "seq"}` for each refused frame (malformed JSON, bad values,
-//!   another holder, e-stop, offline), after which the socket keeps working.
+//!   another holder, e-stop, offline), after which the socket keeps working; `seq` echoes the
+//!   frame's own when it has one, even if the rest of it is refused.
+//!
+//! Each socket is its own lease claimant, even when two are opened with the same token: the
+//! second one cannot drive while the first holds the lease, and closing it stops nothing.
 //!
 //! Safety: when the socket closes, breaks, or no valid command has come for [`SILENCE`], the
-//! server sends the robot one zero command and releases the lease, if this socket's token holds
-//! it. The agent's watchdog is the second line of defence.
+//! server sends the robot one zero command (waiting out congestion) and releases the lease, if
+//! this socket holds it, or if it drove last and the lease has lapsed meanwhile (a lease time
+//! shorter than the silence). The agent's watchdog is the second line of defence.
 
 use crate::api::AppState;
 use crate::api::robots::LeaseView;
 use crate::api::socket::{Upgrade, known_robot, upgrade};
 use crate::auth::{Caller, Role, check_origin};
-use crate::command::{Commander, now_ns};
+use crate::command::Commander;
 use crate::error::{ApiError, ErrorBody};
 use crate::lease::{ChangeKind, Claimant, Lease, LeaseChange};
 use axum::extract::ws::{Message, WebSocket};
@@ -25,6 +30,7 @@ use axum::http::HeaderMap;
 use axum::response::Response;
 use proto::{DriveCommand, RobotId, Source};
 use serde::Serialize;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use tokio::sync::broadcast;
 use tokio::time::Instant;
@@ -32,6 +38,9 @@ use tokio_util::sync::CancellationToken;
 
 /// Silence from the client after which the robot is stopped and the lease released.
 pub const SILENCE: Duration = Duration::from_millis(500);
+
+/// Numbers the teleop sockets of this server, so that each is its own lease claimant.
+static CONNECTIONS: AtomicU64 = AtomicU64::new(1);
 
 /// Largest frame a teleop client may send, bytes.
 const TELEOP_FRAME_LIMIT: usize = 4096;
@@ -103,7 +112,9 @@ pub(super) async fn teleop(
             name: caller.name,
             role: caller.role,
             source: Source::Teleop,
+            connection: Some(CONNECTIONS.fetch_add(1, Ordering::Relaxed)),
         },
+        drove_last: false,
         changes: state.commander.leases.subscribe(),
         commander: state.commander.clone(),
         robot,
@@ -117,6 +128,8 @@ pub(super) async fn teleop(
 /// One teleop socket.
 struct Teleop {
     who: Claimant,
+    /// Whether a command of this socket is the newest one it relayed and no stop followed.
+    drove_last: bool,
     robot: RobotId,
     commander: Commander,
     changes: broadcast::Receiver<LeaseChange>,
@@ -124,7 +137,7 @@ struct Teleop {
 
 impl Teleop {
     async fn serve(mut self, mut socket: WebSocket, stop: CancellationToken) {
-        let current = self.commander.leases.current(&self.robot, now_ns());
+        let current = self.commander.leases.current(&self.robot);
         let hello = self.lease_frame(current.as_ref(), "current");
         if send(&mut socket, &hello).await.is_err() {
             return;
@@ -141,7 +154,10 @@ impl Teleop {
                     None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
                     Some(Ok(Message::Text(text))) => {
                         match self.command(text.as_bytes()).await {
-                            Ok(()) => silence_at = Some(Instant::now() + SILENCE),
+                            Ok(()) => {
+                                self.drove_last = true;
+                                silence_at = Some(Instant::now() + SILENCE);
+                            }
                             Err(frame) => {
                                 if send(&mut socket, &frame).await.is_err() {
                                     break;
@@ -175,7 +191,7 @@ impl Teleop {
                     Ok(_) => {}
                     // Missed changes: say where things stand now.
                     Err(broadcast::error::RecvError::Lagged(_)) => {
-                        let current = self.commander.leases.current(&self.robot, now_ns());
+                        let current = self.commander.leases.current(&self.robot);
                         let frame = self.lease_frame(current.as_ref(), "current");
                         if send(&mut socket, &frame).await.is_err() {
                             break;
@@ -192,7 +208,7 @@ impl Teleop {
     async fn command(&self, text: &[u8]) -> Result<(), ServerFrame<'static>> {
         let cmd: DriveCommand = crate::api::body::decode(text).map_err(|e| ServerFrame::Error {
             error: e.to_string(),
-            seq: None,
+            seq: frame_seq(text),
         })?;
         self.commander
             .drive(&self.who, self.robot.as_str(), &cmd)
@@ -204,33 +220,42 @@ impl Teleop {
             })
     }
 
-    /// One zero command and the lease given back, if this socket's token holds it as teleop.
-    async fn stop_if_holding(&self) {
-        let now = now_ns();
-        let holding = self
-            .commander
-            .leases
-            .current(&self.robot, now)
-            .is_some_and(|l| l.holder.name == self.who.name && l.holder.source == Source::Teleop);
-        if !holding {
+    /// One zero command and the lease given back, if this socket holds it; the zero command
+    /// alone if it drove last and the lease has lapsed since. A lease someone else has taken
+    /// is left alone: they are driving now.
+    async fn stop_if_holding(&mut self) {
+        let lease = self.commander.leases.current(&self.robot);
+        let holding = lease.as_ref().is_some_and(|l| l.holder.is(&self.who));
+        if !(holding || (lease.is_none() && self.drove_last)) {
             return;
         }
+        self.drove_last = false;
         if let Err(e) = self.commander.zero(&self.robot, Source::Teleop).await {
             eprintln!("teleop: cannot stop {}: {e}", self.robot);
         }
+        let me = &self.who;
         self.commander
             .leases
-            .release(&self.robot, &self.who.name, now);
+            .release(&self.robot, |holder| holder.is(me));
     }
 
     fn lease_frame(&self, lease: Option<&Lease>, change: &'static str) -> ServerFrame<'_> {
         ServerFrame::Lease {
             robot: self.robot.as_str(),
-            you: lease.is_some_and(|l| l.holder.name == self.who.name),
+            you: lease.is_some_and(|l| l.holder.is(&self.who)),
             lease: lease.map(lease_view),
             change,
         }
     }
+}
+
+/// The `seq` of a frame that is refused as a command, if it has a valid one.
+fn frame_seq(text: &[u8]) -> Option<u64> {
+    #[derive(serde::Deserialize)]
+    struct Seq {
+        seq: Option<u64>,
+    }
+    serde_json::from_slice::<Seq>(text).ok()?.seq
 }
 
 /// Sleeps until `at`, or forever when there is no deadline.
