@@ -105,19 +105,25 @@ pub struct Gains {
 }
 
 impl Gains {
-    /// Checks that every gain is finite and `>= 0`.
+    /// The largest gain accepted. Table 1's are of order 1; a gain far beyond this only
+    /// saturates the follower, and products of huge gains overflow to infinities.
+    pub const MAX: f64 = 1_000.0;
+
+    /// Checks that every gain is finite, `>= 0` and at most [`Gains::MAX`].
     pub fn validate(&self) -> Result<(), ProtoError> {
         self.validate_at(String::new)
     }
 
     /// [`Self::validate`] with a field-path prefix, for gains nested in another message.
     pub(crate) fn validate_at(&self, path: impl Fn() -> String) -> Result<(), ProtoError> {
+        let fields = [("kp", self.kp), ("ki", self.ki), ("kd", self.kd)];
         check_each(
-            path,
-            [("kp", self.kp), ("ki", self.ki), ("kd", self.kd)],
+            &path,
+            fields,
             is_finite_non_negative,
             MUST_BE_FINITE_NON_NEGATIVE,
-        )
+        )?;
+        check_each(path, fields, |g| g <= Self::MAX, "must be <= 1000")
     }
 }
 
@@ -146,6 +152,14 @@ mod tests {
     fn serialising_refuses_non_finite_instead_of_writing_null() {
         let err = DriveCommand::new(f64::NAN, 0.0, Source::Api).to_json();
         assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "v"));
+    }
+
+    #[test]
+    fn absurd_gains_are_refused() {
+        let err = Gains::from_json(br#"{"kp": 1.7e308, "ki": 0, "kd": 1.7e308}"#)
+            .expect_err("beyond Gains::MAX");
+        assert!(err.to_string().contains("kp"), "{err}");
+        assert!(Gains::from_json(br#"{"kp": 1000, "ki": 0, "kd": 0}"#).is_ok());
     }
 
     #[test]

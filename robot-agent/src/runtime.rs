@@ -71,8 +71,11 @@ pub enum Input {
         seq: Option<u64>,
         /// The sender's stamp, ns.
         sent_ns: Option<u64>,
-        /// When the agent received it, ns.
+        /// When the agent received it, ns since the Unix epoch (for `last_cmd`).
         received_ns: u64,
+        /// When the agent received it on the monotonic clock: the watchdog's time, which a
+        /// step of the system clock cannot stretch.
+        received_at: Instant,
     },
     /// Engage (`true`) or release an e-stop.
     Estop(bool),
@@ -311,6 +314,8 @@ struct LoopCore {
     zero: [WheelPair; MAX_MODULES],
     sensor_fault: Option<FaultReason>,
     drive_failed: bool,
+    /// The origin of the supervisor's monotonic time.
+    epoch: Instant,
 }
 
 impl LoopCore {
@@ -340,6 +345,7 @@ impl LoopCore {
             zero: [WheelPair::default(); MAX_MODULES],
             sensor_fault: None,
             drive_failed: false,
+            epoch: Instant::now(),
         }
     }
 
@@ -401,6 +407,11 @@ impl LoopCore {
         s.inputs_dropped = self.inputs_dropped.load(Ordering::Relaxed);
     }
 
+    /// `at` in ns since the loop started, on the monotonic clock (0 for earlier instants).
+    fn monotonic_ns(&self, at: Instant) -> u64 {
+        u64::try_from(at.saturating_duration_since(self.epoch).as_nanos()).unwrap_or(u64::MAX)
+    }
+
     fn emit(events: &SyncSender<LoopEvent>, event: LoopEvent) {
         // Events are best effort: a full channel never stalls the loop.
         let _ = events.try_send(event);
@@ -416,8 +427,10 @@ impl LoopCore {
                     seq,
                     sent_ns,
                     received_ns,
+                    received_at,
                 } => {
-                    self.supervisor.command(cmd, source, received_ns);
+                    let at = self.monotonic_ns(received_at);
+                    self.supervisor.command(cmd, source, at);
                     self.pending = Some(AppliedCmd {
                         seq,
                         source,
@@ -454,7 +467,9 @@ impl LoopCore {
         self.sensor_fault = sensor_fault;
         // A drive that failed last tick stays a fault until it steps cleanly again.
         let fault_present = sensor_fault.is_some() || self.drive_failed;
-        let (action, notice) = self.supervisor.tick(now, fault_present);
+        let (action, notice) = self
+            .supervisor
+            .tick(self.monotonic_ns(Instant::now()), fault_present);
         if let Some(supervisor::Notice::ModeChanged { from, to }) = notice {
             Self::emit(
                 events,

@@ -43,6 +43,7 @@ fn command(v: f64, omega: f64, seq: u64) -> Input {
         seq: Some(seq),
         sent_ns: None,
         received_ns: now_ns(),
+        received_at: Instant::now(),
     }
 }
 

@@ -62,7 +62,14 @@ pub fn step(
     } else {
         candidate
     };
-    let output = (p + i + d).clamp(bounds.output_min, bounds.output_max);
+    let sum = p + i + d;
+    // Opposite infinities (gains far beyond sense, or a non-finite measurement) sum to NaN,
+    // which `clamp` would pass through: no correction then, rather than a NaN wheel speed.
+    let output = if sum.is_nan() {
+        0.0
+    } else {
+        sum.clamp(bounds.output_min, bounds.output_max)
+    };
     (PidState { integral_rad_s: i }, PidTerms { p, i, d, output })
 }
 
@@ -75,6 +82,18 @@ mod tests {
         output_max: 10.0,
         integral_max: 5.0,
     };
+
+    #[test]
+    fn opposite_infinities_give_no_correction_not_nan() {
+        let huge = Gains {
+            kp: f64::MAX,
+            ki: 0.0,
+            kd: f64::MAX,
+        };
+        // P = +inf, D = -inf: their sum is NaN, which clamp would let through.
+        let (_, t) = step(PidState::default(), 10.0, -10.0, 0.01, &huge, &WIDE);
+        assert_eq!(t.output, 0.0);
+    }
 
     #[test]
     fn terms_add_up() {

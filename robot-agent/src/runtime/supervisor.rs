@@ -63,7 +63,7 @@ impl Supervisor {
         self.mode
     }
 
-    /// A validated command arrived at `now_ns`.
+    /// A validated command arrived at `now_ns` (monotonic time, as for [`Supervisor::tick`]).
     pub fn command(&mut self, cmd: Twist, source: Source, now_ns: u64) {
         self.command = Some((cmd, source, now_ns));
     }
@@ -82,7 +82,8 @@ impl Supervisor {
         self.estop
     }
 
-    /// Decides this tick's action at `now_ns`, given whether a fault is present; returns the
+    /// Decides this tick's action at `now_ns` (a monotonic clock's ns: the system clock steps,
+    /// and a step back would hold the watchdog off), given whether a fault is present; returns the
     /// action and a notice when the mode changed.
     pub fn tick(&mut self, now_ns: u64, fault_present: bool) -> (Action, Option<Notice>) {
         if fault_present {

@@ -178,14 +178,14 @@ pub(super) async fn post_estop_release(
     tag = "command",
     security(("bearer" = [])),
     params(("id" = String, Path, description = "robot id")),
-    request_body(content = Object, description = "Gains: kp, ki, kd, finite and >= 0"),
+    request_body(content = Object, description = "Gains: kp, ki, kd, finite, >= 0 and <= 1000"),
     responses(
         (status = 200, description = "sent", body = GainsAccepted),
         (status = 400, description = "not a JSON object", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
-        (status = 422, description = "negative, non-finite or missing gains, or unknown fields", body = ErrorBody),
+        (status = 422, description = "negative, non-finite, over 1000 or missing gains, or unknown fields", body = ErrorBody),
         (status = 503, description = "robot offline", body = ErrorBody),
     )
 )]
