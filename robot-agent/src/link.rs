@@ -29,6 +29,10 @@ pub enum LinkError {
     /// Zenoh failed to open, declare or put.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// The control loop's thread has ended (it panicked): nothing drives the robot any more,
+    /// so the link ends too and the robot's liveliness token goes with it.
+    #[error("the control loop has stopped")]
+    LoopStopped,
 }
 
 fn zerr(e: impl std::fmt::Display) -> LinkError {
@@ -304,6 +308,9 @@ pub async fn serve(
                     Ok(req) => {
                         // An e-stop must never be lost to a full channel: retry until taken.
                         while !control.send(Input::Estop(req.engage)) {
+                            if !control.is_running() {
+                                return Err(LinkError::LoopStopped);
+                            }
                             tokio::time::sleep(Duration::from_millis(1)).await;
                         }
                         let verb = if req.engage { "engaged" } else { "released" };
@@ -327,6 +334,9 @@ pub async fn serve(
                 }
             }
             _ = timer.tick() => {
+                if !control.is_running() {
+                    return Err(LinkError::LoopStopped);
+                }
                 let snapshot = *control.snapshots.read();
                 if snapshot.seq > published_tick {
                     published_tick = snapshot.seq;

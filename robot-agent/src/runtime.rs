@@ -251,6 +251,11 @@ impl LoopHandle {
         }
     }
 
+    /// Whether the loop's thread is still running (it ends only when asked to, or by a panic).
+    pub fn is_running(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
     /// Asks the loop to stop (it commands zero wheel speed first) and waits for it.
     pub fn shutdown(mut self) {
         self.stop_and_join();
@@ -492,7 +497,10 @@ impl LoopCore {
             }
             supervisor::Action::Halt => {
                 self.controller.halt();
-                self.controller.observe(self.drive.reading(), dt);
+                // An implausible reading would poison the odometry for good: skip it.
+                if sensor_fault.is_none() {
+                    self.controller.observe(self.drive.reading(), dt);
+                }
                 self.zero
             }
         };

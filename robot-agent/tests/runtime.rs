@@ -154,3 +154,47 @@ fn gains_change_live_and_1khz_runs() {
         s.stats.overruns
     );
 }
+
+/// A drive whose firmware "crashes" the process's control thread: it panics on its `n`-th step.
+struct PanickingDrive {
+    inner: Box<dyn plant::Drive>,
+    steps_left: usize,
+}
+
+impl plant::Drive for PanickingDrive {
+    fn modules(&self) -> usize {
+        self.inner.modules()
+    }
+
+    fn step(
+        &mut self,
+        setpoints: &[robot_agent::control::kinematics::WheelPair],
+        dt_s: f64,
+    ) -> Result<(), plant::DriveError> {
+        assert!(self.steps_left > 0, "the drive crashed the control thread");
+        self.steps_left -= 1;
+        self.inner.step(setpoints, dt_s)
+    }
+
+    fn reading(&self) -> &plant::Reading {
+        self.inner.reading()
+    }
+}
+
+#[test]
+fn a_dead_control_thread_is_seen_by_the_handle() {
+    let params = Params::default();
+    let drive = PanickingDrive {
+        inner: plant::build(PlantKind::Kinematic, &params, 0.0),
+        steps_left: 20,
+    };
+    let h = runtime::spawn(&params, Strategy::default(), Box::new(drive)).expect("starts");
+    assert!(h.is_running());
+    let until = Instant::now() + Duration::from_secs(5);
+    while h.is_running() {
+        assert!(Instant::now() < until, "the loop never died");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Inputs to a dead loop are refused, not queued for nobody.
+    assert!(!h.send(Input::Estop(true)));
+}

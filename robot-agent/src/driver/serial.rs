@@ -13,12 +13,13 @@
 //!   match ([`SerialError::VersionMismatch`], [`SerialError::ModuleMismatch`]).
 //! - Two threads then own the port. `serial-rx` polls it (waking at least every 20 ms to check
 //!   its stop flag), feeds a [`FrameDecoder`] and publishes the newest valid telemetry through a
-//!   triple buffer; its counters live in atomics. `serial-tx` writes the setpoint frames it is
-//!   handed through a bounded channel, newest first (stale ones still queued are skipped); it
-//!   ends when the channel closes, after writing what was queued, so the control loop's final
-//!   zero setpoints still go out on shutdown.
-//! - [`Drive::step`] never waits on the port: it validates and encodes the setpoints, hands
-//!   them over with `try_send`, copies the newest telemetry into the [`Reading`], and fails with
+//!   triple buffer; its counters live in atomics. `serial-tx` writes the setpoint frame it is
+//!   handed through a one-frame mailbox: a new frame replaces one not yet written, so a port
+//!   that stalls for a while resumes with the newest setpoints (the zero of a halt, say), never
+//!   with stale ones. It ends when the mailbox closes, after writing the frame left in it, so
+//!   the control loop's final zero setpoints still go out on shutdown.
+//! - [`Drive::step`] never waits on the port: it validates and encodes the setpoints, posts
+//!   them to the mailbox, copies the newest telemetry into the [`Reading`], and fails with
 //!   [`DriveError::Link`] when the port failed, when no valid telemetry arrived for
 //!   [`SerialConfig::telemetry_timeout`], when the MCU restarted (a Hello mid-session), or when
 //!   the telemetry carries a fault flag. The control loop then halts (zero setpoints keep going
@@ -49,8 +50,7 @@ use rustix::termios::{ControlModes, InputModes, OptionalActions, QueueSelector, 
 use std::os::fd::{AsFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -70,14 +70,62 @@ pub const HELLO_RETRY: Duration = Duration::from_millis(100);
 /// The longest the receive thread sleeps in `poll` before it looks at its stop flag again.
 const POLL_INTERVAL: Duration = Duration::from_millis(20);
 
-/// Setpoint frames the transmit thread may have queued; more means it is stuck on the port.
-const SETPOINTS_QUEUE: usize = 4;
-
 /// Bytes read from the port per call: several telemetry frames.
 const READ_CHUNK_BYTES: usize = 1024;
 
 /// One encoded, delimited frame on its way to the transmit thread (no heap).
 type WireFrame = heapless::Vec<u8, { MAX_ENCODED_FRAME_BYTES + 2 }>;
+
+/// The newest setpoint frame for the transmit thread: one slot, as the MCU only ever wants the
+/// newest setpoints.
+#[derive(Debug, Default)]
+struct Mailbox {
+    slot: Mutex<Slot>,
+    posted: Condvar,
+}
+
+#[derive(Debug, Default)]
+struct Slot {
+    frame: Option<WireFrame>,
+    closed: bool,
+}
+
+impl Mailbox {
+    fn lock(&self) -> MutexGuard<'_, Slot> {
+        // The slot is plain data: a panic elsewhere while it was held leaves it usable.
+        self.slot.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Posts `frame`; whether it replaced one not yet written.
+    fn post(&self, frame: WireFrame) -> bool {
+        let replaced = self.lock().frame.replace(frame).is_some();
+        self.posted.notify_one();
+        replaced
+    }
+
+    /// No more frames: the transmit thread ends once the one left is written.
+    fn close(&self) {
+        self.lock().closed = true;
+        self.posted.notify_one();
+    }
+
+    /// Waits for the next frame; `None` once closed and empty.
+    fn take(&self) -> Option<WireFrame> {
+        let mut slot = self.lock();
+        loop {
+            if let Some(frame) = slot.frame.take() {
+                return Some(frame);
+            }
+            if slot.closed {
+                return None;
+            }
+            slot = self
+                .posted
+                .wait(slot)
+                .unwrap_or_else(PoisonError::into_inner);
+        }
+    }
+}
 
 /// How the port is driven.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -196,8 +244,8 @@ pub struct LinkStats {
     pub frames_refused: u64,
     /// Setpoint frames written to the port.
     pub setpoints_sent: u64,
-    /// Setpoint frames dropped: superseded while queued, refused by a full queue, or not
-    /// written within the telemetry timeout.
+    /// Setpoint frames dropped: superseded by a newer one before the port took them, or not
+    /// written within the write timeout.
     pub setpoints_dropped: u64,
     /// Hellos received after the start-up exchange (MCU restarts).
     pub mcu_restarts: u64,
@@ -274,7 +322,7 @@ pub struct SerialDrive {
     seen_telemetry: u64,
     seen_restarts: u64,
     status: StatusFlags,
-    setpoints_tx: Option<SyncSender<WireFrame>>,
+    setpoints: Arc<Mailbox>,
     setpoints_seq: u16,
     /// Encoding buffer, reused so that a step does not allocate.
     scratch: Vec<u8>,
@@ -354,7 +402,7 @@ impl SerialDrive {
         let port = Arc::new(port);
         let shared = Arc::new(Shared::default());
         let (latest_in, latest_out) = triple_buffer::triple_buffer(&Latest::default());
-        let (setpoints_tx, setpoints_rx) = sync_channel(SETPOINTS_QUEUE);
+        let mailbox = Arc::new(Mailbox::default());
         let receiver = {
             let (port, shared) = (port.clone(), shared.clone());
             std::thread::Builder::new()
@@ -377,11 +425,11 @@ impl SerialDrive {
                 .map_err(SerialError::Thread)?
         };
         let transmitter = {
-            let (port, shared) = (port.clone(), shared.clone());
+            let (port, shared, mailbox) = (port.clone(), shared.clone(), mailbox.clone());
             let write_timeout = config.telemetry_timeout;
             std::thread::Builder::new()
                 .name("serial-tx".into())
-                .spawn(move || transmit(&port, &setpoints_rx, &shared, write_timeout))
+                .spawn(move || transmit(&port, &mailbox, &shared, write_timeout))
         };
         let transmitter = match transmitter {
             Ok(t) => t,
@@ -405,7 +453,7 @@ impl SerialDrive {
             seen_telemetry: 0,
             seen_restarts: 0,
             status: StatusFlags::empty(),
-            setpoints_tx: Some(setpoints_tx),
+            setpoints: mailbox,
             setpoints_seq: 0,
             scratch: Vec::with_capacity(MAX_ENCODED_FRAME_BYTES + 2),
             reading: Reading::zeroed(modules),
@@ -467,18 +515,13 @@ impl SerialDrive {
             })
         })?;
         self.setpoints_seq = self.setpoints_seq.wrapping_add(1);
-        if let Some(tx) = &self.setpoints_tx {
-            match tx.try_send(frame) {
-                Ok(()) => {}
-                Err(TrySendError::Full(_)) => {
-                    self.shared
-                        .setpoints_dropped
-                        .fetch_add(1, Ordering::Relaxed);
-                }
-                Err(TrySendError::Disconnected(_)) => {
-                    self.shared.fail("the transmit thread ended".into());
-                }
-            }
+        if self.setpoints.post(frame) {
+            self.shared
+                .setpoints_dropped
+                .fetch_add(1, Ordering::Relaxed);
+        }
+        if self.transmitter.as_ref().is_none_or(|t| t.is_finished()) {
+            self.shared.fail("the transmit thread ended".into());
         }
         if self.watchdog_grace_until.is_none() {
             self.watchdog_grace_until = Some(Instant::now() + self.config.telemetry_timeout);
@@ -563,8 +606,8 @@ impl Drive for SerialDrive {
 impl Drop for SerialDrive {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
-        // Closing the channel ends the transmit thread once it has written what is queued.
-        self.setpoints_tx = None;
+        // Closing the mailbox ends the transmit thread once it has written the last frame.
+        self.setpoints.close();
         for (name, thread) in [
             ("serial-tx", self.transmitter.take()),
             ("serial-rx", self.receiver.take()),
@@ -851,17 +894,8 @@ impl Receive {
 
 /// The transmit thread: writes each frame it receives, the newest when several are queued,
 /// until the channel closes.
-fn transmit(
-    port: &OwnedFd,
-    frames: &Receiver<WireFrame>,
-    shared: &Shared,
-    write_timeout: Duration,
-) {
-    while let Ok(mut frame) = frames.recv() {
-        while let Ok(newer) = frames.try_recv() {
-            frame = newer;
-            shared.setpoints_dropped.fetch_add(1, Ordering::Relaxed);
-        }
+fn transmit(port: &OwnedFd, frames: &Mailbox, shared: &Shared, write_timeout: Duration) {
+    while let Some(frame) = frames.take() {
         if shared.failed.load(Ordering::Acquire) {
             continue;
         }
@@ -874,5 +908,40 @@ fn transmit(
             }
             Err(e) => shared.fail(format!("write: {e}")),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(byte: u8) -> WireFrame {
+        WireFrame::from_slice(&[byte]).expect("fits")
+    }
+
+    #[test]
+    fn the_mailbox_keeps_only_the_newest_frame_and_drains_before_it_closes() {
+        let mailbox = Mailbox::default();
+        assert!(!mailbox.post(frame(1)));
+        // A stalled port: newer frames replace the unwritten one, never queue behind it.
+        assert!(mailbox.post(frame(2)));
+        assert!(mailbox.post(frame(3)));
+        assert_eq!(mailbox.take(), Some(frame(3)));
+        // The last frame posted before closing still goes out, then the thread ends.
+        mailbox.post(frame(0));
+        mailbox.close();
+        assert_eq!(mailbox.take(), Some(frame(0)));
+        assert_eq!(mailbox.take(), None);
+    }
+
+    #[test]
+    fn a_waiting_transmitter_wakes_for_a_frame() {
+        let mailbox = Arc::new(Mailbox::default());
+        let taker = {
+            let mailbox = mailbox.clone();
+            std::thread::spawn(move || mailbox.take())
+        };
+        mailbox.post(frame(7));
+        assert_eq!(taker.join().expect("no panic"), Some(frame(7)));
     }
 }
