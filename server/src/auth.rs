@@ -193,6 +193,25 @@ where
     }
 }
 
+/// A caller with at least the operator role, checked before anything else of the request is
+/// read: a viewer sending a command gets 403 whatever its body holds.
+#[derive(Debug, Clone)]
+pub struct Operator(pub Caller);
+
+impl<S> axum::extract::FromRequestParts<S> for Operator
+where
+    S: Send + Sync,
+    std::sync::Arc<TokenTable>: axum::extract::FromRef<S>,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        let caller = Caller::from_request_parts(parts, state).await?;
+        caller.require(Role::Operator)?;
+        Ok(Self(caller))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

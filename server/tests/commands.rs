@@ -270,6 +270,17 @@ async fn viewers_are_refused_on_every_command_route_and_socket() -> Result<()> {
         (Method::POST, "/api/robots/sim-1/estop/release", None),
         (Method::PUT, "/api/robots/sim-1/gains", Some(gains)),
         (Method::DELETE, "/api/robots/sim-1/lease", None),
+        // The role is checked before the body is read: 403, not 400 or 422.
+        (
+            Method::POST,
+            "/api/robots/sim-1/cmd",
+            Some("not json".into()),
+        ),
+        (
+            Method::PUT,
+            "/api/robots/sim-1/gains",
+            Some(r#"{"kp": -1}"#.into()),
+        ),
     ] {
         let (status, answer) = server
             .send(method.clone(), path, Some(VIEWER), body)

@@ -4,7 +4,7 @@
 use crate::api::AppState;
 use crate::api::body::JsonBody;
 use crate::api::robots::known_robot;
-use crate::auth::{Caller, Role};
+use crate::auth::{Caller, Operator, Role};
 use crate::command::CommandError;
 use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
@@ -79,12 +79,11 @@ pub struct LeaseReleased {
     )
 )]
 pub(super) async fn post_cmd(
-    caller: Caller,
+    Operator(caller): Operator,
     State(state): State<AppState>,
     Path(robot): Path<String>,
     JsonBody(cmd): JsonBody<DriveCommand>,
 ) -> Result<Json<CmdAccepted>, ApiError> {
-    caller.require(Role::Operator)?;
     let who = Claimant {
         name: caller.name,
         role: caller.role,
@@ -190,12 +189,11 @@ pub(super) async fn post_estop_release(
     )
 )]
 pub(super) async fn put_gains(
-    caller: Caller,
+    _operator: Operator,
     State(state): State<AppState>,
     Path(robot): Path<String>,
     JsonBody(gains): JsonBody<Gains>,
 ) -> Result<Json<GainsAccepted>, ApiError> {
-    caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
     if !state.commander.fleet.get(&robot).is_some_and(|e| e.online) {
         return Err(CommandError::Offline(id).into());
