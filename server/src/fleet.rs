@@ -206,6 +206,14 @@ pub async fn track(
                     Ok(robot) if sample.kind() == SampleKind::Put => {
                         let (relay, fleet) = (relay.clone(), fleet.clone());
                         queries.spawn(async move {
+                            // This server's e-stop latch outlives the agent: a robot that
+                            // restarted (or was stopped before it was ever seen) is stopped
+                            // again as it comes online, until an operator releases it.
+                            if fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched)
+                                && let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await
+                            {
+                                eprintln!("fleet: cannot re-assert the e-stop of {robot}: {e}");
+                            }
                             match relay.info(&robot).await {
                                 Ok(info) => fleet.set_info(info),
                                 Err(e) => eprintln!("fleet: {e}"),

@@ -740,7 +740,7 @@ async fn two_teleop_sockets_of_one_token_cannot_both_drive() -> Result<()> {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn an_unseen_robot_can_still_be_estopped() -> Result<()> {
+async fn an_unseen_robot_can_be_estopped_and_is_stopped_when_it_appears() -> Result<()> {
     let server = start(0).await?;
     let (status, answer) = server
         .post("/api/robots/ghost-7/estop", OPERATOR, json!({}))
@@ -765,6 +765,19 @@ async fn an_unseen_robot_can_still_be_estopped() -> Result<()> {
         )
         .await?;
     ensure!(status == 503 || status == 409, "{status}");
+    // When it comes online it is stopped at once, and stays so until released: the server's
+    // latch outlives the agent (a restarted agent forgets its own).
+    let robot = extra_robot(&server, "ghost-7");
+    state_until(&server, "ghost-7", "latched e-stop re-asserted", |s| {
+        s["mode"] == "estop"
+    })
+    .await?;
+    let (status, _) = server
+        .post("/api/robots/ghost-7/estop/release", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 200, "{status}");
+    state_until(&server, "ghost-7", "released", |s| s["mode"] == "idle").await?;
+    robot.cancel();
     // Not a robot id at all: 404, nothing sent.
     let (status, _) = server
         .post("/api/robots/Not%20An%20Id/estop", OPERATOR, json!({}))
