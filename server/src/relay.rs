@@ -60,24 +60,29 @@ impl Relay {
         &self.keys
     }
 
-    /// Puts a drive command on the robot's `cmd` key.
+    /// Puts a drive command on the robot's `cmd` key (dropped under congestion: the next one
+    /// follows within a tick of the client's).
     pub async fn command(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
-        self.session
-            .put(self.keys.cmd(robot), cmd.to_json()?)
-            .express(true)
-            .priority(Priority::RealTime)
-            .await
-            .map_err(zerr)
+        self.put_cmd(robot, cmd, CongestionControl::Drop).await
     }
 
     /// Puts the zero command that stops a robot when its commander goes away: like
     /// [`Relay::command`], but it waits out congestion instead of being dropped.
     pub async fn stop(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
+        self.put_cmd(robot, cmd, CongestionControl::Block).await
+    }
+
+    async fn put_cmd(
+        &self,
+        robot: &RobotId,
+        cmd: &DriveCommand,
+        congestion: CongestionControl,
+    ) -> Result<(), RelayError> {
         self.session
             .put(self.keys.cmd(robot), cmd.to_json()?)
             .express(true)
             .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(congestion)
             .await
             .map_err(zerr)
     }
