@@ -89,6 +89,19 @@ async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
         "{status} {body}"
     );
 
+    // What axum refuses by itself is a JSON error too: a path that is not UTF-8, a method the
+    // route does not have.
+    let (status, body) = server.get("/api/robots/%FF/state", Some(VIEWER)).await?;
+    ensure!(
+        status == 400 && body["error"].as_str().is_some_and(|e| e.contains("UTF-8")),
+        "{status} {body}"
+    );
+    let (status, body) = server.get("/api/robots/sim-1/cmd", Some(VIEWER)).await?;
+    ensure!(
+        status == 405 && body["error"].is_string(),
+        "{status} {body}"
+    );
+
     // The OpenAPI description needs no token and lists every endpoint of the contract.
     let (status, openapi) = server.get("/openapi.json", None).await?;
     ensure!(status == 200);

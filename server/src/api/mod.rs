@@ -20,10 +20,12 @@ pub use sessions::SessionSummary;
 
 use crate::auth::TokenTable;
 use crate::command::Commander;
+use crate::error::ErrorBody;
 use crate::fanout::Fanout;
 use crate::fleet::Fleet;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, FromRef};
+use axum::response::Response;
 use std::sync::Arc;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -115,9 +117,41 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let router = router
         .merge(docs)
         .fallback(no_endpoint)
+        .layer(axum::middleware::map_response(json_errors))
         .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
         .with_state(state);
     (router, openapi)
+}
+
+/// The longest plain-text error of axum's own kept as the message, bytes (they are one line).
+const PLAIN_ERROR_LIMIT: usize = 1024;
+
+/// Failures axum answers itself (a path that is not UTF-8, a method the route does not have)
+/// come as plain text or an empty body: they get the API's JSON error body too, with the same
+/// status and headers.
+async fn json_errors(response: Response) -> Response {
+    let status = response.status();
+    let is_json = response
+        .headers()
+        .get(axum::http::header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return response;
+    }
+    let (mut parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, PLAIN_ERROR_LIMIT)
+        .await
+        .ok()
+        .map(|b| String::from_utf8_lossy(&b).trim().to_owned())
+        .filter(|t| !t.is_empty())
+        .unwrap_or_else(|| status.canonical_reason().unwrap_or("error").to_lowercase());
+    let json = serde_json::to_vec(&ErrorBody { error: text }).unwrap_or_default();
+    parts.headers.insert(
+        axum::http::header::CONTENT_TYPE,
+        axum::http::HeaderValue::from_static("application/json"),
+    );
+    parts.headers.remove(axum::http::header::CONTENT_LENGTH);
+    Response::from_parts(parts, axum::body::Body::from(json))
 }
 
 /// Every unknown path answers a JSON 404 too.
