@@ -308,21 +308,8 @@ impl TelemetryStats {
 /// A `robot-agent run` process simulating the kinematic plant, connected to `endpoint`
 /// (a server's Zenoh listen endpoint), publishing its state at `state_hz`.
 pub fn spawn_agent(id: &str, endpoint: &str, state_hz: u32) -> Result<ChildGuard> {
-    ChildGuard::spawn(
-        &binary("robot-agent")?,
-        &[
-            "run",
-            "--id",
-            id,
-            "--sim",
-            "kinematic",
-            "--connect",
-            endpoint,
-            "--no-multicast",
-            "--state-hz",
-            &state_hz.to_string(),
-        ],
-    )
+    let hz = state_hz.to_string();
+    crate::spawn_sim_agent(id, &["--connect", endpoint, "--state-hz", &hz])
 }
 
 /// A Zenoh configuration: `mode` (`peer` or `client`), no multicast scouting, and `endpoint`

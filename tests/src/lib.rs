@@ -69,6 +69,15 @@ impl Drop for ChildGuard {
     }
 }
 
+/// A `robot-agent run` process simulating the kinematic plant, without multicast scouting;
+/// `zenoh` says how it joins the network (`["--listen", endpoint]` or `["--connect", ...]`) and
+/// may add more flags.
+pub fn spawn_sim_agent(id: &str, zenoh: &[&str]) -> anyhow::Result<ChildGuard> {
+    let mut args = vec!["run", "--id", id, "--sim", "kinematic", "--no-multicast"];
+    args.extend_from_slice(zenoh);
+    ChildGuard::spawn(&binary("robot-agent")?, &args)
+}
+
 /// A Zenoh configuration for a test client: peer mode, no multicast scouting, connected to
 /// `endpoint` only.
 pub fn zenoh_client_config(endpoint: &str) -> anyhow::Result<zenoh::Config> {

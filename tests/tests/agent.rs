@@ -1,7 +1,7 @@
 //! A real `robot-agent run` process and this test as a separate Zenoh peer on loopback.
 
 use anyhow::{Context, Result, ensure};
-use msmr_tests::{ChildGuard, binary, free_port, zenoh_client_config};
+use msmr_tests::{ChildGuard, free_port, zenoh_client_config};
 use proto::{Event, Message, RobotInfo, RobotState};
 use std::time::{Duration, Instant};
 use zenoh::Session;
@@ -14,20 +14,7 @@ struct Agent {
 async fn start_agent(id: &str) -> Result<Agent> {
     let port = free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let bin = binary("robot-agent")?;
-    let process = ChildGuard::spawn(
-        &bin,
-        &[
-            "run",
-            "--id",
-            id,
-            "--sim",
-            "kinematic",
-            "--listen",
-            &endpoint,
-            "--no-multicast",
-        ],
-    )?;
+    let process = msmr_tests::spawn_sim_agent(id, &["--listen", &endpoint])?;
     // Connect (zenoh retries the connection while the agent starts) and wait for its token.
     let session = zenoh::open(zenoh_client_config(&endpoint)?)
         .await

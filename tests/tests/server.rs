@@ -13,19 +13,7 @@ const VIEWER: &str = "e2e-viewer-token";
 
 /// A `robot-agent run` with the kinematic plant, listening on its own endpoint.
 fn agent(id: &str, endpoint: &str) -> Result<ChildGuard> {
-    ChildGuard::spawn(
-        &binary("robot-agent")?,
-        &[
-            "run",
-            "--id",
-            id,
-            "--sim",
-            "kinematic",
-            "--listen",
-            endpoint,
-            "--no-multicast",
-        ],
-    )
+    msmr_tests::spawn_sim_agent(id, &["--listen", endpoint])
 }
 
 /// `msmr-server` for a real fleet (no simulated robots), connected to `agents`.
