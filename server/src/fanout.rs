@@ -113,6 +113,15 @@ impl Viewer {
             }
         }
     }
+
+    /// Gives up on a viewer that stopped taking frames: every frame it has not received
+    /// (queued, or already lost without its knowing) counts as dropped now, not never.
+    pub fn abandon(self) {
+        let unreceived = u64::try_from(self.rx.len()).unwrap_or(u64::MAX);
+        self.counters
+            .dropped
+            .fetch_add(unreceived, Ordering::Relaxed);
+    }
 }
 
 #[cfg(test)]
@@ -121,6 +130,23 @@ mod tests {
 
     fn robot() -> RobotId {
         RobotId::new("r").expect("id")
+    }
+
+    #[tokio::test]
+    async fn an_abandoned_viewer_counts_everything_it_never_received() {
+        let hub = Fanout::default();
+        let stuck = hub.watch(&robot());
+        for i in 0..20 {
+            hub.publish(&robot(), Frame::from(format!("{i}")));
+        }
+        assert_eq!(
+            hub.stats().dropped,
+            0,
+            "a stuck viewer's losses are not known yet"
+        );
+        stuck.abandon();
+        let stats = hub.stats();
+        assert_eq!((stats.dropped, stats.viewers), (20, 0));
     }
 
     #[tokio::test]

@@ -69,7 +69,11 @@ async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToke
                 // its task (and shutdown) forever.
                 match tokio::time::timeout(STUCK_VIEWER, socket.send(Message::Text(frame))).await {
                     Ok(Ok(())) => {}
-                    Ok(Err(_)) | Err(_) => break,
+                    Ok(Err(_)) => break,
+                    Err(_) => {
+                        viewer.abandon();
+                        break;
+                    }
                 }
             }
             incoming = socket.recv() => match incoming {
