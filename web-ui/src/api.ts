@@ -1,0 +1,78 @@
+// The HTTP API client: same-origin relative URLs, the token as a Bearer header, JSON bodies
+// with Content-Type: application/json (bodyless POSTs send none), and every failure as an
+// ApiError carrying the status and the server's own `{"error"}` message.
+import type { Gains, MarkAnswer, RobotInfo, RobotState, RobotSummary, WhoAmI } from './types';
+
+export class ApiError extends Error {
+  constructor(
+    readonly status: number,
+    message: string,
+    readonly path: string,
+  ) {
+    super(message);
+  }
+  /** The endpoint does not exist on this server (yet). */
+  get missing(): boolean {
+    return this.status === 404 || this.status === 405;
+  }
+}
+
+export type Fetch = (input: string, init?: RequestInit) => Promise<Response>;
+
+export class Api {
+  constructor(
+    private token: string,
+    private readonly fetchFn: Fetch = (i, init) => fetch(i, init),
+    /** Told about every 401, so the page can ask for another token. */
+    private readonly unauthorized: () => void = () => {},
+  ) {}
+
+  setToken(t: string): void {
+    this.token = t;
+  }
+
+  async request<T>(method: string, path: string, body?: unknown): Promise<T> {
+    const headers: Record<string, string> = { Authorization: `Bearer ${this.token}`, Accept: 'application/json' };
+    const init: RequestInit = { method, headers, cache: 'no-store' };
+    if (body !== undefined) {
+      headers['Content-Type'] = 'application/json';
+      init.body = JSON.stringify(body);
+    }
+    let res: Response;
+    try {
+      res = await this.fetchFn(path, init);
+    } catch (e) {
+      throw new ApiError(0, `server unreachable (${e instanceof Error ? e.message : String(e)})`, path);
+    }
+    const text = await res.text();
+    let json: unknown = undefined;
+    try {
+      json = text ? JSON.parse(text) : undefined;
+    } catch {
+      /* not JSON */
+    }
+    if (!res.ok) {
+      if (res.status === 401) this.unauthorized();
+      const msg =
+        json && typeof json === 'object' && typeof (json as { error?: unknown }).error === 'string'
+          ? (json as { error: string }).error
+          : text.slice(0, 200) || res.statusText || `HTTP ${res.status}`;
+      throw new ApiError(res.status, msg, path);
+    }
+    return json as T;
+  }
+
+  robots = () => this.request<RobotSummary[]>('GET', '/api/robots');
+  whoami = () => this.request<WhoAmI>('GET', '/api/whoami');
+  state = (id: string) => this.request<RobotState>('GET', `/api/robots/${enc(id)}/state`);
+  info = (id: string) => this.request<RobotInfo>('GET', `/api/robots/${enc(id)}/info`);
+  estop = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop`);
+  release = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop/release`);
+  gains = (id: string, g: Gains) => this.request<{ accepted: boolean; gains: Gains }>('PUT', `/api/robots/${enc(id)}/gains`, g);
+  mark = (id: string, note: string) => this.request<MarkAnswer>('POST', `/api/robots/${enc(id)}/mark`, { note });
+  dropLease = (id: string) => this.request<{ released: boolean }>('DELETE', `/api/robots/${enc(id)}/lease`);
+  preview = (id: string, cmd: { v: number; omega: number }) =>
+    this.request<unknown>('POST', `/api/robots/${enc(id)}/preview`, cmd);
+}
+
+const enc = encodeURIComponent;

@@ -1,0 +1,129 @@
+// The wire types of the MSMR public interface (shared/INTERFACE.md and
+// docs/interface-additions.md) that the page reads and writes. Unknown fields are ignored.
+
+export type Mode = 'idle' | 'teleop' | 'api' | 'watchdog' | 'estop' | 'fault';
+export type Role = 'viewer' | 'operator' | 'admin';
+
+export interface Wheel {
+  right: number;
+  left: number;
+}
+
+export interface ModuleState {
+  x: number;
+  y: number;
+  theta: number;
+  v: number;
+  omega: number;
+  wheel: Wheel;
+  wheel_cmd?: Wheel;
+}
+
+export interface PidTerms {
+  p: number;
+  i: number;
+  d: number;
+  output: number;
+}
+
+export interface JointState {
+  angle: number;
+  desired: number;
+  error: number;
+  terms?: PidTerms;
+}
+
+export interface LastCmd {
+  seq?: number | null;
+  source: string;
+  sent_ns?: number | null;
+  received_ns: number;
+  applied_ns: number;
+}
+
+export interface RobotState {
+  robot: string;
+  seq: number;
+  stamp_ns: number;
+  mode: Mode;
+  modules: ModuleState[];
+  joints: JointState[];
+  cmd: { v: number; omega: number };
+  last_cmd?: LastCmd | null;
+}
+
+export interface Geometry {
+  d1: number;
+  d2: number;
+  w: number;
+  r_w: number;
+}
+
+export interface Gains {
+  kp: number;
+  ki: number;
+  kd: number;
+}
+
+export interface Limits {
+  v_max: number;
+  joint_max: number;
+  watchdog_ms: number;
+  curvature_max?: number;
+  wheel_speed_max?: number;
+}
+
+export interface RobotInfo {
+  robot: string;
+  modules: number;
+  geometry: Geometry;
+  gains: Gains;
+  limits: Limits;
+  control_hz: number;
+  state_hz: number;
+  version: string;
+}
+
+export interface LeaseView {
+  holder: string;
+  source: string;
+  expires_ns: number;
+}
+
+export interface RobotSummary {
+  id: string;
+  online: boolean;
+  mode: Mode | null;
+  lease: LeaseView | null;
+  estop?: { latched: boolean; by: string | null };
+}
+
+export interface WhoAmI {
+  name: string;
+  role: Role;
+}
+
+export interface MarkAnswer {
+  robot: string;
+  stamp_ns: number;
+  x: number;
+  y: number;
+  theta: number;
+  note: string;
+}
+
+export interface DriveFrame {
+  v: number;
+  omega: number;
+  seq: number;
+  sent_ns: number;
+}
+
+/** Frames the teleop socket sends. */
+export type TeleopServerFrame =
+  | { type: 'lease'; robot: string; lease: LeaseView | null; you: boolean; change: string }
+  | { type: 'error'; error: string; seq?: number | null }
+  | { type: 'arm'; armed: boolean; why?: string };
+
+/** The paper's Table 1, used until a robot's own RobotInfo arrives. */
+export const DEFAULT_GEOMETRY: Geometry = { d1: 0.1303, d2: 0.1278, w: 0.2692, r_w: 0.0508 };

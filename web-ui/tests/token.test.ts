@@ -1,0 +1,76 @@
+import { describe, expect, it } from 'vitest';
+import { adoptToken, hashWithoutToken, tokenFromHash, type TokenStore } from '../src/token';
+import { Api, ApiError } from '../src/api';
+import { socketUrl } from '../src/socket';
+
+describe('token from the fragment', () => {
+  it('reads #token= and keeps the rest of the fragment', () => {
+    expect(tokenFromHash('#token=abc')).toBe('abc');
+    expect(tokenFromHash('#x=1&token=a%2Bb')).toBe('a+b');
+    expect(tokenFromHash('')).toBeUndefined();
+    expect(tokenFromHash('#token=')).toBeUndefined();
+    expect(hashWithoutToken('#x=1&token=abc')).toBe('#x=1');
+    expect(hashWithoutToken('#token=abc')).toBe('');
+  });
+
+  it('moves the token into the store and out of the address bar', () => {
+    let stored: string | undefined;
+    const store: TokenStore = { get: () => stored, set: (t) => (stored = t), clear: () => (stored = undefined) };
+    const replaced: string[] = [];
+    const loc = { hash: '#token=T1', pathname: '/', search: '' } as Location;
+    const hist = { state: null, replaceState: (_s: unknown, _t: string, url: string) => replaced.push(url) } as unknown as History;
+    expect(adoptToken(store, loc, hist)).toBe('T1');
+    expect(replaced).toEqual(['/']);
+    // No fragment the next time: the stored token is used and the address is left alone.
+    expect(adoptToken(store, { hash: '', pathname: '/', search: '' } as Location, hist)).toBe('T1');
+    expect(replaced.length).toBe(1);
+  });
+});
+
+describe('Api', () => {
+  it('sends the Bearer header, and a JSON content type only with a body', async () => {
+    const calls: { url: string; init: RequestInit }[] = [];
+    const fake = async (url: string, init?: RequestInit) => {
+      calls.push({ url, init: init! });
+      return new Response('{"accepted":true,"gains":{"kp":1,"ki":0,"kd":0}}', { status: 200 });
+    };
+    const api = new Api('tok', fake);
+    await api.gains('sim-1', { kp: 1, ki: 0, kd: 0 });
+    await api.estop('sim-1');
+    const h0 = calls[0].init.headers as Record<string, string>;
+    expect(calls[0].url).toBe('/api/robots/sim-1/gains');
+    expect(calls[0].init.method).toBe('PUT');
+    expect(h0.Authorization).toBe('Bearer tok');
+    expect(h0['Content-Type']).toBe('application/json');
+    expect(JSON.parse(calls[0].init.body as string)).toEqual({ kp: 1, ki: 0, kd: 0 });
+    const h1 = calls[1].init.headers as Record<string, string>;
+    expect(calls[1].init.body).toBeUndefined();
+    expect(h1['Content-Type']).toBeUndefined();
+  });
+
+  it('turns error answers into ApiError with the server message', async () => {
+    let unauthorized = 0;
+    const api = new Api(
+      't',
+      async (url) =>
+        url.endsWith('whoami')
+          ? new Response('{"error":"no endpoint GET /api/whoami"}', { status: 404 })
+          : new Response('{"error":"bad token"}', { status: 401 }),
+      () => unauthorized++,
+    );
+    const e = await api.whoami().catch((x) => x);
+    expect(e).toBeInstanceOf(ApiError);
+    expect(e.status).toBe(404);
+    expect(e.missing).toBe(true);
+    expect(e.message).toContain('whoami');
+    await api.robots().catch(() => {});
+    expect(unauthorized).toBe(1);
+  });
+
+  it('builds socket URLs with the token as the query', () => {
+    expect(socketUrl({ protocol: 'http:', host: '127.0.0.1:8080' }, '/api/robots/sim-1/telemetry', 'a b')).toBe(
+      'ws://127.0.0.1:8080/api/robots/sim-1/telemetry?token=a%20b',
+    );
+    expect(socketUrl({ protocol: 'https:', host: 'h' }, '/x', 't')).toBe('wss://h/x?token=t');
+  });
+});
