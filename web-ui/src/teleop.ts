@@ -29,6 +29,9 @@ export class TeleopLink {
   serverHasArm = false;
   serverArmed = false;
   armWhy = '';
+  /** The last drive frame sent (for the page's tests and benchmark). */
+  lastSent: { seq: number; v: number; omega: number; sent_ns: number } | undefined;
+  framesSent = 0;
 
   constructor(
     readonly robot: string,
@@ -59,8 +62,13 @@ export class TeleopLink {
   drive(v: number, omega: number): boolean {
     if (!this.link.open) return false;
     const seq = ++this.seq;
-    const ok = this.link.send(JSON.stringify({ v, omega, seq, sent_ns: nowNs() }));
-    if (ok) this.hooks.sent(seq, performance.now());
+    const frame = { v, omega, seq, sent_ns: nowNs() };
+    const ok = this.link.send(JSON.stringify(frame));
+    if (ok) {
+      this.lastSent = frame;
+      this.framesSent++;
+      this.hooks.sent(seq, performance.now());
+    }
     return ok;
   }
 

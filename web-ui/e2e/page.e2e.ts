@@ -1,0 +1,359 @@
+// The operator page in a real browser against a real msmr-server with one simulated robot,
+// each result checked through the HTTP API (and the session file), not only on the page.
+// The tests share one server and run in order; each leaves the robot stopped and unlatched.
+import { afterAll, beforeAll, describe, expect, it } from 'vitest';
+import type { Browser, BrowserContext, Page } from 'playwright-core';
+import { readdirSync } from 'node:fs';
+import { join } from 'node:path';
+import {
+  api,
+  exportTopic,
+  holdsFor,
+  launchBrowser,
+  pageHost,
+  screenshotPath,
+  startServer,
+  TOKENS,
+  waitFor,
+  type PageHost,
+  type Server,
+} from './harness';
+
+const ROBOT = 'sim-1';
+
+interface StateLite {
+  mode: string;
+  modules: { x: number; y: number; v: number }[];
+  cmd: { v: number; omega: number };
+  last_cmd: { seq: number | null; source: string; received_ns: number } | null;
+}
+
+let server: Server;
+let host: PageHost;
+let browser: Browser;
+
+let page: Page;
+const op = () => api(server);
+const state = () => op().json<StateLite>(`/api/robots/${ROBOT}/state`);
+const speed = async () => (await state()).modules[0].v;
+
+/** A fake gamepad, driven from the test through window.__pad. */
+const GAMEPAD_MOCK = () => {
+  const pad = {
+    connected: false,
+    axes: [0, 0, 0, 0],
+    pressed: new Array(17).fill(false) as boolean[],
+  };
+  (window as unknown as { __pad: typeof pad }).__pad = pad;
+  Object.defineProperty(navigator, 'getGamepads', {
+    value: () => {
+      if (!pad.connected) return [null, null, null, null];
+      return [
+        {
+          index: 0,
+          id: 'Mock pad (STANDARD GAMEPAD)',
+          connected: true,
+          mapping: 'standard',
+          timestamp: performance.now(),
+          axes: pad.axes.slice(),
+          buttons: pad.pressed.map((p) => ({ pressed: p, touched: p, value: p ? 1 : 0 })),
+        },
+        null,
+        null,
+        null,
+      ];
+    },
+  });
+};
+
+async function openPage(token: string): Promise<{ context: BrowserContext; page: Page }> {
+  const context = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
+  await context.addInitScript(GAMEPAD_MOCK);
+  const p = await context.newPage();
+  p.on('pageerror', (e) => console.error('page error:', e.message));
+  await p.goto(`${host.base}/#token=${encodeURIComponent(token)}`);
+  await p.locator(`.fleet-item[data-robot="${ROBOT}"]`).waitFor({ timeout: 20_000 });
+  return { context, page: p };
+}
+
+const modeText = () => page.locator('#mode').textContent();
+const hook = <T>(fn: string) => page.evaluate(`(() => { const m = window.msmr; return ${fn}; })()`) as Promise<T>;
+
+async function waitStill(what: string): Promise<void> {
+  await waitFor(what, async () => Math.abs(await speed()) < 0.002, 8000);
+}
+
+/** Waits until the page may drive (teleop open, telemetry fresh, nothing blocking). */
+async function ready(): Promise<void> {
+  await waitFor('the page to be ready to drive', () => hook<boolean>('m.teleopOpen() && !m.drive.blocked'), 15_000);
+}
+
+beforeAll(async () => {
+  server = await startServer(1);
+  host = await pageHost(server);
+  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}`);
+  browser = await launchBrowser();
+  ({ page } = await openPage(TOKENS.operator));
+});
+
+afterAll(async () => {
+  await browser?.close();
+  await host?.stop();
+  await server?.stop();
+});
+
+describe('operator page', () => {
+  it('the robot appears in the list and the API agrees', async () => {
+    const robots = await op().json<{ id: string; online: boolean }[]>('/api/robots');
+    expect(robots.map((r) => r.id)).toContain(ROBOT);
+    await waitFor('the robot online in the page', async () => /IDLE|WATCHDOG/.test((await modeText()) ?? ''), 20_000);
+    expect(await page.locator('#robot-name').textContent()).toBe(ROBOT);
+    // The token left the address bar.
+    expect(page.url()).not.toContain('token');
+    await page.screenshot({ path: screenshotPath('01-idle') });
+  });
+
+  it('the canvas draws the chain', async () => {
+    const px = await page.evaluate(() => {
+      const c = document.getElementById('pathview') as HTMLCanvasElement;
+      const d = c.getContext('2d')!.getImageData(0, 0, c.width, c.height).data;
+      let joint = 0;
+      let frontBody = 0;
+      let followerBody = 0;
+      let wheel = 0;
+      for (let i = 0; i < d.length; i += 4) {
+        const [r, g, b] = [d[i], d[i + 1], d[i + 2]];
+        if (r > 240 && g > 200 && g < 225 && b < 30) joint++; // #ffd60a
+        if (b > 200 && r < 150 && g < 190 && r > 90) frontBody++; // translucent blue on light
+        if (r > 220 && g > 130 && g < 175 && b > 130 && b < 175) followerBody++; // translucent red
+        if (r < 40 && g < 40 && b < 40) wheel++;
+      }
+      return { joint, frontBody, followerBody, wheel };
+    });
+    expect(px.joint).toBeGreaterThan(20);
+    expect(px.frontBody).toBeGreaterThan(200);
+    expect(px.followerBody).toBeGreaterThan(200);
+    expect(px.wheel).toBeGreaterThan(50);
+  });
+
+  it('holding a key drives; releasing sends a zero that reaches the robot within 100 ms', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move forward', async () => (await speed()) > 0.01, 5000);
+    const s = await state();
+    expect(s.last_cmd?.source).toBe('teleop');
+    expect(s.mode).toBe('teleop');
+    await page.screenshot({ path: screenshotPath('02-driving') });
+    const releasedMs = Date.now();
+    await page.keyboard.up('ArrowUp');
+    const zero = await waitFor('the zero frame', () => hook<{ seq: number; v: number } | undefined>('m.lastSent()').then((f) => (f && f.v === 0 ? f : undefined)), 1000, 2);
+    const got = await waitFor('the zero to reach the robot', async () => {
+      const st = await state();
+      return st.last_cmd && (st.last_cmd.seq ?? 0) >= zero.seq ? st : undefined;
+    }, 2000, 5);
+    const delayMs = got.last_cmd!.received_ns / 1e6 - releasedMs;
+    console.log(`key release to zero received by the agent: ${delayMs.toFixed(1)} ms`);
+    expect(delayMs).toBeLessThan(100);
+    await waitStill('the robot to stop after release');
+  });
+
+  it('blur while a key is held stops the robot, and it does not resume', async () => {
+    await ready();
+    await page.keyboard.down('KeyW');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    await page.evaluate(() => window.dispatchEvent(new Event('blur')));
+    await waitStill('the robot to stop after blur');
+    const frames = await hook<number>('m.framesSent()');
+    // The key is still down: nothing may resume by itself.
+    await holdsFor('the robot staying still', async () => Math.abs(await speed()) < 0.002, 1500);
+    expect(await hook<number>('m.framesSent()')).toBe(frames);
+    expect(await page.locator('#drive-state').textContent()).toMatch(/STOPPED|NOT DRIVING/);
+    await page.keyboard.up('KeyW');
+  });
+
+  it('the on-screen joystick drives by pointer events, release stops', async () => {
+    await ready();
+    const box = (await page.locator('#pad').boundingBox())!;
+    const cx = box.x + box.width / 2;
+    const cy = box.y + box.height / 2;
+    await page.mouse.move(cx, cy);
+    await page.mouse.down();
+    await page.mouse.move(cx, cy - box.height * 0.4, { steps: 4 });
+    await waitFor('the robot to move by joystick', async () => (await speed()) > 0.01, 5000);
+    await page.screenshot({ path: screenshotPath('03-joystick') });
+    await page.mouse.up();
+    await waitStill('the robot to stop after the pad is released');
+  });
+
+  it('a gamepad without the deadman does not drive; with it, it does', async () => {
+    await ready();
+    await page.evaluate(() => {
+      const p = (window as unknown as { __pad: { connected: boolean; axes: number[]; pressed: boolean[] } }).__pad;
+      p.connected = true;
+      p.axes[1] = -1; // full forward
+    });
+    await waitFor('the page to see the pad', async () => /deadman/.test((await page.locator('#gamepad').textContent()) ?? ''), 3000);
+    const frames = await hook<number>('m.framesSent()');
+    await holdsFor('the robot staying still without the deadman', async () => Math.abs(await speed()) < 0.002, 1500);
+    expect(await hook<number>('m.framesSent()')).toBe(frames);
+    // The same pad with the deadman held drives: the mock works.
+    await page.evaluate(() => {
+      (window as unknown as { __pad: { pressed: boolean[] } }).__pad.pressed[4] = true;
+    });
+    await waitFor('the robot to move with the deadman', async () => (await speed()) > 0.01, 5000);
+    await page.evaluate(() => {
+      const p = (window as unknown as { __pad: { connected: boolean; axes: number[]; pressed: boolean[] } }).__pad;
+      p.pressed[4] = false;
+    });
+    await waitStill('the robot to stop when the deadman is let go');
+    // Pressed again it drives; unplugging the pad while driving stops it.
+    await page.evaluate(() => {
+      (window as unknown as { __pad: { pressed: boolean[] } }).__pad.pressed[4] = true;
+    });
+    await waitFor('the robot to move again with the deadman', async () => (await speed()) > 0.01, 5000);
+    await page.evaluate(() => {
+      (window as unknown as { __pad: { connected: boolean } }).__pad.connected = false;
+    });
+    await waitStill('the robot to stop when the pad is unplugged');
+    await page.evaluate(() => {
+      const p = (window as unknown as { __pad: { axes: number[]; pressed: boolean[] } }).__pad;
+      p.pressed[4] = false;
+      p.axes[1] = 0;
+    });
+  });
+
+  it('E-STOP latches, the page shows it from telemetry, release needs the confirmation and ARM', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    await page.locator('#estop').click();
+    await page.keyboard.up('ArrowUp');
+    await waitFor('the robot e-stopped', async () => (await state()).mode === 'estop', 3000);
+    await waitFor('the page to show E-STOPPED', async () => (await modeText()) === 'E-STOPPED', 3000);
+    await waitStill('the robot to stop on e-stop');
+    await page.screenshot({ path: screenshotPath('04-estopped') });
+    // Release asks first; Cancel leaves the latch.
+    await page.locator('#release').click();
+    await expect(page.locator('#release-dialog').isVisible()).resolves.toBe(true);
+    await page.screenshot({ path: screenshotPath('05-release-confirm') });
+    await page.locator('#release-cancel').click();
+    await holdsFor('the latch after Cancel', async () => (await state()).mode === 'estop', 800);
+    await page.locator('#release').click();
+    await page.locator('#release-confirm').click();
+    await waitFor('the robot released', async () => (await state()).mode !== 'estop', 3000);
+    // Released, but the page does not drive until the operator arms it.
+    await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+    await page.screenshot({ path: screenshotPath('06-needs-arm') });
+    await page.keyboard.down('ArrowUp');
+    await holdsFor('no driving before ARM', async () => Math.abs(await speed()) < 0.002, 800);
+    await page.keyboard.up('ArrowUp');
+    await page.locator('#arm').click();
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move after ARM', async () => (await speed()) > 0.01, 5000);
+    await page.keyboard.up('ArrowUp');
+    await waitStill('the robot to stop');
+  });
+
+  it('Space is an e-stop key', async () => {
+    await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
+    await page.keyboard.press('Space');
+    await waitFor('the robot e-stopped by Space', async () => (await state()).mode === 'estop', 3000);
+    const r = await op().call('POST', `/api/robots/${ROBOT}/estop/release`);
+    expect(r.status).toBe(200);
+    await waitFor('released', async () => (await state()).mode !== 'estop', 3000);
+    await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+    await page.locator('#arm').click();
+  });
+
+  it('a gains edit shows in RobotInfo', async () => {
+    const info = await op().get<{ gains: { kp: number; ki: number; kd: number } }>(`/api/robots/${ROBOT}/info`);
+    if (info.status === 404) {
+      console.warn('SKIPPED in effect: this server has no GET /api/robots/{id}/info yet');
+      return;
+    }
+    const want = { kp: 1.25, ki: 0.5, kd: 0.125 };
+    await page.fill('#kp', String(want.kp));
+    await page.fill('#ki', String(want.ki));
+    await page.fill('#kd', String(want.kd));
+    await page.locator('#gains-apply').click();
+    await waitFor('the new gains in RobotInfo', async () => {
+      const i = await op().json<{ gains: typeof want }>(`/api/robots/${ROBOT}/info`);
+      return i.gains.kp === want.kp && i.gains.ki === want.ki && i.gains.kd === want.kd;
+    }, 5000, 100);
+    await waitFor('the page to say they are in force', async () => /In force/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+  });
+
+  it('a mark lands in the session file', async () => {
+    const note = `weld crack e2e ${Date.now()}`;
+    await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
+    await page.keyboard.press('KeyM');
+    await waitFor('the mark dialog', () => page.locator('#mark-dialog').isVisible(), 2000);
+    await page.fill('#mark-note', note);
+    await page.keyboard.press('Enter');
+    const probe = await op().call('POST', `/api/robots/${ROBOT}/mark`, { note: 'probe' });
+    if (probe.status === 404 || probe.status === 405) {
+      await waitFor('the page to say marks are not available', async () => /cannot record marks/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
+      console.warn('SKIPPED in effect: this server has no POST /api/robots/{id}/mark yet');
+      return;
+    }
+    await waitFor('the page to confirm the mark', async () => /Marked/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
+    const found = await waitFor('the mark event in the session file', () => {
+      const files = readdirSync(server.dataDir).filter((f) => f.startsWith(ROBOT) && f.endsWith('.mcap'));
+      for (const f of files) {
+        const events = exportTopic(join(server.dataDir, f), `/robot/${ROBOT}/event`);
+        const hit = events.find((e) => e.message.kind === 'mark' && JSON.stringify(e.message).includes(note));
+        if (hit) return hit;
+      }
+      return undefined;
+    }, 8000, 500);
+    expect(found.message.kind).toBe('mark');
+  });
+
+  it('a viewer token gets the page read-only and cannot drive', async () => {
+    const viewer = await openPage(TOKENS.viewer);
+    const vp = viewer.page;
+    try {
+      await waitFor('the viewer page to show the robot', async () => /IDLE|WATCHDOG|TELEOP/.test((await vp.locator('#mode').textContent()) ?? ''), 10_000);
+      const who = await api(server, TOKENS.viewer).get('/api/whoami');
+      if (who.status === 200) {
+        await waitFor('read-only state', async () => /READ-ONLY/.test((await vp.locator('#drive-state').textContent()) ?? ''), 5000);
+        expect(await vp.locator('#pad').isVisible()).toBe(false);
+        expect(await vp.locator('#mark').isVisible()).toBe(false);
+        expect(await vp.locator('#estop').isDisabled()).toBe(true);
+      }
+      await vp.keyboard.down('ArrowUp');
+      await holdsFor('the robot staying still for the viewer', async () => Math.abs(await speed()) < 0.002, 1500);
+      await vp.keyboard.up('ArrowUp');
+      expect(await vp.evaluate('window.msmr.framesSent()')).toBe(0);
+      await vp.screenshot({ path: screenshotPath('07-viewer') });
+    } finally {
+      await viewer.context.close();
+    }
+  });
+
+  it('the page draws the traces after driving a turn', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await page.keyboard.down('ArrowLeft');
+    await waitFor('the robot to turn', async () => Math.abs((await state()).cmd.omega) > 0.01, 5000);
+    const start = await state();
+    await waitFor('some travel', async () => {
+      const s = await state();
+      return Math.hypot(s.modules[0].x - start.modules[0].x, s.modules[0].y - start.modules[0].y) > 0.15;
+    }, 15_000, 100);
+    await page.keyboard.up('ArrowLeft');
+    await page.keyboard.up('ArrowUp');
+    await waitStill('the robot to stop');
+    await page.locator('#view-fit').click();
+    await page.screenshot({ path: screenshotPath('08-trace') });
+    const blue = await page.evaluate(() => {
+      const c = document.getElementById('pathview') as HTMLCanvasElement;
+      const d = c.getContext('2d')!.getImageData(0, 0, c.width, c.height).data;
+      let n = 0;
+      for (let i = 0; i < d.length; i += 4) if (d[i] < 60 && d[i + 1] > 70 && d[i + 1] < 110 && d[i + 2] > 230) n++;
+      return n;
+    });
+    expect(blue).toBeGreaterThan(100);
+  });
+});

@@ -1,0 +1,573 @@
+// The page's wiring: token and role, the fleet (polled robot list, one telemetry socket per
+// robot), the robot picked (RobotInfo, its teleop socket when the role allows), the inputs and
+// the drive loop with its safety rules, E-STOP / release / arm, marks, gains, and the views.
+// Each concept lives in its own module; this file only connects them.
+import './styles.css';
+import { Api, ApiError } from './api';
+import { chainJointAngles } from './chain';
+import { DriveController, type Cmd } from './drive';
+import { pollGamepads, GamepadDriver } from './input/gamepad';
+import { Joystick } from './input/joystick';
+import { attachKeyboard, isTyping, KeyboardState } from './input/keyboard';
+import { mix, NEUTRAL, scaleFromLimits, toCommand } from './input/mix';
+import { LatencyTracker } from './latency';
+import { RobotModel } from './robot';
+import { TelemetryLink } from './telemetry';
+import { TeleopLink } from './teleop';
+import { adoptToken, sessionTokenStore } from './token';
+import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type WhoAmI } from './types';
+import { Banners } from './view/banners';
+import { renderDrivePanel } from './view/drivepanel';
+import { FleetList } from './view/fleet';
+import { JointsPanel } from './view/joints';
+import { PathView } from './view/path';
+import { renderStatus } from './view/status';
+
+/** No telemetry for this long while driving: stop and forget held input. */
+const STALE_MS = 500;
+/** How often the drive loop runs (the frame scheduler keeps 20-50 Hz on top of it). */
+const TICK_MS = 10;
+const ROBOTS_POLL_MS = 1000;
+
+const $ = <T extends HTMLElement = HTMLElement>(id: string) => document.getElementById(id) as T;
+
+class App {
+  private readonly api: Api;
+  private who: WhoAmI | undefined;
+  private whoMissing = false;
+  private readonly models = new Map<string, RobotModel>();
+  private readonly telemetry = new Map<string, TelemetryLink>();
+  private readonly marks = new Map<string, MarkAnswer[]>();
+  private selected: string | undefined;
+  private teleop: TeleopLink | undefined;
+  private lease: { lease: LeaseView | null; you: boolean } | undefined;
+  /** This page's own arm latch: off after any e-stop it sees, on only by the Arm button. */
+  private localArmed = true;
+  private readonly latency = new LatencyTracker();
+  private readonly keyboard = new KeyboardState();
+  private readonly gamepad = new GamepadDriver();
+  private gamepadAxes = NEUTRAL;
+  private gamepadWhy = 'none';
+  private readonly joystick: Joystick;
+  private readonly drive: DriveController;
+  private readonly banners = new Banners($('banners'));
+  private readonly path: PathView;
+  private readonly joints = new JointsPanel($('joints'));
+  private readonly fleet: FleetList;
+  private speed = 0.5;
+  private infoMissing = false;
+
+  constructor(token: string) {
+    this.api = new Api(token, undefined, () => this.tokenRefused());
+    this.path = new PathView($<HTMLCanvasElement>('pathview'), DEFAULT_GEOMETRY);
+    this.path.onFollowChange = (on) => this.showFollow(on);
+    this.fleet = new FleetList($('fleet'), (id) => this.select(id));
+    this.joystick = new Joystick($('pad'), $('knob'), () => this.tick());
+    this.drive = new DriveController({
+      send: (c: Cmd) => this.teleop?.drive(c.v, c.omega) ?? false,
+      forgetInputs: () => {
+        this.keyboard.forget();
+        this.joystick.forget();
+        this.gamepad.forget();
+        this.gamepadAxes = NEUTRAL;
+      },
+      now: () => performance.now(),
+    });
+    this.bindControls();
+    attachKeyboard(window, this.keyboard, {
+      changed: () => this.tick(),
+      estop: () => void this.estop(),
+      mark: () => this.openMark(),
+      canDrive: () => this.canOperate && this.selected !== undefined,
+    });
+    // Space must never click a focused button on its keyup.
+    window.addEventListener('keyup', (e) => {
+      if (e.code === 'Space' && !isTyping(e.target)) e.preventDefault();
+    });
+    window.addEventListener('blur', () => this.drive.stopAndForget('the window lost focus'));
+    document.addEventListener('visibilitychange', () => {
+      if (document.visibilityState !== 'visible') this.drive.stopAndForget('the page was hidden');
+    });
+    window.addEventListener('gamepaddisconnected', () => this.drive.stopAndForget('the gamepad was disconnected'));
+    window.addEventListener('pagehide', () => this.drive.stopAndForget('the page closed'));
+    setInterval(() => this.tick(), TICK_MS);
+    setInterval(() => this.render(), 100);
+    (window as unknown as { msmr: unknown }).msmr = this.debugHook();
+    void this.start();
+  }
+
+  private get canOperate(): boolean {
+    return !this.who || this.who.role !== 'viewer';
+  }
+
+  private async start(): Promise<void> {
+    try {
+      this.who = await this.api.whoami();
+    } catch (e) {
+      if (e instanceof ApiError && e.missing) {
+        this.whoMissing = true;
+        this.banners.set('whoami', 'warn', 'This server has no /api/whoami yet: the page cannot tell your role and shows every control; the server still refuses what your token may not do.');
+      } else if (!(e instanceof ApiError && e.status === 401)) {
+        this.banners.set('whoami', 'error', `Cannot ask who you are: ${(e as Error).message}`);
+      }
+    }
+    ($('estop') as HTMLButtonElement).disabled = !this.canOperate;
+    if (!this.canOperate) $('estop').title = 'E-STOP needs an operator token';
+    await this.pollRobots();
+    setInterval(() => void this.pollRobots(), ROBOTS_POLL_MS);
+  }
+
+  private tokenRefused(): void {
+    sessionTokenStore().clear();
+    askForToken('The server refused this token (401). Paste a valid one.');
+  }
+
+  // --- fleet ---------------------------------------------------------------------------
+
+  private async pollRobots(): Promise<void> {
+    let list: RobotSummary[];
+    try {
+      list = await this.api.robots();
+      this.banners.clear('robots');
+    } catch (e) {
+      this.banners.set('robots', 'error', `Cannot list robots: ${(e as Error).message}`);
+      return;
+    }
+    for (const r of list) {
+      let m = this.models.get(r.id);
+      if (!m) {
+        m = new RobotModel(r.id);
+        this.models.set(r.id, m);
+        this.telemetry.set(
+          r.id,
+          new TelemetryLink(r.id, this.token, {
+            state: (s, at) => this.onState(r.id, s, at),
+            link: () => {},
+            closed: () => {},
+          }),
+        );
+      }
+      m.summary = r;
+    }
+    for (const [id, link] of this.telemetry)
+      if (!list.some((r) => r.id === id)) {
+        link.stop();
+        this.telemetry.delete(id);
+        this.models.delete(id);
+        if (this.selected === id) this.select(undefined);
+      }
+    if (this.selected === undefined && list.length) this.select(list[0].id);
+    const sel = this.selected && this.models.get(this.selected);
+    if (sel && sel.summary?.estop?.latched) this.sawEstop();
+  }
+
+  private get token(): string {
+    return sessionTokenStore().get() ?? '';
+  }
+
+  private onState(id: string, s: import('./types').RobotState, at: number): void {
+    const m = this.models.get(id);
+    if (!m) return;
+    m.ingest(s, at);
+    if (id !== this.selected) return;
+    this.latency.state(s, at);
+    if (s.mode === 'estop') this.sawEstop();
+    else if (this.drive.isBlockedBy('estop') && !m.summary?.estop?.latched) this.drive.setBlocker('estop', false);
+  }
+
+  /** The robot is e-stopped: stop, and stay disarmed until the operator arms again. */
+  private sawEstop(): void {
+    this.localArmed = false;
+    this.drive.setBlocker('estop', true, 'the robot is e-stopped');
+  }
+
+  private select(id: string | undefined): void {
+    if (id === this.selected) return;
+    this.drive.stopAndForget('another robot was picked');
+    this.teleop?.stop();
+    this.teleop = undefined;
+    this.lease = undefined;
+    this.latency.reset();
+    this.selected = id;
+    this.localArmed = true;
+    this.drive.setBlocker('estop', false);
+    this.infoMissing = false;
+    this.banners.clear('info');
+    this.banners.clear('teleop');
+    const m = id ? this.models.get(id) : undefined;
+    this.path.setModel(m, m?.info?.geometry ?? DEFAULT_GEOMETRY);
+    this.path.setMarks(id ? (this.marks.get(id) ?? []) : []);
+    this.renderMarks();
+    if (!id) return;
+    void this.loadInfo(id);
+    if (this.canOperate) this.openTeleop(id);
+  }
+
+  private async loadInfo(id: string): Promise<void> {
+    const m = this.models.get(id);
+    if (!m) return;
+    try {
+      const info = await this.api.info(id);
+      m.info = info;
+      this.banners.clear('info');
+      if (id !== this.selected) return;
+      this.path.setModel(m, info.geometry);
+      this.joints.setLimits(info.limits.joint_max, this.turnLimitAngles(m));
+      this.showGains(info.gains);
+    } catch (e) {
+      if (id !== this.selected) return;
+      if (e instanceof ApiError && e.missing) {
+        this.infoMissing = true;
+        this.banners.set('info', 'warn', `No RobotInfo for ${id} (${e.message}): drawing with the default geometry (Table 1), ±45° stops; gains in force unknown.`);
+      } else {
+        this.banners.set('info', 'warn', `RobotInfo of ${id} not available yet: ${(e as Error).message}. Retrying.`);
+        setTimeout(() => {
+          if (this.selected === id && !m.info) void this.loadInfo(id);
+        }, 3000);
+      }
+    }
+  }
+
+  private turnLimitAngles(m: RobotModel): number[] {
+    const info = m.info;
+    if (!info?.limits.curvature_max) return [];
+    return chainJointAngles(info.limits.curvature_max, info.modules, info.geometry);
+  }
+
+  // --- teleop ----------------------------------------------------------------------------
+
+  private openTeleop(id: string): void {
+    this.teleop = new TeleopLink(id, this.token, {
+      lease: (lease, you) => {
+        this.lease = { lease, you };
+      },
+      arm: () => {},
+      error: (msg) => {
+        this.banners.set('teleop', 'warn', `The server refused a drive frame: ${msg}`);
+      },
+      link: () => {},
+      opened: () => this.banners.clear('teleop-closed'),
+      closed: (why) => {
+        this.drive.stopAndForget('the teleop socket closed');
+        if (/403/.test(why)) this.banners.set('teleop-closed', 'error', 'The teleop socket was refused: this token may not drive.');
+      },
+      sent: (seq, at) => this.latency.sent(seq, at),
+    });
+  }
+
+  // --- the drive loop ---------------------------------------------------------------------
+
+  private tick(): void {
+    const now = performance.now();
+    const pad = this.gamepad.read(pollGamepads());
+    if (pad.disconnected) this.drive.stopAndForget('the gamepad was disconnected');
+    if (pad.estop) void this.estop();
+    this.gamepadAxes = pad.live ? pad.axes : NEUTRAL;
+    this.gamepadWhy = this.gamepad.connected ? (pad.live ? `driving (${this.gamepad.id.slice(0, 30)})` : pad.why) : 'none';
+
+    const sel = this.selected;
+    const link = sel ? this.telemetry.get(sel) : undefined;
+    const t = this.teleop;
+    this.drive.setBlocker('role', !this.canOperate, 'this token may only watch');
+    this.drive.setBlocker('robot', !sel, 'no robot picked');
+    this.drive.setBlocker('socket', this.canOperate && !!sel && !t?.open, 'the teleop socket is not connected');
+    this.drive.setBlocker('stale', !!sel && (!link || link.silenceMs(now) > STALE_MS), `no telemetry for ${STALE_MS} ms`);
+    const serverDisarmed = !!t && t.serverHasArm && !t.serverArmed;
+    this.drive.setBlocker('disarmed', !this.localArmed || serverDisarmed, 'disarmed after an e-stop: press ARM');
+    const m = sel ? this.models.get(sel) : undefined;
+    this.drive.setBlocker('offline', !!m?.summary && !m.summary.online, 'the robot is offline');
+
+    // Input pressed while blocked is dropped, so nothing starts by itself when it clears.
+    if (this.drive.blocked && (this.keyboard.active || this.joystick.active || this.gamepadAxes !== NEUTRAL)) {
+      this.keyboard.forget();
+      this.joystick.forget();
+      this.gamepad.forget();
+      this.gamepadAxes = NEUTRAL;
+    }
+    const axes = mix([this.keyboard.axes(), this.joystick.axes, this.gamepadAxes]);
+    const asked = toCommand(axes, scaleFromLimits(m?.info?.limits), this.speed);
+    this.drive.update(asked);
+  }
+
+  // --- commands ---------------------------------------------------------------------------
+
+  private async estop(): Promise<void> {
+    this.drive.stopAndForget('E-STOP pressed');
+    const id = this.selected;
+    if (!id) {
+      this.banners.set('estop', 'estop', 'E-STOP: no robot is picked. Pick one in the fleet list.');
+      return;
+    }
+    if (!this.canOperate) {
+      this.banners.set('estop', 'error', 'E-STOP needs an operator token: this one may only watch.');
+      return;
+    }
+    this.localArmed = false;
+    try {
+      await this.api.estop(id);
+      this.banners.clear('estop');
+    } catch (e) {
+      this.banners.set('estop', 'estop', `E-STOP of ${id} FAILED: ${(e as Error).message}. Stop the robot another way!`, {
+        label: 'Retry E-STOP',
+        run: () => void this.estop(),
+      });
+    }
+  }
+
+  private async release(): Promise<void> {
+    const id = this.selected;
+    if (!id) return;
+    try {
+      await this.api.release(id);
+      this.banners.set('estop', 'info', `E-stop of ${id} released. The robot stays still until you press ARM and drive.`);
+    } catch (e) {
+      this.banners.set('estop', 'error', `Release refused: ${(e as Error).message}`);
+    }
+  }
+
+  private arm(): void {
+    const m = this.selected ? this.models.get(this.selected) : undefined;
+    if (m?.state?.mode === 'estop' || m?.summary?.estop?.latched) return;
+    this.localArmed = true;
+    if (this.teleop?.serverHasArm) this.teleop.arm();
+    this.drive.setBlocker('estop', false);
+    this.tick();
+  }
+
+  private openMark(): void {
+    if (!this.canOperate || !this.selected) return;
+    const d = $<HTMLDialogElement>('mark-dialog');
+    if (d.open) return;
+    ($('mark-note') as HTMLInputElement).value = '';
+    // Not modal: E-STOP stays reachable while typing the note.
+    d.show();
+    $('mark-note').focus();
+  }
+
+  private async saveMark(note: string): Promise<void> {
+    const id = this.selected;
+    if (!id) return;
+    try {
+      const mk = await this.api.mark(id, note);
+      const list = this.marks.get(id) ?? [];
+      list.push(mk);
+      if (list.length > 200) list.shift();
+      this.marks.set(id, list);
+      this.path.setMarks(list);
+      this.renderMarks();
+      this.banners.set('mark', 'info', `Marked ${id} at x ${mk.x.toFixed(3)} m, y ${mk.y.toFixed(3)} m${mk.note ? `: “${mk.note}”` : ''}.`);
+    } catch (e) {
+      if (e instanceof ApiError && e.missing && !/robot/i.test(e.message)) {
+        this.banners.set('mark', 'warn', `This server cannot record marks yet (POST /api/robots/{id}/mark: ${e.message}).`);
+      } else {
+        this.banners.set('mark', 'error', `Mark not recorded: ${(e as Error).message}`);
+      }
+    }
+  }
+
+  private renderMarks(): void {
+    const ul = $('marks');
+    const list = (this.selected && this.marks.get(this.selected)) || [];
+    ul.replaceChildren(
+      ...list
+        .slice(-8)
+        .reverse()
+        .map((mk) => {
+          const li = document.createElement('li');
+          li.textContent = `⚑ (${mk.x.toFixed(2)}, ${mk.y.toFixed(2)}) ${mk.note}`;
+          return li;
+        }),
+    );
+  }
+
+  private showGains(g: { kp: number; ki: number; kd: number }): void {
+    for (const k of ['kp', 'ki', 'kd'] as const) {
+      const input = $<HTMLInputElement>(k);
+      if (document.activeElement !== input) input.value = String(g[k]);
+    }
+  }
+
+  private async applyGains(): Promise<void> {
+    const id = this.selected;
+    if (!id) return;
+    const read = (k: string) => Number($<HTMLInputElement>(k).value);
+    const g = { kp: read('kp'), ki: read('ki'), kd: read('kd') };
+    const msg = $('gains-msg');
+    if (![g.kp, g.ki, g.kd].every((x) => Number.isFinite(x) && x >= 0 && x <= 1000)) {
+      msg.textContent = 'Gains must be numbers from 0 to 1000.';
+      msg.className = 'msg err';
+      return;
+    }
+    msg.textContent = 'Sending…';
+    msg.className = 'msg';
+    try {
+      await this.api.gains(id, g);
+      msg.textContent = 'Sent; reading back the gains in force…';
+      // The robot applies them on its own time: read RobotInfo back to show what is in force.
+      for (let i = 0; i < 10; i++) {
+        await new Promise((r) => setTimeout(r, 200));
+        const info = await this.api.info(id).catch(() => undefined);
+        if (!info) break;
+        const m = this.models.get(id);
+        if (m) m.info = info;
+        if (info.gains.kp === g.kp && info.gains.ki === g.ki && info.gains.kd === g.kd) {
+          this.showGains(info.gains);
+          msg.textContent = `In force: Kp ${info.gains.kp}, Ki ${info.gains.ki}, Kd ${info.gains.kd}`;
+          msg.className = 'msg ok';
+          return;
+        }
+      }
+      msg.textContent = this.infoMissing ? 'Sent (this server cannot show the gains in force).' : 'Sent, but RobotInfo does not show them yet.';
+    } catch (e) {
+      msg.textContent = e instanceof ApiError && e.status === 409 ? `Refused: ${e.message} (someone else holds the lease)` : `Refused: ${(e as Error).message}`;
+      msg.className = 'msg err';
+    }
+  }
+
+  // --- controls and rendering -------------------------------------------------------------
+
+  private bindControls(): void {
+    $('estop').addEventListener('click', () => void this.estop());
+    $('arm').addEventListener('click', () => this.arm());
+    $('release').addEventListener('click', () => {
+      if (!this.selected) return;
+      $('release-robot').textContent = this.selected;
+      $<HTMLDialogElement>('release-dialog').show();
+      $('release-cancel').focus();
+    });
+    $<HTMLDialogElement>('release-dialog').addEventListener('close', () => {
+      if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm') void this.release();
+    });
+    $('mark').addEventListener('click', () => this.openMark());
+    $<HTMLDialogElement>('mark-dialog').addEventListener('close', () => {
+      const d = $<HTMLDialogElement>('mark-dialog');
+      if (d.returnValue === 'save') void this.saveMark($<HTMLInputElement>('mark-note').value.trim());
+    });
+    $('drop-lease').addEventListener('click', async () => {
+      if (!this.selected) return;
+      this.drive.stopAndForget('the lease was given up');
+      await this.api.dropLease(this.selected).catch((e) => this.banners.set('lease', 'error', (e as Error).message));
+    });
+    $('gains').addEventListener('submit', (e) => {
+      e.preventDefault();
+      void this.applyGains();
+    });
+    const speed = $<HTMLInputElement>('speed');
+    const showSpeed = () => {
+      this.speed = Number(speed.value) / 100;
+      $('speed-out').textContent = `${speed.value}%`;
+    };
+    speed.addEventListener('input', showSpeed);
+    showSpeed();
+    $('view-follow').addEventListener('click', () => this.showFollow(!this.path.follow, true));
+    $('view-fit').addEventListener('click', () => {
+      this.showFollow(false, true);
+      this.path.fit();
+    });
+    $('view-zoom-in').addEventListener('click', () => this.path.zoom(1.5));
+    $('view-zoom-out').addEventListener('click', () => this.path.zoom(1 / 1.5));
+    $<HTMLSelectElement>('trace-length').addEventListener('change', (e) =>
+      this.path.setTraceSeconds(Number((e.target as HTMLSelectElement).value)),
+    );
+    this.path.setTraceSeconds(Number($<HTMLSelectElement>('trace-length').value));
+    $('trace-clear').addEventListener('click', () => {
+      const m = this.selected ? this.models.get(this.selected) : undefined;
+      m?.clearTraces();
+      this.path.invalidate();
+    });
+  }
+
+  private showFollow(on: boolean, apply = false): void {
+    if (apply) this.path.setFollow(on);
+    const b = $('view-follow');
+    b.classList.toggle('on', on);
+    b.setAttribute('aria-pressed', String(on));
+  }
+
+  private render(): void {
+    const now = performance.now();
+    const id = this.selected;
+    const m = id ? this.models.get(id) : undefined;
+    const link = id ? this.telemetry.get(id) : undefined;
+    const s = m?.state;
+    const stale = !!link && link.silenceMs(now) > STALE_MS;
+    const online = m?.summary ? m.summary.online : !!s;
+    const latched = s?.mode === 'estop' || !!m?.summary?.estop?.latched;
+    const lat = this.latency.summary(now);
+    renderStatus(
+      {
+        robot: id,
+        mode: !id ? 'none' : !online ? 'offline' : latched ? 'estop' : !s || stale ? 'stale' : s.mode,
+        lease: this.lease ? this.lease.lease : m?.summary?.lease,
+        leaseIsMe: !!this.lease?.you,
+        telemetry: link?.state,
+        teleop: this.teleop?.state,
+        rateHz: link ? link.rate.rate(now) : 0,
+        rtt: lat.rtt,
+        apply: lat.apply,
+        who: this.who,
+        whoMissing: this.whoMissing,
+      },
+      now,
+    );
+    const t = this.teleop;
+    renderDrivePanel({
+      canOperate: this.canOperate,
+      driving: this.drive.scheduler.driving,
+      blocked: this.drive.blockReasons().filter((r) => r !== 'the robot is e-stopped'),
+      stoppedWhy: this.drive.stoppedWhy,
+      needArm: !this.localArmed || (!!t && t.serverHasArm && !t.serverArmed),
+      latched,
+      asked: this.drive.asked,
+      clamped: s?.cmd,
+      gamepad: this.gamepadWhy,
+      hasRobot: !!id,
+    });
+    if (m) {
+      this.joints.update(m, now);
+      if (m.info) this.joints.setLimits(m.info.limits.joint_max, this.turnLimitAngles(m));
+      if (m.info) this.showGainsIfIdle(m.info.gains);
+    }
+    this.fleet.render([...this.models.values()], id, now);
+  }
+
+  private showGainsIfIdle(g: { kp: number; ki: number; kd: number }): void {
+    const form = $('gains');
+    if (form.contains(document.activeElement)) return;
+    if ($('gains-msg').textContent === 'Sending…') return;
+    this.showGains(g);
+  }
+
+  private debugHook() {
+    return {
+      drive: this.drive,
+      latency: this.latency,
+      models: this.models,
+      path: this.path,
+      selected: () => this.selected,
+      teleopOpen: () => !!this.teleop?.open,
+      lastSent: () => this.teleop?.lastSent,
+      framesSent: () => this.teleop?.framesSent ?? 0,
+    };
+  }
+}
+
+function askForToken(why?: string): void {
+  const d = $<HTMLDialogElement>('token-dialog');
+  if (why) $('token-why').textContent = why;
+  if (!d.open) d.showModal();
+  $('token-form').addEventListener(
+    'submit',
+    () => {
+      const t = $<HTMLInputElement>('token-input').value.trim();
+      if (!t) return;
+      sessionTokenStore().set(t);
+      location.reload();
+    },
+    { once: true },
+  );
+}
+
+const token = adoptToken(sessionTokenStore());
+if (token) new App(token);
+else askForToken();

@@ -1,0 +1,46 @@
+// Messages across the top of the page, one per key (a missing endpoint, a refused token, an
+// e-stop the server refused, the teleop socket's last refusal), each set and cleared by key.
+
+export type BannerKind = 'info' | 'warn' | 'error' | 'estop';
+
+export class Banners {
+  private readonly items = new Map<string, HTMLElement>();
+  constructor(private readonly root: HTMLElement) {}
+
+  set(key: string, kind: BannerKind, text: string, action?: { label: string; run: () => void }): void {
+    let el = this.items.get(key);
+    if (!el) {
+      el = document.createElement('div');
+      el.dataset.banner = key;
+      this.items.set(key, el);
+      this.root.append(el);
+    }
+    el.className = `banner ${kind}`;
+    const span = document.createElement('span');
+    span.textContent = text;
+    const parts: HTMLElement[] = [span];
+    if (action) {
+      const b = document.createElement('button');
+      b.type = 'button';
+      b.textContent = action.label;
+      b.addEventListener('click', action.run);
+      parts.push(b);
+    }
+    const close = document.createElement('button');
+    close.type = 'button';
+    close.textContent = 'Dismiss';
+    close.className = 'subtle';
+    close.addEventListener('click', () => this.clear(key));
+    parts.push(close);
+    el.replaceChildren(...parts);
+  }
+
+  has(key: string): boolean {
+    return this.items.has(key);
+  }
+
+  clear(key: string): void {
+    this.items.get(key)?.remove();
+    this.items.delete(key);
+  }
+}

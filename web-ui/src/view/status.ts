@@ -1,0 +1,81 @@
+// The status bar: the robot's mode in words and colour (from telemetry, never from a button),
+// who holds the control lease and whether it is this page, both sockets' link state, the state
+// rate, the command round trip p50/p95 and the agent's apply delay, and who this page is.
+import type { LinkState } from '../socket';
+import type { Mode, LeaseView, WhoAmI } from '../types';
+
+export const MODE_WORDS: Record<Mode | 'offline' | 'none' | 'stale', string> = {
+  idle: 'IDLE',
+  teleop: 'TELEOP',
+  api: 'API DRIVE',
+  watchdog: 'WATCHDOG STOP',
+  estop: 'E-STOPPED',
+  fault: 'FAULT',
+  offline: 'OFFLINE',
+  none: 'NO ROBOT',
+  stale: 'NO TELEMETRY',
+};
+
+const $ = (id: string) => document.getElementById(id)!;
+
+export function linkText(s: LinkState | undefined, nowMs: number): { text: string; cls: string } {
+  if (!s) return { text: 'not used', cls: '' };
+  switch (s.kind) {
+    case 'open':
+      return { text: 'connected', cls: 'ok' };
+    case 'connecting':
+      return { text: s.attempt ? `reconnecting (try ${s.attempt + 1})` : 'connecting', cls: 'wait' };
+    case 'waiting':
+      return { text: `lost: retry in ${Math.max(0, Math.ceil((s.retryAt - nowMs) / 1000))} s`, cls: 'bad' };
+    case 'stopped':
+      return { text: 'closed', cls: '' };
+  }
+}
+
+export interface StatusModel {
+  robot: string | undefined;
+  mode: Mode | 'offline' | 'none' | 'stale';
+  lease: LeaseView | null | undefined;
+  leaseIsMe: boolean;
+  telemetry: LinkState | undefined;
+  teleop: LinkState | undefined;
+  rateHz: number;
+  rtt: { n: number; p50: number; p95: number };
+  apply: { n: number; p50: number };
+  who: WhoAmI | undefined;
+  whoMissing: boolean;
+}
+
+const ms = (x: number) => (Number.isFinite(x) ? (x < 10 ? x.toFixed(1) : x.toFixed(0)) : '—');
+
+export function renderStatus(m: StatusModel, nowMs: number): void {
+  $('robot-name').textContent = m.robot ?? '—';
+  const mode = $('mode');
+  mode.textContent = MODE_WORDS[m.mode];
+  mode.className = `mode mode-${m.mode === 'stale' ? 'offline' : m.mode}`;
+  mode.dataset.mode = m.mode;
+  const lease = $('lease');
+  if (!m.lease) {
+    lease.textContent = 'free';
+    lease.className = '';
+  } else if (m.leaseIsMe) {
+    lease.textContent = `THIS PAGE (${m.lease.holder})`;
+    lease.className = 'you';
+  } else {
+    lease.textContent = `${m.lease.holder} (${m.lease.source})`;
+    lease.className = 'other';
+  }
+  for (const [id, s] of [
+    ['link-telemetry', m.telemetry],
+    ['link-teleop', m.teleop],
+  ] as const) {
+    const t = linkText(s, nowMs);
+    const e = $(id);
+    e.textContent = t.text;
+    e.className = `link ${t.cls}`;
+  }
+  $('rate').textContent = m.rateHz > 0 ? `${m.rateHz.toFixed(0)} Hz` : '—';
+  $('latency').textContent = m.rtt.n ? `${ms(m.rtt.p50)} / ${ms(m.rtt.p95)} ms` : '—';
+  $('apply').textContent = m.apply.n ? `${ms(m.apply.p50)} ms` : '—';
+  $('whoami').textContent = m.who ? `${m.who.name} (${m.who.role})` : m.whoMissing ? 'role unknown' : '—';
+}
