@@ -30,22 +30,26 @@ function rect(cx: number, cy: number, c: number, s: number, len: number, wid: nu
   return corners.map(([a, b]) => [ox + a * c - b * s, oy + a * s + b * c]);
 }
 
-/** Body length: a little under the shorter of 2 d1 and 2 d2 so that neighbours do not
- * overlap at the joint. */
+/** Body length: well under the shorter of 2 d1 and 2 d2, so that neighbours leave the joint
+ * free and do not overlap in a turn (RobotInfo carries no body size). */
 export function bodyLength(g: Geometry): number {
-  return 1.6 * Math.min(g.d1, g.d2);
+  return 1.5 * Math.min(g.d1, g.d2);
+}
+
+/** Body width: between the wheels. */
+export function bodyWidth(g: Geometry): number {
+  return Math.max(g.w - 2 * g.r_w, g.w * 0.5);
 }
 
 export function moduleShape(x: number, y: number, theta: number, g: Geometry): ModuleShape {
   const c = Math.cos(theta);
   const s = Math.sin(theta);
   const len = bodyLength(g);
-  const bodyWidth = Math.max(g.w - 2 * 0.35 * g.r_w, g.w * 0.5);
   const wheelLen = 2 * g.r_w;
   const wheelWid = 0.5 * g.r_w;
   return {
     centre: [x, y],
-    body: rect(x, y, c, s, len, bodyWidth),
+    body: rect(x, y, c, s, len, bodyWidth(g)),
     wheels: [rect(x, y, c, s, wheelLen, wheelWid, g.w / 2), rect(x, y, c, s, wheelLen, wheelWid, -g.w / 2)],
     nose: [x + (len / 2) * c, y + (len / 2) * s],
   };

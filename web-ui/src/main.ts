@@ -240,6 +240,9 @@ class App {
     this.teleop = new TeleopLink(id, this.token, {
       lease: (lease, you) => {
         this.lease = { lease, you };
+        // The fleet list shows the news at once rather than at the next poll.
+        const m = this.models.get(id);
+        if (m?.summary) m.summary = { ...m.summary, lease };
       },
       arm: () => {},
       error: (msg) => {
@@ -357,7 +360,7 @@ class App {
       this.renderMarks();
       this.banners.set('mark', 'info', `Marked ${id} at x ${mk.x.toFixed(3)} m, y ${mk.y.toFixed(3)} m${mk.note ? `: “${mk.note}”` : ''}.`);
     } catch (e) {
-      if (e instanceof ApiError && e.missing && !/robot/i.test(e.message)) {
+      if (e instanceof ApiError && (e.status === 405 || (e.status === 404 && /no endpoint/i.test(e.message)))) {
         this.banners.set('mark', 'warn', `This server cannot record marks yet (POST /api/robots/{id}/mark: ${e.message}).`);
       } else {
         this.banners.set('mark', 'error', `Mark not recorded: ${(e as Error).message}`);
@@ -438,6 +441,8 @@ class App {
     $<HTMLDialogElement>('release-dialog').addEventListener('close', () => {
       if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm') void this.release();
     });
+    $('release-cancel').addEventListener('click', () => $<HTMLDialogElement>('release-dialog').close('cancel'));
+    $('mark-cancel').addEventListener('click', () => $<HTMLDialogElement>('mark-dialog').close('cancel'));
     $('mark').addEventListener('click', () => this.openMark());
     $<HTMLDialogElement>('mark-dialog').addEventListener('close', () => {
       const d = $<HTMLDialogElement>('mark-dialog');

@@ -32,6 +32,16 @@ function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: 
 
 const fmt = (x: number | undefined, digits = 2) => (x === undefined || !Number.isFinite(x) ? '—' : x.toFixed(digits));
 
+/** A y range that never collapses: at least ±minHalf around the data's middle, padded. */
+function yRange(minHalf: number): uPlot.Range.Function {
+  return (_u, min, max) => {
+    if (!Number.isFinite(min) || !Number.isFinite(max)) return [-minHalf, minHalf];
+    const mid = (min + max) / 2;
+    const half = Math.max(minHalf, ((max - min) / 2) * 1.1);
+    return [mid - half, mid + half];
+  };
+}
+
 function axisStyle(): uPlot.Axis {
   return {
     stroke: '#c9d1d9',
@@ -102,10 +112,10 @@ export class JointsPanel {
         title: 'Angle (°): measured, desired, error',
         width: 300,
         height: 150,
-        scales: { x, y: { auto: true } },
+        scales: { x, y: { auto: true, range: yRange(2) } },
         legend: { show: true, live: false },
         cursor: { show: false },
-        axes: [{ ...axisStyle(), values: (_u, ticks) => ticks.map((t) => `${Math.round(t - (this.tNow ?? 0))}s`) }, axisStyle()],
+        axes: [this.timeAxis(), axisStyle()],
         series: [
           {},
           { label: 'measured', stroke: '#ffffff', width: 2 },
@@ -121,10 +131,10 @@ export class JointsPanel {
         title: 'PID terms (rad/s)',
         width: 300,
         height: 150,
-        scales: { x: { time: false }, y: { auto: true } },
+        scales: { x: { time: false }, y: { auto: true, range: yRange(0.05) } },
         legend: { show: true, live: false },
         cursor: { show: false },
-        axes: [{ ...axisStyle(), values: (_u, ticks) => ticks.map((t) => `${Math.round(t - (this.tNow ?? 0))}s`) }, axisStyle()],
+        axes: [this.timeAxis(), axisStyle()],
         series: [
           {},
           { label: 'p', stroke: '#ff6b6b', width: 1.5 },
@@ -140,6 +150,15 @@ export class JointsPanel {
   }
 
   private tNow: number | undefined;
+
+  /** The x axis: ticks every 5 s back from now, labelled relative to now. */
+  private timeAxis(): uPlot.Axis {
+    return {
+      ...axisStyle(),
+      splits: () => Array.from({ length: 7 }, (_, k) => (this.tNow ?? 0) - HISTORY_S + 5 * k),
+      values: (_u, ticks) => ticks.map((t) => `${Math.round(t - (this.tNow ?? 0))} s`),
+    };
+  }
 
   private resize(): void {
     for (const v of this.views) {

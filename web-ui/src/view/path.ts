@@ -32,6 +32,8 @@ export class PathView {
   readonly frameTimes = new Ring(600, 1);
   private readonly pointers = new Map<number, { x: number; y: number }>();
   private fittedOnce = false;
+  /** When the chain was first drawn (performance clock), for the benchmark. */
+  firstChainAt: number | undefined;
 
   constructor(
     private readonly canvas: HTMLCanvasElement,
@@ -201,7 +203,10 @@ export class PathView {
     this.drawGrid();
     if (m) this.drawTraces(m);
     this.drawMarks();
-    if (m?.state) this.drawChain(m);
+    if (m?.state) {
+      this.drawChain(m);
+      this.firstChainAt ??= performance.now();
+    }
     this.drawScaleBar();
     if (!m?.state) {
       ctx.fillStyle = '#333';
