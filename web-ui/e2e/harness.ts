@@ -26,7 +26,8 @@ export interface Server {
   stop(): Promise<void>;
 }
 
-export async function startServer(simRobots = 1): Promise<Server> {
+/** Starts a server; `bind` defaults to a free port (give the old origin's port to restart one). */
+export async function startServer(simRobots = 1, bind = '127.0.0.1:0'): Promise<Server> {
   if (!existsSync(SERVER_BIN)) throw new Error(`no server binary at ${SERVER_BIN} (set MSMR_SERVER_BIN)`);
   const dir = mkdtempSync(join(tmpdir(), 'msmr-e2e-'));
   const dataDir = join(dir, 'data');
@@ -43,7 +44,7 @@ export async function startServer(simRobots = 1): Promise<Server> {
       '',
     ].join('\n'),
   );
-  const proc = spawn(SERVER_BIN, ['--config', config, '--bind', '127.0.0.1:0', '--sim-robots', String(simRobots), '--data-dir', dataDir], {
+  const proc = spawn(SERVER_BIN, ['--config', config, '--bind', bind, '--sim-robots', String(simRobots), '--data-dir', dataDir], {
     stdio: ['ignore', 'pipe', 'pipe'],
   });
   let out = '';

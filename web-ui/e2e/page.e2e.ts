@@ -76,7 +76,7 @@ async function openPage(token: string): Promise<{ context: BrowserContext; page:
   return { context, page: p };
 }
 
-const modeText = () => page.locator('#mode').textContent();
+const modeText = () => page.locator('#mode-word').textContent();
 const hook = <T>(fn: string) => page.evaluate(`(() => { const m = window.msmr; return ${fn}; })()`) as Promise<T>;
 
 async function waitStill(what: string): Promise<void> {
@@ -314,7 +314,7 @@ describe('operator page', () => {
     const viewer = await openPage(TOKENS.viewer);
     const vp = viewer.page;
     try {
-      await waitFor('the viewer page to show the robot', async () => /IDLE|WATCHDOG|TELEOP/.test((await vp.locator('#mode').textContent()) ?? ''), 10_000);
+      await waitFor('the viewer page to show the robot', async () => /IDLE|WATCHDOG|TELEOP/.test((await vp.locator('#mode-word').textContent()) ?? ''), 10_000);
       const who = await api(server, TOKENS.viewer).get('/api/whoami');
       if (who.status === 200) {
         await waitFor('read-only state', async () => /READ-ONLY/.test((await vp.locator('#drive-state').textContent()) ?? ''), 5000);
@@ -355,5 +355,38 @@ describe('operator page', () => {
       return n;
     });
     expect(blue).toBeGreaterThan(100);
+  });
+
+  // Last: it restarts the server.
+  it('both sockets reconnect with back-off, shown, and never drive on reconnect', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    const port = new URL(server.origin).port;
+    await server.stop();
+    await waitFor('the page to show both links lost', async () => {
+      const t = (await page.locator('#link-telemetry').textContent()) ?? '';
+      const d = (await page.locator('#link-teleop').textContent()) ?? '';
+      return /lost|reconnecting/.test(t) && /lost|reconnecting/.test(d);
+    }, 5000);
+    expect(await page.locator('#drive-state').textContent()).toMatch(/NOT DRIVING|STOPPED/);
+    await page.screenshot({ path: screenshotPath('09-reconnecting') });
+    server = await startServer(1, `127.0.0.1:${port}`);
+    await waitFor('both links back', async () => {
+      const t = (await page.locator('#link-telemetry').textContent()) ?? '';
+      const d = (await page.locator('#link-teleop').textContent()) ?? '';
+      return t === 'connected' && d === 'connected';
+    }, 30_000, 100);
+    await waitFor('telemetry flowing again', () => hook<boolean>('!m.drive.isBlockedBy("stale")'), 10_000);
+    const frames = await hook<number>('m.framesSent()');
+    // The key was held all along: the new connection must not drive.
+    await holdsFor('the robot still after reconnecting', async () => Math.abs(await speed()) < 0.002, 1500);
+    expect(await hook<number>('m.framesSent()')).toBe(frames);
+    await page.keyboard.up('ArrowUp');
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move when pressed again', async () => (await speed()) > 0.01, 5000);
+    await page.keyboard.up('ArrowUp');
+    await waitStill('the robot to stop');
   });
 });

@@ -512,6 +512,7 @@ class App {
         apply: lat.apply,
         who: this.who,
         whoMissing: this.whoMissing,
+        estopBy: m?.summary?.estop?.by,
       },
       now,
     );

@@ -50,7 +50,7 @@ export function renderDrivePanel(m: DrivePanelModel): void {
   state.className = `drive-state ${cls}`;
   $('arm').classList.toggle('hidden', !(m.canOperate && m.needArm && !m.latched && m.hasRobot));
   $('release').classList.toggle('hidden', !(m.canOperate && m.latched));
-  for (const id of ['pad', 'mark', 'drop-lease', 'gains-apply']) $(id).classList.toggle('hidden', !m.canOperate);
+  for (const id of ['pad', 'mark', 'drop-lease', 'gains-apply', 'speed-label', 'keys-hint', 'gamepad']) $(id).classList.toggle('hidden', !m.canOperate);
   $('pad').classList.toggle('disabled', m.blocked.length > 0 || m.latched);
   for (const id of ['kp', 'ki', 'kd']) ($(id) as HTMLInputElement).readOnly = !m.canOperate;
   $('asked-v').textContent = f3(m.asked.v);

@@ -40,7 +40,7 @@ export class FleetList {
       const lease = m.summary?.lease;
       it.meta.textContent = [
         lease ? `lease: ${lease.holder} (${lease.source})` : 'lease: free',
-        `speed ${v === undefined ? '—' : (v * 100).toFixed(1) + ' cm/s'}`,
+        `speed ${v === undefined ? '—' : (Math.abs(v) < 5e-4 ? 0 : v * 100).toFixed(1) + ' cm/s'}`,
         `last state ${Number.isFinite(age) ? (age < 1 ? '<1 s' : age.toFixed(0) + ' s') + ' ago' : 'never'}`,
       ].join('\n');
       if (m.version !== it.drawnVersion && nowMs - it.drawnAt > 500) {

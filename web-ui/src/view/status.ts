@@ -8,12 +8,25 @@ export const MODE_WORDS: Record<Mode | 'offline' | 'none' | 'stale', string> = {
   idle: 'IDLE',
   teleop: 'TELEOP',
   api: 'API DRIVE',
-  watchdog: 'WATCHDOG STOP',
+  watchdog: 'WATCHDOG',
   estop: 'E-STOPPED',
   fault: 'FAULT',
   offline: 'OFFLINE',
   none: 'NO ROBOT',
   stale: 'NO TELEMETRY',
+};
+
+/** A line under the mode word saying what it means. */
+export const MODE_HINTS: Record<Mode | 'offline' | 'none' | 'stale', string> = {
+  idle: 'no command in force',
+  teleop: 'driven by a person (teleop)',
+  api: 'driven over the HTTP API',
+  watchdog: 'stopped: commands stopped coming',
+  estop: 'latched: release to continue',
+  fault: 'the robot reports a fault',
+  offline: 'the robot is not on the network',
+  none: 'pick a robot in the fleet list',
+  stale: 'no state for over 500 ms',
 };
 
 const $ = (id: string) => document.getElementById(id)!;
@@ -44,6 +57,8 @@ export interface StatusModel {
   apply: { n: number; p50: number };
   who: WhoAmI | undefined;
   whoMissing: boolean;
+  /** Who engaged the e-stop, when the server says. */
+  estopBy?: string | null;
 }
 
 const ms = (x: number) => (Number.isFinite(x) ? (x < 10 ? x.toFixed(1) : x.toFixed(0)) : '—');
@@ -51,7 +66,8 @@ const ms = (x: number) => (Number.isFinite(x) ? (x < 10 ? x.toFixed(1) : x.toFix
 export function renderStatus(m: StatusModel, nowMs: number): void {
   $('robot-name').textContent = m.robot ?? '—';
   const mode = $('mode');
-  mode.textContent = MODE_WORDS[m.mode];
+  $('mode-word').textContent = MODE_WORDS[m.mode];
+  $('mode-hint').textContent = m.mode === 'estop' && m.estopBy ? `latched by ${m.estopBy}: release to continue` : MODE_HINTS[m.mode];
   mode.className = `mode mode-${m.mode === 'stale' ? 'offline' : m.mode}`;
   mode.dataset.mode = m.mode;
   const lease = $('lease');
