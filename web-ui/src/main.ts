@@ -252,6 +252,7 @@ class App {
       opened: () => this.banners.clear('teleop-closed'),
       closed: (why) => {
         this.drive.stopAndForget('the teleop socket closed');
+        this.lease = undefined;
         if (/403/.test(why)) this.banners.set('teleop-closed', 'error', 'The teleop socket was refused: this token may not drive.');
       },
       sent: (seq, at) => this.latency.sent(seq, at),
@@ -274,7 +275,11 @@ class App {
     this.drive.setBlocker('role', !this.canOperate, 'this token may only watch');
     this.drive.setBlocker('robot', !sel, 'no robot picked');
     this.drive.setBlocker('socket', this.canOperate && !!sel && !t?.open, 'the teleop socket is not connected');
-    this.drive.setBlocker('stale', !!sel && (!link || link.silenceMs(now) > STALE_MS), `no telemetry for ${STALE_MS} ms`);
+    this.drive.setBlocker(
+      'stale',
+      !!sel && (!link || link.state.kind !== 'open' || link.silenceMs(now) > STALE_MS),
+      `no telemetry for ${STALE_MS} ms`,
+    );
     const serverDisarmed = !!t && t.serverHasArm && !t.serverArmed;
     this.drive.setBlocker('disarmed', !this.localArmed || serverDisarmed, 'disarmed after an e-stop: press ARM');
     const m = sel ? this.models.get(sel) : undefined;
@@ -495,7 +500,7 @@ class App {
     const m = id ? this.models.get(id) : undefined;
     const link = id ? this.telemetry.get(id) : undefined;
     const s = m?.state;
-    const stale = !!link && link.silenceMs(now) > STALE_MS;
+    const stale = !!link && (link.silenceMs(now) > STALE_MS || link.state.kind !== 'open');
     const online = m?.summary ? m.summary.online : !!s;
     const latched = s?.mode === 'estop' || !!m?.summary?.estop?.latched;
     const lat = this.latency.summary(now);

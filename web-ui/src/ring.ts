@@ -65,6 +65,12 @@ export class Ring {
     return lo;
   }
 
+  /** The storage, for hot loops: record i (oldest first) starts at
+   * `((start + i) % capacity) * width`. Read only. */
+  raw(): { data: Float64Array; start: number; count: number } {
+    return { data: this.data, start: this.start, count: this.count };
+  }
+
   /** Field `k` of every record, oldest first, into `out` (resized copy when too short). */
   column(k: number, out?: Float64Array): Float64Array {
     const dst = out && out.length >= this.count ? out : new Float64Array(this.count);

@@ -254,17 +254,28 @@ export class PathView {
     const from = m.now - this.traceSeconds;
     ctx.lineJoin = 'round';
     ctx.lineCap = 'round';
+    // The transform inlined (no allocation per point): sx = ox + x * k, sy = oy - y * k.
+    const kpx = vp.pxPerM;
+    const ox = vp.width / 2 - vp.cx * kpx;
+    const oy = vp.height / 2 + vp.cy * kpx;
     for (let k = m.traces.length - 1; k >= 0; k--) {
       const r = m.traces[k];
       if (!r || r.length < 2) continue;
+      const { data, start: s0, count } = r.raw();
+      const cap = r.capacity;
+      const w = r.width;
       ctx.beginPath();
       let lx = NaN;
       let ly = NaN;
       let n = 0;
-      const start = r.lowerBound(from, 0);
-      const last = r.length - 1;
-      for (let i = start; i <= last; i++) {
-        const [sx, sy] = vp.toScreen(r.get(i, 1), r.get(i, 2));
+      const first = r.lowerBound(from, 0);
+      const last = count - 1;
+      for (let i = first; i <= last; i++) {
+        let slot = s0 + i;
+        if (slot >= cap) slot -= cap;
+        const b = slot * w;
+        const sx = ox + data[b + 1] * kpx;
+        const sy = oy - data[b + 2] * kpx;
         // Screen-space decimation: a point within 1.5 px of the last one drawn adds nothing.
         if (n > 0 && i !== last && Math.abs(sx - lx) < 1.5 && Math.abs(sy - ly) < 1.5) continue;
         if (n === 0) ctx.moveTo(sx, sy);
