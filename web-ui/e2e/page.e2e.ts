@@ -266,11 +266,11 @@ describe('operator page', () => {
     await page.locator('#arm').click();
   });
 
-  it('a gains edit shows in RobotInfo', async () => {
+  it('a gains edit shows in RobotInfo', async (t) => {
     const info = await op().get<{ gains: { kp: number; ki: number; kd: number } }>(`/api/robots/${ROBOT}/info`);
     if (info.status === 404) {
-      console.warn('SKIPPED in effect: this server has no GET /api/robots/{id}/info yet');
-      return;
+      console.warn('skipped: this server has no GET /api/robots/{id}/info yet');
+      t.skip();
     }
     const want = { kp: 1.25, ki: 0.5, kd: 0.125 };
     await page.fill('#kp', String(want.kp));
@@ -284,7 +284,7 @@ describe('operator page', () => {
     await waitFor('the page to say they are in force', async () => /In force/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
   });
 
-  it('a mark lands in the session file', async () => {
+  it('a mark lands in the session file', async (t) => {
     const note = `weld crack e2e ${Date.now()}`;
     await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
     await page.keyboard.press('KeyM');
@@ -294,8 +294,8 @@ describe('operator page', () => {
     const probe = await op().call('POST', `/api/robots/${ROBOT}/mark`, { note: 'probe' });
     if (probe.status === 404 || probe.status === 405) {
       await waitFor('the page to say marks are not available', async () => /cannot record marks/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
-      console.warn('SKIPPED in effect: this server has no POST /api/robots/{id}/mark yet');
-      return;
+      console.warn('skipped: this server has no POST /api/robots/{id}/mark yet (the page said so)');
+      t.skip();
     }
     await waitFor('the page to confirm the mark', async () => /Marked/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
     const found = await waitFor('the mark event in the session file', () => {

@@ -11,6 +11,7 @@ import { Joystick } from './input/joystick';
 import { attachKeyboard, isTyping, KeyboardState } from './input/keyboard';
 import { mix, NEUTRAL, scaleFromLimits, toCommand } from './input/mix';
 import { LatencyTracker } from './latency';
+import { Previewer } from './preview';
 import { RobotModel } from './robot';
 import { TelemetryLink } from './telemetry';
 import { TeleopLink } from './teleop';
@@ -55,12 +56,14 @@ class App {
   private readonly joints = new JointsPanel($('joints'));
   private readonly fleet: FleetList;
   private speed = 0.5;
+  private readonly previewer: Previewer;
   private infoMissing = false;
 
   constructor(token: string) {
     this.api = new Api(token, undefined, () => this.tokenRefused());
     this.path = new PathView($<HTMLCanvasElement>('pathview'), DEFAULT_GEOMETRY);
     this.path.onFollowChange = (on) => this.showFollow(on);
+    this.previewer = new Previewer((cmd) => (this.selected ? this.api.preview(this.selected, cmd) : Promise.resolve(undefined)));
     this.fleet = new FleetList($('fleet'), (id) => this.select(id));
     this.joystick = new Joystick($('pad'), $('knob'), () => this.tick());
     this.drive = new DriveController({
@@ -188,6 +191,7 @@ class App {
     this.teleop = undefined;
     this.lease = undefined;
     this.latency.reset();
+    this.previewer.clear();
     this.selected = id;
     this.localArmed = true;
     this.drive.setBlocker('estop', false);
@@ -295,6 +299,8 @@ class App {
     const axes = mix([this.keyboard.axes(), this.joystick.axes, this.gamepadAxes]);
     const asked = toCommand(axes, scaleFromLimits(m?.info?.limits), this.speed);
     this.drive.update(asked);
+    this.previewer.tick(this.drive.scheduler.driving ? asked : null, now);
+    this.path.setPreview(this.previewer.paths);
   }
 
   // --- commands ---------------------------------------------------------------------------

@@ -96,3 +96,53 @@ describe('RobotModel', () => {
     expect(ring.last(7)).toBe(6);
   });
 });
+
+import { parsePreview, Previewer } from '../src/preview';
+
+describe('preview answers', () => {
+  it('reads per-module paths', () => {
+    const p = parsePreview({ modules: [[{ x: 0, y: 0 }, { x: 1, y: 0 }], [{ x: -0.3, y: 0, theta: 0 }]] });
+    expect(p).toEqual([[[0, 0], [1, 0]], [[-0.3, 0]]]);
+  });
+
+  it('transposes per-step poses', () => {
+    const p = parsePreview({ steps: [{ t: 0, modules: [{ x: 0, y: 0 }, { x: -1, y: 0 }] }, { t: 1, modules: [{ x: 1, y: 0 }, { x: 0, y: 0 }] }] });
+    expect(p).toEqual([[[0, 0], [1, 0]], [[-1, 0], [0, 0]]]);
+  });
+
+  it('refuses what it does not understand', () => {
+    expect(parsePreview({ modules: [[{ x: 'a', y: 0 }]] })).toBeUndefined();
+    expect(parsePreview(null)).toBeUndefined();
+    expect(parsePreview({ foo: 1 })).toBeUndefined();
+  });
+
+  it('asks a few times a second while held, and never again after a 404', async () => {
+    let calls = 0;
+    const pv = new Previewer(async () => {
+      calls++;
+      throw Object.assign(new Error('no endpoint'), { status: 404 });
+    });
+    pv.tick({ v: 0.1, omega: 0 }, 0);
+    await new Promise((r) => setTimeout(r, 0));
+    pv.tick({ v: 0.1, omega: 0 }, 1000);
+    pv.tick({ v: 0.1, omega: 0 }, 2000);
+    expect(calls).toBe(1);
+    expect(pv.unavailable).toBe(true);
+  });
+
+  it('is rate limited', async () => {
+    let calls = 0;
+    const pv = new Previewer(async () => {
+      calls++;
+      return { modules: [[{ x: 0, y: 0 }]] };
+    });
+    for (let t = 0; t < 1000; t += 10) {
+      pv.tick({ v: 0.1, omega: 0 }, t);
+      await new Promise((r) => setTimeout(r, 0));
+    }
+    expect(calls).toBe(4);
+    expect(pv.paths).toEqual([[[0, 0]]]);
+    pv.tick(null, 1000);
+    expect(pv.paths).toBeUndefined();
+  });
+});

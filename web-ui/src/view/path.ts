@@ -20,6 +20,7 @@ export class PathView {
   private model: RobotModel | undefined;
   private geometry: Geometry;
   private marks: MarkAnswer[] = [];
+  private preview: Pt[][] | undefined;
   private dirty = true;
   private drawnVersion = -1;
   private raf = 0;
@@ -62,6 +63,13 @@ export class PathView {
 
   setMarks(marks: MarkAnswer[]): void {
     this.marks = marks;
+    this.dirty = true;
+  }
+
+  /** The chain's predicted paths over the next seconds (one polyline per module), or none. */
+  setPreview(paths: Pt[][] | undefined): void {
+    if (paths === this.preview) return;
+    this.preview = paths;
     this.dirty = true;
   }
 
@@ -203,6 +211,7 @@ export class PathView {
     this.drawGrid();
     if (m) this.drawTraces(m);
     this.drawMarks();
+    this.drawPreview();
     if (m?.state) {
       this.drawChain(m);
       this.firstChainAt ??= performance.now();
@@ -296,6 +305,36 @@ export class PathView {
       ctx.stroke();
     }
     ctx.setLineDash([]);
+  }
+
+  private drawPreview(): void {
+    const p = this.preview;
+    if (!p) return;
+    const ctx = this.ctx;
+    ctx.save();
+    ctx.globalAlpha = 0.35;
+    ctx.lineWidth = 6;
+    ctx.lineCap = 'round';
+    ctx.lineJoin = 'round';
+    p.forEach((pts, k) => {
+      ctx.strokeStyle = k === 0 ? FRONT : FOLLOWER;
+      ctx.beginPath();
+      pts.forEach(([x, y], i) => {
+        const [sx, sy] = this.viewport.toScreen(x, y);
+        if (i === 0) ctx.moveTo(sx, sy);
+        else ctx.lineTo(sx, sy);
+      });
+      ctx.stroke();
+      const end = pts[pts.length - 1];
+      if (end) {
+        const [sx, sy] = this.viewport.toScreen(end[0], end[1]);
+        ctx.beginPath();
+        ctx.arc(sx, sy, 6, 0, Math.PI * 2);
+        ctx.fillStyle = k === 0 ? FRONT : FOLLOWER;
+        ctx.fill();
+      }
+    });
+    ctx.restore();
   }
 
   private drawMarks(): void {
