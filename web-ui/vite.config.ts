@@ -7,6 +7,12 @@ import { defineConfig } from 'vitest/config';
 const api = process.env.MSMR_API ?? 'http://127.0.0.1:18080';
 const proxy = { '/api': { target: api, ws: true, changeOrigin: false } };
 
+/** The strict policy the server applies to the page; `vite preview` applies it too, so the
+ * built page is tested under it (the dev server injects styles and cannot run under it). */
+export const CSP =
+  "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; " +
+  "object-src 'none'; base-uri 'none'; frame-ancestors 'none'; form-action 'self'";
+
 export default defineConfig({
   base: '/',
   build: {
@@ -20,7 +26,7 @@ export default defineConfig({
     reportCompressedSize: true,
   },
   server: { host: '127.0.0.1', port: 5173, proxy },
-  preview: { host: '127.0.0.1', port: 4173, proxy },
+  preview: { host: '127.0.0.1', port: 4173, proxy, headers: { 'Content-Security-Policy': CSP } },
   test: {
     include: ['tests/**/*.test.ts'],
     environment: 'node',

@@ -120,6 +120,7 @@ export async function pageHost(server: Server): Promise<PageHost> {
   }
   process.env.MSMR_API = server.origin;
   const { preview } = await import('vite');
+  const { CSP } = await import('../vite.config');
   const port = await freePort();
   const p = await preview({
     root: WEB_UI,
@@ -130,6 +131,7 @@ export async function pageHost(server: Server): Promise<PageHost> {
       port,
       strictPort: true,
       proxy: { '/api': { target: server.origin, ws: true, changeOrigin: false } },
+      headers: { 'Content-Security-Policy': CSP },
     },
   });
   return {

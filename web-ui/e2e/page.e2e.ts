@@ -39,6 +39,10 @@ const speed = async () => (await state()).modules[0].v;
 
 /** A fake gamepad, driven from the test through window.__pad. */
 const GAMEPAD_MOCK = () => {
+  // Every Content-Security-Policy violation, for the last test.
+  const csp: string[] = [];
+  (window as unknown as { __csp: string[] }).__csp = csp;
+  document.addEventListener('securitypolicyviolation', (e) => csp.push(`${e.violatedDirective} ${e.blockedURI}`));
   const pad = {
     connected: false,
     axes: [0, 0, 0, 0],
@@ -111,6 +115,19 @@ describe('operator page', () => {
     // The token left the address bar.
     expect(page.url()).not.toContain('token');
     await page.screenshot({ path: screenshotPath('01-idle') });
+  });
+
+  it('the page runs under the strict CSP (no violations)', async () => {
+    const res = await page.request.get(`${host.base}/`);
+    const csp = res.headers()['content-security-policy'] ?? '';
+    console.log(`page CSP: ${csp || '(none)'}`);
+    expect(csp).toContain("script-src 'self'");
+    expect(csp).toContain("connect-src 'self'");
+    const html = await res.text();
+    expect(html).not.toMatch(/<script(?![^>]*\bsrc=)[^>]*>/);
+    expect(html).not.toMatch(/\sstyle=/);
+    expect(html).not.toMatch(/\son[a-z]+=/);
+    expect(await page.evaluate('window.__csp')).toEqual([]);
   });
 
   it('the canvas draws the chain', async () => {
@@ -355,6 +372,10 @@ describe('operator page', () => {
       return n;
     });
     expect(blue).toBeGreaterThan(100);
+  });
+
+  it('no CSP violation after all of the above', async () => {
+    expect(await page.evaluate('window.__csp')).toEqual([]);
   });
 
   // Last: it restarts the server.

@@ -105,11 +105,13 @@ export class DriveController {
 
   /** Stops now and forgets every held input; `why` is shown until the next press. */
   stopAndForget(why: string): void {
+    const wasActive = this.scheduler.driving || !isZero(this.asked);
     const out = this.scheduler.stop(this.hooks.now());
     if (out) this.transmit(out);
     this.hooks.forgetInputs();
     this.asked = ZERO;
-    this.stoppedWhy = why;
+    // Say why only when something was held: a stop while idle is no news.
+    if (wasActive) this.stoppedWhy = why;
   }
 
   /** Sets or clears a blocker; one coming on stops and forgets held input. */

@@ -83,5 +83,7 @@ describe('DriveController', () => {
     const r = rig();
     r.d.stopAndForget('blur');
     expect(r.sent).toEqual([]);
+    expect(r.forgotten()).toBe(1);
+    expect(r.d.stoppedWhy).toBeNull();
   });
 });

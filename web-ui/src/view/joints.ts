@@ -109,7 +109,7 @@ export class JointsPanel {
     const x: uPlot.Scale = { time: false };
     const angle = new uPlot(
       {
-        title: 'Angle (°): measured, desired, error',
+        title: 'Joint angle (°)',
         width: 300,
         height: 150,
         scales: { x, y: { auto: true, range: yRange(2) } },
@@ -155,8 +155,11 @@ export class JointsPanel {
   private timeAxis(): uPlot.Axis {
     return {
       ...axisStyle(),
-      splits: () => Array.from({ length: 7 }, (_, k) => (this.tNow ?? 0) - HISTORY_S + 5 * k),
-      values: (_u, ticks) => ticks.map((t) => `${Math.round(t - (this.tNow ?? 0))} s`),
+      splits: (u) => {
+        const step = u.width < 420 ? 10 : 5;
+        return Array.from({ length: HISTORY_S / step + 1 }, (_, k) => (this.tNow ?? 0) - HISTORY_S + step * k);
+      },
+      values: (_u, ticks) => ticks.map((t) => `${Math.round(t - (this.tNow ?? 0))}s`),
     };
   }
 
