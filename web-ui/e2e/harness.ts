@@ -125,7 +125,8 @@ export async function pageHost(server: Server): Promise<PageHost> {
   const p = await preview({
     root: WEB_UI,
     configFile: join(WEB_UI, 'vite.config.ts'),
-    logLevel: 'warn',
+    // Proxy errors while the server restarts (the reconnect test) are expected noise.
+    logLevel: 'silent',
     preview: {
       host: '127.0.0.1',
       port,

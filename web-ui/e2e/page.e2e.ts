@@ -121,13 +121,40 @@ describe('operator page', () => {
     const res = await page.request.get(`${host.base}/`);
     const csp = res.headers()['content-security-policy'] ?? '';
     console.log(`page CSP: ${csp || '(none)'}`);
-    expect(csp).toContain("script-src 'self'");
-    expect(csp).toContain("connect-src 'self'");
+    // The effective source list of a directive: its own, else default-src's.
+    const directive = (name: string) => {
+      const parts = csp.split(';').map((d) => d.trim().split(/\s+/));
+      return (parts.find((d) => d[0] === name) ?? parts.find((d) => d[0] === 'default-src'))?.slice(1) ?? [];
+    };
+    for (const d of ['script-src', 'connect-src', 'style-src']) {
+      expect(directive(d)).toContain("'self'");
+      expect(directive(d)).not.toContain("'unsafe-inline'");
+      expect(directive(d)).not.toContain("'unsafe-eval'");
+    }
     const html = await res.text();
     expect(html).not.toMatch(/<script(?![^>]*\bsrc=)[^>]*>/);
     expect(html).not.toMatch(/\sstyle=/);
     expect(html).not.toMatch(/\son[a-z]+=/);
     expect(await page.evaluate('window.__csp')).toEqual([]);
+  });
+
+  it('without a token the page asks for one, and a pasted token works', async () => {
+    const context = await browser.newContext({ viewport: { width: 1280, height: 800 } });
+    const p = await context.newPage();
+    try {
+      await p.goto(`${host.base}/`);
+      await waitFor('the token prompt', () => p.locator('#token-dialog').isVisible(), 5000);
+      await p.screenshot({ path: screenshotPath('00-token-prompt') });
+      await p.fill('#token-input', 'not-a-token');
+      await p.locator('#token-ok').click();
+      await waitFor('the prompt again for a refused token', async () => /refused/.test((await p.locator('#token-why').textContent()) ?? ''), 5000);
+      await p.fill('#token-input', TOKENS.viewer);
+      await p.locator('#token-ok').click();
+      await p.locator(`.fleet-item[data-robot="${ROBOT}"]`).waitFor({ timeout: 10_000 });
+      expect(await p.evaluate('sessionStorage.length')).toBe(1);
+    } finally {
+      await context.close();
+    }
   });
 
   it('the canvas draws the chain', async () => {

@@ -441,7 +441,17 @@ class App {
   // --- controls and rendering -------------------------------------------------------------
 
   private bindControls(): void {
-    $('estop').addEventListener('click', () => void this.estop());
+    // E-STOP fires on the press itself, not on the release that completes a click; a click
+    // (Enter or Space on the focused button, or a press that came too early) posts too.
+    let pressedAt = -Infinity;
+    $('estop').addEventListener('pointerdown', (e) => {
+      if (e.button !== 0 && e.pointerType === 'mouse') return;
+      pressedAt = performance.now();
+      void this.estop();
+    });
+    $('estop').addEventListener('click', () => {
+      if (performance.now() - pressedAt > 1000) void this.estop();
+    });
     $('arm').addEventListener('click', () => this.arm());
     $('release').addEventListener('click', () => {
       if (!this.selected) return;
@@ -569,10 +579,14 @@ class App {
   }
 }
 
+let tokenAsked = false;
+
 function askForToken(why?: string): void {
   const d = $<HTMLDialogElement>('token-dialog');
   if (why) $('token-why').textContent = why;
   if (!d.open) d.showModal();
+  if (tokenAsked) return;
+  tokenAsked = true;
   $('token-form').addEventListener(
     'submit',
     () => {
@@ -581,7 +595,6 @@ function askForToken(why?: string): void {
       sessionTokenStore().set(t);
       location.reload();
     },
-    { once: true },
   );
 }
 
