@@ -384,21 +384,27 @@ describe('operator page', () => {
     const start = await state();
     await waitFor('some travel', async () => {
       const s = await state();
-      return Math.hypot(s.modules[0].x - start.modules[0].x, s.modules[0].y - start.modules[0].y) > 0.15;
-    }, 15_000, 100);
+      // Well past the chain's own length, so the followers no longer cover the front's trace.
+      return Math.hypot(s.modules[0].x - start.modules[0].x, s.modules[0].y - start.modules[0].y) > 0.6;
+    }, 20_000, 100);
     await page.keyboard.up('ArrowLeft');
     await page.keyboard.up('ArrowUp');
     await waitStill('the robot to stop');
     await page.locator('#view-fit').click();
     await page.screenshot({ path: screenshotPath('08-trace') });
-    const blue = await page.evaluate(() => {
+    const px = await page.evaluate(() => {
       const c = document.getElementById('pathview') as HTMLCanvasElement;
       const d = c.getContext('2d')!.getImageData(0, 0, c.width, c.height).data;
-      let n = 0;
-      for (let i = 0; i < d.length; i += 4) if (d[i] < 60 && d[i + 1] > 70 && d[i + 1] < 110 && d[i + 2] > 230) n++;
-      return n;
+      let blue = 0;
+      let red = 0;
+      for (let i = 0; i < d.length; i += 4) {
+        if (d[i] < 60 && d[i + 1] > 70 && d[i + 1] < 110 && d[i + 2] > 230) blue++; // #1f5bff
+        if (d[i] > 200 && d[i + 1] < 60 && d[i + 2] < 60) red++; // #d62828
+      }
+      return { blue, red };
     });
-    expect(blue).toBeGreaterThan(100);
+    expect(px.blue).toBeGreaterThan(150);
+    expect(px.red).toBeGreaterThan(100);
   });
 
   it('no CSP violation after all of the above', async () => {
