@@ -12,12 +12,13 @@ use std::path::{Path, PathBuf};
 pub struct ZenohSettings {
     /// `peer` or `client` (to a `zenohd` router); unset: the config file's, else `peer`.
     pub mode: Option<String>,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`; none (and no config file): Zenoh
+    /// listens nowhere, so nothing on the network reaches this process unless asked for.
     pub listen: Vec<String>,
     /// Endpoints to connect to.
     pub connect: Vec<String>,
-    /// Whether to discover peers by UDP multicast (off in tests); unset: the config file's,
-    /// else Zenoh's default (on).
+    /// Whether to discover peers by UDP multicast; unset: the config file's, else off (peers
+    /// are found through explicit endpoints only).
     pub multicast_scouting: Option<bool>,
     /// A Zenoh JSON5 configuration file to start from; the fields above override it.
     pub config_file: Option<PathBuf>,
@@ -36,9 +37,13 @@ pub struct ZenohFlags {
     /// Zenoh JSON5 configuration file (client mode to a router, and anything else).
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
-    /// Disable Zenoh's UDP multicast scouting (use explicit endpoints).
-    #[arg(long)]
+    /// Disable Zenoh's UDP multicast scouting (the default now; kept for old scripts).
+    #[arg(long, conflicts_with = "multicast")]
     pub no_multicast: bool,
+    /// Discover peers by UDP multicast on the local network (off by default: anyone on the
+    /// network could join).
+    #[arg(long)]
+    pub multicast: bool,
 }
 
 impl ZenohFlags {
@@ -52,6 +57,9 @@ impl ZenohFlags {
         }
         if self.no_multicast {
             settings.multicast_scouting = Some(false);
+        }
+        if self.multicast {
+            settings.multicast_scouting = Some(true);
         }
     }
 }

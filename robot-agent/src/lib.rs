@@ -11,6 +11,7 @@
 //!   MCU emulator on a pseudo-terminal.
 //! - [`agent`], [`config`], [`link`]: `robot-agent run`: its typed configuration and the Zenoh
 //!   side (state, events, liveliness, info; cmd, estop, gains in).
+//! - [`inbox`]: non-blocking, drop-oldest hand-offs from Zenoh subscribers to tasks.
 //! - [`runtime`]: the real-time control loop (deadlines, supervisor: watchdog, e-stop,
 //!   faults) and its lock-free hand-offs to the network side.
 //! - [`shutdown`]: the signals that end the binaries cleanly.
@@ -21,6 +22,7 @@ pub mod agent;
 pub mod config;
 pub mod control;
 pub mod driver;
+pub mod inbox;
 pub mod link;
 pub mod metrics;
 pub mod params;

@@ -7,6 +7,7 @@
 //! reported on the `event` key, and changes nothing.
 
 use crate::config::ZenohSettings;
+use crate::inbox::drop_oldest;
 use crate::runtime::{Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
 use proto::keys::{KeySpace, RobotId};
 use proto::state::{CmdInForce, JointState, LastCmd, ModuleState, PidTerms, WheelSpeeds};
@@ -34,6 +35,15 @@ pub enum LinkError {
     #[error("the control loop has stopped")]
     LoopStopped,
 }
+
+/// Commands a burst may queue before the oldest are dropped (only the newest matters).
+const CMD_INBOX: usize = 16;
+/// E-stop requests queued; they have an inbox of their own, so commands never crowd them out.
+const ESTOP_INBOX: usize = 64;
+/// Gains updates queued.
+const GAINS_INBOX: usize = 8;
+/// `info` queries queued.
+const INFO_INBOX: usize = 32;
 
 fn zerr(e: impl std::fmt::Display) -> LinkError {
     LinkError::Zenoh(e.to_string())
@@ -66,7 +76,10 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError
     if let Some(mode) = mode {
         set(&mut config, "mode", format!("{mode:?}"))?;
     }
-    if !settings.listen.is_empty() {
+    // Without a file, nothing given means nothing open: Zenoh's own default listens on every
+    // interface and scouts by multicast, which lets anyone on the network in.
+    let defaults = settings.config_file.is_none();
+    if !settings.listen.is_empty() || defaults {
         set(
             &mut config,
             "listen/endpoints",
@@ -80,7 +93,8 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError
             serde_json::json!(settings.connect).to_string(),
         )?;
     }
-    if let Some(multicast) = settings.multicast_scouting {
+    let multicast = settings.multicast_scouting.or(defaults.then_some(false));
+    if let Some(multicast) = multicast {
         set(
             &mut config,
             "scouting/multicast/enabled",
@@ -88,6 +102,34 @@ pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, LinkError
         )?;
     }
     Ok(config)
+}
+
+/// Where a Zenoh configuration listens, whether it scouts and where it connects, in words,
+/// for the start-up lines of the binaries.
+pub fn describe(config: &zenoh::Config) -> String {
+    let get = |key: &str| config.get_json(key).unwrap_or_else(|_| "?".into());
+    let listen = get("listen/endpoints");
+    let connect = get("connect/endpoints");
+    let multicast = get("scouting/multicast/enabled");
+    let listen = if listen == "[]" || listen == "{}" {
+        "listens nowhere".to_owned()
+    } else {
+        format!("listens on {listen}")
+    };
+    let connect = if connect == "[]" || connect == "{}" {
+        "connects to nothing".to_owned()
+    } else {
+        format!("connects to {connect}")
+    };
+    let scouting = if multicast == "true" {
+        "scouts by multicast"
+    } else {
+        "does not scout"
+    };
+    format!(
+        "zenoh {} mode: {listen}, {connect}, {scouting}",
+        get("mode").trim_matches('"')
+    )
 }
 
 /// Opens a Zenoh session from the settings.
@@ -239,20 +281,26 @@ pub async fn serve(
         .declare_publisher(keys.event(robot))
         .await
         .map_err(zerr)?;
-    let cmd_sub = session
+    // Each input key has its own inbox: a flood of commands can neither block whoever puts
+    // them nor crowd out an e-stop (see [`crate::inbox`]).
+    let mut cmd_sub = session
         .declare_subscriber(keys.cmd(robot))
+        .with(drop_oldest(CMD_INBOX))
         .await
         .map_err(zerr)?;
-    let estop_sub = session
+    let mut estop_sub = session
         .declare_subscriber(keys.estop(robot))
+        .with(drop_oldest(ESTOP_INBOX))
         .await
         .map_err(zerr)?;
-    let gains_sub = session
+    let mut gains_sub = session
         .declare_subscriber(keys.gains(robot))
+        .with(drop_oldest(GAINS_INBOX))
         .await
         .map_err(zerr)?;
-    let info_q = session
+    let mut info_q = session
         .declare_queryable(keys.info(robot))
+        .with(drop_oldest(INFO_INBOX))
         .await
         .map_err(zerr)?;
     let token = session
@@ -287,8 +335,8 @@ pub async fn serve(
     loop {
         tokio::select! {
             () = shutdown.cancelled() => break,
-            sample = cmd_sub.recv_async() => {
-                let Ok(sample) = sample else { break };
+            sample = cmd_sub.recv() => {
+                let Some(sample) = sample else { break };
                 let (received_ns, received_at) = (now_ns(), std::time::Instant::now());
                 match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(cmd) => {
@@ -302,8 +350,8 @@ pub async fn serve(
                     Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("cmd", e.to_string())).await; }
                 }
             }
-            sample = estop_sub.recv_async() => {
-                let Ok(sample) = sample else { break };
+            sample = estop_sub.recv() => {
+                let Some(sample) = sample else { break };
                 match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(req) => {
                         // An e-stop must never be lost to a full channel: retry until taken.
@@ -320,15 +368,15 @@ pub async fn serve(
                     Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("estop", e.to_string())).await; }
                 }
             }
-            sample = gains_sub.recv_async() => {
-                let Ok(sample) = sample else { break };
+            sample = gains_sub.recv() => {
+                let Some(sample) = sample else { break };
                 match proto::parse_json::<proto::Gains>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(g) => { control.send(Input::Gains(crate::params::Gains { kp: g.kp, ki: g.ki, kd: g.kd })); }
                     Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("gains", e.to_string())).await; }
                 }
             }
-            query = info_q.recv_async() => {
-                let Ok(query) = query else { break };
+            query = info_q.recv() => {
+                let Some(query) = query else { break };
                 if let Err(e) = query.reply(query.key_expr().clone(), info_json.clone()).await {
                     eprintln!("cannot answer info query: {e}");
                 }
@@ -408,9 +456,19 @@ mod tests {
             c.get_json("scouting/multicast/enabled").expect("scouting"),
             "false"
         );
-        // No file and no mode: an embedded peer.
+        // No file and no mode: an embedded peer that listens nowhere and does not scout.
         let c = zenoh_config(&ZenohSettings::default()).expect("valid");
         assert_eq!(c.get_json("mode").expect("mode"), "\"peer\"");
+        assert_eq!(c.get_json("listen/endpoints").expect("listen"), "[]");
+        assert_eq!(
+            c.get_json("scouting/multicast/enabled").expect("scouting"),
+            "false"
+        );
+        let said = describe(&c);
+        assert!(
+            said.contains("listens nowhere") && said.contains("does not scout"),
+            "{said}"
+        );
     }
 
     #[test]

@@ -18,7 +18,7 @@ use crate::plant::Drive;
 use nalgebra::Isometry2;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 pub use supervisor::{Mode, Source, Supervisor};
@@ -29,6 +29,14 @@ const SPIN_BEFORE_DEADLINE: Duration = Duration::from_micros(200);
 
 /// Capacity of the input and event channels.
 const CHANNEL_CAPACITY: usize = 256;
+/// Capacity of the e-stop channel: e-stops waiting for the next tick.
+const ESTOP_CAPACITY: usize = 64;
+
+/// The loop's ends of the input channels.
+struct Inboxes {
+    inputs: Receiver<(u64, Input)>,
+    estops: Receiver<(u64, bool)>,
+}
 
 /// Joint readings beyond the range by more than this are implausible, rad.
 const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
@@ -229,7 +237,12 @@ impl FaultReason {
 
 /// The network side's end of a running loop.
 pub struct LoopHandle {
-    inputs: SyncSender<Input>,
+    inputs: SyncSender<(u64, Input)>,
+    /// E-stops go through a channel of their own, so a flood of commands cannot crowd them out.
+    estops: SyncSender<(u64, bool)>,
+    /// Hand-off order of every input, so the loop applies e-stops and commands in the order
+    /// they came (a command that came before a release must not resume the robot after it).
+    order: AtomicU64,
     inputs_dropped: Arc<AtomicU64>,
     /// Newest snapshot.
     pub snapshots: triple_buffer::Output<Snapshot>,
@@ -242,13 +255,15 @@ pub struct LoopHandle {
 impl LoopHandle {
     /// Hands an input to the loop without blocking; `false` if the loop is saturated or gone.
     pub fn send(&self, input: Input) -> bool {
-        match self.inputs.try_send(input) {
-            Ok(()) => true,
-            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
-                self.inputs_dropped.fetch_add(1, Ordering::Relaxed);
-                false
-            }
+        let order = self.order.fetch_add(1, Ordering::Relaxed);
+        let sent = match input {
+            Input::Estop(engage) => self.estops.try_send((order, engage)).is_ok(),
+            other => self.inputs.try_send((order, other)).is_ok(),
+        };
+        if !sent {
+            self.inputs_dropped.fetch_add(1, Ordering::Relaxed);
         }
+        sent
     }
 
     /// Whether the loop's thread is still running (it ends only when asked to, or by a panic).
@@ -284,6 +299,7 @@ pub fn spawn(
     drive: Box<dyn Drive>,
 ) -> std::io::Result<LoopHandle> {
     let (inputs, inbox) = sync_channel(CHANNEL_CAPACITY);
+    let (estops, estop_inbox) = sync_channel(ESTOP_CAPACITY);
     let (event_tx, events) = sync_channel(CHANNEL_CAPACITY);
     let (writer, snapshots) = triple_buffer::triple_buffer(&Snapshot::default());
     let stop = Arc::new(AtomicBool::new(false));
@@ -293,10 +309,20 @@ pub fn spawn(
     let thread = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
-            core.run(&inbox, writer, &event_tx, &stop_flag);
+            core.run(
+                &Inboxes {
+                    inputs: inbox,
+                    estops: estop_inbox,
+                },
+                writer,
+                &event_tx,
+                &stop_flag,
+            );
         })?;
     Ok(LoopHandle {
         inputs,
+        estops,
+        order: AtomicU64::new(0),
         inputs_dropped,
         snapshots,
         events,
@@ -356,7 +382,7 @@ impl LoopCore {
 
     fn run(
         &mut self,
-        inbox: &Receiver<Input>,
+        inbox: &Inboxes,
         mut snapshots: triple_buffer::Input<Snapshot>,
         events: &SyncSender<LoopEvent>,
         stop: &AtomicBool,
@@ -422,9 +448,19 @@ impl LoopCore {
         let _ = events.try_send(event);
     }
 
-    fn tick(&mut self, inbox: &Receiver<Input>, events: &SyncSender<LoopEvent>) {
+    fn tick(&mut self, inbox: &Inboxes, events: &SyncSender<LoopEvent>) {
         let now = now_ns();
-        while let Ok(input) = inbox.try_recv() {
+        // E-stops and other inputs, merged in the order they were handed over.
+        let mut estops: heapless::Deque<(u64, bool), ESTOP_CAPACITY> = heapless::Deque::new();
+        while let Ok(estop) = inbox.estops.try_recv() {
+            // The channel holds at most ESTOP_CAPACITY, so there is always room.
+            let _ = estops.push_back(estop);
+        }
+        while let Ok((order, input)) = inbox.inputs.try_recv() {
+            while let Some(&(_, engage)) = estops.front().filter(|(o, _)| *o < order) {
+                self.supervisor.estop(engage);
+                estops.pop_front();
+            }
             match input {
                 Input::Command {
                     cmd,
@@ -444,6 +480,7 @@ impl LoopCore {
                         applied_ns: 0,
                     });
                 }
+                // Sent through the e-stop channel by `LoopHandle::send`; kept for completeness.
                 Input::Estop(engage) => self.supervisor.estop(engage),
                 Input::Gains(gains) => {
                     self.controller.set_gains(gains);
@@ -456,6 +493,9 @@ impl LoopCore {
                     );
                 }
             }
+        }
+        while let Some((_, engage)) = estops.pop_front() {
+            self.supervisor.estop(engage);
         }
         let sensor_fault = self.check_sensors();
         if let Some(reason) = sensor_fault

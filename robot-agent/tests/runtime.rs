@@ -101,6 +101,39 @@ fn commands_drive_and_silence_trips_the_watchdog() {
 }
 
 #[test]
+fn an_estop_is_taken_while_commands_flood_the_input_channel() {
+    let mut h = start(10.0);
+    h.send(command(0.1, 0.0, 0));
+    wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Teleop);
+    // Far more commands than the input channel holds, faster than a 10 Hz loop drains it.
+    let refused = (1..2_000)
+        .filter(|&seq| !h.send(command(0.1, 0.0, seq)))
+        .count();
+    assert!(refused > 0, "the flood never filled the input channel");
+    assert!(h.send(Input::Estop(true)), "the e-stop was refused");
+    let s = wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Estop);
+    assert_eq!(s.mode, Mode::Estop);
+}
+
+#[test]
+fn a_command_handed_over_before_a_release_does_not_resume_the_robot() {
+    let mut h = start(100.0);
+    h.send(command(0.1, 0.0, 0));
+    wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Teleop);
+    h.send(Input::Estop(true));
+    wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Estop);
+    // A stream that kept sending: its last command comes just before the release.
+    h.send(command(0.1, 0.0, 1));
+    h.send(Input::Estop(false));
+    let s = wait_for(&mut h, Duration::from_secs(2), |s| s.mode != Mode::Estop);
+    assert_eq!(s.mode, Mode::Idle);
+    // Still idle several ticks later: nothing resumed.
+    let later = s.seq + 5;
+    let s = wait_for(&mut h, Duration::from_secs(2), |s| s.seq >= later);
+    assert_eq!(s.mode, Mode::Idle);
+}
+
+#[test]
 fn estop_latches_over_streaming_commands_until_released() {
     let mut h = start(100.0);
     h.send(command(0.1, 0.0, 0));

@@ -95,9 +95,16 @@ impl TokenTable {
         self.identify(token).map(|p| p.role)
     }
 
-    /// The caller from a request: `Authorization: Bearer <token>`, else `?token=`.
+    /// The caller from a request: `Authorization: Bearer <token>`; for a WebSocket upgrade
+    /// (browsers cannot set headers on those) `?token=` too. A token in any other URL is not
+    /// accepted: URLs end up in logs, histories and `Referer` headers, and a link that acts
+    /// with its bearer's rights is one click from a cross-site request.
     pub fn authenticate(&self, parts: &Parts) -> Result<Principal, ApiError> {
-        let token = bearer(parts).or_else(|| query_token(parts));
+        let token = bearer(parts).or_else(|| {
+            is_websocket_upgrade(parts)
+                .then(|| query_token(parts))
+                .flatten()
+        });
         token
             .and_then(|t| self.identify(&t))
             .ok_or(ApiError::Unauthorized)
@@ -116,6 +123,15 @@ fn bearer(parts: &Parts) -> Option<String> {
         .then(|| token.trim().to_string())
 }
 
+/// Whether the request asks to become a WebSocket.
+fn is_websocket_upgrade(parts: &Parts) -> bool {
+    parts
+        .headers
+        .get(axum::http::header::UPGRADE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.eq_ignore_ascii_case("websocket"))
+}
+
 fn query_token(parts: &Parts) -> Option<String> {
     let query = parts.uri.query()?;
     query.split('&').find_map(|pair| {
@@ -125,22 +141,18 @@ fn query_token(parts: &Parts) -> Option<String> {
     })
 }
 
-/// Refuses a browser's WebSocket from a page of another site (cross-site WebSocket hijacking:
-/// a browser sends the `?token=` of a link, or cookies, whatever page opens the socket).
-/// Allowed: no `Origin` (not a browser), an origin whose host is the request's `Host`, and the
-/// origins listed in the configuration.
-pub fn check_origin(headers: &axum::http::HeaderMap, allowed: &[String]) -> Result<(), ApiError> {
+/// Whether a request may come from the page it says it comes from: no `Origin` (not a
+/// browser, or a same-origin `GET`), an origin whose host is the request's `Host`, or one of
+/// the configuration's `allowed` origins.
+pub fn origin_allowed(headers: &axum::http::HeaderMap, allowed: &[String]) -> bool {
     let Some(origin) = headers.get(axum::http::header::ORIGIN) else {
-        return Ok(());
+        return true;
     };
-    let refused = || {
-        ApiError::ForeignOrigin(
-            "WebSocket from another site's page refused (Origin does not match the server)".into(),
-        )
+    let Ok(origin) = origin.to_str() else {
+        return false;
     };
-    let origin = origin.to_str().map_err(|_| refused())?;
     if allowed.iter().any(|a| a == origin) {
-        return Ok(());
+        return true;
     }
     let host = headers
         .get(axum::http::header::HOST)
@@ -148,9 +160,19 @@ pub fn check_origin(headers: &axum::http::HeaderMap, allowed: &[String]) -> Resu
     let origin_host = origin
         .strip_prefix("http://")
         .or_else(|| origin.strip_prefix("https://"));
-    match (origin_host, host) {
-        (Some(o), Some(h)) if o.eq_ignore_ascii_case(h) => Ok(()),
-        _ => Err(refused()),
+    matches!((origin_host, host), (Some(o), Some(h)) if o.eq_ignore_ascii_case(h))
+}
+
+/// Refuses a browser's WebSocket from a page of another site (cross-site WebSocket hijacking:
+/// a browser sends the `?token=` of a link, or cookies, whatever page opens the socket); see
+/// [`origin_allowed`].
+pub fn check_origin(headers: &axum::http::HeaderMap, allowed: &[String]) -> Result<(), ApiError> {
+    if origin_allowed(headers, allowed) {
+        Ok(())
+    } else {
+        Err(ApiError::ForeignOrigin(
+            "WebSocket from another site's page refused (Origin does not match the server)".into(),
+        ))
     }
 }
 
@@ -250,7 +272,7 @@ mod tests {
     }
 
     #[test]
-    fn header_and_query_are_accepted() {
+    fn header_tokens_are_accepted_and_query_tokens_only_on_websockets() {
         let t = table();
         let role = |p: Result<Principal, ApiError>| p.map(|p| p.role);
         assert_eq!(
@@ -261,10 +283,16 @@ mod tests {
             role(t.authenticate(&parts("/x", Some("bearer view")))),
             Ok(Role::Viewer)
         );
+        // A query token counts on a WebSocket upgrade only.
         assert_eq!(
-            role(t.authenticate(&parts("/x?a=1&token=adm", None))),
-            Ok(Role::Admin)
+            t.authenticate(&parts("/x?a=1&token=adm", None)),
+            Err(ApiError::Unauthorized)
         );
+        let mut upgrade = parts("/x?a=1&token=adm", None);
+        upgrade
+            .headers
+            .insert("upgrade", "websocket".parse().expect("header"));
+        assert_eq!(role(t.authenticate(&upgrade)), Ok(Role::Admin));
         assert_eq!(
             t.authenticate(&parts("/x", None)),
             Err(ApiError::Unauthorized)

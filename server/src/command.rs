@@ -1,5 +1,12 @@
 //! The one path every drive command takes, from the HTTP API and the teleop socket alike:
-//! known robot, online, not e-stopped, lease, clamp, relay.
+//! known robot, online, not e-stopped, armed, lease, clamp, relay; and the e-stop, which wins
+//! over all of it.
+//!
+//! Arming: resetting an e-stop must not restart anything (ISO 13850). Every e-stop advances
+//! the robot's epoch ([`crate::fleet::RobotEntry::estop_epoch`]); a teleop socket is armed for
+//! the epoch current when it connected or last sent an arm frame, and its commands are
+//! refused once an e-stop has come since, released or not. An HTTP command arms itself: it is
+//! a new command by definition.
 //!
 //! The server clamps with the limits the robot reported ([`ShapingLimits::from_info`]), so the
 //! caller learns what will be in force; the agent clamps again (and slews), so a stale or
@@ -29,6 +36,12 @@ pub enum CommandError {
         "robot `{0}` is e-stopped; commands are refused until POST /api/robots/{0}/estop/release"
     )]
     Estopped(RobotId),
+    /// An e-stop came since the sender armed; released or not, it must arm again.
+    #[error(
+        "robot `{0}` was e-stopped since this socket armed: nothing moves after an e-stop until \
+         the operator re-arms; send {{\"type\": \"arm\"}} (or reconnect), then drive again"
+    )]
+    Disarmed(RobotId),
     /// Another holder has the lease.
     #[error(transparent)]
     Lease(#[from] Conflict),
@@ -44,7 +57,9 @@ impl From<CommandError> for ApiError {
             CommandError::Offline(_) | CommandError::Relay(_) => {
                 ApiError::Unavailable(e.to_string())
             }
-            CommandError::Estopped(_) | CommandError::Lease(_) => ApiError::Conflict(e.to_string()),
+            CommandError::Estopped(_) | CommandError::Disarmed(_) | CommandError::Lease(_) => {
+                ApiError::Conflict(e.to_string())
+            }
         }
     }
 }
@@ -68,6 +83,19 @@ pub fn clamp(cmd: &DriveCommand, info: &RobotInfo, v_cap: f64) -> DriveCommand {
     }
 }
 
+/// How a command is armed (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Arming {
+    /// Each command arms itself (HTTP).
+    PerCommand,
+    /// Armed for this e-stop epoch (a teleop socket).
+    Epoch(u64),
+}
+
+/// How long an e-stop request waits for Zenoh to take it before the answer says so (it is
+/// latched in the server at once, and keeps being sent).
+pub const ESTOP_SEND_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Sends drive commands for callers; clones share everything.
 #[derive(Debug, Clone)]
 pub struct Commander {
@@ -82,8 +110,13 @@ pub struct Commander {
 }
 
 impl Commander {
-    /// The robot, if it has been seen, is online and is not e-stopped.
-    fn commandable(&self, robot: &str) -> Result<(RobotId, Option<Arc<RobotInfo>>), CommandError> {
+    /// The robot, if it has been seen, is online, is not e-stopped, and (for a socket) has not
+    /// been e-stopped since it armed.
+    fn commandable(
+        &self,
+        robot: &str,
+        arming: Arming,
+    ) -> Result<(RobotId, Option<Arc<RobotInfo>>), CommandError> {
         let unknown = || CommandError::UnknownRobot(robot.to_owned());
         let id = RobotId::new(robot).map_err(|_| unknown())?;
         let view = self.fleet.command_view(&id).ok_or_else(unknown)?;
@@ -93,18 +126,36 @@ impl Commander {
         if view.estopped {
             return Err(CommandError::Estopped(id));
         }
+        if let Arming::Epoch(armed) = arming
+            && armed != view.estop_epoch
+        {
+            return Err(CommandError::Disarmed(id));
+        }
         Ok((id, view.info))
     }
 
-    /// Validated `cmd` from `who`: checks the robot and the lease, clamps, relays; returns the
-    /// command as sent.
+    /// The robot's current e-stop epoch, to arm a socket with; refused while it is e-stopped.
+    pub fn arm(&self, robot: &RobotId) -> Result<u64, CommandError> {
+        let view = self
+            .fleet
+            .command_view(robot)
+            .ok_or_else(|| CommandError::UnknownRobot(robot.to_string()))?;
+        if view.estopped {
+            return Err(CommandError::Estopped(robot.clone()));
+        }
+        Ok(view.estop_epoch)
+    }
+
+    /// Validated `cmd` from `who`: checks the robot, its arming and the lease, clamps, relays;
+    /// returns the command as sent.
     pub async fn drive(
         &self,
         who: &Claimant,
         robot: &str,
         cmd: &DriveCommand,
+        arming: Arming,
     ) -> Result<DriveCommand, CommandError> {
-        let (id, info) = self.commandable(robot)?;
+        let (id, info) = self.commandable(robot, arming)?;
         let info = match info {
             Some(info) => info,
             None => {
@@ -119,11 +170,32 @@ impl Commander {
             ..clamp(cmd, &info, self.v_cap)
         };
         // An e-stop may have come in while the robot's info was fetched: it wins.
-        if self.fleet.command_view(&id).is_some_and(|v| v.estopped) {
-            return Err(CommandError::Estopped(id));
-        }
+        self.commandable(robot, arming)?;
         self.relay.command(&id, &sent).await?;
         Ok(sent)
+    }
+
+    /// Engages the robot's e-stop for `by`: latched in the server first (from then on no
+    /// command of this server reaches the robot, and every socket armed before is disarmed),
+    /// every lease on it ended, then sent. Works for a robot never seen (it may be on the
+    /// network unnoticed). `Err` only when the network did not take the request within
+    /// [`ESTOP_SEND_PATIENCE`]; it is latched anyway, and re-asserted when the robot reports.
+    pub async fn estop(&self, robot: &RobotId, by: &Arc<str>) -> Result<(), CommandError> {
+        self.fleet.engage_estop(robot.clone(), by.clone());
+        self.leases.end_for_estop(robot);
+        let relay = self.relay.clone();
+        let (robot, by) = (robot.clone(), by.clone());
+        let send = tokio::spawn(async move { relay.estop(&robot, true, &by).await });
+        match tokio::time::timeout(ESTOP_SEND_PATIENCE, send).await {
+            Ok(Ok(sent)) => Ok(sent?),
+            Ok(Err(e)) => Err(RelayError::Zenoh(format!("the e-stop task failed: {e}")).into()),
+            Err(_) => Err(RelayError::Zenoh(format!(
+                "the network has not taken the e-stop within {} ms; it is latched in the server \
+                 and still being sent",
+                ESTOP_SEND_PATIENCE.as_millis()
+            ))
+            .into()),
+        }
     }
 
     /// One zero command to `robot` from `source`, whatever the lease: used when the commander

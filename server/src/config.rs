@@ -52,6 +52,43 @@ pub struct ServerLimits {
     pub v_max: Option<f64>,
 }
 
+/// How the HTTP side protects itself: timeouts, connection caps, and the names it answers to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HttpSettings {
+    /// A request's headers must arrive within this, ms; it is also how long a kept-alive
+    /// connection may sit idle between requests.
+    pub header_timeout_ms: u64,
+    /// A request's body must arrive within this, ms.
+    pub body_timeout_ms: u64,
+    /// Connections open at once, in all (beyond it only the reserve is served).
+    pub max_connections: usize,
+    /// Connections open at once from one IP address.
+    pub max_connections_per_ip: usize,
+    /// Connections over the caps that are still accepted, to serve e-stops and the health
+    /// check only, so that an operator can stop a robot while the server is flooded.
+    pub reserve_connections: usize,
+    /// WebSockets (teleop and telemetry) open at once.
+    pub max_websockets: usize,
+    /// Host names the server answers to besides IP addresses and `localhost` (for example
+    /// `msmr.ship.example`); a request naming another host is refused (DNS rebinding).
+    pub allowed_hosts: Vec<String>,
+}
+
+impl Default for HttpSettings {
+    fn default() -> Self {
+        Self {
+            header_timeout_ms: 10_000,
+            body_timeout_ms: 10_000,
+            max_connections: 1024,
+            max_connections_per_ip: 256,
+            reserve_connections: 16,
+            max_websockets: 512,
+            allowed_hosts: Vec::new(),
+        }
+    }
+}
+
 /// Everything `msmr-server` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -72,9 +109,11 @@ pub struct ServerConfig {
     pub zenoh: ZenohSettings,
     /// Key-expression prefix.
     pub prefix: String,
-    /// Web origins (e.g. `https://console.example`) whose pages may open the WebSockets,
-    /// besides the server's own.
+    /// Web origins (e.g. `https://console.example`) whose pages may open the WebSockets and
+    /// send commands, besides the server's own.
     pub allowed_origins: Vec<String>,
+    /// HTTP timeouts, caps and host names.
+    pub http: HttpSettings,
 }
 
 impl Default for ServerConfig {
@@ -89,6 +128,7 @@ impl Default for ServerConfig {
             zenoh: ZenohSettings::default(),
             prefix: proto::keys::DEFAULT_PREFIX.into(),
             allowed_origins: Vec::new(),
+            http: HttpSettings::default(),
         }
     }
 }
@@ -182,6 +222,18 @@ impl ServerConfig {
             return Err(ConfigError::Invalid(format!(
                 "limits.v_max must be finite and > 0, got {v}"
             )));
+        }
+        let h = &self.http;
+        if h.header_timeout_ms == 0 || h.body_timeout_ms == 0 {
+            return Err(ConfigError::Invalid(
+                "http.header_timeout_ms and http.body_timeout_ms must be positive".into(),
+            ));
+        }
+        if h.max_connections == 0 || h.max_connections_per_ip == 0 || h.max_websockets == 0 {
+            return Err(ConfigError::Invalid(
+                "http.max_connections, max_connections_per_ip and max_websockets must be positive"
+                    .into(),
+            ));
         }
         if self.lease_ms == 0 {
             return Err(ConfigError::Invalid("lease_ms must be positive".into()));

@@ -22,17 +22,40 @@ pub enum ApiError {
     /// A WebSocket opened by a page of another site (403).
     #[error("{0}")]
     ForeignOrigin(String),
-    /// No robot by that id has been seen (404).
-    #[error("unknown robot `{0}`")]
+    /// The right role, but not the right caller: e.g. releasing another token's e-stop (403).
+    #[error("{0}")]
+    NotYours(String),
+    /// A body not declared as JSON (415).
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    /// The request's `Host` is not one of the server's names (421; DNS rebinding).
+    #[error("{0}")]
+    MisdirectedHost(String),
+    /// A request target over the limit (414).
+    #[error("request target too long: at most {0} bytes")]
+    UriTooLong(usize),
+    /// Request headers over the limits (431).
+    #[error("request headers too large: at most {bytes} bytes in {lines} lines")]
+    HeadersTooLarge {
+        /// Most header bytes.
+        bytes: usize,
+        /// Most header lines.
+        lines: usize,
+    },
+    /// Too many requests or frames (429).
+    #[error("{0}")]
+    TooMany(String),
+    /// No robot by that id has been seen (404); a long id is shown cut short.
+    #[error("unknown robot `{}`", shorten(.0))]
     UnknownRobot(String),
     /// The robot is known but has not published a state yet (404).
     #[error("robot `{0}` has not reported a state yet")]
     NoState(String),
     /// No session by that id is indexed (404).
-    #[error("unknown session `{0}`: GET /api/sessions lists them")]
+    #[error("unknown session `{}`: GET /api/sessions lists them", shorten(.0))]
     UnknownSession(String),
     /// No endpoint at that method and path (404).
-    #[error("no endpoint {0}; the API is described at /openapi.json")]
+    #[error("no endpoint {}; the API is described at /openapi.json", shorten(.0))]
     NoEndpoint(String),
     /// A malformed request (400).
     #[error("bad request: {0}")]
@@ -51,12 +74,31 @@ pub enum ApiError {
     Unavailable(String),
 }
 
+/// The longest piece of a request echoed in an error message, characters.
+const ECHO_LIMIT: usize = 80;
+
+/// `text`, cut to [`ECHO_LIMIT`] characters with an ellipsis: an error never echoes a
+/// client's 10 kB back whole.
+fn shorten(text: &str) -> String {
+    match text.char_indices().nth(ECHO_LIMIT) {
+        Some((cut, _)) => format!("{}...", &text[..cut]),
+        None => text.to_owned(),
+    }
+}
+
 impl ApiError {
     /// The HTTP status of this error.
     pub fn status(&self) -> StatusCode {
         match self {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
-            ApiError::Forbidden { .. } | ApiError::ForeignOrigin(_) => StatusCode::FORBIDDEN,
+            ApiError::Forbidden { .. } | ApiError::ForeignOrigin(_) | ApiError::NotYours(_) => {
+                StatusCode::FORBIDDEN
+            }
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::MisdirectedHost(_) => StatusCode::MISDIRECTED_REQUEST,
+            ApiError::TooMany(_) => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::UriTooLong(_) => StatusCode::URI_TOO_LONG,
+            ApiError::HeadersTooLarge { .. } => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
             ApiError::UnknownRobot(_)
             | ApiError::NoState(_)
             | ApiError::UnknownSession(_)
@@ -117,6 +159,8 @@ mod tests {
             ApiError::UnknownRobot("x".into()).status(),
             StatusCode::NOT_FOUND
         );
+        let long = ApiError::UnknownRobot("r".repeat(10_000)).to_string();
+        assert!(long.len() < 200 && long.contains("rrr..."), "{long}");
         assert_eq!(
             ApiError::BadRequest("x".into()).status(),
             StatusCode::BAD_REQUEST

@@ -1,27 +1,79 @@
 //! The fleet registry: which robots are online (Zenoh liveliness), each one's latest state and
-//! self-description, and whether the server latched its e-stop.
+//! self-description, and the server's e-stop latch of each (who engaged it, and an epoch that
+//! every engagement advances, so that a teleop socket armed before it knows it is disarmed).
+//!
+//! Robots never seen online (an e-stop sent to an id nobody answers to) are kept, latched, so
+//! the latch holds when the robot does come online; but at most [`MAX_GHOSTS`] of them, each
+//! for [`GHOST_TTL`], so that a client e-stopping random ids cannot grow the list forever.
 
 use crate::fanout::{Fanout, Frame};
 use crate::relay::Relay;
 use proto::keys::{KeySpace, Topic};
 use proto::{Message, Mode, RobotId, RobotInfo, RobotState};
+use robot_agent::inbox::drop_oldest;
 use std::collections::BTreeMap;
 use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::sample::{Sample, SampleKind};
 
+/// Robots never seen online that are kept at most (the oldest goes first).
+pub const MAX_GHOSTS: usize = 256;
+/// How long a robot never seen online is kept.
+pub const GHOST_TTL: Duration = Duration::from_secs(600);
+/// How often at most the server re-asserts its latch on a robot that reports another mode.
+const REASSERT_PERIOD: Duration = Duration::from_millis(200);
+/// States a slow fleet task may fall behind by before the oldest are dropped.
+const STATE_INBOX: usize = 4096;
+/// Liveliness changes queued for the fleet task.
+const ALIVE_INBOX: usize = 4096;
+/// E-stop notices a slow listener may fall behind by.
+const NOTICE_QUEUE: usize = 256;
+
+/// The server's e-stop latch of a robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Latch {
+    /// Who engaged it: a token name (`operator-1`), or `robot` when the robot reported the
+    /// e-stop itself.
+    pub by: Arc<str>,
+}
+
 /// What the server knows about one robot.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotEntry {
     /// Whether its liveliness token is present.
     pub online: bool,
+    /// Whether it has ever been online (else it is a ghost: only an e-stop named it).
+    pub seen_online: bool,
     /// The newest state received, if any.
     pub state: Option<RobotState>,
     /// The robot's answer to its `info` query, once it has answered.
     pub info: Option<Arc<RobotInfo>>,
-    /// Whether an e-stop was engaged through this server and not yet released.
-    pub estop_latched: bool,
+    /// The e-stop engaged through this server and not yet released.
+    pub latch: Option<Latch>,
+    /// Advances with every e-stop engagement (through the server, or reported by the robot).
+    pub estop_epoch: u64,
+    /// When the entry was made.
+    pub created: Instant,
+    /// When the latch was last re-asserted on the robot.
+    reasserted: Option<Instant>,
+}
+
+impl Default for RobotEntry {
+    fn default() -> Self {
+        Self {
+            online: false,
+            seen_online: false,
+            state: None,
+            info: None,
+            latch: None,
+            estop_epoch: 0,
+            created: Instant::now(),
+            reasserted: None,
+        }
+    }
 }
 
 impl RobotEntry {
@@ -30,9 +82,14 @@ impl RobotEntry {
         self.state.as_ref().map(|s| s.mode)
     }
 
+    /// Whether the server latched an e-stop on it.
+    pub fn estop_latched(&self) -> bool {
+        self.latch.is_some()
+    }
+
     /// Whether the robot is stopped by an e-stop: latched here, or reported by the robot.
     pub fn estopped(&self) -> bool {
-        self.estop_latched || self.mode() == Some(Mode::Estop)
+        self.latch.is_some() || self.mode() == Some(Mode::Estop)
     }
 }
 
@@ -43,22 +100,46 @@ pub struct CommandView {
     pub online: bool,
     /// See [`RobotEntry::estopped`].
     pub estopped: bool,
+    /// See [`RobotEntry::estop_epoch`].
+    pub estop_epoch: u64,
     /// Its description, once it has answered.
     pub info: Option<Arc<RobotInfo>>,
+}
+
+/// An e-stop engagement, announced to whoever drives the robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EstopNotice {
+    /// The robot.
+    pub robot: RobotId,
+    /// Its epoch after the engagement.
+    pub epoch: u64,
+    /// Who engaged it.
+    pub by: Arc<str>,
 }
 
 /// Every robot seen since start-up, shared between the Zenoh task and the HTTP handlers.
 ///
 /// The lock is a `std` one: it is only taken for a map update or a copy, never across an
 /// `.await`.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Fleet {
     robots: Arc<RwLock<BTreeMap<RobotId, RobotEntry>>>,
+    notices: broadcast::Sender<EstopNotice>,
+}
+
+impl Default for Fleet {
+    fn default() -> Self {
+        Self {
+            robots: Arc::default(),
+            notices: broadcast::channel(NOTICE_QUEUE).0,
+        }
+    }
 }
 
 impl Fleet {
-    /// Every robot, ordered by id.
+    /// Every robot, ordered by id (ghosts past their time are forgotten first).
     pub fn list(&self) -> Vec<(RobotId, RobotEntry)> {
+        self.write(|m| prune_ghosts(m, Instant::now()));
         self.read(|m| m.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
     }
 
@@ -80,14 +161,24 @@ impl Fleet {
             m.get(robot).map(|e| CommandView {
                 online: e.online,
                 estopped: e.estopped(),
+                estop_epoch: e.estop_epoch,
                 info: e.info.clone(),
             })
         })
     }
 
+    /// E-stop engagements from now on.
+    pub fn estop_notices(&self) -> broadcast::Receiver<EstopNotice> {
+        self.notices.subscribe()
+    }
+
     /// Marks a robot online or offline.
     pub fn set_online(&self, robot: RobotId, online: bool) {
-        self.write(|m| m.entry(robot).or_default().online = online);
+        self.write(|m| {
+            let entry = m.entry(robot).or_default();
+            entry.online = online;
+            entry.seen_online |= online;
+        });
     }
 
     /// Stores a robot's self-description.
@@ -96,15 +187,63 @@ impl Fleet {
         self.write(|m| m.entry(robot).or_default().info = Some(Arc::new(info)));
     }
 
-    /// Records that this server engaged (`true`) or released the robot's e-stop.
-    pub fn set_estop_latched(&self, robot: RobotId, latched: bool) {
-        self.write(|m| m.entry(robot).or_default().estop_latched = latched);
+    /// Latches the robot's e-stop for `by` (a robot never seen is listed, as a ghost) and
+    /// announces it; returns the new epoch. A later engagement by someone else takes over the
+    /// latch: the newest engager (or an admin) releases it.
+    pub fn engage_estop(&self, robot: RobotId, by: Arc<str>) -> u64 {
+        let epoch = self.write(|m| {
+            let now = Instant::now();
+            let entry = m.entry(robot.clone()).or_default();
+            entry.latch = Some(Latch { by: by.clone() });
+            entry.estop_epoch += 1;
+            let epoch = entry.estop_epoch;
+            prune_ghosts(m, now);
+            epoch
+        });
+        // No listener is fine: nobody drives it now.
+        let _ = self.notices.send(EstopNotice { robot, epoch, by });
+        epoch
     }
 
-    /// Stores a robot's newest state.
-    pub fn set_state(&self, state: RobotState) {
+    /// Clears the server's latch; whether there was one.
+    pub fn release_estop(&self, robot: &RobotId) -> bool {
+        self.write(|m| m.get_mut(robot).and_then(|e| e.latch.take()).is_some())
+    }
+
+    /// Stores a robot's newest state. A robot reporting an e-stop it was not in advances its
+    /// epoch (and is announced) as if engaged here. Returns whether the server's latch should
+    /// be re-asserted: the robot is latched here but reports another mode (it restarted, or a
+    /// client bypassing the server released it).
+    pub fn set_state(&self, state: RobotState) -> bool {
         let robot = state.robot.clone();
-        self.write(|m| m.entry(robot).or_default().state = Some(state));
+        let now = Instant::now();
+        let (reassert, notice) = self.write(|m| {
+            let entry = m.entry(robot.clone()).or_default();
+            let entered_estop = state.mode == Mode::Estop && entry.mode() != Some(Mode::Estop);
+            let mut notice = None;
+            if entered_estop && entry.latch.is_none() {
+                entry.estop_epoch += 1;
+                notice = Some(EstopNotice {
+                    robot: robot.clone(),
+                    epoch: entry.estop_epoch,
+                    by: "robot".into(),
+                });
+            }
+            let reassert = entry.latch.is_some()
+                && state.mode != Mode::Estop
+                && entry
+                    .reasserted
+                    .is_none_or(|at| now.duration_since(at) >= REASSERT_PERIOD);
+            if reassert {
+                entry.reasserted = Some(now);
+            }
+            entry.state = Some(state);
+            (reassert, notice)
+        });
+        if let Some(notice) = notice {
+            let _ = self.notices.send(notice);
+        }
+        reassert
     }
 
     fn read<T>(&self, f: impl FnOnce(&BTreeMap<RobotId, RobotEntry>) -> T) -> T {
@@ -113,9 +252,9 @@ impl Fleet {
         f(&guard)
     }
 
-    fn write(&self, f: impl FnOnce(&mut BTreeMap<RobotId, RobotEntry>)) {
+    fn write<T>(&self, f: impl FnOnce(&mut BTreeMap<RobotId, RobotEntry>) -> T) -> T {
         let mut guard = self.robots.write().unwrap_or_else(|e| e.into_inner());
-        f(&mut guard);
+        f(&mut guard)
     }
 
     /// Applies one liveliness sample: a put is a robot coming online, a delete one leaving.
@@ -132,12 +271,13 @@ impl Fleet {
     }
 
     /// Applies one state sample; the state must come from the robot its key names. Returns
-    /// the robot and the state's JSON text, for the viewers.
+    /// the robot, the state's JSON text for the viewers, and whether the server's latch is to
+    /// be re-asserted (see [`Fleet::set_state`]).
     pub fn on_state(
         &self,
         keys: &KeySpace,
         sample: &Sample,
-    ) -> Result<(RobotId, Frame), FleetError> {
+    ) -> Result<(RobotId, Frame, bool), FleetError> {
         let (robot, _) = keys
             .parse(sample.key_expr().as_str())
             .map_err(|e| FleetError::BadKey(e.to_string()))?;
@@ -150,11 +290,29 @@ impl Fleet {
                 state.robot
             )));
         }
-        self.set_state(state);
+        let reassert = self.set_state(state);
         // Valid JSON is valid UTF-8; the check is for the type system.
         let text =
             Frame::try_from(bytes.into_owned()).map_err(|e| FleetError::BadState(e.to_string()))?;
-        Ok((robot, text))
+        Ok((robot, text, reassert))
+    }
+}
+
+/// Forgets ghosts (robots never seen online) older than [`GHOST_TTL`], then the oldest beyond
+/// [`MAX_GHOSTS`].
+fn prune_ghosts(m: &mut BTreeMap<RobotId, RobotEntry>, now: Instant) {
+    m.retain(|_, e| e.seen_online || now.duration_since(e.created) < GHOST_TTL);
+    let ghosts = m.values().filter(|e| !e.seen_online).count();
+    if ghosts > MAX_GHOSTS {
+        let mut by_age: Vec<(Instant, RobotId)> = m
+            .iter()
+            .filter(|(_, e)| !e.seen_online)
+            .map(|(id, e)| (e.created, id.clone()))
+            .collect();
+        by_age.sort();
+        for (_, id) in by_age.into_iter().take(ghosts - MAX_GHOSTS) {
+            m.remove(&id);
+        }
     }
 }
 
@@ -185,14 +343,16 @@ pub async fn track(
     let keys = relay.keys().clone();
     let zerr = |e: zenoh::Error| FleetError::Zenoh(e.to_string());
     // `history(true)`: tokens declared before this subscriber arrive as puts first.
-    let alive = session
+    let mut alive = session
         .liveliness()
         .declare_subscriber(keys.all_alive())
         .history(true)
+        .with(drop_oldest(ALIVE_INBOX))
         .await
         .map_err(zerr)?;
-    let states = session
+    let mut states = session
         .declare_subscriber(keys.all_state())
+        .with(drop_oldest(STATE_INBOX))
         .await
         .map_err(zerr)?;
     // Info queries run beside the loop, so a silent robot delays nobody; they end with it.
@@ -200,8 +360,8 @@ pub async fn track(
     loop {
         tokio::select! {
             () = shutdown.cancelled() => break,
-            sample = alive.recv_async() => {
-                let Ok(sample) = sample else { break };
+            sample = alive.recv() => {
+                let Some(sample) = sample else { break };
                 match fleet.on_alive(&keys, &sample) {
                     Ok(robot) if sample.kind() == SampleKind::Put => {
                         let (relay, fleet) = (relay.clone(), fleet.clone());
@@ -209,7 +369,7 @@ pub async fn track(
                             // This server's e-stop latch outlives the agent: a robot that
                             // restarted (or was stopped before it was ever seen) is stopped
                             // again as it comes online, until an operator releases it.
-                            if fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched)
+                            if fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched())
                                 && let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await
                             {
                                 eprintln!("fleet: cannot re-assert the e-stop of {robot}: {e}");
@@ -224,10 +384,22 @@ pub async fn track(
                     Err(e) => eprintln!("fleet: ignoring liveliness sample: {e}"),
                 }
             }
-            sample = states.recv_async() => {
-                let Ok(sample) = sample else { break };
+            sample = states.recv() => {
+                let Some(sample) = sample else { break };
                 match fleet.on_state(&keys, &sample) {
-                    Ok((robot, frame)) => fanout.publish(&robot, frame),
+                    Ok((robot, frame, reassert)) => {
+                        fanout.publish(&robot, frame);
+                        if reassert {
+                            // Latched here but the robot says otherwise: it restarted, or a
+                            // client went around the server. Stop it again.
+                            let relay = relay.clone();
+                            queries.spawn(async move {
+                                if let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await {
+                                    eprintln!("fleet: cannot re-assert the e-stop of {robot}: {e}");
+                                }
+                            });
+                        }
+                    }
                     Err(e) => eprintln!("fleet: ignoring state sample: {e}"),
                 }
             }
@@ -252,5 +424,68 @@ mod tests {
         assert_eq!(fleet.get("a").map(|e| e.online), Some(false));
         assert!(fleet.get("b").is_none());
         assert!(fleet.get("Not An Id").is_none());
+    }
+
+    fn state(robot: &str, mode: Mode) -> RobotState {
+        RobotState {
+            robot: RobotId::new(robot).expect("id"),
+            seq: 1,
+            stamp_ns: 1,
+            mode,
+            modules: Vec::new(),
+            joints: Vec::new(),
+            cmd: proto::state::CmdInForce { v: 0.0, omega: 0.0 },
+            last_cmd: None,
+        }
+    }
+
+    #[test]
+    fn robots_never_seen_online_are_capped_oldest_first() {
+        let fleet = Fleet::default();
+        let online = RobotId::new("real").expect("id");
+        fleet.set_online(online.clone(), true);
+        fleet.set_online(online, false);
+        for n in 0..MAX_GHOSTS + 10 {
+            fleet.engage_estop(
+                RobotId::new(&format!("ghost-{n}")).expect("id"),
+                "op".into(),
+            );
+        }
+        let list = fleet.list();
+        assert_eq!(
+            list.len(),
+            MAX_GHOSTS + 1,
+            "the ghosts are capped, the real robot kept"
+        );
+        assert!(fleet.get("real").is_some());
+        assert!(
+            fleet.get("ghost-0").is_none(),
+            "the oldest ghost went first"
+        );
+        assert!(fleet.get(&format!("ghost-{}", MAX_GHOSTS + 9)).is_some());
+    }
+
+    #[test]
+    fn a_latched_robot_reporting_another_mode_is_to_be_stopped_again() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        assert!(!fleet.set_state(state("a", Mode::Teleop)));
+        let mut notices = fleet.estop_notices();
+        assert_eq!(fleet.engage_estop(a.clone(), "operator-1".into()), 1);
+        assert_eq!(notices.try_recv().map(|n| n.epoch), Ok(1));
+        // Still teleop (the e-stop is on its way): re-assert, but not on every state.
+        assert!(fleet.set_state(state("a", Mode::Teleop)));
+        assert!(!fleet.set_state(state("a", Mode::Teleop)));
+        assert!(!fleet.set_state(state("a", Mode::Estop)));
+        assert!(fleet.release_estop(&a));
+        assert!(!fleet.set_state(state("a", Mode::Idle)));
+        // An e-stop the robot reports itself advances the epoch too.
+        fleet.set_state(state("a", Mode::Estop));
+        assert_eq!(fleet.get("a").map(|e| e.estop_epoch), Some(2));
+        assert_eq!(
+            notices.try_recv().map(|n| n.by.to_string()),
+            Ok("robot".into())
+        );
     }
 }

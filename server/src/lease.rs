@@ -5,8 +5,10 @@
 //!   lapses after the lease time (2 s by default) without one;
 //! - a `teleop` command (a person) takes the lease from an `api` holder (an autonomy client);
 //!   an `api` command gets a conflict while a person holds it;
-//! - an admin takes any lease; only an admin takes an admin's;
-//! - the holder may release it at once (a teleop socket closing or falling silent does).
+//! - an admin takes any lease; only an admin takes an admin's; an admin's lease does not lapse
+//!   (an override holds until the admin gives it up);
+//! - the holder may release it at once (a teleop socket closing or falling silent does);
+//! - an e-stop ends every lease on the robot.
 //!
 //! A claimant is a token and, for a teleop socket, the socket: two sockets opened with the same
 //! token are two claimants, so they cannot both drive, and one closing does not stop the other.
@@ -49,8 +51,20 @@ impl Claimant {
 pub struct Lease {
     /// Who holds it.
     pub holder: Claimant,
-    /// When it lapses without another command, ns since the Unix epoch.
+    /// When it lapses without another command, ns since the Unix epoch (an admin's lease does
+    /// not: see [`Lease::until_released`]).
     pub expires_ns: u64,
+}
+
+impl Lease {
+    /// Whether it holds until released: an admin's override does not lapse.
+    pub fn until_released(&self) -> bool {
+        self.holder.role == Role::Admin
+    }
+
+    fn live_at(&self, now_ns: u64) -> bool {
+        self.until_released() || self.expires_ns > now_ns
+    }
 }
 
 /// What happened to a lease.
@@ -66,6 +80,8 @@ pub enum ChangeKind {
     Released,
     /// It lapsed without commands.
     Expired,
+    /// An e-stop ended it.
+    Estop,
 }
 
 /// A change of a robot's lease.
@@ -101,6 +117,7 @@ impl LeaseChange {
             }
             (ChangeKind::Released, _, Some(p)) => format!("released by {}", who(p)),
             (ChangeKind::Expired, _, Some(p)) => format!("expired for {}", who(p)),
+            (ChangeKind::Estop, _, Some(p)) => format!("ended by an e-stop for {}", who(p)),
             _ => "changed".to_owned(),
         };
         Event {
@@ -143,7 +160,7 @@ impl LeaseBook {
 
     /// The robot's lease if it has not lapsed at `now_ns`.
     pub fn current(&self, robot: &RobotId, now_ns: u64) -> Option<&Lease> {
-        self.leases.get(robot).filter(|l| l.expires_ns > now_ns)
+        self.leases.get(robot).filter(|l| l.live_at(now_ns))
     }
 
     /// Claims (or renews) the lease for one command at `now_ns`. `Ok(Some(change))` when the
@@ -233,12 +250,25 @@ impl LeaseBook {
         })
     }
 
+    /// Ends the robot's lease, whoever holds it, because of an e-stop.
+    pub fn end_for_estop(&mut self, robot: &RobotId, now_ns: u64) -> Option<LeaseChange> {
+        let live = self.current(robot, now_ns).is_some();
+        let lease = self.leases.remove(robot)?;
+        live.then(|| LeaseChange {
+            robot: robot.clone(),
+            kind: ChangeKind::Estop,
+            lease: None,
+            previous: Some(lease.holder),
+            stamp_ns: now_ns,
+        })
+    }
+
     /// Removes the leases that have lapsed by `now_ns` and reports each.
     pub fn sweep(&mut self, now_ns: u64) -> Vec<LeaseChange> {
         let lapsed: Vec<RobotId> = self
             .leases
             .iter()
-            .filter(|(_, l)| l.expires_ns <= now_ns)
+            .filter(|(_, l)| !l.live_at(now_ns))
             .map(|(r, _)| r.clone())
             .collect();
         lapsed
@@ -337,6 +367,11 @@ impl Leases {
             Some(change) => (true, vec![change]),
             None => (false, Vec::new()),
         })
+    }
+
+    /// [`LeaseBook::end_for_estop`], announcing it.
+    pub fn end_for_estop(&self, robot: &RobotId) {
+        self.with(|b, now| ((), b.end_for_estop(robot, now).into_iter().collect()));
     }
 
     /// [`LeaseBook::sweep`], announcing each lapse.
@@ -515,5 +550,27 @@ mod tests {
         );
         assert!(kinds.windows(2).all(|w| w[0].stamp_ns <= w[1].stamp_ns));
         assert!(leases.current(&robot()).is_none());
+    }
+
+    #[test]
+    fn an_admin_override_holds_until_released_and_an_estop_ends_any_lease() {
+        let mut book = LeaseBook::new(2 * S);
+        let person = who("operator-1", Role::Operator, Source::Teleop);
+        let admin = who("admin-1", Role::Admin, Source::Api);
+        book.claim(&robot(), &person, 0).expect("free");
+        book.claim(&robot(), &admin, S).expect("override");
+        // Long after the lease time, the person's stream still cannot take it back.
+        assert!(book.sweep(100 * S).is_empty());
+        assert!(book.claim(&robot(), &person, 100 * S).is_err());
+        let ended = book.end_for_estop(&robot(), 101 * S).expect("held");
+        assert_eq!(ended.kind, ChangeKind::Estop);
+        assert_eq!(ended.previous, Some(admin));
+        assert!(book.current(&robot(), 101 * S).is_none());
+        assert!(
+            book.end_for_estop(&robot(), 101 * S).is_none(),
+            "nothing left to end"
+        );
+        book.claim(&robot(), &person, 102 * S).expect("free again");
+        assert!(book.end_for_estop(&robot(), 103 * S).is_some());
     }
 }

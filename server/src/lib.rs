@@ -13,6 +13,7 @@
 //! - [`recorder`]: the MCAP session logs and their index ([`recorder::Sessions`]).
 //! - [`logtool`]: `msmr-server log info|summary|export|report`, session logs read offline.
 //! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
+//! - [`http`]: the listener: connection caps with a reserve for e-stops, and timeouts.
 //!
 //! [`start`] brings everything up and returns a [`Running`] server; [`run`] also prints the
 //! URL and waits for shutdown.
@@ -24,6 +25,7 @@ pub mod config;
 pub mod error;
 pub mod fanout;
 pub mod fleet;
+pub mod http;
 pub mod lease;
 pub mod logtool;
 pub mod recorder;
@@ -100,6 +102,8 @@ pub struct Running {
     pub sessions: recorder::Sessions,
     /// The embedded Zenoh session (tests and embedders may run more agents on it).
     pub session: zenoh::Session,
+    /// Where Zenoh listens, whether it scouts and where it connects, in words.
+    pub zenoh: String,
     tasks: JoinSet<Result<(), ServerError>>,
     stop: CancellationToken,
 }
@@ -134,7 +138,11 @@ pub async fn start(
     config.validate()?;
     let keys = KeySpace::new(&config.prefix)
         .map_err(|e| config::ConfigError::Invalid(format!("prefix: {e}")))?;
-    let session = robot_agent::link::open(&config.zenoh).await?;
+    let zenoh_config = robot_agent::link::zenoh_config(&config.zenoh)?;
+    let zenoh = robot_agent::link::describe(&zenoh_config);
+    let session = zenoh::open(zenoh_config)
+        .await
+        .map_err(|e| robot_agent::link::LinkError::Zenoh(e.to_string()))?;
     // One child token: a failing task stops the rest without touching the caller's token.
     let stop = shutdown.child_token();
     // Shutdown runs in stages. `stop` ends HTTP and the sockets (each stops its robot) and
@@ -212,7 +220,7 @@ pub async fn start(
         addr: config.bind.to_string(),
         source,
     })?;
-    let app = api::app(api::AppState {
+    let state = api::AppState {
         tokens: Arc::new(auth::TokenTable::new(&config.tokens)),
         fleet: fleet.clone(),
         commander,
@@ -220,18 +228,22 @@ pub async fn start(
         allowed_origins: config.allowed_origins.clone().into(),
         stop: stop.clone(),
         sockets,
+        max_sockets: config.http.max_websockets,
+        guard: api::guard::Guard {
+            hosts: config.http.allowed_hosts.clone().into(),
+            origins: config.allowed_origins.clone().into(),
+        },
+        body_timeout: Duration::from_millis(config.http.body_timeout_ms),
         server_events: events.clone(),
         sessions: sessions.clone(),
-    });
+    };
+    let app = api::app(state.clone());
+    let reserve = api::reserve_app(state);
     let http_stop = stop.clone();
+    let limits = config.http.clone();
     tasks.spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(http_stop.cancelled_owned())
-            .await
-            .map_err(|source| ServerError::Http {
-                addr: local_addr.to_string(),
-                source,
-            })
+        http::serve(listener, app, reserve, limits, http_stop).await;
+        Ok(())
     });
 
     Ok(Running {
@@ -241,6 +253,7 @@ pub async fn start(
         events,
         sessions,
         session,
+        zenoh,
         tasks,
         stop,
     })
@@ -315,12 +328,23 @@ async fn drain(
 
 /// [`start`], print where to reach the server, and wait until shutdown.
 pub async fn run(config: ServerConfig, shutdown: CancellationToken) -> Result<(), ServerError> {
+    let data_dir = config.data_dir.clone();
+    let sim_robots = config.sim_robots;
     let running = start(config, shutdown).await?;
     let url = format!("http://{}/", running.local_addr);
     match &running.generated_token {
         // The generated token is printed once, on purpose: it is the only way to use the demo.
-        Some(token) => println!("msmr-server on {url}?token={token} (operator token generated)"),
+        // It rides in the fragment, which browsers never send to servers or write to logs.
+        Some(token) => println!("msmr-server on {url}#token={token} (operator token generated)"),
         None => println!("msmr-server on {url}"),
     }
+    println!("msmr-server: {}", running.zenoh);
+    if sim_robots > 0 {
+        println!(
+            "msmr-server: {sim_robots} simulated robots in-process (sim-1..sim-{sim_robots}); \
+             for a real fleet: --sim-robots 0 --connect tls/ROBOT:7447 (see docs/security.md)"
+        );
+    }
+    println!("msmr-server: session logs in {}", data_dir.display());
     running.wait().await
 }

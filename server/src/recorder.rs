@@ -22,6 +22,7 @@ pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 
 use proto::keys::{KeySpace, Topic};
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
+use robot_agent::inbox::drop_oldest;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc};
@@ -32,6 +33,8 @@ use zenoh::sample::{Sample, SampleKind};
 
 /// How often open files are flushed (and their listed size updated).
 pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+/// Messages of one kind the recorder may fall behind Zenoh by before it loses the oldest.
+const DATA_INBOX: usize = 8192;
 /// Records the writer thread may be behind by: about 40 s of one robot's 50 Hz state, or 4 s
 /// of ten robots with their commands and Foxglove messages.
 pub const QUEUE_CAPACITY: usize = 2048;
@@ -182,24 +185,36 @@ async fn follow(
     let zerr = |e: zenoh::Error| RecorderError::Zenoh(e.to_string());
     // Data subscribers first, then liveliness with history: a robot already online is seen
     // as a put at once, and none of its messages after that is missed.
-    let states = session
+    // Drop-oldest inboxes: a recorder that falls behind loses (and counts) messages; it never
+    // blocks whoever publishes them (see `robot_agent::inbox`).
+    let mut states = session
         .declare_subscriber(keys.all(Topic::State))
+        .with(drop_oldest(DATA_INBOX))
         .await
         .map_err(zerr)?;
-    let cmds = session
+    let mut cmds = session
         .declare_subscriber(keys.all(Topic::Cmd))
+        .with(drop_oldest(DATA_INBOX))
         .await
         .map_err(zerr)?;
-    let events = session
+    let mut events = session
         .declare_subscriber(keys.all(Topic::Event))
+        .with(drop_oldest(DATA_INBOX))
         .await
         .map_err(zerr)?;
-    let alive = session
+    let mut alive = session
         .liveliness()
         .declare_subscriber(keys.all_alive())
         .history(true)
+        .with(drop_oldest(DATA_INBOX))
         .await
         .map_err(zerr)?;
+    let lost = [
+        states.dropped_counter(),
+        cmds.dropped_counter(),
+        events.dropped_counter(),
+        alive.dropped_counter(),
+    ];
     let mut flush = tokio::time::interval(FLUSH_PERIOD);
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut clock = LogClock::default();
@@ -218,21 +233,28 @@ async fn follow(
                 }
                 return Ok(());
             }
-            _ = flush.tick() => Some(Record::Flush),
-            sample = alive.recv_async() => {
-                let Ok(sample) = sample else { return Ok(()) };
+            _ = flush.tick() => {
+                let lost_now: u64 = lost.iter().map(|c| c.swap(0, std::sync::atomic::Ordering::Relaxed)).sum();
+                if lost_now > 0 {
+                    stats.dropped.fetch_add(lost_now, std::sync::atomic::Ordering::Relaxed);
+                    eprintln!("recorder: fell behind Zenoh; {lost_now} messages not recorded");
+                }
+                Some(Record::Flush)
+            }
+            sample = alive.recv() => {
+                let Some(sample) = sample else { return Ok(()) };
                 liveliness(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()))
             }
-            sample = states.recv_async() => {
-                let Ok(sample) = sample else { return Ok(()) };
+            sample = states.recv() => {
+                let Some(sample) = sample else { return Ok(()) };
                 data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
             }
-            sample = cmds.recv_async() => {
-                let Ok(sample) = sample else { return Ok(()) };
+            sample = cmds.recv() => {
+                let Some(sample) = sample else { return Ok(()) };
                 data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
             }
-            sample = events.recv_async() => {
-                let Ok(sample) = sample else { return Ok(()) };
+            sample = events.recv() => {
+                let Some(sample) = sample else { return Ok(()) };
                 data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
             }
             event = server_events.recv(), if server_events_open => match event {

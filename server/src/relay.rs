@@ -1,15 +1,24 @@
 //! The server's way to the robots: drive commands, e-stops and gains put on their Zenoh keys,
 //! and the `info` query.
 //!
-//! Commands go out `express` (no batching) at real-time priority, each as it arrives; e-stops,
-//! their releases and the safety stop ([`Relay::stop`]) also block on congestion rather than
-//! be dropped.
+//! Commands go out `express` (no batching) at interactive priority, each as it arrives, and are
+//! dropped under congestion (the next one follows). E-stops and their releases go at real-time
+//! priority, a queue of their own in every Zenoh transport, so no backlog of commands delays
+//! them. E-stops and the safety stop ([`Relay::stop`], at the commands' priority so that it
+//! cannot overtake a command sent before it) wait out congestion rather than be dropped.
+//!
+//! A Zenoh put runs synchronously (its future is ready at once); one that waits out
+//! congestion may block for seconds, so those run on Tokio's blocking pool, never on a runtime
+//! worker: a congested link can delay its own put, never the server.
 
 use proto::keys::KeySpace;
 use proto::{DriveCommand, EstopRequest, Gains, Message, ProtoError, RobotId, RobotInfo};
 use std::time::Duration;
-use zenoh::Session;
 use zenoh::qos::{CongestionControl, Priority};
+use zenoh::{Session, Wait};
+
+/// The priority of drive commands: below e-stops (real time), above states and logs.
+const COMMAND_PRIORITY: Priority = Priority::InteractiveHigh;
 
 /// How long to wait for a robot to answer its `info` query.
 pub const INFO_TIMEOUT: Duration = Duration::from_secs(2);
@@ -61,30 +70,22 @@ impl Relay {
     }
 
     /// Puts a drive command on the robot's `cmd` key (dropped under congestion: the next one
-    /// follows within a tick of the client's).
+    /// follows within a tick of the client's). Never blocks.
     pub async fn command(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
-        self.put_cmd(robot, cmd, CongestionControl::Drop).await
+        self.session
+            .put(self.keys.cmd(robot), cmd.to_json()?)
+            .express(true)
+            .priority(COMMAND_PRIORITY)
+            .congestion_control(CongestionControl::Drop)
+            .await
+            .map_err(zerr)
     }
 
     /// Puts the zero command that stops a robot when its commander goes away: like
     /// [`Relay::command`], but it waits out congestion instead of being dropped.
     pub async fn stop(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
-        self.put_cmd(robot, cmd, CongestionControl::Block).await
-    }
-
-    async fn put_cmd(
-        &self,
-        robot: &RobotId,
-        cmd: &DriveCommand,
-        congestion: CongestionControl,
-    ) -> Result<(), RelayError> {
-        self.session
-            .put(self.keys.cmd(robot), cmd.to_json()?)
-            .express(true)
-            .priority(Priority::RealTime)
-            .congestion_control(congestion)
+        self.put_waiting(self.keys.cmd(robot), cmd.to_json()?, COMMAND_PRIORITY)
             .await
-            .map_err(zerr)
     }
 
     /// Engages (`true`) or releases the robot's e-stop latch.
@@ -98,22 +99,39 @@ impl Relay {
             engage,
             source: source.to_owned(),
         };
-        self.session
-            .put(self.keys.estop(robot), request.to_json()?)
-            .express(true)
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Block)
-            .await
-            .map_err(zerr)
+        self.put_waiting(
+            self.keys.estop(robot),
+            request.to_json()?,
+            Priority::RealTime,
+        )
+        .await
     }
 
     /// Puts new follower gains on the robot's `gains` key.
     pub async fn gains(&self, robot: &RobotId, gains: &Gains) -> Result<(), RelayError> {
-        self.session
-            .put(self.keys.gains(robot), gains.to_json()?)
-            .congestion_control(CongestionControl::Block)
+        self.put_waiting(self.keys.gains(robot), gains.to_json()?, Priority::Data)
             .await
-            .map_err(zerr)
+    }
+
+    /// A put that waits out congestion, on the blocking pool (see the module docs).
+    async fn put_waiting(
+        &self,
+        key: String,
+        payload: Vec<u8>,
+        priority: Priority,
+    ) -> Result<(), RelayError> {
+        let session = self.session.clone();
+        tokio::task::spawn_blocking(move || {
+            session
+                .put(key, payload)
+                .express(true)
+                .priority(priority)
+                .congestion_control(CongestionControl::Block)
+                .wait()
+        })
+        .await
+        .map_err(|e| RelayError::Zenoh(format!("the put's thread failed: {e}")))?
+        .map_err(zerr)
     }
 
     /// Asks the robot to describe itself.

@@ -209,23 +209,45 @@ async fn lease_priority_teleop_over_api_admin_over_all_and_release() -> Result<(
         drive(OPERATOR_2, "api").await?.0 == 409,
         "api does not take from api"
     );
-    // A person overrides the autonomy...
-    ensure!(
-        drive(OPERATOR_2, "teleop").await?.0 == 200,
-        "teleop takes from api"
-    );
+    // The body's source does not count: HTTP is a program's (`api`) whatever it says.
+    let (status, answer) = drive(OPERATOR_2, "teleop").await?;
+    ensure!(status == 409, "a teleop claim over HTTP: {status} {answer}");
+    // A person, on a teleop socket, overrides the autonomy...
+    let mut person = server.teleop("sim-1", OPERATOR_2).await?;
+    send_json(&mut person, &json!({"v": 0.05, "omega": 0.0, "seq": 1})).await?;
+    next_json(&mut person, "teleop takes from api", |f| {
+        f["type"] == "lease" && f["you"] == true
+    })
+    .await?;
     ensure!(holder().await?["holder"] == "operator-2");
     ensure!(holder().await?["source"] == "teleop");
     // ...and the autonomy waits while the person drives.
     let (status, answer) = drive(OPERATOR, "api").await?;
     ensure!(status == 409, "api waits for teleop: {status} {answer}");
-    // An admin takes any lease.
+    // An admin takes any lease, and the override holds: no lapse, and the person's socket
+    // cannot take it back however long it keeps sending.
     ensure!(drive(ADMIN, "api").await?.0 == 200, "admin over all");
     ensure!(holder().await?["holder"] == "admin-1");
+    ensure!(holder().await?["until_released"] == true);
+    let past_lease = Instant::now() + Duration::from_millis(2500);
+    let mut seq = 2;
+    while Instant::now() < past_lease {
+        send_json(&mut person, &json!({"v": 0.05, "omega": 0.0, "seq": seq})).await?;
+        seq += 1;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     ensure!(
-        drive(OPERATOR_2, "teleop").await?.0 == 409,
-        "only an admin takes an admin's"
+        holder().await?["holder"] == "admin-1",
+        "the override held past the lease time"
     );
+    next_json(&mut person, "only an admin takes an admin's", |f| {
+        f["type"] == "error"
+            && f["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("only an admin may take an admin's lease"))
+    })
+    .await?;
+    drop(person);
 
     // Only the holder releases; then the lease is free for anyone.
     let release = |token| server.send(Method::DELETE, "/api/robots/sim-1/lease", Some(token), None);
@@ -402,10 +424,7 @@ fn stream_teleop(
 async fn teleop_commands_reach_the_robot_and_a_closed_socket_stops_it() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
-    let mut socket = server
-        .ws("/api/robots/sim-1/teleop", OPERATOR)
-        .await
-        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
     let hello = next_json(&mut socket, "lease frame", |f| f["type"] == "lease").await?;
     ensure!(hello["lease"].is_null() && hello["you"] == false, "{hello}");
 
@@ -457,10 +476,7 @@ async fn teleop_commands_reach_the_robot_and_a_closed_socket_stops_it() -> Resul
 async fn a_silent_teleop_socket_stops_the_robot_and_gives_up_the_lease() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
-    let mut socket = server
-        .ws("/api/robots/sim-1/teleop", OPERATOR)
-        .await
-        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
     send_json(&mut socket, &json!({"v": 0.06, "omega": 0.0, "seq": 1})).await?;
     next_json(&mut socket, "lease granted", |f| {
         f["type"] == "lease" && f["you"] == true
@@ -494,10 +510,7 @@ async fn a_silent_teleop_socket_stops_the_robot_and_gives_up_the_lease() -> Resu
 async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
-    let mut socket = server
-        .ws("/api/robots/sim-1/teleop", OPERATOR)
-        .await
-        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
     next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
     for bad in [
         "not json",
@@ -536,10 +549,7 @@ async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Res
 async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
-    let socket = server
-        .ws("/api/robots/sim-1/teleop", OPERATOR)
-        .await
-        .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+    let socket = server.teleop("sim-1", OPERATOR).await?;
     let streaming = CancellationToken::new();
     let streamer = stream_teleop(socket, 1, streaming.clone());
     state_until(&server, "sim-1", "robot driving", |s| {
@@ -583,18 +593,18 @@ async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    streaming.cancel();
-    let mut socket = streamer.await?;
-    let refused = next_json(&mut socket, "e-stop error frame", |f| {
-        f["type"] == "error" && f["error"].as_str().is_some_and(|e| e.contains("e-stopped"))
-    })
-    .await?;
+    // Only who engaged it (or an admin) releases it.
+    let (status, answer) = server
+        .post("/api/robots/sim-1/estop/release", OPERATOR, json!({}))
+        .await?;
     ensure!(
-        refused["seq"].is_u64(),
-        "the refused frame's seq is echoed: {refused}"
+        status == 403
+            && answer["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("operator-2")),
+        "another operator cannot release it: {status} {answer}"
     );
-
-    // Explicit release; then commands drive again.
+    // Released while the first operator's stream keeps sending: resetting must not restart.
     let (status, answer) = server
         .post("/api/robots/sim-1/estop/release", OPERATOR_2, json!({}))
         .await?;
@@ -603,11 +613,102 @@ async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()
         "{status} {answer}"
     );
     state_until(&server, "sim-1", "estop released", |s| s["mode"] != "estop").await?;
+    let still = Instant::now() + Duration::from_millis(600);
+    while Instant::now() < still {
+        let (_, s) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
+        let wheel = s["modules"][0]["wheel_cmd"]["left"].as_f64().unwrap_or(1.0);
+        ensure!(
+            s["cmd"]["v"] == 0.0 && wheel == 0.0,
+            "a stream that kept sending restarted the robot after the release: {s}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    streaming.cancel();
+    let mut socket = streamer.await?;
+    let refused = next_json(&mut socket, "disarmed error frame", |f| {
+        f["type"] == "error" && f["error"].as_str().is_some_and(|e| e.contains("arm"))
+    })
+    .await?;
+    ensure!(
+        refused["seq"].is_u64(),
+        "the refused frame's seq is echoed: {refused}"
+    );
+    // The operator re-arms explicitly; then the socket drives again.
+    send_json(&mut socket, &json!({"type": "arm"})).await?;
+    next_json(&mut socket, "armed", |f| {
+        f["type"] == "arm" && f["armed"] == true
+    })
+    .await?;
     send_json(&mut socket, &json!({"v": 0.05, "omega": 0.0, "seq": 900})).await?;
-    state_until(&server, "sim-1", "driving after release", |s| {
+    state_until(&server, "sim-1", "driving after re-arming", |s| {
         s["last_cmd"]["seq"] == 900 && s["mode"] == "teleop"
     })
     .await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn an_estop_disarms_open_sockets_and_ends_the_lease() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
+    next_json(&mut socket, "armed on connecting", |f| {
+        f["type"] == "arm" && f["armed"] == true
+    })
+    .await?;
+    send_json(&mut socket, &json!({"v": 0.05, "omega": 0.0, "seq": 1})).await?;
+    next_json(&mut socket, "lease granted", |f| {
+        f["type"] == "lease" && f["you"] == true
+    })
+    .await?;
+    let (status, _) = server
+        .post("/api/robots/sim-1/estop", ADMIN, json!({}))
+        .await?;
+    ensure!(status == 200);
+    // Both frames come, in either order: the lease ended, and the socket disarmed.
+    let (mut ended, mut disarmed) = (None, None);
+    while ended.is_none() || disarmed.is_none() {
+        let frame = next_json(&mut socket, "lease end and disarm", |f| {
+            (f["type"] == "lease" && f["change"] == "estop") || f["type"] == "arm"
+        })
+        .await?;
+        if frame["type"] == "lease" {
+            ended = Some(frame);
+        } else {
+            disarmed = Some(frame);
+        }
+    }
+    let (ended, disarmed) = (ended.unwrap_or_default(), disarmed.unwrap_or_default());
+    ensure!(ended["lease"].is_null(), "{ended}");
+    ensure!(
+        disarmed["armed"] == false
+            && disarmed["why"]
+                .as_str()
+                .is_some_and(|w| w.contains("admin-1")),
+        "{disarmed}"
+    );
+    // Arming is refused while the e-stop holds.
+    send_json(&mut socket, &json!({"type": "arm"})).await?;
+    next_json(&mut socket, "cannot arm", |f| {
+        f["type"] == "error"
+            && f["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("cannot arm"))
+    })
+    .await?;
+    // The admin releases; an HTTP command arms itself, so an autonomy client may drive again.
+    let (status, _) = server
+        .post("/api/robots/sim-1/estop/release", ADMIN, json!({}))
+        .await?;
+    ensure!(status == 200);
+    let (status, answer) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR_2,
+            json!({"v": 0.05, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {answer}");
     server.stop().await
 }
 
@@ -658,10 +759,7 @@ async fn two_teleop_sockets_of_one_token_cannot_both_drive() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
     let open = || async {
-        let mut socket = server
-            .ws("/api/robots/sim-1/teleop", OPERATOR)
-            .await
-            .map_err(|s| anyhow::anyhow!("teleop refused: {s}"))?;
+        let mut socket = server.teleop("sim-1", OPERATOR).await?;
         next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
         Ok::<_, anyhow::Error>(socket)
     };

@@ -62,13 +62,14 @@ async fn fleet_state_auth_and_openapi_over_real_http() -> Result<()> {
         "{status} {body}"
     );
 
-    // `?token=` works too (for WebSockets, which cannot set headers).
+    // `?token=` counts on WebSocket upgrades only (browsers cannot set headers on them); in
+    // any other URL it would end up in logs and histories.
     let response = server
         .http
         .get(format!("{}/api/robots?token={VIEWER}", server.base))
         .send()
         .await?;
-    ensure!(response.status().as_u16() == 200);
+    ensure!(response.status().as_u16() == 401);
 
     // Swagger UI, for people exploring the API.
     let docs = server

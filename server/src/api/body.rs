@@ -39,6 +39,12 @@ pub fn decode<T: Body>(bytes: &[u8]) -> Result<T, ApiError> {
     }
     let value: Value = serde_json::from_slice(bytes)
         .map_err(|e| ApiError::BadRequest(format!("not JSON: {e}")))?;
+    if let Some(key) = duplicate_key(bytes) {
+        return Err(ApiError::Unprocessable(format!(
+            "the field `{}` appears more than once",
+            key.chars().take(40).collect::<String>()
+        )));
+    }
     let Value::Object(fields) = &value else {
         return Err(ApiError::BadRequest(
             "the body must be a JSON object".into(),
@@ -58,7 +64,99 @@ pub fn decode<T: Body>(bytes: &[u8]) -> Result<T, ApiError> {
     Ok(message)
 }
 
-/// A strictly decoded JSON body; any content type is accepted (`curl -d` sends a form type).
+/// Whether the request declares its body as JSON (`application/json`, parameters allowed).
+fn declared_json(req: &Request) -> bool {
+    req.headers()
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|essence| essence.trim().eq_ignore_ascii_case("application/json"))
+}
+
+/// The first key that appears twice in one object of the JSON text `bytes`, at any depth
+/// (`serde_json` would silently keep the last). `None` for text that is not JSON too.
+fn duplicate_key(bytes: &[u8]) -> Option<String> {
+    use serde::de::{Deserializer, MapAccess, SeqAccess, Visitor};
+    use std::fmt;
+
+    /// Walks any JSON value; the error carries a repeated key.
+    struct Walk;
+
+    impl<'de> Visitor<'de> for Walk {
+        type Value = ();
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("any JSON value")
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+            let mut seen = std::collections::HashSet::new();
+            while let Some(key) = map.next_key::<String>()? {
+                if !seen.insert(key.clone()) {
+                    return Err(serde::de::Error::custom(DuplicateKey(key)));
+                }
+                map.next_value_seed(Walk)?;
+            }
+            Ok(())
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+            while seq.next_element_seed(Walk)?.is_some() {}
+            Ok(())
+        }
+
+        fn visit_bool<E>(self, _: bool) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_str<E>(self, _: &str) -> Result<(), E> {
+            Ok(())
+        }
+        fn visit_unit<E>(self) -> Result<(), E> {
+            Ok(())
+        }
+    }
+
+    impl<'de> serde::de::DeserializeSeed<'de> for Walk {
+        type Value = ();
+
+        fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+            d.deserialize_any(Walk)
+        }
+    }
+
+    /// The marker of the error that carries a repeated key.
+    struct DuplicateKey(String);
+
+    impl fmt::Display for DuplicateKey {
+        fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            write!(f, "\u{0}duplicate:{}", self.0)
+        }
+    }
+
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let error = de.deserialize_any(Walk).err()?;
+    let text = error.to_string();
+    let key = text.strip_prefix("\u{0}duplicate:")?;
+    // serde_json appends " at line L column C".
+    Some(
+        key.rsplit_once(" at line ")
+            .map_or(key, |(k, _)| k)
+            .to_owned(),
+    )
+}
+
+/// A strictly decoded JSON body, which must be declared `Content-Type: application/json`
+/// (415 otherwise): a browser's cross-site form can send any body but not that type without
+/// asking the server first.
 #[derive(Debug, Clone)]
 pub struct JsonBody<T>(pub T);
 
@@ -70,6 +168,12 @@ where
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        if !declared_json(&req) {
+            return Err(ApiError::UnsupportedMediaType(
+                "send the body as JSON with `Content-Type: application/json` (curl: -H 'content-type: application/json')"
+                    .into(),
+            ));
+        }
         let bytes = Bytes::from_request(req, state).await.map_err(|e| {
             if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
                 ApiError::TooLarge(BODY_LIMIT_BYTES)
@@ -126,6 +230,21 @@ mod tests {
             " ".repeat(BODY_LIMIT_BYTES)
         );
         assert_eq!(status::<DriveCommand>(&huge), StatusCode::PAYLOAD_TOO_LARGE);
+    }
+
+    #[test]
+    fn repeated_fields_are_refused_at_any_depth() {
+        assert_eq!(
+            status::<DriveCommand>(r#"{"v": 0.1, "omega": 0, "v": 5}"#),
+            StatusCode::UNPROCESSABLE_ENTITY
+        );
+        let e = decode::<DriveCommand>(br#"{"v": 0.1, "omega": 0, "v": 5}"#).expect_err("twice");
+        assert!(e.to_string().contains("`v` appears more than once"), "{e}");
+        assert_eq!(
+            duplicate_key(br#"{"a": [{"b": 1, "b": 2}]}"#).as_deref(),
+            Some("b")
+        );
+        assert_eq!(duplicate_key(br#"{"a": {"b": 1}, "b": {"a": 2}}"#), None);
     }
 
     #[test]

@@ -5,12 +5,12 @@ use crate::api::AppState;
 use crate::api::body::JsonBody;
 use crate::api::robots::known_robot;
 use crate::auth::{Caller, Operator, Role};
-use crate::command::CommandError;
+use crate::command::{Arming, CommandError};
 use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
 use axum::Json;
 use axum::extract::{Path, State};
-use proto::{DriveCommand, Gains, RobotId};
+use proto::{DriveCommand, Event, EventKind, Gains, RobotId, Source};
 use serde::Serialize;
 
 /// The command in force after clamping.
@@ -84,13 +84,17 @@ pub(super) async fn post_cmd(
     Path(robot): Path<String>,
     JsonBody(cmd): JsonBody<DriveCommand>,
 ) -> Result<Json<CmdAccepted>, ApiError> {
+    // The transport sets the source: HTTP is a program's (`api`), whatever the body says.
     let who = Claimant {
         name: caller.name,
         role: caller.role,
-        source: cmd.source,
+        source: Source::Api,
         connection: None,
     };
-    let sent = state.commander.drive(&who, &robot, &cmd).await?;
+    let sent = state
+        .commander
+        .drive(&who, &robot, &cmd, Arming::PerCommand)
+        .await?;
     Ok(Json(CmdAccepted {
         accepted: true,
         cmd: ClampedCmd {
@@ -124,18 +128,12 @@ pub(super) async fn post_estop(
 ) -> Result<Json<EstopAnswer>, ApiError> {
     caller.require(Role::Operator)?;
     let id = RobotId::new(&robot).map_err(|_| ApiError::UnknownRobot(robot.clone()))?;
-    // Latch first: from here on no command of this server reaches the robot.
-    state.commander.fleet.set_estop_latched(id.clone(), true);
-    state
-        .commander
-        .relay
-        .estop(&id, true, &caller.name)
-        .await
-        .map_err(CommandError::from)?;
+    state.commander.estop(&id, &caller.name).await?;
     Ok(Json(EstopAnswer { robot, estop: true }))
 }
 
-/// Releases the e-stop latch; the robot stays still until the next command.
+/// Releases the e-stop latch; only who engaged it (the same token) or an admin may. The robot
+/// stays still until a client re-arms: a new HTTP command, or a teleop socket's arm frame.
 #[utoipa::path(
     post,
     path = "/api/robots/{id}/estop/release",
@@ -145,7 +143,7 @@ pub(super) async fn post_estop(
     responses(
         (status = 200, description = "released", body = EstopAnswer),
         (status = 401, description = "no or bad token", body = ErrorBody),
-        (status = 403, description = "role too low", body = ErrorBody),
+        (status = 403, description = "role too low, or engaged by another token (only it or an admin may release)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
         (status = 503, description = "robot offline", body = ErrorBody),
     )
@@ -157,20 +155,32 @@ pub(super) async fn post_estop_release(
 ) -> Result<Json<EstopAnswer>, ApiError> {
     caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
+    let latch = state.commander.fleet.get(&robot).and_then(|e| e.latch);
+    if let Some(latch) = latch
+        && caller.role < Role::Admin
+        && latch.by != caller.name
+    {
+        return Err(ApiError::NotYours(format!(
+            "the e-stop of `{robot}` was engaged by {}; only they or an admin may release it",
+            latch.by
+        )));
+    }
     state
         .commander
         .relay
         .estop(&id, false, &caller.name)
         .await
         .map_err(CommandError::from)?;
-    state.commander.fleet.set_estop_latched(id, false);
+    state.commander.fleet.release_estop(&id);
     Ok(Json(EstopAnswer {
         robot,
         estop: false,
     }))
 }
 
-/// Live tuning: new follower gains, applied by the robot without a restart.
+/// Live tuning: new follower gains, applied by the robot without a restart. Only while nobody
+/// else drives it: the lease must be free or held by the caller's token, or the caller an
+/// admin. Each change is an event in the robot's session log.
 #[utoipa::path(
     put,
     path = "/api/robots/{id}/gains",
@@ -184,12 +194,14 @@ pub(super) async fn post_estop_release(
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 409, description = "another token holds the control lease", body = ErrorBody),
+        (status = 415, description = "the body is not declared as application/json", body = ErrorBody),
         (status = 422, description = "negative, non-finite, over 1000 or missing gains, or unknown fields", body = ErrorBody),
         (status = 503, description = "robot offline", body = ErrorBody),
     )
 )]
 pub(super) async fn put_gains(
-    _operator: Operator,
+    Operator(caller): Operator,
     State(state): State<AppState>,
     Path(robot): Path<String>,
     JsonBody(gains): JsonBody<Gains>,
@@ -198,12 +210,32 @@ pub(super) async fn put_gains(
     if !state.commander.fleet.get(&robot).is_some_and(|e| e.online) {
         return Err(CommandError::Offline(id).into());
     }
+    if let Some(lease) = state.commander.leases.current(&id)
+        && caller.role < Role::Admin
+        && lease.holder.name != caller.name
+    {
+        return Err(ApiError::Conflict(format!(
+            "{} holds the control lease of `{robot}`; gains change only while nobody else \
+             drives it (or by an admin)",
+            lease.holder.name
+        )));
+    }
     state
         .commander
         .relay
         .gains(&id, &gains)
         .await
         .map_err(CommandError::from)?;
+    // No listener is fine: nothing records right now.
+    let _ = state.server_events.send(Event {
+        robot: id,
+        stamp_ns: crate::command::now_ns(),
+        kind: EventKind::Gains,
+        detail: format!(
+            "set by {}: kp={} ki={} kd={}",
+            caller.name, gains.kp, gains.ki, gains.kd
+        ),
+    });
     Ok(Json(GainsAccepted {
         accepted: true,
         gains,

@@ -4,10 +4,12 @@
 //! - [`command`]: commands over HTTP (drive, e-stop and release, gains, lease release).
 //! - [`telemetry`] and [`teleop`]: the two WebSockets, over what [`socket`] gives both.
 //! - [`body`]: strict JSON bodies with one error per kind of mistake.
+//! - [`guard`]: what every request must pass first (host, sizes, origin).
 //! - [`sessions`]: the session logs (`GET /api/sessions`, `GET /api/sessions/{id}/mcap`).
 
 pub mod body;
 mod command;
+pub mod guard;
 mod robots;
 mod sessions;
 mod socket;
@@ -15,7 +17,7 @@ mod telemetry;
 pub mod teleop;
 
 pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased};
-pub use robots::{LeaseView, RobotSummary};
+pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
 pub use sessions::SessionSummary;
 
 use crate::auth::TokenTable;
@@ -51,6 +53,12 @@ pub struct AppState {
     pub stop: CancellationToken,
     /// Every open WebSocket, so shutdown can wait for them to stop their robots.
     pub sockets: TaskTracker,
+    /// How many WebSockets may be open at once.
+    pub max_sockets: usize,
+    /// The checks every request passes first.
+    pub guard: guard::Guard,
+    /// How long a request's body may take to arrive.
+    pub body_timeout: std::time::Duration,
     /// Events the server itself makes (lease changes), for the session logs.
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.
@@ -101,6 +109,9 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let (router, openapi) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(robots::list_robots))
         .routes(routes!(robots::robot_state))
+        .routes(routes!(robots::robot_info))
+        .routes(routes!(robots::whoami))
+        .routes(routes!(robots::health))
         .routes(routes!(robots::stats))
         .routes(routes!(command::post_cmd))
         .routes(routes!(command::post_estop))
@@ -114,13 +125,46 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .split_for_parts();
     // Swagger UI at /docs, reading the description it also serves at /openapi.json.
     let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());
-    let router = router
-        .merge(docs)
-        .fallback(no_endpoint)
-        .layer(axum::middleware::map_response(json_errors))
-        .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
-        .with_state(state);
+    let router = finish(router.merge(docs).fallback(no_endpoint), state);
     (router, openapi)
+}
+
+/// The layers every router of the server has, innermost first: the body limit and timeout,
+/// JSON errors, and the guard.
+fn finish(router: Router<AppState>, state: AppState) -> Router {
+    router
+        .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
+        .layer(tower_http::timeout::RequestBodyTimeoutLayer::new(
+            state.body_timeout,
+        ))
+        .layer(axum::middleware::map_response(json_errors))
+        .layer(axum::middleware::from_fn_with_state(
+            state.guard.clone(),
+            guard::check,
+        ))
+        .with_state(state)
+}
+
+/// What a connection over the caps is served ([`crate::http`]): the e-stop and the health
+/// check; everything else answers 503.
+pub fn reserve_app(state: AppState) -> Router {
+    let router = Router::new()
+        .route(
+            "/api/robots/{id}/estop",
+            axum::routing::post(command::post_estop),
+        )
+        .route("/api/health", axum::routing::get(robots::health))
+        .fallback(at_capacity);
+    finish(router, state)
+}
+
+/// Everything but the e-stop on a reserve connection.
+async fn at_capacity() -> crate::error::ApiError {
+    crate::error::ApiError::Unavailable(
+        "server at its connection limit: only e-stops and /api/health are served on this \
+         connection; try again shortly"
+            .into(),
+    )
 }
 
 /// The longest plain-text error of axum's own kept as the message, bytes (they are one line).

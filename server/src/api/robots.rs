@@ -17,6 +17,29 @@ pub struct LeaseView {
     pub source: String,
     /// When the lease lapses without further commands, ns since the Unix epoch.
     pub expires_ns: u64,
+    /// Whether it holds until released whatever `expires_ns` says (an admin's override).
+    pub until_released: bool,
+}
+
+impl LeaseView {
+    /// The view of a lease.
+    pub fn of(lease: &crate::lease::Lease) -> Self {
+        Self {
+            holder: lease.holder.name.to_string(),
+            source: lease.holder.source.as_str().to_owned(),
+            expires_ns: lease.expires_ns,
+            until_released: lease.until_released(),
+        }
+    }
+}
+
+/// The server's e-stop latch of a robot.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct EstopView {
+    /// Whether the server holds the robot e-stopped (until `estop/release`).
+    pub latched: bool,
+    /// Who engaged it (a token name), when latched.
+    pub by: Option<String>,
 }
 
 /// One robot in `GET /api/robots`.
@@ -32,6 +55,8 @@ pub struct RobotSummary {
     pub mode: Option<proto::Mode>,
     /// The control lease, or `null` when nobody holds it.
     pub lease: Option<LeaseView>,
+    /// The server's e-stop latch.
+    pub estop: EstopView,
 }
 
 /// A robot the fleet has seen, or 404.
@@ -70,11 +95,12 @@ pub(super) async fn list_robots(
                 .commander
                 .leases
                 .current(&robot_id)
-                .map(|l| LeaseView {
-                    holder: l.holder.name.to_string(),
-                    source: l.holder.source.as_str().to_owned(),
-                    expires_ns: l.expires_ns,
-                }),
+                .as_ref()
+                .map(LeaseView::of),
+            estop: EstopView {
+                latched: entry.latch.is_some(),
+                by: entry.latch.as_ref().map(|l| l.by.to_string()),
+            },
             id: robot_id.to_string(),
             online: entry.online,
             mode: entry.mode(),
@@ -106,6 +132,95 @@ pub(super) async fn robot_state(
         .get(&robot_id)
         .ok_or_else(|| ApiError::UnknownRobot(robot_id.clone()))?;
     entry.state.map(Json).ok_or(ApiError::NoState(robot_id))
+}
+
+/// A robot's description (`RobotInfo`: geometry, gains in force, limits, rates), as it last
+/// answered its `info` query.
+#[utoipa::path(
+    get,
+    path = "/api/robots/{id}/info",
+    tag = "fleet",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "robot id")),
+    responses(
+        (status = 200, description = "the robot's RobotInfo", body = Object),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 503, description = "the robot has not described itself, and does not answer now", body = ErrorBody),
+    )
+)]
+pub(super) async fn robot_info(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(robot_id): Path<String>,
+) -> Result<Json<proto::RobotInfo>, ApiError> {
+    caller.require(Role::Viewer)?;
+    let id = known_robot(&state, &robot_id)?;
+    let entry = state.fleet.get(&robot_id);
+    // Ask again when online: the gains in force change with every PUT gains.
+    if entry.as_ref().is_some_and(|e| e.online) {
+        match state.commander.relay.info(&id).await {
+            Ok(info) => {
+                state.fleet.set_info(info.clone());
+                return Ok(Json(info));
+            }
+            Err(e) => eprintln!("fleet: {e}"),
+        }
+    }
+    entry
+        .and_then(|e| e.info)
+        .map(|info| Json((*info).clone()))
+        .ok_or_else(|| {
+            ApiError::Unavailable(format!(
+                "robot `{robot_id}` has not described itself yet and does not answer now; \
+                 check that its agent runs"
+            ))
+        })
+}
+
+/// The answer of `GET /api/health`.
+#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+pub struct Health {
+    /// Always `true`: the server answers.
+    pub ok: bool,
+}
+
+/// Whether the server answers (no token needed; served even at the connection limit).
+#[utoipa::path(
+    get,
+    path = "/api/health",
+    tag = "fleet",
+    responses((status = 200, description = "the server answers", body = Health))
+)]
+pub(super) async fn health() -> Json<Health> {
+    Json(Health { ok: true })
+}
+
+/// Who the caller's token says it is.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct Whoami {
+    /// The token's name, e.g. `operator-1` (lease holders are named so).
+    pub name: String,
+    /// `viewer`, `operator` or `admin`.
+    pub role: String,
+}
+
+/// The caller's token name and role (a page shows only the controls its role may use).
+#[utoipa::path(
+    get,
+    path = "/api/whoami",
+    tag = "fleet",
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "the caller", body = Whoami),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+    )
+)]
+pub(super) async fn whoami(caller: Caller) -> Json<Whoami> {
+    Json(Whoami {
+        name: caller.name.to_string(),
+        role: caller.role.as_str().to_owned(),
+    })
 }
 
 /// What the server has done since start-up.

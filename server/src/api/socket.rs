@@ -1,10 +1,12 @@
 //! What both WebSockets share: the upgrade, with a JSON error when the request is not one, a
-//! frame size limit, and tracking, so that shutdown waits for every socket to say goodbye.
+//! cap on how many are open, small buffers, a frame size limit (a frame over it closes the
+//! socket with code 1009), and tracking, so that shutdown waits for every socket to say
+//! goodbye.
 
 use crate::api::AppState;
 use crate::error::ApiError;
 use axum::extract::FromRequestParts;
-use axum::extract::ws::{WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::http::request::Parts;
 use axum::response::Response;
 use std::future::Future;
@@ -27,20 +29,54 @@ impl<S: Send + Sync> FromRequestParts<S> for Upgrade {
     }
 }
 
+/// A socket's read buffer, bytes (tungstenite's default is 128 KiB; client frames are small).
+const READ_BUFFER: usize = 4 * 1024;
+/// A socket's write buffer, bytes, and the most it may hold before sends wait: eight
+/// telemetry states with room to spare.
+const WRITE_BUFFER: usize = 16 * 1024;
+const MAX_WRITE_BUFFER: usize = 64 * 1024;
+
 /// Accepts the upgrade and runs `serve` on the socket as a tracked task; frames (and messages)
-/// over `frame_limit` bytes close the socket.
+/// over `frame_limit` bytes close the socket. 503 when [`AppState::max_sockets`] are open.
 pub(super) fn upgrade<F, Fut>(
     state: &AppState,
     ws: Upgrade,
     frame_limit: usize,
     serve: F,
-) -> Response
+) -> Result<Response, ApiError>
 where
     F: FnOnce(WebSocket) -> Fut + Send + 'static,
     Fut: Future<Output = ()> + Send + 'static,
 {
+    if state.sockets.len() >= state.max_sockets {
+        return Err(ApiError::Unavailable(format!(
+            "too many WebSockets open ({}): close some, or raise http.max_websockets",
+            state.max_sockets
+        )));
+    }
     let sockets = state.sockets.clone();
-    ws.0.max_message_size(frame_limit)
+    Ok(ws
+        .0
+        .read_buffer_size(READ_BUFFER)
+        .write_buffer_size(WRITE_BUFFER)
+        .max_write_buffer_size(MAX_WRITE_BUFFER)
+        .max_message_size(frame_limit)
         .max_frame_size(frame_limit)
-        .on_upgrade(move |socket| sockets.track_future(serve(socket)))
+        .on_upgrade(move |socket| sockets.track_future(serve(socket))))
+}
+
+/// Ends a socket whose read failed: a frame over the limit gets the close code 1009 ("message
+/// too big") before the connection goes, anything else just ends it.
+pub(super) async fn close_for(socket: &mut WebSocket, error: axum::Error) {
+    let too_big = error
+        .into_inner()
+        .downcast::<tungstenite::Error>()
+        .is_ok_and(|e| matches!(*e, tungstenite::Error::Capacity(_)));
+    if too_big {
+        let frame = CloseFrame {
+            code: close_code::SIZE,
+            reason: "frame too large".into(),
+        };
+        let _ = socket.send(Message::Close(Some(frame))).await;
+    }
 }

@@ -3,7 +3,7 @@
 //! frames (counted in `GET /api/stats`); the others and the relay do not notice.
 
 use crate::api::AppState;
-use crate::api::socket::{Upgrade, known_robot, upgrade};
+use crate::api::socket::{Upgrade, close_for, known_robot, upgrade};
 use crate::auth::{Caller, Role, check_origin};
 use crate::error::{ApiError, ErrorBody};
 use crate::fanout::Viewer;
@@ -35,6 +35,7 @@ const VIEWER_FRAME_LIMIT: usize = 1024;
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "page of another site (Origin)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 503, description = "too many WebSockets open", body = ErrorBody),
     )
 )]
 pub(super) async fn telemetry(
@@ -49,9 +50,9 @@ pub(super) async fn telemetry(
     let id = known_robot(&state, &robot)?;
     let viewer = state.fanout.watch(&id);
     let stop = state.stop.clone();
-    Ok(upgrade(&state, ws, VIEWER_FRAME_LIMIT, move |socket| {
+    upgrade(&state, ws, VIEWER_FRAME_LIMIT, move |socket| {
         watch(socket, viewer, stop)
-    }))
+    })
 }
 
 /// Forwards frames until the viewer leaves or the server stops.
@@ -77,7 +78,11 @@ async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToke
                 }
             }
             incoming = socket.recv() => match incoming {
-                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                None | Some(Ok(Message::Close(_))) => break,
+                Some(Err(e)) => {
+                    close_for(&mut socket, e).await;
+                    break;
+                }
                 // Viewers have nothing to say; pings are answered by the socket itself.
                 Some(Ok(_)) => {}
             },

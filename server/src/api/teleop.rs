@@ -1,13 +1,23 @@
 //! `GET /api/robots/{id}/teleop`: a person drives one robot over a WebSocket.
 //!
-//! The client sends `DriveCommand` JSON text frames; each is relayed at once (source `teleop`)
-//! through the same path as the HTTP API ([`crate::command::Commander`]). The server sends:
-//! - `{"type": "lease", "robot", "lease": {"holder", "source", "expires_ns"} | null, "you",
-//!   "change"}` on connecting and on every change of the robot's lease (`you`: whether this
-//!   socket holds it);
+//! The client sends `DriveCommand` JSON text frames; each is relayed (source `teleop`) through
+//! the same path as the HTTP API ([`crate::command::Commander`]), and `{"type": "arm"}` to arm
+//! again after an e-stop. The server sends:
+//! - `{"type": "lease", "robot", "lease": {"holder", "source", "expires_ns", "until_released"}
+//!   | null, "you", "change"}` on connecting and on every change of the robot's lease (`you`:
+//!   whether this socket holds it);
+//! - `{"type": "arm", "armed", "why"}` on connecting and whenever that changes: an e-stop
+//!   disarms the socket, and nothing it sends moves the robot until the operator re-arms
+//!   (after the release);
 //! - `{"type": "error", "error", "seq"}` for each refused frame (malformed JSON, bad values,
-//!   another holder, e-stop, offline), after which the socket keeps working; `seq` echoes the
-//!   frame's own when it has one, even if the rest of it is refused.
+//!   another holder, e-stop, disarmed, offline), after which the socket keeps working; `seq`
+//!   echoes the frame's own when it has one, even if the rest of it is refused.
+//!
+//! Load: frames beyond [`FRAME_RATE`] a second (bursts of [`FRAME_BURST`]) are not relayed one
+//! by one. Commands coalesce: the newest waits for the next free slot and replaces any older
+//! one still waiting (only the newest matters to a robot), other frames over the limit are
+//! dropped, and once a second an error frame says how many were. Relaying never blocks on the
+//! robot (see [`crate::relay`]).
 //!
 //! Each socket is its own lease claimant, even when two are opened with the same token: the
 //! second one cannot drive while the first holds the lease, and closing it stops nothing.
@@ -15,21 +25,25 @@
 //! Safety: when the socket closes, breaks, or no valid command has come for [`SILENCE`], the
 //! server sends the robot one zero command (waiting out congestion) and releases the lease, if
 //! this socket holds it, or if it drove last and the lease has lapsed meanwhile (a lease time
-//! shorter than the silence). The agent's watchdog is the second line of defence.
+//! shorter than the silence). An admin's socket falling silent stops the robot but keeps its
+//! override until it closes. The agent's watchdog is the second line of defence.
 
 use crate::api::AppState;
 use crate::api::robots::LeaseView;
-use crate::api::socket::{Upgrade, known_robot, upgrade};
+use crate::api::socket::{Upgrade, close_for, known_robot, upgrade};
 use crate::auth::{Caller, Role, check_origin};
-use crate::command::Commander;
+use crate::command::{Arming, Commander};
 use crate::error::{ApiError, ErrorBody};
+use crate::fleet::EstopNotice;
 use crate::lease::{ChangeKind, Claimant, Lease, LeaseChange};
 use axum::extract::ws::{Message, WebSocket};
 use axum::extract::{Path, State};
 use axum::http::HeaderMap;
 use axum::response::Response;
+use governor::{DefaultDirectRateLimiter, Quota};
 use proto::{DriveCommand, RobotId, Source};
 use serde::Serialize;
+use std::num::NonZeroU32;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use tokio::sync::broadcast;
@@ -38,6 +52,13 @@ use tokio_util::sync::CancellationToken;
 
 /// Silence from the client after which the robot is stopped and the lease released.
 pub const SILENCE: Duration = Duration::from_millis(500);
+
+/// Frames a second a teleop socket may send, sustained (a joystick needs 20-50).
+pub const FRAME_RATE: u32 = 100;
+/// Frames a teleop socket may send at once above the sustained rate.
+pub const FRAME_BURST: u32 = 20;
+/// How often at most a socket over its rate is told how many frames were not relayed.
+const LIMIT_NOTICE_PERIOD: Duration = Duration::from_secs(1);
 
 /// Numbers the teleop sockets of this server, so that each is its own lease claimant.
 static CONNECTIONS: AtomicU64 = AtomicU64::new(1);
@@ -55,18 +76,14 @@ enum ServerFrame<'a> {
         you: bool,
         change: &'static str,
     },
+    Arm {
+        armed: bool,
+        why: String,
+    },
     Error {
         error: String,
         seq: Option<u64>,
     },
-}
-
-fn lease_view(lease: &Lease) -> LeaseView {
-    LeaseView {
-        holder: lease.holder.name.to_string(),
-        source: lease.holder.source.as_str().to_owned(),
-        expires_ns: lease.expires_ns,
-    }
 }
 
 fn change_name(kind: &ChangeKind) -> &'static str {
@@ -76,6 +93,7 @@ fn change_name(kind: &ChangeKind) -> &'static str {
         ChangeKind::SourceChanged => "source",
         ChangeKind::Released => "released",
         ChangeKind::Expired => "expired",
+        ChangeKind::Estop => "estop",
     }
 }
 
@@ -90,11 +108,12 @@ fn change_name(kind: &ChangeKind) -> &'static str {
         ("token" = Option<String>, Query, description = "the token, for browsers (they cannot set headers on WebSockets)"),
     ),
     responses(
-        (status = 101, description = "WebSocket: DriveCommand frames in; lease and error frames out"),
+        (status = 101, description = "WebSocket: DriveCommand and arm frames in; lease, arm and error frames out"),
         (status = 400, description = "not a WebSocket request", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low, or page of another site (Origin)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 503, description = "too many WebSockets open", body = ErrorBody),
     )
 )]
 pub(super) async fn teleop(
@@ -107,22 +126,34 @@ pub(super) async fn teleop(
     caller.require(Role::Operator)?;
     check_origin(&headers, &state.allowed_origins)?;
     let robot = known_robot(&state, &robot)?;
-    let session = Teleop {
-        who: Claimant {
-            name: caller.name,
-            role: caller.role,
-            source: Source::Teleop,
-            connection: Some(CONNECTIONS.fetch_add(1, Ordering::Relaxed)),
-        },
-        drove_last: false,
-        changes: state.commander.leases.subscribe(),
-        commander: state.commander.clone(),
-        robot,
+    let who = Claimant {
+        name: caller.name,
+        role: caller.role,
+        source: Source::Teleop,
+        connection: Some(CONNECTIONS.fetch_add(1, Ordering::Relaxed)),
     };
+    let session = Teleop::new(who, robot, &state.commander);
     let stop = state.stop.clone();
-    Ok(upgrade(&state, ws, TELEOP_FRAME_LIMIT, move |socket| {
+    upgrade(&state, ws, TELEOP_FRAME_LIMIT, move |socket| {
         session.serve(socket, stop)
-    }))
+    })
+}
+
+/// What a client frame came to.
+enum Outcome {
+    /// A valid command: relayed, or waiting for its slot.
+    Command,
+    /// Nothing to say (a frame over the rate, dropped and counted).
+    Nothing,
+    /// Something to answer (an arm frame's answer).
+    Reply(ServerFrame<'static>),
+}
+
+/// A client frame that is not a command: `{"type": "arm"}`.
+#[derive(serde::Deserialize)]
+struct Control {
+    #[serde(rename = "type")]
+    kind: Option<String>,
 }
 
 /// One teleop socket.
@@ -130,20 +161,54 @@ struct Teleop {
     who: Claimant,
     /// Whether a command of this socket is the newest one it relayed and no stop followed.
     drove_last: bool,
+    /// The e-stop epoch this socket is armed for; `None` while disarmed.
+    armed: Option<u64>,
     robot: RobotId,
     commander: Commander,
     changes: broadcast::Receiver<LeaseChange>,
+    estops: broadcast::Receiver<EstopNotice>,
+    limiter: DefaultDirectRateLimiter,
+    /// The newest command over the rate, waiting for the next free slot.
+    pending: Option<DriveCommand>,
+    /// Frames over the rate not relayed since the last notice.
+    not_relayed: u64,
+    last_notice: Option<Instant>,
 }
 
 impl Teleop {
+    fn new(who: Claimant, robot: RobotId, commander: &Commander) -> Self {
+        // Constants, so neither fails; the fallbacks are never taken.
+        let rate = NonZeroU32::new(FRAME_RATE).unwrap_or(NonZeroU32::MIN);
+        let burst = NonZeroU32::new(FRAME_BURST).unwrap_or(NonZeroU32::MIN);
+        Self {
+            who,
+            drove_last: false,
+            armed: commander.arm(&robot).ok(),
+            changes: commander.leases.subscribe(),
+            estops: commander.fleet.estop_notices(),
+            commander: commander.clone(),
+            robot,
+            limiter: DefaultDirectRateLimiter::direct(Quota::per_second(rate).allow_burst(burst)),
+            pending: None,
+            not_relayed: 0,
+            last_notice: None,
+        }
+    }
+
     async fn serve(mut self, mut socket: WebSocket, stop: CancellationToken) {
         let current = self.commander.leases.current(&self.robot);
         let hello = self.lease_frame(current.as_ref(), "current");
-        if send(&mut socket, &hello).await.is_err() {
+        let arm = self.arm_frame(match self.armed {
+            Some(_) => "armed on connecting".to_owned(),
+            None => "the robot is e-stopped: release it, then send {\"type\": \"arm\"}".to_owned(),
+        });
+        if send(&mut socket, &hello).await.is_err() || send(&mut socket, &arm).await.is_err() {
             return;
         }
         // When the robot is stopped for silence; `None` while no command is in force.
         let mut silence_at: Option<Instant> = None;
+        // When the pending command may go out.
+        let mut pending_at: Option<Instant> = None;
         loop {
             tokio::select! {
                 () = stop.cancelled() => {
@@ -151,18 +216,24 @@ impl Teleop {
                     break;
                 }
                 incoming = socket.recv() => match incoming {
-                    None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                    None | Some(Ok(Message::Close(_))) => break,
+                    Some(Err(e)) => {
+                        close_for(&mut socket, e).await;
+                        break;
+                    }
                     Some(Ok(Message::Text(text))) => {
-                        match self.command(text.as_bytes()).await {
-                            Ok(()) => {
-                                self.drove_last = true;
+                        let reply = match self.frame(text.as_bytes(), &mut pending_at).await {
+                            Ok(Outcome::Command) => {
                                 silence_at = Some(Instant::now() + SILENCE);
+                                None
                             }
-                            Err(frame) => {
-                                if send(&mut socket, &frame).await.is_err() {
-                                    break;
-                                }
-                            }
+                            Ok(Outcome::Nothing) => None,
+                            Ok(Outcome::Reply(frame)) | Err(frame) => Some(frame),
+                        };
+                        if let Some(frame) = reply
+                            && send(&mut socket, &frame).await.is_err()
+                        {
+                            break;
                         }
                     }
                     Some(Ok(Message::Binary(_))) => {
@@ -177,9 +248,38 @@ impl Teleop {
                     // Pings are answered by the socket itself.
                     Some(Ok(_)) => {}
                 },
+                () = sleep_until(pending_at) => {
+                    pending_at = self.next_slot();
+                    if pending_at.is_none()
+                        && let Some(cmd) = self.pending.take()
+                        && let Err(frame) = self.relay(&cmd).await
+                        && send(&mut socket, &frame).await.is_err()
+                    {
+                        break;
+                    }
+                    if let Some(frame) = self.limit_notice()
+                        && send(&mut socket, &frame).await.is_err()
+                    {
+                        break;
+                    }
+                }
                 () = sleep_until(silence_at) => {
                     silence_at = None;
-                    self.stop_if_holding().await;
+                    self.stop_for_silence().await;
+                }
+                notice = self.estops.recv() => {
+                    let ours = match notice {
+                        Ok(n) => (n.robot == self.robot).then_some(Some(n.by)),
+                        // Missed some: whether one was ours shows in the epoch.
+                        Err(broadcast::error::RecvError::Lagged(_)) => Some(None),
+                        Err(broadcast::error::RecvError::Closed) => None,
+                    };
+                    if let Some(by) = ours
+                        && let Some(frame) = self.disarm_if_stopped(by)
+                        && send(&mut socket, &frame).await.is_err()
+                    {
+                        break;
+                    }
                 }
                 change = self.changes.recv() => match change {
                     Ok(change) if change.robot == self.robot => {
@@ -201,29 +301,163 @@ impl Teleop {
                 },
             }
         }
-        self.stop_if_holding().await;
+        self.stop_if_holding(true).await;
     }
 
-    /// Relays one frame; the error frame to answer when refused.
-    async fn command(&self, text: &[u8]) -> Result<(), ServerFrame<'static>> {
+    /// Handles one client frame: an arm frame, or a command relayed now, or kept as the
+    /// pending one when over the rate (then `pending_at` says when it goes).
+    async fn frame(
+        &mut self,
+        text: &[u8],
+        pending_at: &mut Option<Instant>,
+    ) -> Result<Outcome, ServerFrame<'static>> {
+        let within_rate = self.pending.is_none() && self.limiter.check().is_ok();
+        let kind = serde_json::from_slice::<Control>(text)
+            .ok()
+            .and_then(|c| c.kind);
+        if let Some(kind) = kind {
+            if !within_rate {
+                self.not_relayed += 1;
+                return Ok(Outcome::Nothing);
+            }
+            return match kind.as_str() {
+                "arm" => self.arm().map(Outcome::Reply),
+                other => Err(ServerFrame::Error {
+                    error: format!(
+                        "unknown frame type `{}`: send DriveCommand frames or {{\"type\": \"arm\"}}",
+                        other.chars().take(40).collect::<String>()
+                    ),
+                    seq: frame_seq(text),
+                }),
+            };
+        }
         let cmd: DriveCommand = crate::api::body::decode(text).map_err(|e| ServerFrame::Error {
             error: e.to_string(),
             seq: frame_seq(text),
         })?;
-        self.commander
-            .drive(&self.who, self.robot.as_str(), &cmd)
-            .await
-            .map(|_| ())
-            .map_err(|e| ServerFrame::Error {
-                error: e.to_string(),
-                seq: cmd.seq,
-            })
+        if within_rate {
+            self.relay(&cmd).await?;
+            return Ok(Outcome::Command);
+        }
+        // Over the rate: this command waits for the next slot, replacing an older one.
+        if self.pending.replace(cmd).is_some() {
+            self.not_relayed += 1;
+        }
+        if pending_at.is_none() {
+            *pending_at = self.next_slot().or_else(|| Some(Instant::now()));
+        }
+        Ok(Outcome::Command)
     }
 
-    /// One zero command and the lease given back, if this socket holds it; the zero command
-    /// alone if it drove last and the lease has lapsed since. A lease someone else has taken
-    /// is left alone: they are driving now.
-    async fn stop_if_holding(&mut self) {
+    /// `None` when a frame may go now (the slot is taken), else when to try again.
+    fn next_slot(&self) -> Option<Instant> {
+        use governor::clock::Clock;
+        match self.limiter.check() {
+            Ok(()) => None,
+            Err(not_until) => {
+                let wait = not_until.wait_time_from(governor::clock::DefaultClock::default().now());
+                Some(Instant::now() + wait)
+            }
+        }
+    }
+
+    /// Relays one command; the error frame to answer when refused.
+    async fn relay(&mut self, cmd: &DriveCommand) -> Result<(), ServerFrame<'static>> {
+        let arming = match self.armed {
+            Some(epoch) => Arming::Epoch(epoch),
+            // Never armed (connected while e-stopped): every epoch is behind the next one.
+            None => Arming::Epoch(u64::MAX),
+        };
+        match self
+            .commander
+            .drive(&self.who, self.robot.as_str(), cmd, arming)
+            .await
+        {
+            Ok(_) => {
+                self.drove_last = true;
+                Ok(())
+            }
+            Err(e) => Err(ServerFrame::Error {
+                error: e.to_string(),
+                seq: cmd.seq,
+            }),
+        }
+    }
+
+    /// Arms the socket for the robot's current epoch, unless it is e-stopped.
+    fn arm(&mut self) -> Result<ServerFrame<'static>, ServerFrame<'static>> {
+        match self.commander.arm(&self.robot) {
+            Ok(epoch) => {
+                self.armed = Some(epoch);
+                Ok(self.arm_frame("armed by the operator".into()))
+            }
+            Err(e) => Err(ServerFrame::Error {
+                error: format!("cannot arm: {e}"),
+                seq: None,
+            }),
+        }
+    }
+
+    /// Disarms the socket if the robot's epoch has moved past the one it is armed for; the
+    /// frame that says so.
+    fn disarm_if_stopped(
+        &mut self,
+        by: Option<std::sync::Arc<str>>,
+    ) -> Option<ServerFrame<'static>> {
+        let epoch = self.commander.fleet.command_view(&self.robot)?.estop_epoch;
+        let armed = self.armed?;
+        if armed == epoch {
+            return None;
+        }
+        self.armed = None;
+        self.pending = None;
+        // The e-stop stopped the robot and ended the lease: nothing of this socket's to stop.
+        self.drove_last = false;
+        let who = by.map_or_else(|| "an e-stop".to_owned(), |by| format!("an e-stop by {by}"));
+        Some(self.arm_frame(format!(
+            "disarmed by {who}: once it is released, send {{\"type\": \"arm\"}} to drive again"
+        )))
+    }
+
+    fn arm_frame(&self, why: String) -> ServerFrame<'static> {
+        ServerFrame::Arm {
+            armed: self.armed.is_some(),
+            why,
+        }
+    }
+
+    /// The once-a-second word on frames over the rate, if any were not relayed.
+    fn limit_notice(&mut self) -> Option<ServerFrame<'static>> {
+        let now = Instant::now();
+        let due = self
+            .last_notice
+            .is_none_or(|at| now.duration_since(at) >= LIMIT_NOTICE_PERIOD);
+        if self.not_relayed == 0 || !due {
+            return None;
+        }
+        let n = std::mem::take(&mut self.not_relayed);
+        self.last_notice = Some(now);
+        Some(ServerFrame::Error {
+            error: format!(
+                "rate limit: {n} frames were not relayed (only the newest command is); a socket \
+                 may send {FRAME_RATE} frames a second, and 20-50 are plenty for driving"
+            ),
+            seq: None,
+        })
+    }
+
+    /// Silence: the robot stopped; the lease given back, except an admin's override, which
+    /// holds while its socket is open.
+    async fn stop_for_silence(&mut self) {
+        let keep = self.who.role == Role::Admin;
+        self.stop_if_holding(!keep).await;
+    }
+
+    /// One zero command, and the lease given back if `release`, if this socket holds it; the
+    /// zero command alone if it drove last and the lease has lapsed since. A lease someone
+    /// else has taken is left alone: they are driving now.
+    async fn stop_if_holding(&mut self, release: bool) {
+        self.pending = None;
         let lease = self.commander.leases.current(&self.robot);
         let holding = lease.as_ref().is_some_and(|l| l.holder.is(&self.who));
         if !(holding || (lease.is_none() && self.drove_last)) {
@@ -233,17 +467,19 @@ impl Teleop {
         if let Err(e) = self.commander.zero(&self.robot, Source::Teleop).await {
             eprintln!("teleop: cannot stop {}: {e}", self.robot);
         }
-        let me = &self.who;
-        self.commander
-            .leases
-            .release(&self.robot, |holder| holder.is(me));
+        if release {
+            let me = &self.who;
+            self.commander
+                .leases
+                .release(&self.robot, |holder| holder.is(me));
+        }
     }
 
     fn lease_frame(&self, lease: Option<&Lease>, change: &'static str) -> ServerFrame<'_> {
         ServerFrame::Lease {
             robot: self.robot.as_str(),
             you: lease.is_some_and(|l| l.holder.is(&self.who)),
-            lease: lease.map(lease_view),
+            lease: lease.map(LeaseView::of),
             change,
         }
     }

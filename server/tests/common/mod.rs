@@ -170,6 +170,13 @@ impl TestServer {
         }
     }
 
+    /// Opens the robot's teleop socket, or fails with the status of the refusal.
+    pub async fn teleop(&self, robot: &str, token: &str) -> Result<Socket> {
+        self.ws(&format!("/api/robots/{robot}/teleop"), token)
+            .await
+            .map_err(|status| anyhow::anyhow!("teleop socket refused: {status}"))
+    }
+
     pub async fn stop(self) -> Result<()> {
         self.shutdown.cancel();
         tokio::time::timeout(Duration::from_secs(10), self.running)
