@@ -1,7 +1,7 @@
 // The operator page in a real browser against a real msmr-server with one simulated robot,
 // each result checked through the HTTP API (and the session file), not only on the page.
 // The tests share one server and run in order; each leaves the robot stopped and unlatched.
-import { afterAll, beforeAll, describe, expect, it } from 'vitest';
+import { afterAll, afterEach, beforeAll, describe, expect, it } from 'vitest';
 import type { Browser, BrowserContext, Page } from 'playwright-core';
 import { readdirSync } from 'node:fs';
 import { join } from 'node:path';
@@ -83,6 +83,19 @@ async function openPage(token: string): Promise<{ context: BrowserContext; page:
 const modeText = () => page.locator('#mode-word').textContent();
 const hook = <T>(fn: string) => page.evaluate(`(() => { const m = window.msmr; return ${fn}; })()`) as Promise<T>;
 
+/** Nobody commands motion (the command in force is zero) and the robot is not driving (a
+ * chain stopped in a bend may creep a millimetre a second while its followers settle). */
+async function notDriven(): Promise<boolean> {
+  const st = await state();
+  return st.cmd.v === 0 && st.cmd.omega === 0 && Math.abs(st.modules[0].v) < 0.01;
+}
+
+/** Releases every key the tests press, so that one failure does not leave a key down (a key
+ * pressed again while down is an auto-repeat, which the page rightly ignores). */
+async function releaseKeys(p: Page = page): Promise<void> {
+  for (const k of ['ArrowUp', 'ArrowLeft', 'KeyW']) await p.keyboard.up(k);
+}
+
 async function waitStill(what: string): Promise<void> {
   await waitFor(what, async () => Math.abs(await speed()) < 0.002, 8000);
 }
@@ -98,6 +111,10 @@ beforeAll(async () => {
   console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}`);
   browser = await launchBrowser();
   ({ page } = await openPage(TOKENS.operator));
+});
+
+afterEach(async () => {
+  await releaseKeys().catch(() => {});
 });
 
 afterAll(async () => {
@@ -209,7 +226,7 @@ describe('operator page', () => {
     await waitStill('the robot to stop after blur');
     const frames = await hook<number>('m.framesSent()');
     // The key is still down: nothing may resume by itself.
-    await holdsFor('the robot staying still', async () => Math.abs(await speed()) < 0.002, 1500);
+    await holdsFor('the robot staying still', notDriven, 1500);
     expect(await hook<number>('m.framesSent()')).toBe(frames);
     expect(await page.locator('#drive-state').textContent()).toMatch(/STOPPED|NOT DRIVING/);
     await page.keyboard.up('KeyW');
@@ -238,7 +255,7 @@ describe('operator page', () => {
     });
     await waitFor('the page to see the pad', async () => /deadman/.test((await page.locator('#gamepad').textContent()) ?? ''), 3000);
     const frames = await hook<number>('m.framesSent()');
-    await holdsFor('the robot staying still without the deadman', async () => Math.abs(await speed()) < 0.002, 1500);
+    await holdsFor('the robot staying still without the deadman', notDriven, 1500);
     expect(await hook<number>('m.framesSent()')).toBe(frames);
     // The same pad with the deadman held drives: the mock works.
     await page.evaluate(() => {
@@ -289,7 +306,7 @@ describe('operator page', () => {
     await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
     await page.screenshot({ path: screenshotPath('06-needs-arm') });
     await page.keyboard.down('ArrowUp');
-    await holdsFor('no driving before ARM', async () => Math.abs(await speed()) < 0.002, 800);
+    await holdsFor('no driving before ARM', notDriven, 800);
     await page.keyboard.up('ArrowUp');
     await page.locator('#arm').click();
     await ready();
@@ -367,7 +384,7 @@ describe('operator page', () => {
         expect(await vp.locator('#estop').isDisabled()).toBe(true);
       }
       await vp.keyboard.down('ArrowUp');
-      await holdsFor('the robot staying still for the viewer', async () => Math.abs(await speed()) < 0.002, 1500);
+      await holdsFor('the robot staying still for the viewer', notDriven, 1500);
       await vp.keyboard.up('ArrowUp');
       expect(await vp.evaluate('window.msmr.framesSent()')).toBe(0);
       await vp.screenshot({ path: screenshotPath('07-viewer') });
@@ -407,6 +424,71 @@ describe('operator page', () => {
     expect(px.red).toBeGreaterThan(100);
   });
 
+  it('path view: wheel zoom, drag pan leaves follow mode, Follow re-centres, trace clear', async () => {
+    const canvas = page.locator('#pathview');
+    const box = (await canvas.boundingBox())!;
+    if (!(await hook<boolean>('m.path.follow'))) await page.locator('#view-follow').click();
+    const k0 = await hook<number>('m.path.viewport.pxPerM');
+    await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+    await page.mouse.wheel(0, -400);
+    await waitFor('zoomed in', async () => (await hook<number>('m.path.viewport.pxPerM')) > k0 * 1.5, 2000);
+    expect(await hook<boolean>('m.path.follow')).toBe(true);
+    const cx0 = await hook<number>('m.path.viewport.cx');
+    await page.mouse.down();
+    await page.mouse.move(box.x + box.width / 2 + 120, box.y + box.height / 2 + 40, { steps: 5 });
+    await page.mouse.up();
+    expect(await hook<boolean>('m.path.follow')).toBe(false);
+    expect(await page.locator('#view-follow').getAttribute('aria-pressed')).toBe('false');
+    expect(await hook<number>('m.path.viewport.cx')).toBeLessThan(cx0);
+    await page.locator('#view-follow').click();
+    const front = (await state()).modules[0];
+    await waitFor('re-centred on the robot', async () => Math.abs((await hook<number>('m.path.viewport.cx')) - front.x) < 0.01, 2000);
+    const oldest = () => hook<number>(`(() => { const r = m.models.get('${ROBOT}').traces[0]; return r.length ? r.get(0, 0) : -1; })()`);
+    const before = await oldest();
+    expect(before).toBeGreaterThanOrEqual(0);
+    const clickedAt = await hook<number>(`m.models.get('${ROBOT}').now`);
+    await page.locator('#trace-clear').click();
+    await waitFor('the trace to start again after the clear', async () => (await oldest()) >= clickedAt, 3000);
+  });
+
+  it('no telemetry for 500 ms stops and forgets held input (server frozen)', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    server.proc.kill('SIGSTOP');
+    try {
+      await waitFor('the page to stop for stale telemetry', async () => /no telemetry/.test((await page.locator('#drive-state').textContent()) ?? ''), 3000);
+      expect(await hook<boolean>('m.drive.scheduler.driving')).toBe(false);
+    } finally {
+      server.proc.kill('SIGCONT');
+    }
+    await waitFor('telemetry back', () => hook<boolean>('!m.drive.isBlockedBy("stale")'), 5000);
+    const frames = await hook<number>('m.framesSent()');
+    // Frames the page sent during the stall's first 500 ms reach the robot late (TCP keeps
+    // them); wait until its last one, the zero, has been applied, then nothing may follow.
+    const last = (await hook<{ seq: number; v: number }>('m.lastSent()'))!;
+    expect(last.v).toBe(0);
+    await waitFor('the page\'s last frame applied', async () => {
+      const lc = (await state()).last_cmd;
+      return !!lc && (lc.seq === null || (lc.seq ?? 0) >= last.seq);
+    }, 5000);
+    await waitStill('the robot to stop');
+    // The key is still held; nothing resumes by itself.
+    const seen: string[] = [];
+    try {
+      await holdsFor('the robot still with the key held', async () => {
+        const st = await state();
+        seen.push(`${st.mode} v=${st.modules[0].v.toFixed(4)} cmd=${st.cmd.v} seq=${st.last_cmd?.seq} ${st.last_cmd?.source}`);
+        return st.cmd.v === 0 && st.cmd.omega === 0 && Math.abs(st.modules[0].v) < 0.01;
+      }, 1500);
+    } catch (e) {
+      console.log(seen.join('\n'), JSON.stringify(await hook('m.lastSent()')), await hook('m.framesSent()'), frames);
+      throw e;
+    }
+    expect(await hook<number>('m.framesSent()')).toBe(frames);
+    await page.keyboard.up('ArrowUp');
+  });
+
   it('no CSP violation after all of the above', async () => {
     expect(await page.evaluate('window.__csp')).toEqual([]);
   });
@@ -434,7 +516,7 @@ describe('operator page', () => {
     await waitFor('telemetry flowing again', () => hook<boolean>('!m.drive.isBlockedBy("stale")'), 10_000);
     const frames = await hook<number>('m.framesSent()');
     // The key was held all along: the new connection must not drive.
-    await holdsFor('the robot still after reconnecting', async () => Math.abs(await speed()) < 0.002, 1500);
+    await holdsFor('the robot still after reconnecting', notDriven, 1500);
     expect(await hook<number>('m.framesSent()')).toBe(frames);
     await page.keyboard.up('ArrowUp');
     await ready();
