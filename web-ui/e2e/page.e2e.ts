@@ -232,6 +232,25 @@ describe('operator page', () => {
     await page.keyboard.up('KeyW');
   });
 
+  it('a hidden page (visibilitychange) stops the robot while a key is held', async () => {
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    await page.evaluate(() => {
+      Object.defineProperty(document, 'visibilityState', { value: 'hidden', configurable: true });
+      document.dispatchEvent(new Event('visibilitychange'));
+    });
+    await waitStill('the robot to stop when the page is hidden');
+    await page.evaluate(() => {
+      Object.defineProperty(document, 'visibilityState', { value: 'visible', configurable: true });
+      document.dispatchEvent(new Event('visibilitychange'));
+    });
+    const frames = await hook<number>('m.framesSent()');
+    await holdsFor('the robot still when visible again with the key held', notDriven, 1000);
+    expect(await hook<number>('m.framesSent()')).toBe(frames);
+    await page.keyboard.up('ArrowUp');
+  });
+
   it('the on-screen joystick drives by pointer events, release stops', async () => {
     await ready();
     const box = (await page.locator('#pad').boundingBox())!;

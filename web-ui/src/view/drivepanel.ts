@@ -2,6 +2,7 @@
 // Arm button when re-arming is needed; the command asked beside the command the robot clamped
 // (`cmd` from telemetry); the gamepad's state; and which controls a viewer does not get.
 import type { Cmd } from '../drive';
+import { setClass, setText } from './dom';
 
 const $ = (id: string) => document.getElementById(id)!;
 
@@ -46,21 +47,21 @@ export function renderDrivePanel(m: DrivePanelModel): void {
     text = 'READY: hold a key, the pad, or LB + stick';
     cls = 'ready';
   }
-  state.textContent = text;
-  state.className = `drive-state ${cls}`;
+  setText(state, text);
+  setClass(state, `drive-state ${cls}`);
   $('arm').classList.toggle('hidden', !(m.canOperate && m.needArm && !m.latched && m.hasRobot));
   $('release').classList.toggle('hidden', !(m.canOperate && m.latched));
   for (const id of ['pad', 'mark', 'drop-lease', 'gains-apply', 'speed-label', 'keys-hint', 'gamepad']) $(id).classList.toggle('hidden', !m.canOperate);
   $('pad').classList.toggle('disabled', m.blocked.length > 0 || m.latched);
   for (const id of ['kp', 'ki', 'kd']) ($(id) as HTMLInputElement).readOnly = !m.canOperate;
-  $('asked-v').textContent = f3(m.asked.v);
-  $('asked-w').textContent = f3(m.asked.omega);
+  setText($('asked-v'), f3(m.asked.v));
+  setText($('asked-w'), f3(m.asked.omega));
   const cv = $('cmd-v');
   const cw = $('cmd-w');
-  cv.textContent = f3(m.clamped?.v);
-  cw.textContent = f3(m.clamped?.omega);
+  setText(cv, f3(m.clamped?.v));
+  setText(cw, f3(m.clamped?.omega));
   const differs = (a: number, b: number | undefined) => b !== undefined && m.driving && Math.abs(a - b) > 1e-3;
   cv.classList.toggle('clamped', differs(m.asked.v, m.clamped?.v));
   cw.classList.toggle('clamped', differs(m.asked.omega, m.clamped?.omega));
-  $('gamepad').textContent = `Gamepad: ${m.gamepad}`;
+  setText($('gamepad'), `Gamepad: ${m.gamepad}`);
 }

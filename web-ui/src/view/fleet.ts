@@ -3,6 +3,7 @@
 // picks the robot to watch and drive. Items are kept and updated in place.
 import type { RobotModel } from '../robot';
 import { MODE_WORDS } from './status';
+import { setClass, setText } from './dom';
 
 interface Item {
   li: HTMLLIElement;
@@ -33,16 +34,17 @@ export class FleetList {
       const online = m.summary?.online ?? !!m.state;
       const mode = !online ? 'offline' : (m.state?.mode ?? m.summary?.mode ?? null);
       const latched = m.summary?.estop?.latched || mode === 'estop';
-      it.mode.textContent = latched ? 'E-STOPPED' : mode ? MODE_WORDS[mode] : '—';
-      it.mode.className = `pill ${latched ? 'mode-estop' : mode ? `mode-${mode}` : ''}`;
+      setText(it.mode, latched ? 'E-STOPPED' : mode ? MODE_WORDS[mode] : '—');
+      setClass(it.mode, `pill ${latched ? 'mode-estop' : mode ? `mode-${mode}` : ''}`);
       const age = Number.isFinite(m.stateAtMs) ? (nowMs - m.stateAtMs) / 1000 : NaN;
       const v = m.state?.modules[0]?.v;
       const lease = m.summary?.lease;
-      it.meta.textContent = [
+      const meta = [
         lease ? `lease: ${lease.holder} (${lease.source})` : 'lease: free',
         `speed ${v === undefined ? '—' : (Math.abs(v) < 5e-4 ? 0 : v * 100).toFixed(1) + ' cm/s'}`,
         `last state ${Number.isFinite(age) ? (age < 1 ? '<1 s' : age.toFixed(0) + ' s') + ' ago' : 'never'}`,
       ].join('\n');
+      setText(it.meta, meta);
       if (m.version !== it.drawnVersion && nowMs - it.drawnAt > 500) {
         it.drawnVersion = m.version;
         it.drawnAt = nowMs;

@@ -5,6 +5,7 @@
 import uPlot from 'uplot';
 import 'uplot/dist/uPlot.min.css';
 import { HISTORY_S, type RobotModel } from '../robot';
+import { setStyle, setText } from './dom';
 
 const DEG = 180 / Math.PI;
 
@@ -77,7 +78,9 @@ export class JointsPanel {
   }
 
   setLimits(jointMax: number, turnLimit: number[]): void {
-    this.jointMax = jointMax > 0 ? jointMax : Math.PI / 4;
+    const jm = jointMax > 0 ? jointMax : Math.PI / 4;
+    if (jm === this.jointMax && turnLimit.length === this.turnLimit.length && turnLimit.every((x, i) => x === this.turnLimit[i])) return;
+    this.jointMax = jm;
     this.turnLimit = turnLimit;
     this.layoutGauges();
   }
@@ -216,13 +219,16 @@ export class JointsPanel {
     this.setJointCount(s.joints.length);
     s.joints.forEach((j, i) => {
       const v = this.views[i];
-      v.needle.style.left = this.pos(j.angle);
-      v.desired.style.left = this.pos(j.desired);
+      setStyle(v.needle, 'left', this.pos(j.angle));
+      setStyle(v.desired, 'left', this.pos(j.desired));
       const near = Math.abs(j.angle) > 0.9 * this.jointMax;
-      v.readout.textContent = `angle ${fmt(j.angle * DEG, 1)}°   desired ${fmt(j.desired * DEG, 1)}°   error ${fmt(j.error * DEG, 2)}°`;
+      setText(v.readout, `angle ${fmt(j.angle * DEG, 1)}°   desired ${fmt(j.desired * DEG, 1)}°   error ${fmt(j.error * DEG, 2)}°`);
       v.readout.classList.toggle('msg', true);
       v.readout.classList.toggle('err', near);
       const t = j.terms;
+      const key = t ? `${fmt(t.p, 4)}|${fmt(t.i, 4)}|${fmt(t.d, 4)}|${fmt(t.output, 4)}` : '-';
+      if (v.terms.dataset.key === key) return;
+      v.terms.dataset.key = key;
       v.terms.replaceChildren(
         ...(t
           ? [

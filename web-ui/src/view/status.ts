@@ -3,6 +3,7 @@
 // rate, the command round trip p50/p95 and the agent's apply delay, and who this page is.
 import type { LinkState } from '../socket';
 import type { Mode, LeaseView, WhoAmI } from '../types';
+import { setClass, setText } from './dom';
 
 export const MODE_WORDS: Record<Mode | 'offline' | 'none' | 'stale', string> = {
   idle: 'IDLE',
@@ -64,22 +65,22 @@ export interface StatusModel {
 const ms = (x: number) => (Number.isFinite(x) ? (x < 10 ? x.toFixed(1) : x.toFixed(0)) : '—');
 
 export function renderStatus(m: StatusModel, nowMs: number): void {
-  $('robot-name').textContent = m.robot ?? '—';
+  setText($('robot-name'), m.robot ?? '—');
   const mode = $('mode');
-  $('mode-word').textContent = MODE_WORDS[m.mode];
-  $('mode-hint').textContent = m.mode === 'estop' && m.estopBy ? `latched by ${m.estopBy}: release to continue` : MODE_HINTS[m.mode];
-  mode.className = `mode mode-${m.mode === 'stale' ? 'offline' : m.mode}`;
-  mode.dataset.mode = m.mode;
+  setText($('mode-word'), MODE_WORDS[m.mode]);
+  setText($('mode-hint'), m.mode === 'estop' && m.estopBy ? `latched by ${m.estopBy}: release to continue` : MODE_HINTS[m.mode]);
+  setClass(mode, `mode mode-${m.mode === 'stale' ? 'offline' : m.mode}`);
+  if (mode.dataset.mode !== m.mode) mode.dataset.mode = m.mode;
   const lease = $('lease');
   if (!m.lease) {
-    lease.textContent = 'free';
-    lease.className = '';
+    setText(lease, 'free');
+    setClass(lease, '');
   } else if (m.leaseIsMe) {
-    lease.textContent = `THIS PAGE (${m.lease.holder})`;
-    lease.className = 'you';
+    setText(lease, `THIS PAGE (${m.lease.holder})`);
+    setClass(lease, 'you');
   } else {
-    lease.textContent = `${m.lease.holder} (${m.lease.source})`;
-    lease.className = 'other';
+    setText(lease, `${m.lease.holder} (${m.lease.source})`);
+    setClass(lease, 'other');
   }
   for (const [id, s] of [
     ['link-telemetry', m.telemetry],
@@ -87,11 +88,11 @@ export function renderStatus(m: StatusModel, nowMs: number): void {
   ] as const) {
     const t = linkText(s, nowMs);
     const e = $(id);
-    e.textContent = t.text;
-    e.className = `link ${t.cls}`;
+    setText(e, t.text);
+    setClass(e, `link ${t.cls}`);
   }
-  $('rate').textContent = m.rateHz > 0 ? `${m.rateHz.toFixed(0)} Hz` : '—';
-  $('latency').textContent = m.rtt.n ? `${ms(m.rtt.p50)} / ${ms(m.rtt.p95)} ms` : '—';
-  $('apply').textContent = m.apply.n ? `${ms(m.apply.p50)} ms` : '—';
-  $('whoami').textContent = m.who ? `${m.who.name} (${m.who.role})` : m.whoMissing ? 'role unknown' : '—';
+  setText($('rate'), m.rateHz > 0 ? `${m.rateHz.toFixed(0)} Hz` : '—');
+  setText($('latency'), m.rtt.n ? `${ms(m.rtt.p50)} / ${ms(m.rtt.p95)} ms` : '—');
+  setText($('apply'), m.apply.n ? `${ms(m.apply.p50)} ms` : '—');
+  setText($('whoami'), m.who ? `${m.who.name} (${m.who.role})` : m.whoMissing ? 'role unknown' : '—');
 }
