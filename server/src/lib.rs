@@ -341,7 +341,7 @@ pub async fn run(config: ServerConfig, shutdown: CancellationToken) -> Result<()
     println!("msmr-server: {}", running.zenoh);
     if sim_robots > 0 {
         println!(
-            "msmr-server: {sim_robots} simulated robots in-process (sim-1..sim-{sim_robots}); \
+            "msmr-server: simulated robots in-process: sim-1..sim-{sim_robots}; \
              for a real fleet: --sim-robots 0 --connect tls/ROBOT:7447 (see docs/security.md)"
         );
     }

@@ -883,3 +883,94 @@ async fn an_unseen_robot_can_be_estopped_and_is_stopped_when_it_appears() -> Res
     ensure!(status == 404, "{status}");
     server.stop().await
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_release_that_goes_around_the_server_is_undone() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut watch = server
+        .ws("/api/robots/sim-1/telemetry", VIEWER)
+        .await
+        .map_err(|s| anyhow::anyhow!("telemetry refused: {s}"))?;
+    let (status, _) = server
+        .post("/api/robots/sim-1/estop", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 200);
+    next_json(&mut watch, "latched", |s| s["mode"] == "estop").await?;
+    // A Zenoh client that bypasses the server releases the robot's own latch...
+    server
+        .session
+        .put(
+            "msmr/robot/sim-1/estop",
+            r#"{"engage": false, "source": "intruder"}"#,
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    next_json(&mut watch, "the robot released", |s| s["mode"] != "estop").await?;
+    // ...and the server, still latched, stops it again.
+    next_json(&mut watch, "the server's latch re-asserted", |s| {
+        s["mode"] == "estop"
+    })
+    .await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn gains_change_only_while_nobody_else_drives_and_are_logged() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let gains = json!({"kp": 0.5, "ki": 0.0, "kd": 0.0});
+    let put = |token: &'static str| {
+        server.send(
+            Method::PUT,
+            "/api/robots/sim-1/gains",
+            Some(token),
+            Some(gains.to_string()),
+        )
+    };
+    ensure!(
+        put(OPERATOR_2).await?.0 == 200,
+        "free lease: any operator tunes"
+    );
+    let (status, _) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 200);
+    let (status, answer) = put(OPERATOR_2).await?;
+    ensure!(
+        status == 409
+            && answer["error"]
+                .as_str()
+                .is_some_and(|e| e.contains("operator-1")),
+        "another operator drives: {status} {answer}"
+    );
+    ensure!(put(OPERATOR).await?.0 == 200, "the holder tunes");
+    ensure!(put(ADMIN).await?.0 == 200, "an admin tunes");
+    let dir = server
+        .data_dir
+        .as_ref()
+        .map(|d| d.path().to_path_buf())
+        .context("data dir")?;
+    let _dir = server.stop_keeping_data().await?;
+    let mut changes = Vec::new();
+    for file in std::fs::read_dir(&dir)? {
+        let (_, events) = common::topics(&std::fs::read(file?.path())?)?;
+        changes.extend(
+            events
+                .into_iter()
+                .filter(|e| e["kind"] == "gains")
+                .filter_map(|e| e["detail"].as_str().map(str::to_owned)),
+        );
+    }
+    for who in ["operator-2", "operator-1", "admin-1"] {
+        ensure!(
+            changes.iter().any(|d| d.contains(&format!("set by {who}"))),
+            "{who}'s change is in the session log: {changes:?}"
+        );
+    }
+    Ok(())
+}

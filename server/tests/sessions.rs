@@ -5,52 +5,9 @@
 mod common;
 
 use anyhow::{Context, Result, ensure};
-use common::{OPERATOR, PATIENCE, VIEWER, config, start_with};
-use std::collections::BTreeMap;
+use common::{OPERATOR, PATIENCE, VIEWER, config, start_with, topics};
 use std::path::Path;
 use std::time::{Duration, Instant};
-
-/// Messages per topic, and every event's kind, reading the file from the start. The file may
-/// lack its summary (still recording) but must end at a record boundary: a cut-off record is
-/// an error.
-fn topics(bytes: &[u8]) -> Result<(BTreeMap<String, u64>, Vec<String>)> {
-    use mcap::records::Record;
-    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    let mut reader =
-        LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
-    let mut rest = bytes;
-    let mut channels = BTreeMap::new();
-    let mut counts = BTreeMap::new();
-    let mut kinds = Vec::new();
-    while let Some(event) = reader.next_event() {
-        match event? {
-            LinearReadEvent::ReadRequest(n) => {
-                let n = n.min(rest.len());
-                reader.insert(n).copy_from_slice(&rest[..n]);
-                reader.notify_read(n);
-                rest = &rest[n..];
-            }
-            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data)? {
-                Record::Channel(channel) => {
-                    channels.insert(channel.id, channel.topic);
-                }
-                Record::Message { header, data } => {
-                    let topic = channels
-                        .get(&header.channel_id)
-                        .context("message before its channel")?
-                        .clone();
-                    if topic.ends_with("/event") {
-                        let event: serde_json::Value = serde_json::from_slice(&data)?;
-                        kinds.push(event["kind"].as_str().unwrap_or_default().to_owned());
-                    }
-                    *counts.entry(topic).or_insert(0) += 1;
-                }
-                _ => {}
-            },
-        }
-    }
-    Ok((counts, kinds))
-}
 
 fn recording(body: &serde_json::Value) -> Option<&serde_json::Value> {
     body.as_array()?.iter().find(|s| {
@@ -109,7 +66,11 @@ async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() ->
             "{headers:?}"
         );
         let partial = response.bytes().await?;
-        let (counts, kinds) = topics(&partial)?;
+        let (counts, events) = topics(&partial)?;
+        let kinds: Vec<String> = events
+            .iter()
+            .map(|e| e["kind"].as_str().unwrap_or_default().to_owned())
+            .collect();
         ensure!(
             counts.get("/robot/sim-1/state").copied().unwrap_or(0) > 0,
             "{counts:?}"
@@ -155,7 +116,11 @@ async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() ->
     let bytes = std::fs::read(&path)?;
     let summary = mcap::Summary::read(&bytes)?.context("no summary")?;
     ensure!(!summary.chunk_indexes.is_empty());
-    let (counts, kinds) = topics(&bytes)?;
+    let (counts, events) = topics(&bytes)?;
+    let kinds: Vec<String> = events
+        .iter()
+        .map(|e| e["kind"].as_str().unwrap_or_default().to_owned())
+        .collect();
     ensure!(counts.get("/robot/sim-1/cmd") >= Some(&1), "{counts:?}");
     ensure!(kinds.iter().any(|k| k == "lease"), "events: {kinds:?}");
     ensure!(counts.get("/robot/sim-1/scene") >= Some(&1), "{counts:?}");

@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail, ensure};
 use futures_util::{SinkExt, StreamExt};
 use server::ServerConfig;
 use server::config::TokenLists;
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::Message;
 use tokio_util::sync::CancellationToken;
@@ -177,6 +178,13 @@ impl TestServer {
             .map_err(|status| anyhow::anyhow!("teleop socket refused: {status}"))
     }
 
+    /// Stops the server and hands over its session logs' directory, which then outlives it.
+    pub async fn stop_keeping_data(mut self) -> Result<Option<tempfile::TempDir>> {
+        let data = self.data_dir.take();
+        self.stop().await?;
+        Ok(data)
+    }
+
     pub async fn stop(self) -> Result<()> {
         self.shutdown.cancel();
         tokio::time::timeout(Duration::from_secs(10), self.running)
@@ -227,4 +235,45 @@ pub async fn next_json(
             None => bail!("socket closed while waiting for {what}"),
         }
     }
+}
+
+/// Messages per topic, and every event, reading the file from the start. The file may
+/// lack its summary (still recording) but must end at a record boundary: a cut-off record is
+/// an error.
+pub fn topics(bytes: &[u8]) -> Result<(BTreeMap<String, u64>, Vec<serde_json::Value>)> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut reader =
+        LinearReader::new_with_options(LinearReaderOptions::default().with_skip_end_magic(true));
+    let mut rest = bytes;
+    let mut channels = BTreeMap::new();
+    let mut counts = BTreeMap::new();
+    let mut kinds = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(n) => {
+                let n = n.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data)? {
+                Record::Channel(channel) => {
+                    channels.insert(channel.id, channel.topic);
+                }
+                Record::Message { header, data } => {
+                    let topic = channels
+                        .get(&header.channel_id)
+                        .context("message before its channel")?
+                        .clone();
+                    if topic.ends_with("/event") {
+                        kinds.push(serde_json::from_slice(&data)?);
+                    }
+                    *counts.entry(topic).or_insert(0) += 1;
+                }
+                _ => {}
+            },
+        }
+    }
+    Ok((counts, kinds))
 }
