@@ -81,7 +81,7 @@ async function main() {
       const m = window.msmr.models.get('${ROBOT}');
       m.clearTraces();
       const now = m.now;
-      const n = 90000;
+      const n = ${Number(process.env.MSMR_BENCH_TRACE_POINTS ?? 90000)};
       for (let k = 0; k < m.traces.length; k++) {
         const r = m.traces[k];
         r.clear();

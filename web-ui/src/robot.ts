@@ -30,6 +30,8 @@ export class RobotModel {
   private t0: number | undefined;
   /** Counts states taken, and traces cleared (the views redraw on change). */
   version = 0;
+  /** Counts trace clears (cached drawings of the traces start over). */
+  clears = 0;
 
   constructor(
     readonly id: string,
@@ -81,6 +83,7 @@ export class RobotModel {
   clearTraces(): void {
     for (const r of this.traces) r.clear();
     this.version++;
+    this.clears++;
   }
 
   get moduleCount(): number {

@@ -8,6 +8,7 @@ import type { RobotModel } from '../robot';
 import { Ring } from '../ring';
 import type { Geometry, MarkAnswer } from '../types';
 import { formatLength, niceStep, Viewport } from '../viewport';
+import { TraceLayers } from './tracelayer';
 
 const BG = '#f4f6f8';
 const FRONT = '#1f5bff';
@@ -21,6 +22,7 @@ export class PathView {
   private geometry: Geometry;
   private marks: MarkAnswer[] = [];
   private preview: Pt[][] | undefined;
+  readonly traceLayers = new TraceLayers();
   private dirty = true;
   private drawnVersion = -1;
   private raf = 0;
@@ -258,53 +260,7 @@ export class PathView {
   }
 
   private drawTraces(m: RobotModel): void {
-    const ctx = this.ctx;
-    const vp = this.viewport;
-    const from = m.now - this.traceSeconds;
-    ctx.lineJoin = 'round';
-    ctx.lineCap = 'round';
-    // The transform inlined (no allocation per point): sx = ox + x * k, sy = oy - y * k.
-    const kpx = vp.pxPerM;
-    const ox = vp.width / 2 - vp.cx * kpx;
-    const oy = vp.height / 2 + vp.cy * kpx;
-    for (let k = m.traces.length - 1; k >= 0; k--) {
-      const r = m.traces[k];
-      if (!r || r.length < 2) continue;
-      const { data, start: s0, count } = r.raw();
-      const cap = r.capacity;
-      const w = r.width;
-      ctx.beginPath();
-      let lx = NaN;
-      let ly = NaN;
-      let n = 0;
-      const first = r.lowerBound(from, 0);
-      const last = count - 1;
-      for (let i = first; i <= last; i++) {
-        let slot = s0 + i;
-        if (slot >= cap) slot -= cap;
-        const b = slot * w;
-        const sx = ox + data[b + 1] * kpx;
-        const sy = oy - data[b + 2] * kpx;
-        // Screen-space decimation: a point within 1.5 px of the last one drawn adds nothing.
-        if (n > 0 && i !== last && Math.abs(sx - lx) < 1.5 && Math.abs(sy - ly) < 1.5) continue;
-        if (n === 0) ctx.moveTo(sx, sy);
-        else ctx.lineTo(sx, sy);
-        lx = sx;
-        ly = sy;
-        n++;
-      }
-      if (k === 0) {
-        ctx.setLineDash([]);
-        ctx.strokeStyle = FRONT;
-        ctx.lineWidth = 3;
-      } else {
-        ctx.setLineDash([9, 6]);
-        ctx.strokeStyle = FOLLOWER;
-        ctx.lineWidth = 2.5;
-      }
-      ctx.stroke();
-    }
-    ctx.setLineDash([]);
+    this.traceLayers.draw(this.ctx, this.viewport, this.dpr, m, m.now - this.traceSeconds, this.traceSeconds);
   }
 
   private drawPreview(): void {
