@@ -60,12 +60,26 @@ async function main() {
     await waitFor('ready', () => page.evaluate('window.msmr.teleopOpen() && !window.msmr.drive.blocked'), 15_000);
     const downLat: number[] = [];
     const upLat: number[] = [];
+    const downAgent: number[] = [];
+    const upAgent: number[] = [];
+    const agentGot = async (seq: number) =>
+      waitFor('the agent to apply the frame', async () => {
+        const r = await fetch(`${server.origin}/api/robots/${ROBOT}/state`, { headers: { Authorization: `Bearer ${TOKENS.operator}` } });
+        const st = (await r.json()) as { last_cmd: { seq: number | null; received_ns: number } | null };
+        return st.last_cmd && (st.last_cmd.seq ?? 0) >= seq ? st.last_cmd.received_ns / 1e6 : undefined;
+      }, 3000, 2);
     for (let i = 0; i < 10; i++) {
       await page.evaluate('window.__keys.down = []; window.__keys.up = []; window.__keys.frames = []');
+      const pressed = Date.now();
       await page.keyboard.down('ArrowUp');
       await waitFor('a frame', () => page.evaluate('window.__keys.frames.length > 0'), 2000, 5);
+      const firstSeq = ((await page.evaluate('window.msmr.lastSent()')) as { seq: number }).seq;
+      downAgent.push((await agentGot(firstSeq)) - pressed);
+      const released = Date.now();
       await page.keyboard.up('ArrowUp');
       await waitFor('the zero frame', () => page.evaluate('window.__keys.frames.some(f => f.v === 0)'), 2000, 5);
+      const zeroSeq = ((await page.evaluate('window.msmr.lastSent()')) as { seq: number }).seq;
+      upAgent.push((await agentGot(zeroSeq)) - released);
       const k = (await page.evaluate('window.__keys')) as { down: number[]; up: number[]; frames: { t: number; v: number }[] };
       downLat.push(k.frames[0].t - k.down[0]);
       upLat.push(k.frames.find((f) => f.v === 0)!.t - k.up[0]);
@@ -74,6 +88,10 @@ async function main() {
     }
     out.keydown_to_frame_ms = { p50: +percentile(downLat, 50).toFixed(2), max: +Math.max(...downLat).toFixed(2) };
     out.keyup_to_zero_frame_ms = { p50: +percentile(upLat, 50).toFixed(2), max: +Math.max(...upLat).toFixed(2) };
+    // From the test's key press (Playwright's input dispatch included) to the agent receiving
+    // the frame, on the one machine clock.
+    out.key_to_agent_received_ms = { p50: +percentile(downAgent, 50).toFixed(1), max: +Math.max(...downAgent).toFixed(1) };
+    out.key_release_to_agent_zero_ms = { p50: +percentile(upAgent, 50).toFixed(1), max: +Math.max(...upAgent).toFixed(1) };
 
     // A 30-minute trace: 90,000 points per module (a slow lawn-mower pattern), then draw live.
     await page.selectOption('#trace-length', '1800');
@@ -121,8 +139,12 @@ async function main() {
     out.script_pct = +((100 * (m1.ScriptDuration - m0.ScriptDuration)) / secs).toFixed(1);
 
     // Heap: feed 30 min of states at 50 Hz through the model (bounded rings) and compare.
-    await cdp.send('HeapProfiler.collectGarbage');
-    const h0 = (await metric()).JSHeapUsedSize;
+    const heap = async () => {
+      await cdp.send('HeapProfiler.collectGarbage');
+      const u = (await cdp.send('Runtime.getHeapUsage')) as { usedSize: number; backingStorageSize?: number };
+      return { js: u.usedSize, backing: u.backingStorageSize ?? NaN };
+    };
+    const h0 = await heap();
     await page.evaluate(`(() => {
       const m = window.msmr.models.get('${ROBOT}');
       const base = m.state;
@@ -134,9 +156,11 @@ async function main() {
         m.ingest(s, performance.now());
       }
     })()`);
-    await cdp.send('HeapProfiler.collectGarbage');
-    const h1 = (await metric()).JSHeapUsedSize;
-    out.js_heap_mb = { before: +(h0 / 2 ** 20).toFixed(1), after_90000_more_states: +(h1 / 2 ** 20).toFixed(1) };
+    const h1 = await heap();
+    const mb = (x: number) => +(x / 2 ** 20).toFixed(2);
+    out.js_heap_mb = { before: mb(h0.js), after_90000_more_states: mb(h1.js) };
+    // Typed-array storage (the rings) is outside the JS heap.
+    out.array_buffers_mb = { before: mb(h0.backing), after_90000_more_states: mb(h1.backing) };
     console.log(JSON.stringify(out, null, 2));
   } finally {
     await browser.close();
