@@ -82,3 +82,40 @@ export function chainJointAngles(k: number, modules: number, g: Geometry): numbe
   }
   return out;
 }
+
+/** The largest front curvature (1/m) at which no joint's steady angle exceeds `jointMax`, as
+ * robot-agent's chain_curvature_max_per_m (bisection; the angle grows with the curvature). */
+export function chainCurvatureMax(jointMax: number, modules: number, g: Geometry): number {
+  const worst = (k: number) => Math.max(0, ...chainJointAngles(k, modules, g));
+  let lo = 0;
+  let hi = 1;
+  while (worst(hi) < jointMax && hi < 1e6) hi *= 2;
+  for (let i = 0; i < 60; i++) {
+    const mid = (lo + hi) / 2;
+    if (worst(mid) < jointMax) lo = mid;
+    else hi = mid;
+  }
+  return lo;
+}
+
+export interface TurnLimit {
+  /** Largest |omega| the robot allows at this forward speed, rad/s. */
+  omegaMax: number;
+  /** What sets it. */
+  by: 'turn limit' | 'wheel speed budget';
+}
+
+/** The turn rate the agent allows at forward speed v (its ShapingLimits::omega_max_rad_s): the
+ * chain's turn limit (curvature_max * |v|) and what the outer wheel has left after v. */
+export function turnLimitAt(
+  v: number,
+  info: { modules: number; geometry: Geometry; limits: { joint_max: number; curvature_max?: number; wheel_speed_max?: number } },
+): TurnLimit {
+  const g = info.geometry;
+  const k = info.limits.curvature_max ?? chainCurvatureMax(info.limits.joint_max, info.modules, g);
+  const byJoint = k * Math.abs(v);
+  const wsm = info.limits.wheel_speed_max ?? Infinity;
+  const wheelLeft = Math.max(0, wsm - Math.abs(v) / g.r_w);
+  const byWheel = wheelLeft / (g.w / (2 * g.r_w));
+  return byWheel < byJoint ? { omegaMax: byWheel, by: 'wheel speed budget' } : { omegaMax: byJoint, by: 'turn limit' };
+}

@@ -4,7 +4,7 @@
 // Each concept lives in its own module; this file only connects them.
 import './styles.css';
 import { Api, ApiError } from './api';
-import { chainJointAngles } from './chain';
+import { chainJointAngles, turnLimitAt } from './chain';
 import { DriveController, type Cmd } from './drive';
 import { pollGamepads, GamepadDriver } from './input/gamepad';
 import { Joystick } from './input/joystick';
@@ -549,6 +549,7 @@ class App {
       clamped: s?.cmd,
       gamepad: this.gamepadWhy,
       hasRobot: !!id,
+      turnLimit: m?.info ? turnLimitAt(this.drive.asked.v !== 0 ? this.drive.asked.v : (s?.cmd.v ?? 0), m.info) : undefined,
     });
     if (m) {
       this.joints.update(m, now);

@@ -146,3 +146,36 @@ describe('preview answers', () => {
     expect(pv.paths).toBeUndefined();
   });
 });
+
+import { chainCurvatureMax, turnLimitAt } from '../src/chain';
+
+describe('turn limit', () => {
+  const info = (extra: object = {}) => ({ modules: 2, geometry: G, limits: { joint_max: Math.PI / 4, ...extra } });
+
+  it('the chain curvature limit puts the worst joint at its stop', () => {
+    const k = chainCurvatureMax(Math.PI / 4, 2, G);
+    expect(exactJointAngle(k, G)).toBeCloseTo(Math.PI / 4, 6);
+    // Eq. 16, theta/(d1+d2), is its first-order form; with Table 1 the exact angle grows more
+    // slowly than (d1+d2)k, so the exact limit is a little looser.
+    expect(k).toBeGreaterThan(Math.PI / 4 / (G.d1 + G.d2));
+    expect(k).toBeLessThan(1.1 * (Math.PI / 4 / (G.d1 + G.d2)));
+  });
+
+  it('grows with speed until the wheel budget runs out', () => {
+    const i = info({ curvature_max: 2.52, wheel_speed_max: 5.5 });
+    expect(turnLimitAt(0, i).omegaMax).toBe(0);
+    const slow = turnLimitAt(0.1, i);
+    expect(slow.by).toBe('turn limit');
+    expect(slow.omegaMax).toBeCloseTo(0.252, 6);
+    const full = turnLimitAt(5.5 * G.r_w, i);
+    expect(full.by).toBe('wheel speed budget');
+    expect(full.omegaMax).toBeCloseTo(0, 9);
+    expect(turnLimitAt(-0.1, i).omegaMax).toBeCloseTo(0.252, 6);
+  });
+
+  it('without reported limits: the joint range and no wheel budget', () => {
+    const t = turnLimitAt(0.1, info());
+    expect(t.by).toBe('turn limit');
+    expect(t.omegaMax).toBeCloseTo(0.1 * chainCurvatureMax(Math.PI / 4, 2, G), 9);
+  });
+});

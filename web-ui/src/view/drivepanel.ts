@@ -17,6 +17,8 @@ export interface DrivePanelModel {
   clamped: Cmd | undefined;
   gamepad: string;
   hasRobot: boolean;
+  /** The turn rate allowed at the speed asked, and what limits it; undefined without RobotInfo. */
+  turnLimit: { omegaMax: number; by: string } | undefined;
 }
 
 const f3 = (x: number | undefined) => (x === undefined || !Number.isFinite(x) ? '—' : (Math.abs(x) < 5e-4 ? 0 : x).toFixed(3));
@@ -64,4 +66,15 @@ export function renderDrivePanel(m: DrivePanelModel): void {
   cv.classList.toggle('clamped', differs(m.asked.v, m.clamped?.v));
   cw.classList.toggle('clamped', differs(m.asked.omega, m.clamped?.omega));
   setText($('gamepad'), `Gamepad: ${m.gamepad}`);
+  const tl = m.turnLimit;
+  setText(
+    $('turn-limit'),
+    tl
+      ? tl.omegaMax > 0
+        ? `Turn allowed at this speed: ±${tl.omegaMax.toFixed(3)} rad/s (${tl.by})`
+        : tl.by === 'turn limit'
+          ? 'No turning in place: drive forward or back to turn'
+          : 'No turning at this speed (wheel speed budget): slow down to turn'
+      : '',
+  );
 }
