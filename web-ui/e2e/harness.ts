@@ -16,7 +16,13 @@ export const SERVER_BIN = resolve(WEB_UI, process.env.MSMR_SERVER_BIN ?? '../tar
 export const SCREENSHOTS = resolve(WEB_UI, process.env.MSMR_SCREENSHOTS ?? '../target/ui-screenshots');
 export const CHROMIUM = process.env.CHROMIUM_BIN ?? '/usr/bin/chromium';
 
-export const TOKENS = { operator: 'op-e2e-token', viewer: 'view-e2e-token', admin: 'admin-e2e-token' };
+export const TOKENS = {
+  operator: 'op-e2e-token',
+  /** A second operator (`operator-2`), for leases and e-stops that are someone else's. */
+  operator2: 'op2-e2e-token',
+  viewer: 'view-e2e-token',
+  admin: 'admin-e2e-token',
+};
 
 export interface Server {
   origin: string;
@@ -36,7 +42,7 @@ export async function startServer(simRobots = 1, bind = '127.0.0.1:0'): Promise<
     config,
     [
       '[tokens]',
-      `operator = ["${TOKENS.operator}"]`,
+      `operator = ["${TOKENS.operator}", "${TOKENS.operator2}"]`,
       `viewer = ["${TOKENS.viewer}"]`,
       `admin = ["${TOKENS.admin}"]`,
       '[zenoh]',

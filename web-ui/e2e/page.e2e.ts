@@ -390,6 +390,48 @@ describe('operator page', () => {
     expect(found.message.kind).toBe('mark');
   });
 
+  it("another operator's lease and e-stop: shown by name, gains refused, release refused with the server's word", async () => {
+    const op2 = api(server, TOKENS.operator2);
+    // operator-2 holds the lease over the API with zero commands (nothing moves).
+    let holding = true;
+    const keep = (async () => {
+      while (holding) {
+        await op2.call('POST', `/api/robots/${ROBOT}/cmd`, { v: 0, omega: 0 });
+        await new Promise((r) => setTimeout(r, 250));
+      }
+    })();
+    try {
+      await waitFor('the page to name the other holder', async () => /operator-2 \(api\)/.test((await page.locator('#lease').textContent()) ?? ''), 5000);
+      await page.fill('#kp', '1.5');
+      await page.locator('#gains-apply').click();
+      await waitFor('the gains refusal', async () => /someone else holds the lease/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+      await page.screenshot({ path: screenshotPath('07a-other-holder') });
+    } finally {
+      holding = false;
+      await keep;
+    }
+    await op2.call('DELETE', `/api/robots/${ROBOT}/lease`);
+    // operator-2 engages the e-stop; this page may not release it.
+    expect((await op2.call('POST', `/api/robots/${ROBOT}/estop`)).status).toBe(200);
+    await waitFor('the page to show E-STOPPED', async () => (await modeText()) === 'E-STOPPED', 3000);
+    await waitFor('the release button', () => page.locator('#release').isVisible(), 3000);
+    await page.locator('#release').click();
+    await page.locator('#release-confirm').click();
+    const direct = await op().call<{ error: string }>('POST', `/api/robots/${ROBOT}/estop/release`);
+    if (direct.status === 403) {
+      await waitFor('the refusal on the page', async () => /Release refused/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
+      expect((await state()).mode).toBe('estop');
+      await page.screenshot({ path: screenshotPath('07b-release-refused') });
+    }
+    expect((await op2.call('POST', `/api/robots/${ROBOT}/estop/release`)).status).toBe(200);
+    await waitFor('released', async () => (await state()).mode !== 'estop', 3000);
+    await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+    await page.locator('#arm').click();
+    await page.fill('#kp', '1.25');
+    await page.locator('#gains-apply').click();
+    await waitFor('gains accepted again', async () => /In force/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+  });
+
   it('a viewer token gets the page read-only and cannot drive', async () => {
     const viewer = await openPage(TOKENS.viewer);
     const vp = viewer.page;

@@ -549,6 +549,8 @@ class App {
       clamped: s?.cmd,
       gamepad: this.gamepadWhy,
       hasRobot: !!id,
+      estopBy: m?.summary?.estop?.by,
+      me: this.who?.name,
       turnLimit: m?.info ? turnLimitAt(this.drive.asked.v !== 0 ? this.drive.asked.v : (s?.cmd.v ?? 0), m.info) : undefined,
     });
     if (m) {

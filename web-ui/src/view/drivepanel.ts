@@ -19,6 +19,9 @@ export interface DrivePanelModel {
   hasRobot: boolean;
   /** The turn rate allowed at the speed asked, and what limits it; undefined without RobotInfo. */
   turnLimit: { omegaMax: number; by: string } | undefined;
+  /** Who engaged the e-stop (when the server says), and who this page is. */
+  estopBy: string | null | undefined;
+  me: string | undefined;
 }
 
 const f3 = (x: number | undefined) => (x === undefined || !Number.isFinite(x) ? '—' : (Math.abs(x) < 5e-4 ? 0 : x).toFixed(3));
@@ -53,6 +56,10 @@ export function renderDrivePanel(m: DrivePanelModel): void {
   setClass(state, `drive-state ${cls}`);
   $('arm').classList.toggle('hidden', !(m.canOperate && m.needArm && !m.latched && m.hasRobot));
   $('release').classList.toggle('hidden', !(m.canOperate && m.latched));
+  setText(
+    $('release'),
+    m.estopBy && m.estopBy !== m.me ? `Release e-stop… (engaged by ${m.estopBy})` : 'Release e-stop…',
+  );
   for (const id of ['pad', 'mark', 'drop-lease', 'gains-apply', 'speed-label', 'keys-hint', 'gamepad']) $(id).classList.toggle('hidden', !m.canOperate);
   $('pad').classList.toggle('disabled', m.blocked.length > 0 || m.latched);
   for (const id of ['kp', 'ki', 'kd']) ($(id) as HTMLInputElement).readOnly = !m.canOperate;
