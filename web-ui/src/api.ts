@@ -31,20 +31,27 @@ export class Api {
     this.token = t;
   }
 
-  async request<T>(method: string, path: string, body?: unknown): Promise<T> {
+  /** One call; no answer within `timeoutMs` is an ApiError with status 0. */
+  async request<T>(method: string, path: string, body?: unknown, timeoutMs = 10_000): Promise<T> {
     const headers: Record<string, string> = { Authorization: `Bearer ${this.token}`, Accept: 'application/json' };
-    const init: RequestInit = { method, headers, cache: 'no-store' };
+    const abort = new AbortController();
+    const timer = setTimeout(() => abort.abort(), timeoutMs);
+    const init: RequestInit = { method, headers, cache: 'no-store', signal: abort.signal };
     if (body !== undefined) {
       headers['Content-Type'] = 'application/json';
       init.body = JSON.stringify(body);
     }
     let res: Response;
+    let text: string;
     try {
       res = await this.fetchFn(path, init);
+      text = await res.text();
     } catch (e) {
-      throw new ApiError(0, `server unreachable (${e instanceof Error ? e.message : String(e)})`, path);
+      const why = abort.signal.aborted ? `no answer in ${timeoutMs / 1000} s` : `server unreachable (${e instanceof Error ? e.message : String(e)})`;
+      throw new ApiError(0, why, path);
+    } finally {
+      clearTimeout(timer);
     }
-    const text = await res.text();
     let json: unknown = undefined;
     try {
       json = text ? JSON.parse(text) : undefined;
@@ -66,7 +73,8 @@ export class Api {
   whoami = () => this.request<WhoAmI>('GET', '/api/whoami');
   state = (id: string) => this.request<RobotState>('GET', `/api/robots/${enc(id)}/state`);
   info = (id: string) => this.request<RobotInfo>('GET', `/api/robots/${enc(id)}/info`);
-  estop = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop`);
+  /** E-stop: a short timeout, so that a stuck request is reported (and retried) at once. */
+  estop = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop`, undefined, 2000);
   release = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop/release`);
   gains = (id: string, g: Gains) => this.request<{ accepted: boolean; gains: Gains }>('PUT', `/api/robots/${enc(id)}/gains`, g);
   mark = (id: string, note: string) => this.request<MarkAnswer>('POST', `/api/robots/${enc(id)}/mark`, { note });

@@ -285,7 +285,11 @@ class App {
       `no telemetry for ${STALE_MS} ms`,
     );
     const serverDisarmed = !!t && t.serverHasArm && !t.serverArmed;
-    this.drive.setBlocker('disarmed', !this.localArmed || serverDisarmed, 'disarmed after an e-stop: press ARM');
+    this.drive.setBlocker(
+      'disarmed',
+      !this.localArmed || serverDisarmed,
+      `disarmed${serverDisarmed && t?.armWhy ? ` (${t.armWhy})` : ' after an e-stop'}: press ARM`,
+    );
     const m = sel ? this.models.get(sel) : undefined;
     this.drive.setBlocker('offline', !!m?.summary && !m.summary.online, 'the robot is offline');
 
@@ -492,9 +496,12 @@ class App {
     });
     $('view-zoom-in').addEventListener('click', () => this.path.zoom(1.5));
     $('view-zoom-out').addEventListener('click', () => this.path.zoom(1 / 1.5));
-    $<HTMLSelectElement>('trace-length').addEventListener('change', (e) =>
-      this.path.setTraceSeconds(Number((e.target as HTMLSelectElement).value)),
-    );
+    $<HTMLSelectElement>('trace-length').addEventListener('change', (e) => {
+      const sel = e.target as HTMLSelectElement;
+      this.path.setTraceSeconds(Number(sel.value));
+      // Give the arrow keys back to driving.
+      sel.blur();
+    });
     this.path.setTraceSeconds(Number($<HTMLSelectElement>('trace-length').value));
     $('trace-clear').addEventListener('click', () => {
       const m = this.selected ? this.models.get(this.selected) : undefined;

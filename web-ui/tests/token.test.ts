@@ -67,6 +67,18 @@ describe('Api', () => {
     expect(unauthorized).toBe(1);
   });
 
+  it('a request with no answer fails after its timeout', async () => {
+    const never = (_url: string, init?: RequestInit) =>
+      new Promise<Response>((_res, rej) => init?.signal?.addEventListener('abort', () => rej(new Error('aborted'))));
+    const api = new Api('t', never);
+    const t0 = Date.now();
+    const e = (await api.request('POST', '/api/robots/sim-1/estop', undefined, 50).catch((x) => x)) as ApiError;
+    expect(e).toBeInstanceOf(ApiError);
+    expect(e.status).toBe(0);
+    expect(e.message).toMatch(/no answer/);
+    expect(Date.now() - t0).toBeLessThan(1000);
+  });
+
   it('builds socket URLs with the token as the query', () => {
     expect(socketUrl({ protocol: 'http:', host: '127.0.0.1:8080' }, '/api/robots/sim-1/telemetry', 'a b')).toBe(
       'ws://127.0.0.1:8080/api/robots/sim-1/telemetry?token=a%20b',
