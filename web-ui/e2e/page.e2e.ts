@@ -263,6 +263,37 @@ describe('operator page', () => {
     await page.screenshot({ path: screenshotPath('03-joystick') });
     await page.mouse.up();
     await waitStill('the robot to stop after the pad is released');
+    // pointercancel (the browser taking the pointer away) counts as release too.
+    await ready();
+    await page.mouse.move(cx, cy);
+    await page.mouse.down();
+    await page.mouse.move(cx, cy - box.height * 0.4, { steps: 4 });
+    await waitFor('the robot to move by joystick again', async () => (await speed()) > 0.01, 5000);
+    await page.evaluate(() => {
+      const pad = document.getElementById('pad')!;
+      pad.dispatchEvent(new PointerEvent('pointercancel', { pointerId: 1, bubbles: true, pointerType: 'mouse' }));
+    });
+    await waitStill('the robot to stop on pointercancel');
+    await page.mouse.up();
+  });
+
+  it('the joystick drives by touch', async () => {
+    await ready();
+    const box = (await page.locator('#pad').boundingBox())!;
+    const cx = box.x + box.width / 2;
+    const cy = box.y + box.height / 2;
+    const cdp = await page.context().newCDPSession(page);
+    try {
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: [{ x: cx, y: cy }] });
+      for (let k = 1; k <= 4; k++) {
+        await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: [{ x: cx, y: cy - box.height * 0.1 * k }] });
+      }
+      await waitFor('the robot to move by touch', async () => (await speed()) > 0.01, 5000);
+      await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+      await waitStill('the robot to stop when the finger lifts');
+    } finally {
+      await cdp.detach();
+    }
   });
 
   it('a gamepad without the deadman does not drive; with it, it does', async () => {
@@ -504,6 +535,21 @@ describe('operator page', () => {
     await page.locator('#view-follow').click();
     const front = (await state()).modules[0];
     await waitFor('re-centred on the robot', async () => Math.abs((await hook<number>('m.path.viewport.cx')) - front.x) < 0.01, 2000);
+    // Pinch: two fingers moving apart zoom in.
+    const k1 = await hook<number>('m.path.viewport.pxPerM');
+    const cdp = await page.context().newCDPSession(page);
+    const mx = box.x + box.width / 2;
+    const my = box.y + box.height / 2;
+    const fingers = (d: number) => [
+      { x: mx - d, y: my, id: 1 },
+      { x: mx + d, y: my, id: 2 },
+    ];
+    await cdp.send('Input.dispatchTouchEvent', { type: 'touchStart', touchPoints: fingers(40) });
+    for (const d of [60, 80, 100, 120]) await cdp.send('Input.dispatchTouchEvent', { type: 'touchMove', touchPoints: fingers(d) });
+    await cdp.send('Input.dispatchTouchEvent', { type: 'touchEnd', touchPoints: [] });
+    await cdp.detach();
+    const k2 = await hook<number>('m.path.viewport.pxPerM');
+    expect(k2).toBeGreaterThan(k1 * 1.8);
     const oldest = () => hook<number>(`(() => { const r = m.models.get('${ROBOT}').traces[0]; return r.length ? r.get(0, 0) : -1; })()`);
     const before = await oldest();
     expect(before).toBeGreaterThanOrEqual(0);
