@@ -118,7 +118,7 @@ export class JointsPanel {
         scales: { x, y: { auto: true, range: yRange(2) } },
         legend: { show: true, live: false },
         cursor: { show: false },
-        axes: [this.timeAxis(), { ...axisStyle(), space: 18, size: 46 }],
+        axes: [this.timeAxis(), { ...axisStyle(), space: 18, size: 58 }],
         series: [
           {},
           { label: 'measured', stroke: '#ffffff', width: 2 },
@@ -137,7 +137,7 @@ export class JointsPanel {
         scales: { x: { time: false }, y: { auto: true, range: yRange(0.05) } },
         legend: { show: true, live: false },
         cursor: { show: false },
-        axes: [this.timeAxis(), { ...axisStyle(), space: 18, size: 46 }],
+        axes: [this.timeAxis(), { ...axisStyle(), space: 18, size: 58 }],
         series: [
           {},
           { label: 'p', stroke: '#ff6b6b', width: 1.5 },
