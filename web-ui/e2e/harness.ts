@@ -112,12 +112,16 @@ export interface PageHost {
   stop(): Promise<void>;
 }
 
-/** Where the page is: the server itself once it embeds the page, else a vite preview. */
+/** Where the page is: the server itself once it embeds the page, else a vite preview of
+ * dist/. `MSMR_E2E_PAGE=server` insists on the embedded page, `=preview` on dist/. */
 export async function pageHost(server: Server): Promise<PageHost> {
+  const want = process.env.MSMR_E2E_PAGE ?? 'auto';
   const res = await fetch(`${server.origin}/`).catch(() => undefined);
   const type = res?.headers.get('content-type') ?? '';
   const body = res ? await res.text() : '';
-  if (res?.ok && type.startsWith('text/html') && body.includes('id="app"')) {
+  const embedded = !!res?.ok && type.startsWith('text/html') && body.includes('id="app"');
+  if (want === 'server' && !embedded) throw new Error(`MSMR_E2E_PAGE=server, but GET / answers ${res?.status} ${type}`);
+  if (embedded && want !== 'preview') {
     return { base: server.origin, mode: 'server', stop: async () => {} };
   }
   if (!existsSync(join(WEB_UI, 'dist', 'index.html'))) {
