@@ -377,6 +377,32 @@ describe('operator page', () => {
     await page.locator('#arm').click();
   });
 
+  it('gamepad B is an e-stop button', async () => {
+    await page.evaluate(() => {
+      const p = (window as unknown as { __pad: { connected: boolean; axes: number[]; pressed: boolean[] } }).__pad;
+      p.connected = true;
+      p.axes[1] = 0;
+      p.pressed.fill(false);
+    });
+    await waitFor('the page to see the pad', async () => /deadman/.test((await page.locator('#gamepad').textContent()) ?? ''), 3000);
+    await page.evaluate(() => {
+      (window as unknown as { __pad: { pressed: boolean[] } }).__pad.pressed[1] = true;
+    });
+    try {
+      await waitFor('the robot e-stopped by the pad', async () => (await state()).mode === 'estop', 3000);
+    } finally {
+      await page.evaluate(() => {
+        const p = (window as unknown as { __pad: { connected: boolean; pressed: boolean[] } }).__pad;
+        p.pressed[1] = false;
+        p.connected = false;
+      });
+    }
+    expect((await op().call('POST', `/api/robots/${ROBOT}/estop/release`)).status).toBe(200);
+    await waitFor('released', async () => (await state()).mode !== 'estop', 3000);
+    await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+    await page.locator('#arm').click();
+  });
+
   it('a gains edit shows in RobotInfo', async (t) => {
     const info = await op().get<{ gains: { kp: number; ki: number; kd: number } }>(`/api/robots/${ROBOT}/info`);
     if (info.status === 404) {
