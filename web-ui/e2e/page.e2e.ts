@@ -419,6 +419,7 @@ describe('operator page', () => {
       return i.gains.kp === want.kp && i.gains.ki === want.ki && i.gains.kd === want.kd;
     }, 5000, 100);
     await waitFor('the page to say they are in force', async () => /In force/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+    expect(await page.locator('#gains-now').textContent()).toBe('Kp 1.25 · Ki 0.5 · Kd 0.125');
   });
 
   it('a mark lands in the session file', async (t) => {
@@ -461,7 +462,9 @@ describe('operator page', () => {
       await waitFor('the page to name the other holder', async () => /operator-2 \(api\)/.test((await page.locator('#lease').textContent()) ?? ''), 5000);
       await page.fill('#kp', '1.5');
       await page.locator('#gains-apply').click();
-      await waitFor('the gains refusal', async () => /someone else holds the lease/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+      await waitFor('the gains refusal', async () => /Refused: .*lease/.test((await page.locator('#gains-msg').textContent()) ?? ''), 5000);
+      // What is in force is not what was refused.
+      await waitFor('the gains in force unchanged', async () => /Kp 1\.25 /.test((await page.locator('#gains-now').textContent()) ?? ''), 3000);
       await page.screenshot({ path: screenshotPath('07a-other-holder') });
     } finally {
       holding = false;

@@ -399,6 +399,7 @@ class App {
   }
 
   private showGains(g: { kp: number; ki: number; kd: number }): void {
+    $('gains-now').textContent = `Kp ${g.kp} · Ki ${g.ki} · Kd ${g.kd}`;
     for (const k of ['kp', 'ki', 'kd'] as const) {
       const input = $<HTMLInputElement>(k);
       if (document.activeElement !== input) input.value = String(g[k]);
@@ -437,7 +438,8 @@ class App {
       }
       msg.textContent = this.infoMissing ? 'Sent (this server cannot show the gains in force).' : 'Sent, but RobotInfo does not show them yet.';
     } catch (e) {
-      msg.textContent = e instanceof ApiError && e.status === 409 ? `Refused: ${e.message} (someone else holds the lease)` : `Refused: ${(e as Error).message}`;
+      const why = (e as Error).message;
+      msg.textContent = e instanceof ApiError && e.status === 409 && !/lease/.test(why) ? `Refused: ${why} (someone else holds the lease)` : `Refused: ${why}`;
       msg.className = 'msg err';
     }
   }
@@ -568,9 +570,12 @@ class App {
     this.fleet.render([...this.models.values()], id, now);
   }
 
+  /** The gains in force always; the inputs follow them unless the operator is editing. */
   private showGainsIfIdle(g: { kp: number; ki: number; kd: number }): void {
+    const now = `Kp ${g.kp} · Ki ${g.ki} · Kd ${g.kd}`;
+    if ($('gains-now').textContent !== now) $('gains-now').textContent = now;
     const form = $('gains');
-    if (form.contains(document.activeElement)) return;
+    if (form.contains(document.activeElement) && document.activeElement?.tagName === 'INPUT') return;
     if ($('gains-msg').textContent === 'Sending…') return;
     this.showGains(g);
   }
