@@ -22,7 +22,7 @@ use std::collections::HashMap;
 use std::net::{IpAddr, SocketAddr};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use tokio::io::AsyncWriteExt;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -31,6 +31,8 @@ use tower::ServiceExt;
 /// How long the accept loop waits after an accept error (out of file descriptors) before
 /// trying again.
 const ACCEPT_BACKOFF: Duration = Duration::from_millis(50);
+/// How long a refused connection's request is waited for before the answer.
+const REFUSAL_READ: Duration = Duration::from_millis(100);
 /// How long a refused connection is given to take its 503 answer.
 const REFUSAL_WRITE: Duration = Duration::from_secs(1);
 /// How long shutdown waits for open HTTP connections to finish their requests.
@@ -203,6 +205,10 @@ async fn refuse(mut stream: TcpStream) {
         body.len()
     );
     let write = async {
+        // Take in what the client sent first: closing on unread data resets the connection,
+        // and the client would see a broken connection instead of this answer.
+        let mut request = [0u8; 4096];
+        let _ = tokio::time::timeout(REFUSAL_READ, stream.read(&mut request)).await;
         stream.write_all(head.as_bytes()).await?;
         stream.write_all(body).await?;
         stream.shutdown().await
