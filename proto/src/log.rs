@@ -686,9 +686,72 @@ pub fn visit_records(
     Ok(ReadEnd::Complete)
 }
 
+/// The length of the longest prefix of an MCAP file that ends at a top-level record boundary
+/// (and the end magic, after a footer): what a reader can take of a file cut off by a crash,
+/// whose last chunk was being written and whose length field still holds its placeholder
+/// (`0xFFFF...`). A file that is not MCAP at all gives 0.
+pub fn complete_prefix(input: &mut (impl Read + Seek)) -> std::io::Result<u64> {
+    const HEADER: u64 = 9; // opcode (1) and length (8)
+    const FOOTER_OPCODE: u8 = 0x02;
+    let len = input.seek(SeekFrom::End(0))?;
+    input.seek(SeekFrom::Start(0))?;
+    let mut magic = [0u8; 8];
+    if len < 8 || input.read_exact(&mut magic).is_err() || magic[..] != *mcap::MAGIC {
+        return Ok(0);
+    }
+    let mut end = 8u64;
+    loop {
+        let mut head = [0u8; HEADER as usize];
+        if end + HEADER > len {
+            return Ok(end);
+        }
+        input.seek(SeekFrom::Start(end))?;
+        input.read_exact(&mut head)?;
+        let body = u64::from_le_bytes([
+            head[1], head[2], head[3], head[4], head[5], head[6], head[7], head[8],
+        ]);
+        let Some(next) = end.checked_add(HEADER).and_then(|n| n.checked_add(body)) else {
+            return Ok(end);
+        };
+        if next > len {
+            return Ok(end);
+        }
+        end = next;
+        if head[0] == FOOTER_OPCODE {
+            // The end magic follows the footer in a finished file.
+            return Ok((end + 8).min(len));
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_file_cut_inside_a_record_is_taken_up_to_the_record_before() {
+        let mut bytes = Vec::new();
+        {
+            let mut writer = mcap::Writer::new(std::io::Cursor::new(&mut bytes)).expect("writer");
+            writer.finish().expect("finish");
+        }
+        let whole = bytes.len() as u64;
+        let prefix = |b: &[u8]| complete_prefix(&mut std::io::Cursor::new(b)).expect("read");
+        assert_eq!(prefix(&bytes), whole, "a finished file is whole");
+        // What a crash leaves: records, then a chunk header with its placeholder length.
+        // The header record: magic, opcode, length, body.
+        let header_len = u64::from_le_bytes(bytes[9..17].try_into().expect("8 bytes"));
+        let header_end = usize::try_from(8 + 9 + header_len).expect("small");
+        let cut = prefix(&bytes[..header_end + 5]);
+        assert_eq!(cut, header_end as u64, "a record cut short is left out");
+        let mut crashed = bytes[..header_end].to_vec();
+        crashed.push(0x06);
+        crashed.extend_from_slice(&u64::MAX.to_le_bytes());
+        crashed.extend_from_slice(&[1, 2, 3]);
+        assert_eq!(prefix(&crashed), cut);
+        assert!(cut > 8, "the header record is complete");
+        assert_eq!(prefix(b"not an mcap file"), 0);
+    }
     use crate::state::ModuleState;
     use crate::{CmdInForce, Mode};
     use std::io::BufWriter;

@@ -5,6 +5,7 @@
 use anyhow::{Context, Result, ensure};
 use msmr_tests::{ChildGuard, binary, free_port, workspace_root};
 use serde_json::Value;
+use std::io::Write;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -146,5 +147,104 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
     for name in ["msmr.session", "msmr.session_end"] {
         ensure!(metadata.iter().any(|m| m == name), "no {name}: {finished}");
     }
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record() -> Result<()> {
+    let data = tempfile::tempdir()?;
+    let port = free_port()?;
+    let base = format!("http://127.0.0.1:{port}");
+    let start = || -> Result<ChildGuard> {
+        Ok(ChildGuard(
+            Command::new(binary("msmr-server")?)
+                .args(["--bind", &format!("127.0.0.1:{port}")])
+                .args(["--sim-robots", "1"])
+                .arg("--data-dir")
+                .arg(data.path())
+                .env("MSMR_VIEWER_TOKEN", VIEWER)
+                .env("MSMR_OPERATOR_TOKEN", OPERATOR)
+                .stdin(Stdio::null())
+                .spawn()?,
+        ))
+    };
+    let http = reqwest::Client::new();
+    let sessions = || async {
+        let response = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await?;
+        anyhow::Ok(response.json::<Value>().await?)
+    };
+    let mut server = start()?;
+    let until = Instant::now() + PATIENCE;
+    let id = loop {
+        if let Ok(list) = sessions().await
+            && let Some(session) = recording_with_messages(&list)
+            && session["messages"].as_u64() > Some(100)
+        {
+            break session["id"].as_str().context("id")?.to_owned();
+        }
+        ensure!(Instant::now() < until, "no recording session");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    // Killed mid-session, as by the OOM killer: states stream in, a chunk is open.
+    server.0.kill()?;
+    server.0.wait()?;
+    let file = data.path().join(format!("{id}.mcap"));
+    // The kill loses what was still in the writer's buffer; a crash while the buffer was being
+    // written out (or a power cut) leaves the open chunk's header with its placeholder length
+    // and part of its data, as here.
+    let clean = std::fs::metadata(&file)?.len();
+    let mut tail = vec![0x06u8];
+    tail.extend_from_slice(&u64::MAX.to_le_bytes());
+    tail.extend_from_slice(&[0x5a; 300]);
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(&file)?
+        .write_all(&tail)?;
+    let on_disk = std::fs::metadata(&file)?.len();
+
+    let _server = start()?;
+    let until = Instant::now() + PATIENCE;
+    let listed = loop {
+        if let Ok(list) = sessions().await
+            && let Some(s) = list
+                .as_array()
+                .and_then(|l| l.iter().find(|s| s["id"] == id.as_str()))
+        {
+            break s.clone();
+        }
+        ensure!(Instant::now() < until, "the cut-off session is not listed");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let download = http
+        .get(format!("{base}/api/sessions/{id}/mcap"))
+        .bearer_auth(VIEWER)
+        .send()
+        .await?
+        .bytes()
+        .await?;
+    ensure!(
+        Some(download.len() as u64) == listed["bytes"].as_u64() && download.len() as u64 == clean,
+        "listed {listed}, downloaded {}, {clean} bytes before the cut-off chunk",
+        download.len()
+    );
+    let copy = data.path().join("download.mcap");
+    std::fs::write(&copy, &download)?;
+    let read = python_reader("mcap_partial.py", &copy)?;
+    ensure!(
+        read["ends_at_record_boundary"] == true,
+        "the download ends inside a record: {read}"
+    );
+    ensure!(
+        read["counts"]["/robot/sim-1/state"].as_u64() > Some(0),
+        "{read}"
+    );
+    println!(
+        "cut-off session: {on_disk} bytes on disk, {} served, {read}",
+        download.len()
+    );
     Ok(())
 }

@@ -220,7 +220,15 @@ pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> 
         let indexed = log::read_session_file(&path)
             .map_err(|e| e.to_string())
             .and_then(|file| {
-                let bytes = std::fs::metadata(&path).map_err(|e| e.to_string())?.len();
+                // A file cut off by a crash is served up to its last complete record, so that
+                // readers end cleanly instead of on the placeholder length of a chunk.
+                let bytes = if file.finished {
+                    std::fs::metadata(&path).map_err(|e| e.to_string())?.len()
+                } else {
+                    std::fs::File::open(&path)
+                        .and_then(|mut f| log::complete_prefix(&mut f))
+                        .map_err(|e| e.to_string())?
+                };
                 from_file(id, path.clone(), bytes, &file)
             });
         match indexed {
