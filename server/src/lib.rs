@@ -234,6 +234,7 @@ pub async fn start(
             origins: config.allowed_origins.clone().into(),
         },
         body_timeout: Duration::from_millis(config.http.body_timeout_ms),
+        link_key: api::LinkKey::generate()?,
         server_events: events.clone(),
         sessions: sessions.clone(),
     };

@@ -86,6 +86,35 @@ async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() ->
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 
+    // A signed link downloads without a token; a tampered or borrowed signature does not.
+    let (status, link) = server
+        .send(
+            reqwest::Method::POST,
+            &format!("/api/sessions/{id}/link"),
+            Some(VIEWER),
+            None,
+        )
+        .await?;
+    ensure!(status == 200, "{status} {link}");
+    let signed = link["url"].as_str().context("url")?;
+    ensure!(!signed.contains(VIEWER), "no token in the link: {signed}");
+    let fetch = |path: String| {
+        let client = server.http.clone();
+        let url = format!("{}{path}", server.base);
+        async move { anyhow::Ok(client.get(url).send().await?.status().as_u16()) }
+    };
+    ensure!(fetch(signed.to_owned()).await? == 200, "{signed}");
+    let tampered = format!("{}0", &signed[..signed.len() - 1]);
+    let tampered = if tampered == signed {
+        format!("{}1", &signed[..signed.len() - 1])
+    } else {
+        tampered
+    };
+    ensure!(fetch(tampered).await? == 401);
+    let borrowed = signed.replace(&id, "sim-1-20000101T000000Z");
+    ensure!(fetch(borrowed).await? == 401);
+    ensure!(fetch(format!("/api/sessions/{id}/mcap")).await? == 401);
+
     // Only indexed ids are served; nothing a caller sends becomes a path.
     for bad in ["nope", "..%2F..%2Fetc%2Fpasswd", "sim-1-20000101T000000Z"] {
         let (status, body) = server

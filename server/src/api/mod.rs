@@ -18,7 +18,7 @@ pub mod teleop;
 
 pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased};
 pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
-pub use sessions::SessionSummary;
+pub use sessions::{DownloadLink, LinkKey, SessionSummary};
 
 use crate::auth::TokenTable;
 use crate::command::Commander;
@@ -59,6 +59,8 @@ pub struct AppState {
     pub guard: guard::Guard,
     /// How long a request's body may take to arrive.
     pub body_timeout: std::time::Duration,
+    /// The key of signed download links.
+    pub link_key: sessions::LinkKey,
     /// Events the server itself makes (lease changes), for the session logs.
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.
@@ -122,6 +124,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(teleop::teleop))
         .routes(routes!(sessions::list_sessions))
         .routes(routes!(sessions::session_mcap))
+        .routes(routes!(sessions::session_link))
         .split_for_parts();
     // Swagger UI at /docs, reading the description it also serves at /openapi.json.
     let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());

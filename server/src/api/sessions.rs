@@ -1,12 +1,17 @@
 //! Session logs over HTTP: the list (`GET /api/sessions`) and each file, streamed from disk
 //! (`GET /api/sessions/{id}/mcap`), also while it is being recorded.
+//!
+//! A download needs the `Authorization` header, or a signed link from
+//! `POST /api/sessions/{id}/link`: the URL carries no token, only the session, an expiry a
+//! minute away and an HMAC-SHA256 of both under a key the server draws at start-up, so a link
+//! that leaks into a log or a history opens that one file, briefly, and nothing else.
 
 use crate::auth::{Caller, Role};
 use crate::error::{ApiError, ErrorBody};
 use crate::recorder::{SessionInfo, Sessions, is_session_id};
 use axum::Json;
 use axum::body::Body;
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
@@ -20,6 +25,69 @@ const DOWNLOAD_CHUNK_BYTES: usize = 64 * 1024;
 /// How long a request in the first moments after start-up waits for the data directory's
 /// sessions to be indexed.
 const INDEX_PATIENCE: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// How long a signed download link works.
+pub const LINK_LIFETIME: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// The server's key for download links, drawn at start-up (links die with the server).
+#[derive(Clone)]
+pub struct LinkKey(std::sync::Arc<ring::hmac::Key>);
+
+impl std::fmt::Debug for LinkKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LinkKey(..)")
+    }
+}
+
+impl LinkKey {
+    /// A fresh random key.
+    pub fn generate() -> Result<Self, crate::config::ConfigError> {
+        let rng = ring::rand::SystemRandom::new();
+        ring::hmac::Key::generate(ring::hmac::HMAC_SHA256, &rng)
+            .map(|k| Self(std::sync::Arc::new(k)))
+            .map_err(|_| {
+                crate::config::ConfigError::Random("no randomness for the link key".into())
+            })
+    }
+
+    fn message(session: &str, expires: u64) -> String {
+        format!("{session}\n{expires}")
+    }
+
+    /// The signature of a link to `session` that works until `expires` (s since the epoch).
+    pub fn sign(&self, session: &str, expires: u64) -> String {
+        hex::encode(ring::hmac::sign(
+            &self.0,
+            Self::message(session, expires).as_bytes(),
+        ))
+    }
+
+    /// Whether `sig` signs `session` until `expires`, and `expires` is still ahead of `now`.
+    pub fn verify(&self, session: &str, expires: u64, sig: &str, now: u64) -> bool {
+        let Ok(sig) = hex::decode(sig) else {
+            return false;
+        };
+        expires >= now
+            && expires <= now + LINK_LIFETIME.as_secs()
+            && ring::hmac::verify(&self.0, Self::message(session, expires).as_bytes(), &sig).is_ok()
+    }
+}
+
+/// A signed link's query.
+#[derive(Debug, serde::Deserialize)]
+pub(super) struct Signed {
+    expires: Option<u64>,
+    sig: Option<String>,
+}
+
+/// The answer of `POST /api/sessions/{id}/link`.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct DownloadLink {
+    /// The download's path and query, to open as is (no token needed).
+    pub url: String,
+    /// Until when it works, ns since the Unix epoch.
+    pub expires_ns: u64,
+}
 
 /// One session in `GET /api/sessions`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
@@ -77,27 +145,42 @@ pub(super) async fn list_sessions(
     ))
 }
 
-/// A session's MCAP file. While the session is recording, the file up to its last flush (at
-/// most a second old): complete records, readable by any MCAP reader that reads without a
-/// summary.
+/// A session's MCAP file, with the `Authorization` header or by a signed link. While the
+/// session is recording, the file up to its last flush (at most a second old); a file cut off
+/// by a crash, up to its last complete record: complete records, readable by any MCAP reader
+/// that reads without a summary.
 #[utoipa::path(
     get,
     path = "/api/sessions/{id}/mcap",
     tag = "sessions",
     security(("bearer" = [])),
-    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    params(
+        ("id" = String, Path, description = "session id, from GET /api/sessions"),
+        ("expires" = Option<u64>, Query, description = "of a signed link (POST /api/sessions/{id}/link): until when, s since the epoch"),
+        ("sig" = Option<String>, Query, description = "of a signed link: its signature"),
+    ),
     responses(
         (status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
-        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 401, description = "no or bad token, or a bad or expired signed link", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
     )
 )]
 pub(super) async fn session_mcap(
-    caller: Caller,
-    State(sessions): State<Sessions>,
+    caller: Result<Caller, ApiError>,
+    State(state): State<crate::api::AppState>,
     Path(session_id): Path<String>,
+    Query(signed): Query<Signed>,
 ) -> Result<Response, ApiError> {
-    caller.require(Role::Viewer)?;
+    let sessions = &state.sessions;
+    match (caller, signed.expires, signed.sig) {
+        (Ok(caller), _, _) => caller.require(Role::Viewer)?,
+        (Err(_), Some(expires), Some(sig))
+            if state.link_key.verify(&session_id, expires, &sig, now_s()) => {}
+        (Err(_), Some(_), Some(_)) => {
+            return Err(ApiError::Unauthorized);
+        }
+        (Err(e), _, _) => return Err(e),
+    }
     sessions.wait_indexed(INDEX_PATIENCE).await;
     // Only ids in the index lead to a file; the check first keeps odd strings out of the
     // lookup and the error message.
@@ -131,6 +214,43 @@ pub(super) async fn session_mcap(
         Body::from_stream(stream),
     )
         .into_response())
+}
+
+/// Seconds since the Unix epoch, now.
+fn now_s() -> u64 {
+    crate::command::now_ns() / 1_000_000_000
+}
+
+/// A short-lived link to download the session without a token (for a browser's download, which
+/// cannot carry the `Authorization` header): see the module docs.
+#[utoipa::path(
+    post,
+    path = "/api/sessions/{id}/link",
+    tag = "sessions",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    responses(
+        (status = 200, description = "the link, good for a minute", body = DownloadLink),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown session", body = ErrorBody),
+    )
+)]
+pub(super) async fn session_link(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(session_id): Path<String>,
+) -> Result<axum::Json<DownloadLink>, ApiError> {
+    caller.require(Role::Viewer)?;
+    state.sessions.wait_indexed(INDEX_PATIENCE).await;
+    if !(is_session_id(&session_id) && state.sessions.contains(&session_id)) {
+        return Err(ApiError::UnknownSession(shown(&session_id)));
+    }
+    let expires = now_s() + LINK_LIFETIME.as_secs();
+    let sig = state.link_key.sign(&session_id, expires);
+    Ok(axum::Json(DownloadLink {
+        url: format!("/api/sessions/{session_id}/mcap?expires={expires}&sig={sig}"),
+        expires_ns: expires.saturating_mul(1_000_000_000),
+    }))
 }
 
 /// A caller's id as it may appear in an error: only safe characters, at most 100 of them.
