@@ -283,7 +283,11 @@ fn run_agent(args: RunArgs) -> Result<()> {
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let session = robot_agent::link::open(&config.zenoh).await?;
+        let zenoh_config = robot_agent::link::zenoh_config(&config.zenoh)?;
+        let zenoh_said = robot_agent::link::describe(&zenoh_config);
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let shutdown = tokio_util::sync::CancellationToken::new();
         let signal = shutdown.clone();
         tokio::spawn(async move {
@@ -295,6 +299,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
             config.robot_id,
             session.zid()
         );
+        eprintln!("robot-agent: {zenoh_said}");
         let stats = robot_agent::agent::run_on(&session, &config, drive, shutdown).await?;
         eprintln!(
             "robot-agent: {} stopped after {} states, {} commands, {} bad inputs",
