@@ -13,6 +13,7 @@
 //! - [`recorder`]: the MCAP session logs and their index ([`recorder::Sessions`]).
 //! - [`logtool`]: `msmr-server log info|summary|export|report`, session logs read offline.
 //! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
+//! - [`web`]: the operator's page, embedded, served at `/` under a strict CSP.
 //! - [`http`]: the listener: connection caps with a reserve for e-stops, and timeouts.
 //!
 //! [`start`] brings everything up and returns a [`Running`] server; [`run`] also prints the
@@ -30,6 +31,7 @@ pub mod lease;
 pub mod logtool;
 pub mod recorder;
 pub mod relay;
+pub mod web;
 
 pub use config::ServerConfig;
 

@@ -201,9 +201,16 @@ async fn json_errors(response: Response) -> Response {
     Response::from_parts(parts, axum::body::Body::from(json))
 }
 
-/// Every unknown path answers a JSON 404 too.
-async fn no_endpoint(method: axum::http::Method, uri: axum::http::Uri) -> crate::error::ApiError {
-    crate::error::ApiError::NoEndpoint(format!("{method} {}", uri.path()))
+/// Paths outside the API are the operator page's ([`crate::web`]); every other unknown path
+/// answers a JSON 404.
+async fn no_endpoint(method: axum::http::Method, uri: axum::http::Uri) -> Response {
+    use axum::response::IntoResponse;
+    let page = matches!(method, axum::http::Method::GET | axum::http::Method::HEAD)
+        .then(|| crate::web::serve(&uri))
+        .flatten();
+    page.unwrap_or_else(|| {
+        crate::error::ApiError::NoEndpoint(format!("{method} {}", uri.path())).into_response()
+    })
 }
 
 /// The whole HTTP API.
