@@ -33,13 +33,15 @@ pub enum EventKind {
     Gains,
     /// `"shutdown"`: the agent is stopping.
     Shutdown,
+    /// `"mark"`: an operator marked a place ("weld crack here"), at the front module's pose.
+    Mark,
     /// Any other kind, kept verbatim.
     Other(String),
 }
 
 impl EventKind {
     /// The kinds this version knows, in a fixed order.
-    pub const KNOWN: [EventKind; 8] = [
+    pub const KNOWN: [EventKind; 9] = [
         EventKind::Watchdog,
         EventKind::Estop,
         EventKind::Fault,
@@ -48,6 +50,7 @@ impl EventKind {
         EventKind::BadInput,
         EventKind::Gains,
         EventKind::Shutdown,
+        EventKind::Mark,
     ];
 
     /// The wire name, e.g. `"bad_input"`.
@@ -61,6 +64,7 @@ impl EventKind {
             EventKind::BadInput => "bad_input",
             EventKind::Gains => "gains",
             EventKind::Shutdown => "shutdown",
+            EventKind::Mark => "mark",
             EventKind::Other(kind) => kind,
         }
     }
@@ -135,6 +139,17 @@ impl JsonSchema for EventKind {
     }
 }
 
+/// Where something happened: a module's pose in the world frame (m, m, rad).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EventPose {
+    /// x of the module's centre, m.
+    pub x: f64,
+    /// y of the module's centre, m.
+    pub y: f64,
+    /// Its heading, rad.
+    pub theta: f64,
+}
+
 /// Something that happened to a robot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Event {
@@ -146,14 +161,69 @@ pub struct Event {
     pub kind: EventKind,
     /// Free text a person can read, e.g. `"no command for 250 ms"`.
     pub detail: String,
+    /// Where it happened, when that matters: a mark's front-module pose. Left out otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<EventPose>,
 }
 
 impl Event {
-    /// Nothing to check beyond the types; present for symmetry with the other messages.
+    /// An event with no pose.
+    pub fn new(robot: RobotId, stamp_ns: u64, kind: EventKind, detail: impl Into<String>) -> Self {
+        Self {
+            robot,
+            stamp_ns,
+            kind,
+            detail: detail.into(),
+            pose: None,
+        }
+    }
+
+    /// A pose, if given, must be finite.
     pub fn validate(&self) -> Result<(), ProtoError> {
+        if let Some(p) = &self.pose
+            && !(p.x.is_finite() && p.y.is_finite() && p.theta.is_finite())
+        {
+            return Err(ProtoError::Invalid {
+                field: "pose".to_owned(),
+                reason: "must be finite",
+            });
+        }
         Ok(())
     }
 }
+
+/// The body of `POST /api/robots/{id}/mark`: a place an operator wants to find again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct MarkRequest {
+    /// What is there ("weld crack here"), at most [`MarkRequest::NOTE_MAX_CHARS`] characters;
+    /// empty for a bare mark.
+    #[serde(default)]
+    pub note: String,
+}
+
+impl MarkRequest {
+    /// The longest note, characters.
+    pub const NOTE_MAX_CHARS: usize = 500;
+
+    /// The note within its length, without control characters.
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        if self.note.chars().count() > Self::NOTE_MAX_CHARS {
+            return Err(ProtoError::Invalid {
+                field: "note".to_owned(),
+                reason: "at most 500 characters",
+            });
+        }
+        if self.note.chars().any(char::is_control) {
+            return Err(ProtoError::Invalid {
+                field: "note".to_owned(),
+                reason: "no control characters (one line of text)",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl_message!(MarkRequest, "msmr.MarkRequest");
 
 impl_message!(Event, "msmr.Event");
 

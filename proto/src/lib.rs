@@ -40,7 +40,7 @@ pub mod schema;
 pub mod state;
 
 pub use command::{DriveCommand, EstopRequest, Gains, Source};
-pub use event::{Event, EventKind};
+pub use event::{Event, EventKind, EventPose, MarkRequest};
 pub use info::{Geometry, Limits, RobotInfo};
 pub use keys::{RobotId, RobotIdError};
 pub use message::{MAX_PAYLOAD_BYTES, Message, ProtoError, parse_json};

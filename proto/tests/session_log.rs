@@ -97,6 +97,7 @@ fn write_session() -> Result<(NamedTempFile, Vec<Written>), Box<dyn std::error::
 
         if seq == 5 {
             let event = Event {
+                pose: None,
                 robot: robot.clone(),
                 stamp_ns: log_ns + 2,
                 kind: EventKind::Lease,

@@ -255,6 +255,7 @@ fn loop_event(robot: &RobotId, e: LoopEvent) -> Event {
         ),
     };
     Event {
+        pose: None,
         robot: robot.clone(),
         stamp_ns,
         kind: proto::event::EventKind::from_name(kind),
@@ -327,6 +328,7 @@ pub async fn serve(
         }
     };
     let bad_input = |key: &str, reason: String| Event {
+        pose: None,
         robot: robot.clone(),
         stamp_ns: now_ns(),
         kind: proto::event::EventKind::BadInput,
@@ -362,7 +364,7 @@ pub async fn serve(
                             tokio::time::sleep(Duration::from_millis(1)).await;
                         }
                         let verb = if req.engage { "engaged" } else { "released" };
-                        publish_event(Event { robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
+                        publish_event(Event { pose: None, robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
                             detail: format!("{verb} by {}", if req.source.is_empty() { "unknown" } else { &req.source }) }).await;
                     }
                     Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("estop", e.to_string())).await; }
@@ -415,6 +417,7 @@ pub async fn serve(
     // Zero wheels first, then leave the network: the loop commands zero on its way out.
     control.shutdown();
     publish_event(Event {
+        pose: None,
         robot: robot.clone(),
         stamp_ns: now_ns(),
         kind: proto::event::EventKind::Shutdown,

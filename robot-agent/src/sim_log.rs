@@ -106,6 +106,7 @@ pub fn write(run: &Run, path: &Path, start_ns: u64) -> Result<(), SimLogError> {
     .collect();
     let mut log = SessionWriter::new(BufWriter::new(file), &robot, &metadata)?;
     let event = |t_s: f64, kind: &str, detail: String| Event {
+        pose: None,
         robot: robot.clone(),
         stamp_ns: to_ns(start_ns, t_s),
         kind: proto::event::EventKind::from_name(kind),

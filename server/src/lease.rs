@@ -121,6 +121,7 @@ impl LeaseChange {
             _ => "changed".to_owned(),
         };
         Event {
+            pose: None,
             robot: self.robot.clone(),
             stamp_ns: self.stamp_ns,
             kind: EventKind::Lease,

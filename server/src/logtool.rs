@@ -625,6 +625,7 @@ mod tests {
                 .expect("cmd");
         }
         let event = Event {
+            pose: None,
             robot: robot.clone(),
             stamp_ns: T0_NS,
             kind: EventKind::Lease,

@@ -974,3 +974,53 @@ async fn gains_change_only_while_nobody_else_drives_and_are_logged() -> Result<(
     }
     Ok(())
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mark =
+        |token: &'static str, body: Value| server.post("/api/robots/sim-1/mark", token, body);
+    let (status, made) = mark(OPERATOR, json!({"note": "weld crack here"})).await?;
+    ensure!(
+        status == 200 && made["note"] == "weld crack here",
+        "{status} {made}"
+    );
+    ensure!(made["x"].is_f64() && made["theta"].is_f64(), "{made}");
+    let (status, _) = mark(VIEWER, json!({"note": "x"})).await?;
+    ensure!(status == 403, "a viewer marks nothing");
+    let (status, _) = mark(OPERATOR, json!({"note": "two\nlines"})).await?;
+    ensure!(status == 422);
+    let (status, _) = mark(OPERATOR, json!({"note": "n".repeat(501)})).await?;
+    ensure!(status == 422);
+    let (status, _) = mark(OPERATOR, json!({"note": "x"})).await?;
+    ensure!(status == 200);
+    let (status, _) = server
+        .post("/api/robots/nobody/mark", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 404);
+    let dir = server
+        .data_dir
+        .as_ref()
+        .map(|d| d.path().to_path_buf())
+        .context("data dir")?;
+    let _dir = server.stop_keeping_data().await?;
+    let mut marks = Vec::new();
+    for file in std::fs::read_dir(&dir)? {
+        let (_, events) = common::topics(&std::fs::read(file?.path())?)?;
+        marks.extend(events.into_iter().filter(|e| e["kind"] == "mark"));
+    }
+    ensure!(marks.len() == 2, "{marks:?}");
+    let first = &marks[0];
+    ensure!(
+        first["detail"]
+            .as_str()
+            .is_some_and(|d| d.contains("weld crack here") && d.contains("operator-1")),
+        "{first}"
+    );
+    ensure!(
+        first["pose"]["x"] == made["x"] && first["pose"]["theta"] == made["theta"],
+        "{first} vs {made}"
+    );
+    Ok(())
+}

@@ -129,8 +129,10 @@ async fn over_the_connection_caps_only_the_estop_reserve_is_served() -> Result<(
     );
     let health = client.get(url("/api/health")).send().await?;
     ensure!(health.status().as_u16() == 200);
-    // The reserve taken too: refused at once, with a JSON reason.
-    let reserve: Vec<TcpStream> = vec![
+    // The reserve taken too: refused at once, with a JSON reason. (Connections of the requests
+    // above may still hold reserve slots for a moment; whenever a probe is served, one more
+    // idle connection takes the slot it found.)
+    let mut reserve: Vec<TcpStream> = vec![
         TcpStream::connect(server.addr).await?,
         TcpStream::connect(server.addr).await?,
     ];
@@ -138,14 +140,14 @@ async fn over_the_connection_caps_only_the_estop_reserve_is_served() -> Result<(
     loop {
         let answer = raw(
             server.addr,
-            "GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n",
+            "GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n",
         )
         .await?;
-        if answer.starts_with("HTTP/1.1 503") {
-            ensure!(answer.contains("connection limit"), "{answer}");
+        if answer.starts_with("HTTP/1.1 503") && answer.contains("connection limit") {
             break;
         }
         ensure!(Instant::now() < until, "the reserve never filled: {answer}");
+        reserve.push(TcpStream::connect(server.addr).await?);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     // Once the hog lets go, everything is served again (as soon as the server has seen the

@@ -10,7 +10,7 @@ use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
 use axum::Json;
 use axum::extract::{Path, State};
-use proto::{DriveCommand, Event, EventKind, Gains, RobotId, Source};
+use proto::{DriveCommand, Event, EventKind, EventPose, Gains, MarkRequest, RobotId, Source};
 use serde::Serialize;
 
 /// The command in force after clamping.
@@ -48,6 +48,23 @@ pub struct GainsAccepted {
     /// The gains sent.
     #[schema(value_type = Object)]
     pub gains: Gains,
+}
+
+/// The answer to a mark: where it was made.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct MarkMade {
+    /// The robot.
+    pub robot: String,
+    /// When, ns since the Unix epoch (the server's clock).
+    pub stamp_ns: u64,
+    /// The front module's centre, m (world frame, as in its newest state).
+    pub x: f64,
+    /// See `x`.
+    pub y: f64,
+    /// The front module's heading, rad.
+    pub theta: f64,
+    /// The note.
+    pub note: String,
 }
 
 /// The answer to a lease release.
@@ -228,6 +245,7 @@ pub(super) async fn put_gains(
         .map_err(CommandError::from)?;
     // No listener is fine: nothing records right now.
     let _ = state.server_events.send(Event {
+        pose: None,
         robot: id,
         stamp_ns: crate::command::now_ns(),
         kind: EventKind::Gains,
@@ -239,6 +257,66 @@ pub(super) async fn put_gains(
     Ok(Json(GainsAccepted {
         accepted: true,
         gains,
+    }))
+}
+
+/// Marks the place where the robot's front module is now ("weld crack here"), so the
+/// inspection team finds it again: an event of kind `mark` in the robot's session log, with
+/// the pose, the note and who made it.
+#[utoipa::path(
+    post,
+    path = "/api/robots/{id}/mark",
+    tag = "command",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "robot id")),
+    request_body(content = Object, description = "MarkRequest: note (optional, one line, at most 500 characters)"),
+    responses(
+        (status = 200, description = "marked", body = MarkMade),
+        (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 403, description = "role too low", body = ErrorBody),
+        (status = 404, description = "unknown robot, or no state yet (no pose to mark)", body = ErrorBody),
+        (status = 415, description = "the body is not declared as application/json", body = ErrorBody),
+        (status = 422, description = "a note too long or with control characters, or unknown fields", body = ErrorBody),
+    )
+)]
+pub(super) async fn post_mark(
+    Operator(caller): Operator,
+    State(state): State<AppState>,
+    Path(robot): Path<String>,
+    JsonBody(mark): JsonBody<MarkRequest>,
+) -> Result<Json<MarkMade>, ApiError> {
+    let id = known_robot(&state, &robot)?;
+    let front = state
+        .commander
+        .fleet
+        .get(&robot)
+        .and_then(|e| e.state)
+        .and_then(|s| s.modules.first().copied())
+        .ok_or_else(|| ApiError::NoState(robot.clone()))?;
+    let stamp_ns = crate::command::now_ns();
+    let detail = if mark.note.is_empty() {
+        format!("mark by {}", caller.name)
+    } else {
+        format!("{} (mark by {})", mark.note, caller.name)
+    };
+    let event = Event {
+        pose: Some(EventPose {
+            x: front.x,
+            y: front.y,
+            theta: front.theta,
+        }),
+        ..Event::new(id, stamp_ns, EventKind::Mark, detail)
+    };
+    // No listener is fine: nothing records right now (the answer still says where).
+    let _ = state.server_events.send(event);
+    Ok(Json(MarkMade {
+        robot,
+        stamp_ns,
+        x: front.x,
+        y: front.y,
+        theta: front.theta,
+        note: mark.note,
     }))
 }
 

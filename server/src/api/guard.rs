@@ -4,8 +4,8 @@
 //!   (a page of another site whose name resolves to this machine, DNS rebinding, gets 421);
 //! - a request head within [`URI_LIMIT`] (414) and [`HEADER_BYTES_LIMIT`] /
 //!   [`HEADER_COUNT_LIMIT`] (431);
-//! - a declared body over [`crate::api::body::BODY_LIMIT_BYTES`] is refused at once (413),
-//!   before hyper would answer `Expect: 100-continue`;
+//! - a body over [`crate::api::body::BODY_LIMIT_BYTES`] declared with `Expect: 100-continue`
+//!   is refused at once (413), before hyper would answer `100 Continue`;
 //! - a request that changes something (`POST`, `PUT`, `PATCH`, `DELETE`) from a browser page
 //!   must come from the server's own origin or an allowed one (403): with tokens in headers
 //!   only this is defence in depth, since a foreign page cannot read or send the token.
@@ -89,7 +89,14 @@ fn refuse(guard: &Guard, request: &Request) -> Option<ApiError> {
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.trim().parse::<u64>().ok());
-    if declared.is_some_and(|n| n > crate::api::body::BODY_LIMIT_BYTES as u64) {
+    // Only for a client that waits for `100 Continue` before sending its body: one that sends
+    // it at once would see its connection reset (the body unread) instead of this answer; the
+    // body limit answers it once 16 KiB have come.
+    let waits = headers
+        .get(header::EXPECT)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.eq_ignore_ascii_case("100-continue"));
+    if waits && declared.is_some_and(|n| n > crate::api::body::BODY_LIMIT_BYTES as u64) {
         return Some(ApiError::TooLarge(crate::api::body::BODY_LIMIT_BYTES));
     }
     let mutating = matches!(

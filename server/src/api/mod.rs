@@ -16,7 +16,7 @@ mod socket;
 mod telemetry;
 pub mod teleop;
 
-pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased};
+pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased, MarkMade};
 pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
 pub use sessions::{DownloadLink, LinkKey, SessionSummary};
 
@@ -120,6 +120,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(command::post_estop_release))
         .routes(routes!(command::put_gains))
         .routes(routes!(command::delete_lease))
+        .routes(routes!(command::post_mark))
         .routes(routes!(telemetry::telemetry))
         .routes(routes!(teleop::teleop))
         .routes(routes!(sessions::list_sessions))

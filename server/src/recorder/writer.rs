@@ -449,6 +449,7 @@ mod tests {
         ));
         writer.handle(Record::ServerEvent {
             event: Event {
+                pose: None,
                 robot: robot(),
                 stamp_ns: T0_NS + 85 * MS,
                 kind: EventKind::Lease,
