@@ -1,9 +1,26 @@
 #!/usr/bin/env bash
-# Runs every test of the workspace: unit, integration, end-to-end (real processes) and doc tests.
-# Installs what the end-to-end tests need first (the official Python MCAP reader).
+# Runs every test of the workspace: unit, integration, end-to-end (real processes) and doc tests,
+# then the operator page's tests: its logic (vitest) and the page in headless Chromium against a
+# real msmr-server, which serves the page it embeds.
+# Installs what the tests need first: the official Python MCAP reader (pip), Chromium (apt) and
+# the page's npm packages (npm ci, which the server's build script also runs when needed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check -r tests/requirements.txt
+if [ -z "${CHROMIUM_BIN:-}" ] && ! command -v chromium >/dev/null 2>&1; then
+    echo "test.sh: installing Chromium for the browser tests (apt-get install -y chromium)"
+    apt-get update -qq && apt-get install -y -qq chromium >/dev/null
+fi
+command -v npm >/dev/null 2>&1 || { echo "test.sh: the page's tests need Node.js 20 and npm" >&2; exit 1; }
+if [ ! -f web-ui/node_modules/.package-lock.json ] \
+    || [ web-ui/package-lock.json -nt web-ui/node_modules/.package-lock.json ]; then
+    (cd web-ui && npm ci --no-audit --no-fund)
+fi
 cargo build --workspace --bins
 cargo nextest run --workspace --no-fail-fast
 cargo test --workspace --doc
+(
+    cd web-ui
+    npm test
+    MSMR_E2E_PAGE=server MSMR_SERVER_BIN="$(pwd)/../target/debug/msmr-server" npm run test:e2e
+)
