@@ -19,8 +19,10 @@ fi
 cargo build --workspace --bins
 cargo nextest run --workspace --no-fail-fast
 cargo test --workspace --doc
+target="${CARGO_TARGET_DIR:-$(pwd)/target}"
+case "$target" in /*) ;; *) target="$(pwd)/$target" ;; esac
 (
     cd web-ui
     npm test
-    MSMR_E2E_PAGE=server MSMR_SERVER_BIN="$(pwd)/../target/debug/msmr-server" npm run test:e2e
+    MSMR_E2E_PAGE=server MSMR_SERVER_BIN="$target/debug/msmr-server" npm run test:e2e
 )
