@@ -194,3 +194,38 @@ mod tests {
         Ok(())
     }
 }
+
+/// The body of `POST /api/robots/{id}/preview`: a command to imagine held, and for how long.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PreviewRequest {
+    /// Forward speed of the front module, m/s (clamped to the robot's limits, as a command).
+    pub v: f64,
+    /// Turn rate of the front module, rad/s (clamped too).
+    pub omega: f64,
+    /// How far ahead, s (default 3, at most 10).
+    #[serde(default)]
+    pub horizon_s: Option<f64>,
+}
+
+impl PreviewRequest {
+    /// The default horizon, s.
+    pub const HORIZON_S: f64 = 3.0;
+    /// The longest horizon, s.
+    pub const MAX_HORIZON_S: f64 = 10.0;
+
+    /// Finite speeds; a horizon, if given, positive and at most [`Self::MAX_HORIZON_S`].
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        check_finite(String::new, [("v", self.v), ("omega", self.omega)])?;
+        if let Some(h) = self.horizon_s
+            && !(h.is_finite() && h > 0.0 && h <= Self::MAX_HORIZON_S)
+        {
+            return Err(ProtoError::Invalid {
+                field: "horizon_s".to_owned(),
+                reason: "must be > 0 and <= 10",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl_message!(PreviewRequest, "msmr.PreviewRequest");

@@ -7,6 +7,7 @@
 //!   shaping, odometry, the chain controller): functions of (state, params, dt), no I/O, no
 //!   clock, no allocation per step.
 //! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it.
+//! - [`preview`]: where the chain will go under a held command, from a robot's state (pure).
 //! - [`driver`]: the hardware side: the serial protocol, [`driver::serial::SerialDrive`] and the
 //!   MCU emulator on a pseudo-terminal.
 //! - [`agent`], [`config`], [`link`]: `robot-agent run`: its typed configuration and the Zenoh
@@ -27,6 +28,7 @@ pub mod link;
 pub mod metrics;
 pub mod params;
 pub mod plant;
+pub mod preview;
 pub mod report;
 pub mod runtime;
 pub mod shutdown;

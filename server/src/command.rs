@@ -96,6 +96,47 @@ pub enum Arming {
 /// latched in the server at once, and keeps being sent).
 pub const ESTOP_SEND_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);
 
+/// A robot's control parameters as its description gives them (the rest at the agent's
+/// defaults), for computing what the robot will do (a preview).
+pub fn params_of(info: &RobotInfo) -> robot_agent::params::Params {
+    let defaults = robot_agent::params::Params::default();
+    let mut p = robot_agent::params::Params {
+        modules: info.modules,
+        control_hz: info.control_hz,
+        ..defaults.clone()
+    };
+    p.geometry.d1_m = info.geometry.d1;
+    p.geometry.d2_m = info.geometry.d2;
+    p.geometry.width_m = info.geometry.w;
+    p.geometry.wheel_radius_m = info.geometry.r_w;
+    p.gains = robot_agent::params::Gains {
+        kp: info.gains.kp,
+        ki: info.gains.ki,
+        kd: info.gains.kd,
+    };
+    p.limits.v_max_m_s = info.limits.v_max;
+    p.limits.joint_max_rad = info.limits.joint_max;
+    if let Some(w) = info.limits.wheel_speed_max {
+        p.limits.wheel_speed_max_rad_s = w;
+    }
+    // A description out of range (from a newer or broken agent) falls back to the defaults.
+    if p.validate().is_err() {
+        return defaults;
+    }
+    p
+}
+
+/// The agent's default control strategy (its law and desired-angle model, shaping on): what a
+/// robot runs unless configured otherwise (a description does not say).
+pub fn default_strategy() -> robot_agent::control::controller::Strategy {
+    let agent = robot_agent::config::AgentConfig::default();
+    robot_agent::control::controller::Strategy {
+        law: agent.law,
+        desired: agent.desired,
+        shaping: true,
+    }
+}
+
 /// Sends drive commands for callers; clones share everything.
 #[derive(Debug, Clone)]
 pub struct Commander {

@@ -1024,3 +1024,57 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
     );
     Ok(())
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_preview_shows_where_the_chain_goes_and_moves_nothing() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let before = state_until(&server, "sim-1", "a state", |_| true).await?;
+    let (status, preview) = server
+        .post(
+            "/api/robots/sim-1/preview",
+            OPERATOR,
+            json!({"v": 0.08, "omega": 0.3}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {preview}");
+    let modules = preview["modules"].as_array().context("modules")?;
+    ensure!(modules.len() == 2, "{preview}");
+    let front = modules[0].as_array().context("front")?;
+    ensure!(
+        front.len() == 31,
+        "3 s every 0.1 s and the start: {}",
+        front.len()
+    );
+    let (x0, y0) = (
+        before["modules"][0]["x"].as_f64(),
+        before["modules"][0]["y"].as_f64(),
+    );
+    let (x0, y0) = (x0.context("x")?, y0.context("y")?);
+    let end = &front[30];
+    let (dx, dy) = (
+        end["x"].as_f64().context("x")? - x0,
+        end["y"].as_f64().context("y")? - y0,
+    );
+    ensure!(dx > 0.1 && dy > 0.005, "forward and left: {dx} {dy}");
+    let still = state_until(&server, "sim-1", "a later state", |s| {
+        s["seq"].as_u64() > before["seq"].as_u64()
+    })
+    .await?;
+    ensure!(still["mode"] == "idle", "a preview drives nothing: {still}");
+    for (token, body, want) in [
+        (VIEWER, json!({"v": 0.05, "omega": 0.0}), 403),
+        (
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0, "horizon_s": 60}),
+            422,
+        ),
+        (OPERATOR, json!({"v": 0.05}), 422),
+    ] {
+        let (status, answer) = server
+            .post("/api/robots/sim-1/preview", token, body)
+            .await?;
+        ensure!(status == want, "{status} {answer}, wanted {want}");
+    }
+    server.stop().await
+}

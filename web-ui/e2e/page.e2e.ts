@@ -218,6 +218,35 @@ describe('operator page', () => {
     await waitStill('the robot to stop after release');
   });
 
+  it('while a key is held the page shows where the chain will go (server-side preview)', async () => {
+    await ready();
+    const answered = page.waitForResponse(
+      (r) => r.url().endsWith('/api/robots/sim-1/preview') && r.request().method() === 'POST',
+      { timeout: 5000 },
+    );
+    await page.keyboard.down('ArrowUp');
+    await page.keyboard.down('ArrowLeft');
+    const response = await answered;
+    expect(response.status()).toBe(200);
+    const body = (await response.json()) as { modules: { x: number; y: number }[][]; horizon_s: number };
+    expect(body.horizon_s).toBe(3);
+    expect(body.modules.length).toBe(2);
+    expect(body.modules[0].length).toBeGreaterThan(10);
+    // The page draws a preview that goes somewhere: forward and to the left of the front module.
+    const reach = () =>
+      hook<number>(
+        '(() => { const p = m.path.preview; if (!p) return 0; const a = p[0][0], b = p[0][p[0].length - 1]; return Math.hypot(b[0] - a[0], b[1] - a[1]); })()',
+      );
+    await waitFor('a preview that reaches ahead', async () => (await reach()) > 0.05, 5000);
+    await waitFor('the robot moving', async () => (await speed()) > 0.02, 5000);
+    // Two animation frames: the path view has drawn what it was given.
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+    await page.screenshot({ path: screenshotPath('02b-preview') });
+    await page.keyboard.up('ArrowLeft');
+    await page.keyboard.up('ArrowUp');
+    await waitStill('the robot to stop after release');
+  });
+
   it('blur while a key is held stops the robot, and it does not resume', async () => {
     await ready();
     await page.keyboard.down('KeyW');

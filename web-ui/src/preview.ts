@@ -2,8 +2,7 @@
 // the command asked) where every module of the chain will go under it, a few times a second,
 // and keep the answer as one polyline per module for the path view to draw faintly. The server
 // computes it with the simulator's control law and plant; a server without the endpoint (404)
-// is asked no more, and the page works without it. `parsePreview` is pure and accepts the
-// shapes a server may reasonably answer (see its comment).
+// is asked no more, and the page works without it. `parsePreview` is pure.
 import type { Pt } from './chain';
 
 /** Refresh period while a control is held, ms. */
@@ -20,29 +19,14 @@ const isXY = (p: unknown): p is XY =>
 const toPts = (a: unknown): Pt[] | undefined =>
   Array.isArray(a) && a.length > 0 && a.every(isXY) ? a.map((p) => [p.x, p.y] as Pt) : undefined;
 
-/** One polyline per module (module 0 first) from a preview answer, or undefined when the shape
- * is not understood. Accepted: `{"modules": [[{x, y, ...}, ...], ...]}` or `{"paths": ...}`
- * (per module, a list of points); `{"steps"|"states"|"poses": [{"modules": [{x, y}, ...]}, ...]}`
- * or a list of lists of module poses per step (transposed here); and a bare list of either. */
+/** One polyline per module (module 0 first) from the server's answer,
+ * `{"modules": [[{"x", "y"}, ...], ...]}` (the start, then a point every `sample_s`), or
+ * undefined when it is not that. */
 export function parsePreview(answer: unknown): Pt[][] | undefined {
-  const root = answer as Record<string, unknown> | unknown[] | null;
-  if (!root || typeof root !== 'object') return undefined;
-  const candidates: unknown[] = Array.isArray(root)
-    ? [root]
-    : [root.modules, root.paths, root.steps, root.states, root.poses, root.trajectory];
-  for (const c of candidates) {
-    if (!Array.isArray(c) || c.length === 0) continue;
-    // Per module: a list of point lists.
-    const perModule = c.map(toPts);
-    if (perModule.every((p) => p !== undefined)) return perModule as Pt[][];
-    // Per step: {modules: [...]} or a bare list of module poses.
-    const steps = c.map((s) => toPts(Array.isArray(s) ? s : (s as { modules?: unknown })?.modules));
-    if (steps.every((p) => p !== undefined)) {
-      const n = Math.min(...(steps as Pt[][]).map((s) => s.length));
-      return Array.from({ length: n }, (_, k) => (steps as Pt[][]).map((s) => s[k]));
-    }
-  }
-  return undefined;
+  const modules = (answer as { modules?: unknown } | null)?.modules;
+  if (!Array.isArray(modules) || modules.length === 0) return undefined;
+  const paths = modules.map(toPts);
+  return paths.every((p) => p !== undefined) ? (paths as Pt[][]) : undefined;
 }
 
 export type PreviewFetch = (cmd: { v: number; omega: number }) => Promise<unknown>;
@@ -69,8 +53,10 @@ export class Previewer {
       .then((a) => {
         this.paths = parsePreview(a);
       })
-      .catch((e: { status?: number }) => {
-        if (e && (e.status === 404 || e.status === 405)) this.unavailable = true;
+      .catch((e: { status?: number; message?: string }) => {
+        // A server without the endpoint; not a robot that has not reported yet (also a 404).
+        const noEndpoint = e?.status === 405 || (e?.status === 404 && /no endpoint/.test(e.message ?? ''));
+        if (noEndpoint) this.unavailable = true;
         this.paths = undefined;
       })
       .finally(() => {

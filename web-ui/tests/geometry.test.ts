@@ -105,22 +105,18 @@ describe('preview answers', () => {
     expect(p).toEqual([[[0, 0], [1, 0]], [[-0.3, 0]]]);
   });
 
-  it('transposes per-step poses', () => {
-    const p = parsePreview({ steps: [{ t: 0, modules: [{ x: 0, y: 0 }, { x: -1, y: 0 }] }, { t: 1, modules: [{ x: 1, y: 0 }, { x: 0, y: 0 }] }] });
-    expect(p).toEqual([[[0, 0], [1, 0]], [[-1, 0], [0, 0]]]);
-  });
-
   it('refuses what it does not understand', () => {
     expect(parsePreview({ modules: [[{ x: 'a', y: 0 }]] })).toBeUndefined();
     expect(parsePreview(null)).toBeUndefined();
     expect(parsePreview({ foo: 1 })).toBeUndefined();
+    expect(parsePreview({ modules: [[{ x: 0, y: 0 }], []] })).toBeUndefined();
   });
 
   it('asks a few times a second while held, and never again after a 404', async () => {
     let calls = 0;
     const pv = new Previewer(async () => {
       calls++;
-      throw Object.assign(new Error('no endpoint'), { status: 404 });
+      throw Object.assign(new Error('no endpoint POST /api/robots/sim-1/preview'), { status: 404 });
     });
     pv.tick({ v: 0.1, omega: 0 }, 0);
     await new Promise((r) => setTimeout(r, 0));

@@ -69,21 +69,53 @@ pub fn boxed(
     speed_m_s: f64,
     step_s: Option<f64>,
 ) -> Box<dyn Drive> {
-    fn make<const N: usize>(p: &Params, f: Followers, v: f64, step: Option<f64>) -> Box<dyn Drive> {
-        let plant = KinematicPlant::<N>::new(p, f, v);
+    boxed_at(params, followers, speed_m_s, step_s, None)
+}
+
+/// Where a chain starts: the front module's centre (m, world frame) and every module's heading
+/// (rad, front first; missing ones take the heading before them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement<'a> {
+    /// The front module's centre, m.
+    pub front_m: (f64, f64),
+    /// Every module's heading, rad.
+    pub headings_rad: &'a [f64],
+}
+
+/// [`boxed`], with the chain placed as `placement` says instead of straight at the origin
+/// (every module rolling at `speed_m_s` along its own heading).
+pub fn boxed_at(
+    params: &Params,
+    followers: Followers,
+    speed_m_s: f64,
+    step_s: Option<f64>,
+    placement: Option<Placement<'_>>,
+) -> Box<dyn Drive> {
+    fn make<const N: usize>(
+        p: &Params,
+        f: Followers,
+        v: f64,
+        step: Option<f64>,
+        at: Option<Placement<'_>>,
+    ) -> Box<dyn Drive> {
+        let mut plant = KinematicPlant::<N>::new(p, f, v);
+        if let Some(at) = at {
+            plant.place(at);
+        }
         Box::new(match step {
             Some(h) => plant.with_step(h),
             None => plant,
         })
     }
+    let (p, f, v, h, at) = (params, followers, speed_m_s, step_s, placement);
     match params.modules {
-        0..=2 => make::<2>(params, followers, speed_m_s, step_s),
-        3 => make::<3>(params, followers, speed_m_s, step_s),
-        4 => make::<4>(params, followers, speed_m_s, step_s),
-        5 => make::<5>(params, followers, speed_m_s, step_s),
-        6 => make::<6>(params, followers, speed_m_s, step_s),
-        7 => make::<7>(params, followers, speed_m_s, step_s),
-        _ => make::<8>(params, followers, speed_m_s, step_s),
+        0..=2 => make::<2>(p, f, v, h, at),
+        3 => make::<3>(p, f, v, h, at),
+        4 => make::<4>(p, f, v, h, at),
+        5 => make::<5>(p, f, v, h, at),
+        6 => make::<6>(p, f, v, h, at),
+        7 => make::<7>(p, f, v, h, at),
+        _ => make::<8>(p, f, v, h, at),
     }
 }
 
@@ -250,6 +282,27 @@ impl<const N: usize> KinematicPlant<N> {
         };
         plant.observe();
         plant
+    }
+
+    /// Puts the chain where `at` says (non-finite values are ignored: the module keeps the
+    /// heading before it).
+    fn place(&mut self, at: Placement<'_>) {
+        let (x, y) = at.front_m;
+        if x.is_finite() && y.is_finite() {
+            self.state.position_m = Vector2::new(x, y);
+        }
+        let mut previous = Vector2::x();
+        for k in 0..N {
+            let heading = at
+                .headings_rad
+                .get(k)
+                .copied()
+                .filter(|t| t.is_finite())
+                .map_or(previous, |t| Vector2::new(t.cos(), t.sin()));
+            self.state.heading[k] = heading;
+            previous = heading;
+        }
+        self.observe();
     }
 
     /// The same plant integrated with RK4 steps of `step_s` (positive; others keep the default).

@@ -12,7 +12,7 @@
 use crate::error::ApiError;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
-use proto::{DriveCommand, Gains, MarkRequest, Message};
+use proto::{DriveCommand, Gains, MarkRequest, Message, PreviewRequest};
 use serde_json::Value;
 
 /// Largest request body, bytes. Every body of the contract is well under 1 KiB.
@@ -30,6 +30,10 @@ impl Body for DriveCommand {
 
 impl Body for Gains {
     const FIELDS: &'static [&'static str] = &["kp", "ki", "kd"];
+}
+
+impl Body for PreviewRequest {
+    const FIELDS: &'static [&'static str] = &["v", "omega", "horizon_s"];
 }
 
 impl Body for MarkRequest {

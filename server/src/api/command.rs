@@ -320,6 +320,124 @@ pub(super) async fn post_mark(
     }))
 }
 
+/// Every module's path under a held command (see [`preview`]).
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct Preview {
+    /// The robot.
+    pub robot: String,
+    /// The command imagined, after clamping to the robot's limits.
+    pub cmd: ClampedCmd,
+    /// How far ahead, s.
+    pub horizon_s: f64,
+    /// Time between samples, s.
+    pub sample_s: f64,
+    /// One path per module, front first: its centre at the start and every sample after.
+    #[schema(value_type = Vec<Vec<Object>>)]
+    pub modules: Vec<Vec<PreviewPoint>>,
+}
+
+/// A module's centre in a preview, m (world frame).
+#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+pub struct PreviewPoint {
+    /// x, m.
+    pub x: f64,
+    /// y, m.
+    pub y: f64,
+}
+
+/// The time between a preview's samples, s.
+const PREVIEW_SAMPLE_S: f64 = 0.1;
+
+/// Where every module of the chain will go over the next seconds (3 by default) if the command
+/// is held, from the robot's newest state, with the agent's default control law and command
+/// shaping on the simulator's kinematic plant: for the operator page's faint preview while a
+/// control is held. Moves nothing.
+#[utoipa::path(
+    post,
+    path = "/api/robots/{id}/preview",
+    tag = "command",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "robot id")),
+    request_body(content = Object, description = "PreviewRequest: v, omega (required), horizon_s (optional, <= 10)"),
+    responses(
+        (status = 200, description = "the paths", body = Preview),
+        (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 403, description = "role too low", body = ErrorBody),
+        (status = 404, description = "unknown robot, or no state yet", body = ErrorBody),
+        (status = 415, description = "the body is not declared as application/json", body = ErrorBody),
+        (status = 422, description = "non-finite speeds, a bad horizon, or unknown fields", body = ErrorBody),
+        (status = 503, description = "the robot has not described itself", body = ErrorBody),
+    )
+)]
+pub(super) async fn post_preview(
+    _operator: Operator,
+    State(state): State<AppState>,
+    Path(robot): Path<String>,
+    JsonBody(ask): JsonBody<proto::PreviewRequest>,
+) -> Result<Json<Preview>, ApiError> {
+    let id = known_robot(&state, &robot)?;
+    let entry = state
+        .commander
+        .fleet
+        .get(&robot)
+        .ok_or_else(|| ApiError::UnknownRobot(robot.clone()))?;
+    let robot_state = entry
+        .state
+        .ok_or_else(|| ApiError::NoState(robot.clone()))?;
+    let info = match entry.info {
+        Some(info) => info,
+        None => std::sync::Arc::new(
+            state
+                .commander
+                .relay
+                .info(&id)
+                .await
+                .map_err(CommandError::from)?,
+        ),
+    };
+    let asked = DriveCommand::new(ask.v, ask.omega, Source::Api);
+    let cmd = crate::command::clamp(&asked, &info, state.commander.v_cap);
+    let horizon_s = ask.horizon_s.unwrap_or(proto::PreviewRequest::HORIZON_S);
+    let start: Vec<robot_agent::preview::ModulePose> = robot_state
+        .modules
+        .iter()
+        .map(|m| robot_agent::preview::ModulePose {
+            x: m.x,
+            y: m.y,
+            theta: m.theta,
+        })
+        .collect();
+    let v_now = robot_state.modules.first().map_or(0.0, |m| m.v);
+    let paths = robot_agent::preview::preview(
+        &crate::command::params_of(&info),
+        crate::command::default_strategy(),
+        &start,
+        v_now,
+        robot_agent::control::kinematics::Twist::new(cmd.v, cmd.omega),
+        horizon_s,
+        PREVIEW_SAMPLE_S,
+    )
+    .map_err(|e| ApiError::Unprocessable(format!("cannot preview `{robot}`: {e}")))?;
+    Ok(Json(Preview {
+        robot,
+        cmd: ClampedCmd {
+            v: cmd.v,
+            omega: cmd.omega,
+        },
+        horizon_s,
+        sample_s: PREVIEW_SAMPLE_S,
+        modules: paths
+            .into_iter()
+            .map(|path| {
+                path.into_iter()
+                    .map(|(x, y)| PreviewPoint { x, y })
+                    .collect()
+            })
+            .collect(),
+    }))
+}
+
 /// Gives up the caller's control lease on the robot at once (otherwise it lapses 2 s after the
 /// last command).
 #[utoipa::path(

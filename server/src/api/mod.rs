@@ -16,7 +16,10 @@ mod socket;
 mod telemetry;
 pub mod teleop;
 
-pub use command::{ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased, MarkMade};
+pub use command::{
+    ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased, MarkMade, Preview,
+    PreviewPoint,
+};
 pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
 pub use sessions::{DownloadLink, LinkKey, SessionSummary};
 
@@ -121,6 +124,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(command::put_gains))
         .routes(routes!(command::delete_lease))
         .routes(routes!(command::post_mark))
+        .routes(routes!(command::post_preview))
         .routes(routes!(telemetry::telemetry))
         .routes(routes!(teleop::teleop))
         .routes(routes!(sessions::list_sessions))

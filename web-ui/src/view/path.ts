@@ -75,6 +75,11 @@ export class PathView {
     this.dirty = true;
   }
 
+  /** Whether a preview is being drawn (for tests). */
+  hasPreview(): boolean {
+    return (this.preview?.length ?? 0) > 0;
+  }
+
   setFollow(on: boolean): void {
     this.follow = on;
     this.dirty = true;
