@@ -1,7 +1,19 @@
 // The HTTP API client: same-origin relative URLs, the token as a Bearer header, JSON bodies
 // with Content-Type: application/json (bodyless POSTs send none), and every failure as an
 // ApiError carrying the status and the server's own `{"error"}` message.
-import type { Gains, MarkAnswer, RobotInfo, RobotState, RobotSummary, WhoAmI } from './types';
+import type {
+  DownloadLink,
+  Gains,
+  MarkAnswer,
+  RobotInfo,
+  RobotState,
+  RobotSummary,
+  SessionEvent,
+  SessionInfo,
+  SessionStats,
+  Track,
+  WhoAmI,
+} from './types';
 
 export class ApiError extends Error {
   constructor(
@@ -81,6 +93,26 @@ export class Api {
   dropLease = (id: string) => this.request<{ released: boolean }>('DELETE', `/api/robots/${enc(id)}/lease`);
   preview = (id: string, cmd: { v: number; omega: number }) =>
     this.request<unknown>('POST', `/api/robots/${enc(id)}/preview`, cmd);
+
+  // Sessions (the review page).
+  sessions = () => this.request<SessionInfo[]>('GET', '/api/sessions');
+  sessionSummary = (id: string) => this.request<SessionStats>('GET', `/api/sessions/${enc(id)}/summary`, undefined, 30_000);
+  /** Columns over [from_ns, to_ns] (default: the whole session), at most `max_points` rows. */
+  sessionTrack = (id: string, q: { from_ns?: number; to_ns?: number; max_points?: number } = {}) =>
+    this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000);
+  sessionEvents = (id: string) => this.request<SessionEvent[]>('GET', `/api/sessions/${enc(id)}/events`, undefined, 30_000);
+  sessionLink = (id: string) => this.request<DownloadLink>('POST', `/api/sessions/${enc(id)}/link`);
+}
+
+/** `?a=1&b=2` of the defined, finite entries ('' when none); integers written without exponent. */
+export function query(q: Record<string, number | string | undefined>): string {
+  const parts: string[] = [];
+  for (const [k, v] of Object.entries(q)) {
+    if (v === undefined || (typeof v === 'number' && !Number.isFinite(v))) continue;
+    const text = typeof v === 'number' ? (Number.isInteger(v) ? BigInt(v).toString() : String(v)) : v;
+    parts.push(`${encodeURIComponent(k)}=${encodeURIComponent(text)}`);
+  }
+  return parts.length ? `?${parts.join('&')}` : '';
 }
 
 const enc = encodeURIComponent;

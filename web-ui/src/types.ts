@@ -127,3 +127,92 @@ export type TeleopServerFrame =
 
 /** The paper's Table 1, used until a robot's own RobotInfo arrives. */
 export const DEFAULT_GEOMETRY: Geometry = { d1: 0.1303, d2: 0.1278, w: 0.2692, r_w: 0.0508 };
+
+// --- post-mission review (issue 11): the session endpoints ---------------------------------
+
+/** One session in `GET /api/sessions` (oldest first). */
+export interface SessionInfo {
+  id: string;
+  robot: string;
+  start_ns: number;
+  /** null while recording. */
+  end_ns: number | null;
+  bytes: number;
+  messages: number;
+}
+
+export interface JointSummary {
+  max_rad: number;
+  error_rms_rad: number;
+  error_max_abs_rad: number;
+}
+
+/** `GET /api/sessions/{id}/summary`. */
+export interface SessionStats {
+  id: string;
+  robot: string;
+  finished: boolean;
+  recording: boolean;
+  messages: number;
+  start_ns: number;
+  end_ns: number | null;
+  duration_s: number;
+  states: number;
+  states_undecoded: number;
+  state_rate_hz: number;
+  front_distance_m: number;
+  front_displacement_m: number;
+  mode_s: Record<string, number>;
+  joint_max_rad: number;
+  joint_error_rms_rad: number;
+  joints: JointSummary[];
+  /** Rear module's cross-track error against the front's path while moving; null when never moving. */
+  rear_xtrack_max_m: number | null;
+  rear_xtrack_mean_m: number | null;
+  commands: Record<string, number>;
+  events: Record<string, number>;
+}
+
+/** `GET /api/sessions/{id}/track`: columns, every array as long as t_ns. */
+export interface Track {
+  robot: string;
+  modules: number;
+  joints: number;
+  start_ns: number;
+  end_ns: number | null;
+  from_ns: number;
+  to_ns: number;
+  decimated: boolean;
+  t_ns: number[];
+  mode: (string | null)[];
+  x: number[][];
+  y: number[][];
+  theta: number[][];
+  joint_angle: number[][];
+  joint_desired: number[][];
+  joint_error: number[][];
+  cmd_v: (number | null)[];
+  cmd_omega: (number | null)[];
+  asked_v: (number | null)[];
+  asked_omega: (number | null)[];
+  source: (string | null)[];
+  wheel: (number | null)[][];
+  wheel_left: (number | null)[][];
+  wheel_cmd_right: (number | null)[][];
+  wheel_cmd_left: (number | null)[][];
+}
+
+/** One entry of `GET /api/sessions/{id}/events`. */
+export interface SessionEvent {
+  /** Log time, on the track's time axis. */
+  t_ns: number;
+  stamp_ns?: number;
+  kind: string;
+  detail: string;
+  pose?: { x: number; y: number; theta: number };
+}
+
+export interface DownloadLink {
+  url: string;
+  expires_ns: number;
+}

@@ -1,0 +1,257 @@
+import { describe, expect, it } from 'vitest';
+import {
+  angleDiff,
+  bucketOf,
+  buckets,
+  detailMaxPoints,
+  fullResolutionAt,
+  indexAtOrBefore,
+  lowerBound,
+  mergeTrack,
+  nearestIndex,
+  needsDetail,
+  posesAt,
+  rowCount,
+  runs,
+  stepIndex,
+} from '../src/review/columns';
+import { PlaybackClock } from '../src/review/clock';
+import { parseRoute, routePath } from '../src/review/route';
+import { datesOf, filterSessions, formatBytes, formatClock, formatDuration, formatMetres, robotsOf } from '../src/review/sessions';
+import { query } from '../src/api';
+import type { SessionInfo, Track } from '../src/types';
+
+/** A track of n rows at 20 ms from t0, one module moving along x at 1 m/s, one joint. */
+function track(n: number, t0 = 1_000_000_000, decimated = false, tag = 0): Track {
+  const t = Array.from({ length: n }, (_, i) => t0 + i * 20_000_000);
+  const xs = t.map((tt) => (tt - 1_000_000_000) / 1e9);
+  const nul = t.map(() => null);
+  return {
+    robot: 'r',
+    modules: 1,
+    joints: 1,
+    start_ns: 1_000_000_000,
+    end_ns: t0 + n * 20_000_000,
+    from_ns: t[0] ?? t0,
+    to_ns: t[n - 1] ?? t0,
+    decimated,
+    t_ns: t,
+    mode: t.map(() => 'teleop'),
+    x: [xs],
+    y: [t.map(() => tag)],
+    theta: [t.map(() => 0)],
+    joint_angle: [t.map(() => 0.1)],
+    joint_desired: [t.map(() => 0.2)],
+    joint_error: [t.map(() => 0.1)],
+    cmd_v: t.map(() => 1),
+    cmd_omega: t.map(() => 0),
+    asked_v: t.map(() => 1),
+    asked_omega: t.map(() => 0),
+    source: t.map(() => 'teleop'),
+    wheel: [nul],
+    wheel_left: [nul],
+    wheel_cmd_right: [nul],
+    wheel_cmd_left: [nul],
+  };
+}
+
+describe('column lookups', () => {
+  const a = [10, 20, 20, 30];
+  it('lowerBound and indexAtOrBefore', () => {
+    expect(lowerBound(a, 5)).toBe(0);
+    expect(lowerBound(a, 20)).toBe(1);
+    expect(lowerBound(a, 31)).toBe(4);
+    expect(indexAtOrBefore(a, 5)).toBe(-1);
+    expect(indexAtOrBefore(a, 20)).toBe(2);
+    expect(indexAtOrBefore(a, 29)).toBe(2);
+    expect(indexAtOrBefore(a, 99)).toBe(3);
+  });
+  it('nearestIndex', () => {
+    expect(nearestIndex([], 3)).toBe(-1);
+    expect(nearestIndex(a, 0)).toBe(0);
+    expect(nearestIndex(a, 14)).toBe(0);
+    expect(nearestIndex(a, 16)).toBe(1);
+    expect(nearestIndex(a, 100)).toBe(3);
+  });
+  it('stepIndex moves to a different time, clamped at the ends', () => {
+    expect(stepIndex(a, 10, 1)).toBe(1);
+    expect(stepIndex(a, 20, 1)).toBe(3);
+    expect(stepIndex(a, 15, 1)).toBe(1);
+    expect(stepIndex(a, 30, 1)).toBe(3);
+    expect(stepIndex(a, 30, -1)).toBe(2);
+    expect(stepIndex(a, 20, -1)).toBe(0);
+    expect(stepIndex(a, 10, -1)).toBe(0);
+    expect(stepIndex([], 1, 1)).toBe(-1);
+  });
+});
+
+describe('poses', () => {
+  it('angleDiff takes the short way round', () => {
+    expect(angleDiff(3, -3)).toBeCloseTo(2 * Math.PI - 6, 12);
+    expect(angleDiff(-3, 3)).toBeCloseTo(6 - 2 * Math.PI, 12);
+    expect(angleDiff(0.1, 0.3)).toBeCloseTo(0.2, 12);
+  });
+  it('interpolates between samples and holds at the ends', () => {
+    const t = track(3); // x = 0, 0.02, 0.04 at t0, +20 ms, +40 ms
+    expect(posesAt(t, 1_010_000_000)[0].x).toBeCloseTo(0.01, 9);
+    expect(posesAt(t, 0)[0].x).toBe(0);
+    expect(posesAt(t, 9e9)[0].x).toBeCloseTo(0.04, 12);
+    expect(posesAt(track(0), 5)).toEqual([]);
+  });
+  it('interpolates the heading across ±pi', () => {
+    const t = track(2);
+    t.theta = [[3.1, -3.1]];
+    const h = posesAt(t, 1_010_000_000)[0].theta;
+    expect(Math.abs(Math.abs(h) - Math.PI)).toBeLessThan(1e-9);
+  });
+});
+
+describe('merging a detail window into the overview', () => {
+  it('keeps the overview outside and the detail inside, every column alike', () => {
+    const ov = track(100, 1_000_000_000, true, 1); // 0..1.98 s
+    const det = track(10, 1_500_000_000, false, 2); // 0.5..0.68 s
+    det.from_ns = 1_500_000_000;
+    det.to_ns = 1_680_000_000;
+    const m = mergeTrack(ov, det);
+    const before = ov.t_ns.filter((t) => t < det.from_ns).length;
+    const after = ov.t_ns.filter((t) => t > det.to_ns).length;
+    expect(rowCount(m)).toBe(before + 10 + after);
+    expect(m.x[0].length).toBe(rowCount(m));
+    expect(m.source.length).toBe(rowCount(m));
+    expect(m.y[0].slice(before, before + 10)).toEqual(Array(10).fill(2));
+    expect(m.y[0][before - 1]).toBe(1);
+    expect(m.y[0][before + 10]).toBe(1);
+    // Still in time order.
+    for (let i = 1; i < m.t_ns.length; i++) expect(m.t_ns[i]).toBeGreaterThanOrEqual(m.t_ns[i - 1]);
+    expect(m.decimated).toBe(true);
+    expect(m.from_ns).toBe(ov.from_ns);
+    // The parts are not changed.
+    expect(rowCount(ov)).toBe(100);
+  });
+  it('without a detail, the overview itself', () => {
+    const ov = track(5);
+    expect(mergeTrack(ov, undefined)).toBe(ov);
+  });
+  it('says where the view is at full resolution and when a fetch is needed', () => {
+    const ov = track(100, 1_000_000_000, true);
+    const det = track(10, 1_500_000_000, false);
+    expect(fullResolutionAt(ov, det, 1_600_000_000)).toBe(true);
+    expect(fullResolutionAt(ov, det, 1_900_000_000)).toBe(false);
+    expect(fullResolutionAt(track(3), undefined, 0)).toBe(true);
+    expect(needsDetail(track(3), undefined, 0, 1e9)).toBe(false);
+    expect(needsDetail(ov, det, 1_550_000_000, 1_600_000_000)).toBe(false);
+    expect(needsDetail(ov, det, 1_400_000_000, 1_600_000_000)).toBe(true);
+    expect(needsDetail(ov, undefined, 0, 1)).toBe(true);
+  });
+});
+
+describe('runs (source bands)', () => {
+  it('groups equal neighbours and breaks at nulls', () => {
+    expect(runs(['a', 'a', null, 'a', 'b', 'b'])).toEqual([
+      { from: 0, to: 1, value: 'a' },
+      { from: 3, to: 3, value: 'a' },
+      { from: 4, to: 5, value: 'b' },
+    ]);
+    expect(runs([])).toEqual([]);
+  });
+});
+
+describe('bucket math', () => {
+  it('max_points/2 buckets over the window, the end in the last one', () => {
+    expect(buckets(0, 1000, 2000)).toEqual({ count: 1000, widthNs: 1 });
+    expect(buckets(0, 1000, 50_000).count).toBe(10_000);
+    expect(bucketOf(0, 0, 1000, 2000)).toBe(0);
+    expect(bucketOf(999.5, 0, 1000, 2000)).toBe(999);
+    expect(bucketOf(1000, 0, 1000, 2000)).toBe(999);
+    expect(bucketOf(-5, 0, 1000, 2000)).toBe(0);
+  });
+  it('asks for full resolution when the window fits, else about 4 rows per pixel', () => {
+    // 60 s at 50 Hz = 3000 states: full.
+    expect(detailMaxPoints(0, 60e9, 50, 800)).toEqual({ maxPoints: 20_000, full: true });
+    // 30 min at 50 Hz = 90,000 states: decimated, 3200 rows for 800 px.
+    expect(detailMaxPoints(0, 1800e9, 50, 800)).toEqual({ maxPoints: 3200, full: false });
+    expect(detailMaxPoints(0, 1800e9, 50, 100).maxPoints).toBe(2000);
+    expect(detailMaxPoints(0, 1800e9, 50, 10_000).maxPoints).toBe(20_000);
+    expect(detailMaxPoints(0, 1e9, 0, 800).full).toBe(false);
+  });
+});
+
+describe('playback clock', () => {
+  it('advances at speed while playing and stops at the end', () => {
+    const c = new PlaybackClock(10);
+    expect(c.at(0)).toBe(0);
+    c.play(1000);
+    expect(c.at(2000)).toBeCloseTo(1, 12);
+    c.setSpeed(4, 2000);
+    expect(c.at(2500)).toBeCloseTo(3, 12);
+    c.pause(2500);
+    expect(c.at(9000)).toBeCloseTo(3, 12);
+    c.play(9000);
+    expect(c.at(30_000)).toBe(10);
+    expect(c.playing).toBe(false);
+    // Playing at the end starts over.
+    c.play(30_000);
+    expect(c.at(30_000)).toBe(0);
+  });
+  it('seek clamps and keeps playing', () => {
+    const c = new PlaybackClock(10);
+    c.seek(20, 0);
+    expect(c.at(0)).toBe(10);
+    c.seek(-1, 0);
+    expect(c.at(0)).toBe(0);
+    c.play(0);
+    c.seek(5, 100);
+    expect(c.at(1100)).toBeCloseTo(6, 12);
+    c.setSpeed(64, 1100);
+    expect(c.at(1150)).toBeCloseTo(6 + 3.2, 9);
+    expect(c.at(1200)).toBe(10);
+    c.setEnd(20, 1200);
+    expect(c.end).toBe(20);
+    expect(c.at(1200)).toBe(10);
+  });
+});
+
+describe('routes', () => {
+  it('parses and builds', () => {
+    expect(parseRoute('/')).toEqual({ page: 'live' });
+    expect(parseRoute('/sessions')).toEqual({ page: 'sessions' });
+    expect(parseRoute('/sessions/')).toEqual({ page: 'sessions' });
+    expect(parseRoute('/sessions/sim-1-20251214T081320Z')).toEqual({ page: 'session', id: 'sim-1-20251214T081320Z' });
+    expect(parseRoute('/sessions/a/b')).toEqual({ page: 'live' });
+    expect(routePath({ page: 'session', id: 'a b' })).toBe('/sessions/a%20b');
+    expect(parseRoute(routePath({ page: 'session', id: 'a b' }))).toEqual({ page: 'session', id: 'a b' });
+  });
+  it('query strings hold big integers exactly as given', () => {
+    expect(query({})).toBe('');
+    expect(query({ from_ns: 1797438047459143168, max_points: 2000, x: undefined })).toBe('?from_ns=1797438047459143168&max_points=2000');
+  });
+});
+
+describe('session list', () => {
+  const s = (id: string, robot: string, start: number): SessionInfo => ({ id, robot, start_ns: start, end_ns: null, bytes: 1, messages: 1 });
+  const day = (ns: number) => (ns < 100 ? '2026-01-01' : '2026-01-02');
+  const list = [s('a', 'sim-1', 10), s('b', 'sim-2', 20), s('c', 'sim-1', 200)];
+  it('filters by robot and date, newest first', () => {
+    expect(filterSessions(list, { robot: '', date: '' }, day).map((x) => x.id)).toEqual(['c', 'b', 'a']);
+    expect(filterSessions(list, { robot: 'sim-1', date: '' }, day).map((x) => x.id)).toEqual(['c', 'a']);
+    expect(filterSessions(list, { robot: 'sim-1', date: '2026-01-01' }, day).map((x) => x.id)).toEqual(['a']);
+    expect(filterSessions(list, { robot: 'sim-3', date: '' }, day)).toEqual([]);
+    expect(robotsOf(list)).toEqual(['sim-1', 'sim-2']);
+    expect(datesOf(list, day)).toEqual(['2026-01-02', '2026-01-01']);
+  });
+  it('formats', () => {
+    expect(formatDuration(4.25)).toBe('4.3 s');
+    expect(formatDuration(42)).toBe('42 s');
+    expect(formatDuration(185)).toBe('3 min 05 s');
+    expect(formatDuration(3720)).toBe('1 h 02 min');
+    expect(formatDuration(null)).toBe('—');
+    expect(formatBytes(830)).toBe('830 B');
+    expect(formatBytes(12_400)).toBe('12.4 kB');
+    expect(formatBytes(1_200_000)).toBe('1.20 MB');
+    expect(formatMetres(0.0123)).toBe('12.3 mm');
+    expect(formatMetres(3.456)).toBe('3.46 m');
+    expect(formatMetres(null)).toBe('—');
+    expect(formatClock(65.25)).toBe('1:05.3');
+    expect(formatClock(3725)).toBe('1:02:05.0');
+  });
+});
