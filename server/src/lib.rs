@@ -11,6 +11,7 @@
 //! - [`command`]: the one path of every drive command (HTTP and teleop socket).
 //! - [`fanout`]: telemetry to many viewers, with bounded queues.
 //! - [`recorder`]: the MCAP session logs and their index ([`recorder::Sessions`]).
+//! - [`review`]: a session file read for the browser: its track, events, cross-track error.
 //! - [`logtool`]: `msmr-server log info|summary|export|report`, session logs read offline.
 //! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
 //! - [`web`]: the operator's page, embedded, served at `/` under a strict CSP.
@@ -31,6 +32,7 @@ pub mod lease;
 pub mod logtool;
 pub mod recorder;
 pub mod relay;
+pub mod review;
 pub mod web;
 
 pub use config::ServerConfig;
@@ -237,6 +239,7 @@ pub async fn start(
         },
         body_timeout: Duration::from_millis(config.http.body_timeout_ms),
         link_key: api::LinkKey::generate()?,
+        summaries: api::SummaryCache::default(),
         server_events: events.clone(),
         sessions: sessions.clone(),
     };

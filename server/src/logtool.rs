@@ -160,6 +160,11 @@ fn visit(file: &Path, visit: impl FnMut(FileRecord<'_>)) -> Result<ReadEnd, LogT
     })
 }
 
+/// The summary of a session file (what `msmr-server log summary` prints), in one pass.
+pub fn summarize(file: &Path) -> Result<Summary, LogToolError> {
+    Digest::read(file).map(|d| d.summary())
+}
+
 /// Least distance between two points drawn in `path.svg`, m.
 const SVG_STEP_M: f64 = 0.005;
 
@@ -188,33 +193,64 @@ struct Digest {
     /// The front and last module's centres, thinned to [`SVG_STEP_M`].
     front_path: Vec<(f64, f64)>,
     rear_path: Vec<(f64, f64)>,
+    /// Per joint: largest |angle|, sum of squared errors, largest |error|, samples.
+    joints: Vec<(f64, f64, f64, u64)>,
+    xtrack: crate::review::CrossTrack,
 }
 
-/// `summary`'s output.
-#[derive(Debug, Serialize)]
-struct Summary {
-    robot: Option<String>,
-    finished: bool,
-    messages: u64,
-    start_ns: Option<u64>,
-    end_ns: Option<u64>,
-    duration_s: f64,
-    states: u64,
+/// One joint in a [`Summary`].
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct JointSummary {
+    /// Largest |angle|, rad.
+    pub max_rad: f64,
+    /// Root mean square of the error (angle - desired), rad.
+    pub error_rms_rad: f64,
+    /// Largest |error|, rad.
+    pub error_max_abs_rad: f64,
+}
+
+/// `summary`'s output, and `GET /api/sessions/{id}/summary`'s.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct Summary {
+    /// The robot (from the file's `msmr.session` metadata).
+    pub robot: Option<String>,
+    /// Whether the file has its summary (it was finished).
+    pub finished: bool,
+    /// Messages on every channel.
+    pub messages: u64,
+    /// Log time of the first message, ns.
+    pub start_ns: Option<u64>,
+    /// Log time of the last message, ns.
+    pub end_ns: Option<u64>,
+    /// Seconds between them.
+    pub duration_s: f64,
+    /// States read.
+    pub states: u64,
     /// States that did not decode as the contract's `RobotState`.
-    states_undecoded: u64,
-    state_rate_hz: f64,
+    pub states_undecoded: u64,
+    /// States a second, from their stamps.
+    pub state_rate_hz: f64,
     /// Path length of the front module's centre, m.
-    front_distance_m: f64,
+    pub front_distance_m: f64,
     /// Straight-line distance of the front module's centre from its first position, m.
-    front_displacement_m: f64,
+    pub front_displacement_m: f64,
     /// Seconds in each mode (each state's mode until the next state).
-    mode_s: BTreeMap<String, f64>,
-    joint_max_rad: f64,
-    joint_error_rms_rad: f64,
+    pub mode_s: BTreeMap<String, f64>,
+    /// Largest |angle| of any joint, rad.
+    pub joint_max_rad: f64,
+    /// Root mean square of every joint's error, rad.
+    pub joint_error_rms_rad: f64,
     /// Commands by source.
-    commands: BTreeMap<String, u64>,
+    pub commands: BTreeMap<String, u64>,
     /// Events by kind (lease changes included).
-    events: BTreeMap<String, u64>,
+    pub events: BTreeMap<String, u64>,
+    /// Each joint's figures.
+    pub joints: Vec<JointSummary>,
+    /// The rear module's largest cross-track error against the front's path while moving, m
+    /// (null if it never moved).
+    pub rear_xtrack_max_m: Option<f64>,
+    /// Its mean while moving, m.
+    pub rear_xtrack_mean_m: Option<f64>,
 }
 
 impl Digest {
@@ -291,11 +327,19 @@ impl Digest {
                 self.front_distance_m += (b.x - a.x).hypot(b.y - a.y);
             }
         }
-        for joint in &state.joints {
+        if self.joints.len() < state.joints.len() {
+            self.joints.resize(state.joints.len(), (0.0, 0.0, 0.0, 0));
+        }
+        for (joint, figures) in state.joints.iter().zip(&mut self.joints) {
             self.joint_max_rad = self.joint_max_rad.max(joint.angle.abs());
             self.joint_error_sq_sum += joint.error * joint.error;
             self.joint_samples += 1;
+            figures.0 = figures.0.max(joint.angle.abs());
+            figures.1 += joint.error * joint.error;
+            figures.2 = figures.2.max(joint.error.abs());
+            figures.3 += 1;
         }
+        self.xtrack.add(&state);
         if let (Some(front), Some(rear)) = (state.modules.first(), state.modules.last()) {
             push_if_moved(&mut self.front_path, front.x, front.y);
             push_if_moved(&mut self.rear_path, rear.x, rear.y);
@@ -346,6 +390,17 @@ impl Digest {
             },
             commands: self.commands.clone(),
             events: self.events.clone(),
+            joints: self
+                .joints
+                .iter()
+                .map(|&(max, sq, err_max, n)| JointSummary {
+                    max_rad: max,
+                    error_rms_rad: if n > 0 { (sq / n as f64).sqrt() } else { 0.0 },
+                    error_max_abs_rad: err_max,
+                })
+                .collect(),
+            rear_xtrack_max_m: self.xtrack.max_m(),
+            rear_xtrack_mean_m: self.xtrack.mean_m(),
         }
     }
 

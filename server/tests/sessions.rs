@@ -6,6 +6,7 @@ mod common;
 
 use anyhow::{Context, Result, ensure};
 use common::{OPERATOR, PATIENCE, VIEWER, config, start_with, topics};
+use serde_json::Value;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -194,4 +195,185 @@ async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() ->
     server.stop().await?;
     ensure!(Path::new(&path).exists());
     Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut config = config(1)?;
+    config.data_dir = dir.path().to_path_buf();
+    let server = start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    // Drive a turn for a second, mark a place, stop.
+    let until = Instant::now() + Duration::from_secs(1);
+    while Instant::now() < until {
+        let (status, _) = server
+            .post(
+                "/api/robots/sim-1/cmd",
+                OPERATOR,
+                serde_json::json!({"v": 0.1, "omega": 0.3}),
+            )
+            .await?;
+        ensure!(status == 200);
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let (status, mark) = server
+        .post(
+            "/api/robots/sim-1/mark",
+            OPERATOR,
+            serde_json::json!({"note": "anode"}),
+        )
+        .await?;
+    ensure!(status == 200, "{mark}");
+    let listed = server
+        .get_until("/api/sessions", "the session", |s, b| {
+            s == 200 && recording(b).is_some()
+        })
+        .await?;
+    let id = recording(&listed)
+        .and_then(|s| s["id"].as_str())
+        .context("id")?
+        .to_owned();
+    // Stopping finishes the file; a restarted server reviews it.
+    let _kept = server.stop_keeping_data().await?;
+    let mut again = config_for(dir.path())?;
+    again.sim_robots = 0;
+    let server = start_with(again).await?;
+
+    let (status, summary) = server
+        .get(&format!("/api/sessions/{id}/summary"), Some(VIEWER))
+        .await?;
+    ensure!(
+        status == 200 && summary["recording"] == false,
+        "{status} {summary}"
+    );
+    ensure!(
+        summary["front_distance_m"].as_f64() > Some(0.05),
+        "{summary}"
+    );
+    ensure!(
+        summary["joints"].as_array().is_some_and(|j| j.len() == 1),
+        "{summary}"
+    );
+    ensure!(
+        summary["rear_xtrack_max_m"].as_f64() > Some(0.0),
+        "{summary}"
+    );
+    ensure!(summary["events"]["mark"] == 1, "{summary}");
+    ensure!(summary["commands"]["api"].as_u64() > Some(5), "{summary}");
+
+    let (status, whole) = server
+        .get(&format!("/api/sessions/{id}/track"), Some(VIEWER))
+        .await?;
+    ensure!(status == 200 && whole["decimated"] == false, "{status}");
+    let rows = whole["t_ns"].as_array().context("t_ns")?.len();
+    ensure!(rows > 50, "{rows} rows");
+    for column in ["mode", "cmd_v", "asked_v", "source"] {
+        ensure!(
+            whole[column].as_array().map(Vec::len) == Some(rows),
+            "{column}"
+        );
+    }
+    ensure!(whole["x"][1].as_array().map(Vec::len) == Some(rows));
+    ensure!(whole["joint_error"][0].as_array().map(Vec::len) == Some(rows));
+    let turned = whole["joint_angle"][0]
+        .as_array()
+        .context("joint")?
+        .iter()
+        .filter_map(Value::as_f64)
+        .fold(0.0f64, |m, a| m.max(a.abs()));
+    let (status, small) = server
+        .get(
+            &format!("/api/sessions/{id}/track?max_points=20"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200 && small["decimated"] == true, "{status}");
+    ensure!(small["t_ns"].as_array().is_some_and(|t| t.len() <= 20));
+    let kept = small["joint_angle"][0]
+        .as_array()
+        .context("joint")?
+        .iter()
+        .filter_map(Value::as_f64)
+        .fold(0.0f64, |m, a| m.max(a.abs()));
+    ensure!(
+        kept == turned,
+        "the largest joint angle survives decimation: {kept} {turned}"
+    );
+    let t0 = whole["t_ns"][rows / 2].as_u64().context("t")?;
+    let (status, window) = server
+        .get(
+            &format!("/api/sessions/{id}/track?from_ns={t0}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200);
+    ensure!(
+        window["t_ns"][0].as_u64() >= Some(t0),
+        "{}",
+        window["t_ns"][0]
+    );
+
+    let (status, events) = server
+        .get(&format!("/api/sessions/{id}/events"), Some(VIEWER))
+        .await?;
+    ensure!(status == 200, "{events}");
+    let mark_row = events
+        .as_array()
+        .and_then(|l| l.iter().find(|e| e["kind"] == "mark"))
+        .context("the mark")?;
+    ensure!(mark_row["pose"]["x"] == mark["x"], "{mark_row} {mark}");
+    ensure!(
+        mark_row["detail"]
+            .as_str()
+            .is_some_and(|d| d.contains("anode"))
+    );
+
+    // Byte ranges, for readers that seek by the file's index.
+    let url = format!("{}/api/sessions/{id}/mcap", server.base);
+    let whole_file = server.http.get(&url).bearer_auth(VIEWER).send().await?;
+    ensure!(whole_file.headers()["accept-ranges"] == "bytes");
+    let bytes = whole_file.bytes().await?;
+    let part = server
+        .http
+        .get(&url)
+        .bearer_auth(VIEWER)
+        .header("range", "bytes=8-99")
+        .send()
+        .await?;
+    ensure!(part.status().as_u16() == 206);
+    ensure!(
+        part.headers()["content-range"] == format!("bytes 8-99/{}", bytes.len()).as_str(),
+        "{:?}",
+        part.headers()
+    );
+    ensure!(part.bytes().await?[..] == bytes[8..100]);
+    let tail = server
+        .http
+        .get(&url)
+        .bearer_auth(VIEWER)
+        .header("range", "bytes=-8")
+        .send()
+        .await?;
+    ensure!(tail.status().as_u16() == 206);
+    ensure!(
+        tail.bytes().await?[..] == bytes[bytes.len() - 8..],
+        "the end magic"
+    );
+    let beyond = server
+        .http
+        .get(&url)
+        .bearer_auth(VIEWER)
+        .header("range", format!("bytes={}-", bytes.len() + 10))
+        .send()
+        .await?;
+    ensure!(beyond.status().as_u16() == 416);
+    server.stop().await
+}
+
+/// A server configuration whose sessions live in `dir`.
+fn config_for(dir: &Path) -> Result<server::ServerConfig> {
+    let mut c = config(0)?;
+    c.data_dir = dir.to_path_buf();
+    Ok(c)
 }

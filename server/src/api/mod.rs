@@ -21,7 +21,7 @@ pub use command::{
     PreviewPoint,
 };
 pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
-pub use sessions::{DownloadLink, LinkKey, SessionSummary};
+pub use sessions::{DownloadLink, LinkKey, SessionReview, SessionSummary, SummaryCache};
 
 use crate::auth::TokenTable;
 use crate::command::Commander;
@@ -64,6 +64,8 @@ pub struct AppState {
     pub body_timeout: std::time::Duration,
     /// The key of signed download links.
     pub link_key: sessions::LinkKey,
+    /// Summaries of finished sessions, once read.
+    pub summaries: sessions::SummaryCache,
     /// Events the server itself makes (lease changes), for the session logs.
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.
@@ -130,6 +132,9 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(sessions::list_sessions))
         .routes(routes!(sessions::session_mcap))
         .routes(routes!(sessions::session_link))
+        .routes(routes!(sessions::session_summary))
+        .routes(routes!(sessions::session_track))
+        .routes(routes!(sessions::session_events))
         .split_for_parts();
     // Swagger UI at /docs, reading the description it also serves at /openapi.json.
     let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());

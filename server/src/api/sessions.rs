@@ -15,7 +15,7 @@ use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
-use tokio::io::AsyncReadExt;
+use tokio::io::{AsyncReadExt, AsyncSeekExt};
 
 /// Media type of a session download. MCAP has no registered type; `octet-stream` makes every
 /// client treat it as a file to save.
@@ -161,6 +161,8 @@ pub(super) async fn list_sessions(
     ),
     responses(
         (status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
+        (status = 206, description = "one byte range of it (`Range: bytes=a-b`)", content_type = "application/octet-stream"),
+        (status = 416, description = "a range beyond the file", body = ErrorBody),
         (status = 401, description = "no or bad token, or a bad or expired signed link", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
     )
@@ -170,7 +172,12 @@ pub(super) async fn session_mcap(
     State(state): State<crate::api::AppState>,
     Path(session_id): Path<String>,
     Query(signed): Query<Signed>,
+    headers: axum::http::HeaderMap,
 ) -> Result<Response, ApiError> {
+    let range = headers
+        .get(header::RANGE)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
     let sessions = &state.sessions;
     match (caller, signed.expires, signed.sig) {
         (Ok(caller), _, _) => caller.require(Role::Viewer)?,
@@ -200,20 +207,246 @@ pub(super) async fn session_mcap(
     // chunk being written. (Never more than the file holds, or the length header would lie.)
     let on_disk = file.metadata().await.map_or(0, |m| m.len());
     let bytes = info.bytes.min(on_disk);
+    // One byte range, for readers that seek by the file's index (206); several ranges are
+    // answered whole (200), as RFC 9110 allows; an unsatisfiable one is 416.
+    let range = match range.as_deref().map(|r| byte_range(r, bytes)) {
+        None | Some(Ok(None)) => None,
+        Some(Ok(Some(range))) => Some(range),
+        Some(Err(())) => {
+            return Ok((
+                axum::http::StatusCode::RANGE_NOT_SATISFIABLE,
+                [
+                    (header::CONTENT_RANGE, format!("bytes */{bytes}")),
+                    (header::CONTENT_TYPE, "application/json".to_owned()),
+                ],
+                format!(r#"{{"error": "range not satisfiable: the file has {bytes} bytes now"}}"#),
+            )
+                .into_response());
+        }
+    };
+    let disposition = format!("attachment; filename=\"{}.mcap\"", info.id);
+    let mut file = file;
+    let (status, start, length) = match &range {
+        Some(r) => (
+            axum::http::StatusCode::PARTIAL_CONTENT,
+            *r.start(),
+            r.end() - r.start() + 1,
+        ),
+        None => (axum::http::StatusCode::OK, 0, bytes),
+    };
+    if start > 0 {
+        file.seek(std::io::SeekFrom::Start(start))
+            .await
+            .map_err(|e| ApiError::Unavailable(format!("cannot read {}: {e}", info.id)))?;
+    }
     let stream =
-        tokio_util::io::ReaderStream::with_capacity(file.take(bytes), DOWNLOAD_CHUNK_BYTES);
-    Ok((
+        tokio_util::io::ReaderStream::with_capacity(file.take(length), DOWNLOAD_CHUNK_BYTES);
+    let mut response = (
+        status,
         [
             (header::CONTENT_TYPE, MCAP_CONTENT_TYPE.to_owned()),
-            (header::CONTENT_LENGTH, bytes.to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{}.mcap\"", info.id),
-            ),
+            (header::CONTENT_LENGTH, length.to_string()),
+            (header::ACCEPT_RANGES, "bytes".to_owned()),
+            (header::CONTENT_DISPOSITION, disposition),
         ],
         Body::from_stream(stream),
     )
-        .into_response())
+        .into_response();
+    if let Some(r) = range
+        && let Ok(value) = format!("bytes {}-{}/{bytes}", r.start(), r.end()).parse()
+    {
+        response.headers_mut().insert(header::CONTENT_RANGE, value);
+    }
+    Ok(response)
+}
+
+/// The one byte range a `Range` header asks of a file of `len` bytes: `Ok(None)` to answer
+/// whole (several ranges, or a header that is not a byte range), `Err` when unsatisfiable.
+fn byte_range(header: &str, len: u64) -> Result<Option<std::ops::RangeInclusive<u64>>, ()> {
+    let Ok(parsed) = http_range_header::parse_range_header(header) else {
+        return Ok(None);
+    };
+    let ranges = parsed.validate(len).map_err(|_| ())?;
+    Ok(match ranges.as_slice() {
+        [one] => Some(one.clone()),
+        _ => None,
+    })
+}
+
+/// The session's file, if the id is indexed (404 otherwise).
+async fn session_file(
+    sessions: &Sessions,
+    session_id: &str,
+) -> Result<crate::recorder::SessionInfo, ApiError> {
+    sessions.wait_indexed(INDEX_PATIENCE).await;
+    is_session_id(session_id)
+        .then(|| sessions.get(session_id))
+        .flatten()
+        .ok_or_else(|| ApiError::UnknownSession(shown(session_id)))
+}
+
+/// Runs a file read off the async runtime.
+async fn off_runtime<T: Send + 'static>(
+    read: impl FnOnce() -> Result<T, String> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(read)
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("the session reader failed: {e}")))?
+        .map_err(ApiError::Unavailable)
+}
+
+/// `GET /api/sessions/{id}/summary`'s answer: [`crate::logtool::Summary`] with the session.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct SessionReview {
+    /// The session id.
+    pub id: String,
+    /// Whether it is still being recorded (the figures are up to its last flush).
+    pub recording: bool,
+    /// The figures, as `msmr-server log summary` prints them.
+    #[serde(flatten)]
+    pub summary: crate::logtool::Summary,
+}
+
+/// The session's figures: duration, distance, modes, joints, the rear's cross-track error
+/// while moving, commands by source, events by kind; the same numbers as
+/// `msmr-server log summary`, from one implementation. Finished sessions are read once.
+#[utoipa::path(
+    get,
+    path = "/api/sessions/{id}/summary",
+    tag = "sessions",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    responses(
+        (status = 200, description = "the figures", body = SessionReview),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown session", body = ErrorBody),
+        (status = 503, description = "the file cannot be read", body = ErrorBody),
+    )
+)]
+pub(super) async fn session_summary(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(session_id): Path<String>,
+) -> Result<axum::Json<SessionReview>, ApiError> {
+    caller.require(Role::Viewer)?;
+    let info = session_file(&state.sessions, &session_id).await?;
+    let recording = info.recording();
+    if !recording && let Some(cached) = state.summaries.get(&info.id, info.bytes) {
+        return Ok(axum::Json(cached));
+    }
+    let path = info.path.clone();
+    let summary =
+        off_runtime(move || crate::logtool::summarize(&path).map_err(|e| e.to_string())).await?;
+    let review = SessionReview {
+        id: info.id.clone(),
+        recording,
+        summary,
+    };
+    if !recording {
+        state.summaries.put(&info.id, info.bytes, review.clone());
+    }
+    Ok(axum::Json(review))
+}
+
+/// A track window's query.
+#[derive(Debug, serde::Deserialize)]
+pub(super) struct Window {
+    from_ns: Option<u64>,
+    to_ns: Option<u64>,
+    max_points: Option<usize>,
+}
+
+/// The session's states as columns over a time window, decimated to `max_points` rows by
+/// min/max buckets (poses stay real samples; every other column keeps each bucket's minimum and
+/// maximum, so no spike disappears).
+#[utoipa::path(
+    get,
+    path = "/api/sessions/{id}/track",
+    tag = "sessions",
+    security(("bearer" = [])),
+    params(
+        ("id" = String, Path, description = "session id, from GET /api/sessions"),
+        ("from_ns" = Option<u64>, Query, description = "window start, log time ns (default: the session's start)"),
+        ("to_ns" = Option<u64>, Query, description = "window end, log time ns (default: its end)"),
+        ("max_points" = Option<usize>, Query, description = "most rows (default 2000, at most 20000)"),
+    ),
+    responses(
+        (status = 200, description = "the columns", body = crate::review::Track),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown session", body = ErrorBody),
+        (status = 503, description = "the file cannot be read", body = ErrorBody),
+    )
+)]
+pub(super) async fn session_track(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(session_id): Path<String>,
+    Query(window): Query<Window>,
+) -> Result<axum::Json<crate::review::Track>, ApiError> {
+    caller.require(Role::Viewer)?;
+    let info = session_file(&state.sessions, &session_id).await?;
+    let points = window.max_points.unwrap_or(crate::review::DEFAULT_POINTS);
+    let path = info.path.clone();
+    let track = off_runtime(move || {
+        crate::review::track(&path, window.from_ns, window.to_ns, points).map_err(|e| e.to_string())
+    })
+    .await?;
+    Ok(axum::Json(track))
+}
+
+/// Every event and mark of the session, on the track's time axis.
+#[utoipa::path(
+    get,
+    path = "/api/sessions/{id}/events",
+    tag = "sessions",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    responses(
+        (status = 200, description = "the events, in order", body = [crate::review::EventRow]),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown session", body = ErrorBody),
+        (status = 503, description = "the file cannot be read", body = ErrorBody),
+    )
+)]
+pub(super) async fn session_events(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(session_id): Path<String>,
+) -> Result<axum::Json<Vec<crate::review::EventRow>>, ApiError> {
+    caller.require(Role::Viewer)?;
+    let info = session_file(&state.sessions, &session_id).await?;
+    let path = info.path.clone();
+    let events =
+        off_runtime(move || crate::review::events(&path).map_err(|e| e.to_string())).await?;
+    Ok(axum::Json(events))
+}
+
+/// Summaries of finished sessions, kept once read (a finished file does not change).
+#[derive(Debug, Clone, Default)]
+pub struct SummaryCache {
+    entries:
+        std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (u64, SessionReview)>>>,
+}
+
+impl SummaryCache {
+    /// Most summaries kept; beyond it the cache starts over.
+    const CAPACITY: usize = 4096;
+
+    fn get(&self, id: &str, bytes: u64) -> Option<SessionReview> {
+        let entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        entries
+            .get(id)
+            .filter(|(b, _)| *b == bytes)
+            .map(|(_, r)| r.clone())
+    }
+
+    fn put(&self, id: &str, bytes: u64, review: SessionReview) {
+        let mut entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        if entries.len() >= Self::CAPACITY {
+            entries.clear();
+        }
+        entries.insert(id.to_owned(), (bytes, review));
+    }
 }
 
 /// Seconds since the Unix epoch, now.
