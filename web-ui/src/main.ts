@@ -1,6 +1,7 @@
 // The page's wiring: token and role, the fleet (polled robot list, one telemetry socket per
 // robot), the robot picked (RobotInfo, its teleop socket when the role allows), the inputs and
 // the drive loop with its safety rules, E-STOP / release / arm, marks, gains, and the views.
+// It also routes: /sessions and /sessions/{id} load the review page (src/review/) instead.
 // Each concept lives in its own module; this file only connects them.
 import './styles.css';
 import { Api, ApiError } from './api';
@@ -15,6 +16,7 @@ import { Previewer } from './preview';
 import { RobotModel } from './robot';
 import { TelemetryLink } from './telemetry';
 import { TeleopLink } from './teleop';
+import { parseRoute } from './review/route';
 import { adoptToken, sessionTokenStore } from './token';
 import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type WhoAmI } from './types';
 import { Banners } from './view/banners';
@@ -23,6 +25,7 @@ import { FleetList } from './view/fleet';
 import { JointsPanel } from './view/joints';
 import { PathView } from './view/path';
 import { renderStatus } from './view/status';
+import { askForToken } from './view/tokenprompt';
 
 /** No telemetry for this long while driving: stop and forget held input. */
 const STALE_MS = 500;
@@ -594,25 +597,9 @@ class App {
   }
 }
 
-let tokenAsked = false;
-
-function askForToken(why?: string): void {
-  const d = $<HTMLDialogElement>('token-dialog');
-  if (why) $('token-why').textContent = why;
-  if (!d.open) d.showModal();
-  if (tokenAsked) return;
-  tokenAsked = true;
-  $('token-form').addEventListener(
-    'submit',
-    () => {
-      const t = $<HTMLInputElement>('token-input').value.trim();
-      if (!t) return;
-      sessionTokenStore().set(t);
-      location.reload();
-    },
-  );
-}
-
+const route = parseRoute(location.pathname);
 const token = adoptToken(sessionTokenStore());
-if (token) new App(token);
-else askForToken();
+if (!token) askForToken();
+else if (route.page === 'live') new App(token);
+// The review page (/sessions, /sessions/{id}) is its own chunk, loaded only there.
+else void import('./review/review').then((m) => m.startReview(token));

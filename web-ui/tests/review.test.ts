@@ -255,3 +255,37 @@ describe('session list', () => {
     expect(formatClock(3725)).toBe('1:02:05.0');
   });
 });
+
+import { ReplayModel, stateAt, trackBox } from '../src/review/replay';
+
+describe('replay model', () => {
+  it('fills traces up to the cursor, appends going forward, restarts going back', () => {
+    const t = track(50); // x = 0 .. 0.98 over 0 .. 0.98 s
+    const m = new ReplayModel('r');
+    m.show(t, 1_000_000_000 + 200_000_000); // 0.2 s: rows 0..10
+    expect(m.traces[0].length).toBe(11);
+    expect(m.now).toBeCloseTo(0.2, 9);
+    expect(m.state!.modules[0].x).toBeCloseTo(0.2, 9);
+    const clears = m.clears;
+    m.show(t, 1_000_000_000 + 410_000_000); // 0.41 s: rows 0..20
+    expect(m.traces[0].length).toBe(21);
+    expect(m.clears).toBe(clears);
+    expect(m.state!.modules[0].x).toBeCloseTo(0.41, 9);
+    m.show(t, 1_000_000_000 + 100_000_000);
+    expect(m.traces[0].length).toBe(6);
+    expect(m.clears).toBe(clears + 1);
+    // Before the first row: no trace, the chain at the first pose.
+    m.show(t, 0);
+    expect(m.traces[0].length).toBe(0);
+    expect(m.state!.modules[0].x).toBe(0);
+  });
+  it('a state from a row, a box around the path', () => {
+    const t = track(3);
+    const s = stateAt(t, 1, t.t_ns[1]);
+    expect(s.mode).toBe('teleop');
+    expect(s.joints[0]).toEqual({ angle: 0.1, desired: 0.2, error: 0.1 });
+    expect(s.cmd).toEqual({ v: 1, omega: 0 });
+    expect(trackBox(t)).toEqual({ x0: 0, y0: 0, x1: 0.04, y1: 0 });
+    expect(trackBox(track(0))).toBeUndefined();
+  });
+});

@@ -34,7 +34,7 @@ function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: 
 const fmt = (x: number | undefined, digits = 2) => (x === undefined || !Number.isFinite(x) ? '—' : x.toFixed(digits));
 
 /** A y range that never collapses: at least ±minHalf around the data's middle, padded. */
-function yRange(minHalf: number): uPlot.Range.Function {
+export function yRange(minHalf: number): uPlot.Range.Function {
   return (_u, min, max) => {
     if (!Number.isFinite(min) || !Number.isFinite(max)) return [-minHalf, minHalf];
     const mid = (min + max) / 2;
@@ -43,7 +43,7 @@ function yRange(minHalf: number): uPlot.Range.Function {
   };
 }
 
-function axisStyle(): uPlot.Axis {
+export function axisStyle(): uPlot.Axis {
   return {
     stroke: '#c9d1d9',
     grid: { stroke: '#2a323c', width: 1 },

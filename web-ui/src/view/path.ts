@@ -124,6 +124,15 @@ export class PathView {
     this.dirty = true;
   }
 
+  /** Fits the world box [x0, x1] x [y0, y1] (m) and keeps it: the first chain drawn does not
+   * re-centre the view (the review page shows a whole session's path). */
+  fitBox(x0: number, y0: number, x1: number, y1: number): void {
+    if (![x0, y0, x1, y1].every(Number.isFinite)) return;
+    this.fittedOnce = true;
+    this.viewport.fit(x0 - this.geometry.w, y0 - this.geometry.w, x1 + this.geometry.w, y1 + this.geometry.w);
+    this.dirty = true;
+  }
+
   destroy(): void {
     cancelAnimationFrame(this.raf);
   }

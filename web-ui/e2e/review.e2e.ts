@@ -1,0 +1,340 @@
+// The review page (/sessions, /sessions/{id}) in a real browser. Against a real msmr-server
+// with one simulated robot: a session just recorded (driven through the HTTP API, with a turn,
+// a mark and an e-stop) is listed; the slider moves the chain; a click on an event seeks to it;
+// the plots show the joint error; the mark appears at its place. Then an hour-long session
+// (180,000 states, served by the test through request routing, decimated as the server does)
+// is drawn from the overview, and a zoomed window fetched at full resolution.
+import { afterAll, beforeAll, describe, expect, it } from 'vitest';
+import type { Browser, BrowserContext, Page, Route } from 'playwright-core';
+import { api, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
+import { syntheticSession } from './synthetic';
+import type { SessionEvent, SessionInfo, Track } from '../src/types';
+
+const ROBOT = 'sim-1';
+const NOTE = 'weld crack e2e';
+
+let server: Server;
+let host: PageHost;
+let browser: Browser;
+let context: BrowserContext;
+let page: Page;
+let session: SessionInfo;
+let markAnswer: { x: number; y: number; note: string };
+/** Whether this server has the review endpoints (issue 11). */
+let hasEndpoints = false;
+
+const op = () => api(server);
+const sleep = (ms: number) => new Promise((r) => setTimeout(r, ms));
+
+/** Drives through the HTTP API for `ms` at (v, omega), a command every 100 ms. */
+async function drive(v: number, omega: number, ms: number): Promise<void> {
+  const end = Date.now() + ms;
+  while (Date.now() < end) {
+    const r = await op().call('POST', `/api/robots/${ROBOT}/cmd`, { v, omega });
+    if (r.status !== 200) throw new Error(`cmd: ${r.status} ${JSON.stringify(r.json)}`);
+    await sleep(100);
+  }
+}
+
+const review = <T>(fn: string) => page.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
+
+/** Sets the time slider as a user would (an input event). */
+async function setSlider(p: Page, s: number): Promise<void> {
+  await p.evaluate((v) => {
+    const el = document.getElementById('time-slider') as HTMLInputElement;
+    el.value = String(v);
+    el.dispatchEvent(new Event('input', { bubbles: true }));
+  }, s);
+}
+
+/** A cheap fingerprint of the path view's pixels. */
+async function canvasHash(p: Page): Promise<number> {
+  return p.evaluate(() => {
+    const c = document.getElementById('review-path') as HTMLCanvasElement;
+    const d = c.getContext('2d')!.getImageData(0, 0, c.width, c.height).data;
+    let h = 0;
+    for (let i = 0; i < d.length; i += 16) h = (h * 31 + d[i] + d[i + 1] * 7 + d[i + 2] * 13) >>> 0;
+    return h;
+  });
+}
+
+async function newPage(token = TOKENS.viewer, path = '/sessions'): Promise<{ context: BrowserContext; page: Page }> {
+  const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1, acceptDownloads: true });
+  await c.addInitScript(() => {
+    const csp: string[] = [];
+    (window as unknown as { __csp: string[] }).__csp = csp;
+    document.addEventListener('securitypolicyviolation', (e) => csp.push(`${e.violatedDirective} ${e.blockedURI}`));
+  });
+  const p = await c.newPage();
+  p.on('pageerror', (e) => console.error('page error:', e.message));
+  await p.goto(`${host.base}${path}#token=${encodeURIComponent(token)}`);
+  return { context: c, page: p };
+}
+
+beforeAll(async () => {
+  server = await startServer(1);
+  host = await pageHost(server);
+  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}`);
+  browser = await launchBrowser();
+  await waitFor('the robot online', async () => {
+    const r = await op().json<{ id: string; online: boolean }[]>('/api/robots');
+    return r.some((x) => x.id === ROBOT && x.online);
+  }, 20_000);
+  // Straight, then a turn with a mark in it, then an e-stop and its release.
+  await drive(0.1, 0, 1500);
+  await drive(0.08, 0.5, 1500);
+  const mk = await op().call<{ x: number; y: number; note: string }>('POST', `/api/robots/${ROBOT}/mark`, { note: NOTE });
+  expect(mk.status).toBe(200);
+  markAnswer = mk.json;
+  await drive(0.08, 0.5, 1500);
+  await drive(0, 0, 300);
+  expect((await op().call('POST', `/api/robots/${ROBOT}/estop`)).status).toBe(200);
+  await sleep(300);
+  expect((await op().call('POST', `/api/robots/${ROBOT}/estop/release`)).status).toBe(200);
+  // The recorder flushes at least every second.
+  await sleep(1500);
+  const list = await op().json<SessionInfo[]>('/api/sessions');
+  session = list.filter((s) => s.robot === ROBOT).at(-1)!;
+  expect(session).toBeTruthy();
+  hasEndpoints = (await op().get(`/api/sessions/${session.id}/summary`)).status === 200;
+  if (!hasEndpoints) console.warn('this server has no /api/sessions/{id}/summary: the tests of the session page fail until it does');
+  ({ context, page } = await newPage());
+});
+
+afterAll(async () => {
+  await context?.close();
+  await browser?.close();
+  await host?.stop();
+  await server?.stop();
+});
+
+describe('review page, real server', () => {
+  it('the live page links to the review, and the list shows the session just recorded', async () => {
+    const live = await newPage(TOKENS.operator, '/');
+    try {
+      const link = live.page.locator('#review-link');
+      await link.waitFor({ timeout: 10_000 });
+      expect(await link.getAttribute('href')).toBe('/sessions');
+      await link.click();
+      await live.page.locator(`tr[data-session="${session.id}"]`).waitFor({ timeout: 10_000 });
+      expect(new URL(live.page.url()).pathname).toBe('/sessions');
+    } finally {
+      await live.context.close();
+    }
+    const row = page.locator(`tr[data-session="${session.id}"]`);
+    await row.waitFor({ timeout: 10_000 });
+    expect(await row.locator('td').first().textContent()).toBe(ROBOT);
+    expect(await row.textContent()).toMatch(/recording/);
+    if (hasEndpoints) {
+      // The summary's figures: a distance driven and one e-stop and one mark.
+      await waitFor('the summary in the row', async () => !(await row.textContent())?.includes('…'), 10_000);
+      const cells = await row.locator('td').allTextContents();
+      console.log(`list row: ${cells.join(' | ')}`);
+      expect(cells[3]).toMatch(/\d/);
+      expect(cells[6]).toBe('1');
+      expect(cells[8]).toBe('1');
+    }
+    // The filter by robot.
+    await page.selectOption('#filter-robot', ROBOT);
+    expect(await page.locator('tr.session-row').count()).toBeGreaterThanOrEqual(1);
+    await page.screenshot({ path: screenshotPath('2x-01-sessions') });
+  });
+
+  it('a session opens; the slider moves the chain', async () => {
+    await page.locator(`tr[data-session="${session.id}"] a`).click();
+    expect(new URL(page.url()).pathname).toBe(`/sessions/${session.id}`);
+    await waitFor('the track loaded', () => review<boolean>('!!v && !!v.overview() && v.overview().t_ns.length > 10'), 15_000);
+    const end = await review<number>('v.end()');
+    expect(end).toBeGreaterThan(4);
+    await setSlider(page, 0);
+    await sleep(200);
+    const at0 = await review<{ x: number; y: number }>('v.state().modules[0]');
+    const h0 = await canvasHash(page);
+    await page.screenshot({ path: screenshotPath('2x-02-session-start') });
+    await setSlider(page, end);
+    await sleep(200);
+    const atEnd = await review<{ x: number; y: number }>('v.state().modules[0]');
+    const h1 = await canvasHash(page);
+    console.log(`front at 0 s: (${at0.x.toFixed(3)}, ${at0.y.toFixed(3)}); at ${end.toFixed(1)} s: (${atEnd.x.toFixed(3)}, ${atEnd.y.toFixed(3)})`);
+    expect(Math.hypot(atEnd.x - at0.x, atEnd.y - at0.y)).toBeGreaterThan(0.2);
+    expect(h1).not.toBe(h0);
+    // The traces grew with the cursor.
+    const lens = await review<number[]>('v.traceLengths()');
+    expect(lens[0]).toBeGreaterThan(10);
+    await page.screenshot({ path: screenshotPath('2x-03-session-end') });
+  });
+
+  it('a click on an event seeks the slider to its time', async () => {
+    const events = await review<SessionEvent[]>('v.events()');
+    const origin = await review<number>('v.origin()');
+    console.log(`events: ${events.map((e) => `${e.kind}@${((e.t_ns - origin) / 1e9).toFixed(2)}`).join(', ')}`);
+    const k = events.findIndex((e) => e.kind === 'estop');
+    expect(k).toBeGreaterThanOrEqual(0);
+    await setSlider(page, 0);
+    await page.locator(`#events li[data-index="${k}"] button`).click();
+    const want = (events[k].t_ns - origin) / 1e9;
+    const got = Number(await page.locator('#time-slider').inputValue());
+    expect(Math.abs(got - want)).toBeLessThan(1e-6);
+    expect(await page.locator(`#events li[data-index="${k}"]`).getAttribute('class')).toMatch(/current/);
+  });
+
+  it('the plots show the joint error of the turn', async () => {
+    const series = await review<Record<string, (number | null)[]>>('v.plots().series("joint-0")');
+    const err = series.error.filter((x): x is number => typeof x === 'number');
+    const maxAbs = Math.max(...err.map(Math.abs));
+    console.log(`joint 0 error: ${err.length} points, max |error| ${maxAbs.toFixed(3)}°`);
+    expect(err.length).toBeGreaterThan(10);
+    expect(maxAbs).toBeGreaterThan(0.05);
+    // The same as the track's column, in degrees.
+    const track = await review<Track>('v.merged()');
+    const fromApi = Math.max(...track.joint_error[0].map((x) => Math.abs(x))) * (180 / Math.PI);
+    expect(maxAbs).toBeCloseTo(fromApi, 6);
+    // The v plot has both asked and in force, and its source bands are teleop/api.
+    const v = await review<Record<string, (number | null)[]>>('v.plots().series("v")');
+    expect(v['in force v'].some((x) => typeof x === 'number' && x > 0.05)).toBe(true);
+    expect(track.source.some((s) => s === 'api')).toBe(true);
+    await page.locator('#review-plots').scrollIntoViewIfNeeded();
+    await page.screenshot({ path: screenshotPath('2x-04-plots'), fullPage: true });
+  });
+
+  it('the mark made live appears at its place', async () => {
+    const events = await review<SessionEvent[]>('v.events()');
+    const mark = events.find((e) => e.kind === 'mark');
+    expect(mark?.detail).toContain(NOTE);
+    expect(mark!.pose!.x).toBeCloseTo(markAnswer.x, 6);
+    expect(mark!.pose!.y).toBeCloseTo(markAnswer.y, 6);
+    await page.evaluate(() => window.scrollTo(0, 0));
+    await sleep(200);
+    // The flag's pixels (#b00070) just above the mark's place on the canvas.
+    const px = await page.evaluate(`(() => {
+      const v = window.msmrReview.view();
+      const path = v.path();
+      const [sx, sy] = path.viewport.toScreen(${mark!.pose!.x}, ${mark!.pose!.y});
+      const c = document.getElementById('review-path');
+      const d = c.getContext('2d').getImageData(Math.round(sx) - 2, Math.round(sy) - 28, 18, 30).data;
+      let flag = 0;
+      for (let i = 0; i < d.length; i += 4) if (d[i] > 140 && d[i] < 210 && d[i + 1] < 40 && d[i + 2] > 80 && d[i + 2] < 150) flag++;
+      return { sx, sy, flag, w: c.clientWidth, h: c.clientHeight };
+    })()`) as { sx: number; sy: number; flag: number; w: number; h: number };
+    console.log(`mark at screen (${px.sx.toFixed(0)}, ${px.sy.toFixed(0)}) of ${px.w}x${px.h}: ${px.flag} flag pixels`);
+    expect(px.sx).toBeGreaterThan(0);
+    expect(px.sx).toBeLessThan(px.w);
+    expect(px.flag).toBeGreaterThan(20);
+    // Clicking the mark's event seeks to it: the chain's front is where the mark was made.
+    const k = events.indexOf(mark!);
+    await page.locator(`#events li[data-index="${k}"] button`).click();
+    await sleep(100);
+    const front = await review<{ x: number; y: number }>('v.state().modules[0]');
+    const off = Math.hypot(front.x - markAnswer.x, front.y - markAnswer.y);
+    console.log(`front at the mark's time is ${(off * 1000).toFixed(1)} mm from the mark`);
+    expect(off).toBeLessThan(0.02);
+    await page.screenshot({ path: screenshotPath('2x-05-mark') });
+  });
+
+  it('play advances the cursor; step moves one state; download gets the file', async () => {
+    await setSlider(page, 0);
+    await page.selectOption('#speed', '4');
+    await page.locator('#play').click();
+    await sleep(600);
+    const t = await review<number>('v.time()');
+    await page.locator('#play').click();
+    console.log(`after 0.6 s at 4x: cursor at ${t.toFixed(2)} s`);
+    expect(t).toBeGreaterThan(1.2);
+    const before = await review<number>('v.time()');
+    await page.locator('#step-next').click();
+    await sleep(100);
+    const after = await review<number>('v.time()');
+    const track = await review<Track>('v.merged()');
+    const origin = await review<number>('v.origin()');
+    const next = track.t_ns.map((x) => (x - origin) / 1e9).find((x) => x > before + 1e-9)!;
+    expect(after).toBeCloseTo(next, 6);
+    const [dl] = await Promise.all([page.waitForEvent('download', { timeout: 10_000 }), page.locator('#download').click()]);
+    const file = await dl.path();
+    const { statSync } = await import('node:fs');
+    console.log(`download: ${dl.suggestedFilename()}, ${statSync(file).size} bytes; url ${new URL(dl.url()).pathname}`);
+    expect(dl.suggestedFilename()).toBe(`${session.id}.mcap`);
+    expect(dl.url()).not.toContain('token');
+    expect(statSync(file).size).toBeGreaterThan(1000);
+    expect(await page.locator('#foxglove-hint').textContent()).toContain(`/robot/${ROBOT}/tf`);
+  });
+
+  it('back goes to the list; no CSP violation', async () => {
+    await page.goBack();
+    await page.locator(`tr[data-session="${session.id}"]`).waitFor({ timeout: 5000 });
+    expect(await page.evaluate('window.__csp')).toEqual([]);
+  });
+});
+
+describe('review page, an hour-long session', () => {
+  it('draws from the decimated overview and fetches a zoomed window at full resolution', async () => {
+    const syn = syntheticSession(3600, 50);
+    const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
+    const asked: string[] = [];
+    let bytes = 0;
+    const serve = async (route: Route) => {
+      const u = new URL(route.request().url());
+      const p = u.pathname;
+      asked.push(p + u.search);
+      const q = (k: string) => (u.searchParams.has(k) ? Number(u.searchParams.get(k)) : undefined);
+      let body: unknown;
+      if (p.endsWith('/summary')) body = syn.summary;
+      else if (p.endsWith('/events')) body = syn.events;
+      else if (p.endsWith('/track')) body = syn.track(q('from_ns'), q('to_ns'), q('max_points'));
+      else return route.continue();
+      const text = JSON.stringify(body);
+      bytes += text.length;
+      await route.fulfill({ status: 200, contentType: 'application/json', body: text });
+    };
+    await c.route(`**/api/sessions/${syn.id}/**`, serve);
+    const p = await c.newPage();
+    p.on('pageerror', (e) => console.error('page error:', e.message));
+    try {
+      const t0 = Date.now();
+      await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
+      const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
+      await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), 20_000);
+      const shownMs = Date.now() - t0;
+      const rows = await rv<number>('v.overview().t_ns.length');
+      console.log(`hour-long session (${syn.rows} states): shown in ${shownMs} ms from navigation; overview ${rows} rows, ${(bytes / 1e6).toFixed(2)} MB of JSON`);
+      expect(rows).toBeLessThanOrEqual(2000);
+      const trackAsks = asked.filter((a) => a.includes('/track'));
+      expect(trackAsks).toHaveLength(1);
+      expect(trackAsks[0]).toMatch(/max_points=2000/);
+      // The spike of 0.2 rad survives the decimation (min/max buckets).
+      const err = await rv<(number | null)[]>('v.plots().series("joint-0").error');
+      expect(Math.max(...err.map((x) => x ?? 0))).toBeGreaterThan(0.2 * (180 / Math.PI) * 0.99);
+      await p.screenshot({ path: screenshotPath('2x-06-hour-overview') });
+      // Play at 64x for 2 s: frame times of the path view.
+      await p.selectOption('#speed', '64');
+      await p.locator('#play').click();
+      await sleep(2000);
+      await p.locator('#play').click();
+      const frames = await rv<number[]>('Array.from({ length: v.path().frameTimes.length }, (_, i) => v.path().frameTimes.get(i)).slice(-100)');
+      const sorted = [...frames].sort((a, b) => a - b);
+      const t = await rv<number>('v.time()');
+      console.log(`64x for 2 s: cursor at ${t.toFixed(1)} s; path frame p50 ${sorted[sorted.length >> 1]?.toFixed(2)} ms, max ${sorted.at(-1)?.toFixed(2)} ms`);
+      expect(t).toBeGreaterThan(100);
+      // Zoom into one minute: fetched at full resolution, spliced into the overview.
+      const before = asked.length;
+      const z0 = Date.now();
+      await rv('v.zoom({ min: 600, max: 660 })');
+      await waitFor('the window at full resolution', () => rv<boolean>('!!v.detail() && !v.busy()'), 20_000);
+      const zoomMs = Date.now() - z0;
+      const q = asked.slice(before).find((a) => a.includes('/track'))!;
+      const d = await rv<{ n: number; decimated: boolean; merged: number }>('({ n: v.detail().t_ns.length, decimated: v.detail().decimated, merged: v.merged().t_ns.length })');
+      console.log(`zoom to 600-660 s: ${q}; ${d.n} rows, decimated ${d.decimated}, merged ${d.merged} rows, ${zoomMs} ms`);
+      expect(q).toMatch(/from_ns=\d+&to_ns=\d+&max_points=20000/);
+      expect(d.decimated).toBe(false);
+      expect(d.n).toBeGreaterThan(2900);
+      // Never the whole session at full resolution.
+      expect(asked.filter((a) => a.includes('/track') && !a.includes('from_ns') && !a.includes('max_points=2000'))).toHaveLength(0);
+      await rv('v.seek(630)');
+      await sleep(200);
+      expect(await p.locator('#resolution').textContent()).toMatch(/full resolution/);
+      await p.locator('#review-plots').scrollIntoViewIfNeeded();
+      await p.screenshot({ path: screenshotPath('2x-07-hour-zoomed'), fullPage: true });
+    } finally {
+      await c.close();
+    }
+  });
+});

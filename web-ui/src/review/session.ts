@@ -1,0 +1,541 @@
+// One session (`/sessions/{id}`): the live page's path view replaying the chain at the cursor
+// (traces up to it: front solid blue, followers dashed red; marks at their place), a time
+// slider, play/pause, speed 1x-64x, step to the previous/next state, the synced plots, the
+// event list (a click seeks), the summary's figures, the download and how to open the file in
+// Foxglove. The overview is the decimated whole session (max_points=2000); a window selected on
+// a plot, or a step in a decimated stretch, fetches that window at full resolution.
+import type { Api } from '../api';
+import { ApiError } from '../api';
+import { DEFAULT_GEOMETRY, type MarkAnswer, type SessionEvent, type SessionStats, type Track } from '../types';
+import type { Banners } from '../view/banners';
+import { PathView } from '../view/path';
+import { PlaybackClock, SPEEDS } from './clock';
+import { DEFAULT_MAX_POINTS, detailMaxPoints, fullResolutionAt, indexAtOrBefore, mergeTrack, needsDetail, rowCount, stepIndex } from './columns';
+import { ReviewPlots } from './plots';
+import { ReplayModel, trackBox } from './replay';
+import { formatClock, formatDuration, formatMetres } from './sessions';
+
+const DEG = 180 / Math.PI;
+/** A step in a decimated stretch first fetches this much either side at full resolution, s. */
+const STEP_WINDOW_S = 10;
+/** A window selected waits this long for the next one before it is fetched, ms. */
+const DETAIL_DEBOUNCE_MS = 200;
+
+function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: string): HTMLElementTagNameMap[K] {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+function button(text: string, cls = '', title = ''): HTMLButtonElement {
+  const b = el('button', cls, text);
+  b.type = 'button';
+  if (title) b.title = title;
+  return b;
+}
+
+/** One line on opening the file in Foxglove. */
+export function foxgloveHint(robot: string): string {
+  return `Open in Foxglove: https://app.foxglove.dev (or Foxglove desktop), File > Open, pick the downloaded .mcap; the 3D panel shows the chain from /robot/${robot}/tf and /robot/${robot}/scene.`;
+}
+
+const noEndpoint = (e: unknown) => e instanceof ApiError && e.missing && /no endpoint/i.test(e.message);
+
+export class SessionView {
+  readonly root: HTMLElement;
+  private readonly canvas: HTMLCanvasElement;
+  private path: PathView | undefined;
+  private plots: ReviewPlots | undefined;
+  private readonly model: ReplayModel;
+  private clock = new PlaybackClock(0);
+  private overview: Track | undefined;
+  private detail: Track | undefined;
+  private merged: Track | undefined;
+  private events: SessionEvent[] = [];
+  private summary: SessionStats | undefined;
+  private originNs = 0;
+  private endS = 0;
+  private dirty = true;
+  private raf = 0;
+  private detailSeq = 0;
+  private detailTimer: ReturnType<typeof setTimeout> | undefined;
+  private detailBusy = false;
+  private destroyed = false;
+  /** Times a detail window was fetched (tests and figures). */
+  detailFetches = 0;
+  lastDetailQuery: { from_ns: number; to_ns: number; max_points: number } | undefined;
+  private readonly el: {
+    fox: HTMLElement;
+    title: HTMLElement;
+    figures: HTMLElement;
+    slider: HTMLInputElement;
+    play: HTMLButtonElement;
+    speed: HTMLSelectElement;
+    time: HTMLElement;
+    mode: HTMLElement;
+    res: HTMLElement;
+    win: HTMLElement;
+    reset: HTMLButtonElement;
+    events: HTMLUListElement;
+    eventsHead: HTMLElement;
+    plots: HTMLElement;
+    status: HTMLElement;
+    follow: HTMLButtonElement;
+    reload: HTMLButtonElement;
+  };
+  private readonly onKey = (e: KeyboardEvent) => this.key(e);
+  private eventItems: HTMLElement[] = [];
+  private eventTimes: number[] = [];
+  private shownEvent = -2;
+
+  constructor(
+    private readonly api: Api,
+    private readonly banners: Banners,
+    readonly id: string,
+  ) {
+    this.model = new ReplayModel(id);
+    this.root = el('section', 'session-view');
+    this.root.dataset.session = id;
+
+    const head = el('div', 'session-head');
+    const title = el('h1', 'session-title', id);
+    const figures = el('dl', 'figures');
+    figures.id = 'session-figures';
+    const side = el('div', 'session-actions');
+    const download = button('Download .mcap', 'download', 'the session file, for Foxglove or msmr-server log');
+    download.id = 'download';
+    download.addEventListener('click', () => void this.download());
+    const reload = button('Reload', 'subtle hidden', 'this session is still recording: fetch what was written since');
+    reload.addEventListener('click', () => void this.load());
+    const fox = el('p', 'hint foxglove');
+    fox.id = 'foxglove-hint';
+    fox.textContent = foxgloveHint(id.replace(/-\d{8}T\d{6}Z$/, ''));
+    side.append(download, reload, fox);
+    head.append(title, figures, side);
+
+    const main = el('div', 'session-main');
+    const pv = el('section', 'pathview review-path');
+    this.canvas = el('canvas');
+    this.canvas.id = 'review-path';
+    this.canvas.dataset.testid = 'review-path';
+    const tools = el('div', 'view-tools');
+    const follow = button('Follow', 'toggle', 'keep the front module centred');
+    follow.setAttribute('aria-pressed', 'false');
+    const fit = button('Fit', '', 'the whole path');
+    const zin = button('+');
+    zin.setAttribute('aria-label', 'zoom in');
+    const zout = button('−');
+    zout.setAttribute('aria-label', 'zoom out');
+    tools.append(follow, fit, zin, zout);
+    const legend = el('div', 'view-legend');
+    legend.append(el('span', 'lg-front', 'front'), el('span', 'lg-follow', 'followers'), el('span', 'lg-mark', 'marks'));
+    const status = el('div', 'review-status');
+    pv.append(this.canvas, tools, legend, status);
+    const evPanel = el('aside', 'events-panel');
+    const eventsHead = el('h2', '', 'Events');
+    const events = el('ul', 'event-list');
+    events.id = 'events';
+    evPanel.append(eventsHead, events);
+    main.append(pv, evPanel);
+
+    const transport = el('div', 'transport');
+    const play = button('▶ Play', 'play', 'play / pause (Space)');
+    play.id = 'play';
+    const speed = el('select');
+    speed.id = 'speed';
+    speed.title = 'playback speed';
+    for (const s of SPEEDS) speed.append(new Option(`${s}x`, String(s)));
+    const prev = button('◀ Step', '', 'previous state (←)');
+    prev.id = 'step-prev';
+    const next = button('Step ▶', '', 'next state (→)');
+    next.id = 'step-next';
+    const slider = el('input');
+    slider.type = 'range';
+    slider.id = 'time-slider';
+    slider.min = '0';
+    slider.max = '0';
+    slider.step = 'any';
+    slider.value = '0';
+    slider.setAttribute('aria-label', 'session time');
+    const time = el('span', 'time-readout', '—');
+    time.id = 'time-readout';
+    const mode = el('span', 'pill');
+    mode.id = 'cursor-mode';
+    const res = el('span', 'hint');
+    res.id = 'resolution';
+    const win = el('span', 'hint');
+    const reset = button('Whole session', 'subtle hidden', 'zoom the plots out (or double-click a plot)');
+    transport.append(play, speed, prev, next, slider, time, mode, res, win, reset);
+
+    const plots = el('div', 'review-plots');
+    plots.id = 'review-plots';
+    const hint = el('p', 'hint', 'Plots: drag across a plot to zoom into a time window (fetched at full resolution), double-click to zoom out, click to move the cursor there.');
+    this.root.append(head, main, transport, hint, plots);
+    this.el = { fox, title, figures, slider, play, speed, time, mode, res, win, reset, events, eventsHead, plots, status, follow, reload };
+
+    play.addEventListener('click', () => {
+      this.clock.toggle(performance.now());
+      this.dirty = true;
+    });
+    speed.addEventListener('change', () => this.clock.setSpeed(Number(speed.value), performance.now()));
+    prev.addEventListener('click', () => void this.step(-1));
+    next.addEventListener('click', () => void this.step(1));
+    slider.addEventListener('input', () => this.seek(Number(slider.value)));
+    reset.addEventListener('click', () => this.zoom(null));
+    follow.addEventListener('click', () => {
+      const on = !this.path?.follow;
+      this.path?.setFollow(on);
+      follow.classList.toggle('on', on);
+      follow.setAttribute('aria-pressed', String(on));
+    });
+    fit.addEventListener('click', () => this.fitPath());
+    zin.addEventListener('click', () => this.path?.zoom(1.5));
+    zout.addEventListener('click', () => this.path?.zoom(1 / 1.5));
+    window.addEventListener('keydown', this.onKey);
+  }
+
+  /** After the root is in the document (the canvas needs a size). */
+  mount(): void {
+    this.path = new PathView(this.canvas, DEFAULT_GEOMETRY);
+    this.path.setFollow(false);
+    this.path.setTraceSeconds(1e7);
+    this.path.onFollowChange = (on) => {
+      this.el.follow.classList.toggle('on', on);
+      this.el.follow.setAttribute('aria-pressed', String(on));
+    };
+    this.plots = new ReviewPlots(this.el.plots, {
+      seek: (s) => this.seek(s),
+      zoom: (r) => this.zoom(r),
+    });
+    const loop = () => {
+      this.raf = requestAnimationFrame(loop);
+      this.frame();
+    };
+    this.raf = requestAnimationFrame(loop);
+    void this.load();
+  }
+
+  destroy(): void {
+    this.destroyed = true;
+    cancelAnimationFrame(this.raf);
+    this.path?.destroy();
+    window.removeEventListener('keydown', this.onKey);
+    if (this.detailTimer) clearTimeout(this.detailTimer);
+  }
+
+  // --- loading --------------------------------------------------------------------------
+
+  async load(): Promise<void> {
+    const id = this.id;
+    this.setStatus('Loading the session…');
+    const [sum, track, events] = await Promise.allSettled([
+      this.api.sessionSummary(id),
+      this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS }),
+      this.api.sessionEvents(id),
+    ]);
+    if (this.destroyed) return;
+    if (sum.status === 'fulfilled') {
+      this.summary = sum.value;
+      this.banners.clear('summary');
+    } else this.reportMissing('summary', sum.reason, 'the figures');
+    if (events.status === 'fulfilled') {
+      this.events = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
+      this.banners.clear('events');
+    } else this.reportMissing('events', events.reason, 'the event list and marks');
+    if (track.status === 'rejected') {
+      this.reportMissing('track', track.reason, 'the replay and the plots');
+      this.setStatus(
+        noEndpoint(track.reason)
+          ? 'This server cannot replay sessions yet (no GET /api/sessions/{id}/track). Download the file and open it in Foxglove.'
+          : `No track: ${(track.reason as Error).message}`,
+      );
+      this.renderFigures();
+      this.renderEvents();
+      return;
+    }
+    this.overview = track.value;
+    this.detail = undefined;
+    this.merged = this.overview;
+    this.originNs = this.overview.start_ns;
+    const n = rowCount(this.overview);
+    const lastNs = n ? this.overview.t_ns[n - 1] : this.originNs;
+    const endNs = Math.max(this.overview.end_ns ?? 0, this.overview.to_ns ?? 0, lastNs);
+    this.endS = Math.max(0, (endNs - this.originNs) / 1e9, this.summary?.duration_s ?? 0);
+    const keep = this.clock.at(performance.now());
+    this.clock.setEnd(this.endS, performance.now());
+    if (keep === 0) this.clock.seek(0, performance.now());
+    this.el.slider.max = String(this.endS);
+    this.el.reload.classList.toggle('hidden', !(this.summary?.recording ?? this.overview.end_ns === null));
+    this.setStatus(n ? '' : 'This session holds no robot state.');
+    this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
+    this.path?.setModel(this.model, DEFAULT_GEOMETRY);
+    this.fitPath();
+    this.path?.setMarks(this.marks());
+    this.renderFigures();
+    this.renderEvents();
+    this.dirty = true;
+    void this.loadGeometry(this.overview.robot);
+  }
+
+  private async loadGeometry(robot: string): Promise<void> {
+    try {
+      const info = await this.api.info(robot);
+      if (this.destroyed) return;
+      this.path?.setModel(this.model, info.geometry);
+      this.fitPath();
+    } catch {
+      /* the robot is gone: the default geometry (Table 1) stays */
+    }
+  }
+
+  private reportMissing(what: string, e: unknown, needs: string): void {
+    if (noEndpoint(e)) this.banners.set(what, 'warn', `This server has no GET /api/sessions/{id}/${what} yet: ${needs} need a newer msmr-server.`);
+    else this.banners.set(what, 'error', `Cannot load the session's ${what}: ${(e as Error).message}`);
+  }
+
+  private setStatus(text: string): void {
+    this.el.status.textContent = text;
+    this.el.status.classList.toggle('hidden', !text);
+  }
+
+  private marks(): MarkAnswer[] {
+    return this.events
+      .filter((e) => e.kind === 'mark' && e.pose && Number.isFinite(e.pose.x))
+      .map((e) => ({ robot: this.model.id, stamp_ns: e.stamp_ns ?? e.t_ns, x: e.pose!.x, y: e.pose!.y, theta: e.pose!.theta, note: e.detail ?? '' }));
+  }
+
+  private fitPath(): void {
+    if (!this.merged || !this.path) return;
+    const b = trackBox(this.merged);
+    if (b) {
+      const mk = this.marks();
+      for (const m of mk) {
+        b.x0 = Math.min(b.x0, m.x);
+        b.x1 = Math.max(b.x1, m.x);
+        b.y0 = Math.min(b.y0, m.y);
+        b.y1 = Math.max(b.y1, m.y);
+      }
+      this.path.fitBox(b.x0, b.y0, b.x1, b.y1);
+    }
+  }
+
+  // --- time -----------------------------------------------------------------------------
+
+  /** The cursor, s since the session's start. */
+  get time(): number {
+    return this.clock.at(performance.now());
+  }
+
+  get cursorNs(): number {
+    return this.originNs + this.time * 1e9;
+  }
+
+  seek(s: number): void {
+    if (!Number.isFinite(s)) return;
+    this.clock.seek(s, performance.now());
+    this.dirty = true;
+    this.frame();
+  }
+
+  private frame(): void {
+    if (!this.dirty && !this.clock.playing) return;
+    this.dirty = false;
+    const s = this.clock.at(performance.now());
+    const playing = this.clock.playing;
+    const playText = playing ? '❚❚ Pause' : '▶ Play';
+    if (this.el.play.textContent !== playText) this.el.play.textContent = playText;
+    if (document.activeElement !== this.el.slider || playing) this.el.slider.value = String(s);
+    this.el.time.textContent = `${formatClock(s)} / ${formatClock(this.endS)}`;
+    const m = this.merged;
+    if (!m || rowCount(m) === 0) return;
+    const tNs = this.originNs + s * 1e9;
+    this.model.show(m, tNs);
+    const row = Math.max(0, this.model.row);
+    const mode = m.mode?.[row] ?? '—';
+    this.el.mode.textContent = String(mode).toUpperCase();
+    this.el.mode.className = `pill mode-${mode}`;
+    const full = this.overview ? fullResolutionAt(this.overview, this.detail, tNs) : false;
+    this.el.res.textContent = full ? 'full resolution here' : 'overview here (min/max per bucket)';
+    this.plots?.setCursor(s);
+    this.markEvent(tNs);
+  }
+
+  private async step(dir: 1 | -1): Promise<void> {
+    this.clock.pause(performance.now());
+    if (!this.overview) return;
+    const tNs = this.cursorNs;
+    if (!fullResolutionAt(this.overview, this.detail, tNs))
+      await this.fetchDetail(tNs - STEP_WINDOW_S * 1e9, tNs + STEP_WINDOW_S * 1e9);
+    const m = this.merged;
+    if (!m) return;
+    const i = stepIndex(m.t_ns, tNs, dir);
+    if (i >= 0) this.seek((m.t_ns[i] - this.originNs) / 1e9);
+  }
+
+  private key(e: KeyboardEvent): void {
+    const t = e.target as HTMLElement | null;
+    if (t && (t.tagName === 'INPUT' || t.tagName === 'SELECT' || t.tagName === 'TEXTAREA')) return;
+    if (e.code === 'Space') {
+      e.preventDefault();
+      this.clock.toggle(performance.now());
+      this.dirty = true;
+    } else if (e.code === 'ArrowLeft' || e.code === 'ArrowRight') {
+      e.preventDefault();
+      void this.step(e.code === 'ArrowLeft' ? -1 : 1);
+    }
+  }
+
+  // --- zoom and full resolution -----------------------------------------------------------
+
+  private zoom(range: { min: number; max: number } | null): void {
+    this.plots?.setRange(range ?? undefined);
+    this.el.reset.classList.toggle('hidden', !range);
+    this.el.win.textContent = range ? `window ${formatClock(range.min)}–${formatClock(range.max)}` : '';
+    if (this.detailTimer) clearTimeout(this.detailTimer);
+    if (!range) return;
+    this.detailTimer = setTimeout(() => {
+      void this.fetchDetail(this.originNs + range.min * 1e9, this.originNs + range.max * 1e9);
+    }, DETAIL_DEBOUNCE_MS);
+  }
+
+  private async fetchDetail(fromNs: number, toNs: number): Promise<void> {
+    const ov = this.overview;
+    if (!ov) return;
+    const from = Math.max(ov.start_ns, Math.floor(fromNs));
+    const to = Math.ceil(toNs);
+    if (!(to > from) || !needsDetail(ov, this.detail, from, to)) return;
+    const seq = ++this.detailSeq;
+    const rate = this.summary?.state_rate_hz || (this.summary && this.summary.duration_s > 0 ? this.summary.states / this.summary.duration_s : 50);
+    const { maxPoints } = detailMaxPoints(from, to, rate, this.plots?.plotWidth ?? 800);
+    this.lastDetailQuery = { from_ns: from, to_ns: to, max_points: maxPoints };
+    this.detailBusy = true;
+    this.el.res.textContent = 'fetching the window…';
+    try {
+      const d = await this.api.sessionTrack(this.id, { from_ns: from, to_ns: to, max_points: maxPoints });
+      if (seq !== this.detailSeq || this.destroyed || ov !== this.overview) return;
+      this.detailFetches++;
+      this.detail = d;
+      this.merged = mergeTrack(ov, d);
+      this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
+      this.banners.clear('detail');
+    } catch (e) {
+      if (seq === this.detailSeq) this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
+    } finally {
+      if (seq === this.detailSeq) this.detailBusy = false;
+      this.dirty = true;
+    }
+  }
+
+  get busy(): boolean {
+    return this.detailBusy;
+  }
+
+  // --- figures, events, download -----------------------------------------------------------
+
+  private renderFigures(): void {
+    const s = this.summary;
+    const o = this.overview;
+    const robot = s?.robot ?? o?.robot ?? '';
+    const start = s?.start_ns ?? o?.start_ns;
+    this.el.title.textContent = `${robot || this.id} · ${start ? new Date(start / 1e6).toLocaleString() : ''}`;
+    const items: [string, string][] = [];
+    if (s) {
+      items.push(
+        ['State', s.recording ? 'recording' : s.finished ? 'finished' : 'cut off'],
+        ['Duration', formatDuration(s.duration_s)],
+        ['Distance', formatMetres(s.front_distance_m)],
+        ['Displacement', formatMetres(s.front_displacement_m)],
+        ['Rear x-track max / mean', `${formatMetres(s.rear_xtrack_max_m, 3)} / ${formatMetres(s.rear_xtrack_mean_m, 3)}`],
+        ['Joint error RMS', `${(s.joint_error_rms_rad * DEG).toFixed(2)}°`],
+        ['Joint max', `${(s.joint_max_rad * DEG).toFixed(1)}°`],
+        ['States', `${s.states} at ${s.state_rate_hz.toFixed(1)} Hz`],
+        ['Commands', Object.entries(s.commands ?? {}).map(([k, v]) => `${k} ${v}`).join(' · ') || '0'],
+        ['Events', Object.entries(s.events ?? {}).filter(([, v]) => v > 0).map(([k, v]) => `${k} ${v}`).join(' · ') || 'none'],
+        ['Modes', Object.entries(s.mode_s ?? {}).filter(([, v]) => v > 0).map(([k, v]) => `${k} ${formatDuration(v)}`).join(' · ') || '—'],
+      );
+      s.joints?.forEach((j, i) =>
+        items.push([`Joint ${i} error RMS / max`, `${(j.error_rms_rad * DEG).toFixed(2)}° / ${(j.error_max_abs_rad * DEG).toFixed(2)}°`]),
+      );
+    }
+    if (o) items.push(['Overview', o.decimated ? `${rowCount(o)} rows (decimated, min/max per bucket)` : `${rowCount(o)} rows (every state)`]);
+    if (robot) this.el.fox.textContent = foxgloveHint(robot);
+    this.el.figures.replaceChildren(
+      ...items.map(([k, v]) => {
+        const d = el('div', 'figure');
+        d.append(el('dt', '', k), el('dd', '', v));
+        return d;
+      }),
+    );
+  }
+
+  private renderEvents(): void {
+    const ul = this.el.events;
+    this.el.eventsHead.textContent = `Events (${this.events.length})`;
+    this.eventTimes = this.events.map((e) => e.t_ns);
+    this.eventItems = this.events.map((e, i) => {
+      const li = el('li', `event kind-${e.kind}`);
+      li.dataset.index = String(i);
+      li.dataset.kind = e.kind;
+      const b = button('', 'event-button');
+      const s = (e.t_ns - this.originNs) / 1e9;
+      b.append(el('span', 'event-time', formatClock(s)), el('span', `pill ev-${e.kind}`, e.kind), el('span', 'event-detail', e.detail ?? ''));
+      if (e.pose) b.title = `at x ${e.pose.x.toFixed(3)} m, y ${e.pose.y.toFixed(3)} m`;
+      b.addEventListener('click', () => this.seek(s));
+      li.append(b);
+      return li;
+    });
+    if (!this.events.length) ul.replaceChildren(el('li', 'hint', 'No events.'));
+    else ul.replaceChildren(...this.eventItems);
+    this.shownEvent = -2;
+  }
+
+  /** Highlights the newest event at or before the cursor. */
+  private markEvent(tNs: number): void {
+    const i = indexAtOrBefore(this.eventTimes, tNs + 1);
+    if (i === this.shownEvent) return;
+    this.eventItems[this.shownEvent]?.classList.remove('current');
+    this.eventItems[i]?.classList.add('current');
+    this.shownEvent = i;
+  }
+
+  private async download(): Promise<void> {
+    try {
+      const link = await this.api.sessionLink(this.id);
+      // The link carries no token: a signature good for a minute.
+      const a = document.createElement('a');
+      a.href = link.url;
+      a.download = `${this.id}.mcap`;
+      document.body.append(a);
+      a.click();
+      a.remove();
+    } catch (e) {
+      this.banners.set('download', 'error', `Download refused: ${(e as Error).message}`);
+    }
+  }
+
+  /** For the browser tests. */
+  debug() {
+    return {
+      time: () => this.time,
+      cursorNs: () => this.cursorNs,
+      overview: () => this.overview,
+      detail: () => this.detail,
+      merged: () => this.merged,
+      events: () => this.events,
+      summary: () => this.summary,
+      origin: () => this.originNs,
+      end: () => this.endS,
+      playing: () => this.clock.playing,
+      state: () => this.model.state,
+      traceLengths: () => this.model.traces.map((r) => r.length),
+      plots: () => this.plots,
+      path: () => this.path,
+      detailFetches: () => this.detailFetches,
+      lastDetailQuery: () => this.lastDetailQuery,
+      busy: () => this.busy,
+      seek: (s: number) => this.seek(s),
+      zoom: (r: { min: number; max: number } | null) => this.zoom(r),
+    };
+  }
+}
