@@ -137,10 +137,16 @@ struct FoxgloveChannels {
     buf: Vec<u8>,
 }
 
+/// The metadata record Foxglove reads a file's device from.
+pub const FOXGLOVE_METADATA_NAME: &str = "foxglove";
+/// Its key for the device's name (the robot id).
+pub const FOXGLOVE_DEVICE_NAME: &str = "deviceName";
+
 impl<W: Write + Seek> SessionWriter<W> {
     /// Starts a session of `robot` on `writer`: header, the `msmr.session` metadata record
-    /// (`metadata` plus `robot` and `proto_version`, which take precedence), and the three
-    /// channels with their schemas.
+    /// (`metadata` plus `robot` and `proto_version`, which take precedence), a `foxglove`
+    /// record naming the device (`deviceName`: the robot id), and the three channels with their
+    /// schemas.
     pub fn new(
         writer: W,
         robot: &RobotId,
@@ -168,6 +174,11 @@ impl<W: Write + Seek> SessionWriter<W> {
         mcap.write_metadata(&Metadata {
             name: SESSION_METADATA_NAME.to_owned(),
             metadata: entries,
+        })?;
+        // Foxglove names the device from this record, with no configuration.
+        mcap.write_metadata(&Metadata {
+            name: FOXGLOVE_METADATA_NAME.to_owned(),
+            metadata: BTreeMap::from([(FOXGLOVE_DEVICE_NAME.to_owned(), robot.to_string())]),
         })?;
 
         let mut session = Self {

@@ -91,3 +91,26 @@ pub fn zenoh_client_config(endpoint: &str) -> anyhow::Result<zenoh::Config> {
     set(&mut c, "scouting/multicast/enabled", "false")?;
     Ok(c)
 }
+
+/// Runs `pymcap-cli doctor` (from PyPI, installed by the test command) on an MCAP file: an
+/// independent check of the file's structure against the MCAP specification. Its report, or
+/// an error with it when the file fails.
+pub fn mcap_doctor(file: &Path) -> anyhow::Result<String> {
+    let out = Command::new("pymcap-cli")
+        .arg("doctor")
+        .arg(file)
+        .env("NO_COLOR", "1")
+        .env("COLUMNS", "200")
+        .output()?;
+    let report = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    anyhow::ensure!(
+        out.status.success() && report.contains("passed MCAP doctor"),
+        "pymcap-cli doctor {}: {report}",
+        file.display()
+    );
+    Ok(report)
+}

@@ -106,6 +106,7 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
     ensure!(status.success(), "msmr-server exited with {status}");
 
     let finished = python_reader("mcap_summary.py", &data.path().join(format!("{id}.mcap")))?;
+    msmr_tests::mcap_doctor(&data.path().join(format!("{id}.mcap")))?;
     for (topic, schema) in [
         ("/robot/sim-1/state", "msmr.RobotState"),
         ("/robot/sim-1/cmd", "msmr.DriveCommand"),

@@ -94,7 +94,8 @@ fn sim_writes_every_output_file() -> Result<()> {
             && svg.contains("stroke=\"red\"")
     );
 
-    // run.mcap through the official Python reader.
+    // run.mcap passes an independent structure check, and reads in the official Python reader.
+    msmr_tests::mcap_doctor(&dir.path().join("run.mcap"))?;
     let summary = Command::new("python3")
         .arg(workspace_root().join("tests/python/mcap_summary.py"))
         .arg(dir.path().join("run.mcap"))
