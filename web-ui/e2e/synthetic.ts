@@ -127,7 +127,7 @@ export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3): Sy
       asked_v: col(v),
       asked_omega: col(w),
       source: rowsIdx.map((r) => source[r]),
-      wheel: wheel.map(col),
+      wheel_right: wheel.map(col),
       wheel_left: wheel.map(col),
       wheel_cmd_right: wheel.map(col),
       wheel_cmd_left: wheel.map(col),

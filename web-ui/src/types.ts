@@ -196,7 +196,10 @@ export interface Track {
   asked_v: (number | null)[];
   asked_omega: (number | null)[];
   source: (string | null)[];
-  wheel: (number | null)[][];
+  /** Right wheel speed per module (the server names it `wheel_right`; `wheel` in the first
+   * description of the endpoint): read through `wheelRight()`. */
+  wheel_right?: (number | null)[][];
+  wheel?: (number | null)[][];
   wheel_left: (number | null)[][];
   wheel_cmd_right: (number | null)[][];
   wheel_cmd_left: (number | null)[][];

@@ -14,6 +14,7 @@ import {
   rowCount,
   runs,
   stepIndex,
+  wheelRight,
 } from '../src/review/columns';
 import { PlaybackClock } from '../src/review/clock';
 import { parseRoute, routePath } from '../src/review/route';
@@ -48,7 +49,7 @@ function track(n: number, t0 = 1_000_000_000, decimated = false, tag = 0): Track
     asked_v: t.map(() => 1),
     asked_omega: t.map(() => 0),
     source: t.map(() => 'teleop'),
-    wheel: [nul],
+    wheel_right: [nul],
     wheel_left: [nul],
     wheel_cmd_right: [nul],
     wheel_cmd_left: [nul],
@@ -127,6 +128,11 @@ describe('merging a detail window into the overview', () => {
     expect(m.from_ns).toBe(ov.from_ns);
     // The parts are not changed.
     expect(rowCount(ov)).toBe(100);
+  });
+  it('reads the right wheel under either name', () => {
+    expect(wheelRight({ wheel_right: [[1]] })).toEqual([[1]]);
+    expect(wheelRight({ wheel: [[2]] })).toEqual([[2]]);
+    expect(wheelRight({})).toEqual([]);
   });
   it('without a detail, the overview itself', () => {
     const ov = track(5);

@@ -15,10 +15,16 @@ const NESTED_COLUMNS = [
   'joint_desired',
   'joint_error',
   'wheel',
+  'wheel_right',
   'wheel_left',
   'wheel_cmd_right',
   'wheel_cmd_left',
 ] as const;
+
+/** Each module's right wheel speed column, whichever name the server gave it. */
+export function wheelRight(t: Pick<Track, 'wheel' | 'wheel_right'>): (number | null)[][] {
+  return t.wheel_right ?? t.wheel ?? [];
+}
 
 /** The track's rows; 0 for an empty or malformed track. */
 export function rowCount(t: Pick<Track, 't_ns'>): number {

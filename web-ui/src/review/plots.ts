@@ -9,7 +9,7 @@ import uPlot from 'uplot';
 import 'uplot/dist/uPlot.min.css';
 import type { SessionEvent, Track } from '../types';
 import { axisStyle, yRange } from '../view/joints';
-import { runs } from './columns';
+import { runs, wheelRight } from './columns';
 
 const DEG = 180 / Math.PI;
 const HEIGHT = 180;
@@ -93,8 +93,9 @@ export class ReviewPlots {
       sets.push([x, deg(track.joint_angle[j], n), deg(track.joint_desired?.[j], n), deg(track.joint_error?.[j], n)]);
     sets.push([x, same(track.asked_v, n), same(track.cmd_v, n)]);
     sets.push([x, same(track.asked_omega, n), same(track.cmd_omega, n)]);
+    const wheels = wheelRight(track);
     for (let m = 0; m < modules; m++)
-      sets.push([x, same(track.wheel?.[m], n), same(track.wheel_cmd_right?.[m], n), same(track.wheel_left?.[m], n), same(track.wheel_cmd_left?.[m], n)]);
+      sets.push([x, same(wheels[m], n), same(track.wheel_cmd_right?.[m], n), same(track.wheel_left?.[m], n), same(track.wheel_cmd_left?.[m], n)]);
     this.plots.forEach((p, k) => {
       p.u.batch(() => {
         p.u.setData(sets[k] as uPlot.AlignedData, false);
@@ -193,7 +194,7 @@ export class ReviewPlots {
     ];
     const scales: uPlot.Scales = { x: { time: false }, y: { auto: true, range: yRange(kind.startsWith('joint') ? 2 : 0.05) } };
     if (errAxis) {
-      axes.push({ ...axisStyle(), scale: 'err', side: 1, grid: { show: false }, space: 18, size: 58 });
+      axes.push({ ...axisStyle(), stroke: '#ffb000', scale: 'err', side: 1, grid: { show: false }, space: 18, size: 58 });
       scales.err = { auto: true, range: yRange(0.5) };
     }
     let downX = NaN;

@@ -6,7 +6,7 @@
 import { Ring } from '../ring';
 import { RobotModel } from '../robot';
 import type { JointState, ModuleState, Mode, RobotState, Track } from '../types';
-import { indexAtOrBefore, posesAt, rowCount } from './columns';
+import { indexAtOrBefore, posesAt, rowCount, wheelRight } from './columns';
 
 /** Trace rows per module: an overview (2000) plus the largest detail window (20,000). */
 export const REPLAY_TRACE_CAPACITY = 24_000;
@@ -69,7 +69,7 @@ export function stateAt(track: Track, i: number, tNs: number): RobotState {
     theta: p.theta,
     v: 0,
     omega: 0,
-    wheel: { right: num(track.wheel?.[m]?.[i]), left: num(track.wheel_left?.[m]?.[i]) },
+    wheel: { right: num(wheelRight(track)[m]?.[i]), left: num(track.wheel_left?.[m]?.[i]) },
     wheel_cmd: { right: num(track.wheel_cmd_right?.[m]?.[i]), left: num(track.wheel_cmd_left?.[m]?.[i]) },
   }));
   const joints: JointState[] = (track.joint_angle ?? []).map((col, j) => ({

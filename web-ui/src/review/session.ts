@@ -85,6 +85,10 @@ export class SessionView {
     reload: HTMLButtonElement;
   };
   private readonly onKey = (e: KeyboardEvent) => this.key(e);
+  /** Space must not also click the focused button on its keyup (play would toggle twice). */
+  private readonly onKeyUp = (e: KeyboardEvent) => {
+    if (e.code === 'Space' && (e.target as HTMLElement | null)?.tagName === 'BUTTON') e.preventDefault();
+  };
   private eventItems: HTMLElement[] = [];
   private eventTimes: number[] = [];
   private shownEvent = -2;
@@ -165,8 +169,10 @@ export class SessionView {
     const res = el('span', 'hint');
     res.id = 'resolution';
     const win = el('span', 'hint');
+    const around = button('±30 s', 'subtle', 'zoom the plots to a minute around the cursor, at full resolution');
+    around.id = 'zoom-around';
     const reset = button('Whole session', 'subtle hidden', 'zoom the plots out (or double-click a plot)');
-    transport.append(play, speed, prev, next, slider, time, mode, res, win, reset);
+    transport.append(play, speed, prev, next, slider, time, mode, around, res, win, reset);
 
     const plots = el('div', 'review-plots');
     plots.id = 'review-plots';
@@ -183,6 +189,10 @@ export class SessionView {
     next.addEventListener('click', () => void this.step(1));
     slider.addEventListener('input', () => this.seek(Number(slider.value)));
     reset.addEventListener('click', () => this.zoom(null));
+    around.addEventListener('click', () => {
+      const t = this.time;
+      this.zoom({ min: Math.max(0, t - 30), max: Math.min(this.endS, t + 30) });
+    });
     follow.addEventListener('click', () => {
       const on = !this.path?.follow;
       this.path?.setFollow(on);
@@ -193,6 +203,7 @@ export class SessionView {
     zin.addEventListener('click', () => this.path?.zoom(1.5));
     zout.addEventListener('click', () => this.path?.zoom(1 / 1.5));
     window.addEventListener('keydown', this.onKey);
+    window.addEventListener('keyup', this.onKeyUp);
   }
 
   /** After the root is in the document (the canvas needs a size). */
@@ -221,6 +232,7 @@ export class SessionView {
     cancelAnimationFrame(this.raf);
     this.path?.destroy();
     window.removeEventListener('keydown', this.onKey);
+    window.removeEventListener('keyup', this.onKeyUp);
     if (this.detailTimer) clearTimeout(this.detailTimer);
   }
 
