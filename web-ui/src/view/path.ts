@@ -226,12 +226,13 @@ export class PathView {
     if (front && this.follow) vp.centreOn(front.x, front.y);
     this.drawGrid();
     if (m) this.drawTraces(m);
-    this.drawMarks();
     this.drawPreview();
     if (m?.state) {
       this.drawChain(m);
       this.firstChainAt ??= performance.now();
     }
+    // Over the chain: a mark is made at the front module's centre, which covers it.
+    this.drawMarks();
     this.drawScaleBar();
     if (!m?.state) {
       ctx.fillStyle = '#333';
