@@ -697,6 +697,117 @@ pub fn visit_records(
     Ok(ReadEnd::Complete)
 }
 
+/// The metadata record a recovered file carries: when and from what it was recovered.
+pub const RECOVERED_METADATA_NAME: &str = "msmr.recovered";
+
+/// What [`recover`] kept of a file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Recovery {
+    /// Messages copied (every complete one).
+    pub messages: u64,
+    /// Log time of the last of them, ns.
+    pub last_log_time_ns: Option<u64>,
+    /// Whether the input broke off in a damaged record.
+    pub cut_off: bool,
+    /// Whether the original had a session-end record already.
+    pub had_end: bool,
+}
+
+/// Rewrites an unfinished MCAP file (a recording cut off by a crash: no summary, perhaps a
+/// chunk half written) from `input` into a finished one on `output`. Give it the file's
+/// [`complete_prefix`] only (a chunk cut off holds a placeholder length no reader should
+/// trust). It copies every complete schema,
+/// channel (with their ids), message and metadata record, compressed and chunked as a session
+/// log, then `extra` as a [`RECOVERED_METADATA_NAME`] record (with the counts) and, if the
+/// original had none, a [`SESSION_END_METADATA_NAME`] record (`reason`: `crash (recovered)`),
+/// then the summary and indexes.
+pub fn recover<W: Write + Seek>(
+    input: &mut impl Read,
+    output: W,
+    extra: &BTreeMap<String, String>,
+) -> Result<Recovery, LogError> {
+    let options = WriteOptions::new()
+        .compression(Some(Compression::Zstd))
+        .chunk_size(Some(CHUNK_SIZE_BYTES))
+        .compression_threads(0);
+    let mut writer = options.create(output)?;
+    let mut reader = LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(true),
+    );
+    let mut out = Recovery {
+        messages: 0,
+        last_log_time_ns: None,
+        cut_off: false,
+        had_end: false,
+    };
+    while let Some(event) = reader.next_event() {
+        let Ok(event) = event else {
+            out.cut_off = true;
+            break;
+        };
+        let (opcode, data) = match event {
+            LinearReadEvent::ReadRequest(n) => {
+                let read = input
+                    .read(reader.insert(n))
+                    .map_err(mcap::McapError::from)?;
+                reader.notify_read(read);
+                continue;
+            }
+            LinearReadEvent::Record { opcode, data } => (opcode, data),
+        };
+        let Ok(record) = mcap::parse_record(opcode, data) else {
+            out.cut_off = true;
+            break;
+        };
+        match record {
+            Record::Schema { header, data } => {
+                writer.add_schema_with_id(header.id, &header.name, &header.encoding, &data)?;
+            }
+            Record::Channel(c) => {
+                writer.add_channel_with_id(
+                    c.id,
+                    c.schema_id,
+                    &c.topic,
+                    &c.message_encoding,
+                    &c.metadata,
+                )?;
+            }
+            Record::Message { header, data } => {
+                writer.write_to_known_channel(&header, &data)?;
+                out.messages += 1;
+                out.last_log_time_ns = Some(header.log_time);
+            }
+            Record::Metadata(m) => {
+                out.had_end |= m.name == SESSION_END_METADATA_NAME;
+                writer.write_metadata(&m)?;
+            }
+            _ => {}
+        }
+    }
+    let mut note = extra.clone();
+    note.insert("messages".to_owned(), out.messages.to_string());
+    note.insert("cut_off".to_owned(), out.cut_off.to_string());
+    writer.write_metadata(&Metadata {
+        name: RECOVERED_METADATA_NAME.to_owned(),
+        metadata: note,
+    })?;
+    if !out.had_end {
+        let mut end = BTreeMap::from([(
+            METADATA_END_REASON.to_owned(),
+            "crash (recovered)".to_owned(),
+        )]);
+        if let Some(t) = out.last_log_time_ns {
+            end.insert(METADATA_END_NS.to_owned(), t.to_string());
+        }
+        writer.write_metadata(&Metadata {
+            name: SESSION_END_METADATA_NAME.to_owned(),
+            metadata: end,
+        })?;
+    }
+    writer.finish()?;
+    Ok(out)
+}
+
 /// The length of the longest prefix of an MCAP file that ends at a top-level record boundary
 /// (and the end magic, after a footer): what a reader can take of a file cut off by a crash,
 /// whose last chunk was being written and whose length field still holds its placeholder
@@ -738,6 +849,53 @@ pub fn complete_prefix(input: &mut (impl Read + Seek)) -> std::io::Result<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_crashed_recording_is_recovered_into_a_finished_file_with_every_complete_message() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("cut.mcap");
+        let robot = RobotId::new("r").expect("id");
+        let mut writer = SessionWriter::new(
+            std::io::BufWriter::new(File::create(&path).expect("file")),
+            &robot,
+            &BTreeMap::new(),
+        )
+        .expect("writer");
+        for seq in 1..=40 {
+            writer
+                .write_state(&state(&robot, seq), 1_000 + seq, 1_000 + seq)
+                .expect("state");
+        }
+        writer.flush().expect("flush");
+        drop(writer);
+        // What a crash leaves: the flushed records, then a chunk with its placeholder length.
+        let mut bytes = std::fs::read(&path).expect("read");
+        bytes.push(0x06);
+        bytes.extend_from_slice(&u64::MAX.to_le_bytes());
+        bytes.extend_from_slice(&[7; 64]);
+        let mut out = std::io::Cursor::new(Vec::new());
+        let extra = BTreeMap::from([("from".to_owned(), "cut.mcap".to_owned())]);
+        let prefix = complete_prefix(&mut std::io::Cursor::new(&bytes)).expect("prefix");
+        assert!(prefix < bytes.len() as u64);
+        let mut input = std::io::Cursor::new(&bytes).take(prefix);
+        let recovery = recover(&mut input, &mut out, &extra).expect("recovered");
+        assert!(!recovery.had_end);
+        let fixed = dir.path().join("fixed.mcap");
+        std::fs::write(&fixed, out.into_inner()).expect("write");
+        let info = read_session_file(&fixed).expect("readable");
+        assert!(info.finished, "a summary and indexes: {info:?}");
+        assert_eq!(info.messages, recovery.messages);
+        assert!(recovery.messages >= 40, "{}", recovery.messages);
+        assert_eq!(
+            info.session.get(METADATA_ROBOT).map(String::as_str),
+            Some("r")
+        );
+        let end = info.session_end.expect("an end record");
+        assert_eq!(
+            end.get(METADATA_END_REASON).map(String::as_str),
+            Some("crash (recovered)")
+        );
+    }
 
     #[test]
     fn a_file_cut_inside_a_record_is_taken_up_to_the_record_before() {

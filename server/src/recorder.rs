@@ -133,6 +133,9 @@ async fn start_writer(
                     for (path, why) in &report.skipped {
                         eprintln!("recorder: not indexing {}: {why}", path.display());
                     }
+                    for (path, what) in &report.recovered {
+                        eprintln!("recorder: {} was left unfinished: {what}", path.display());
+                    }
                 }
                 Err(e) => eprintln!("{e}"),
             }

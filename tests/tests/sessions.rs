@@ -152,7 +152,8 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record() -> Result<()> {
+async fn a_session_cut_off_by_sigkill_is_recovered_at_restart_with_every_complete_record()
+-> Result<()> {
     let data = tempfile::tempdir()?;
     let port = free_port()?;
     let base = format!("http://127.0.0.1:{port}");
@@ -197,7 +198,9 @@ async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record()
     // The kill loses what was still in the writer's buffer; a crash while the buffer was being
     // written out (or a power cut) leaves the open chunk's header with its placeholder length
     // and part of its data, as here.
-    let clean = std::fs::metadata(&file)?.len();
+    // (The kill itself may have cut the file inside a record: whatever the writer's buffer
+    // had handed to the file. The complete prefix is what can be kept.)
+    let clean = proto::log::complete_prefix(&mut std::fs::File::open(&file)?)?;
     let mut tail = vec![0x06u8];
     tail.extend_from_slice(&u64::MAX.to_le_bytes());
     tail.extend_from_slice(&[0x5a; 300]);
@@ -206,6 +209,14 @@ async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record()
         .open(&file)?
         .write_all(&tail)?;
     let on_disk = std::fs::metadata(&file)?.len();
+    // What the crash left readable, by the independent reader: the states to recover.
+    let before = data.path().join("before.mcap");
+    std::fs::write(&before, &std::fs::read(&file)?[..usize::try_from(clean)?])?;
+    let kept = python_reader("mcap_partial.py", &before)?;
+    let states = kept["counts"]["/robot/sim-1/state"]
+        .as_u64()
+        .context("states")?;
+    ensure!(states > 0, "{kept}");
 
     let _server = start()?;
     let until = Instant::now() + PATIENCE;
@@ -220,6 +231,10 @@ async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record()
         ensure!(Instant::now() < until, "the cut-off session is not listed");
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
+    // Rewritten into a finished file at start-up: summary, indexes, a note of the recovery.
+    let info = proto::log::read_session_file(&file)?;
+    ensure!(info.finished, "{info:?}");
+    msmr_tests::mcap_doctor(&file)?;
     let download = http
         .get(format!("{base}/api/sessions/{id}/mcap"))
         .bearer_auth(VIEWER)
@@ -228,23 +243,25 @@ async fn a_session_cut_off_by_sigkill_downloads_up_to_its_last_complete_record()
         .bytes()
         .await?;
     ensure!(
-        Some(download.len() as u64) == listed["bytes"].as_u64() && download.len() as u64 == clean,
-        "listed {listed}, downloaded {}, {clean} bytes before the cut-off chunk",
+        Some(download.len() as u64) == listed["bytes"].as_u64(),
+        "listed {listed}, downloaded {}",
         download.len()
     );
     let copy = data.path().join("download.mcap");
     std::fs::write(&copy, &download)?;
     let read = python_reader("mcap_partial.py", &copy)?;
+    ensure!(read["footer"] == true, "a finished file: {read}");
     ensure!(
-        read["ends_at_record_boundary"] == true,
-        "the download ends inside a record: {read}"
+        read["counts"]["/robot/sim-1/state"].as_u64() == Some(states),
+        "every complete state recovered: {read} vs {kept}"
     );
+    let recovered = python_reader("mcap_summary.py", &copy)?;
     ensure!(
-        read["counts"]["/robot/sim-1/state"].as_u64() > Some(0),
-        "{read}"
+        recovered.to_string().contains("msmr.recovered"),
+        "the recovery is noted in the metadata: {recovered}"
     );
     println!(
-        "cut-off session: {on_disk} bytes on disk, {} served, {read}",
+        "cut-off session: {on_disk} bytes on disk, {clean} complete, recovered into {}: {states} states",
         download.len()
     );
     Ok(())

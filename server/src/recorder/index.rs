@@ -196,11 +196,14 @@ pub struct ScanReport {
     pub indexed: usize,
     /// Files left out, with why.
     pub skipped: Vec<(PathBuf, String)>,
+    /// Unfinished files rewritten into finished ones, with what was kept and lost.
+    pub recovered: Vec<(PathBuf, String)>,
 }
 
 /// Indexes every session file already in `dir` (a `.mcap` whose stem is a session id):
-/// finished ones from their summary, interrupted ones by reading them through. Nothing in the
-/// directory is changed.
+/// finished ones from their summary; unfinished ones (the server was killed) are first
+/// recovered into finished files ([`recover_file`]), and if that fails, indexed by reading
+/// them through up to their last complete record.
 pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> {
     let mut report = ScanReport::default();
     for entry in std::fs::read_dir(dir)? {
@@ -217,20 +220,35 @@ pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> 
             report.skipped.push((path, "not a session id".into()));
             continue;
         };
-        let indexed = log::read_session_file(&path)
-            .map_err(|e| e.to_string())
-            .and_then(|file| {
-                // A file cut off by a crash is served up to its last complete record, so that
-                // readers end cleanly instead of on the placeholder length of a chunk.
-                let bytes = if file.finished {
-                    std::fs::metadata(&path).map_err(|e| e.to_string())?.len()
-                } else {
-                    std::fs::File::open(&path)
-                        .and_then(|mut f| log::complete_prefix(&mut f))
-                        .map_err(|e| e.to_string())?
-                };
-                from_file(id, path.clone(), bytes, &file)
-            });
+        let read = log::read_session_file(&path).map_err(|e| e.to_string());
+        let read = match read {
+            Ok(file) if !file.finished => match recover_file(&path) {
+                Ok((recovered, what)) => {
+                    report.recovered.push((path.clone(), what));
+                    Ok(recovered)
+                }
+                Err(why) => {
+                    report.recovered.push((
+                        path.clone(),
+                        format!("not recovered ({why}); served as it is"),
+                    ));
+                    Ok(file)
+                }
+            },
+            other => other,
+        };
+        let indexed = read.and_then(|file| {
+            // A file cut off by a crash is served up to its last complete record, so that
+            // readers end cleanly instead of on the placeholder length of a chunk.
+            let bytes = if file.finished {
+                std::fs::metadata(&path).map_err(|e| e.to_string())?.len()
+            } else {
+                std::fs::File::open(&path)
+                    .and_then(|mut f| log::complete_prefix(&mut f))
+                    .map_err(|e| e.to_string())?
+            };
+            from_file(id, path.clone(), bytes, &file)
+        });
         match indexed {
             Ok(info) => {
                 sessions.insert(info);
@@ -240,6 +258,68 @@ pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> 
         }
     }
     Ok(report)
+}
+
+/// Rewrites the unfinished session file at `path` into a finished one (summary, indexes, an
+/// `msmr.recovered` record saying when, from how many bytes, and how many were lost), keeping
+/// every complete record. The original is replaced only once the recovered file has been read
+/// back whole; until then it stays as it was. The new file's description and a line on what
+/// was kept.
+pub fn recover_file(path: &Path) -> Result<(log::SessionFileInfo, String), String> {
+    use std::io::{Read, Seek};
+    let fail = |what: &str, e: &dyn std::fmt::Display| format!("{what}: {e}");
+    let mut original = std::fs::File::open(path).map_err(|e| fail("open", &e))?;
+    let len = original.metadata().map_err(|e| fail("size", &e))?.len();
+    let prefix = log::complete_prefix(&mut original).map_err(|e| fail("scan", &e))?;
+    original
+        .seek(std::io::SeekFrom::Start(0))
+        .map_err(|e| fail("seek", &e))?;
+    let recovering = path.with_extension("mcap.recovering");
+    let extra = BTreeMap::from([
+        ("from_bytes".to_owned(), len.to_string()),
+        ("lost_bytes".to_owned(), (len - prefix).to_string()),
+        (
+            "recovered_ns".to_owned(),
+            crate::command::now_ns().to_string(),
+        ),
+    ]);
+    let written = std::fs::File::create(&recovering)
+        .map_err(|e| fail("create", &e))
+        .and_then(|out| {
+            log::recover(
+                &mut original.take(prefix),
+                std::io::BufWriter::new(out),
+                &extra,
+            )
+            .map_err(|e| fail("rewrite", &e))
+        });
+    let checked = written.and_then(|recovery| {
+        let info = log::read_session_file(&recovering).map_err(|e| fail("read back", &e))?;
+        if info.finished && info.messages == recovery.messages {
+            Ok((info, recovery))
+        } else {
+            Err(format!(
+                "read back {} of {} messages",
+                info.messages, recovery.messages
+            ))
+        }
+    });
+    match checked {
+        Ok((info, recovery)) => {
+            std::fs::rename(&recovering, path).map_err(|e| fail("replace", &e))?;
+            Ok((
+                info,
+                format!(
+                    "recovered {} messages, up to {} of {len} bytes",
+                    recovery.messages, prefix
+                ),
+            ))
+        }
+        Err(why) => {
+            let _ = std::fs::remove_file(&recovering);
+            Err(why)
+        }
+    }
 }
 
 /// The index entry of a file that is no longer being recorded. The recorder's metadata gives
