@@ -193,6 +193,8 @@ struct Digest {
     /// The front and last module's centres, thinned to [`SVG_STEP_M`].
     front_path: Vec<(f64, f64)>,
     rear_path: Vec<(f64, f64)>,
+    /// Times the robot entered each mode (e-stops, faults, watchdog stops), from its states.
+    entered: BTreeMap<String, u64>,
     /// Per joint: largest |angle|, sum of squared errors, largest |error|, samples.
     joints: Vec<(f64, f64, f64, u64)>,
     xtrack: crate::review::CrossTrack,
@@ -244,6 +246,15 @@ pub struct Summary {
     pub commands: BTreeMap<String, u64>,
     /// Events by kind (lease changes included).
     pub events: BTreeMap<String, u64>,
+    /// Times the robot entered e-stop, from its states (one per stop, however many events
+    /// it made).
+    pub estops: u64,
+    /// Times it entered fault.
+    pub faults: u64,
+    /// Times its watchdog stopped it.
+    pub watchdog_stops: u64,
+    /// Marks made.
+    pub marks: u64,
     /// Each joint's figures.
     pub joints: Vec<JointSummary>,
     /// The rear module's largest cross-track error against the front's path while moving, m
@@ -316,6 +327,9 @@ impl Digest {
 
     fn add_state(&mut self, state: RobotState) {
         self.states += 1;
+        if self.last.as_ref().is_none_or(|p| p.mode != state.mode) {
+            *self.entered.entry(state.mode.to_string()).or_default() += 1;
+        }
         self.first_stamp_ns.get_or_insert(state.stamp_ns);
         if let Some(previous) = &self.last {
             let dt_s = state.stamp_ns.saturating_sub(previous.stamp_ns) as f64 * 1e-9;
@@ -390,6 +404,10 @@ impl Digest {
             },
             commands: self.commands.clone(),
             events: self.events.clone(),
+            estops: self.entered.get("estop").copied().unwrap_or(0),
+            faults: self.entered.get("fault").copied().unwrap_or(0),
+            watchdog_stops: self.entered.get("watchdog").copied().unwrap_or(0),
+            marks: self.events.get("mark").copied().unwrap_or(0),
             joints: self
                 .joints
                 .iter()

@@ -131,8 +131,8 @@ describe('review page, real server', () => {
       const cells = await row.locator('td').allTextContents();
       console.log(`list row: ${cells.join(' | ')}`);
       expect(cells[3]).toMatch(/\d/);
-      // One e-stop and its release: the server's summary counts every event of kind estop (4 here).
-      expect(Number(cells[6])).toBeGreaterThanOrEqual(1);
+      // One e-stop (however many events it made: engaged, latched, the mode change, released).
+      expect(cells[6]).toBe('1');
       expect(cells[8]).toBe('1');
     }
     // The filter by robot.

@@ -165,6 +165,10 @@ export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3): Sy
     rear_xtrack_mean_m: 0.005,
     commands: { teleop: 1000, api: 1000 },
     events: { estop: 1, fault: 0, mark: 2, lease: 0 },
+    estops: 1,
+    faults: 0,
+    watchdog_stops: 0,
+    marks: 2,
   };
   return { id, robot, startNs, rows: n, track, summary, events };
 }

@@ -171,6 +171,11 @@ export interface SessionStats {
   rear_xtrack_mean_m: number | null;
   commands: Record<string, number>;
   events: Record<string, number>;
+  /** Times the robot entered e-stop, fault, and was stopped by its watchdog (from its states). */
+  estops: number;
+  faults: number;
+  watchdog_stops: number;
+  marks: number;
 }
 
 /** `GET /api/sessions/{id}/track`: columns, every array as long as t_ns. */

@@ -140,7 +140,7 @@ export class SessionList {
     const startTd = el('td');
     startTd.append(a);
     const dur = sum?.duration_s ?? (s.end_ns !== null ? (s.end_ns - s.start_ns) / 1e9 : (Date.now() * 1e6 - s.start_ns) / 1e9);
-    const ev = (k: string) => (sum ? String(sum.events?.[k] ?? 0) : '…');
+    const count = (n: number | undefined) => (sum ? String(n ?? 0) : '…');
     const cells: (string | HTMLElement)[] = [
       s.robot,
       startTd,
@@ -148,9 +148,9 @@ export class SessionList {
       sum ? formatMetres(sum.front_distance_m) : '…',
       sum ? formatMetres(sum.rear_xtrack_max_m, 3) : '…',
       sum ? formatMetres(sum.rear_xtrack_mean_m, 3) : '…',
-      ev('estop'),
-      ev('fault'),
-      ev('mark'),
+      count(sum?.estops),
+      count(sum?.faults),
+      count(sum?.marks),
       formatBytes(s.bytes),
     ];
     for (const c of cells) {
@@ -162,7 +162,7 @@ export class SessionList {
     tr.append(state);
     const failed = this.summaries.get(s.id)?.failed;
     if (failed) tr.title = failed;
-    if (sum && (sum.events?.estop ?? 0) > 0) tr.classList.add('had-estop');
+    if (sum && sum.estops > 0) tr.classList.add('had-estop');
     tr.addEventListener('click', (e) => {
       if ((e.target as HTMLElement).closest('a')) return;
       this.open(s.id);
