@@ -239,7 +239,8 @@ pub async fn start(
         },
         body_timeout: Duration::from_millis(config.http.body_timeout_ms),
         link_key: api::LinkKey::generate()?,
-        summaries: api::SummaryCache::default(),
+        summaries: api::SummaryCache::new(4096),
+        overviews: api::OverviewCache::new(64),
         server_events: events.clone(),
         sessions: sessions.clone(),
     };

@@ -21,7 +21,9 @@ pub use command::{
     PreviewPoint,
 };
 pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
-pub use sessions::{DownloadLink, LinkKey, SessionReview, SessionSummary, SummaryCache};
+pub use sessions::{
+    DownloadLink, LinkKey, OverviewCache, ReviewCache, SessionReview, SessionSummary, SummaryCache,
+};
 
 use crate::auth::TokenTable;
 use crate::command::Commander;
@@ -66,6 +68,8 @@ pub struct AppState {
     pub link_key: sessions::LinkKey,
     /// Summaries of finished sessions, once read.
     pub summaries: sessions::SummaryCache,
+    /// Overview tracks of finished sessions, once read.
+    pub overviews: sessions::OverviewCache,
     /// Events the server itself makes (lease changes), for the session logs.
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.

@@ -386,11 +386,24 @@ pub(super) async fn session_track(
     caller.require(Role::Viewer)?;
     let info = session_file(&state.sessions, &session_id).await?;
     let points = window.max_points.unwrap_or(crate::review::DEFAULT_POINTS);
+    // The overview of a finished session (what the review page opens with) is read once.
+    let overview = !info.recording()
+        && window.from_ns.is_none()
+        && window.to_ns.is_none()
+        && points == crate::review::DEFAULT_POINTS;
+    if overview && let Some(track) = state.overviews.get(&info.id, info.bytes) {
+        return Ok(axum::Json((*track).clone()));
+    }
     let path = info.path.clone();
     let track = off_runtime(move || {
         crate::review::track(&path, window.from_ns, window.to_ns, points).map_err(|e| e.to_string())
     })
     .await?;
+    if overview {
+        state
+            .overviews
+            .put(&info.id, info.bytes, std::sync::Arc::new(track.clone()));
+    }
     Ok(axum::Json(track))
 }
 
@@ -421,33 +434,41 @@ pub(super) async fn session_events(
     Ok(axum::Json(events))
 }
 
-/// Summaries of finished sessions, kept once read (a finished file does not change).
-#[derive(Debug, Clone, Default)]
-pub struct SummaryCache {
-    entries:
-        std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (u64, SessionReview)>>>,
+/// Answers about finished sessions, kept once computed (a finished file does not change; the
+/// file's size is part of the key, so a file rewritten by recovery is read again).
+#[derive(Debug, Clone)]
+pub struct ReviewCache<T> {
+    entries: std::sync::Arc<std::sync::Mutex<std::collections::HashMap<(String, u64), T>>>,
+    capacity: usize,
 }
 
-impl SummaryCache {
-    /// Most summaries kept; beyond it the cache starts over.
-    const CAPACITY: usize = 4096;
-
-    fn get(&self, id: &str, bytes: u64) -> Option<SessionReview> {
-        let entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
-        entries
-            .get(id)
-            .filter(|(b, _)| *b == bytes)
-            .map(|(_, r)| r.clone())
+impl<T: Clone> ReviewCache<T> {
+    /// A cache of at most `capacity` answers (beyond it, it starts over).
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            entries: Default::default(),
+            capacity,
+        }
     }
 
-    fn put(&self, id: &str, bytes: u64, review: SessionReview) {
+    fn get(&self, id: &str, bytes: u64) -> Option<T> {
+        let entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        entries.get(&(id.to_owned(), bytes)).cloned()
+    }
+
+    fn put(&self, id: &str, bytes: u64, value: T) {
         let mut entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
-        if entries.len() >= Self::CAPACITY {
+        if entries.len() >= self.capacity {
             entries.clear();
         }
-        entries.insert(id.to_owned(), (bytes, review));
+        entries.insert((id.to_owned(), bytes), value);
     }
 }
+
+/// Summaries of finished sessions.
+pub type SummaryCache = ReviewCache<SessionReview>;
+/// Overview tracks (whole session, default size) of finished sessions, shared as they are.
+pub type OverviewCache = ReviewCache<std::sync::Arc<crate::review::Track>>;
 
 /// Seconds since the Unix epoch, now.
 fn now_s() -> u64 {
