@@ -190,10 +190,7 @@ async fn main() -> Result<()> {
                 "{} of {needed}",
                 recovery.messages
             );
-            Ok(
-                usize::try_from(std::fs::metadata(dir.path().join("fixed.mcap"))?.len())
-                    .context("size")?,
-            )
+            usize::try_from(std::fs::metadata(dir.path().join("fixed.mcap"))?.len()).context("size")
         },
     )?;
     Ok(())
