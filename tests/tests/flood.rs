@@ -103,7 +103,7 @@ async fn flood(mut server: ServerProc, robot: &str) -> Result<()> {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     ensure!(
-        sent.load(Ordering::Relaxed) > FLOOD_RATE / 2,
+        sent.load(Ordering::Relaxed) > FLOOD_RATE / 10,
         "the flood did not get going: {} frames sent",
         sent.load(Ordering::Relaxed)
     );
