@@ -950,22 +950,13 @@ async fn gains_change_only_while_nobody_else_drives_and_are_logged() -> Result<(
     );
     ensure!(put(OPERATOR).await?.0 == 200, "the holder tunes");
     ensure!(put(ADMIN).await?.0 == 200, "an admin tunes");
-    let dir = server
-        .data_dir
-        .as_ref()
-        .map(|d| d.path().to_path_buf())
-        .context("data dir")?;
-    let _dir = server.stop_keeping_data().await?;
-    let mut changes = Vec::new();
-    for file in std::fs::read_dir(&dir)? {
-        let (_, events) = common::topics(&std::fs::read(file?.path())?)?;
-        changes.extend(
-            events
-                .into_iter()
-                .filter(|e| e["kind"] == "gains")
-                .filter_map(|e| e["detail"].as_str().map(str::to_owned)),
-        );
-    }
+    let changes: Vec<String> = server
+        .stop_and_read_events()
+        .await?
+        .into_iter()
+        .filter(|e| e["kind"] == "gains")
+        .filter_map(|e| e["detail"].as_str().map(str::to_owned))
+        .collect();
     for who in ["operator-2", "operator-1", "admin-1"] {
         ensure!(
             changes.iter().any(|d| d.contains(&format!("set by {who}"))),
@@ -999,17 +990,12 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
         .post("/api/robots/nobody/mark", OPERATOR, json!({}))
         .await?;
     ensure!(status == 404);
-    let dir = server
-        .data_dir
-        .as_ref()
-        .map(|d| d.path().to_path_buf())
-        .context("data dir")?;
-    let _dir = server.stop_keeping_data().await?;
-    let mut marks = Vec::new();
-    for file in std::fs::read_dir(&dir)? {
-        let (_, events) = common::topics(&std::fs::read(file?.path())?)?;
-        marks.extend(events.into_iter().filter(|e| e["kind"] == "mark"));
-    }
+    let marks: Vec<Value> = server
+        .stop_and_read_events()
+        .await?
+        .into_iter()
+        .filter(|e| e["kind"] == "mark")
+        .collect();
     ensure!(marks.len() == 2, "{marks:?}");
     let first = &marks[0];
     ensure!(

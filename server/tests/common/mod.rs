@@ -185,6 +185,21 @@ impl TestServer {
         Ok(data)
     }
 
+    /// Stops the server (its session files are finished) and reads every event of every
+    /// session file it wrote.
+    pub async fn stop_and_read_events(self) -> Result<Vec<serde_json::Value>> {
+        let data = self
+            .stop_keeping_data()
+            .await?
+            .context("a server of `start`")?;
+        let mut all = Vec::new();
+        for file in std::fs::read_dir(data.path())? {
+            let (_, events) = topics(&std::fs::read(file?.path())?)?;
+            all.extend(events);
+        }
+        Ok(all)
+    }
+
     pub async fn stop(self) -> Result<()> {
         self.shutdown.cancel();
         tokio::time::timeout(Duration::from_secs(10), self.running)
