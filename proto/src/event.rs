@@ -35,13 +35,15 @@ pub enum EventKind {
     Shutdown,
     /// `"mark"`: an operator marked a place ("weld crack here"), at the front module's pose.
     Mark,
+    /// `"mission"`: an operator started or ended a mission (a named stretch of recording).
+    Mission,
     /// Any other kind, kept verbatim.
     Other(String),
 }
 
 impl EventKind {
     /// The kinds this version knows, in a fixed order.
-    pub const KNOWN: [EventKind; 9] = [
+    pub const KNOWN: [EventKind; 10] = [
         EventKind::Watchdog,
         EventKind::Estop,
         EventKind::Fault,
@@ -51,6 +53,7 @@ impl EventKind {
         EventKind::Gains,
         EventKind::Shutdown,
         EventKind::Mark,
+        EventKind::Mission,
     ];
 
     /// The wire name, e.g. `"bad_input"`.
@@ -65,6 +68,7 @@ impl EventKind {
             EventKind::Gains => "gains",
             EventKind::Shutdown => "shutdown",
             EventKind::Mark => "mark",
+            EventKind::Mission => "mission",
             EventKind::Other(kind) => kind,
         }
     }
@@ -225,6 +229,48 @@ impl MarkRequest {
 
 impl_message!(MarkRequest, "msmr.MarkRequest");
 
+/// The body of `POST /api/robots/{id}/mission`: the name of the mission to start (its session
+/// files carry it, and their ids its letters and digits).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct MissionStart {
+    /// One line, 1 to [`MissionStart::NAME_MAX_CHARS`] characters once trimmed, e.g.
+    /// `"Hull port side, frames 30-40"`.
+    pub name: String,
+}
+
+impl MissionStart {
+    /// The longest name, characters.
+    pub const NAME_MAX_CHARS: usize = 80;
+
+    /// The name without the spaces around it.
+    pub fn trimmed(&self) -> &str {
+        self.name.trim()
+    }
+
+    /// A name that is not blank, within its length, without control characters.
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        let invalid = |reason| {
+            Err(ProtoError::Invalid {
+                field: "name".to_owned(),
+                reason,
+            })
+        };
+        let name = self.trimmed();
+        if name.is_empty() {
+            return invalid("a mission needs a name");
+        }
+        if name.chars().count() > Self::NAME_MAX_CHARS {
+            return invalid("at most 80 characters");
+        }
+        if name.chars().any(char::is_control) {
+            return invalid("no control characters (one line of text)");
+        }
+        Ok(())
+    }
+}
+
+impl_message!(MissionStart, "msmr.MissionStart");
+
 impl_message!(Event, "msmr.Event");
 
 #[cfg(test)]
@@ -236,6 +282,17 @@ mod tests {
         for kind in EventKind::KNOWN {
             assert_eq!(EventKind::from_name(kind.as_str()), kind);
         }
+    }
+
+    #[test]
+    fn mission_names_are_one_trimmed_line_within_their_length() {
+        let named = |name: &str| MissionStart { name: name.into() };
+        assert!(named("  Hull port side  ").validate().is_ok());
+        assert_eq!(named("  Hull port side  ").trimmed(), "Hull port side");
+        assert!(named("   ").validate().is_err());
+        assert!(named("two\nlines").validate().is_err());
+        assert!(named(&"x".repeat(81)).validate().is_err());
+        assert!(named(&"é".repeat(80)).validate().is_ok());
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! MSMR's shared formats: every message, key expression, JSON Schema and the MCAP session
-//! layout of `../shared/INTERFACE.md`, defined once for the robot agent, the server and the
+//! layout of `docs/interface.md`, defined once for the robot agent, the server and the
 //! log tools. No I/O except writing session files.
 //!
 //! Map:
@@ -40,7 +40,7 @@ pub mod schema;
 pub mod state;
 
 pub use command::{DriveCommand, EstopRequest, Gains, PreviewRequest, Source};
-pub use event::{Event, EventKind, EventPose, MarkRequest};
+pub use event::{Event, EventKind, EventPose, MarkRequest, MissionStart};
 pub use info::{Geometry, Limits, RobotInfo};
 pub use keys::{RobotId, RobotIdError};
 pub use message::{MAX_PAYLOAD_BYTES, Message, ProtoError, parse_json};

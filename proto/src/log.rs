@@ -44,6 +44,16 @@ pub const METADATA_SESSION_ID: &str = "session_id";
 /// Metadata key (of `msmr.session`) holding when a recorder opened the session, ns since the
 /// Unix epoch.
 pub const METADATA_START_NS: &str = "start_ns";
+/// Metadata key (of `msmr.session`) holding the name of the mission the session belongs to, if
+/// an operator started one (`POST /api/robots/{id}/mission`).
+pub const METADATA_MISSION: &str = "mission";
+/// Metadata key (of `msmr.session`) holding the file's place in its chain (`1` for the first):
+/// a session split by size or duration, or cut by the robot going offline during a mission,
+/// goes on in a new file with the next number.
+pub const METADATA_PART: &str = "part";
+/// Metadata key (of `msmr.session`) holding the session id of the file this one continues
+/// (absent for the first of a chain).
+pub const METADATA_PREVIOUS: &str = "previous";
 /// Metadata key (of `msmr.session_end`) holding when the session ended, ns since the Unix epoch.
 pub const METADATA_END_NS: &str = "end_ns";
 /// Metadata key (of `msmr.session_end`) holding why it ended, e.g. `offline` or `shutdown`.

@@ -1,5 +1,8 @@
-//! The golden JSON of `INTERFACE.md` decodes into the types and re-encodes to the same value,
-//! and payloads that break the contract are refused with the right error.
+//! The golden JSON of `docs/interface.md` decodes into the types and re-encodes to the same
+//! value, and payloads that break the contract are refused with the right error.
+//!
+//! The examples are read from the document itself (its fenced blocks named `json <name>`), so
+//! the document and the code cannot drift apart.
 
 use proto::keys::ROBOT_ID_MAX_LEN;
 use proto::{
@@ -11,48 +14,67 @@ use serde_json::error::Category;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-// Copied verbatim from INTERFACE.md.
-const DRIVE_COMMAND: &str =
-    r#"{"v": 0.08, "omega": 0.16, "seq": 17, "source": "teleop", "sent_ns": 1765700000000000000}"#;
+/// The public contract.
+const INTERFACE: &str = include_str!("../../docs/interface.md");
 
-const ROBOT_STATE: &str = r#"{
-  "robot": "crawler-1", "seq": 1234, "stamp_ns": 1765700000012345678,
-  "mode": "teleop",
-  "modules": [
-    {"x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.08, "omega": 0.0,
-     "wheel": {"right": 1.57, "left": 1.57}},
-    {"x": -0.258, "y": 0.0, "theta": 0.0, "v": 0.08, "omega": 0.0,
-     "wheel": {"right": 1.57, "left": 1.57}}
-  ],
-  "joints": [{"angle": 0.0, "desired": 0.0, "error": 0.0}],
-  "cmd": {"v": 0.08, "omega": 0.0},
-  "last_cmd": {"seq": 17, "source": "teleop", "sent_ns": 1765700000000000000,
-               "received_ns": 1765700000000300000, "applied_ns": 1765700000000400000}
-}"#;
+/// The names of the golden blocks the tests below use.
+const GOLDEN_NAMES: [&str; 6] = [
+    "drive-command",
+    "robot-state",
+    "estop",
+    "gains",
+    "event",
+    "robot-info",
+];
 
-const ESTOP: &str = r#"{"engage": true, "source": "..."}"#;
-
-const GAINS: &str = r#"{"kp": 0.35, "ki": 5e-05, "kd": 0.0}"#;
-
-// The contract gives the Event only as a pattern:
-// {"robot": "crawler-1", "stamp_ns": ..., "kind": "watchdog" | "estop" | "fault" | "mode" | ..., "detail": "..."}
-// with `...` for the stamp replaced by a number and each listed kind tried in turn.
-const EVENT_KINDS: [&str; 4] = ["watchdog", "estop", "fault", "mode"];
-
-fn event_json(kind: &str) -> String {
-    format!(
-        r#"{{"robot": "crawler-1", "stamp_ns": 1765700000012345678, "kind": "{kind}", "detail": "..."}}"#
-    )
+/// The body of the fenced block of `docs/interface.md` whose info string is `json {name}`.
+/// Panics, saying which, when there is no such block, more than one, or it is not closed.
+fn golden(name: &str) -> &'static str {
+    let fence = format!("\n```json {name}\n");
+    let mut found = INTERFACE.match_indices(fence.as_str());
+    let (at, _) = found
+        .next()
+        .unwrap_or_else(|| panic!("docs/interface.md has no fenced block named `json {name}`"));
+    assert!(
+        found.next().is_none(),
+        "docs/interface.md has more than one fenced block named `json {name}`"
+    );
+    let rest = &INTERFACE[at + fence.len()..];
+    if rest.starts_with("```") {
+        return "";
+    }
+    let end = rest.find("\n```").unwrap_or_else(|| {
+        panic!("the fenced block `json {name}` of docs/interface.md is not closed")
+    });
+    &rest[..end]
 }
 
-// The contract lists RobotInfo's fields without an example; values are the paper's Table 1.
-const ROBOT_INFO: &str = r#"{
-  "robot": "crawler-1", "modules": 2,
-  "geometry": {"d1": 0.1303, "d2": 0.1278, "w": 0.2692, "r_w": 0.0508},
-  "gains": {"kp": 0.35, "ki": 5e-05, "kd": 0.0},
-  "limits": {"v_max": 0.3, "joint_max": 0.7853981633974483, "watchdog_ms": 250},
-  "control_hz": 100.0, "state_hz": 50.0, "version": "0.1.0"
-}"#;
+// The contract gave the Event only as a pattern:
+// {"robot": "crawler-1", "stamp_ns": ..., "kind": "watchdog" | "estop" | "fault" | "mode" | ..., "detail": "..."}
+// The document's concrete example is tried with each listed kind in turn.
+const EVENT_KINDS: [&str; 4] = ["watchdog", "estop", "fault", "mode"];
+
+/// The document's Event example with its `kind` replaced by `kind`.
+fn event_json(kind: &str) -> Result<String, serde_json::Error> {
+    let mut value: Value = serde_json::from_str(golden("event"))?;
+    value["kind"] = Value::from(kind);
+    Ok(value.to_string())
+}
+
+#[test]
+fn every_golden_block_is_a_json_object() -> TestResult {
+    for name in GOLDEN_NAMES {
+        let value: Value = serde_json::from_str(golden(name))?;
+        assert!(value.is_object(), "`json {name}` is not a JSON object");
+    }
+    Ok(())
+}
+
+#[test]
+#[should_panic(expected = "no fenced block named `json no-such-example`")]
+fn a_missing_golden_block_is_named() {
+    golden("no-such-example");
+}
 
 /// Decodes `json` as `T`, re-encodes it, and checks that the JSON value is unchanged and that
 /// the re-encoded bytes decode to the same message.
@@ -73,7 +95,7 @@ fn round_trip<T: Message + PartialEq + std::fmt::Debug>(
 
 #[test]
 fn drive_command_example_round_trips() -> TestResult {
-    let cmd: DriveCommand = round_trip(DRIVE_COMMAND)?;
+    let cmd: DriveCommand = round_trip(golden("drive-command"))?;
     assert_eq!(cmd.seq, Some(17));
     assert_eq!(cmd.source, Source::Teleop);
     assert_eq!(cmd.sent_ns, Some(1_765_700_000_000_000_000));
@@ -82,7 +104,7 @@ fn drive_command_example_round_trips() -> TestResult {
 
 #[test]
 fn robot_state_example_round_trips() -> TestResult {
-    let state: RobotState = round_trip(ROBOT_STATE)?;
+    let state: RobotState = round_trip(golden("robot-state"))?;
     assert_eq!(state.robot.as_str(), "crawler-1");
     assert_eq!(state.mode, Mode::Teleop);
     assert_eq!(state.modules.len(), 2);
@@ -95,7 +117,7 @@ fn robot_state_example_round_trips() -> TestResult {
 
 #[test]
 fn robot_state_with_null_last_cmd_round_trips() -> TestResult {
-    let mut value: Value = serde_json::from_str(ROBOT_STATE)?;
+    let mut value: Value = serde_json::from_str(golden("robot-state"))?;
     value["last_cmd"] = Value::Null;
     let state: RobotState = round_trip(&value.to_string())?;
     assert_eq!(state.last_cmd, None);
@@ -104,7 +126,7 @@ fn robot_state_with_null_last_cmd_round_trips() -> TestResult {
 
 #[test]
 fn estop_example_round_trips() -> TestResult {
-    let req: EstopRequest = round_trip(ESTOP)?;
+    let req: EstopRequest = round_trip(golden("estop"))?;
     assert!(req.engage);
     assert_eq!(req.source, "...");
     Ok(())
@@ -112,7 +134,7 @@ fn estop_example_round_trips() -> TestResult {
 
 #[test]
 fn gains_example_round_trips() -> TestResult {
-    let gains: Gains = round_trip(GAINS)?;
+    let gains: Gains = round_trip(golden("gains"))?;
     assert_eq!(
         gains,
         Gains {
@@ -127,7 +149,7 @@ fn gains_example_round_trips() -> TestResult {
 #[test]
 fn event_examples_round_trip() -> TestResult {
     for kind in EVENT_KINDS {
-        let event: Event = round_trip(&event_json(kind))?;
+        let event: Event = round_trip(&event_json(kind)?)?;
         assert_eq!(event.kind.as_str(), kind);
         assert!(
             !matches!(event.kind, EventKind::Other(_)),
@@ -139,14 +161,14 @@ fn event_examples_round_trip() -> TestResult {
 
 #[test]
 fn event_of_a_newer_kind_round_trips() -> TestResult {
-    let event: Event = round_trip(&event_json("battery_low"))?;
+    let event: Event = round_trip(&event_json("battery_low")?)?;
     assert_eq!(event.kind, EventKind::Other("battery_low".to_owned()));
     Ok(())
 }
 
 #[test]
 fn robot_info_round_trips() -> TestResult {
-    let info: RobotInfo = round_trip(ROBOT_INFO)?;
+    let info: RobotInfo = round_trip(golden("robot-info"))?;
     assert_eq!(info.limits.watchdog_ms, 250);
     assert_eq!(info.modules, 2);
     Ok(())
@@ -154,7 +176,7 @@ fn robot_info_round_trips() -> TestResult {
 
 #[test]
 fn additions_are_omitted_when_absent_and_kept_when_present() -> TestResult {
-    let mut state = RobotState::from_json(ROBOT_STATE.as_bytes())?;
+    let mut state = RobotState::from_json(golden("robot-state").as_bytes())?;
     state.joints[0].terms = Some(proto::PidTerms {
         p: 0.1,
         i: 0.2,
@@ -196,7 +218,7 @@ fn invalid_robot_ids_are_refused_with_their_reason() {
 
 #[test]
 fn invalid_robot_id_inside_a_message_is_refused() -> TestResult {
-    let json = ROBOT_STATE.replace("crawler-1", "Crawler");
+    let json = golden("robot-state").replace("crawler-1", "Crawler");
     let err = RobotState::from_json(json.as_bytes());
     assert!(matches!(err, Err(ProtoError::Json(ref e)) if e.classify() == Category::Data));
     let err = serde_json::from_str::<RobotId>(r#""a/b""#);
@@ -259,14 +281,14 @@ fn unknown_source_is_a_data_error() {
 #[test]
 fn oversized_payload_is_refused_before_parsing() {
     // Valid JSON padded with whitespace past the limit: refused for its size alone.
-    let payload = format!("{}{}", DRIVE_COMMAND, " ".repeat(MAX_PAYLOAD_BYTES));
+    let payload = format!("{}{}", golden("drive-command"), " ".repeat(MAX_PAYLOAD_BYTES));
     let len = payload.len();
     assert!(matches!(
         DriveCommand::from_json(payload.as_bytes()),
         Err(ProtoError::Oversized { len: l, max: MAX_PAYLOAD_BYTES }) if l == len
     ));
     assert!(matches!(
-        parse_json::<DriveCommand>(DRIVE_COMMAND.as_bytes(), 10),
+        parse_json::<DriveCommand>(golden("drive-command").as_bytes(), 10),
         Err(ProtoError::Oversized { max: 10, .. })
     ));
 }
@@ -285,7 +307,7 @@ fn malformed_json_is_a_syntax_error() {
 
 #[test]
 fn unknown_mode_is_a_data_error() {
-    let json = ROBOT_STATE.replace(r#""mode": "teleop""#, r#""mode": "sleeping""#);
+    let json = golden("robot-state").replace(r#""mode": "teleop""#, r#""mode": "sleeping""#);
     assert_eq!(json_category::<RobotState>(&json), Some(Category::Data));
 }
 
@@ -304,7 +326,7 @@ fn negative_gain_is_invalid() {
 
 #[test]
 fn non_finite_numbers_built_in_code_are_refused_on_output() -> TestResult {
-    let mut state = RobotState::from_json(ROBOT_STATE.as_bytes())?;
+    let mut state = RobotState::from_json(golden("robot-state").as_bytes())?;
     state.cmd.omega = f64::NAN;
     assert!(
         matches!(state.to_json(), Err(ProtoError::Invalid { ref field, .. }) if field == "cmd.omega")
@@ -314,12 +336,12 @@ fn non_finite_numbers_built_in_code_are_refused_on_output() -> TestResult {
 
 #[test]
 fn robot_info_with_invalid_values_is_refused() -> TestResult {
-    let mut value: Value = serde_json::from_str(ROBOT_INFO)?;
+    let mut value: Value = serde_json::from_str(golden("robot-info"))?;
     value["gains"]["ki"] = (-1.0).into();
     let err = RobotInfo::from_json(value.to_string().as_bytes());
     assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "gains.ki"));
 
-    let mut value: Value = serde_json::from_str(ROBOT_INFO)?;
+    let mut value: Value = serde_json::from_str(golden("robot-info"))?;
     value["geometry"]["r_w"] = 0.0.into();
     let err = RobotInfo::from_json(value.to_string().as_bytes());
     assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "geometry.r_w"));

@@ -89,6 +89,21 @@ impl Default for HttpSettings {
     }
 }
 
+/// Smallest size a session may be split at, bytes: a few chunks, so a split file is never a
+/// sliver.
+pub const SPLIT_BYTES_MIN: u64 = 1024 * 1024;
+
+/// How session files are cut, besides one per robot per stretch online and per mission.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderSettings {
+    /// Goes on in a new file (the next part) once a file has this many bytes, at least
+    /// [`SPLIT_BYTES_MIN`]. `None`: no split by size.
+    pub split_bytes: Option<u64>,
+    /// Goes on in a new file once a file covers this many seconds. `None`: no split by time.
+    pub split_duration_s: Option<u64>,
+}
+
 /// Everything `msmr-server` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -114,6 +129,8 @@ pub struct ServerConfig {
     pub allowed_origins: Vec<String>,
     /// HTTP timeouts, caps and host names.
     pub http: HttpSettings,
+    /// How session files are split.
+    pub recorder: RecorderSettings,
 }
 
 impl Default for ServerConfig {
@@ -129,6 +146,7 @@ impl Default for ServerConfig {
             prefix: proto::keys::DEFAULT_PREFIX.into(),
             allowed_origins: Vec::new(),
             http: HttpSettings::default(),
+            recorder: RecorderSettings::default(),
         }
     }
 }
@@ -235,6 +253,20 @@ impl ServerConfig {
                     .into(),
             ));
         }
+        if self
+            .recorder
+            .split_bytes
+            .is_some_and(|b| b < SPLIT_BYTES_MIN)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "recorder.split_bytes must be at least {SPLIT_BYTES_MIN} (1 MiB)"
+            )));
+        }
+        if self.recorder.split_duration_s == Some(0) {
+            return Err(ConfigError::Invalid(
+                "recorder.split_duration_s must be positive (leave it out for no split)".into(),
+            ));
+        }
         if self.lease_ms == 0 {
             return Err(ConfigError::Invalid("lease_ms must be positive".into()));
         }
@@ -299,6 +331,14 @@ mod tests {
         capped.validate().expect("a positive cap");
         let bad: ServerConfig = toml::from_str("[limits]\nv_max = -0.1\n").expect("parses");
         assert!(bad.validate().is_err());
+        let split: ServerConfig =
+            toml::from_str("[recorder]\nsplit_bytes = 104857600\nsplit_duration_s = 600\n")
+                .expect("valid");
+        assert_eq!(split.recorder.split_bytes, Some(100 * 1024 * 1024));
+        split.validate().expect("valid split settings");
+        let sliver: ServerConfig =
+            toml::from_str("[recorder]\nsplit_bytes = 1000\n").expect("parses");
+        assert!(sliver.validate().is_err(), "a 1000-byte split is refused");
     }
 
     #[test]

@@ -169,11 +169,14 @@ pub async fn start(
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);
     let sessions = recorder::Sessions::default();
+    let (missions, mission_inbox) = recorder::Missions::new();
     let recording = recorder::run(
         session.clone(),
         keys,
         config.data_dir.clone(),
+        config.recorder,
         events.subscribe(),
+        mission_inbox,
         sessions.clone(),
         logged.clone(),
     );
@@ -243,6 +246,7 @@ pub async fn start(
         overviews: api::OverviewCache::new(64),
         server_events: events.clone(),
         sessions: sessions.clone(),
+        missions,
     };
     let app = api::app(state.clone());
     let reserve = api::reserve_app(state);

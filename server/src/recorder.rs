@@ -12,15 +12,20 @@
 //! A session opens when the robot's liveliness token appears (or its first message arrives)
 //! and is finished (end metadata, summary, indexes) when the token goes away and at shutdown.
 //! Files are flushed every [`FLUSH_PERIOD`], so a download of a file being recorded has every
-//! message up to the last flush.
+//! message up to the last flush, and a server killed at any moment loses at most that much.
+//! Files are also cut where an operator starts or ends a [`mission`], and where a file reaches
+//! the split size or duration of [`RecorderSettings`].
 
 pub mod index;
+pub mod mission;
 mod writer;
 
-pub use index::{RecorderStats, SessionInfo, Sessions, is_session_id};
+pub use index::{RecorderStats, RecordingFailure, SessionInfo, Sessions, is_session_id};
+pub use mission::{MissionAnswer, MissionChange, MissionError, MissionInbox, Missions};
 pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 
 use proto::keys::{KeySpace, Topic};
+use crate::config::RecorderSettings;
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
 use robot_agent::inbox::drop_oldest;
 use std::path::PathBuf;
@@ -31,8 +36,9 @@ use writer::{Record, Writer};
 use zenoh::Session;
 use zenoh::sample::{Sample, SampleKind};
 
-/// How often open files are flushed (and their listed size updated).
-pub const FLUSH_PERIOD: Duration = Duration::from_secs(1);
+/// How often open files are flushed (and their listed size updated): the most a server killed
+/// at a random moment loses, besides what was still queued for the writer.
+pub const FLUSH_PERIOD: Duration = Duration::from_millis(500);
 /// Messages of one kind the recorder may fall behind Zenoh by before it loses the oldest.
 const DATA_INBOX: usize = 8192;
 /// Records the writer thread may be behind by: about 40 s of one robot's 50 Hz state, or 4 s
@@ -45,8 +51,11 @@ pub enum RecorderError {
     /// Zenoh refused a subscription.
     #[error("recorder: zenoh: {0}")]
     Zenoh(String),
-    /// The data directory cannot be created or listed.
-    #[error("recorder: data directory {path}: {source}")]
+    /// The data directory cannot be created, listed or written.
+    #[error(
+        "recorder: cannot record session logs in {path}: {source}. Check that the directory \
+         is writable and has free space, or choose another with --data-dir"
+    )]
     DataDir {
         /// The directory.
         path: String,
@@ -61,22 +70,29 @@ pub enum RecorderError {
 /// Records every robot's sessions into `data_dir` until `shutdown` fires, then finishes every
 /// open file before returning. `server_events` carries events the server makes itself (lease
 /// changes); each goes to the event topic of the robot it names. `sessions` is filled with the
-/// files already in `data_dir` before anything new is recorded.
+/// files already in `data_dir` before anything new is recorded. `missions` brings the
+/// operators' mission requests.
+#[allow(clippy::too_many_arguments)] // each is one of the recorder's inputs, named at the call
 pub async fn run(
     session: Session,
     keys: KeySpace,
     data_dir: PathBuf,
+    settings: RecorderSettings,
     mut server_events: broadcast::Receiver<Event>,
+    mut missions: MissionInbox,
     sessions: Sessions,
     shutdown: CancellationToken,
 ) -> Result<(), RecorderError> {
-    let thread = start_writer(data_dir, sessions.clone()).await?;
+    let thread = start_writer(data_dir, settings, sessions.clone()).await?;
     let queue = thread.queue.clone();
     let recorded = follow(
         &session,
         &keys,
         &queue,
-        &mut server_events,
+        Inputs {
+            server_events: &mut server_events,
+            missions: &mut missions.0,
+        },
         &sessions,
         &shutdown,
     )
@@ -113,6 +129,7 @@ impl WriterThread {
 /// once the index is complete, so no new session can take an existing file's id.
 async fn start_writer(
     data_dir: PathBuf,
+    settings: RecorderSettings,
     sessions: Sessions,
 ) -> Result<WriterThread, RecorderError> {
     let (queue, records) = mpsc::channel(QUEUE_CAPACITY);
@@ -125,6 +142,7 @@ async fn start_writer(
                 source,
             };
             let indexed = std::fs::create_dir_all(&data_dir)
+                .and_then(|()| probe_writable(&data_dir))
                 .and_then(|()| index::scan_dir(&data_dir, &sessions))
                 .map_err(dir_error);
             let ok = indexed.is_ok();
@@ -143,7 +161,7 @@ async fn start_writer(
             // The receiver only goes away if `run` was dropped mid-start; nothing to tell then.
             let _unheard = ready_tx.send(indexed.map(|_| ()));
             if ok {
-                Writer::new(data_dir, sessions).run(records);
+                Writer::new(data_dir, sessions, settings).run(records);
             }
         })
         .map_err(|e| RecorderError::Thread(e.to_string()))?;
@@ -160,6 +178,27 @@ async fn start_writer(
             .err()
             .unwrap_or_else(|| RecorderError::Thread("stopped before indexing".into()))),
     }
+}
+
+/// Creates, writes, syncs and removes a file in `dir`: a directory that cannot take a session
+/// file fails here, at start-up, rather than at the first robot.
+fn probe_writable(dir: &std::path::Path) -> std::io::Result<()> {
+    use std::io::Write;
+    let probe = dir.join(".msmr-write-probe");
+    let written = std::fs::File::create(&probe).and_then(|mut f| {
+        f.write_all(b"msmr")?;
+        f.sync_all()
+    });
+    let removed = std::fs::remove_file(&probe);
+    written.and(removed)
+}
+
+/// What the recorder hears besides Zenoh.
+struct Inputs<'a> {
+    /// Events the server makes itself.
+    server_events: &'a mut broadcast::Receiver<Event>,
+    /// Operators' mission requests.
+    missions: &'a mut mpsc::Receiver<mission::MissionRequest>,
 }
 
 /// Log times in the order messages arrive: the system clock, but never earlier than the last
@@ -181,10 +220,14 @@ async fn follow(
     session: &Session,
     keys: &KeySpace,
     queue: &mpsc::Sender<Record>,
-    server_events: &mut broadcast::Receiver<Event>,
+    inputs: Inputs<'_>,
     sessions: &Sessions,
     shutdown: &CancellationToken,
 ) -> Result<(), RecorderError> {
+    let Inputs {
+        server_events,
+        missions,
+    } = inputs;
     let zerr = |e: zenoh::Error| RecorderError::Zenoh(e.to_string());
     // Data subscribers first, then liveliness with history: a robot already online is seen
     // as a put at once, and none of its messages after that is missed.
@@ -222,6 +265,7 @@ async fn follow(
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut clock = LogClock::default();
     let mut server_events_open = true;
+    let mut missions_open = true;
     let stats = sessions.stats();
     loop {
         let record = tokio::select! {
@@ -242,7 +286,7 @@ async fn follow(
                     stats.dropped.fetch_add(lost_now, std::sync::atomic::Ordering::Relaxed);
                     eprintln!("recorder: fell behind Zenoh; {lost_now} messages not recorded");
                 }
-                Some(Record::Flush)
+                Some(Record::Flush { at_ns: robot_agent::runtime::now_ns() })
             }
             sample = alive.recv() => {
                 let Some(sample) = sample else { return Ok(()) };
@@ -260,6 +304,13 @@ async fn follow(
                 let Some(sample) = sample else { return Ok(()) };
                 data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
             }
+            request = missions.recv(), if missions_open => match request {
+                Some(request) => Some(Record::Mission(request)),
+                None => {
+                    missions_open = false;
+                    None
+                }
+            },
             event = server_events.recv(), if server_events_open => match event {
                 Ok(event) => Some(Record::ServerEvent {
                     event,

@@ -12,7 +12,7 @@
 use crate::error::ApiError;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
-use proto::{DriveCommand, Gains, MarkRequest, Message, PreviewRequest};
+use proto::{DriveCommand, Gains, MarkRequest, Message, MissionStart, PreviewRequest};
 use serde_json::Value;
 
 /// Largest request body, bytes. Every body of the contract is well under 1 KiB.
@@ -38,6 +38,10 @@ impl Body for PreviewRequest {
 
 impl Body for MarkRequest {
     const FIELDS: &'static [&'static str] = &["note"];
+}
+
+impl Body for MissionStart {
+    const FIELDS: &'static [&'static str] = &["name"];
 }
 
 /// Decodes `bytes` as a `T`, strictly (see the module docs).

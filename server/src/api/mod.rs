@@ -6,10 +6,12 @@
 //! - [`body`]: strict JSON bodies with one error per kind of mistake.
 //! - [`guard`]: what every request must pass first (host, sizes, origin).
 //! - [`sessions`]: the session logs (`GET /api/sessions`, `GET /api/sessions/{id}/mcap`).
+//! - [`mission`]: missions, named stretches of a robot's recording.
 
 pub mod body;
 mod command;
 pub mod guard;
+mod mission;
 mod robots;
 mod sessions;
 mod socket;
@@ -20,7 +22,7 @@ pub use command::{
     ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased, MarkMade, Preview,
     PreviewPoint,
 };
-pub use robots::{EstopView, LeaseView, RobotSummary, Whoami};
+pub use robots::{EstopView, LeaseView, RecorderView, RobotSummary, Whoami};
 pub use sessions::{
     DownloadLink, LinkKey, OverviewCache, ReviewCache, SessionReview, SessionSummary, SummaryCache,
 };
@@ -74,6 +76,8 @@ pub struct AppState {
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.
     pub sessions: crate::recorder::Sessions,
+    /// The recorder's missions.
+    pub missions: crate::recorder::Missions,
 }
 
 impl FromRef<AppState> for Arc<TokenTable> {
@@ -131,6 +135,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(command::delete_lease))
         .routes(routes!(command::post_mark))
         .routes(routes!(command::post_preview))
+        .routes(routes!(mission::post_mission, mission::delete_mission))
         .routes(routes!(telemetry::telemetry))
         .routes(routes!(teleop::teleop))
         .routes(routes!(sessions::list_sessions))

@@ -224,13 +224,81 @@ pub(super) async fn whoami(caller: Caller) -> Json<Whoami> {
 }
 
 /// What the server has done since start-up.
-#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ServerStats {
     /// The telemetry fan-out.
     pub telemetry: crate::fanout::FanoutStats,
     /// WebSockets (teleop and telemetry) open now, counted until each has finished closing
     /// (a teleop socket's stop included).
     pub sockets: usize,
+    /// The session recorder.
+    pub recorder: RecorderView,
+}
+
+/// The session recorder's state: whether every robot online is being recorded, and what it
+/// lost or refused since start-up.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct RecorderView {
+    /// `"ok"`, or `"failing"` while some robot's messages cannot be written (a full or
+    /// unwritable data directory; driving is not affected).
+    pub status: &'static str,
+    /// One line for people: what is wrong and what to do, or that all is well.
+    pub line: String,
+    /// The robots not being recorded now.
+    pub failures: Vec<RobotRecordingFailure>,
+    /// Session files being written now.
+    pub recording: usize,
+    /// Messages dropped because the writer was behind.
+    pub dropped: u64,
+    /// Payloads refused (not decodable, or naming another robot than their key).
+    pub bad_payloads: u64,
+    /// Files that could not be created, written or finished.
+    pub write_errors: u64,
+}
+
+/// One robot whose recording is failing.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct RobotRecordingFailure {
+    /// The robot.
+    pub robot: String,
+    /// Since when, and why.
+    #[serde(flatten)]
+    pub failure: crate::recorder::RecordingFailure,
+}
+
+impl RecorderView {
+    fn of(sessions: &crate::recorder::Sessions) -> Self {
+        use std::sync::atomic::Ordering::Relaxed;
+        let stats = sessions.stats();
+        let failures: Vec<RobotRecordingFailure> = stats
+            .failures()
+            .into_iter()
+            .map(|(robot, failure)| RobotRecordingFailure {
+                robot: robot.to_string(),
+                failure,
+            })
+            .collect();
+        let recording = sessions.list().iter().filter(|s| s.recording()).count();
+        let line = match failures.first() {
+            None => format!("recording: {recording} session files open"),
+            Some(first) => format!(
+                "recording FAILING for {} robot(s) ({}: {}); driving is not affected. Free \
+                 space in the data directory or fix its permissions",
+                failures.len(),
+                first.robot,
+                first.failure.error
+            ),
+        };
+        Self {
+            status: if failures.is_empty() { "ok" } else { "failing" },
+            line,
+            failures,
+            recording,
+            dropped: stats.dropped.load(Relaxed),
+            bad_payloads: stats.bad_payloads.load(Relaxed),
+            write_errors: stats.write_errors.load(Relaxed),
+        }
+    }
 }
 
 /// Counters of the server: telemetry viewers, frames delivered and frames slow viewers lost,
@@ -253,5 +321,6 @@ pub(super) async fn stats(
     Ok(Json(ServerStats {
         telemetry: state.fanout.stats(),
         sockets: state.sockets.len(),
+        recorder: RecorderView::of(&state.sessions),
     }))
 }

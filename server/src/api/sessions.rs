@@ -104,6 +104,13 @@ pub struct SessionSummary {
     pub bytes: u64,
     /// Messages in it, on every channel.
     pub messages: u64,
+    /// The mission it belongs to (`POST /api/robots/{id}/mission`), or `null`.
+    pub mission: Option<String>,
+    /// Its place in its chain, from 1: a session split by size or duration, or cut by the robot
+    /// going offline during a mission, goes on in the next part.
+    pub part: u32,
+    /// The session it continues (the previous part), or `null` for the first.
+    pub previous: Option<String>,
 }
 
 impl From<SessionInfo> for SessionSummary {
@@ -115,6 +122,9 @@ impl From<SessionInfo> for SessionSummary {
             end_ns: info.end_ns,
             bytes: info.bytes,
             messages: info.messages,
+            mission: info.mission,
+            part: info.part,
+            previous: info.previous,
         }
     }
 }

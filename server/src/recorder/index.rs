@@ -30,6 +30,13 @@ pub struct SessionInfo {
     pub bytes: u64,
     /// Messages in those bytes, on every channel.
     pub messages: u64,
+    /// The mission the session belongs to, if one was running.
+    pub mission: Option<String>,
+    /// The file's place in its chain, from 1: a session split by size or duration, or cut by
+    /// the robot going offline during a mission, goes on in the next part.
+    pub part: u32,
+    /// The session this one continues (the previous part), if any.
+    pub previous: Option<String>,
     /// Where the file is.
     #[serde(skip)]
     pub path: PathBuf,
@@ -54,11 +61,58 @@ pub struct RecorderStats {
     pub late: AtomicU64,
     /// Files that could not be created, written or finished.
     pub write_errors: AtomicU64,
+    /// Robots whose recording is failing now, and since when.
+    failures: std::sync::Mutex<BTreeMap<RobotId, RecordingFailure>>,
+}
+
+/// A robot whose messages are not being recorded: its file could not be created or written
+/// (a full or unwritable data directory).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+pub struct RecordingFailure {
+    /// When it began, ns since the Unix epoch.
+    pub since_ns: u64,
+    /// The latest error, in words.
+    pub error: String,
 }
 
 impl RecorderStats {
     pub(crate) fn count(counter: &AtomicU64) -> u64 {
         counter.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    fn failing(&self) -> std::sync::MutexGuard<'_, BTreeMap<RobotId, RecordingFailure>> {
+        // A poisoned lock only means a panic mid-update of plain data; keep going.
+        self.failures.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Notes that `robot`'s recording failed at `at_ns` (keeping when the failure began).
+    pub(crate) fn fail(&self, robot: &RobotId, at_ns: u64, error: &str) {
+        let mut failing = self.failing();
+        let failure = failing
+            .entry(robot.clone())
+            .or_insert_with(|| RecordingFailure {
+                since_ns: at_ns,
+                error: String::new(),
+            });
+        error.clone_into(&mut failure.error);
+    }
+
+    /// Notes that `robot` is recorded again; the failure it had, if any.
+    pub(crate) fn recovered(&self, robot: &RobotId) -> Option<RecordingFailure> {
+        self.failing().remove(robot)
+    }
+
+    /// The failure of `robot`'s recording now, if any.
+    pub fn failure(&self, robot: &RobotId) -> Option<RecordingFailure> {
+        self.failing().get(robot).cloned()
+    }
+
+    /// Every robot whose recording is failing now.
+    pub fn failures(&self) -> Vec<(RobotId, RecordingFailure)> {
+        self.failing()
+            .iter()
+            .map(|(r, f)| (r.clone(), f.clone()))
+            .collect()
     }
 }
 
@@ -146,10 +200,24 @@ pub fn is_session_id(id: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
-/// A new session id for `robot` starting at `start_ns`: `{robot}-{YYYYMMDDTHHMMSSZ}`, or with
-/// `-2`, `-3`, ... appended while `taken` says the id is in use.
-pub fn session_id(robot: &RobotId, start_ns: u64, taken: impl Fn(&str) -> bool) -> String {
-    let base = format!("{robot}-{}", utc_stamp(start_ns));
+/// A new session id for `robot` starting at `start_ns`: `{robot}-{YYYYMMDDTHHMMSSZ}`, then
+/// the slug of the mission's name if one runs (as long as it fits), or with `-2`, `-3`, ...
+/// appended while `taken` says the id is in use.
+pub fn session_id(
+    robot: &RobotId,
+    start_ns: u64,
+    mission: Option<&str>,
+    taken: impl Fn(&str) -> bool,
+) -> String {
+    /// Room kept for a `-N` suffix.
+    const SUFFIX_ROOM: usize = 4;
+    let mut base = format!("{robot}-{}", utc_stamp(start_ns));
+    let room = SESSION_ID_MAX_LEN.saturating_sub(base.len() + 1 + SUFFIX_ROOM);
+    let slug = mission.map(|name| super::mission::slug(name, room.min(40)));
+    if let Some(slug) = slug.filter(|s| !s.is_empty()) {
+        base.push('-');
+        base.push_str(&slug);
+    }
     if !taken(&base) {
         return base;
     }
@@ -348,6 +416,7 @@ fn from_file(
         .or(last_ns)
         .unwrap_or(start_ns)
         .max(start_ns);
+    let text = |key: &str| file.session.get(key).filter(|v| !v.is_empty()).cloned();
     Ok(SessionInfo {
         id,
         robot,
@@ -355,6 +424,11 @@ fn from_file(
         end_ns: Some(end_ns),
         bytes,
         messages: file.messages,
+        mission: text(log::METADATA_MISSION),
+        part: text(log::METADATA_PART)
+            .and_then(|p| p.parse().ok())
+            .unwrap_or(1),
+        previous: text(log::METADATA_PREVIOUS).filter(|p| is_session_id(p)),
         path,
     })
 }
@@ -382,13 +456,20 @@ mod tests {
     fn ids_get_a_suffix_while_taken_and_are_url_and_file_safe() {
         let r = robot("sim-1");
         let t = 1_765_700_000_000_000_000;
-        assert_eq!(session_id(&r, t, |_| false), "sim-1-20251214T081320Z");
+        assert_eq!(session_id(&r, t, None, |_| false), "sim-1-20251214T081320Z");
         let taken = ["sim-1-20251214T081320Z", "sim-1-20251214T081320Z-2"];
-        let id = session_id(&r, t, |c| taken.contains(&c));
+        let id = session_id(&r, t, None, |c| taken.contains(&c));
         assert_eq!(id, "sim-1-20251214T081320Z-3");
         assert!(is_session_id(&id));
-        let longest = session_id(&robot(&"a".repeat(64)), t, |_| false);
+        let named = session_id(&r, t, Some("Hull, port side"), |_| false);
+        assert_eq!(named, "sim-1-20251214T081320Z-hull-port-side");
+        let long_robot = robot(&"a".repeat(64));
+        let longest = session_id(&long_robot, t, None, |_| false);
         assert!(is_session_id(&longest), "{longest}");
+        let long_mission = "m".repeat(80);
+        let taken = |c: &str| !c.ends_with("-9");
+        let longest = session_id(&long_robot, t, Some(&long_mission), taken);
+        assert!(is_session_id(&longest) && longest.ends_with("-9"), "{longest}");
     }
 
     #[test]
@@ -418,6 +499,9 @@ mod tests {
             end_ns: None,
             bytes: 0,
             messages: 0,
+            mission: None,
+            part: 1,
+            previous: None,
             path: PathBuf::from(format!("{id}.mcap")),
         };
         sessions.insert(entry("b", 1));

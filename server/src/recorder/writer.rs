@@ -1,11 +1,14 @@
 //! The recorder's writer thread: owns every open session file, decodes and writes what the
-//! async side hands it, flushes on its ticks and finishes files when robots leave.
+//! async side hands it, flushes on its ticks, finishes files when robots leave, and cuts them
+//! where a mission starts or ends or a file reaches its split size or duration.
 
 use super::index::{self, RecorderStats, SessionInfo, Sessions};
+use super::mission::{MissionAnswer, MissionChange, MissionError, MissionRequest};
+use crate::config::RecorderSettings;
 use proto::foxglove::ModuleShape;
 use proto::keys::Topic;
 use proto::log::{self, LogError, SessionWriter};
-use proto::{DriveCommand, Event, Message, RobotId, RobotState};
+use proto::{DriveCommand, Event, EventKind, Message, RobotId, RobotState};
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::BufWriter;
@@ -39,8 +42,10 @@ pub(super) enum Record {
     },
     /// An event the server made (a lease change), received at `log_ns`.
     ServerEvent { event: Event, log_ns: u64 },
-    /// Time to flush every open file and publish its size.
-    Flush,
+    /// Time to flush every open file, publish its size, and split the files that are due.
+    Flush { at_ns: u64 },
+    /// An operator starts or ends a mission.
+    Mission(MissionRequest),
     /// Finish every file and stop.
     Shutdown { at_ns: u64 },
 }
@@ -51,12 +56,46 @@ struct OpenSession {
     log: SessionWriter<BufWriter<File>>,
     /// The same file, to read its length after a flush.
     file: File,
+    start_ns: u64,
+    lineage: Lineage,
+}
+
+/// Where a file stands in its chain of parts.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Lineage {
+    mission: Option<String>,
+    /// From 1.
+    part: u32,
+    previous: Option<String>,
+}
+
+impl Lineage {
+    /// The next part after the file `id` of this lineage.
+    fn after(&self, id: &str) -> Self {
+        Self {
+            mission: self.mission.clone(),
+            part: self.part.saturating_add(1),
+            previous: Some(id.to_owned()),
+        }
+    }
+}
+
+/// A robot's running mission.
+#[derive(Debug)]
+struct Mission {
+    name: String,
+    /// The last part opened (0 before the first).
+    part: u32,
+    /// The last file of the mission.
+    last: Option<String>,
 }
 
 /// The writer thread's state.
 pub(super) struct Writer {
     data_dir: PathBuf,
     sessions: Sessions,
+    settings: RecorderSettings,
+    missions: BTreeMap<RobotId, Mission>,
     shape: ModuleShape,
     open: BTreeMap<RobotId, OpenSession>,
     /// When each robot's last session closed because it went offline.
@@ -66,10 +105,12 @@ pub(super) struct Writer {
 }
 
 impl Writer {
-    pub(super) fn new(data_dir: PathBuf, sessions: Sessions) -> Self {
+    pub(super) fn new(data_dir: PathBuf, sessions: Sessions, settings: RecorderSettings) -> Self {
         Self {
             data_dir,
             sessions,
+            settings,
+            missions: BTreeMap::new(),
             shape: ModuleShape::default(),
             open: BTreeMap::new(),
             closed_ns: BTreeMap::new(),
@@ -119,7 +160,11 @@ impl Writer {
                     self.after_write(&robot, written, log_ns);
                 }
             }
-            Record::Flush => self.flush_all(),
+            Record::Flush { at_ns } => {
+                self.flush_all();
+                self.split_due(at_ns);
+            }
+            Record::Mission(request) => self.mission(request),
             Record::Shutdown { at_ns } => self.close_all(at_ns, "shutdown"),
         }
     }
@@ -177,6 +222,8 @@ impl Writer {
             Ok(()) => {}
             Err(LogError::Mcap(e)) => {
                 RecorderStats::count(&self.stats().write_errors);
+                self.stats()
+                    .fail(robot, at_ns, &format!("writing its file failed: {e}"));
                 eprintln!("recorder: writing the session of {robot} failed, closing it: {e}");
                 self.close(robot, at_ns, "write error");
                 self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
@@ -194,28 +241,219 @@ impl Writer {
             if self.retry_ns.get(robot).is_some_and(|&t| at_ns < t) {
                 return None;
             }
-            match self.open_session(robot, at_ns) {
-                Ok(open) => {
-                    self.retry_ns.remove(robot);
-                    self.open.insert(robot.clone(), open);
-                }
-                Err(e) => {
-                    RecorderStats::count(&self.stats().write_errors);
-                    eprintln!("recorder: cannot start a session of {robot}: {e}");
-                    self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
-                    return None;
-                }
-            }
+            let lineage = match self.missions.get(robot) {
+                Some(mission) => Lineage {
+                    mission: Some(mission.name.clone()),
+                    part: mission.part.saturating_add(1),
+                    previous: mission.last.clone(),
+                },
+                None => Lineage {
+                    mission: None,
+                    part: 1,
+                    previous: None,
+                },
+            };
+            self.start(robot, at_ns, lineage)?;
         }
         self.open.get_mut(robot)
     }
 
-    fn open_session(&self, robot: &RobotId, start_ns: u64) -> Result<OpenSession, OpenError> {
+    /// Opens the robot's next file (none may be open), counting and remembering a failure;
+    /// after one, says in the new file what was missed.
+    fn start(&mut self, robot: &RobotId, at_ns: u64, lineage: Lineage) -> Option<()> {
+        match self.open_session(robot, at_ns, lineage) {
+            Ok(mut open) => {
+                self.retry_ns.remove(robot);
+                if let Some(mission) = self.missions.get_mut(robot)
+                    && open.lineage.mission.as_deref() == Some(mission.name.as_str())
+                {
+                    mission.part = open.lineage.part;
+                    mission.last = Some(open.id.clone());
+                }
+                if let Some(failure) = self.stats().recovered(robot) {
+                    let lost_s = at_ns.saturating_sub(failure.since_ns) as f64 / 1e9;
+                    let event = Event::new(
+                        robot.clone(),
+                        at_ns,
+                        EventKind::Fault,
+                        format!(
+                            "recording of {robot} failed for {lost_s:.1} s ({}); what arrived \
+                             meanwhile is in no file",
+                            failure.error
+                        ),
+                    );
+                    // A failure to write this fails the next message too; nothing more to do.
+                    let _ = open.log.write_event(&event, at_ns, at_ns);
+                }
+                self.open.insert(robot.clone(), open);
+                Some(())
+            }
+            Err(e) => {
+                RecorderStats::count(&self.stats().write_errors);
+                self.stats().fail(robot, at_ns, &e.to_string());
+                eprintln!("recorder: cannot start a session of {robot}: {e}");
+                self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
+                None
+            }
+        }
+    }
+
+    /// Starts or ends a mission and answers the request.
+    fn mission(&mut self, request: MissionRequest) {
+        let MissionRequest {
+            robot,
+            change,
+            by,
+            at_ns,
+            reply,
+        } = request;
+        let answer = match change {
+            MissionChange::Start { name } => self.start_mission(&robot, name, &by, at_ns),
+            MissionChange::End => self.end_mission(&robot, &by, at_ns),
+        };
+        // The asker may have given up (its request was cancelled); the cut is made anyway.
+        let _ = reply.send(answer);
+    }
+
+    fn start_mission(
+        &mut self,
+        robot: &RobotId,
+        name: String,
+        by: &str,
+        at_ns: u64,
+    ) -> Result<MissionAnswer, MissionError> {
+        let detail = match self.missions.get(robot) {
+            Some(running) => format!(
+                "mission '{}' ended: {by} started mission '{name}'",
+                running.name
+            ),
+            None => format!("{by} started mission '{name}'"),
+        };
+        let closed = self.cut(robot, at_ns, &detail, "mission");
+        self.missions.insert(
+            robot.clone(),
+            Mission {
+                name: name.clone(),
+                part: 0,
+                last: None,
+            },
+        );
+        let session = self.reopen(robot, at_ns, &detail)?;
+        Ok(MissionAnswer {
+            robot: robot.clone(),
+            mission: name,
+            session: Some(session),
+            closed,
+            at_ns,
+        })
+    }
+
+    fn end_mission(
+        &mut self,
+        robot: &RobotId,
+        by: &str,
+        at_ns: u64,
+    ) -> Result<MissionAnswer, MissionError> {
+        let Some(mission) = self.missions.remove(robot) else {
+            return Err(MissionError::NoMission(robot.to_string()));
+        };
+        let detail = format!("{by} ended mission '{}'", mission.name);
+        let closed = self.cut(robot, at_ns, &detail, "mission end");
+        // A robot that is offline gets its next file when it is back.
+        let session = match closed {
+            Some(_) => Some(self.reopen(robot, at_ns, &detail)?),
+            None => None,
+        };
+        Ok(MissionAnswer {
+            robot: robot.clone(),
+            mission: mission.name,
+            session,
+            closed,
+            at_ns,
+        })
+    }
+
+    /// Writes a mission event into the robot's open file and finishes it; the file's id.
+    fn cut(&mut self, robot: &RobotId, at_ns: u64, detail: &str, reason: &str) -> Option<String> {
+        let open = self.open.get_mut(robot)?;
+        let event = Event::new(robot.clone(), at_ns, EventKind::Mission, detail.to_owned());
+        let written = open.log.write_event(&event, at_ns, at_ns);
+        let id = open.id.clone();
+        self.after_write(robot, written, at_ns);
+        self.close(robot, at_ns, reason);
+        Some(id)
+    }
+
+    /// Opens the robot's next file at once (a mission's cut does not wait out a retry), with
+    /// the mission event first; its id.
+    fn reopen(&mut self, robot: &RobotId, at_ns: u64, detail: &str) -> Result<String, MissionError> {
+        self.retry_ns.remove(robot);
+        self.closed_ns.remove(robot);
+        let unwritable = |writer: &Self| {
+            MissionError::Unwritable(
+                writer
+                    .stats()
+                    .failure(robot)
+                    .map_or_else(|| "unknown error".to_owned(), |f| f.error),
+            )
+        };
+        let Some(open) = self.session_for(robot, at_ns) else {
+            return Err(unwritable(self));
+        };
+        let event = Event::new(robot.clone(), at_ns, EventKind::Mission, detail.to_owned());
+        let written = open.log.write_event(&event, at_ns, at_ns);
+        let id = open.id.clone();
+        self.after_write(robot, written, at_ns);
+        Ok(id)
+    }
+
+    /// Goes on in the next part for every file at its split size or duration.
+    fn split_due(&mut self, at_ns: u64) {
+        let RecorderSettings {
+            split_bytes,
+            split_duration_s,
+        } = self.settings;
+        if split_bytes.is_none() && split_duration_s.is_none() {
+            return;
+        }
+        let due: Vec<(RobotId, &'static str)> = self
+            .open
+            .iter()
+            .filter_map(|(robot, open)| {
+                let bytes = file_len(&open.file);
+                let age_ns = at_ns.saturating_sub(open.start_ns);
+                if split_bytes.is_some_and(|max| bytes >= max) {
+                    Some((robot.clone(), "split: size"))
+                } else if split_duration_s
+                    .is_some_and(|s| age_ns >= s.saturating_mul(1_000_000_000))
+                {
+                    Some((robot.clone(), "split: duration"))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        for (robot, reason) in due {
+            let Some(open) = self.open.get(&robot) else {
+                continue;
+            };
+            let next = open.lineage.after(&open.id);
+            self.close(&robot, at_ns, reason);
+            self.start(&robot, at_ns, next);
+        }
+    }
+
+    fn open_session(
+        &self,
+        robot: &RobotId,
+        start_ns: u64,
+        lineage: Lineage,
+    ) -> Result<OpenSession, OpenError> {
         let path_of = |id: &str| {
             self.data_dir
                 .join(format!("{id}.{}", index::SESSION_EXTENSION))
         };
-        let id = index::session_id(robot, start_ns, |id| {
+        let id = index::session_id(robot, start_ns, lineage.mission.as_deref(), |id| {
             self.sessions.contains(id) || path_of(id).exists()
         });
         let path = path_of(&id);
@@ -232,11 +470,18 @@ impl Writer {
             path: path.display().to_string(),
             source,
         })?;
-        let metadata = BTreeMap::from([
+        let mut metadata = BTreeMap::from([
             (log::METADATA_SESSION_ID.to_owned(), id.clone()),
             (log::METADATA_START_NS.to_owned(), start_ns.to_string()),
             ("source".to_owned(), METADATA_SOURCE.to_owned()),
+            (log::METADATA_PART.to_owned(), lineage.part.to_string()),
         ]);
+        if let Some(mission) = &lineage.mission {
+            metadata.insert(log::METADATA_MISSION.to_owned(), mission.clone());
+        }
+        if let Some(previous) = &lineage.previous {
+            metadata.insert(log::METADATA_PREVIOUS.to_owned(), previous.clone());
+        }
         let mut log = SessionWriter::new(
             BufWriter::with_capacity(FILE_BUFFER_BYTES, file),
             robot,
@@ -253,12 +498,17 @@ impl Writer {
             end_ns: None,
             bytes,
             messages: 0,
+            mission: lineage.mission.clone(),
+            part: lineage.part,
+            previous: lineage.previous.clone(),
             path,
         });
         Ok(OpenSession {
             id,
             log,
             file: sizer,
+            start_ns,
+            lineage,
         })
     }
 
@@ -277,10 +527,12 @@ impl Writer {
             match flushed {
                 // After a flush the file ends exactly at a record boundary: the length is what
                 // a download may serve.
-                Ok(()) => self.sessions.update(&id, |s| {
-                    s.bytes = bytes;
-                    s.messages = messages;
-                }),
+                Ok(()) => {
+                    self.sessions.update(&id, |s| {
+                        s.bytes = bytes;
+                        s.messages = messages;
+                    });
+                }
                 Err(e) => self.after_write(&robot, Err(e), robot_agent::runtime::now_ns()),
             }
         }
@@ -425,7 +677,7 @@ mod tests {
     fn a_robot_online_is_recorded_and_finished_when_it_leaves() {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
-        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone());
+        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), RecorderSettings::default());
         writer.handle(Record::Online {
             robot: robot(),
             at_ns: T0_NS,
@@ -457,7 +709,7 @@ mod tests {
             },
             log_ns: T0_NS + 90 * MS,
         });
-        writer.handle(Record::Flush);
+        writer.handle(Record::Flush { at_ns: T0_NS + 95 * MS });
         // 3 states, 3 transforms, 1 scene (all within a second), 1 command, 1 event.
         let flushed = only(&sessions);
         assert_eq!(flushed.messages, 9);
@@ -485,7 +737,7 @@ mod tests {
     fn stragglers_after_offline_are_dropped_and_later_messages_open_a_new_session() {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
-        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone());
+        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), RecorderSettings::default());
         writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS));
         assert_eq!(
             sessions.list().len(),
@@ -516,7 +768,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
         let missing = dir.path().join("not-there");
-        let mut writer = Writer::new(missing.clone(), sessions.clone());
+        let mut writer = Writer::new(missing.clone(), sessions.clone(), RecorderSettings::default());
         writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS));
         writer.handle(sample(Topic::State, state_json(1, T0_NS), T0_NS + 20 * MS));
         // One failed attempt; the second message falls within the retry wait.
@@ -526,6 +778,189 @@ mod tests {
         let later = T0_NS + RETRY_AFTER_NS;
         writer.handle(sample(Topic::State, state_json(2, later), later));
         assert_eq!(sessions.list().len(), 1);
+    }
+
+    /// Asks the writer for a mission change, as the HTTP side does, and returns its answer.
+    fn ask(
+        writer: &mut Writer,
+        change: MissionChange,
+        at_ns: u64,
+    ) -> Result<MissionAnswer, MissionError> {
+        let (reply, mut answer) = tokio::sync::oneshot::channel();
+        writer.handle(Record::Mission(MissionRequest {
+            robot: robot(),
+            change,
+            by: "op".into(),
+            at_ns,
+            reply,
+        }));
+        answer.try_recv().expect("answered at once")
+    }
+
+    fn events_of(path: &std::path::Path) -> Vec<Event> {
+        let bytes = std::fs::read(path).expect("file");
+        mcap::MessageStream::new(&bytes)
+            .expect("mcap")
+            .filter_map(Result::ok)
+            .filter(|m| m.channel.topic.ends_with("/event"))
+            .map(|m| Event::from_json(&m.data).expect("an event"))
+            .collect()
+    }
+
+    #[test]
+    fn a_mission_cuts_the_recording_into_its_own_linked_files() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = Sessions::default();
+        let settings = RecorderSettings::default();
+        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), settings);
+        writer.handle(Record::Online {
+            robot: robot(),
+            at_ns: T0_NS,
+        });
+        writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS + MS));
+        assert_eq!(
+            ask(&mut writer, MissionChange::End, T0_NS + 2 * MS),
+            Err(MissionError::NoMission("r1".into()))
+        );
+        let start = MissionChange::Start {
+            name: "Hull port side".into(),
+        };
+        let started = ask(&mut writer, start, T0_NS + 1_000 * MS).expect("started");
+        assert_eq!(started.closed.as_deref(), Some("r1-20251214T081320Z"));
+        let mission_file = started.session.clone().expect("a file");
+        assert_eq!(mission_file, "r1-20251214T081321Z-hull-port-side");
+        writer.handle(sample(
+            Topic::State,
+            state_json(1, T0_NS + 1_100 * MS),
+            T0_NS + 1_100 * MS,
+        ));
+        // The robot drops out and comes back: the mission goes on in its second part.
+        writer.handle(Record::Offline {
+            robot: robot(),
+            at_ns: T0_NS + 2_000 * MS,
+        });
+        writer.handle(Record::Online {
+            robot: robot(),
+            at_ns: T0_NS + 5_000 * MS,
+        });
+        let ended = ask(&mut writer, MissionChange::End, T0_NS + 6_000 * MS).expect("ended");
+        let second = ended.closed.clone().expect("the second part");
+        let after = ended.session.clone().expect("a plain file after");
+        writer.handle(Record::Shutdown {
+            at_ns: T0_NS + 7_000 * MS,
+        });
+
+        let all = sessions.list();
+        let ids: Vec<&str> = all.iter().map(|s| s.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            ["r1-20251214T081320Z", mission_file.as_str(), second.as_str(), after.as_str()]
+        );
+        let chain = |i: usize| {
+            (all[i].mission.as_deref(), all[i].part, all[i].previous.as_deref())
+        };
+        assert_eq!(chain(0), (None, 1, None));
+        assert_eq!(chain(1), (Some("Hull port side"), 1, None));
+        assert_eq!(chain(2), (Some("Hull port side"), 2, Some(mission_file.as_str())));
+        assert_eq!(chain(3), (None, 1, None));
+        // The files say the same, read back from disk.
+        let read = log::read_session_file(&all[2].path).expect("readable");
+        assert_eq!(read.session[log::METADATA_MISSION], "Hull port side");
+        assert_eq!(read.session[log::METADATA_PART], "2");
+        assert_eq!(read.session[log::METADATA_PREVIOUS], mission_file);
+        let first = log::read_session_file(&all[0].path).expect("readable");
+        assert_eq!(first.session_end.expect("end")[log::METADATA_END_REASON], "mission");
+        let events = events_of(&all[1].path);
+        assert!(
+            events
+                .iter()
+                .any(|e| e.kind == EventKind::Mission && e.detail == "op started mission 'Hull port side'"),
+            "{events:?}"
+        );
+        let last = events_of(&all[2].path);
+        assert_eq!(
+            last.last().map(|e| e.detail.as_str()),
+            Some("op ended mission 'Hull port side'")
+        );
+    }
+
+    #[test]
+    fn files_are_split_by_duration_into_linked_parts() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = Sessions::default();
+        let settings = RecorderSettings {
+            split_bytes: None,
+            split_duration_s: Some(10),
+        };
+        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), settings);
+        for s in 0..25u64 {
+            let t = T0_NS + s * 1_000 * MS;
+            writer.handle(Record::Flush { at_ns: t });
+            writer.handle(sample(Topic::State, state_json(s, t), t));
+        }
+        writer.handle(Record::Shutdown {
+            at_ns: T0_NS + 25_000 * MS,
+        });
+        let all = sessions.list();
+        let parts: Vec<(u32, Option<&str>)> =
+            all.iter().map(|s| (s.part, s.previous.as_deref())).collect();
+        assert_eq!(
+            parts,
+            [(1, None), (2, Some(all[0].id.as_str())), (3, Some(all[1].id.as_str()))]
+        );
+        // Each part holds its own ten seconds; no state is lost at a cut.
+        let states: Vec<u64> = all
+            .iter()
+            .map(|s| {
+                log::read_session_file(&s.path).expect("readable");
+                let bytes = std::fs::read(&s.path).expect("file");
+                mcap::MessageStream::new(&bytes)
+                    .expect("mcap")
+                    .filter_map(Result::ok)
+                    .filter(|m| m.channel.topic.ends_with("/state"))
+                    .count() as u64
+            })
+            .collect();
+        assert_eq!(states, [10, 10, 5]);
+        let end = log::read_session_file(&all[0].path).expect("readable");
+        assert_eq!(end.session_end.expect("end")[log::METADATA_END_REASON], "split: duration");
+    }
+
+    #[test]
+    fn a_failing_recording_is_reported_and_said_in_the_next_file() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = Sessions::default();
+        let data = dir.path().join("data");
+        std::fs::create_dir(&data).expect("create");
+        let mut writer = Writer::new(data.clone(), sessions.clone(), RecorderSettings::default());
+        writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS));
+        // The data directory goes away (a disk unmounted, a directory removed): the next file
+        // cannot be created.
+        std::fs::remove_dir_all(&data).expect("remove");
+        let start = MissionChange::Start { name: "m".into() };
+        let refused = ask(&mut writer, start, T0_NS + 1_000 * MS);
+        assert!(matches!(refused, Err(MissionError::Unwritable(_))), "{refused:?}");
+        let failure = sessions.stats().failure(&robot()).expect("a failure");
+        assert_eq!(failure.since_ns, T0_NS + 1_000 * MS);
+        assert!(failure.error.contains("cannot create"), "{}", failure.error);
+        // Back: the next message after the retry wait opens a file that says what was missed.
+        std::fs::create_dir(&data).expect("create");
+        let later = T0_NS + 1_000 * MS + RETRY_AFTER_NS;
+        writer.handle(sample(Topic::State, state_json(1, later), later));
+        assert!(sessions.stats().failure(&robot()).is_none());
+        let reopened = sessions
+            .list()
+            .into_iter()
+            .find(|s| s.recording())
+            .expect("recording again");
+        assert_eq!(reopened.mission.as_deref(), Some("m"));
+        writer.handle(Record::Shutdown { at_ns: later + MS });
+        let events = events_of(&reopened.path);
+        assert!(
+            events.iter().any(|e| e.kind == EventKind::Fault
+                && e.detail.starts_with("recording of r1 failed for 5.0 s")),
+            "{events:?}"
+        );
     }
 
     #[test]
