@@ -281,7 +281,11 @@ fn unknown_source_is_a_data_error() {
 #[test]
 fn oversized_payload_is_refused_before_parsing() {
     // Valid JSON padded with whitespace past the limit: refused for its size alone.
-    let payload = format!("{}{}", golden("drive-command"), " ".repeat(MAX_PAYLOAD_BYTES));
+    let payload = format!(
+        "{}{}",
+        golden("drive-command"),
+        " ".repeat(MAX_PAYLOAD_BYTES)
+    );
     let len = payload.len();
     assert!(matches!(
         DriveCommand::from_json(payload.as_bytes()),

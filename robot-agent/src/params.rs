@@ -74,7 +74,7 @@ pub struct Motor {
     pub resistance_ohm: f64,
     /// Rotor inertia J, kg m^2 (reflected to the wheel as N^2 J).
     pub rotor_inertia_kg_m2: f64,
-    /// Viscous friction b on the wheel side of the gearbox, N m s / rad (see ERRATA).
+    /// Viscous friction b on the wheel side of the gearbox, N m s / rad (`docs/paper.md`, Errata).
     pub wheel_friction_n_m_s_rad: f64,
     /// Battery voltage, V; the driver cannot apply more than this to a motor.
     pub supply_v: f64,

@@ -398,11 +398,12 @@ fn rear_wheels_fighting_the_chain_slip() {
 
 #[test]
 fn rear_commanded_what_the_chain_requires_rolls_without_slip() {
-    // ERRATA, over-actuation: four wheels can all roll only if the rear is commanded exactly what
-    // the chain requires. Command the front 1.9 / 1.25 rad/s (v = 0.0508 * 1.575 = 0.08 m/s,
-    // omega = 0.0508 * 0.65 / 0.2692 = 0.12266 rad/s counter-clockwise) and the rear the off-axle
-    // trailer twist for the measured joint angle. Then the front turns left at its own wheels'
-    // rate (8 s: 0.981 rad), nothing slides and the wheels slip by far less than the linear band.
+    // Over-actuation (docs/paper.md, Errata): four wheels can all roll only if the rear is
+    // commanded exactly what the chain requires. Command the front 1.9 / 1.25 rad/s
+    // (v = 0.0508 * 1.575 = 0.08 m/s, omega = 0.0508 * 0.65 / 0.2692 = 0.12266 rad/s
+    // counter-clockwise) and the rear the off-axle trailer twist for the measured joint angle.
+    // Then the front turns left at its own wheels' rate (8 s: 0.981 rad), nothing slides and the
+    // wheels slip by far less than the linear band.
     let params = Params::default();
     let g = params.geometry;
     let front = pair(1.9, 1.25);
@@ -487,8 +488,8 @@ fn halving_the_step_converges() {
         "no convergence: {dp1} -> {dp2} m, {dh1} -> {dh2} rad"
     );
     // The run is not trivial: the rear, commanded like the front, cannot follow the front's
-    // arc (ERRATA, over-actuation), so it pushes the joint sideways and steers the front
-    // clockwise, against the front's own wheels; the joint bends and the headings part.
+    // arc (over-actuation, docs/paper.md, Errata), so it pushes the joint sideways and steers
+    // the front clockwise, against the front's own wheels; the joint bends and the headings part.
     let (front, rear) = (fine[0], fine[1]);
     assert!(
         front.2 < -0.1 && (front.2 - rear.2).abs() > 0.01,

@@ -24,8 +24,8 @@ pub use index::{RecorderStats, RecordingFailure, SessionInfo, Sessions, is_sessi
 pub use mission::{MissionAnswer, MissionChange, MissionError, MissionInbox, Missions};
 pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 
-use proto::keys::{KeySpace, Topic};
 use crate::config::RecorderSettings;
+use proto::keys::{KeySpace, Topic};
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
 use robot_agent::inbox::drop_oldest;
 use std::path::PathBuf;

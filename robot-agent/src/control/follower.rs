@@ -15,8 +15,8 @@
 //!   Its rate is fed forward and the PID corrects the rest. It enters a curve where the leader
 //!   did, not when.
 //!
-//! The sign convention (ERRATA): `u = +PID(e)` turns the follower toward the leader's heading
-//! when it lags (`e > 0`), which is the stable sign.
+//! The sign convention (`docs/paper.md`, Errata): `u = +PID(e)` turns the follower toward the
+//! leader's heading when it lags (`e > 0`), which is the stable sign.
 
 use crate::control::desired::{DesiredModel, desired_rad};
 use crate::control::kinematics::{

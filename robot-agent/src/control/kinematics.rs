@@ -1,9 +1,10 @@
 //! Chain kinematics (Eq. 2-8 with the errata): hitches, module poses, wheel and body speeds.
 //!
-//! Conventions (INTERFACE.md): angles counter-clockwise positive; module `i` has centre `p_i`
-//! and heading `theta_i`, forward unit vector `e_i` and left unit vector `n_i`. The yaw joint
-//! behind module `i` sits `d1` behind its centre and `d2` ahead of module `i+1`'s centre, and
-//! joint `i`'s angle is `theta_i - theta_{i+1}`.
+//! Conventions (`docs/interface.md`; the equations and their errata: `docs/paper.md`): angles
+//! counter-clockwise positive; module `i` has centre `p_i` and heading `theta_i`, forward unit
+//! vector `e_i` and left unit vector `n_i`. The yaw joint behind module `i` sits `d1` behind its
+//! centre and `d2` ahead of module `i+1`'s centre, and joint `i`'s angle is
+//! `theta_i - theta_{i+1}`.
 
 use crate::params::Geometry;
 use nalgebra::{Isometry2, Point2, Vector2};

@@ -3,13 +3,14 @@
 //! # Model
 //! *Chain.* `N` modules in minimal coordinates `q = (x_0, y_0, theta_0, ..., theta_{N-1})`,
 //! module 0 at the front, so the yaw joints hold exactly by construction: module `k`'s centre is
-//! `p_k = p_0 - sum_{i<k} (d1 e_i + d2 e_{i+1})` (corrected Eq. 2, ERRATA) and joint `i`'s angle
-//! is `phi_i = theta_i - theta_{i+1}`. Each module has mass `m`; yaw inertia `I_1` for the front
-//! and `I_2` for the others (Table 1). Virtual work over the centre Jacobians `J_k` (`p_k' = J_k
-//! q'`, corrected Eq. 3) gives `M(q) q'' + bias(q, q') = Q + G^T lambda`, with `M = sum_k (m
-//! J_k^T J_k + I_k e_theta_k e_theta_k^T)` and the centripetal `bias = sum_k m J_k^T a_k`,
-//! `a_k = sum_j c_kj theta_j'^2 e_j` (corrected Eq. 4); see [`chain`]. The paper's appendix
-//! model is not used (ERRATA: garbled, `N J` where a gearbox reflects `N^2 J`).
+//! `p_k = p_0 - sum_{i<k} (d1 e_i + d2 e_{i+1})` (corrected Eq. 2, `docs/paper.md`) and joint
+//! `i`'s angle is `phi_i = theta_i - theta_{i+1}`. Each module has mass `m`; yaw inertia `I_1`
+//! for the front and `I_2` for the others (Table 1). Virtual work over the centre Jacobians
+//! `J_k` (`p_k' = J_k q'`, corrected Eq. 3) gives `M(q) q'' + bias(q, q') = Q + G^T lambda`,
+//! with `M = sum_k (m J_k^T J_k + I_k e_theta_k e_theta_k^T)` and the centripetal
+//! `bias = sum_k m J_k^T a_k`, `a_k = sum_j c_kj theta_j'^2 e_j` (corrected Eq. 4); see
+//! [`chain`]. The paper's appendix model is not used (`docs/paper.md`, Errata: garbled, `N J`
+//! where a gearbox reflects `N^2 J`).
 //!
 //! *Lateral contact.* The magnetic wheels stop a module's centre from moving sideways,
 //! `n_k . p_k' = 0`, as long as the force this takes stays within the friction limit
@@ -24,8 +25,8 @@
 //! ([`traction`]), which pushes the module along `e_k` at the contact point (generalised force
 //! `W^T F`: a right-wheel force turns the module counter-clockwise by `F w/2`) and brakes the
 //! wheel: `J_eff omega_w' = N K_T i - b omega_w - r_w F`, with `J_eff = N^2 J` and `b` on the
-//! wheel side of the gearbox (ERRATA, Table 1 interpretation). The hull offers no rolling
-//! resistance, so a free robot's top speed is the no-load wheel speed times `r_w`.
+//! wheel side of the gearbox (`docs/paper.md`, Errata: Table 1's motor values). The hull offers
+//! no rolling resistance, so a free robot's top speed is the no-load wheel speed times `r_w`.
 //!
 //! *Motors.* `L i' = V - R i - K_V N omega_w` ([`motor`]); `V` comes from the motor
 //! controller's own PI speed loop on each wheel, saturated at the supply `+/-V_s` with

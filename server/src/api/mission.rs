@@ -100,7 +100,12 @@ pub(super) async fn delete_mission(
     let id = known_robot(&state, &robot)?;
     let answer = state
         .missions
-        .change(id, MissionChange::End, &caller.name, crate::command::now_ns())
+        .change(
+            id,
+            MissionChange::End,
+            &caller.name,
+            crate::command::now_ns(),
+        )
         .await?;
     Ok(Json(answer))
 }

@@ -469,7 +469,10 @@ mod tests {
         let long_mission = "m".repeat(80);
         let taken = |c: &str| !c.ends_with("-9");
         let longest = session_id(&long_robot, t, Some(&long_mission), taken);
-        assert!(is_session_id(&longest) && longest.ends_with("-9"), "{longest}");
+        assert!(
+            is_session_id(&longest) && longest.ends_with("-9"),
+            "{longest}"
+        );
     }
 
     #[test]

@@ -386,7 +386,12 @@ impl Writer {
 
     /// Opens the robot's next file at once (a mission's cut does not wait out a retry), with
     /// the mission event first; its id.
-    fn reopen(&mut self, robot: &RobotId, at_ns: u64, detail: &str) -> Result<String, MissionError> {
+    fn reopen(
+        &mut self,
+        robot: &RobotId,
+        at_ns: u64,
+        detail: &str,
+    ) -> Result<String, MissionError> {
         self.retry_ns.remove(robot);
         self.closed_ns.remove(robot);
         let unwritable = |writer: &Self| {
@@ -677,7 +682,11 @@ mod tests {
     fn a_robot_online_is_recorded_and_finished_when_it_leaves() {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
-        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), RecorderSettings::default());
+        let mut writer = Writer::new(
+            dir.path().to_path_buf(),
+            sessions.clone(),
+            RecorderSettings::default(),
+        );
         writer.handle(Record::Online {
             robot: robot(),
             at_ns: T0_NS,
@@ -709,7 +718,9 @@ mod tests {
             },
             log_ns: T0_NS + 90 * MS,
         });
-        writer.handle(Record::Flush { at_ns: T0_NS + 95 * MS });
+        writer.handle(Record::Flush {
+            at_ns: T0_NS + 95 * MS,
+        });
         // 3 states, 3 transforms, 1 scene (all within a second), 1 command, 1 event.
         let flushed = only(&sessions);
         assert_eq!(flushed.messages, 9);
@@ -737,7 +748,11 @@ mod tests {
     fn stragglers_after_offline_are_dropped_and_later_messages_open_a_new_session() {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
-        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), RecorderSettings::default());
+        let mut writer = Writer::new(
+            dir.path().to_path_buf(),
+            sessions.clone(),
+            RecorderSettings::default(),
+        );
         writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS));
         assert_eq!(
             sessions.list().len(),
@@ -768,7 +783,11 @@ mod tests {
         let dir = tempfile::tempdir().expect("temp dir");
         let sessions = Sessions::default();
         let missing = dir.path().join("not-there");
-        let mut writer = Writer::new(missing.clone(), sessions.clone(), RecorderSettings::default());
+        let mut writer = Writer::new(
+            missing.clone(),
+            sessions.clone(),
+            RecorderSettings::default(),
+        );
         writer.handle(sample(Topic::State, state_json(0, T0_NS), T0_NS));
         writer.handle(sample(Topic::State, state_json(1, T0_NS), T0_NS + 20 * MS));
         // One failed attempt; the second message falls within the retry wait.
@@ -854,14 +873,26 @@ mod tests {
         let ids: Vec<&str> = all.iter().map(|s| s.id.as_str()).collect();
         assert_eq!(
             ids,
-            ["r1-20251214T081320Z", mission_file.as_str(), second.as_str(), after.as_str()]
+            [
+                "r1-20251214T081320Z",
+                mission_file.as_str(),
+                second.as_str(),
+                after.as_str()
+            ]
         );
         let chain = |i: usize| {
-            (all[i].mission.as_deref(), all[i].part, all[i].previous.as_deref())
+            (
+                all[i].mission.as_deref(),
+                all[i].part,
+                all[i].previous.as_deref(),
+            )
         };
         assert_eq!(chain(0), (None, 1, None));
         assert_eq!(chain(1), (Some("Hull port side"), 1, None));
-        assert_eq!(chain(2), (Some("Hull port side"), 2, Some(mission_file.as_str())));
+        assert_eq!(
+            chain(2),
+            (Some("Hull port side"), 2, Some(mission_file.as_str()))
+        );
         assert_eq!(chain(3), (None, 1, None));
         // The files say the same, read back from disk.
         let read = log::read_session_file(&all[2].path).expect("readable");
@@ -869,12 +900,14 @@ mod tests {
         assert_eq!(read.session[log::METADATA_PART], "2");
         assert_eq!(read.session[log::METADATA_PREVIOUS], mission_file);
         let first = log::read_session_file(&all[0].path).expect("readable");
-        assert_eq!(first.session_end.expect("end")[log::METADATA_END_REASON], "mission");
+        assert_eq!(
+            first.session_end.expect("end")[log::METADATA_END_REASON],
+            "mission"
+        );
         let events = events_of(&all[1].path);
         assert!(
-            events
-                .iter()
-                .any(|e| e.kind == EventKind::Mission && e.detail == "op started mission 'Hull port side'"),
+            events.iter().any(|e| e.kind == EventKind::Mission
+                && e.detail == "op started mission 'Hull port side'"),
             "{events:?}"
         );
         let last = events_of(&all[2].path);
@@ -902,11 +935,17 @@ mod tests {
             at_ns: T0_NS + 25_000 * MS,
         });
         let all = sessions.list();
-        let parts: Vec<(u32, Option<&str>)> =
-            all.iter().map(|s| (s.part, s.previous.as_deref())).collect();
+        let parts: Vec<(u32, Option<&str>)> = all
+            .iter()
+            .map(|s| (s.part, s.previous.as_deref()))
+            .collect();
         assert_eq!(
             parts,
-            [(1, None), (2, Some(all[0].id.as_str())), (3, Some(all[1].id.as_str()))]
+            [
+                (1, None),
+                (2, Some(all[0].id.as_str())),
+                (3, Some(all[1].id.as_str()))
+            ]
         );
         // Each part holds its own ten seconds; no state is lost at a cut.
         let states: Vec<u64> = all
@@ -923,7 +962,52 @@ mod tests {
             .collect();
         assert_eq!(states, [10, 10, 5]);
         let end = log::read_session_file(&all[0].path).expect("readable");
-        assert_eq!(end.session_end.expect("end")[log::METADATA_END_REASON], "split: duration");
+        assert_eq!(
+            end.session_end.expect("end")[log::METADATA_END_REASON],
+            "split: duration"
+        );
+    }
+
+    #[test]
+    fn files_are_split_by_size_and_no_state_is_lost_at_a_cut() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = Sessions::default();
+        let split = 64 * 1024;
+        let settings = RecorderSettings {
+            split_bytes: Some(split),
+            split_duration_s: None,
+        };
+        let mut writer = Writer::new(dir.path().to_path_buf(), sessions.clone(), settings);
+        let n = 4000u64;
+        for seq in 0..n {
+            let t = T0_NS + seq * 20 * MS;
+            writer.handle(sample(Topic::State, state_json(seq, t), t));
+            if seq % 50 == 49 {
+                writer.handle(Record::Flush { at_ns: t });
+            }
+        }
+        writer.handle(Record::Shutdown {
+            at_ns: T0_NS + n * 20 * MS,
+        });
+        let all = sessions.list();
+        assert!(all.len() >= 3, "{} files", all.len());
+        let mut seqs = Vec::new();
+        for (i, s) in all.iter().enumerate() {
+            assert_eq!(s.part as usize, i + 1);
+            assert_eq!(s.previous.as_deref(), i.checked_sub(1).map(|p| all[p].id.as_str()));
+            if i + 1 < all.len() {
+                assert!(s.bytes >= split, "part {} has {} bytes", s.part, s.bytes);
+            }
+            let bytes = std::fs::read(&s.path).expect("file");
+            seqs.extend(
+                mcap::MessageStream::new(&bytes)
+                    .expect("mcap")
+                    .filter_map(Result::ok)
+                    .filter(|m| m.channel.topic.ends_with("/state"))
+                    .map(|m| RobotState::from_json(&m.data).expect("a state").seq),
+            );
+        }
+        assert_eq!(seqs, (0..n).collect::<Vec<_>>());
     }
 
     #[test]
@@ -939,7 +1023,10 @@ mod tests {
         std::fs::remove_dir_all(&data).expect("remove");
         let start = MissionChange::Start { name: "m".into() };
         let refused = ask(&mut writer, start, T0_NS + 1_000 * MS);
-        assert!(matches!(refused, Err(MissionError::Unwritable(_))), "{refused:?}");
+        assert!(
+            matches!(refused, Err(MissionError::Unwritable(_))),
+            "{refused:?}"
+        );
         let failure = sessions.stats().failure(&robot()).expect("a failure");
         assert_eq!(failure.since_ns, T0_NS + 1_000 * MS);
         assert!(failure.error.contains("cannot create"), "{}", failure.error);

@@ -1,7 +1,7 @@
 //! Chain mechanics in minimal coordinates: centres, Jacobian rows, mass matrix, velocity bias.
 //!
 //! Coordinates `q = (x_0, y_0, theta_0, ..., theta_{N-1})`, module 0 at the front. The centres
-//! follow from the corrected Eq. 2 (ERRATA), applied joint by joint:
+//! follow from the corrected Eq. 2 (`docs/paper.md`), applied joint by joint:
 //! `p_{k+1} = p_k - d1 e_k - d2 e_{k+1}`, i.e. `p_k = p_0 - sum_j c_kj e_j` with lever
 //! coefficients `c_kj = d1 [j < k] + d2 [1 <= j <= k]`. Since `de_j/dtheta_j = n_j`, the
 //! centre velocity is `p_k' = J_k q' = p_0' - sum_j c_kj theta_j' n_j` (corrected Eq. 3) and,
