@@ -994,7 +994,10 @@ mod tests {
         let mut seqs = Vec::new();
         for (i, s) in all.iter().enumerate() {
             assert_eq!(s.part as usize, i + 1);
-            assert_eq!(s.previous.as_deref(), i.checked_sub(1).map(|p| all[p].id.as_str()));
+            assert_eq!(
+                s.previous.as_deref(),
+                i.checked_sub(1).map(|p| all[p].id.as_str())
+            );
             if i + 1 < all.len() {
                 assert!(s.bytes >= split, "part {} has {} bytes", s.part, s.bytes);
             }
