@@ -1,6 +1,6 @@
-//! Foxglove's well-known JSON messages (`foxglove.FrameTransforms`, `foxglove.SceneUpdate`) and
-//! how a [`RobotState`] becomes them, so that a session file renders in Foxglove's 3D panel
-//! without any configuration.
+//! Foxglove's well-known JSON messages (`foxglove.FrameTransforms`, `foxglove.SceneUpdate`,
+//! `foxglove.Log`) and how a [`RobotState`] and an event become them, so that a session file
+//! renders in Foxglove's 3D and Log panels without any configuration.
 //!
 //! The types follow Foxglove's published message definitions field for field (the JSON Schema
 //! flavour, where times are `{"sec", "nsec"}` objects and enums are integers); their schemas
@@ -29,6 +29,8 @@ use crate::keys::RobotId;
 pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";
 /// Schema name of [`SceneUpdate`].
 pub const SCENE_UPDATE: &str = "foxglove.SceneUpdate";
+/// Schema name of [`Log`].
+pub const LOG: &str = "foxglove.Log";
 /// The fixed frame every module's transform starts from.
 pub const WORLD_FRAME: &str = "world";
 /// Least log time between two scene updates, ns (1 s: the boxes follow the transforms on their
@@ -454,6 +456,47 @@ pub struct SceneUpdate {
     pub entities: Vec<SceneEntity>,
 }
 
+/// `foxglove.Log`: one line of a log, which Foxglove's Log panel lists, filters by level and
+/// seeks to. Every `msmr.Event` of a session is also written as one.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, JsonSchema)]
+#[schemars(title = "foxglove.Log")]
+pub struct Log<'a> {
+    /// When it happened.
+    pub timestamp: Time,
+    /// Foxglove's level: 1 debug, 2 info, 3 warning, 4 error, 5 fatal.
+    #[schemars(range(min = 0, max = 5))]
+    pub level: u8,
+    /// The line.
+    pub message: Cow<'a, str>,
+    /// Who logged it: the robot.
+    pub name: Cow<'a, str>,
+    /// Source file (empty: not from code).
+    pub file: Cow<'a, str>,
+    /// Source line (0: not from code).
+    pub line: u32,
+}
+
+impl<'a> Log<'a> {
+    /// The log line of `event`: e-stops and faults are errors, watchdog stops and refused
+    /// input warnings, the rest information; the message is `kind: detail`.
+    pub fn of_event(event: &'a crate::Event) -> Self {
+        use crate::EventKind;
+        let level = match event.kind {
+            EventKind::Estop | EventKind::Fault => 4,
+            EventKind::Watchdog | EventKind::BadInput => 3,
+            _ => 2,
+        };
+        Self {
+            timestamp: Time::from_ns(event.stamp_ns),
+            level,
+            message: Cow::Owned(format!("{}: {}", event.kind, event.detail)),
+            name: Cow::Borrowed(event.robot.as_str()),
+            file: Cow::Borrowed(""),
+            line: 0,
+        }
+    }
+}
+
 fn schema_bytes<T: JsonSchema>() -> Vec<u8> {
     let schema = SchemaSettings::draft2020_12()
         .with(|settings| settings.inline_subschemas = true)
@@ -467,6 +510,12 @@ fn schema_bytes<T: JsonSchema>() -> Vec<u8> {
 pub fn frame_transforms_schema() -> &'static [u8] {
     static SCHEMA: OnceLock<Vec<u8>> = OnceLock::new();
     SCHEMA.get_or_init(schema_bytes::<FrameTransforms<'static>>)
+}
+
+/// The JSON Schema of `foxglove.Log`, generated once.
+pub fn log_schema() -> &'static [u8] {
+    static SCHEMA: OnceLock<Vec<u8>> = OnceLock::new();
+    SCHEMA.get_or_init(schema_bytes::<Log<'static>>)
 }
 
 /// The JSON Schema of `foxglove.SceneUpdate`, generated once.

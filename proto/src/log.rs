@@ -88,6 +88,11 @@ pub fn scene_topic(robot: &RobotId) -> String {
     format!("/robot/{robot}/scene")
 }
 
+/// `/robot/{id}/log`: every event again as a `foxglove.Log` line, for Foxglove's Log panel.
+pub fn log_topic(robot: &RobotId) -> String {
+    format!("/robot/{robot}/log")
+}
+
 /// Why a session could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
@@ -142,6 +147,7 @@ pub struct SessionWriter<W: Write + Seek> {
 struct FoxgloveChannels {
     tf: ChannelId,
     scene: ChannelId,
+    log: ChannelId,
     builder: SceneBuilder,
     /// The Foxglove messages' own buffer: a state's JSON may still be in `buf`.
     buf: Vec<u8>,
@@ -233,10 +239,11 @@ impl<W: Write + Seek> SessionWriter<W> {
         self.messages
     }
 
-    /// Adds the Foxglove channels (`/robot/{id}/tf`, `/robot/{id}/scene`); from now on every
-    /// state written also becomes a `foxglove.FrameTransforms` and, once per
+    /// Adds the Foxglove channels (`/robot/{id}/tf`, `/robot/{id}/scene`, `/robot/{id}/log`);
+    /// from now on every state written also becomes a `foxglove.FrameTransforms` and, once per
     /// [`foxglove::SCENE_PERIOD_NS`] of log time, a `foxglove.SceneUpdate` drawing each module
-    /// as `shape`. Calling it again changes nothing.
+    /// as `shape`; every event also becomes a `foxglove.Log` line. Calling it again changes
+    /// nothing.
     pub fn enable_foxglove(&mut self, shape: ModuleShape) -> Result<(), LogError> {
         if self.foxglove.is_some() {
             return Ok(());
@@ -251,9 +258,15 @@ impl<W: Write + Seek> SessionWriter<W> {
             foxglove::SCENE_UPDATE,
             foxglove::scene_update_schema(),
         )?;
+        let log = self.add_channel(
+            &log_topic(&self.robot),
+            foxglove::LOG,
+            foxglove::log_schema(),
+        )?;
         self.foxglove = Some(FoxgloveChannels {
             tf,
             scene,
+            log,
             builder: SceneBuilder::new(self.robot.clone(), shape),
             buf: Vec::with_capacity(4096),
         });
@@ -354,7 +367,16 @@ impl<W: Write + Seek> SessionWriter<W> {
         self.check_robot(&event.robot)?;
         event.to_json_into(&mut self.buf)?;
         let sequence = self.next_sequence(self.event)?;
-        self.write_buf(self.event, sequence, log_time_ns, publish_time_ns)
+        self.write_buf(self.event, sequence, log_time_ns, publish_time_ns)?;
+        let Some(mut fox) = self.foxglove.take() else {
+            return Ok(());
+        };
+        fox.buf.clear();
+        let written = serde_json::to_writer(&mut fox.buf, &foxglove::Log::of_event(event))
+            .map_err(LogError::Foxglove)
+            .and_then(|()| self.write_raw(fox.log, &fox.buf, log_time_ns, publish_time_ns));
+        self.foxglove = Some(fox);
+        written
     }
 
     /// Writes JSON bytes as they are on `channel` (no parsing, no validation: the caller

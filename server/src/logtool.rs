@@ -757,9 +757,10 @@ mod tests {
             text.contains("metadata msmr.session: proto_version="),
             "{text}"
         );
-        // 51 states, 51 transforms, 2 scenes (at 0 s and 1 s of log time), 2 commands, 1 event.
+        // 51 states, 51 transforms, 2 scenes (at 0 s and 1 s of log time), 2 commands, 1 event
+        // and its Foxglove log line.
         assert!(
-            text.contains("messages: 107 from 20251214T081320Z"),
+            text.contains("messages: 108 from 20251214T081320Z"),
             "{text}"
         );
         let state_line = text
@@ -768,6 +769,7 @@ mod tests {
             .expect("state channel");
         assert!(state_line.contains("msmr.RobotState") && state_line.ends_with(" 51"));
         assert!(text.contains("foxglove.FrameTransforms"), "{text}");
+        assert!(text.contains("foxglove.Log"), "{text}");
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //! Reading is one pass over the file, finished or still recording (up to its last complete
 //! record); the caller runs it off the async runtime.
 
+pub mod layout;
+
 use proto::log::{self, FileRecord};
 use proto::{DriveCommand, Event, Message, RobotState};
 use serde::Serialize;

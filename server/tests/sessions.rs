@@ -377,3 +377,73 @@ fn config_for(dir: &Path) -> Result<server::ServerConfig> {
     c.data_dir = dir.to_path_buf();
     Ok(c)
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_foxglove_layout_of_a_session_reads_only_what_its_file_has() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut c = config(1)?;
+    c.data_dir = dir.path().to_path_buf();
+    let server = start_with(c).await?;
+    let listed = server
+        .get_until("/api/sessions", "a recording session of sim-1", |s, b| {
+            s == 200 && recording(b).is_some()
+        })
+        .await?;
+    let id = recording(&listed).context("recording")?["id"]
+        .as_str()
+        .context("id")?
+        .to_owned();
+    let response = server
+        .http
+        .get(format!("{}/api/sessions/{id}/foxglove-layout", server.base))
+        .bearer_auth(VIEWER)
+        .send()
+        .await?;
+    ensure!(response.status() == 200, "{}", response.status());
+    ensure!(
+        response.headers()["content-disposition"]
+            .to_str()?
+            .contains("foxglove-layout.json"),
+        "a download"
+    );
+    let layout: Value = response.json().await?;
+    let (status, _) = server
+        .get("/api/sessions/nope/foxglove-layout", Some(VIEWER))
+        .await?;
+    ensure!(status == 404);
+    let (status, _) = server
+        .get(&format!("/api/sessions/{id}/foxglove-layout"), None)
+        .await?;
+    ensure!(status == 401);
+    server.stop().await?;
+
+    let bytes = std::fs::read(dir.path().join(format!("{id}.mcap")))?;
+    let summary = mcap::Summary::read(&bytes)?.context("summary")?;
+    let channels: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    let (topics, frames) = server::review::layout::references(&layout);
+    ensure!(!topics.is_empty() && !frames.is_empty(), "{layout}");
+    for topic in &topics {
+        ensure!(
+            channels.contains(&topic.as_str()),
+            "the layout reads {topic}, the file has {channels:?}"
+        );
+    }
+    let tf = mcap::MessageStream::new(&bytes)?
+        .filter_map(Result::ok)
+        .find(|m| m.channel.topic == "/robot/sim-1/tf")
+        .context("a transform")?;
+    let tf: Value = serde_json::from_slice(&tf.data)?;
+    for frame in &frames {
+        ensure!(
+            tf["transforms"]
+                .as_array()
+                .is_some_and(|t| t.iter().any(|t| t["child_frame_id"] == frame.as_str())),
+            "the layout follows {frame}, the file's frames are {tf}"
+        );
+    }
+    Ok(())
+}

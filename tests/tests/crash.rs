@@ -84,7 +84,11 @@ async fn a_server_killed_during_teleop_loses_at_most_a_second_of_what_the_robot_
 
     // Hearing the robot before any server starts: every state a server records was heard.
     let until = Instant::now() + PATIENCE;
-    while heard.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.is_empty() {
+    while heard
+        .lock()
+        .map_err(|_| anyhow::anyhow!("poisoned"))?
+        .is_empty()
+    {
         ensure!(Instant::now() < until, "the robot was never heard");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

@@ -144,6 +144,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(sessions::session_summary))
         .routes(routes!(sessions::session_track))
         .routes(routes!(sessions::session_events))
+        .routes(routes!(sessions::session_foxglove_layout))
         .split_for_parts();
     // Swagger UI at /docs, reading the description it also serves at /openapi.json.
     let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());

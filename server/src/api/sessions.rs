@@ -444,6 +444,41 @@ pub(super) async fn session_events(
     Ok(axum::Json(events))
 }
 
+/// The Foxglove layout for the session's robot (`docs/foxglove/msmr-layout.json` renamed for
+/// it): open the downloaded file in Foxglove, then import this layout, for the chain in the 3D
+/// panel, the joint and command plots and the event log.
+#[utoipa::path(
+    get,
+    path = "/api/sessions/{id}/foxglove-layout",
+    tag = "sessions",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    responses(
+        (status = 200, description = "a Foxglove layout (JSON), as a download", content_type = "application/json"),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 404, description = "unknown session", body = ErrorBody),
+    )
+)]
+pub(super) async fn session_foxglove_layout(
+    caller: Caller,
+    State(state): State<crate::api::AppState>,
+    Path(session_id): Path<String>,
+) -> Result<Response, ApiError> {
+    caller.require(Role::Viewer)?;
+    let info = session_file(&state.sessions, &session_id).await?;
+    let layout = crate::review::layout::for_robot(&info.robot)
+        .map_err(|e| ApiError::Unavailable(format!("the layout file is broken: {e}")))?;
+    let disposition = format!("attachment; filename=\"{}-foxglove-layout.json\"", info.id);
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/json".to_owned()),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
+        layout.to_string(),
+    )
+        .into_response())
+}
+
 /// Answers about finished sessions, kept once computed (a finished file does not change; the
 /// file's size is part of the key, so a file rewritten by recovery is read again).
 #[derive(Debug, Clone)]

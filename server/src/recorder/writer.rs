@@ -721,9 +721,10 @@ mod tests {
         writer.handle(Record::Flush {
             at_ns: T0_NS + 95 * MS,
         });
-        // 3 states, 3 transforms, 1 scene (all within a second), 1 command, 1 event.
+        // 3 states, 3 transforms, 1 scene (all within a second), 1 command, 1 event and its
+        // Foxglove log line.
         let flushed = only(&sessions);
-        assert_eq!(flushed.messages, 9);
+        assert_eq!(flushed.messages, 10);
         assert_eq!(
             flushed.bytes,
             std::fs::metadata(&flushed.path).expect("file").len()
@@ -738,7 +739,7 @@ mod tests {
         assert_eq!(closed.end_ns, Some(T0_NS + 100 * MS));
         let file = log::read_session_file(&closed.path).expect("readable");
         assert!(file.finished);
-        assert_eq!(file.messages, 9);
+        assert_eq!(file.messages, 10);
         let end = file.session_end.expect("end record");
         assert_eq!(end[log::METADATA_END_REASON], "offline");
         assert_eq!(file.session[log::METADATA_SESSION_ID], closed.id);
