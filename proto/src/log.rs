@@ -729,6 +729,90 @@ pub fn visit_records(
     Ok(ReadEnd::Complete)
 }
 
+/// Which messages [`visit_indexed`] reads: topics, a log-time window (both ends inclusive) and
+/// an order; only the chunks that can hold them are read and decompressed.
+#[derive(Debug, Clone, Default)]
+pub struct IndexedQuery {
+    /// Topics to read (all when empty).
+    pub topics: Vec<String>,
+    /// Earliest log time, ns.
+    pub from_ns: Option<u64>,
+    /// Latest log time, ns.
+    pub to_ns: Option<u64>,
+    /// Newest first instead of oldest first.
+    pub newest_first: bool,
+}
+
+/// Whether [`visit_indexed`] should go on after a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Visit {
+    /// Read the next message.
+    More,
+    /// Stop reading (nothing more is needed).
+    Done,
+}
+
+/// Reads the messages of a finished file that `query` asks for, through its summary and chunk
+/// indexes: a window of an hour-long session reads only the chunks that overlap it, and a
+/// "newest before" question only the last chunk that has the topic. `Ok(false)` if the file
+/// has no summary (still recording, or cut off): read it through with [`visit_records`].
+pub fn visit_indexed(
+    file: &mut File,
+    query: &IndexedQuery,
+    mut visit: impl FnMut(FileRecord<'_>) -> Visit,
+) -> mcap::McapResult<bool> {
+    use mcap::sans_io::indexed_reader::{
+        IndexedReadEvent, IndexedReader, IndexedReaderOptions, ReadOrder,
+    };
+    let Some(summary) = read_summary(file)? else {
+        return Ok(false);
+    };
+    let mut options = IndexedReaderOptions::new().with_order(if query.newest_first {
+        ReadOrder::ReverseLogTime
+    } else {
+        ReadOrder::LogTime
+    });
+    if !query.topics.is_empty() {
+        options = options.include_topics(query.topics.iter().cloned());
+    }
+    if let Some(from) = query.from_ns {
+        options = options.starting_at(from);
+    }
+    if let Some(to) = query.to_ns {
+        options = options.ending_at(to);
+    }
+    let mut reader = IndexedReader::new_with_options(&summary, options)?;
+    let mut chunk = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                file.seek(SeekFrom::Start(offset))?;
+                chunk.resize(length, 0);
+                file.read_exact(&mut chunk)?;
+                reader.insert_chunk_record_data(offset, &chunk)?;
+            }
+            IndexedReadEvent::Message { header, data } => {
+                let channel = summary.channels.get(&header.channel_id);
+                let topic = channel.map_or("", |c| c.topic.as_str());
+                let schema_name = channel
+                    .and_then(|c| c.schema.as_ref())
+                    .map_or("", |s| s.name.as_str());
+                let next = visit(FileRecord::Message {
+                    topic,
+                    schema_name,
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    data,
+                });
+                if next == Visit::Done {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(true)
+}
+
 /// The metadata record a recovered file carries: when and from what it was recovered.
 pub const RECOVERED_METADATA_NAME: &str = "msmr.recovered";
 

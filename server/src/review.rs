@@ -256,55 +256,95 @@ impl Track {
     }
 }
 
+/// Rows of a track as messages arrive: the command asked for so far, and the states in the
+/// window.
+struct TrackBuilder {
+    from: u64,
+    to: u64,
+    out: Option<Track>,
+    asked: Option<(f64, f64)>,
+}
+
+impl TrackBuilder {
+    fn message(&mut self, schema_name: &str, log_time_ns: u64, data: &[u8]) {
+        match schema_name {
+            DriveCommand::SCHEMA_NAME => {
+                if let Ok(cmd) = DriveCommand::from_json(data) {
+                    self.asked = Some((cmd.v, cmd.omega));
+                }
+            }
+            RobotState::SCHEMA_NAME if (self.from..=self.to).contains(&log_time_ns) => {
+                let Ok(state) = RobotState::from_json(data) else {
+                    return;
+                };
+                let asked = self.asked;
+                self.out
+                    .get_or_insert_with(|| Track::with_chain(state.modules.len()))
+                    .push(log_time_ns, &state, asked);
+            }
+            _ => {}
+        }
+    }
+}
+
 /// The track of `file` over `[from_ns, to_ns]` (log time; `None`: from the start, to the end),
 /// in at most `max_points` rows (clamped to 2..=[`MAX_POINTS`]).
+///
+/// A finished file is read through its index: only the chunks that overlap the window, plus
+/// the first and last chunk with states (the session's extent) and the last chunk with a
+/// command before the window (the command asked for at its start). A file still recording,
+/// or cut off, is read through from the start.
 pub fn track(
     file: &Path,
     from_ns: Option<u64>,
     to_ns: Option<u64>,
     max_points: usize,
 ) -> Result<Track, ReviewError> {
-    let (from, to) = (from_ns.unwrap_or(0), to_ns.unwrap_or(u64::MAX));
-    let mut out: Option<Track> = None;
-    let (mut start_ns, mut end_ns) = (None, None);
-    let mut robot = None;
-    let mut asked: Option<(f64, f64)> = None;
-    read(file, |record| {
-        let FileRecord::Message {
-            schema_name,
-            log_time_ns,
-            data,
-            ..
-        } = record
-        else {
-            if let FileRecord::Metadata(m) = record
-                && m.name == log::SESSION_METADATA_NAME
-            {
-                robot = m.metadata.get(log::METADATA_ROBOT).cloned();
-            }
-            return;
-        };
-        match schema_name {
-            DriveCommand::SCHEMA_NAME => {
-                if let Ok(cmd) = DriveCommand::from_json(data) {
-                    asked = Some((cmd.v, cmd.omega));
+    let error = |reason: String| ReviewError::Read {
+        path: file.display().to_string(),
+        reason,
+    };
+    let mut builder = TrackBuilder {
+        from: from_ns.unwrap_or(0),
+        to: to_ns.unwrap_or(u64::MAX),
+        out: None,
+        asked: None,
+    };
+    let info = log::read_session_file(file).map_err(|e| error(e.to_string()))?;
+    let robot = info.session.get(log::METADATA_ROBOT).cloned();
+    let indexed = if info.finished {
+        indexed_track(file, robot.as_deref(), &mut builder).map_err(error)?
+    } else {
+        None
+    };
+    let (start_ns, end_ns) = match indexed {
+        Some(extent) => extent,
+        None => {
+            builder = TrackBuilder {
+                out: None,
+                asked: None,
+                ..builder
+            };
+            let (mut start_ns, mut end_ns) = (None, None);
+            read(file, |record| {
+                if let FileRecord::Message {
+                    schema_name,
+                    log_time_ns,
+                    data,
+                    ..
+                } = record
+                {
+                    if schema_name == RobotState::SCHEMA_NAME {
+                        start_ns.get_or_insert(log_time_ns);
+                        end_ns = Some(log_time_ns);
+                    }
+                    builder.message(schema_name, log_time_ns, data);
                 }
-            }
-            RobotState::SCHEMA_NAME => {
-                let Ok(state) = RobotState::from_json(data) else {
-                    return;
-                };
-                start_ns.get_or_insert(log_time_ns);
-                end_ns = Some(log_time_ns);
-                if (from..=to).contains(&log_time_ns) {
-                    out.get_or_insert_with(|| Track::with_chain(state.modules.len()))
-                        .push(log_time_ns, &state, asked);
-                }
-            }
-            _ => {}
+            })?;
+            (start_ns, end_ns)
         }
-    })?;
-    let mut track = out.unwrap_or_default();
+    };
+    let mut track = builder.out.unwrap_or_default();
     track.robot = robot;
     track.start_ns = start_ns;
     track.end_ns = end_ns;
@@ -312,6 +352,84 @@ pub fn track(
     track.to_ns = to_ns.or(end_ns).unwrap_or(0);
     track.decimate(max_points.clamp(2, MAX_POINTS));
     Ok(track)
+}
+
+/// The indexed reads of [`track`] for a finished file; the log times of its first and last
+/// state, or `None` if the file has no summary after all.
+fn indexed_track(
+    file: &Path,
+    robot: Option<&str>,
+    builder: &mut TrackBuilder,
+) -> Result<Option<(Option<u64>, Option<u64>)>, String> {
+    let Some(robot) = robot.and_then(|r| proto::RobotId::new(r).ok()) else {
+        return Ok(None);
+    };
+    let (state_topic, cmd_topic) = (log::state_topic(&robot), log::cmd_topic(&robot));
+    let mut input = File::open(file).map_err(|e| e.to_string())?;
+    let query = |topics: &[&String], from_ns, to_ns, newest_first| log::IndexedQuery {
+        topics: topics.iter().map(|t| (*t).clone()).collect(),
+        from_ns,
+        to_ns,
+        newest_first,
+    };
+    // The session's extent: its first and its last state.
+    let mut extent = [None, None];
+    for (slot, newest_first) in [(0, false), (1, true)] {
+        let found = log::visit_indexed(
+            &mut input,
+            &query(&[&state_topic], None, None, newest_first),
+            |record| {
+                if let FileRecord::Message { log_time_ns, .. } = record {
+                    extent[slot] = Some(log_time_ns);
+                }
+                log::Visit::Done
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        if !found {
+            return Ok(None);
+        }
+    }
+    // The command asked for as the window opens: the newest one before it.
+    if builder.from > 0 {
+        log::visit_indexed(
+            &mut input,
+            &query(&[&cmd_topic], None, Some(builder.from - 1), true),
+            |record| {
+                if let FileRecord::Message {
+                    schema_name,
+                    log_time_ns,
+                    data,
+                    ..
+                } = record
+                {
+                    builder.message(schema_name, log_time_ns, data);
+                }
+                log::Visit::Done
+            },
+        )
+        .map_err(|e| e.to_string())?;
+    }
+    let window = query(
+        &[&state_topic, &cmd_topic],
+        Some(builder.from),
+        Some(builder.to),
+        false,
+    );
+    log::visit_indexed(&mut input, &window, |record| {
+        if let FileRecord::Message {
+            schema_name,
+            log_time_ns,
+            data,
+            ..
+        } = record
+        {
+            builder.message(schema_name, log_time_ns, data);
+        }
+        log::Visit::More
+    })
+    .map_err(|e| e.to_string())?;
+    Ok(Some((extent[0], extent[1])))
 }
 
 /// One event of a session, on the track's time axis.
@@ -478,6 +596,94 @@ mod tests {
             t.asked_omega.push(None);
         }
         t
+    }
+
+    /// A 10-minute session at 50 Hz with a command every 5 s (many chunks), finished or left
+    /// as a recording leaves it.
+    fn long_session(path: &Path, finish: bool) {
+        use proto::log::SessionWriter;
+        use proto::{CmdInForce, JointState, Mode, ModuleState, RobotId, Source};
+        const T0_NS: u64 = 1_765_700_000_000_000_000;
+        const PERIOD_NS: u64 = 20_000_000;
+        let robot = RobotId::new("r1").expect("id");
+        let file = File::create(path).expect("create");
+        let mut log = SessionWriter::new(
+            std::io::BufWriter::new(file),
+            &robot,
+            &std::collections::BTreeMap::new(),
+        )
+        .expect("header");
+        log.enable_foxglove(proto::foxglove::ModuleShape::default())
+            .expect("foxglove");
+        for seq in 0..30_000u64 {
+            let t = T0_NS + seq * PERIOD_NS;
+            if seq % 250 == 0 {
+                let mut cmd = DriveCommand::new(0.01 * (seq / 250) as f64, -0.1, Source::Api);
+                cmd.seq = Some(seq);
+                log.write_cmd(&cmd, t, t).expect("cmd");
+            }
+            let x = seq as f64 * 0.001;
+            let state = RobotState {
+                robot: robot.clone(),
+                seq,
+                stamp_ns: t,
+                mode: Mode::Api,
+                modules: vec![
+                    ModuleState {
+                        x,
+                        ..ModuleState::default()
+                    },
+                    ModuleState {
+                        x: x - 0.258,
+                        ..ModuleState::default()
+                    },
+                ],
+                joints: vec![JointState {
+                    angle: (seq as f64 * 0.01).sin(),
+                    ..JointState::default()
+                }],
+                cmd: CmdInForce { v: 0.1, omega: 0.0 },
+                last_cmd: None,
+            };
+            log.write_state(&state, t + 1, t).expect("state");
+        }
+        if finish {
+            log.finish().expect("finish");
+        } else {
+            log.flush().expect("flush");
+            // Dropping would finish the file: keep it as a recording would leave it.
+            std::mem::forget(log);
+        }
+    }
+
+    #[test]
+    fn a_window_read_through_the_index_equals_one_read_from_the_start() {
+        let dir = tempfile::tempdir().expect("dir");
+        let (finished, recording) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        long_session(&finished, true);
+        long_session(&recording, false);
+        assert!(log::read_session_file(&finished).expect("read").finished);
+        assert!(!log::read_session_file(&recording).expect("read").finished);
+        let t0 = 1_765_700_000_000_000_000u64;
+        let s = 1_000_000_000u64;
+        for (from, to, points) in [
+            (None, None, 2000),
+            (Some(t0 + 100 * s + 7), Some(t0 + 160 * s), 2000),
+            (Some(t0 + 299 * s), Some(t0 + 301 * s), 50),
+            (Some(t0 + 1_000 * s), None, 2000),
+        ] {
+            let indexed = track(&finished, from, to, points).expect("indexed");
+            let linear = track(&recording, from, to, points).expect("linear");
+            assert_eq!(indexed, linear, "window {from:?}..{to:?}");
+        }
+        let window = track(&finished, Some(t0 + 100 * s + 7), Some(t0 + 160 * s), 5000)
+            .expect("window");
+        // One minute at 50 Hz (the state at 100 s is 6 ns early, the one at 160 s 1 ns late);
+        // the command asked as the window opens came just before it, at 100 s.
+        assert_eq!(window.t_ns.len(), 2999);
+        assert_eq!(window.asked_v.first().copied().flatten(), Some(0.2));
+        assert_eq!(window.start_ns, Some(t0 + 1));
+        assert_eq!(window.end_ns, Some(t0 + 29_999 * 20_000_000 + 1));
     }
 
     #[test]
