@@ -5,9 +5,11 @@ import type {
   DownloadLink,
   Gains,
   MarkAnswer,
+  MissionAnswer,
   RobotInfo,
   RobotState,
   RobotSummary,
+  ServerStats,
   SessionEvent,
   SessionInfo,
   SessionStats,
@@ -90,6 +92,11 @@ export class Api {
   release = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop/release`);
   gains = (id: string, g: Gains) => this.request<{ accepted: boolean; gains: Gains }>('PUT', `/api/robots/${enc(id)}/gains`, g);
   mark = (id: string, note: string) => this.request<MarkAnswer>('POST', `/api/robots/${enc(id)}/mark`, { note });
+  /** Starts a mission (a running one ends first): the robot's recording goes on in a new file
+   * named after it. */
+  startMission = (id: string, name: string) => this.request<MissionAnswer>('POST', `/api/robots/${enc(id)}/mission`, { name });
+  endMission = (id: string) => this.request<MissionAnswer>('DELETE', `/api/robots/${enc(id)}/mission`);
+  stats = () => this.request<ServerStats>('GET', '/api/stats');
   dropLease = (id: string) => this.request<{ released: boolean }>('DELETE', `/api/robots/${enc(id)}/lease`);
   preview = (id: string, cmd: { v: number; omega: number }) =>
     this.request<unknown>('POST', `/api/robots/${enc(id)}/preview`, cmd);
@@ -102,6 +109,8 @@ export class Api {
     this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000);
   sessionEvents = (id: string) => this.request<SessionEvent[]>('GET', `/api/sessions/${enc(id)}/events`, undefined, 30_000);
   sessionLink = (id: string) => this.request<DownloadLink>('POST', `/api/sessions/${enc(id)}/link`);
+  /** The Foxglove layout for the session's robot (JSON, saved by the page as a file). */
+  sessionLayout = (id: string) => this.request<unknown>('GET', `/api/sessions/${enc(id)}/foxglove-layout`, undefined, 30_000);
 }
 
 /** `?a=1&b=2` of the defined, finite entries ('' when none); integers written without exponent. */

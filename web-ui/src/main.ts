@@ -1,6 +1,7 @@
 // The page's wiring: token and role, the fleet (polled robot list, one telemetry socket per
 // robot), the robot picked (RobotInfo, its teleop socket when the role allows), the inputs and
-// the drive loop with its safety rules, E-STOP / release / arm, marks, gains, and the views.
+// the drive loop with its safety rules, E-STOP / release / arm, marks, gains, missions, the
+// recorder's health (a banner while recording fails), and the views.
 // It also routes: /sessions and /sessions/{id} load the review page (src/review/) instead.
 // Each concept lives in its own module; this file only connects them.
 import './styles.css';
@@ -12,17 +13,20 @@ import { Joystick } from './input/joystick';
 import { attachKeyboard, isTyping, KeyboardState } from './input/keyboard';
 import { mix, NEUTRAL, scaleFromLimits, toCommand } from './input/mix';
 import { LatencyTracker } from './latency';
+import { missionControl, missionNameProblem, missionOf } from './mission';
 import { Previewer } from './preview';
+import { RecorderAlert } from './recorder';
 import { RobotModel } from './robot';
 import { TelemetryLink } from './telemetry';
 import { TeleopLink } from './teleop';
 import { parseRoute } from './review/route';
 import { adoptToken, sessionTokenStore } from './token';
-import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type WhoAmI } from './types';
+import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type SessionInfo, type WhoAmI } from './types';
 import { Banners } from './view/banners';
 import { renderDrivePanel } from './view/drivepanel';
 import { FleetList } from './view/fleet';
 import { JointsPanel } from './view/joints';
+import { missionMessage, missionNameInput, renderMission } from './view/mission';
 import { PathView } from './view/path';
 import { renderStatus } from './view/status';
 import { askForToken } from './view/tokenprompt';
@@ -32,6 +36,9 @@ const STALE_MS = 500;
 /** How often the drive loop runs (the frame scheduler keeps 20-50 Hz on top of it). */
 const TICK_MS = 10;
 const ROBOTS_POLL_MS = 1000;
+/** How often the recorder's health and the session list (the missions) are read, while the
+ * page is visible. */
+const RECORDER_POLL_MS = 3000;
 
 const $ = <T extends HTMLElement = HTMLElement>(id: string) => document.getElementById(id) as T;
 
@@ -61,6 +68,14 @@ class App {
   private speed = 0.5;
   private readonly previewer: Previewer;
   private infoMissing = false;
+  /** The session list as last read (undefined until then): each robot's mission. */
+  private sessions: SessionInfo[] | undefined;
+  /** The newest recorder reading asked; older answers are dropped. */
+  private recorderSeq = 0;
+  private recorderInFlight = false;
+  private readonly recorderAlert = new RecorderAlert();
+  /** A mission call is under way. */
+  private missionBusy = false;
 
   constructor(token: string) {
     this.api = new Api(token, undefined, () => this.tokenRefused());
@@ -93,6 +108,8 @@ class App {
     window.addEventListener('blur', () => this.drive.stopAndForget('the window lost focus'));
     document.addEventListener('visibilitychange', () => {
       if (document.visibilityState !== 'visible') this.drive.stopAndForget('the page was hidden');
+      // The recorder is not polled while hidden: read it again at once when shown.
+      else void this.pollRecorder();
     });
     window.addEventListener('gamepaddisconnected', () => this.drive.stopAndForget('the gamepad was disconnected'));
     window.addEventListener('pagehide', () => this.drive.stopAndForget('the page closed'));
@@ -121,6 +138,10 @@ class App {
     if (!this.canOperate) $('estop').title = 'E-STOP needs an operator token';
     await this.pollRobots();
     setInterval(() => void this.pollRobots(), ROBOTS_POLL_MS);
+    void this.pollRecorder();
+    setInterval(() => {
+      if (document.visibilityState === 'visible' && !this.recorderInFlight) void this.pollRecorder();
+    }, RECORDER_POLL_MS);
   }
 
   private tokenRefused(): void {
@@ -201,6 +222,7 @@ class App {
     this.infoMissing = false;
     this.banners.clear('info');
     this.banners.clear('teleop');
+    missionMessage('');
     const m = id ? this.models.get(id) : undefined;
     this.path.setModel(m, m?.info?.geometry ?? DEFAULT_GEOMETRY);
     this.path.setMarks(id ? (this.marks.get(id) ?? []) : []);
@@ -239,6 +261,77 @@ class App {
     const info = m.info;
     if (!info?.limits.curvature_max) return [];
     return chainJointAngles(info.limits.curvature_max, info.modules, info.geometry);
+  }
+
+  // --- the recorder: its health and the missions ------------------------------------------
+
+  /** Reads /api/stats (the banner while recording fails) and /api/sessions (each robot's
+   * mission). Only the newest call's answers are used, so a reading asked before a mission
+   * call cannot undo what the call changed. */
+  private async pollRecorder(): Promise<void> {
+    const seq = ++this.recorderSeq;
+    this.recorderInFlight = true;
+    const [stats, sessions] = await Promise.allSettled([this.api.stats(), this.api.sessions()]);
+    if (seq !== this.recorderSeq) return;
+    this.recorderInFlight = false;
+    // A failed reading changes nothing: the robots' poll already says when the server is gone.
+    if (stats.status === 'fulfilled') this.showRecorder(stats.value);
+    if (sessions.status === 'fulfilled' && Array.isArray(sessions.value)) this.sessions = sessions.value;
+  }
+
+  private showRecorder(stats: import('./types').ServerStats): void {
+    const next = this.recorderAlert.update(stats.recorder);
+    if (next === null) this.banners.clear('recorder');
+    else if (next !== undefined) this.banners.set('recorder', 'warn', next, undefined, () => this.recorderAlert.dismiss());
+  }
+
+  private async startMission(): Promise<void> {
+    const id = this.selected;
+    if (!id || !this.canOperate || this.missionBusy) return;
+    const input = missionNameInput();
+    const name = input.value.trim();
+    const why = missionNameProblem(name);
+    if (why) {
+      missionMessage(`Not started: ${why}.`, 'err');
+      return;
+    }
+    this.missionBusy = true;
+    missionMessage('Starting…');
+    try {
+      const a = await this.api.startMission(id, name);
+      missionMessage(`Mission “${a.mission}” started: recording into ${a.session ?? '(the next file, when the robot is back)'}.`, 'ok');
+      input.value = '';
+      // Give the arrow keys back to driving.
+      input.blur();
+    } catch (e) {
+      missionMessage(this.missionRefusal(e), 'err');
+    } finally {
+      this.missionBusy = false;
+      await this.pollRecorder();
+    }
+  }
+
+  private async endMission(): Promise<void> {
+    const id = this.selected;
+    if (!id || !this.canOperate || this.missionBusy) return;
+    this.missionBusy = true;
+    missionMessage('Ending…');
+    try {
+      const a = await this.api.endMission(id);
+      missionMessage(`Mission “${a.mission}” ended${a.closed ? ` (${a.closed})` : ''}; recording goes on in a plain session file.`, 'ok');
+    } catch (e) {
+      missionMessage(this.missionRefusal(e), 'err');
+    } finally {
+      this.missionBusy = false;
+      await this.pollRecorder();
+    }
+  }
+
+  /** The server's own words; a 503 is the recorder failing, not a refusal to drive. */
+  private missionRefusal(e: unknown): string {
+    const why = (e as Error).message;
+    if (e instanceof ApiError && e.status === 503) return `Recording problem: ${why}`;
+    return `Refused: ${why}`;
   }
 
   // --- teleop ----------------------------------------------------------------------------
@@ -483,6 +576,11 @@ class App {
       this.drive.stopAndForget('the lease was given up');
       await this.api.dropLease(this.selected).catch((e) => this.banners.set('lease', 'error', (e as Error).message));
     });
+    $('mission-form').addEventListener('submit', (e) => {
+      e.preventDefault();
+      void this.startMission();
+    });
+    $('mission-end').addEventListener('click', () => void this.endMission());
     $('gains').addEventListener('submit', (e) => {
       e.preventDefault();
       void this.applyGains();
@@ -565,6 +663,16 @@ class App {
       me: this.who?.name,
       turnLimit: m?.info ? turnLimitAt(this.drive.asked.v !== 0 ? this.drive.asked.v : (s?.cmd.v ?? 0), m.info) : undefined,
     });
+    renderMission(
+      missionControl({
+        canOperate: this.canOperate,
+        robot: id,
+        state: id && this.sessions ? missionOf(this.sessions, id) : undefined,
+        name: missionNameInput().value,
+        busy: this.missionBusy,
+      }),
+      this.canOperate,
+    );
     if (m) {
       this.joints.update(m, now);
       if (m.info) this.joints.setLimits(m.info.limits.joint_max, this.turnLimitAngles(m));
@@ -593,6 +701,8 @@ class App {
       teleopOpen: () => !!this.teleop?.open,
       lastSent: () => this.teleop?.lastSent,
       framesSent: () => this.teleop?.framesSent ?? 0,
+      sessions: () => this.sessions,
+      recorderBanner: () => this.recorderAlert.showing,
     };
   }
 }

@@ -139,6 +139,13 @@ export interface SessionInfo {
   end_ns: number | null;
   bytes: number;
   messages: number;
+  /** The mission it records (`POST /api/robots/{id}/mission`), null outside one; absent on
+   * servers without missions. */
+  mission?: string | null;
+  /** Its place in its chain of files (a mission, or a session split by size or time), from 1. */
+  part?: number;
+  /** The session this file continues (the previous part), null for the first. */
+  previous?: string | null;
 }
 
 export interface JointSummary {
@@ -223,4 +230,46 @@ export interface SessionEvent {
 export interface DownloadLink {
   url: string;
   expires_ns: number;
+}
+
+// --- missions and the recorder's health (docs/interface.md) ---------------------------------
+
+/** `POST` / `DELETE /api/robots/{id}/mission`. */
+export interface MissionAnswer {
+  robot: string;
+  /** The mission started or ended. */
+  mission: string;
+  /** The session file recording the robot now (null after ending the mission of a robot
+   * that is offline). */
+  session: string | null;
+  /** The file just finished, if one was open. */
+  closed: string | null;
+  at_ns: number;
+}
+
+/** One robot whose recording fails. */
+export interface RecordingFailure {
+  robot: string;
+  since_ns: number;
+  error: string;
+}
+
+/** `recorder` in `GET /api/stats`. */
+export interface RecorderStatus {
+  /** `failing` while some robot's messages cannot be written (driving is not affected). */
+  status: 'ok' | 'failing';
+  /** One sentence for people: what is wrong and what to do, or that all is well. */
+  line: string;
+  failures: RecordingFailure[];
+  recording: number;
+  dropped: number;
+  bad_payloads: number;
+  write_errors: number;
+}
+
+/** `GET /api/stats` (the part the page reads). */
+export interface ServerStats {
+  sockets?: number;
+  /** Absent on servers without the recorder's state. */
+  recorder?: RecorderStatus;
 }

@@ -1,5 +1,6 @@
 // Messages across the top of the page, one per key (a missing endpoint, a refused token, an
-// e-stop the server refused, the teleop socket's last refusal), each set and cleared by key.
+// e-stop the server refused, the teleop socket's last refusal, a failing recorder), each set
+// and cleared by key (the container is an aria-live region, so each is read out).
 
 export type BannerKind = 'info' | 'warn' | 'error' | 'estop';
 
@@ -7,7 +8,14 @@ export class Banners {
   private readonly items = new Map<string, HTMLElement>();
   constructor(private readonly root: HTMLElement) {}
 
-  set(key: string, kind: BannerKind, text: string, action?: { label: string; run: () => void }): void {
+  set(
+    key: string,
+    kind: BannerKind,
+    text: string,
+    action?: { label: string; run: () => void },
+    /** Told when the operator dismisses it (not when it is cleared by key). */
+    onDismiss?: () => void,
+  ): void {
     let el = this.items.get(key);
     if (!el) {
       el = document.createElement('div');
@@ -30,7 +38,10 @@ export class Banners {
     close.type = 'button';
     close.textContent = 'Dismiss';
     close.className = 'subtle';
-    close.addEventListener('click', () => this.clear(key));
+    close.addEventListener('click', () => {
+      this.clear(key);
+      onDismiss?.();
+    });
     parts.push(close);
     el.replaceChildren(...parts);
   }
