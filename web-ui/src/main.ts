@@ -21,7 +21,7 @@ import { TelemetryLink } from './telemetry';
 import { TeleopLink } from './teleop';
 import { parseRoute } from './review/route';
 import { adoptToken, sessionTokenStore } from './token';
-import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type SessionInfo, type WhoAmI } from './types';
+import { DEFAULT_GEOMETRY, type LeaseView, type MarkAnswer, type RobotSummary, type ServerStats, type SessionInfo, type WhoAmI } from './types';
 import { Banners } from './view/banners';
 import { renderDrivePanel } from './view/drivepanel';
 import { FleetList } from './view/fleet';
@@ -279,7 +279,7 @@ class App {
     if (sessions.status === 'fulfilled' && Array.isArray(sessions.value)) this.sessions = sessions.value;
   }
 
-  private showRecorder(stats: import('./types').ServerStats): void {
+  private showRecorder(stats: ServerStats): void {
     const next = this.recorderAlert.update(stats.recorder);
     if (next === null) this.banners.clear('recorder');
     else if (next !== undefined) this.banners.set('recorder', 'warn', next, undefined, () => this.recorderAlert.dismiss());

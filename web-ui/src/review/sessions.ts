@@ -1,5 +1,6 @@
-// The session list's pure logic: filtering by robot and local date, the dates and robots to
-// offer, and the figures shown (durations, sizes, lengths). No DOM.
+// The session list's pure logic: filtering by robot, local date and mission, the dates and
+// robots to offer, a session's mission and its place in a chain of files (previous and next
+// part), and the figures shown (durations, sizes, lengths). No DOM.
 import type { SessionInfo } from '../types';
 
 export interface SessionFilter {
@@ -7,6 +8,8 @@ export interface SessionFilter {
   robot: string;
   /** A local date 'YYYY-MM-DD', '' for every date. */
   date: string;
+  /** Text the mission's name contains (case-insensitive); '' or absent for every session. */
+  mission?: string;
 }
 
 /** The local calendar date of a time in ns since the epoch, 'YYYY-MM-DD'. */
@@ -16,11 +19,46 @@ export function localDate(ns: number): string {
   return `${d.getFullYear()}-${p(d.getMonth() + 1)}-${p(d.getDate())}`;
 }
 
-/** The sessions that pass the filter: the robot's, started on the date, newest first. */
+/** Whether a session's mission contains `text` (case-insensitive, spaces around it ignored);
+ * an empty text matches every session, any other text none outside a mission. */
+export function missionMatches(s: Pick<SessionInfo, 'mission'>, text: string | undefined): boolean {
+  const want = (text ?? '').trim().toLocaleLowerCase();
+  if (!want) return true;
+  return !!s.mission && s.mission.toLocaleLowerCase().includes(want);
+}
+
+/** The sessions that pass the filter: the robot's, started on the date, of a mission whose
+ * name contains the text, newest first. */
 export function filterSessions(list: SessionInfo[], f: SessionFilter, dateOf: (ns: number) => string = localDate): SessionInfo[] {
   return list
-    .filter((s) => (!f.robot || s.robot === f.robot) && (!f.date || dateOf(s.start_ns) === f.date))
+    .filter((s) => (!f.robot || s.robot === f.robot) && (!f.date || dateOf(s.start_ns) === f.date) && missionMatches(s, f.mission))
     .sort((a, b) => b.start_ns - a.start_ns || (a.id < b.id ? -1 : 1));
+}
+
+/** The Mission column: the name, with "part N" past the first; '—' outside a mission (a plain
+ * session split in parts says only its part). */
+export function missionLabel(s: Pick<SessionInfo, 'mission' | 'part'>): string {
+  const part = s.part ?? 1;
+  if (s.mission) return part > 1 ? `${s.mission} · part ${part}` : s.mission;
+  return part > 1 ? `— · part ${part}` : '—';
+}
+
+/** A session's neighbours in its chain of files: the one it continues (`previous`, its id
+ * even when that file is no longer listed) and the one that continues it (the session whose
+ * `previous` is this one). */
+export interface ChainLinks {
+  previous: { id: string; session: SessionInfo | undefined } | undefined;
+  next: SessionInfo | undefined;
+}
+
+export function chainLinks(list: readonly SessionInfo[], id: string): ChainLinks {
+  const self = list.find((s) => s.id === id);
+  const prevId = self?.previous ?? undefined;
+  const previous = prevId ? { id: prevId, session: list.find((s) => s.id === prevId) } : undefined;
+  // Should two files name the same previous (they do not), the earliest continues it.
+  let next: SessionInfo | undefined;
+  for (const s of list) if (s.previous === id && s.id !== id && (!next || s.start_ns < next.start_ns)) next = s;
+  return { previous, next };
 }
 
 /** Distinct robots, sorted. */
