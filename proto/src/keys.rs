@@ -17,6 +17,12 @@ pub const ROBOT_ID_MAX_LEN: usize = 64;
 /// The key prefix used when none is configured.
 pub const DEFAULT_PREFIX: &str = "msmr";
 
+/// Longest instance id an agent attaches to its states, bytes. Each state sample may carry, as
+/// its Zenoh attachment, an id of the publishing agent process (random at each start): a
+/// server that hears two instance ids for one robot id knows that two agents claim it, instead
+/// of mixing their states into one robot. Longer attachments are ignored.
+pub const INSTANCE_ID_MAX_BYTES: usize = 32;
+
 /// Why a string is not a robot id.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum RobotIdError {

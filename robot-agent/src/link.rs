@@ -263,6 +263,18 @@ fn loop_event(robot: &RobotId, e: LoopEvent) -> Event {
     }
 }
 
+/// A random id of this agent process, 8 bytes (`proto::keys::INSTANCE_ID_MAX_BYTES`); without
+/// randomness from the system, the start time and process id, which differ between two agents
+/// just as well.
+fn instance_id() -> [u8; 8] {
+    let mut id = [0u8; 8];
+    if getrandom::fill(&mut id).is_err() {
+        let mixed = crate::runtime::now_ns() ^ (u64::from(std::process::id()) << 40);
+        id = mixed.to_le_bytes();
+    }
+    id
+}
+
 /// Serves one robot on `session` until `shutdown` fires: the loop's state at `state_hz`, its
 /// events, the liveliness token, the `info` queryable, and the three input keys.
 pub async fn serve(
@@ -278,6 +290,8 @@ pub async fn serve(
         .declare_publisher(keys.state(robot))
         .await
         .map_err(zerr)?;
+    // Attached to every state, so that a second agent claiming this robot's id is noticed.
+    let instance = instance_id();
     let event_pub = session
         .declare_publisher(keys.event(robot))
         .await
@@ -395,7 +409,7 @@ pub async fn serve(
                     state.seq = stats.states + 1;
                     buf.clear();
                     match state.to_json_into(&mut buf) {
-                        Ok(()) => match state_pub.put(buf.clone()).await {
+                        Ok(()) => match state_pub.put(buf.clone()).attachment(instance.to_vec()).await {
                             Ok(()) => stats.states += 1,
                             Err(e) => eprintln!("cannot publish state: {e}"),
                         },

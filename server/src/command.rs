@@ -31,6 +31,12 @@ pub enum CommandError {
     /// The robot's liveliness token is gone.
     #[error("robot `{0}` is offline")]
     Offline(RobotId),
+    /// Two agents publish states under the robot's id.
+    #[error(
+        "two agents claim robot `{0}` (GET /api/robots shows `publishers`); driving it is \
+         refused until one of them stops or takes another id. E-stops still reach both"
+    )]
+    Claimed(RobotId),
     /// The robot is e-stopped.
     #[error(
         "robot `{0}` is e-stopped; commands are refused until POST /api/robots/{0}/estop/release"
@@ -57,9 +63,10 @@ impl From<CommandError> for ApiError {
             CommandError::Offline(_) | CommandError::Relay(_) => {
                 ApiError::Unavailable(e.to_string())
             }
-            CommandError::Estopped(_) | CommandError::Disarmed(_) | CommandError::Lease(_) => {
-                ApiError::Conflict(e.to_string())
-            }
+            CommandError::Estopped(_)
+            | CommandError::Disarmed(_)
+            | CommandError::Claimed(_)
+            | CommandError::Lease(_) => ApiError::Conflict(e.to_string()),
         }
     }
 }
@@ -166,6 +173,9 @@ impl Commander {
         }
         if view.estopped {
             return Err(CommandError::Estopped(id));
+        }
+        if view.publishers > 1 {
+            return Err(CommandError::Claimed(id));
         }
         if let Arming::Epoch(armed) = arming
             && armed != view.estop_epoch

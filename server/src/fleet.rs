@@ -59,6 +59,8 @@ pub struct RobotEntry {
     pub created: Instant,
     /// When the latch was last re-asserted on the robot.
     reasserted: Option<Instant>,
+    /// The agent instances heard publishing its states, and when each was last heard.
+    instances: Vec<(Vec<u8>, Instant)>,
 }
 
 impl Default for RobotEntry {
@@ -72,6 +74,7 @@ impl Default for RobotEntry {
             estop_epoch: 0,
             created: Instant::now(),
             reasserted: None,
+            instances: Vec::new(),
         }
     }
 }
@@ -91,7 +94,34 @@ impl RobotEntry {
     pub fn estopped(&self) -> bool {
         self.latch.is_some() || self.mode() == Some(Mode::Estop)
     }
+
+    /// Agents heard publishing this robot's states within [`DUPLICATE_WINDOW`] (0 if its
+    /// agent attaches no instance id): more than one means two agents claim its id.
+    pub fn publishers(&self) -> usize {
+        self.instances.len()
+    }
+
+    /// Notes a state from agent `instance` at `now`; whether that makes the robot claimed by
+    /// more than one agent where it was not before.
+    fn heard(&mut self, instance: Option<&[u8]>, now: Instant) -> bool {
+        let before = self.instances.len();
+        self.instances
+            .retain(|(_, at)| now.duration_since(*at) < DUPLICATE_WINDOW);
+        let Some(instance) = instance.filter(|i| i.len() <= proto::keys::INSTANCE_ID_MAX_BYTES)
+        else {
+            return false;
+        };
+        match self.instances.iter_mut().find(|(i, _)| i == instance) {
+            Some((_, at)) => *at = now,
+            None => self.instances.push((instance.to_vec(), now)),
+        }
+        self.instances.len() > 1 && (before <= 1 || self.instances.len() > before)
+    }
 }
+
+/// How recently an agent must have published a robot's states to count as one of its
+/// publishers (a restarted agent's old instance is forgotten after this).
+pub const DUPLICATE_WINDOW: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// See [`Fleet::command_view`].
 #[derive(Debug, Clone)]
@@ -104,6 +134,8 @@ pub struct CommandView {
     pub estop_epoch: u64,
     /// Its description, once it has answered.
     pub info: Option<Arc<RobotInfo>>,
+    /// See [`RobotEntry::publishers`].
+    pub publishers: usize,
 }
 
 /// An e-stop engagement, announced to whoever drives the robot.
@@ -163,6 +195,7 @@ impl Fleet {
                 estopped: e.estopped(),
                 estop_epoch: e.estop_epoch,
                 info: e.info.clone(),
+                publishers: e.publishers(),
             })
         })
     }
@@ -215,10 +248,17 @@ impl Fleet {
     /// be re-asserted: the robot is latched here but reports another mode (it restarted, or a
     /// client bypassing the server released it).
     pub fn set_state(&self, state: RobotState) -> bool {
+        self.set_state_from(state, None).0
+    }
+
+    /// [`Self::set_state`] for a state the agent `instance` published (its Zenoh attachment);
+    /// also whether the robot has just become claimed by more than one agent.
+    pub fn set_state_from(&self, state: RobotState, instance: Option<&[u8]>) -> (bool, bool) {
         let robot = state.robot.clone();
         let now = Instant::now();
-        let (reassert, notice) = self.write(|m| {
+        let (reassert, notice, duplicate) = self.write(|m| {
             let entry = m.entry(robot.clone()).or_default();
+            let duplicate = entry.heard(instance, now);
             let entered_estop = state.mode == Mode::Estop && entry.mode() != Some(Mode::Estop);
             let mut notice = None;
             if entered_estop && entry.latch.is_none() {
@@ -238,12 +278,12 @@ impl Fleet {
                 entry.reasserted = Some(now);
             }
             entry.state = Some(state);
-            (reassert, notice)
+            (reassert, notice, duplicate)
         });
         if let Some(notice) = notice {
             let _ = self.notices.send(notice);
         }
-        reassert
+        (reassert, duplicate)
     }
 
     fn read<T>(&self, f: impl FnOnce(&BTreeMap<RobotId, RobotEntry>) -> T) -> T {
@@ -271,13 +311,14 @@ impl Fleet {
     }
 
     /// Applies one state sample; the state must come from the robot its key names. Returns
-    /// the robot, the state's JSON text for the viewers, and whether the server's latch is to
-    /// be re-asserted (see [`Fleet::set_state`]).
+    /// the robot, the state's JSON text for the viewers, whether the server's latch is to be
+    /// re-asserted (see [`Fleet::set_state`]) and whether a second agent has just been heard
+    /// claiming the robot (see [`RobotEntry::publishers`]).
     pub fn on_state(
         &self,
         keys: &KeySpace,
         sample: &Sample,
-    ) -> Result<(RobotId, Frame, bool), FleetError> {
+    ) -> Result<(RobotId, Frame, bool, bool), FleetError> {
         let (robot, _) = keys
             .parse(sample.key_expr().as_str())
             .map_err(|e| FleetError::BadKey(e.to_string()))?;
@@ -290,11 +331,12 @@ impl Fleet {
                 state.robot
             )));
         }
-        let reassert = self.set_state(state);
+        let instance = sample.attachment().map(|a| a.to_bytes());
+        let (reassert, duplicate) = self.set_state_from(state, instance.as_deref());
         // Valid JSON is valid UTF-8; the check is for the type system.
         let text =
             Frame::try_from(bytes.into_owned()).map_err(|e| FleetError::BadState(e.to_string()))?;
-        Ok((robot, text, reassert))
+        Ok((robot, text, reassert, duplicate))
     }
 }
 
@@ -337,6 +379,7 @@ pub async fn track(
     relay: Relay,
     fleet: Fleet,
     fanout: Fanout,
+    events: broadcast::Sender<proto::Event>,
     shutdown: CancellationToken,
 ) -> Result<(), FleetError> {
     let session: &Session = relay.session();
@@ -387,8 +430,25 @@ pub async fn track(
             sample = states.recv() => {
                 let Some(sample) = sample else { break };
                 match fleet.on_state(&keys, &sample) {
-                    Ok((robot, frame, reassert)) => {
+                    Ok((robot, frame, reassert, duplicate)) => {
                         fanout.publish(&robot, frame);
+                        if duplicate {
+                            let detail = format!(
+                                "two agents publish states as `{robot}`: their states are mixed \
+                                 and each command reaches both, so the server refuses to drive \
+                                 it (e-stops still reach both). Stop one of them, or start it \
+                                 with another --id"
+                            );
+                            eprintln!("fleet: {detail}");
+                            let event = proto::Event::new(
+                                robot.clone(),
+                                crate::command::now_ns(),
+                                proto::EventKind::Fault,
+                                detail,
+                            );
+                            // No listener is fine: nothing records right now.
+                            let _ = events.send(event);
+                        }
                         if reassert {
                             // Latched here but the robot says otherwise: it restarted, or a
                             // client went around the server. Stop it again.
@@ -424,6 +484,34 @@ mod tests {
         assert_eq!(fleet.get("a").map(|e| e.online), Some(false));
         assert!(fleet.get("b").is_none());
         assert!(fleet.get("Not An Id").is_none());
+    }
+
+    #[test]
+    fn a_second_agent_claiming_a_robot_is_noticed_once_and_forgotten_when_silent() {
+        let fleet = Fleet::default();
+        let (a, b) = (b"agent-a".as_slice(), b"agent-b".as_slice());
+        let s = || state("r", Mode::Idle);
+        assert_eq!(fleet.set_state_from(s(), Some(a)), (false, false));
+        assert_eq!(fleet.set_state_from(s(), Some(a)), (false, false));
+        // The second agent: noticed once, not on each of its states.
+        assert_eq!(fleet.set_state_from(s(), Some(b)), (false, true));
+        assert_eq!(fleet.set_state_from(s(), Some(a)), (false, false));
+        assert_eq!(fleet.set_state_from(s(), Some(b)), (false, false));
+        let r = RobotId::new("r").expect("id");
+        assert_eq!(fleet.command_view(&r).map(|v| v.publishers), Some(2));
+        // An agent that attaches nothing, or an oversized attachment, counts as no one.
+        let huge = vec![7u8; proto::keys::INSTANCE_ID_MAX_BYTES + 1];
+        assert_eq!(fleet.set_state_from(s(), Some(&huge)), (false, false));
+        assert_eq!(fleet.set_state_from(s(), None), (false, false));
+        // Once one has been silent for the window, it is forgotten.
+        fleet.write(|m| {
+            let entry = m.get_mut(&r).expect("entry");
+            for (_, at) in &mut entry.instances {
+                *at -= DUPLICATE_WINDOW;
+            }
+        });
+        assert_eq!(fleet.set_state_from(s(), Some(a)), (false, false));
+        assert_eq!(fleet.get("r").map(|e| e.publishers()), Some(1));
     }
 
     fn state(robot: &str, mode: Mode) -> RobotState {

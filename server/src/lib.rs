@@ -182,7 +182,13 @@ pub async fn start(
     );
     tasks.spawn(async move { Ok(recording.await?) });
     let sockets = TaskTracker::new();
-    let tracked = fleet::track(relay, fleet.clone(), fanout.clone(), drained.clone());
+    let tracked = fleet::track(
+        relay,
+        fleet.clone(),
+        fanout.clone(),
+        events.clone(),
+        drained.clone(),
+    );
     tasks.spawn(async move { Ok(tracked.await?) });
     tasks.spawn(lease_keeper(
         commander.clone(),

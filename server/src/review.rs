@@ -676,8 +676,8 @@ mod tests {
             let linear = track(&recording, from, to, points).expect("linear");
             assert_eq!(indexed, linear, "window {from:?}..{to:?}");
         }
-        let window = track(&finished, Some(t0 + 100 * s + 7), Some(t0 + 160 * s), 5000)
-            .expect("window");
+        let window =
+            track(&finished, Some(t0 + 100 * s + 7), Some(t0 + 160 * s), 5000).expect("window");
         // One minute at 50 Hz (the state at 100 s is 6 ns early, the one at 160 s 1 ns late);
         // the command asked as the window opens came just before it, at 100 s.
         assert_eq!(window.t_ns.len(), 2999);

@@ -57,6 +57,12 @@ pub struct RobotSummary {
     pub lease: Option<LeaseView>,
     /// The server's e-stop latch.
     pub estop: EstopView,
+    /// Agent processes heard publishing its states in the last 2 s (0 for an agent that does
+    /// not attach its instance id). More than one: two agents claim this id, and the server
+    /// refuses to drive it.
+    pub publishers: usize,
+    /// What is wrong with the robot, in words, or `null`.
+    pub problem: Option<String>,
 }
 
 /// A robot the fleet has seen, or 404.
@@ -101,6 +107,14 @@ pub(super) async fn list_robots(
                 latched: entry.latch.is_some(),
                 by: entry.latch.as_ref().map(|l| l.by.to_string()),
             },
+            problem: (entry.publishers() > 1).then(|| {
+                format!(
+                    "{} agents publish states as `{robot_id}`: stop all but one, or give the \
+                     others their own --id; driving is refused meanwhile",
+                    entry.publishers()
+                )
+            }),
+            publishers: entry.publishers(),
             id: robot_id.to_string(),
             online: entry.online,
             mode: entry.mode(),
