@@ -354,13 +354,16 @@ pub fn track(
     Ok(track)
 }
 
+/// Log times of a session's first and last state, ns.
+type Extent = (Option<u64>, Option<u64>);
+
 /// The indexed reads of [`track`] for a finished file; the log times of its first and last
 /// state, or `None` if the file has no summary after all.
 fn indexed_track(
     file: &Path,
     robot: Option<&str>,
     builder: &mut TrackBuilder,
-) -> Result<Option<(Option<u64>, Option<u64>)>, String> {
+) -> Result<Option<Extent>, String> {
     let Some(robot) = robot.and_then(|r| proto::RobotId::new(r).ok()) else {
         return Ok(None);
     };

@@ -4,7 +4,7 @@
 // when it serves the page at `/`, else a `vite preview` of dist/ proxying /api to it); headless
 // Debian Chromium through playwright-core; and small helpers (API calls, polling, screenshots).
 import { spawn, spawnSync, type ChildProcess } from 'node:child_process';
-import { mkdirSync, mkdtempSync, rmSync, writeFileSync, existsSync } from 'node:fs';
+import { mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync, existsSync } from 'node:fs';
 import { createServer } from 'node:net';
 import { tmpdir } from 'node:os';
 import { dirname, join, resolve } from 'node:path';
@@ -32,8 +32,9 @@ export interface Server {
   stop(): Promise<void>;
 }
 
-/** Starts a server; `bind` defaults to a free port (give the old origin's port to restart one). */
-export async function startServer(simRobots = 1, bind = '127.0.0.1:0'): Promise<Server> {
+/** Starts a server; `bind` defaults to a free port (give the old origin's port to restart one);
+ * `extraConfig`: more lines of its config file (e.g. a `[recorder]` table). */
+export async function startServer(simRobots = 1, bind = '127.0.0.1:0', extraConfig: string[] = []): Promise<Server> {
   if (!existsSync(SERVER_BIN)) throw new Error(`no server binary at ${SERVER_BIN} (set MSMR_SERVER_BIN)`);
   const dir = mkdtempSync(join(tmpdir(), 'msmr-e2e-'));
   const dataDir = join(dir, 'data');
@@ -47,6 +48,7 @@ export async function startServer(simRobots = 1, bind = '127.0.0.1:0'): Promise<
       `admin = ["${TOKENS.admin}"]`,
       '[zenoh]',
       'multicast_scouting = false',
+      ...extraConfig,
       '',
     ].join('\n'),
   );
@@ -109,11 +111,17 @@ async function freePort(): Promise<number> {
 export interface PageHost {
   base: string;
   mode: 'server' | 'vite-preview';
+  /** Why the preview serves the page although the server embeds one (its page is stale). */
+  why?: string;
   stop(): Promise<void>;
 }
 
 /** Where the page is: the server itself once it embeds the page, else a vite preview of
- * dist/. `MSMR_E2E_PAGE=server` insists on the embedded page, `=preview` on dist/. */
+ * dist/. `MSMR_E2E_PAGE=server` insists on a server that embeds the page, `=preview` on
+ * dist/. An embedded page that is not the one in dist/ (`npm run test:e2e` builds dist/ from
+ * the sources first; the server embeds the page of its own last build, and only `cargo
+ * build` refreshes it) is stale: testing it would test old code, so the current dist/ is
+ * served by the preview instead, under the same CSP, and the log says so. */
 export async function pageHost(server: Server): Promise<PageHost> {
   const want = process.env.MSMR_E2E_PAGE ?? 'auto';
   const res = await fetch(`${server.origin}/`).catch(() => undefined);
@@ -121,10 +129,18 @@ export async function pageHost(server: Server): Promise<PageHost> {
   const body = res ? await res.text() : '';
   const embedded = !!res?.ok && type.startsWith('text/html') && body.includes('id="app"');
   if (want === 'server' && !embedded) throw new Error(`MSMR_E2E_PAGE=server, but GET / answers ${res?.status} ${type}`);
-  if (embedded && want !== 'preview') {
+  const built = join(WEB_UI, 'dist', 'index.html');
+  // The same sources build the same index.html (its asset names are content hashes).
+  const stale = embedded && existsSync(built) && readFileSync(built, 'utf8') !== body;
+  let why: string | undefined;
+  if (embedded && want !== 'preview' && !stale) {
     return { base: server.origin, mode: 'server', stop: async () => {} };
   }
-  if (!existsSync(join(WEB_UI, 'dist', 'index.html'))) {
+  if (stale && want !== 'preview') {
+    why = `the page embedded in ${SERVER_BIN} is not the one in dist/ (built before the current sources; rebuild the server to embed it)`;
+    console.warn(`e2e: ${why}: testing dist/ through vite preview under the server's CSP`);
+  }
+  if (!existsSync(built)) {
     const b = spawnSync('npx', ['vite', 'build'], { cwd: WEB_UI, encoding: 'utf8' });
     if (b.status !== 0) throw new Error(`vite build failed:\n${b.stdout}\n${b.stderr}`);
   }
@@ -148,6 +164,7 @@ export async function pageHost(server: Server): Promise<PageHost> {
   return {
     base: `http://127.0.0.1:${port}`,
     mode: 'vite-preview',
+    why,
     stop: async () => {
       await p.close();
     },

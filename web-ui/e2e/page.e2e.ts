@@ -108,7 +108,7 @@ async function ready(): Promise<void> {
 beforeAll(async () => {
   server = await startServer(1);
   host = await pageHost(server);
-  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}`);
+  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}${host.why ? ` (${host.why})` : ''}`);
   browser = await launchBrowser();
   ({ page } = await openPage(TOKENS.operator));
 });

@@ -74,7 +74,7 @@ async function newPage(token = TOKENS.viewer, path = '/sessions'): Promise<{ con
 beforeAll(async () => {
   server = await startServer(1);
   host = await pageHost(server);
-  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}`);
+  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}${host.why ? ` (${host.why})` : ''}`);
   browser = await launchBrowser();
   await waitFor('the robot online', async () => {
     const r = await op().json<{ id: string; online: boolean }[]>('/api/robots');
@@ -130,10 +130,12 @@ describe('review page, real server', () => {
       await waitFor('the summary in the row', async () => !(await row.textContent())?.includes('…'), 10_000);
       const cells = await row.locator('td').allTextContents();
       console.log(`list row: ${cells.join(' | ')}`);
-      expect(cells[3]).toMatch(/\d/);
+      // No mission: the Mission column says so.
+      expect(cells[1]).toBe('—');
+      expect(cells[4]).toMatch(/\d/);
       // One e-stop (however many events it made: engaged, latched, the mode change, released).
-      expect(cells[6]).toBe('1');
-      expect(cells[8]).toBe('1');
+      expect(cells[7]).toBe('1');
+      expect(cells[9]).toBe('1');
     }
     // The filter by robot.
     await page.selectOption('#filter-robot', ROBOT);
@@ -259,6 +261,30 @@ describe('review page, real server', () => {
     expect(await page.locator('#foxglove-hint').textContent()).toContain(`/robot/${ROBOT}/tf`);
   });
 
+  it('the Foxglove layout downloads as a file: JSON for this robot; the hint says how to use it', async () => {
+    const hint = (await page.locator('#foxglove-hint').textContent()) ?? '';
+    expect(hint).toMatch(/Open the downloaded \.mcap in Foxglove/);
+    expect(hint).toMatch(/import the layout \(Layout menu → Import from file\)/);
+    // The session's mission line: this one ran outside any mission.
+    expect(await page.locator('#session-mission').textContent()).toMatch(/Mission\s*none/);
+    const button = page.locator('#download-layout');
+    expect(await button.textContent()).toBe('Foxglove layout');
+    const [dl] = await Promise.all([page.waitForEvent('download', { timeout: 10_000 }), button.click()]);
+    const { readFileSync } = await import('node:fs');
+    const body = readFileSync(await dl.path(), 'utf8');
+    console.log(`layout: ${dl.suggestedFilename()}, ${body.length} bytes, from ${dl.url().slice(0, 5)}…`);
+    expect(dl.suggestedFilename()).toBe(`${session.id}-foxglove-layout.json`);
+    // A Blob object URL: the token never leaves the page in a link.
+    expect(dl.url()).toMatch(/^blob:/);
+    const layout = JSON.parse(body) as { configById: Record<string, unknown> };
+    expect(Object.keys(layout.configById).length).toBeGreaterThan(0);
+    // Named for this robot, as the server renames it.
+    expect(body).toContain(`${ROBOT}/module_0`);
+    // The same JSON as the API's.
+    const fromApi = await op().json<unknown>(`/api/sessions/${session.id}/foxglove-layout`);
+    expect(layout).toEqual(fromApi);
+  });
+
   it('back goes to the list; no CSP violation', async () => {
     await page.goBack();
     await page.locator(`tr[data-session="${session.id}"]`).waitFor({ timeout: 5000 });
@@ -313,13 +339,29 @@ describe('review page, an hour-long session', () => {
       const frames = await rv<number[]>('Array.from({ length: v.path().frameTimes.length }, (_, i) => v.path().frameTimes.get(i)).slice(-100)');
       const sorted = [...frames].sort((a, b) => a - b);
       const t = await rv<number>('v.time()');
-      console.log(`64x for 2 s: cursor at ${t.toFixed(1)} s; path frame p50 ${sorted[sorted.length >> 1]?.toFixed(2)} ms, max ${sorted.at(-1)?.toFixed(2)} ms`);
+      const ahead = await rv<number>('v.aheadFetches()');
+      console.log(`64x for 2 s: cursor at ${t.toFixed(1)} s; path frame p50 ${sorted[sorted.length >> 1]?.toFixed(2)} ms, max ${sorted.at(-1)?.toFixed(2)} ms; ${ahead} windows fetched ahead of the playhead`);
       expect(t).toBeGreaterThan(100);
+      // Played, the stretch ahead was fetched at full resolution.
+      expect(ahead).toBeGreaterThanOrEqual(1);
+      const playAsks = asked.filter((a) => a.includes('/track') && a.includes('from_ns'));
+      expect(playAsks.length).toBeGreaterThanOrEqual(1);
+      for (const a of playAsks) expect(a).toMatch(/max_points=20000/);
+      // At 1x from 20 min, the next seconds are at full resolution as they are played.
+      await p.selectOption('#speed', '1');
+      await rv('v.seek(1200)');
+      await p.locator('#play').click();
+      await waitFor('full resolution ahead at 1x', () =>
+        rv<boolean>('!!v.detail() && !v.detail().decimated && v.detail().from_ns <= v.origin() + 1200e9 && v.detail().to_ns >= v.origin() + 1230e9'), 10_000);
+      expect(await p.locator('#resolution').textContent()).toMatch(/full resolution/);
+      await p.locator('#play').click();
       // Zoom into one minute: fetched at full resolution, spliced into the overview.
       const before = asked.length;
       const z0 = Date.now();
       await rv('v.zoom({ min: 600, max: 660 })');
-      await waitFor('the window at full resolution', () => rv<boolean>('!!v.detail() && !v.busy()'), 20_000);
+      // (A window fetched while playing is there already: wait for this one.)
+      await waitFor('the window at full resolution', () =>
+        rv<boolean>('!!v.detail() && !v.busy() && v.detail().from_ns <= v.origin() + 600e9 + 1e6 && v.detail().to_ns >= v.origin() + 660e9 - 1e6'), 20_000);
       const zoomMs = Date.now() - z0;
       const q = asked.slice(before).find((a) => a.includes('/track'))!;
       const d = await rv<{ n: number; decimated: boolean; merged: number }>('({ n: v.detail().t_ns.length, decimated: v.detail().decimated, merged: v.merged().t_ns.length })');

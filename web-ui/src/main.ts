@@ -76,6 +76,8 @@ class App {
   private readonly recorderAlert = new RecorderAlert();
   /** A mission call is under way. */
   private missionBusy = false;
+  /** Per robot: a mission this page started that the server kept without a file (503). */
+  private readonly keptMissions = new Map<string, string>();
 
   constructor(token: string) {
     this.api = new Api(token, undefined, () => this.tokenRefused());
@@ -276,7 +278,11 @@ class App {
     this.recorderInFlight = false;
     // A failed reading changes nothing: the robots' poll already says when the server is gone.
     if (stats.status === 'fulfilled') this.showRecorder(stats.value);
-    if (sessions.status === 'fulfilled' && Array.isArray(sessions.value)) this.sessions = sessions.value;
+    if (sessions.status === 'fulfilled' && Array.isArray(sessions.value)) {
+      this.sessions = sessions.value;
+      // Once a robot is recorded again, the list says what runs.
+      for (const id of this.keptMissions.keys()) if (missionOf(this.sessions, id).recording) this.keptMissions.delete(id);
+    }
   }
 
   private showRecorder(stats: ServerStats): void {
@@ -297,6 +303,7 @@ class App {
     }
     this.missionBusy = true;
     missionMessage('Starting…');
+    this.keptMissions.delete(id);
     try {
       const a = await this.api.startMission(id, name);
       missionMessage(`Mission “${a.mission}” started: recording into ${a.session ?? '(the next file, when the robot is back)'}.`, 'ok');
@@ -304,6 +311,9 @@ class App {
       // Give the arrow keys back to driving.
       input.blur();
     } catch (e) {
+      // The recorder could not open the mission's file: the server keeps the mission and
+      // records it once it can.
+      if (e instanceof ApiError && e.status === 503 && /kept/.test(e.message)) this.keptMissions.set(id, name);
       missionMessage(this.missionRefusal(e), 'err');
     } finally {
       this.missionBusy = false;
@@ -316,6 +326,8 @@ class App {
     if (!id || !this.canOperate || this.missionBusy) return;
     this.missionBusy = true;
     missionMessage('Ending…');
+    // Ended or refused (none runs): either way no mission is kept any more.
+    this.keptMissions.delete(id);
     try {
       const a = await this.api.endMission(id);
       missionMessage(`Mission “${a.mission}” ended${a.closed ? ` (${a.closed})` : ''}; recording goes on in a plain session file.`, 'ok');
@@ -581,6 +593,8 @@ class App {
       void this.startMission();
     });
     $('mission-end').addEventListener('click', () => void this.endMission());
+    // Start follows the name as it is typed (not only at the next render).
+    $('mission-name').addEventListener('input', () => this.renderMissionControl());
     $('gains').addEventListener('submit', (e) => {
       e.preventDefault();
       void this.applyGains();
@@ -663,6 +677,17 @@ class App {
       me: this.who?.name,
       turnLimit: m?.info ? turnLimitAt(this.drive.asked.v !== 0 ? this.drive.asked.v : (s?.cmd.v ?? 0), m.info) : undefined,
     });
+    this.renderMissionControl();
+    if (m) {
+      this.joints.update(m, now);
+      if (m.info) this.joints.setLimits(m.info.limits.joint_max, this.turnLimitAngles(m));
+      if (m.info) this.showGainsIfIdle(m.info.gains);
+    }
+    this.fleet.render([...this.models.values()], id, now);
+  }
+
+  private renderMissionControl(): void {
+    const id = this.selected;
     renderMission(
       missionControl({
         canOperate: this.canOperate,
@@ -670,15 +695,10 @@ class App {
         state: id && this.sessions ? missionOf(this.sessions, id) : undefined,
         name: missionNameInput().value,
         busy: this.missionBusy,
+        kept: id ? this.keptMissions.get(id) : undefined,
       }),
       this.canOperate,
     );
-    if (m) {
-      this.joints.update(m, now);
-      if (m.info) this.joints.setLimits(m.info.limits.joint_max, this.turnLimitAngles(m));
-      if (m.info) this.showGainsIfIdle(m.info.gains);
-    }
-    this.fleet.render([...this.models.values()], id, now);
   }
 
   /** The gains in force always; the inputs follow them unless the operator is editing. */

@@ -10,6 +10,7 @@ import {
   mergeTrack,
   nearestIndex,
   needsDetail,
+  playbackWindow,
   posesAt,
   rowCount,
   runs,
@@ -18,7 +19,19 @@ import {
 } from '../src/review/columns';
 import { PlaybackClock } from '../src/review/clock';
 import { parseRoute, routePath } from '../src/review/route';
-import { datesOf, filterSessions, formatBytes, formatClock, formatDuration, formatMetres, robotsOf } from '../src/review/sessions';
+import {
+  chainLinks,
+  datesOf,
+  filterSessions,
+  formatBytes,
+  formatClock,
+  formatDuration,
+  formatMetres,
+  missionLabel,
+  missionMatches,
+  robotOfId,
+  robotsOf,
+} from '../src/review/sessions';
 import { query } from '../src/api';
 import type { SessionInfo, Track } from '../src/types';
 
@@ -182,6 +195,38 @@ describe('bucket math', () => {
   });
 });
 
+describe('full resolution ahead of the playhead', () => {
+  // An overview of 10 min at 50 Hz, decimated; times in ns from 1 s.
+  const ov = { ...track(100), decimated: true, start_ns: 1e9 };
+  const end = 1e9 + 600e9;
+  const win = (fromS: number, toS: number, decimated = false) => ({ ...track(2), decimated, from_ns: 1e9 + fromS * 1e9, to_ns: 1e9 + toS * 1e9 });
+  it('asks a minute of wall-clock play from just behind the playhead', () => {
+    const w = playbackWindow(ov, undefined, 1e9 + 100e9, 1, 50, end)!;
+    expect(w.from_ns).toBe(1e9 + 99e9);
+    expect(w.to_ns).toBe(1e9 + 159e9);
+  });
+  it('at speed, as much as one full-resolution answer holds, never past the end', () => {
+    const w = playbackWindow(ov, undefined, 1e9 + 100e9, 16, 50, end)!;
+    const states = ((w.to_ns - w.from_ns) / 1e9) * 50;
+    expect(states).toBeGreaterThan(15_000);
+    expect(detailMaxPoints(w.from_ns, w.to_ns, 50, 800).full).toBe(true);
+    const last = playbackWindow(ov, undefined, 1e9 + 590e9, 16, 50, end)!;
+    expect(last.to_ns).toBe(end);
+  });
+  it('asks nothing while the detail covers what is played next, nor for a full overview', () => {
+    expect(playbackWindow(ov, win(99, 159), 1e9 + 120e9, 1, 50, end)).toBeUndefined();
+    // Less than 10 s of play left in it: the next window.
+    expect(playbackWindow(ov, win(99, 159), 1e9 + 150e9, 1, 50, end)?.from_ns).toBe(1e9 + 149e9);
+    // A decimated detail is no cover; nor is one behind the playhead.
+    expect(playbackWindow(ov, win(99, 159, true), 1e9 + 120e9, 1, 50, end)).toBeDefined();
+    expect(playbackWindow(ov, win(0, 60), 1e9 + 120e9, 1, 50, end)).toBeDefined();
+    // The end of the session covered: nothing more to ask.
+    expect(playbackWindow(ov, win(590, 600), 1e9 + 595e9, 4, 50, end)).toBeUndefined();
+    expect(playbackWindow(ov, undefined, end, 1, 50, end)).toBeUndefined();
+    expect(playbackWindow({ ...ov, decimated: false }, undefined, 1e9 + 100e9, 1, 50, end)).toBeUndefined();
+  });
+});
+
 describe('playback clock', () => {
   it('advances at speed while playing and stops at the end', () => {
     const c = new PlaybackClock(10);
@@ -244,6 +289,40 @@ describe('session list', () => {
     expect(filterSessions(list, { robot: 'sim-3', date: '' }, day)).toEqual([]);
     expect(robotsOf(list)).toEqual(['sim-1', 'sim-2']);
     expect(datesOf(list, day)).toEqual(['2026-01-02', '2026-01-01']);
+  });
+  it('filters by mission: text the name contains, any case; with the robot and date filters', () => {
+    const m = (id: string, robot: string, start: number, mission: string | null): SessionInfo => ({ ...s(id, robot, start), mission });
+    const ml = [m('a', 'sim-1', 10, 'Hull port side'), m('b', 'sim-2', 20, 'Hull starboard'), m('c', 'sim-1', 200, null), m('d', 'sim-1', 300, 'Tank 3')];
+    expect(filterSessions(ml, { robot: '', date: '', mission: 'hull' }, day).map((x) => x.id)).toEqual(['b', 'a']);
+    expect(filterSessions(ml, { robot: 'sim-1', date: '', mission: 'HULL' }, day).map((x) => x.id)).toEqual(['a']);
+    expect(filterSessions(ml, { robot: '', date: '2026-01-02', mission: 'tank' }, day).map((x) => x.id)).toEqual(['d']);
+    expect(filterSessions(ml, { robot: '', date: '', mission: '  ' }, day)).toHaveLength(4);
+    expect(filterSessions(ml, { robot: '', date: '' }, day)).toHaveLength(4);
+    expect(missionMatches({ mission: null }, 'x')).toBe(false);
+    expect(missionMatches({}, '')).toBe(true);
+  });
+  it('the Mission column: the name, and the part past the first', () => {
+    expect(missionLabel({ mission: 'Hull port side', part: 1 })).toBe('Hull port side');
+    expect(missionLabel({ mission: 'Hull port side', part: 3 })).toBe('Hull port side · part 3');
+    expect(missionLabel({ mission: null, part: 1 })).toBe('—');
+    expect(missionLabel({ mission: null, part: 2 })).toBe('— · part 2');
+    expect(missionLabel({})).toBe('—');
+  });
+  it('links a part to the previous and the next one', () => {
+    const p = (id: string, start: number, previous: string | null): SessionInfo => ({ ...s(id, 'sim-1', start), mission: 'M', previous });
+    const chain = [p('one', 10, null), p('two', 20, 'one'), p('three', 30, 'two'), p('other', 40, null), p('orphan', 50, 'deleted')];
+    expect(chainLinks(chain, 'one')).toEqual({ previous: undefined, next: chain[1] });
+    expect(chainLinks(chain, 'two')).toEqual({ previous: { id: 'one', session: chain[0] }, next: chain[2] });
+    expect(chainLinks(chain, 'three')).toEqual({ previous: { id: 'two', session: chain[1] }, next: undefined });
+    expect(chainLinks(chain, 'other')).toEqual({ previous: undefined, next: undefined });
+    // A previous part no longer listed is still named.
+    expect(chainLinks(chain, 'orphan').previous).toEqual({ id: 'deleted', session: undefined });
+    expect(chainLinks(chain, 'unknown')).toEqual({ previous: undefined, next: undefined });
+  });
+  it('reads the robot from a session id, a mission suffix or not', () => {
+    expect(robotOfId('sim-1-20251214T081320Z')).toBe('sim-1');
+    expect(robotOfId('sim-1-20251214T081320Z-hull-port-side')).toBe('sim-1');
+    expect(robotOfId('crawler-a')).toBe('crawler-a');
   });
   it('formats', () => {
     expect(formatDuration(4.25)).toBe('4.3 s');

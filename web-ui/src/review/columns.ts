@@ -1,7 +1,8 @@
 // The review page's pure column logic over a session track (GET /api/sessions/{id}/track): time
 // to row lookups, the pose at any time (interpolated between real samples), splicing a
 // full-resolution window into the decimated overview, runs of a string column (the command
-// source bands), and the bucket arithmetic of the server's min/max decimation. No DOM.
+// source bands), the bucket arithmetic of the server's min/max decimation, and the window
+// fetched ahead of the playhead during playback. No DOM.
 import type { Track } from '../types';
 
 /** Columns that carry one value per row (not per module or joint). */
@@ -225,4 +226,39 @@ export function needsDetail(overview: Track, detail: Track | undefined, fromNs: 
   if (!overview.decimated) return false;
   if (detail && !detail.decimated && detail.from_ns <= fromNs && detail.to_ns >= toNs) return false;
   return true;
+}
+
+// --- playback: full resolution ahead of the playhead -----------------------------------------
+
+/** Wall-clock seconds of play one playback window holds (fewer when its states would not fit
+ * one full-resolution answer). */
+export const PLAYBACK_WINDOW_WALL_S = 60;
+/** A new window is fetched when less than this much wall-clock play is loaded ahead, s. */
+export const PLAYBACK_AHEAD_WALL_S = 10;
+/** Session time kept before the playhead in a new window, s (a step back stays sharp). */
+const PLAYBACK_BEHIND_S = 1;
+
+/** The window to fetch at full resolution while playing at `speed` from time tNs, or
+ * undefined when the loaded detail already covers what is played next (or the overview is
+ * every state). Sized in wall-clock play, within what one answer holds at full resolution
+ * (`rateHz` the state rate, 0 when unknown). */
+export function playbackWindow(
+  overview: Track,
+  detail: Track | undefined,
+  tNs: number,
+  speed: number,
+  rateHz: number,
+  endNs: number,
+): { from_ns: number; to_ns: number } | undefined {
+  if (!overview.decimated || !(speed > 0) || tNs >= endNs) return undefined;
+  const rate = rateHz > 0 ? rateHz : 50;
+  // States that fit one answer at full resolution, with the margin detailMaxPoints keeps.
+  const fitS = (((MAX_POINTS_CEILING - 2) / 1.05) * 0.95) / rate;
+  const windowS = Math.min(fitS, PLAYBACK_WINDOW_WALL_S * speed);
+  const aheadS = Math.min(windowS / 2, PLAYBACK_AHEAD_WALL_S * speed);
+  const needTo = Math.min(endNs, tNs + aheadS * 1e9);
+  if (detail && !detail.decimated && detail.from_ns <= tNs && detail.to_ns >= needTo) return undefined;
+  const from = Math.max(overview.start_ns, Math.floor(tNs - PLAYBACK_BEHIND_S * 1e9));
+  const to = Math.min(endNs, Math.ceil(from + windowS * 1e9));
+  return to > from ? { from_ns: from, to_ns: to } : undefined;
 }

@@ -1,16 +1,18 @@
 // The session list (`/sessions`): every session in the data directory, newest first, filtered
-// by robot and local date, each with the figures of its summary (fetched for the sessions
-// shown, a few at a time; the server caches them): robot, start, duration, distance driven,
-// the rear module's cross-track error, e-stops, faults, marks, size, recording or finished.
+// by robot, local date and mission (text the name contains), each with the figures of its
+// summary (fetched for the sessions shown, a few at a time; the server caches them): robot,
+// mission and part, start, duration, distance driven, the rear module's cross-track error,
+// e-stops, faults, marks, size, recording or finished. The list is read again every 5 s, and
+// the summary of a session still recording with it.
 import type { Api } from '../api';
 import { ApiError } from '../api';
 import type { SessionInfo, SessionStats } from '../types';
 import type { Banners } from '../view/banners';
-import { datesOf, filterSessions, formatBytes, formatDuration, formatMetres, robotsOf, type SessionFilter } from './sessions';
+import { datesOf, filterSessions, formatBytes, formatDuration, formatMetres, missionLabel, robotsOf, type SessionFilter } from './sessions';
 
 const LIST_POLL_MS = 5000;
-/** A recording session's summary is asked again after this long. */
-const RECORDING_SUMMARY_MS = 10_000;
+/** A recording session's summary is asked again after this long (so at every list poll). */
+const RECORDING_SUMMARY_MS = 4000;
 /** Summaries asked at once. */
 const PARALLEL = 3;
 /** Rows drawn at most (the filters narrow a long list). */
@@ -28,11 +30,12 @@ export class SessionList {
   private readonly summaries = new Map<string, { s?: SessionStats; at: number; failed?: string }>();
   private inFlight = new Set<string>();
   private summaryMissing = false;
-  private filter: SessionFilter = { robot: '', date: '' };
+  private filter: SessionFilter = { robot: '', date: '', mission: '' };
   private timer: ReturnType<typeof setInterval> | undefined;
   readonly root: HTMLElement;
   private readonly robotSel: HTMLSelectElement;
   private readonly dateSel: HTMLSelectElement;
+  private readonly missionIn: HTMLInputElement;
   private readonly body: HTMLTableSectionElement;
   private readonly count: HTMLElement;
   loaded = false;
@@ -53,20 +56,28 @@ export class SessionList {
     this.dateSel = el('select');
     this.dateSel.id = 'filter-date';
     dl.append(this.dateSel);
+    const ml = el('label', '', 'Mission ');
+    this.missionIn = el('input');
+    this.missionIn.type = 'search';
+    this.missionIn.id = 'filter-mission';
+    this.missionIn.placeholder = 'name contains…';
+    this.missionIn.autocomplete = 'off';
+    ml.append(this.missionIn);
     const refresh = el('button', '', 'Refresh');
     refresh.type = 'button';
     refresh.addEventListener('click', () => void this.load());
     this.count = el('span', 'hint');
-    bar.append(rl, dl, refresh, this.count);
-    for (const s of [this.robotSel, this.dateSel])
-      s.addEventListener('change', () => {
-        this.filter = { robot: this.robotSel.value, date: this.dateSel.value };
-        this.render();
-      });
+    bar.append(rl, dl, ml, refresh, this.count);
+    const refilter = () => {
+      this.filter = { robot: this.robotSel.value, date: this.dateSel.value, mission: this.missionIn.value };
+      this.render();
+    };
+    for (const s of [this.robotSel, this.dateSel]) s.addEventListener('change', refilter);
+    this.missionIn.addEventListener('input', refilter);
     const table = el('table', 'session-table');
     const head = el('thead');
     const hr = el('tr');
-    for (const h of ['Robot', 'Start', 'Duration', 'Distance', 'Rear x-track max', 'mean', 'E-stops', 'Faults', 'Marks', 'Size', ''])
+    for (const h of ['Robot', 'Mission', 'Start', 'Duration', 'Distance', 'Rear x-track max', 'mean', 'E-stops', 'Faults', 'Marks', 'Size', ''])
       hr.append(el('th', '', h));
     head.append(hr);
     this.body = el('tbody');
@@ -109,7 +120,7 @@ export class SessionList {
     };
     fill(this.robotSel, 'All robots', robotsOf(this.list));
     fill(this.dateSel, 'All dates', datesOf(this.list));
-    this.filter = { robot: this.robotSel.value, date: this.dateSel.value };
+    this.filter = { robot: this.robotSel.value, date: this.dateSel.value, mission: this.missionIn.value };
   }
 
   private render(): void {
@@ -118,7 +129,7 @@ export class SessionList {
     if (!shown.length) {
       const tr = el('tr');
       const td = el('td', 'hint', this.list.length ? 'No session matches the filter.' : 'No session recorded yet.');
-      td.colSpan = 11;
+      td.colSpan = 12;
       tr.append(td);
       this.body.replaceChildren(tr);
     } else this.body.replaceChildren(...shown.map((s) => this.row(s)));
@@ -141,8 +152,11 @@ export class SessionList {
     startTd.append(a);
     const dur = sum?.duration_s ?? (s.end_ns !== null ? (s.end_ns - s.start_ns) / 1e9 : (Date.now() * 1e6 - s.start_ns) / 1e9);
     const count = (n: number | undefined) => (sum ? String(n ?? 0) : '…');
+    const mission = el('td', s.mission ? 'mission-cell' : 'mission-cell none', missionLabel(s));
+    if (s.previous) mission.title = `continues ${s.previous}`;
     const cells: (string | HTMLElement)[] = [
       s.robot,
+      mission,
       startTd,
       formatDuration(dur),
       sum ? formatMetres(sum.front_distance_m) : '…',

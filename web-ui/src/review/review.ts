@@ -53,7 +53,7 @@ export function startReview(token: string): void {
     if (r.page === 'session') {
       document.title = `MSMR review · ${r.id}`;
       crumb.textContent = `› ${r.id}`;
-      view = new SessionView(api, banners, r.id);
+      view = new SessionView(api, banners, r.id, (id) => go({ page: 'session', id }));
       content.replaceChildren(view.root);
       view.mount();
     } else {

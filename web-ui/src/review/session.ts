@@ -1,25 +1,41 @@
 // One session (`/sessions/{id}`): the live page's path view replaying the chain at the cursor
 // (traces up to it: front solid blue, followers dashed red; marks at their place), a time
 // slider, play/pause, speed 1x-64x, step to the previous/next state, the synced plots, the
-// event list (a click seeks), the summary's figures, the download and how to open the file in
-// Foxglove. The overview is the decimated whole session (max_points=2000); a window selected on
-// a plot, or a step in a decimated stretch, fetches that window at full resolution.
+// event list (a click seeks), the summary's figures, its mission with links to the previous
+// and the next part, the downloads (the .mcap and a Foxglove layout) and how to open them in
+// Foxglove. The overview is the decimated whole session (max_points=2000); a window selected
+// on a plot, a step in a decimated stretch, and the stretch about to be played while playing
+// fetch that window at full resolution. A session still recording is read again every 5 s.
 import type { Api } from '../api';
 import { ApiError } from '../api';
-import { DEFAULT_GEOMETRY, type MarkAnswer, type SessionEvent, type SessionStats, type Track } from '../types';
+import { DEFAULT_GEOMETRY, type MarkAnswer, type SessionEvent, type SessionInfo, type SessionStats, type Track } from '../types';
 import type { Banners } from '../view/banners';
 import { PathView } from '../view/path';
 import { PlaybackClock, SPEEDS } from './clock';
-import { DEFAULT_MAX_POINTS, detailMaxPoints, fullResolutionAt, indexAtOrBefore, mergeTrack, needsDetail, rowCount, stepIndex } from './columns';
+import {
+  DEFAULT_MAX_POINTS,
+  detailMaxPoints,
+  fullResolutionAt,
+  indexAtOrBefore,
+  mergeTrack,
+  needsDetail,
+  playbackWindow,
+  rowCount,
+  stepIndex,
+} from './columns';
 import { ReviewPlots } from './plots';
 import { ReplayModel, trackBox } from './replay';
-import { formatClock, formatDuration, formatMetres } from './sessions';
+import { chainLinks, formatClock, formatDuration, formatMetres, robotOfId, type ChainLinks } from './sessions';
 
 const DEG = 180 / Math.PI;
 /** A step in a decimated stretch first fetches this much either side at full resolution, s. */
 const STEP_WINDOW_S = 10;
 /** A window selected waits this long for the next one before it is fetched, ms. */
 const DETAIL_DEBOUNCE_MS = 200;
+/** A session still recording is read again this often, ms. */
+const RECORDING_REFRESH_MS = 5000;
+/** After a failed fetch ahead of the playhead, the next waits this long, ms. */
+const PREFETCH_RETRY_MS = 5000;
 
 function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: string): HTMLElementTagNameMap[K] {
   const e = document.createElement(tag);
@@ -37,7 +53,7 @@ function button(text: string, cls = '', title = ''): HTMLButtonElement {
 
 /** One line on opening the file in Foxglove. */
 export function foxgloveHint(robot: string): string {
-  return `Open in Foxglove: https://app.foxglove.dev (or Foxglove desktop), File > Open, pick the downloaded .mcap; the 3D panel shows the chain from /robot/${robot}/tf and /robot/${robot}/scene.`;
+  return `Open the downloaded .mcap in Foxglove (https://app.foxglove.dev or Foxglove desktop, File > Open), then import the layout (Layout menu → Import from file): the 3D panel shows the chain from /robot/${robot}/tf and /robot/${robot}/scene, with the joint and command plots and the event log.`;
 }
 
 const noEndpoint = (e: unknown) => e instanceof ApiError && e.missing && /no endpoint/i.test(e.message);
@@ -54,6 +70,16 @@ export class SessionView {
   private merged: Track | undefined;
   private events: SessionEvent[] = [];
   private summary: SessionStats | undefined;
+  /** Its entry in GET /api/sessions (mission, part, previous), and its neighbours. */
+  private info: SessionInfo | undefined;
+  private links: ChainLinks = { previous: undefined, next: undefined };
+  private refreshTimer: ReturnType<typeof setTimeout> | undefined;
+  /** Reads still due after the session stopped recording (one: the list may have been read
+   * a moment before the next part opened). */
+  private followUps = 0;
+  private loading = false;
+  /** No fetch ahead of the playhead before this (performance.now ms) after one failed. */
+  private prefetchAfter = 0;
   private originNs = 0;
   private endS = 0;
   private dirty = true;
@@ -62,12 +88,14 @@ export class SessionView {
   private detailTimer: ReturnType<typeof setTimeout> | undefined;
   private detailBusy = false;
   private destroyed = false;
-  /** Times a detail window was fetched (tests and figures). */
+  /** Times a detail window was fetched (tests and figures), and of them ahead of the playhead. */
   detailFetches = 0;
+  aheadFetches = 0;
   lastDetailQuery: { from_ns: number; to_ns: number; max_points: number } | undefined;
   private readonly el: {
     fox: HTMLElement;
     title: HTMLElement;
+    mission: HTMLElement;
     figures: HTMLElement;
     slider: HTMLInputElement;
     play: HTMLButtonElement;
@@ -97,6 +125,8 @@ export class SessionView {
     private readonly api: Api,
     private readonly banners: Banners,
     readonly id: string,
+    /** Opens another session (the previous or next part) in this page. */
+    private readonly open: (id: string) => void = (other) => location.assign(`/sessions/${encodeURIComponent(other)}`),
   ) {
     this.model = new ReplayModel(id);
     this.root = el('section', 'session-view');
@@ -104,19 +134,24 @@ export class SessionView {
 
     const head = el('div', 'session-head');
     const title = el('h1', 'session-title', id);
+    const mission = el('p', 'session-mission');
+    mission.id = 'session-mission';
     const figures = el('dl', 'figures');
     figures.id = 'session-figures';
     const side = el('div', 'session-actions');
     const download = button('Download .mcap', 'download', 'the session file, for Foxglove or msmr-server log');
     download.id = 'download';
     download.addEventListener('click', () => void this.download());
+    const layout = button('Foxglove layout', 'download layout', 'a Foxglove layout for this robot (JSON): the chain in 3D, the joint and command plots, the event log');
+    layout.id = 'download-layout';
+    layout.addEventListener('click', () => void this.downloadLayout());
     const reload = button('Reload', 'subtle hidden', 'this session is still recording: fetch what was written since');
     reload.addEventListener('click', () => void this.load());
     const fox = el('p', 'hint foxglove');
     fox.id = 'foxglove-hint';
-    fox.textContent = foxgloveHint(id.replace(/-\d{8}T\d{6}Z$/, ''));
-    side.append(download, reload, fox);
-    head.append(title, figures, side);
+    fox.textContent = foxgloveHint(robotOfId(id));
+    side.append(download, layout, reload, fox);
+    head.append(title, mission, figures, side);
 
     const main = el('div', 'session-main');
     const pv = el('section', 'pathview review-path');
@@ -178,7 +213,7 @@ export class SessionView {
     plots.id = 'review-plots';
     const hint = el('p', 'hint', 'Plots: drag across a plot to zoom into a time window (fetched at full resolution), double-click to zoom out, click to move the cursor there.');
     this.root.append(head, main, transport, hint, plots);
-    this.el = { fox, title, figures, slider, play, speed, time, mode, res, win, reset, events, eventsHead, plots, status, follow, reload };
+    this.el = { fox, title, mission, figures, slider, play, speed, time, mode, res, win, reset, events, eventsHead, plots, status, follow, reload };
 
     play.addEventListener('click', () => {
       this.clock.toggle(performance.now());
@@ -234,60 +269,112 @@ export class SessionView {
     window.removeEventListener('keydown', this.onKey);
     window.removeEventListener('keyup', this.onKeyUp);
     if (this.detailTimer) clearTimeout(this.detailTimer);
+    if (this.refreshTimer) clearTimeout(this.refreshTimer);
   }
 
   // --- loading --------------------------------------------------------------------------
 
-  async load(): Promise<void> {
+  /** Reads the session: its figures, overview, events and list entry (mission, parts). A
+   * refresh (a session still recording, every 5 s) keeps the view as it is: the cursor (one
+   * resting at the end follows the end), the window at full resolution, the camera, and the
+   * event list unless events were added. */
+  async load(refresh = false): Promise<void> {
+    if (this.loading) return;
+    this.loading = true;
+    try {
+      await this.read(refresh);
+    } finally {
+      this.loading = false;
+      this.scheduleRefresh();
+    }
+  }
+
+  /** Whether the session is still being written. */
+  get recording(): boolean {
+    if (this.summary) return this.summary.recording;
+    if (this.info) return this.info.end_ns === null;
+    return this.overview?.end_ns === null;
+  }
+
+  private scheduleRefresh(): void {
+    if (this.refreshTimer) clearTimeout(this.refreshTimer);
+    this.refreshTimer = undefined;
+    if (this.destroyed) return;
+    if (this.recording) this.followUps = 1;
+    else if (this.followUps > 0) this.followUps--;
+    else return;
+    this.refreshTimer = setTimeout(() => void this.load(true), RECORDING_REFRESH_MS);
+  }
+
+  private async read(refresh: boolean): Promise<void> {
     const id = this.id;
-    this.setStatus('Loading the session…');
-    const [sum, track, events] = await Promise.allSettled([
+    if (!refresh) this.setStatus('Loading the session…');
+    const [sum, track, events, list] = await Promise.allSettled([
       this.api.sessionSummary(id),
       this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS }),
       this.api.sessionEvents(id),
+      this.api.sessions(),
     ]);
     if (this.destroyed) return;
+    // The list only adds the mission and the parts: without it they are not shown.
+    if (list.status === 'fulfilled' && Array.isArray(list.value)) {
+      this.info = list.value.find((s) => s.id === id);
+      this.links = chainLinks(list.value, id);
+    }
     if (sum.status === 'fulfilled') {
       this.summary = sum.value;
       this.banners.clear('summary');
     } else this.reportMissing('summary', sum.reason, 'the figures');
+    let eventsChanged = !refresh;
     if (events.status === 'fulfilled') {
-      this.events = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
+      const got = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
+      eventsChanged ||= got.length !== this.events.length || got.at(-1)?.t_ns !== this.events.at(-1)?.t_ns;
+      this.events = got;
       this.banners.clear('events');
     } else this.reportMissing('events', events.reason, 'the event list and marks');
+    this.renderMission();
     if (track.status === 'rejected') {
       this.reportMissing('track', track.reason, 'the replay and the plots');
+      this.renderFigures();
+      // A refresh that failed keeps what was shown.
+      if (refresh && this.overview) return;
       this.setStatus(
         noEndpoint(track.reason)
           ? 'This server cannot replay sessions yet (no GET /api/sessions/{id}/track). Download the file and open it in Foxglove.'
           : `No track: ${(track.reason as Error).message}`,
       );
-      this.renderFigures();
       this.renderEvents();
       return;
     }
+    this.banners.clear('track');
     this.overview = track.value;
-    this.detail = undefined;
-    this.merged = this.overview;
+    if (!refresh) this.detail = undefined;
+    this.merged = mergeTrack(this.overview, this.detail);
     this.originNs = this.overview.start_ns;
     const n = rowCount(this.overview);
     const lastNs = n ? this.overview.t_ns[n - 1] : this.originNs;
     const endNs = Math.max(this.overview.end_ns ?? 0, this.overview.to_ns ?? 0, lastNs);
+    const now = performance.now();
+    const oldEnd = this.endS;
     this.endS = Math.max(0, (endNs - this.originNs) / 1e9, this.summary?.duration_s ?? 0);
-    const keep = this.clock.at(performance.now());
-    this.clock.setEnd(this.endS, performance.now());
-    if (keep === 0) this.clock.seek(0, performance.now());
+    const keep = this.clock.at(now);
+    this.clock.setEnd(this.endS, now);
+    if (keep === 0) this.clock.seek(0, now);
+    // Watching a recording: a cursor resting at the end stays at the end.
+    if (refresh && !this.clock.playing && oldEnd > 0 && keep >= oldEnd - 1e-6) this.clock.seek(this.endS, now);
     this.el.slider.max = String(this.endS);
-    this.el.reload.classList.toggle('hidden', !(this.summary?.recording ?? this.overview.end_ns === null));
+    this.el.reload.classList.toggle('hidden', !this.recording);
     this.setStatus(n ? '' : 'This session holds no robot state.');
     this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
-    this.path?.setModel(this.model, DEFAULT_GEOMETRY);
-    this.fitPath();
+    if (!refresh) {
+      this.path?.setModel(this.model, DEFAULT_GEOMETRY);
+      this.fitPath();
+    }
     this.path?.setMarks(this.marks());
     this.renderFigures();
-    this.renderEvents();
+    if (eventsChanged) this.renderEvents();
     this.dirty = true;
-    void this.loadGeometry(this.overview.robot);
+    if (!refresh) void this.loadGeometry(this.overview.robot);
   }
 
   private async loadGeometry(robot: string): Promise<void> {
@@ -371,6 +458,21 @@ export class SessionView {
     this.el.res.textContent = full ? 'full resolution here' : 'overview here (min/max per bucket)';
     this.plots?.setCursor(s);
     this.markEvent(tNs);
+    if (playing) this.prefetch(tNs);
+  }
+
+  /** While playing: the stretch about to be played, at full resolution, before it is played. */
+  private prefetch(tNs: number): void {
+    const ov = this.overview;
+    if (!ov || this.detailBusy || performance.now() < this.prefetchAfter) return;
+    const w = playbackWindow(ov, this.detail, tNs, this.clock.speed, this.rateHz, this.originNs + this.endS * 1e9);
+    if (w) void this.fetchDetail(w.from_ns, w.to_ns, true);
+  }
+
+  /** The session's state rate, Hz (50 until the figures say). */
+  private get rateHz(): number {
+    const s = this.summary;
+    return s?.state_rate_hz || (s && s.duration_s > 0 ? s.states / s.duration_s : 50);
   }
 
   private async step(dir: 1 | -1): Promise<void> {
@@ -411,27 +513,31 @@ export class SessionView {
     }, DETAIL_DEBOUNCE_MS);
   }
 
-  private async fetchDetail(fromNs: number, toNs: number): Promise<void> {
+  /** Fetches [fromNs, toNs] at full resolution (when its states fit one answer) and splices
+   * it into the overview; `ahead` marks a fetch ahead of the playhead. */
+  private async fetchDetail(fromNs: number, toNs: number, ahead = false): Promise<void> {
     const ov = this.overview;
     if (!ov) return;
     const from = Math.max(ov.start_ns, Math.floor(fromNs));
     const to = Math.ceil(toNs);
     if (!(to > from) || !needsDetail(ov, this.detail, from, to)) return;
     const seq = ++this.detailSeq;
-    const rate = this.summary?.state_rate_hz || (this.summary && this.summary.duration_s > 0 ? this.summary.states / this.summary.duration_s : 50);
-    const { maxPoints } = detailMaxPoints(from, to, rate, this.plots?.plotWidth ?? 800);
+    const { maxPoints } = detailMaxPoints(from, to, this.rateHz, this.plots?.plotWidth ?? 800);
     this.lastDetailQuery = { from_ns: from, to_ns: to, max_points: maxPoints };
     this.detailBusy = true;
     this.el.res.textContent = 'fetching the window…';
     try {
       const d = await this.api.sessionTrack(this.id, { from_ns: from, to_ns: to, max_points: maxPoints });
-      if (seq !== this.detailSeq || this.destroyed || ov !== this.overview) return;
+      // Spliced into the overview as it is now (a recording session's is read again).
+      if (seq !== this.detailSeq || this.destroyed || !this.overview) return;
       this.detailFetches++;
+      if (ahead) this.aheadFetches++;
       this.detail = d;
-      this.merged = mergeTrack(ov, d);
+      this.merged = mergeTrack(this.overview, d);
       this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
       this.banners.clear('detail');
     } catch (e) {
+      if (ahead) this.prefetchAfter = performance.now() + PREFETCH_RETRY_MS;
       if (seq === this.detailSeq) this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
     } finally {
       if (seq === this.detailSeq) this.detailBusy = false;
@@ -511,6 +617,55 @@ export class SessionView {
     this.shownEvent = i;
   }
 
+  /** The mission line: its name and part, links to the previous and the next part. */
+  private renderMission(): void {
+    const info = this.info;
+    const { previous, next } = this.links;
+    const items: Node[] = [];
+    const sep = () => document.createTextNode(' · ');
+    const link = (id: string, text: string, rel: string, testid: string) => {
+      const a = el('a', 'part-link', text);
+      a.href = `/sessions/${encodeURIComponent(id)}`;
+      a.rel = rel;
+      a.id = testid;
+      a.title = id;
+      a.addEventListener('click', (e) => {
+        if (e.button !== 0 || e.ctrlKey || e.metaKey || e.shiftKey) return;
+        e.preventDefault();
+        this.open(id);
+      });
+      return a;
+    };
+    items.push(el('span', 'label', 'Mission'));
+    items.push(info?.mission ? el('strong', 'mission-name', info.mission) : el('span', 'hint', info ? 'none' : '—'));
+    const part = info?.part ?? 1;
+    if (part > 1 || previous || next) items.push(sep(), document.createTextNode(`part ${part}`));
+    if (previous) items.push(sep(), link(previous.id, '← previous part', 'prev', 'part-previous'));
+    if (next) items.push(sep(), link(next.id, 'next part →', 'next', 'part-next'));
+    else if (info && info.end_ns === null && info.mission) items.push(sep(), el('span', 'hint', 'recording (a next part follows if the file is split)'));
+    this.el.mission.replaceChildren(...items);
+  }
+
+  /** The Foxglove layout: fetched with the token (no signed link for it), saved as a file. */
+  private async downloadLayout(): Promise<void> {
+    try {
+      const layout = await this.api.sessionLayout(this.id);
+      const blob = new Blob([JSON.stringify(layout, null, 2)], { type: 'application/json' });
+      const url = URL.createObjectURL(blob);
+      const a = document.createElement('a');
+      a.href = url;
+      a.download = `${this.id}-foxglove-layout.json`;
+      document.body.append(a);
+      a.click();
+      a.remove();
+      // The browser has the file once the click is handled; the URL is freed a moment later.
+      setTimeout(() => URL.revokeObjectURL(url), 10_000);
+      this.banners.clear('download');
+    } catch (e) {
+      this.banners.set('download', 'error', `Layout download refused: ${(e as Error).message}`);
+    }
+  }
+
   private async download(): Promise<void> {
     try {
       const link = await this.api.sessionLink(this.id);
@@ -544,6 +699,10 @@ export class SessionView {
       plots: () => this.plots,
       path: () => this.path,
       detailFetches: () => this.detailFetches,
+      aheadFetches: () => this.aheadFetches,
+      info: () => this.info,
+      links: () => this.links,
+      recording: () => this.recording,
       lastDetailQuery: () => this.lastDetailQuery,
       busy: () => this.busy,
       seek: (s: number) => this.seek(s),

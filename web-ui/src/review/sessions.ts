@@ -61,6 +61,12 @@ export function chainLinks(list: readonly SessionInfo[], id: string): ChainLinks
   return { previous, next };
 }
 
+/** The robot of a session id (`sim-1-20251214T081320Z`, `sim-1-20251214T081320Z-hull-port`),
+ * until the session's own figures say. */
+export function robotOfId(id: string): string {
+  return id.replace(/-\d{8}T\d{6}Z(-.*)?$/, '');
+}
+
 /** Distinct robots, sorted. */
 export function robotsOf(list: SessionInfo[]): string[] {
   return [...new Set(list.map((s) => s.robot))].sort();
