@@ -33,7 +33,11 @@ pub enum RelayError {
     #[error("zenoh: {0}")]
     Zenoh(String),
     /// The robot did not answer its info query in time, or answered garbage.
-    #[error("robot {robot} did not describe itself: {why}")]
+    #[error(
+        "robot {robot} did not describe itself ({why}); without its limits the server does \
+         not drive it. Check that its agent runs and reaches this server over Zenoh \
+         (msmr-server prints at start-up where it listens and how to join)"
+    )]
     NoInfo {
         /// The robot.
         robot: RobotId,
@@ -149,15 +153,49 @@ impl Relay {
         let reply = replies
             .recv_async()
             .await
-            .map_err(|_| no_info("no reply".into()))?;
-        let sample = reply
-            .result()
-            .map_err(|e| no_info(format!("error reply: {e:?}")))?;
+            .map_err(|_| no_info(format!("no reply within {INFO_TIMEOUT:?}")))?;
+        let sample = reply.result().map_err(|e| {
+            // Zenoh's reply errors carry a text ("Timeout"): said in words, not as bytes.
+            let said = e.payload().try_to_string().map_or_else(
+                |_| format!("{} bytes that are not text", e.payload().len()),
+                |text| text.into_owned(),
+            );
+            no_info(format!("the query was answered with an error: {said}"))
+        })?;
         let info = RobotInfo::from_json(&sample.payload().to_bytes())
             .map_err(|e| no_info(e.to_string()))?;
         if &info.robot != robot {
             return Err(no_info(format!("the answer names {}", info.robot)));
         }
         Ok(info)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn an_error_reply_is_said_in_words() {
+        // One in-process session, listening nowhere: the queryable answers its own query.
+        let settings = robot_agent::config::ZenohSettings::default();
+        let session = robot_agent::link::open(&settings).await.expect("session");
+        let keys = KeySpace::new("msmr-relay-test").expect("prefix");
+        let robot = RobotId::new("r1").expect("id");
+        let _queryable = session
+            .declare_queryable(keys.info(&robot))
+            .callback(|query| {
+                let _ = query.reply_err("Timeout").wait();
+            })
+            .await
+            .expect("queryable");
+        let relay = Relay::new(session.clone(), keys);
+        let error = relay.info(&robot).await.expect_err("an error reply").to_string();
+        assert!(
+            error.contains("answered with an error: Timeout") && !error.contains("ZBuf"),
+            "{error}"
+        );
+        assert!(error.contains("does not drive it"), "{error}");
+        session.close().await.expect("close");
     }
 }
