@@ -340,7 +340,7 @@ describe('review page, an hour-long session', () => {
       const sorted = [...frames].sort((a, b) => a - b);
       const t = await rv<number>('v.time()');
       const ahead = await rv<number>('v.aheadFetches()');
-      console.log(`64x for 2 s: cursor at ${t.toFixed(1)} s; path frame p50 ${sorted[sorted.length >> 1]?.toFixed(2)} ms, max ${sorted.at(-1)?.toFixed(2)} ms; ${ahead} windows fetched ahead of the playhead`);
+      console.log(`64x for 2 s: cursor at ${t.toFixed(1)} s; path frame p50 ${sorted[sorted.length >> 1]?.toFixed(2)} ms, max ${sorted.at(-1)?.toFixed(2)} ms; ${ahead} window(s) fetched ahead of the playhead`);
       expect(t).toBeGreaterThan(100);
       // Played, the stretch ahead was fetched at full resolution.
       expect(ahead).toBeGreaterThanOrEqual(1);
