@@ -229,3 +229,38 @@ impl PreviewRequest {
 }
 
 impl_message!(PreviewRequest, "msmr.PreviewRequest");
+
+/// The body of `POST /api/robots/{id}/cmd`: a [`DriveCommand`] and, optionally, how long the
+/// server is to hold it (re-sending it within the robot's watchdog time, then stopping the
+/// robot), so that an autonomy computer need not stream commands.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CmdRequest {
+    /// The command.
+    #[serde(flatten)]
+    pub cmd: DriveCommand,
+    /// How long to hold it, ms, 1 to [`CmdRequest::MAX_DURATION_MS`]; without it the command
+    /// is sent once and the robot's watchdog stops it if no other follows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration_ms: Option<u64>,
+}
+
+impl CmdRequest {
+    /// The longest hold, ms.
+    pub const MAX_DURATION_MS: u64 = 10_000;
+
+    /// A valid command; a duration, if given, within 1 ms to [`Self::MAX_DURATION_MS`].
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        self.cmd.validate()?;
+        if let Some(d) = self.duration_ms
+            && !(1..=Self::MAX_DURATION_MS).contains(&d)
+        {
+            return Err(ProtoError::Invalid {
+                field: "duration_ms".to_owned(),
+                reason: "must be 1 to 10000 (ms)",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl_message!(CmdRequest, "msmr.CmdRequest");

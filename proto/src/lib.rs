@@ -39,7 +39,7 @@ pub mod message;
 pub mod schema;
 pub mod state;
 
-pub use command::{DriveCommand, EstopRequest, Gains, PreviewRequest, Source};
+pub use command::{CmdRequest, DriveCommand, EstopRequest, Gains, PreviewRequest, Source};
 pub use event::{Event, EventKind, EventPose, MarkRequest, MissionStart};
 pub use info::{Geometry, Limits, RobotInfo};
 pub use keys::{RobotId, RobotIdError};

@@ -155,6 +155,8 @@ pub struct Commander {
     pub leases: Leases,
     /// The site-wide cap on |v|, m/s (`f64::INFINITY` for none).
     pub v_cap: f64,
+    /// Commands held for a duration.
+    pub holds: crate::hold::Holds,
 }
 
 impl Commander {
@@ -198,7 +200,8 @@ impl Commander {
     }
 
     /// Validated `cmd` from `who`: checks the robot, its arming and the lease, clamps, relays;
-    /// returns the command as sent.
+    /// returns the command as sent. An accepted command ends the robot's held command, if any
+    /// (a refused one changes nothing).
     pub async fn drive(
         &self,
         who: &Claimant,
@@ -206,6 +209,75 @@ impl Commander {
         cmd: &DriveCommand,
         arming: Arming,
     ) -> Result<DriveCommand, CommandError> {
+        Ok(self.send(who, robot, cmd, arming, true).await?.0)
+    }
+
+    /// [`Self::drive`], then holds the command for `duration`: re-sent within the robot's
+    /// watchdog time until then, and the robot stopped at the end (see [`crate::hold`]).
+    /// Returns the command as sent and when the hold ends, ns since the Unix epoch.
+    pub async fn drive_for(
+        &self,
+        who: &Claimant,
+        robot: &str,
+        cmd: &DriveCommand,
+        duration: std::time::Duration,
+    ) -> Result<(DriveCommand, u64), CommandError> {
+        let (sent, id, info) = self.send(who, robot, cmd, Arming::PerCommand, true).await?;
+        let until_ns =
+            now_ns().saturating_add(u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX));
+        let hold = self.holds.begin(&id);
+        let period = crate::hold::resend_period(info.limits.watchdog_ms);
+        let (this, who, robot) = (self.clone(), who.clone(), robot.to_owned());
+        tokio::spawn(async move {
+            let deadline = tokio::time::Instant::now() + duration;
+            let mut resend = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
+            resend.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tokio::select! {
+                    () = hold.ended.cancelled() => break,
+                    () = tokio::time::sleep_until(deadline) => {
+                        let stop = DriveCommand { v: 0.0, omega: 0.0, sent_ns: Some(now_ns()), ..sent };
+                        if this.still_holding(&id, &who)
+                            && let Err(e) = this.send(&who, &robot, &stop, Arming::PerCommand, false).await
+                        {
+                            eprintln!("command: the end of a held command could not stop {robot}: {e}");
+                        }
+                        break;
+                    }
+                    _ = resend.tick() => {
+                        let again = DriveCommand { sent_ns: Some(now_ns()), ..sent };
+                        // The lease gone, an e-stop, the robot offline: the hold just ends
+                        // (the robot's watchdog stops it if nothing else drives it).
+                        if !this.still_holding(&id, &who)
+                            || this.send(&who, &robot, &again, Arming::PerCommand, false).await.is_err()
+                        {
+                            break;
+                        }
+                    }
+                }
+            }
+            this.holds.finished(&id, hold.id);
+        });
+        Ok((sent, until_ns))
+    }
+
+    /// Whether `who` still holds `robot`'s lease (a hold does not take it back once gone).
+    fn still_holding(&self, robot: &RobotId, who: &Claimant) -> bool {
+        self.leases
+            .current(robot)
+            .is_some_and(|lease| lease.holder.is(who))
+    }
+
+    /// The checks, clamping and relaying of [`Self::drive`]; `ends_hold` for commands that
+    /// take over from a held one (every one but the hold's own re-sends).
+    async fn send(
+        &self,
+        who: &Claimant,
+        robot: &str,
+        cmd: &DriveCommand,
+        arming: Arming,
+        ends_hold: bool,
+    ) -> Result<(DriveCommand, RobotId, Arc<RobotInfo>), CommandError> {
         let (id, info) = self.commandable(robot, arming)?;
         let info = match info {
             Some(info) => info,
@@ -222,8 +294,11 @@ impl Commander {
         };
         // An e-stop may have come in while the robot's info was fetched: it wins.
         self.commandable(robot, arming)?;
+        if ends_hold {
+            self.holds.end(&id);
+        }
         self.relay.command(&id, &sent).await?;
-        Ok(sent)
+        Ok((sent, id, info))
     }
 
     /// Engages the robot's e-stop for `by`: latched in the server first (from then on no
@@ -233,6 +308,7 @@ impl Commander {
     /// [`ESTOP_SEND_PATIENCE`]; it is latched anyway, and re-asserted when the robot reports.
     pub async fn estop(&self, robot: &RobotId, by: &Arc<str>) -> Result<(), CommandError> {
         self.fleet.engage_estop(robot.clone(), by.clone());
+        self.holds.end(robot);
         self.leases.end_for_estop(robot);
         let relay = self.relay.clone();
         let (robot, by) = (robot.clone(), by.clone());

@@ -27,6 +27,7 @@ pub mod config;
 pub mod error;
 pub mod fanout;
 pub mod fleet;
+pub mod hold;
 pub mod http;
 pub mod lease;
 pub mod logtool;
@@ -166,6 +167,7 @@ pub async fn start(
         fleet: fleet.clone(),
         leases: lease::Leases::new(config.lease_ms.saturating_mul(1_000_000)),
         v_cap: config.limits.v_max.unwrap_or(f64::INFINITY),
+        holds: hold::Holds::default(),
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);
     let sessions = recorder::Sessions::default();
@@ -323,6 +325,8 @@ async fn drain(
 ) -> Result<(), ServerError> {
     let _drained = drained.drop_guard();
     stop.cancelled().await;
+    // Held commands end first, so none re-sends after the robots are stopped below.
+    commander.holds.end_all();
     sockets.close();
     if tokio::time::timeout(SOCKET_DRAIN, sockets.wait())
         .await

@@ -190,7 +190,11 @@ mod tests {
             .await
             .expect("queryable");
         let relay = Relay::new(session.clone(), keys);
-        let error = relay.info(&robot).await.expect_err("an error reply").to_string();
+        let error = relay
+            .info(&robot)
+            .await
+            .expect_err("an error reply")
+            .to_string();
         assert!(
             error.contains("answered with an error: Timeout") && !error.contains("ZBuf"),
             "{error}"

@@ -12,7 +12,7 @@
 use crate::error::ApiError;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
-use proto::{DriveCommand, Gains, MarkRequest, Message, MissionStart, PreviewRequest};
+use proto::{CmdRequest, DriveCommand, Gains, MarkRequest, Message, MissionStart, PreviewRequest};
 use serde_json::Value;
 
 /// Largest request body, bytes. Every body of the contract is well under 1 KiB.
@@ -26,6 +26,11 @@ pub trait Body: Message {
 
 impl Body for DriveCommand {
     const FIELDS: &'static [&'static str] = &["v", "omega", "seq", "source", "sent_ns"];
+}
+
+impl Body for CmdRequest {
+    const FIELDS: &'static [&'static str] =
+        &["v", "omega", "seq", "source", "sent_ns", "duration_ms"];
 }
 
 impl Body for Gains {

@@ -10,7 +10,9 @@ use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
 use axum::Json;
 use axum::extract::{Path, State};
-use proto::{DriveCommand, Event, EventKind, EventPose, Gains, MarkRequest, RobotId, Source};
+use proto::{
+    CmdRequest, DriveCommand, Event, EventKind, EventPose, Gains, MarkRequest, RobotId, Source,
+};
 use serde::Serialize;
 
 /// The command in force after clamping.
@@ -29,6 +31,10 @@ pub struct CmdAccepted {
     pub accepted: bool,
     /// What was sent, after clamping to the robot's limits.
     pub cmd: ClampedCmd,
+    /// With `duration_ms`: until when the server holds the command (then it stops the robot),
+    /// ns since the Unix epoch. Absent for a command sent once.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub until_ns: Option<u64>,
 }
 
 /// The answer to an e-stop engage or release.
@@ -75,14 +81,18 @@ pub struct LeaseReleased {
 }
 
 /// Drives the robot: `DriveCommand` in, the clamped command out. Takes or renews the control
-/// lease (see the interface for the rules).
+/// lease (see the interface for the rules). With `duration_ms` (at most 10 000) the server
+/// holds the command that long, re-sending it within the robot's watchdog time, and then
+/// stops the robot; a newer command, a stop, an e-stop or the lease going ends it at once.
+/// Without it, the command is sent once and the robot's watchdog stops the robot unless
+/// another follows.
 #[utoipa::path(
     post,
     path = "/api/robots/{id}/cmd",
     tag = "command",
     security(("bearer" = [])),
     params(("id" = String, Path, description = "robot id")),
-    request_body(content = Object, description = "DriveCommand: v, omega required; seq, source (api|teleop), sent_ns optional"),
+    request_body(content = Object, description = "DriveCommand: v, omega required; seq, source (api|teleop), sent_ns optional; duration_ms optional (1 to 10000)"),
     responses(
         (status = 200, description = "relayed", body = CmdAccepted),
         (status = 400, description = "not a JSON object", body = ErrorBody),
@@ -99,21 +109,29 @@ pub(super) async fn post_cmd(
     Operator(caller): Operator,
     State(state): State<AppState>,
     Path(robot): Path<String>,
-    JsonBody(cmd): JsonBody<DriveCommand>,
+    JsonBody(request): JsonBody<CmdRequest>,
 ) -> Result<Json<CmdAccepted>, ApiError> {
-    // The transport sets the source: HTTP is a program's (`api`), whatever the body says.
-    let who = Claimant {
-        name: caller.name,
-        role: caller.role,
-        source: Source::Api,
-        connection: None,
+    let who = http_claimant(caller);
+    let (sent, until_ns) = match request.duration_ms {
+        None => {
+            let sent = state
+                .commander
+                .drive(&who, &robot, &request.cmd, Arming::PerCommand)
+                .await?;
+            (sent, None)
+        }
+        Some(ms) => {
+            let duration = std::time::Duration::from_millis(ms);
+            let (sent, until) = state
+                .commander
+                .drive_for(&who, &robot, &request.cmd, duration)
+                .await?;
+            (sent, Some(until))
+        }
     };
-    let sent = state
-        .commander
-        .drive(&who, &robot, &cmd, Arming::PerCommand)
-        .await?;
     Ok(Json(CmdAccepted {
         accepted: true,
+        until_ns,
         cmd: ClampedCmd {
             v: sent.v,
             omega: sent.omega,
@@ -257,6 +275,57 @@ pub(super) async fn put_gains(
     Ok(Json(GainsAccepted {
         accepted: true,
         gains,
+    }))
+}
+
+/// The claimant of an HTTP command: the transport sets the source, and HTTP is a program's
+/// (`api`), whatever the body says.
+fn http_claimant(caller: Caller) -> Claimant {
+    Claimant {
+        name: caller.name,
+        role: caller.role,
+        source: Source::Api,
+        connection: None,
+    }
+}
+
+/// Stops the robot now: one zero command, under the same lease rules as a command (the lease
+/// is taken or kept, so the caller goes on driving after it). Ends a held command. For an
+/// emergency, or a robot someone else drives, use the e-stop.
+#[utoipa::path(
+    post,
+    path = "/api/robots/{id}/stop",
+    tag = "command",
+    security(("bearer" = [])),
+    params(("id" = String, Path, description = "robot id")),
+    responses(
+        (status = 200, description = "stopped (the zero command as sent)", body = CmdAccepted),
+        (status = 401, description = "no or bad token", body = ErrorBody),
+        (status = 403, description = "role too low", body = ErrorBody),
+        (status = 404, description = "unknown robot", body = ErrorBody),
+        (status = 409, description = "another holder has the lease (use the e-stop), or the robot is e-stopped", body = ErrorBody),
+        (status = 503, description = "robot offline", body = ErrorBody),
+    )
+)]
+pub(super) async fn post_stop(
+    Operator(caller): Operator,
+    State(state): State<AppState>,
+    Path(robot): Path<String>,
+) -> Result<Json<CmdAccepted>, ApiError> {
+    let who = http_claimant(caller);
+    let mut zero = DriveCommand::new(0.0, 0.0, Source::Api);
+    zero.sent_ns = Some(crate::command::now_ns());
+    let sent = state
+        .commander
+        .drive(&who, &robot, &zero, Arming::PerCommand)
+        .await?;
+    Ok(Json(CmdAccepted {
+        accepted: true,
+        until_ns: None,
+        cmd: ClampedCmd {
+            v: sent.v,
+            omega: sent.omega,
+        },
     }))
 }
 

@@ -129,6 +129,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(robots::health))
         .routes(routes!(robots::stats))
         .routes(routes!(command::post_cmd))
+        .routes(routes!(command::post_stop))
         .routes(routes!(command::post_estop))
         .routes(routes!(command::post_estop_release))
         .routes(routes!(command::put_gains))

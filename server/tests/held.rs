@@ -1,0 +1,180 @@
+//! Held commands and the stop, through a real server and a simulated robot on real Zenoh: one
+//! `POST /cmd` with `duration_ms` drives the robot past its watchdog time and stops it at the
+//! end; a newer command or a stop ends the hold at once; bad durations change nothing.
+
+mod common;
+
+use anyhow::{Context, Result, ensure};
+use common::{OPERATOR, TestServer, start};
+use serde_json::{Value, json};
+use std::time::{Duration, Instant};
+
+/// The robot's watchdog time, from its description.
+async fn watchdog(server: &TestServer) -> Result<Duration> {
+    let info = server
+        .get_until("/api/robots/sim-1/info", "described", |s, _| s == 200)
+        .await?;
+    let ms = info["limits"]["watchdog_ms"]
+        .as_u64()
+        .context("watchdog_ms")?;
+    Ok(Duration::from_millis(ms))
+}
+
+async fn state(server: &TestServer) -> Result<Value> {
+    let (status, body) = server
+        .get("/api/robots/sim-1/state", Some(OPERATOR))
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    Ok(body)
+}
+
+/// Polls the state until `done`, or fails after [`PATIENCE`].
+async fn state_until(
+    server: &TestServer,
+    what: &str,
+    done: impl Fn(&Value) -> bool,
+) -> Result<Value> {
+    server
+        .get_until("/api/robots/sim-1/state", what, |s, b| s == 200 && done(b))
+        .await
+}
+
+fn moving(s: &Value) -> bool {
+    s["mode"] == "api" && s["cmd"]["v"].as_f64() > Some(0.0)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let watchdog = watchdog(&server).await?;
+
+    for bad in [json!(0), json!(10_001), json!("2s"), json!(-5), json!(1.5)] {
+        let (status, body) = server
+            .post(
+                "/api/robots/sim-1/cmd",
+                OPERATOR,
+                json!({"v": 0.05, "omega": 0.0, "duration_ms": bad}),
+            )
+            .await?;
+        ensure!(
+            status == 422 && body["error"].is_string(),
+            "{bad}: {status} {body}"
+        );
+    }
+    ensure!(
+        !moving(&state(&server).await?),
+        "a refused command moved the robot"
+    );
+
+    let hold = Duration::from_millis(1500);
+    let asked = Instant::now();
+    let sent_ns = server::command::now_ns();
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0, "duration_ms": 1500}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    let until_ns = body["until_ns"].as_u64().context("until_ns")?;
+    ensure!(
+        until_ns >= sent_ns + 1_400_000_000 && until_ns <= sent_ns + 2_500_000_000,
+        "until {until_ns}, asked at {sent_ns}"
+    );
+    // Moving, and still moving well after one watchdog time.
+    state_until(&server, "moving", moving).await?;
+    let mut checked_late = false;
+    while asked.elapsed() < hold - Duration::from_millis(200) {
+        let s = state(&server).await?;
+        ensure!(
+            s["mode"] != "watchdog",
+            "the watchdog stopped a held command: {s}"
+        );
+        if asked.elapsed() > 3 * watchdog {
+            ensure!(
+                moving(&s),
+                "not moving {:?} into a held command: {s}",
+                asked.elapsed()
+            );
+            checked_late = true;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    ensure!(
+        checked_late,
+        "the hold was not observed past three watchdog times"
+    );
+    // At its end the server stops the robot (a zero command), and sends nothing more: the
+    // robot's watchdog then sees silence.
+    state_until(&server, "stopped by the hold's end", |s| {
+        s["cmd"]["v"] == 0.0
+    })
+    .await?;
+    state_until(&server, "silence after the hold", |s| {
+        s["mode"] == "watchdog"
+    })
+    .await?;
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_newer_command_or_a_stop_ends_a_hold_at_once() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let long = json!({"v": 0.05, "omega": 0.0, "duration_ms": 10_000});
+
+    // A newer plain command: sent once, so the watchdog stops the robot long before 10 s.
+    let started = Instant::now();
+    let (status, body) = server
+        .post("/api/robots/sim-1/cmd", OPERATOR, long.clone())
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    state_until(&server, "moving", moving).await?;
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.02, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(
+        status == 200 && body.get("until_ns").is_none(),
+        "{status} {body}"
+    );
+    state_until(&server, "the watchdog after the newer command", |s| {
+        s["mode"] == "watchdog"
+    })
+    .await?;
+    ensure!(
+        started.elapsed() < Duration::from_secs(9),
+        "the hold went on"
+    );
+
+    // A stop: zero at once, the lease kept, and no re-send after it.
+    let (status, body) = server.post("/api/robots/sim-1/cmd", OPERATOR, long).await?;
+    ensure!(status == 200, "{status} {body}");
+    state_until(&server, "moving again", moving).await?;
+    let (status, body) = server
+        .send(
+            reqwest::Method::POST,
+            "/api/robots/sim-1/stop",
+            Some(OPERATOR),
+            None,
+        )
+        .await?;
+    ensure!(status == 200 && body["cmd"]["v"] == 0.0, "{status} {body}");
+    let (_, robots) = server.get("/api/robots", Some(OPERATOR)).await?;
+    ensure!(
+        robots[0]["lease"]["holder"] == "operator-1",
+        "the stop kept the lease: {robots}"
+    );
+    state_until(&server, "silence after the stop", |s| {
+        s["mode"] == "watchdog"
+    })
+    .await?;
+    let s = state(&server).await?;
+    ensure!(!moving(&s), "{s}");
+    server.stop().await
+}
