@@ -512,9 +512,19 @@ impl LoopCore {
         self.sensor_fault = sensor_fault;
         // A drive that failed last tick stays a fault until it steps cleanly again.
         let fault_present = sensor_fault.is_some() || self.drive_failed;
-        let (action, notice) = self
-            .supervisor
-            .tick(self.monotonic_ns(Instant::now()), fault_present);
+        let monotonic_ns = self.monotonic_ns(Instant::now());
+        /// Wheel speed below which a wheel is at rest, rad/s (an encoder's noise floor).
+        const AT_REST_RAD_S: f64 = 1e-3;
+        if self
+            .drive
+            .reading()
+            .wheel_rad_s
+            .iter()
+            .all(|w| w.right.abs() < AT_REST_RAD_S && w.left.abs() < AT_REST_RAD_S)
+        {
+            self.supervisor.standing_still(monotonic_ns);
+        }
+        let (action, notice) = self.supervisor.tick(monotonic_ns, fault_present);
         if let Some(supervisor::Notice::ModeChanged { from, to }) = notice {
             Self::emit(
                 events,

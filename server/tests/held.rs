@@ -116,6 +116,8 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
         s["mode"] == "watchdog"
     })
     .await?;
+    // Standing still, the robot reads idle again (the watchdog stop stays an event).
+    state_until(&server, "idle once still", |s| s["mode"] == "idle").await?;
     server.stop().await
 }
 

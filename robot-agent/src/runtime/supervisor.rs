@@ -5,6 +5,8 @@
 //! 2. **fault**: a sensor or the drive is implausible or silent; zero wheels while it lasts,
 //!    and afterwards the robot waits for a fresh command.
 //! 3. **watchdog**: no command for `watchdog_ns`; zero wheels until the next valid command.
+//!    Once the robot has stood still for [`SETTLE_NS`] after the stop, it is back to **idle**
+//!    (the stop stays an event), so a robot left alone does not read "watchdog" for hours.
 //! 4. **teleop** / **api**: the newest command's source drives the robot.
 //! 5. **idle**: nothing commanded yet.
 
@@ -13,6 +15,10 @@ use crate::control::kinematics::Twist;
 pub use proto::Source;
 /// The robot's mode: the contract's `RobotState.mode`, used as is.
 pub use proto::state::Mode;
+
+/// How long a robot stopped by its watchdog stays in `watchdog` at least, standing still,
+/// before it reads `idle` again, ns (long enough for every viewer to see why it stopped).
+pub const SETTLE_NS: u64 = 1_000_000_000;
 
 /// Something the supervisor noticed, for the `event` key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,6 +50,8 @@ pub struct Supervisor {
     fault: bool,
     /// The newest valid command and when it arrived.
     command: Option<(Twist, Source, u64)>,
+    /// When the watchdog last stopped the robot.
+    watchdog_since: Option<u64>,
 }
 
 impl Supervisor {
@@ -55,6 +63,7 @@ impl Supervisor {
             estop: false,
             fault: false,
             command: None,
+            watchdog_since: None,
         }
     }
 
@@ -73,6 +82,18 @@ impl Supervisor {
         self.estop = engage;
         if !engage {
             // Leaving e-stop never resumes an old command: wait for a fresh one.
+            self.command = None;
+        }
+    }
+
+    /// The robot stands still at `now_ns` (every wheel at rest): after a watchdog stop of at
+    /// least [`SETTLE_NS`], the stale command is forgotten and the next tick reads `idle`.
+    pub fn standing_still(&mut self, now_ns: u64) {
+        if self.mode == Mode::Watchdog
+            && self
+                .watchdog_since
+                .is_some_and(|since| now_ns.saturating_sub(since) >= SETTLE_NS)
+        {
             self.command = None;
         }
     }
@@ -110,6 +131,9 @@ impl Supervisor {
             from: self.mode,
             to: mode,
         });
+        if mode == Mode::Watchdog && self.mode != Mode::Watchdog {
+            self.watchdog_since = Some(now_ns);
+        }
         self.mode = mode;
         (action, notice)
     }
@@ -156,6 +180,32 @@ mod tests {
         assert_eq!(s.tick(400 * MS, false), (Action::Halt, None));
         s.command(GO, Source::Api, 500 * MS);
         assert_eq!(s.tick(500 * MS, false).0, Action::Drive(GO));
+    }
+
+    #[test]
+    fn a_robot_stopped_by_its_watchdog_reads_idle_once_it_has_stood_still() {
+        let mut s = Supervisor::new(250 * MS);
+        s.command(GO, Source::Api, 0);
+        s.tick(251 * MS, false);
+        assert_eq!(s.mode(), Mode::Watchdog);
+        // Still moving, or not long enough: watchdog it stays.
+        s.standing_still(251 * MS + SETTLE_NS - 1);
+        assert_eq!(s.tick(300 * MS, false).1, None);
+        assert_eq!(s.mode(), Mode::Watchdog);
+        s.standing_still(251 * MS + SETTLE_NS);
+        let (action, notice) = s.tick(251 * MS + SETTLE_NS, false);
+        assert_eq!(action, Action::Halt);
+        assert_eq!(
+            notice,
+            Some(Notice::ModeChanged {
+                from: Mode::Watchdog,
+                to: Mode::Idle
+            })
+        );
+        // Standing still outside a watchdog stop changes nothing.
+        s.command(GO, Source::Api, 2_000 * MS);
+        s.standing_still(2_000 * MS + 2 * SETTLE_NS);
+        assert_eq!(s.tick(2_000 * MS, false).0, Action::Drive(GO));
     }
 
     #[test]
