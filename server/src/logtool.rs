@@ -205,9 +205,9 @@ struct Digest {
 pub struct JointSummary {
     /// Largest |angle|, rad.
     pub max_rad: f64,
-    /// Root mean square of the error (angle - desired), rad.
+    /// Root mean square of the error (angle - desired) while the chain moved, rad.
     pub error_rms_rad: f64,
-    /// Largest |error|, rad.
+    /// Largest |error| while the chain moved, rad.
     pub error_max_abs_rad: f64,
 }
 
@@ -240,7 +240,8 @@ pub struct Summary {
     pub mode_s: BTreeMap<String, f64>,
     /// Largest |angle| of any joint, rad.
     pub joint_max_rad: f64,
-    /// Root mean square of every joint's error, rad.
+    /// Root mean square of every joint's error while the chain moved (front faster than
+    /// 5 mm/s), rad: standing with a bent joint is not a tracking error.
     pub joint_error_rms_rad: f64,
     /// Commands by source.
     pub commands: BTreeMap<String, u64>,
@@ -344,14 +345,18 @@ impl Digest {
         if self.joints.len() < state.joints.len() {
             self.joints.resize(state.joints.len(), (0.0, 0.0, 0.0, 0));
         }
+        let moving = crate::review::moving(&state);
         for (joint, figures) in state.joints.iter().zip(&mut self.joints) {
             self.joint_max_rad = self.joint_max_rad.max(joint.angle.abs());
-            self.joint_error_sq_sum += joint.error * joint.error;
-            self.joint_samples += 1;
             figures.0 = figures.0.max(joint.angle.abs());
-            figures.1 += joint.error * joint.error;
-            figures.2 = figures.2.max(joint.error.abs());
-            figures.3 += 1;
+            // Tracking errors count while moving only (see `review::moving`).
+            if moving {
+                self.joint_error_sq_sum += joint.error * joint.error;
+                self.joint_samples += 1;
+                figures.1 += joint.error * joint.error;
+                figures.2 = figures.2.max(joint.error.abs());
+                figures.3 += 1;
+            }
         }
         self.xtrack.add(&state);
         if let (Some(front), Some(rear)) = (state.modules.first(), state.modules.last()) {
@@ -671,9 +676,11 @@ mod tests {
                 seq,
                 stamp_ns: T0_NS + seq * PERIOD_NS,
                 mode: if seq < 25 { Mode::Teleop } else { Mode::Api },
+                // The last state stands, its joint far off: not a tracking error.
                 modules: vec![
                     ModuleState {
                         x,
+                        v: if seq == 50 { 0.0 } else { 1.0 },
                         ..ModuleState::default()
                     },
                     ModuleState {
@@ -683,7 +690,7 @@ mod tests {
                 ],
                 joints: vec![JointState {
                     angle: if seq == 10 { -0.3 } else { 0.1 },
-                    error: 0.01,
+                    error: if seq == 50 { 0.5 } else { 0.01 },
                     ..JointState::default()
                 }],
                 cmd: CmdInForce { v: 1.0, omega: 0.0 },
@@ -739,7 +746,9 @@ mod tests {
         assert!((summary["mode_s"]["teleop"].as_f64().expect("s") - 0.5).abs() < 1e-9);
         assert!((summary["mode_s"]["api"].as_f64().expect("s") - 0.5).abs() < 1e-9);
         assert_eq!(summary["joint_max_rad"], 0.3);
+        // The standing state's 0.5 rad error does not count; its angle does.
         assert!((summary["joint_error_rms_rad"].as_f64().expect("rad") - 0.01).abs() < 1e-12);
+        assert_eq!(summary["joints"][0]["error_max_abs_rad"], 0.01);
         assert_eq!(
             summary["commands"],
             serde_json::json!({"api": 1, "teleop": 1})

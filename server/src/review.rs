@@ -490,6 +490,16 @@ pub struct CrossTrack {
     samples: u64,
 }
 
+/// Whether the chain is moving: its front module faster than [`CrossTrack::MOVING_M_S`].
+/// Tracking figures count only such states: a robot standing with its joint bent is not
+/// "tracking badly".
+pub fn moving(state: &RobotState) -> bool {
+    state
+        .modules
+        .first()
+        .is_some_and(|front| front.v.abs() >= CrossTrack::MOVING_M_S)
+}
+
 impl CrossTrack {
     /// How much of the front's path counts, m.
     pub const MEMORY_M: f64 = 1.5;
@@ -532,7 +542,7 @@ impl CrossTrack {
             self.length_m -= first;
             self.path.pop_front();
         }
-        if front.v.abs() < Self::MOVING_M_S || self.path.len() < 2 {
+        if !moving(state) || self.path.len() < 2 {
             return;
         }
         let distance = self
