@@ -109,6 +109,8 @@ pub struct Running {
     pub session: zenoh::Session,
     /// Where Zenoh listens, whether it scouts and where it connects, in words.
     pub zenoh: String,
+    /// What the shutdown did, filled in as it happens.
+    pub report: Arc<std::sync::Mutex<ShutdownReport>>,
     tasks: JoinSet<Result<(), ServerError>>,
     stop: CancellationToken,
 }
@@ -130,6 +132,57 @@ impl Running {
             }
         }
         first
+    }
+}
+
+/// What a shutdown did, for the lines `msmr-server` prints as it stops.
+#[derive(Debug, Clone, Default)]
+pub struct ShutdownReport {
+    /// When the shutdown began, ns since the Unix epoch (0 until then).
+    pub began_ns: u64,
+    /// WebSockets open when it began (each stops the robot it drove as it closes).
+    pub sockets: usize,
+    /// Robots driven over HTTP at the time, stopped by the shutdown: id and lease holder.
+    pub robots_stopped: Vec<(String, String)>,
+}
+
+impl ShutdownReport {
+    /// The lines to print once the server has stopped, given its session index.
+    pub fn lines(&self, sessions: &recorder::Sessions, data_dir: &std::path::Path) -> Vec<String> {
+        let stopped = match self.robots_stopped.as_slice() {
+            [] => "no robot was being driven over HTTP".to_owned(),
+            robots => format!(
+                "stopped {}",
+                robots
+                    .iter()
+                    .map(|(robot, holder)| format!("{robot} (driven by {holder})"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        };
+        let finished: Vec<String> = sessions
+            .list()
+            .into_iter()
+            .filter(|s| self.began_ns > 0 && s.end_ns.is_some_and(|end| end >= self.began_ns))
+            .map(|s| s.id)
+            .collect();
+        vec![
+            format!(
+                "msmr-server: stopping: HTTP closed, {} WebSocket(s) closed (each stopped the \
+                 robot it drove); {stopped}",
+                self.sockets
+            ),
+            format!(
+                "msmr-server: finished {} session file(s) in {}{}",
+                finished.len(),
+                data_dir.display(),
+                if finished.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}.mcap", finished.join(".mcap, "))
+                }
+            ),
+        ]
     }
 }
 
@@ -198,11 +251,13 @@ pub async fn start(
         drained.clone(),
         logged.clone(),
     ));
+    let report = Arc::new(std::sync::Mutex::new(ShutdownReport::default()));
     tasks.spawn(drain(
         commander.clone(),
         sockets.clone(),
         stop.clone(),
         drained.clone(),
+        report.clone(),
     ));
 
     for n in 1..=config.sim_robots {
@@ -273,6 +328,7 @@ pub async fn start(
         sessions,
         session,
         zenoh,
+        report,
         tasks,
         stop,
     })
@@ -322,9 +378,18 @@ async fn drain(
     sockets: TaskTracker,
     stop: CancellationToken,
     drained: CancellationToken,
+    report: Arc<std::sync::Mutex<ShutdownReport>>,
 ) -> Result<(), ServerError> {
     let _drained = drained.drop_guard();
     stop.cancelled().await;
+    let note = |f: &dyn Fn(&mut ShutdownReport)| {
+        // A poisoned lock only means a panic mid-update of plain data; keep going.
+        f(&mut report.lock().unwrap_or_else(|e| e.into_inner()));
+    };
+    note(&|r| {
+        r.began_ns = command::now_ns();
+        r.sockets = sockets.len();
+    });
     // Held commands end first, so none re-sends after the robots are stopped below.
     commander.holds.end_all();
     sockets.close();
@@ -336,8 +401,12 @@ async fn drain(
     }
     for robot in commander.fleet.list().into_iter().map(|(id, _)| id) {
         if let Some(lease) = commander.leases.current(&robot) {
-            if let Err(e) = commander.zero(&robot, lease.holder.source).await {
-                eprintln!("server: cannot stop {robot}: {e}");
+            match commander.zero(&robot, lease.holder.source).await {
+                Ok(()) => note(&|r| {
+                    r.robots_stopped
+                        .push((robot.to_string(), lease.holder.name.to_string()));
+                }),
+                Err(e) => eprintln!("server: cannot stop {robot}: {e}"),
             }
             commander
                 .leases
@@ -367,5 +436,15 @@ pub async fn run(config: ServerConfig, shutdown: CancellationToken) -> Result<()
         );
     }
     println!("msmr-server: session logs in {}", data_dir.display());
-    running.wait().await
+    let (sessions, report) = (running.sessions.clone(), running.report.clone());
+    let outcome = running.wait().await;
+    let report = report.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    for line in report.lines(&sessions, &data_dir) {
+        println!("{line}");
+    }
+    match &outcome {
+        Ok(()) => println!("msmr-server: stopped"),
+        Err(e) => println!("msmr-server: stopped on an error: {e}"),
+    }
+    outcome
 }

@@ -54,6 +54,7 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
             .env("MSMR_VIEWER_TOKEN", VIEWER)
             .env("MSMR_OPERATOR_TOKEN", OPERATOR)
             .stdin(Stdio::null())
+            .stdout(Stdio::piped())
             .spawn()?,
     );
     let http = reqwest::Client::new();
@@ -101,9 +102,20 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
         "{partial}"
     );
 
-    // SIGTERM: a graceful shutdown finishes the file.
+    // SIGTERM: a graceful shutdown finishes the file, and says so.
     let status = server.terminate()?;
     ensure!(status.success(), "msmr-server exited with {status}");
+    let mut printed = String::new();
+    std::io::Read::read_to_string(&mut server.0.stdout.take().context("stdout")?, &mut printed)?;
+    ensure!(
+        printed.contains("msmr-server: stopping: HTTP closed")
+            && printed.contains(&format!(
+                "finished 1 session file(s) in {}: {id}.mcap",
+                data.path().display()
+            ))
+            && printed.trim_end().ends_with("msmr-server: stopped"),
+        "{printed}"
+    );
 
     let finished = python_reader("mcap_summary.py", &data.path().join(format!("{id}.mcap")))?;
     msmr_tests::mcap_doctor(&data.path().join(format!("{id}.mcap")))?;
