@@ -23,6 +23,7 @@ pub mod agent;
 pub mod config;
 pub mod control;
 pub mod driver;
+pub mod figure;
 pub mod inbox;
 pub mod link;
 pub mod metrics;

@@ -97,73 +97,63 @@ pub fn write_track(run: &Run, path: &Path) -> io::Result<()> {
     w.flush()
 }
 
-/// Writes `path.svg`: the front centre's path in blue, the last module's in red (middle modules
-/// in grey), as in the paper's figures, with a 0.5 m scale bar.
+/// Writes `path.svg` ([`crate::figure`]): the front centre's path in blue under the others,
+/// middle modules in grey, the last module's in red on top (dashed), as in the paper's
+/// figures, on axes in metres, with an inset of the turn entry where the transient is.
 pub fn write_svg(run: &Run, path: &Path) -> io::Result<()> {
-    use svg::Document;
-    use svg::node::element::{Line, Polyline, Text};
+    use crate::figure::{Inset, PathFigure, Trace};
     let modules = run.scenario.params.modules;
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-    for s in &run.samples {
-        for &(x, y, _) in &s.poses {
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-        }
-    }
-    if run.samples.is_empty() {
-        (x0, y0, x1, y1) = (0.0, 0.0, 1.0, 1.0);
-    }
-    let margin = 0.1;
-    let (x0, y0, x1, y1) = (x0 - margin, y0 - margin, x1 + margin, y1 + margin);
-    // World y points up, SVG y down: map (x, y) to (x, y1 + y0 - y).
-    let flip = |y: f64| y1 + y0 - y;
-    let mut doc = Document::new()
-        .set("viewBox", (x0, y0, x1 - x0, y1 - y0))
-        .set("width", 800)
-        .set("height", (800.0 * (y1 - y0) / (x1 - x0)).round());
-    for m in (0..modules).rev() {
-        let colour = match m {
-            0 => "blue",
-            m if m + 1 == modules => "red",
-            _ => "grey",
-        };
-        let points: String = run
-            .samples
+    let path_of = |m: usize| -> Vec<(f64, f64)> {
+        run.samples
             .iter()
-            .step_by(5)
-            .map(|s| format!("{:.4},{:.4} ", s.poses[m].0, flip(s.poses[m].1)))
-            .collect();
-        let dash = if m == 0 { "none" } else { "0.02,0.01" };
-        doc = doc.add(
-            Polyline::new()
-                .set("points", points)
-                .set("fill", "none")
-                .set("stroke", colour)
-                .set("stroke-width", 0.006)
-                .set("stroke-dasharray", dash),
-        );
+            .filter_map(|s| s.poses.get(m).map(|p| (p.0, p.1)))
+            .collect()
+    };
+    let mut traces = vec![Trace {
+        label: "front".into(),
+        colour: "blue",
+        points: path_of(0),
+        dashed: false,
+    }];
+    for m in 1..modules.saturating_sub(1) {
+        traces.push(Trace {
+            label: format!("module {}", m + 1),
+            colour: "grey",
+            points: path_of(m),
+            dashed: true,
+        });
     }
-    let bar_y = y1 - 0.04;
-    doc = doc
-        .add(
-            Line::new()
-                .set("x1", x0 + 0.05)
-                .set("y1", bar_y)
-                .set("x2", x0 + 0.55)
-                .set("y2", bar_y)
-                .set("stroke", "black")
-                .set("stroke-width", 0.006),
-        )
-        .add(
-            Text::new("0.5 m")
-                .set("x", x0 + 0.6)
-                .set("y", bar_y + 0.01)
-                .set("font-size", 0.04),
-        )
-        .add(
-            Text::new("front (blue), rear (red)")
-                .set("x", x0 + 0.05)
-                .set("y", y0 + 0.06)
-                .set("font-size", 0.04),
-        );
-    svg::save(path, &doc)
+    if modules > 1 {
+        traces.push(Trace {
+            label: "rear".into(),
+            colour: "red",
+            points: path_of(modules - 1),
+            dashed: true,
+        });
+    }
+    // Where the front was as the turn began: the rear's transient follows just after it.
+    let entry_s = run.scenario.turn_entry_s();
+    let inset = run
+        .samples
+        .iter()
+        .find(|s| s.t_s >= entry_s)
+        .and_then(|s| s.poses.first())
+        .map(|p| Inset {
+            centre: (p.0, p.1),
+            half_side_m: 0.06,
+            caption: "turn entry".into(),
+        });
+    let s = &run.scenario;
+    let figure = PathFigure {
+        title: format!(
+            "{} plant, {} law, {:.2} m/s on a {:.1} m circle",
+            format!("{:?}", s.plant).to_lowercase(),
+            format!("{:?}", s.strategy.law).to_lowercase(),
+            s.speed_m_s,
+            s.radius_m
+        ),
+        traces,
+        inset,
+    };
+    svg::save(path, &figure.to_svg())
 }

@@ -460,48 +460,36 @@ impl Digest {
         lines.join("\n")
     }
 
-    /// The front (blue) and rear (red) paths, world y up, with a 0.5 m scale bar.
+    /// The front (blue) and rear (red, on top, dashed) paths on axes in metres, with an inset of
+    /// the first turn's entry ([`robot_agent::figure`]).
     fn path_svg(&self) -> String {
-        let all = self.front_path.iter().chain(&self.rear_path);
-        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for &(x, y) in all {
-            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-        }
-        if x0 > x1 {
-            (x0, y0, x1, y1) = (0.0, 0.0, 1.0, 1.0);
-        }
-        let margin_m = 0.1;
-        let (x0, y0, x1, y1) = (x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m);
-        let (w, h) = (x1 - x0, y1 - y0);
-        // SVG y grows downwards: world y maps to y1 + y0 - y.
-        let points = |path: &[(f64, f64)]| -> String {
-            path.iter()
-                .map(|&(x, y)| format!("{x:.4},{:.4}", y1 + y0 - y))
-                .collect::<Vec<_>>()
-                .join(" ")
+        use robot_agent::figure::{Inset, PathFigure, Trace, turn_entry};
+        let figure = PathFigure {
+            title: format!(
+                "session of {}: front and rear paths",
+                self.robot.as_deref().unwrap_or("an unknown robot")
+            ),
+            traces: vec![
+                Trace {
+                    label: "front".into(),
+                    colour: "blue",
+                    points: self.front_path.clone(),
+                    dashed: false,
+                },
+                Trace {
+                    label: "rear".into(),
+                    colour: "red",
+                    points: self.rear_path.clone(),
+                    dashed: true,
+                },
+            ],
+            inset: turn_entry(&self.front_path).map(|centre| Inset {
+                centre,
+                half_side_m: 0.06,
+                caption: "first turn entry".into(),
+            }),
         };
-        let mut svg = format!(
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" viewBox=\"{x0:.4} {y0:.4} {w:.4} {h:.4}\" \
-             width=\"800\" height=\"{:.0}\">\n",
-            800.0 * h / w
-        );
-        for (path, colour) in [(&self.rear_path, "red"), (&self.front_path, "blue")] {
-            svg.push_str(&format!(
-                "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" \
-                 stroke-width=\"0.006\"/>\n",
-                points(path)
-            ));
-        }
-        let bar_y = y1 - 0.04;
-        svg.push_str(&format!("<line x1=\"{:.4}\" y1=\"{bar_y:.4}\" x2=\"{:.4}\" y2=\"{bar_y:.4}\" stroke=\"black\" \
-             stroke-width=\"0.006\"/>\n<text x=\"{:.4}\" y=\"{:.4}\" font-size=\"0.04\">0.5 m</text>\n",
-            x0 + 0.05,
-            x0 + 0.55,
-            x0 + 0.6,
-            bar_y + 0.01
-        ));
-        svg.push_str("</svg>\n");
-        svg
+        figure.to_svg().to_string()
     }
 }
 

@@ -96,23 +96,47 @@ pub fn zenoh_client_config(endpoint: &str) -> anyhow::Result<zenoh::Config> {
     Ok(c)
 }
 
+/// Warnings of `pymcap-cli doctor` that do not fail a file: `CHUNK_COMPRESSION_INEFFICIENT`
+/// is about size, not conformance. A recorder flushes (closing a chunk) every 500 ms, so a chunk
+/// cut right after the previous one, or the last one of a file cut off by a crash, may hold a
+/// couple of small messages that zstd cannot shrink.
+const DOCTOR_TOLERATED: &[&str] = &["CHUNK_COMPRESSION_INEFFICIENT"];
+
 /// Runs `pymcap-cli doctor` (from PyPI, installed by the test command) on an MCAP file: an
-/// independent check of the file's structure against the MCAP specification. Its report, or
-/// an error with it when the file fails.
+/// independent check of the file's structure against the MCAP specification. The file fails
+/// on any error, and on any warning but the [`DOCTOR_TOLERATED`] ones. Its findings, one JSON
+/// line each, or an error with them when the file fails.
 pub fn mcap_doctor(file: &Path) -> anyhow::Result<String> {
     let out = Command::new("pymcap-cli")
-        .arg("doctor")
+        .args(["doctor", "--format", "jsonl"])
         .arg(file)
         .env("NO_COLOR", "1")
-        .env("COLUMNS", "200")
         .output()?;
     let report = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let summary = lines.iter().find(|l| l["type"] == "summary");
+    let failing: Vec<&serde_json::Value> = lines
+        .iter()
+        .filter(|l| l["type"] == "finding")
+        .filter(|l| match l["severity"].as_str() {
+            Some("error") => true,
+            Some("warning") => !l["code"]
+                .as_str()
+                .is_some_and(|c| DOCTOR_TOLERATED.contains(&c)),
+            _ => false,
+        })
+        .collect();
     anyhow::ensure!(
-        out.status.success() && report.contains("passed MCAP doctor"),
+        out.status.success()
+            && summary.is_some_and(|s| s["errors"] == 0 && s["complete"] == true)
+            && failing.is_empty(),
         "pymcap-cli doctor {}: {report}",
         file.display()
     );
