@@ -300,6 +300,7 @@ fn run_agent(args: RunArgs) -> Result<()> {
             session.zid()
         );
         eprintln!("robot-agent: {zenoh_said}");
+        eprintln!("robot-agent: {}", join_hint(&config.zenoh));
         let stats = robot_agent::agent::run_on(&session, &config, drive, shutdown).await?;
         eprintln!(
             "robot-agent: {} stopped after {} states, {} commands, {} bad inputs",
@@ -374,5 +375,19 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
     match failure {
         Some(why) => bail!("the emulator stopped: {why}"),
         None => Ok(()),
+    }
+}
+
+/// How a server reaches this agent, in one line for the start-up output.
+fn join_hint(zenoh: &robot_agent::config::ZenohSettings) -> String {
+    match (zenoh.listen.first(), zenoh.connect.is_empty()) {
+        (Some(endpoint), _) => format!(
+            "to join a fleet, start msmr-server with --connect {endpoint} (this machine's \
+             address in place of 127.0.0.1 or 0.0.0.0; docs/security.md for TLS)"
+        ),
+        (None, false) => "joins the fleet through the endpoints it connects to".to_owned(),
+        (None, true) => "reachable by nothing: give it --listen tcp/ADDRESS:7447 (a server then \
+             connects there) or --connect to a server's --listen endpoint"
+            .to_owned(),
     }
 }

@@ -420,6 +420,7 @@ async fn drain(
 pub async fn run(config: ServerConfig, shutdown: CancellationToken) -> Result<(), ServerError> {
     let data_dir = config.data_dir.clone();
     let sim_robots = config.sim_robots;
+    let zenoh_settings = config.zenoh.clone();
     let running = start(config, shutdown).await?;
     let url = format!("http://{}/", running.local_addr);
     match &running.generated_token {
@@ -433,6 +434,16 @@ pub async fn run(config: ServerConfig, shutdown: CancellationToken) -> Result<()
         println!(
             "msmr-server: simulated robots in-process: sim-1..sim-{sim_robots}; \
              for a real fleet: --sim-robots 0 --connect tls/ROBOT:7447 (see docs/security.md)"
+        );
+    } else if let Some(endpoint) = zenoh_settings.listen.first() {
+        println!(
+            "msmr-server: robots join with: robot-agent run --connect {endpoint} (this machine's \
+             address in place of 127.0.0.1 or 0.0.0.0)"
+        );
+    } else if zenoh_settings.connect.is_empty() {
+        println!(
+            "msmr-server: no simulated robots and no Zenoh endpoint: no robot can reach this \
+             server; give it --connect ROBOT_ENDPOINT or --listen tcp/ADDRESS:7447"
         );
     }
     println!("msmr-server: session logs in {}", data_dir.display());
