@@ -426,7 +426,10 @@ impl LoopCore {
             .step(&self.zero[..n], self.params.control_period_s())
             .is_err()
         {
-            eprintln!("control loop: the drive refused the final zero command");
+            eprintln!(
+                "control loop: the drive refused the final zero command; the motor controller's watchdog \
+             (100 ms without setpoints) must stop the wheels: check the robot"
+            );
         }
     }
 

@@ -240,7 +240,10 @@ impl Commander {
                         if this.still_holding(&id, &who)
                             && let Err(e) = this.send(&who, &robot, &stop, Arming::PerCommand, false).await
                         {
-                            eprintln!("command: the end of a held command could not stop {robot}: {e}");
+                            eprintln!(
+                                "command: the end of a held command could not stop {robot} ({e}); \
+                                 its watchdog stops it within its watchdog time"
+                            );
                         }
                         break;
                     }

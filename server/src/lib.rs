@@ -406,7 +406,10 @@ async fn drain(
                     r.robots_stopped
                         .push((robot.to_string(), lease.holder.name.to_string()));
                 }),
-                Err(e) => eprintln!("server: cannot stop {robot}: {e}"),
+                Err(e) => eprintln!(
+                    "server: cannot send {robot} its stop ({e}); its watchdog stops it within its \
+                     watchdog time"
+                ),
             }
             commander
                 .leases

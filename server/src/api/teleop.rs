@@ -465,7 +465,10 @@ impl Teleop {
         }
         self.drove_last = false;
         if let Err(e) = self.commander.zero(&self.robot, Source::Teleop).await {
-            eprintln!("teleop: cannot stop {}: {e}", self.robot);
+            eprintln!(
+                "teleop: cannot send {} its stop ({e}); its watchdog stops it within its watchdog time",
+                self.robot
+            );
         }
         if release {
             let me = &self.who;
