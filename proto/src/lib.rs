@@ -29,6 +29,7 @@
 //! # Ok::<(), ProtoError>(())
 //! ```
 
+pub mod clock;
 pub mod command;
 pub mod event;
 pub mod foxglove;

@@ -217,9 +217,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
         .context("writing metrics.json")?;
     robot_agent::report::write_track(&run, &out.join("track.csv")).context("writing track.csv")?;
     robot_agent::report::write_svg(&run, &out.join("path.svg")).context("writing path.svg")?;
-    let start_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
+    let start_ns = proto::clock::now_ns();
     robot_agent::sim_log::write(&run, &out.join("run.mcap"), start_ns)
         .context("writing run.mcap")?;
     let m = &run.metrics;

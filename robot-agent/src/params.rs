@@ -166,11 +166,19 @@ impl Gains {
 
     /// Checks that every gain is finite and not negative.
     pub fn validate(&self) -> Result<(), ParamsError> {
+        // The contract's rule (`proto::Gains`), so that what a TOML file or `--gains` accepts is
+        // what the `gains` key and the HTTP API accept.
         for (name, value) in [("kp", self.kp), ("ki", self.ki), ("kd", self.kd)] {
             if !value.is_finite() || value < 0.0 {
                 return Err(ParamsError::Invalid {
                     field: name,
                     reason: "must be finite and >= 0",
+                });
+            }
+            if value > proto::Gains::MAX {
+                return Err(ParamsError::Invalid {
+                    field: name,
+                    reason: "must be <= 1000",
                 });
             }
         }
@@ -420,6 +428,13 @@ mod tests {
 
     #[test]
     fn toml_overrides_only_what_it_names() {
+        assert!(
+            Params::from_toml_str("[gains]\nkp = 1001.0\nki = 0.0\nkd = 0.0\n")
+                .expect("parses")
+                .validate()
+                .is_err(),
+            "gains over the contract's limit are refused here too"
+        );
         let p = Params::from_toml_str("modules = 3\n[gains]\nkp = 0.35\nki = 5e-5\nkd = 0.0\n")
             .expect("valid toml");
         assert_eq!(p.modules, 3);

@@ -20,7 +20,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 pub use supervisor::{Mode, Source, Supervisor};
 
 /// How long before each deadline the loop stops sleeping and spins (costs this much CPU per
@@ -59,12 +59,8 @@ fn make_realtime() -> bool {
     .is_ok()
 }
 
-/// Nanoseconds since the Unix epoch from the system clock.
-pub fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
+/// Nanoseconds since the Unix epoch from the system clock (the one shared clock).
+pub use proto::clock::now_ns;
 
 /// Something for the control loop from the network side, already validated.
 #[derive(Debug, Clone, Copy, PartialEq)]

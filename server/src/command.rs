@@ -20,7 +20,6 @@ use proto::{DriveCommand, RobotId, RobotInfo, Source};
 use robot_agent::control::kinematics::Twist;
 use robot_agent::control::shaping::{ShapingLimits, clamp_only};
 use std::sync::Arc;
-use std::time::{SystemTime, UNIX_EPOCH};
 
 /// Why a command was refused; nothing was sent then.
 #[derive(Debug, thiserror::Error)]
@@ -71,12 +70,8 @@ impl From<CommandError> for ApiError {
     }
 }
 
-/// Nanoseconds since the Unix epoch, now.
-pub fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
+/// Nanoseconds since the Unix epoch, now (the one shared clock).
+pub use proto::clock::now_ns;
 
 /// Clamps `cmd` to the site-wide speed cap `v_cap` and to what the robot reported it allows
 /// (the turn limit then follows the capped speed).

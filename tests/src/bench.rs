@@ -10,7 +10,7 @@ use std::io::BufRead;
 use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 /// The operator token the benchmarks' servers accept.
 pub const OPERATOR: &str = "bench-operator-token";
@@ -22,12 +22,8 @@ pub const ADMIN: &str = "bench-admin-token";
 /// How long a process may take to come up before a benchmark gives up.
 pub const PATIENCE: Duration = Duration::from_secs(30);
 
-/// Nanoseconds since the Unix epoch, now.
-pub fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
-}
+/// Nanoseconds since the Unix epoch, now (the one shared clock).
+pub use proto::clock::now_ns;
 
 /// A count read from the environment, or `default`.
 pub fn env_count(name: &str, default: u64) -> u64 {
