@@ -1,5 +1,5 @@
-// The wire types of the MSMR public interface (shared/INTERFACE.md and
-// docs/interface-additions.md) that the page reads and writes. Unknown fields are ignored.
+// The wire types of the MSMR public interface (docs/interface.md) that the page reads and
+// writes. Unknown fields are ignored.
 
 export type Mode = 'idle' | 'teleop' | 'api' | 'watchdog' | 'estop' | 'fault';
 export type Role = 'viewer' | 'operator' | 'admin';
