@@ -144,6 +144,32 @@ pub struct Conflict {
 }
 
 /// Every robot's lease, and the rules; time is passed in, so this is pure.
+///
+/// ```
+/// use proto::{RobotId, Source};
+/// use server::auth::Role;
+/// use server::lease::{Claimant, LeaseBook};
+///
+/// let robot = RobotId::new("sim-1").expect("a robot id");
+/// let who = |name: &str, source| Claimant {
+///     name: name.into(),
+///     role: Role::Operator,
+///     source,
+///     connection: None,
+/// };
+/// let (autonomy, person) = (who("operator-1", Source::Api), who("operator-2", Source::Teleop));
+/// let mut book = LeaseBook::new(2_000_000_000); // 2 s
+/// // The first command takes the lease; a second program is refused while it is live.
+/// assert!(book.claim(&robot, &autonomy, 0).expect("free").is_some());
+/// let other_program = who("operator-3", Source::Api);
+/// assert!(book.claim(&robot, &other_program, 1_000_000_000).is_err());
+/// // A person at the teleop socket takes it from a program.
+/// assert!(book.claim(&robot, &person, 1_500_000_000).is_ok());
+/// assert_eq!(book.current(&robot, 1_500_000_000).map(|l| l.holder.name.clone()), Some("operator-2".into()));
+/// // Without commands it lapses after 2 s, and anyone may take it again.
+/// assert!(book.current(&robot, 3_600_000_000).is_none());
+/// assert!(book.claim(&robot, &other_program, 3_600_000_000).is_ok());
+/// ```
 #[derive(Debug, Clone)]
 pub struct LeaseBook {
     duration_ns: u64,

@@ -40,6 +40,24 @@ pub struct PidBounds {
 
 /// One PID step: `u = Kp e + Ki int(e) + Kd e_dot` (Eq. 13), with the error `e` (rad), its rate
 /// `e_dot` (rad/s, measured rather than differenced, Eq. 12) and the step `dt_s`.
+///
+/// ```
+/// use robot_agent::control::pid::{PidBounds, PidState, step};
+/// use robot_agent::params::Gains;
+///
+/// let gains = Gains { kp: 1.0, ki: 2.0, kd: 0.5 };
+/// let bounds = PidBounds { output_min: -0.5, output_max: 0.5, integral_max: 0.2 };
+/// // 0.1 rad of error, closing at 0.05 rad/s, over one 10 ms tick.
+/// let (state, terms) = step(PidState::default(), 0.1, -0.05, 0.01, &gains, &bounds);
+/// assert_eq!(terms.p, 0.1);
+/// assert!((terms.i - 0.002).abs() < 1e-12); // Ki e dt
+/// assert_eq!(terms.d, -0.025);
+/// assert!((terms.output - 0.077).abs() < 1e-12);
+/// // A large error saturates the output, and the integral stops growing (anti-windup).
+/// let (held, big) = step(state, 5.0, 0.0, 0.01, &gains, &bounds);
+/// assert_eq!(big.output, 0.5);
+/// assert_eq!(held, state);
+/// ```
 pub fn step(
     state: PidState,
     error_rad: f64,
