@@ -28,8 +28,12 @@ for plant in dynamic kinematic trailer; do
     run "paper-$tag" --plant "$plant" --speed "$speed" --shaping off
     # The experimental gains (nearly pure P).
     run "experimental-$tag" --plant "$plant" --speed "$speed" --shaping off --gains 0.35,5e-5,0
+    # ...and with the IMU tracking anti-windup the better laws use (not the paper's).
+    run "experimental-tracking-$tag" --plant "$plant" --speed "$speed" --shaping off \
+      --gains 0.35,5e-5,0 --anti-windup tracking
     # Our improvements, one at a time, then all together, with shaping on.
     run "shaped-$tag" --plant "$plant" --speed "$speed"
+    run "tracking-$tag" --plant "$plant" --speed "$speed" --anti-windup tracking
     run "exact-$tag" --plant "$plant" --speed "$speed" --desired exact
     run "feedforward-$tag" --plant "$plant" --speed "$speed" --desired exact --law feedforward
     run "path-$tag" --plant "$plant" --speed "$speed" --law path
@@ -43,7 +47,8 @@ if [[ "${1:-}" == "--docs" ]]; then
   mkdir -p docs/figures
   for name in paper-dynamic-008 paper-dynamic-020 experimental-dynamic-008 path-dynamic-008 \
               paper-kinematic-008 paper-kinematic-020 path-kinematic-008 path-kinematic-020 \
-              experimental-kinematic-008 path-kinematic-4modules paper-kinematic-4modules; do
+              experimental-kinematic-008 experimental-tracking-dynamic-008 \
+              path-kinematic-4modules paper-kinematic-4modules; do
     cp "$out/$name/path.svg" "docs/figures/$name.svg"
   done
   python3 scripts/metrics_table.py "$out"

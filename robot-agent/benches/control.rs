@@ -23,6 +23,7 @@ fn control_step(c: &mut Criterion) {
                 law,
                 desired: DesiredModel::Exact,
                 shaping: true,
+                anti_windup: None,
             };
             let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
             // Drive into a turn so the readings, the path histories and the PIDs are realistic.

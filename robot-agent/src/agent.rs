@@ -73,6 +73,7 @@ pub async fn run_on(
         law: config.law,
         desired: config.desired,
         shaping: true,
+        anti_windup: config.anti_windup,
     };
     let control = runtime::spawn(&config.robot, strategy, drive)?;
     let info = robot_info(config, &robot);

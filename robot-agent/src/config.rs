@@ -1,7 +1,7 @@
 //! The agent's configuration: one typed struct, loaded from TOML and overridden by flags.
 
 use crate::control::desired::DesiredModel;
-use crate::control::follower::Law;
+use crate::control::follower::{AntiWindup, Law};
 use crate::params::Params;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -78,6 +78,8 @@ pub struct AgentConfig {
     pub law: Law,
     /// Desired-angle model.
     pub desired: DesiredModel,
+    /// The PIDs' anti-windup (`hold` or `tracking`); absent: the law's own.
+    pub anti_windup: Option<AntiWindup>,
     /// Zenoh.
     pub zenoh: ZenohSettings,
     /// The robot (Table 1, gains, limits, control rate).
@@ -92,6 +94,7 @@ impl Default for AgentConfig {
             state_hz: 50.0,
             law: Law::Paper,
             desired: DesiredModel::Paper,
+            anti_windup: None,
             zenoh: ZenohSettings::default(),
             robot: Params::default(),
         }
@@ -210,11 +213,12 @@ mod tests {
     #[test]
     fn toml_overrides_nested_fields() {
         let c: AgentConfig = toml::from_str(
-            "robot_id = \"crawler-7\"\nlaw = \"path\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[robot]\ncontrol_hz = 1000.0\n",
+            "robot_id = \"crawler-7\"\nlaw = \"path\"\nanti_windup = \"hold\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n[robot]\ncontrol_hz = 1000.0\n",
         )
         .expect("valid");
         assert_eq!(c.robot_id, "crawler-7");
         assert_eq!(c.law, Law::Path);
+        assert_eq!(c.anti_windup, Some(AntiWindup::Hold));
         assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
         assert_eq!(c.robot.control_hz, 1000.0);
         c.validate().expect("valid");

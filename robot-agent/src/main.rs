@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use robot_agent::control::controller::Strategy;
 use robot_agent::control::desired::DesiredModel;
-use robot_agent::control::follower::Law;
+use robot_agent::control::follower::{AntiWindup, Law};
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::PlantKind;
 use robot_agent::sim::{self, Scenario};
@@ -81,6 +81,11 @@ struct SimArgs {
     /// Follower law: paper (Eq. 11-15), feedforward, or path.
     #[arg(long, default_value = "paper")]
     law: Law,
+    /// The PIDs' anti-windup: hold (the paper's: bounded, held while saturated) or tracking
+    /// (also back-calculation from the IMU) [default: hold for the paper's law, tracking for
+    /// the others].
+    #[arg(long)]
+    anti_windup: Option<AntiWindup>,
     /// Command shaping (limits and turn-rate rate limit): on, or off for the paper's step.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     shaping: String,
@@ -126,6 +131,9 @@ struct RunArgs {
     /// Follower law: paper, feedforward or path.
     #[arg(long)]
     law: Option<Law>,
+    /// The PIDs' anti-windup: hold or tracking [default: the law's].
+    #[arg(long)]
+    anti_windup: Option<AntiWindup>,
 }
 
 fn parse_gains(text: &str) -> Result<Gains, String> {
@@ -185,6 +193,7 @@ fn run_sim(args: SimArgs) -> Result<()> {
             law: args.law,
             desired: args.desired,
             shaping: args.shaping == "on",
+            anti_windup: args.anti_windup,
         },
         params,
         plant_step_s: None,
@@ -254,6 +263,9 @@ fn run_agent(args: RunArgs) -> Result<()> {
     }
     if let Some(law) = args.law {
         config.law = law;
+    }
+    if let Some(anti_windup) = args.anti_windup {
+        config.anti_windup = Some(anti_windup);
     }
     args.zenoh.apply(&mut config.zenoh);
     config.validate()?;

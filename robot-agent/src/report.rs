@@ -22,6 +22,7 @@ pub fn write_metrics(run: &Run, path: &Path) -> io::Result<()> {
                 "plant": s.plant,
                 "law": s.strategy.law,
                 "desired": s.strategy.desired,
+                "anti_windup": s.strategy.follower().anti_windup,
                 "shaping": s.strategy.shaping,
                 "modules": s.params.modules,
                 "control_hz": s.params.control_hz,
@@ -146,9 +147,19 @@ pub fn write_svg(run: &Run, path: &Path) -> io::Result<()> {
     let s = &run.scenario;
     let figure = PathFigure {
         title: format!(
-            "{} plant, {} law, {:.2} m/s on a {:.1} m circle",
+            "{} plant, {} law{}, gains {}/{}/{}, {:.2} m/s on a {:.1} m circle",
             format!("{:?}", s.plant).to_lowercase(),
             format!("{:?}", s.strategy.law).to_lowercase(),
+            match s.strategy.anti_windup {
+                // Said only when it is not the law's own.
+                Some(a) if a != s.strategy.law.default_anti_windup() => {
+                    format!(" + {a:?} anti-windup").to_lowercase()
+                }
+                _ => String::new(),
+            },
+            s.params.gains.kp,
+            s.params.gains.ki,
+            s.params.gains.kd,
             s.speed_m_s,
             s.radius_m
         ),

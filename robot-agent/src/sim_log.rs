@@ -98,6 +98,10 @@ pub fn write(run: &Run, path: &Path, start_ns: u64) -> Result<(), SimLogError> {
         ("source", "robot-agent sim".to_string()),
         ("plant", format!("{:?}", s.plant).to_lowercase()),
         ("law", format!("{:?}", s.strategy.law).to_lowercase()),
+        (
+            "anti_windup",
+            format!("{:?}", s.strategy.follower().anti_windup).to_lowercase(),
+        ),
         ("speed_m_s", s.speed_m_s.to_string()),
         ("radius_m", s.radius_m.to_string()),
     ]

@@ -26,6 +26,7 @@ fn control_step_does_not_allocate() {
                 law,
                 desired: DesiredModel::Exact,
                 shaping: true,
+                anti_windup: None,
             };
             let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
             let mut drive = plant::build(PlantKind::Kinematic, &params, 0.1);

@@ -34,6 +34,7 @@ fn drive(segments: &[Segment], law: Law, modules: usize, gains: Gains) -> Result
         law,
         desired: DesiredModel::Paper,
         shaping: true,
+        anti_windup: None,
     };
     let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.0);
     let mut drive = plant::build(PlantKind::Kinematic, &params, 0.0);

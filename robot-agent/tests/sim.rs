@@ -1,7 +1,7 @@
 //! The simulator against the paper's claims and our own goals.
 
 use robot_agent::control::controller::Strategy;
-use robot_agent::control::desired::DesiredModel;
+use robot_agent::control::desired::{self, DesiredModel};
 use robot_agent::control::follower::Law;
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::PlantKind;
@@ -15,6 +15,7 @@ fn scenario(plant: PlantKind, speed: f64, law: Law, gains: Gains) -> Scenario {
             law,
             desired: DesiredModel::Paper,
             shaping: true,
+            anti_windup: None,
         },
         params: Params {
             gains,
@@ -65,21 +66,73 @@ fn paper_law_converges_and_faster_in_path_length_at_low_speed() {
     );
 }
 
-#[test]
-fn experimental_gains_leave_a_steady_error_of_omega_over_kp() {
-    let m = metrics(&scenario(
-        PlantKind::Kinematic,
-        0.08,
-        Law::Paper,
-        Gains::EXPERIMENTAL,
-    ));
-    // Nearly pure P on phi_dot = w - u: the joint settles where Kp e = w, e = 0.08 / 0.35.
-    let expected = 0.08 / 0.35;
+/// Three circles at three speeds: (speed m/s, radius m).
+const CIRCLES: [(f64, f64); 3] = [(0.05, 1.5), (0.08, 1.0), (0.15, 1.2)];
+
+/// The paper's law on the kinematic plant driving into `radius` at `speed`.
+fn paper_circle(speed: f64, radius: f64, gains: Gains) -> (Scenario, Metrics) {
+    let mut s = scenario(PlantKind::Kinematic, speed, Law::Paper, gains);
+    s.radius_m = radius;
+    let m = metrics(&s);
+    (s, m)
+}
+
+/// Asserts the last lap's mean joint error is `expected` within 1%.
+fn assert_joint_error(m: &Metrics, expected: f64, scene: &str) {
+    let off = (m.joint_error_final_rad - expected).abs() / expected;
     assert!(
-        (m.joint_error_final_rad - expected).abs() < 0.1 * expected,
-        "{} vs {expected}",
-        m.joint_error_final_rad
+        off < 0.01,
+        "{scene}: {} rad vs {expected} rad ({:.2}% off)",
+        m.joint_error_final_rad,
+        100.0 * off
     );
+}
+
+#[test]
+fn pure_p_leaves_a_steady_error_of_omega_over_kp() {
+    // The paper's law on the kinematic plant: phi_dot = w - u with u = Kp e, so the joint
+    // settles where Kp e = w. Nothing but Eq. 11-15 may move it off that.
+    let kp = 0.35;
+    for (speed, radius) in CIRCLES {
+        let gains = Gains {
+            kp,
+            ki: 0.0,
+            kd: 0.0,
+        };
+        let (_, m) = paper_circle(speed, radius, gains);
+        let scene = format!("{speed} m/s on {radius} m");
+        assert_joint_error(&m, speed / radius / kp, &scene);
+    }
+}
+
+#[test]
+fn experimental_gains_leave_omega_over_kp_fading_with_the_slow_integral() {
+    // With Ki = 5e-5 the error's slow mode is e = (w / Kp) exp(-Ki t / Kp) after the turn:
+    // 1% in 80 s. The last lap's mean error is that curve's mean over the lap.
+    let g = Gains::EXPERIMENTAL;
+    for (speed, radius) in CIRCLES {
+        let (s, m) = paper_circle(speed, radius, g);
+        let (end, lap) = (s.duration_s() - s.turn_entry_s(), s.lap_s());
+        let rate = g.ki / g.kp;
+        let mean_decay = ((-rate * (end - lap)).exp() - (-rate * end).exp()) / (rate * lap);
+        let scene = format!("{speed} m/s on {radius} m");
+        assert_joint_error(&m, speed / radius / g.kp * mean_decay, &scene);
+    }
+}
+
+#[test]
+fn simulation_gains_hold_the_joint_at_eq_10() {
+    // The integral removes the error: the joint settles at Eq. 10's (d1 + d2) / R.
+    for (speed, radius) in CIRCLES {
+        let (s, m) = paper_circle(speed, radius, Gains::SIMULATION);
+        let eq10 = desired::paper_rad(1.0 / radius, &s.params.geometry);
+        let off_deg = (m.joint_final_rad - eq10).abs().to_degrees();
+        assert!(
+            off_deg < 0.01,
+            "{speed} m/s on {radius} m: {} rad vs Eq. 10's {eq10} rad ({off_deg:.4} deg off)",
+            m.joint_final_rad
+        );
+    }
 }
 
 #[test]

@@ -136,6 +136,7 @@ pub fn default_strategy() -> robot_agent::control::controller::Strategy {
         law: agent.law,
         desired: agent.desired,
         shaping: true,
+        anti_windup: agent.anti_windup,
     }
 }
 

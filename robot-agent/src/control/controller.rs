@@ -10,7 +10,7 @@
 
 use crate::control::desired::DesiredModel;
 use crate::control::follower::{
-    self, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget,
+    self, AntiWindup, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget,
 };
 use crate::control::kinematics::{
     Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist,
@@ -31,6 +31,22 @@ pub struct Strategy {
     pub desired: DesiredModel,
     /// Whether commands are shaped (rate limits); with `false` they still get clamped.
     pub shaping: bool,
+    /// Anti-windup of the followers' integrals; `None`: the law's own
+    /// ([`Law::default_anti_windup`]).
+    pub anti_windup: Option<AntiWindup>,
+}
+
+impl Strategy {
+    /// The followers' setup this strategy runs.
+    pub fn follower(&self) -> follower::Setup {
+        follower::Setup {
+            law: self.law,
+            desired: self.desired,
+            anti_windup: self
+                .anti_windup
+                .unwrap_or_else(|| self.law.default_anti_windup()),
+        }
+    }
 }
 
 /// Rate (1/s) at which the joint guard lets a joint approach its end stop.
@@ -262,8 +278,7 @@ impl Controller {
                     * self.params.limits.turn_limit_share,
             };
             let (state, out) = follower::step(
-                self.strategy.law,
-                self.strategy.desired,
+                self.strategy.follower(),
                 self.followers[k],
                 &input,
                 &self.params.gains,

@@ -17,6 +17,11 @@
 //!
 //! The sign convention (`docs/paper.md`, Errata): `u = +PID(e)` turns the follower toward the
 //! leader's heading when it lags (`e > 0`), which is the stable sign.
+//!
+//! Anti-windup ([`AntiWindup`]): the paper's law keeps only what Eq. 13 names, an integral that
+//! is bounded and held while the output saturates. The better laws add back-calculation from
+//! the IMU by default, since on a hull a rear whose wheels slip does not turn as commanded and
+//! an integral that never hears of it winds up; any law can be run with either.
 
 use crate::control::desired::{DesiredModel, desired_rad};
 use crate::control::kinematics::{
@@ -53,6 +58,58 @@ impl std::str::FromStr for Law {
     }
 }
 
+impl Law {
+    /// The anti-windup the law runs with unless told otherwise: the paper's law exactly as
+    /// published, the better laws with IMU tracking.
+    pub fn default_anti_windup(self) -> AntiWindup {
+        match self {
+            Self::Paper => AntiWindup::Hold,
+            Self::Feedforward | Self::Path => AntiWindup::Tracking,
+        }
+    }
+}
+
+/// How the PID's integral is kept from winding up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AntiWindup {
+    /// The paper's (Eq. 13): the integral term is bounded, and held while the output is
+    /// saturated in the direction the error pushes it ([`pid::step`]).
+    #[default]
+    Hold,
+    /// `Hold`, plus back-calculation: each step the integral gives back, with the time
+    /// constant [`TRACKING_TIME_S`], what the follower's IMU says it did not achieve of the
+    /// last command. It keeps a rear that cannot turn (wheels slipping against the chain) from
+    /// winding up, but it also acts without saturation: the wheels' lag makes a shortfall at
+    /// every turn entry, so it changes the transient and leaves a bias a tiny `Ki` never
+    /// removes. That is why the paper's law does not use it by default.
+    Tracking,
+}
+
+impl std::str::FromStr for AntiWindup {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "hold" => Ok(Self::Hold),
+            "tracking" => Ok(Self::Tracking),
+            other => Err(format!(
+                "unknown anti-windup `{other}` (expected hold or tracking)"
+            )),
+        }
+    }
+}
+
+/// Which follower runs: the law, its desired-angle model and its anti-windup.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Setup {
+    /// The follower law.
+    pub law: Law,
+    /// Desired-angle model (for the paper and feedforward laws).
+    pub desired: DesiredModel,
+    /// Anti-windup of the PID's integral.
+    pub anti_windup: AntiWindup,
+}
+
 /// A follower's memory between steps.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FollowerState {
@@ -60,13 +117,13 @@ pub struct FollowerState {
     pub pid: PidState,
     /// The path law's target heading at the previous step, rad (for its rate).
     pub previous_target_heading_rad: Option<f64>,
-    /// The turn rate commanded at the previous step, rad/s (for back-calculation).
+    /// The turn rate commanded at the previous step, rad/s (for [`AntiWindup::Tracking`]).
     pub previous_turn_rate_rad_s: f64,
 }
 
-/// Time constant of the back-calculation anti-windup, s: how fast the integral gives up what
-/// the follower did not achieve (the paper's Eq. 13 asks for anti-windup; on a magnetic hull
-/// the rear cannot always turn as commanded, its wheels just slip).
+/// Time constant of [`AntiWindup::Tracking`], s: how fast the integral gives up what the
+/// follower did not achieve (on a magnetic hull the rear cannot always turn as commanded, its
+/// wheels just slip).
 pub const TRACKING_TIME_S: f64 = 0.3;
 
 /// Where the path law wants the follower: headings in the odometry frame.
@@ -124,8 +181,7 @@ pub struct FollowerOutput {
 
 /// One follower step for the joint between a leader and its follower.
 pub fn step(
-    law: Law,
-    model: DesiredModel,
+    setup: Setup,
     state: FollowerState,
     input: &FollowerInput,
     gains: &Gains,
@@ -135,6 +191,7 @@ pub fn step(
     // Eq. 12: the joint angle's rate from the encoders.
     let joint_rate = twist_from_wheels(input.leader_wheels, g).omega_rad_s
         - twist_from_wheels(input.follower_wheels, g).omega_rad_s;
+    let (law, model) = (setup.law, setup.desired);
     let leader = input.leader_cmd;
     let (desired, error_rate, feedforward, v_follower, next_heading) = match (law, input.path) {
         (Law::Paper, _) => {
@@ -190,14 +247,18 @@ pub fn step(
         output_max: input.turn_rate_max_rad_s - feedforward,
         integral_max: input.integral_max_rad_s,
     };
-    // Back-calculation: the integral gives back what the follower did not achieve of the last
-    // command, so a rear that cannot turn (wheels slipping against the chain) does not wind up.
-    let shortfall = input.follower_yaw_rate_rad_s - state.previous_turn_rate_rad_s;
-    let tracked = PidState {
-        integral_rad_s: (state.pid.integral_rad_s + shortfall * dt_s / TRACKING_TIME_S)
-            .clamp(-input.integral_max_rad_s, input.integral_max_rad_s),
+    let pid_before = match setup.anti_windup {
+        AntiWindup::Hold => state.pid,
+        AntiWindup::Tracking => {
+            // The integral gives back what the follower did not achieve of the last command.
+            let shortfall = input.follower_yaw_rate_rad_s - state.previous_turn_rate_rad_s;
+            PidState {
+                integral_rad_s: (state.pid.integral_rad_s + shortfall * dt_s / TRACKING_TIME_S)
+                    .clamp(-input.integral_max_rad_s, input.integral_max_rad_s),
+            }
+        }
     };
-    let (pid_state, terms) = pid::step(tracked, error, error_rate, dt_s, gains, &bounds);
+    let (pid_state, terms) = pid::step(pid_before, error, error_rate, dt_s, gains, &bounds);
     let u = feedforward + terms.output; // Eq. 13, plus the feedforward of the better laws
     let cmd = Twist::new(v_follower, u); // Eq. 14 (paper) or the rolling follower's speed
     let wheels = wheels_from_twist(cmd, g); // Eq. 15 (corrected)
@@ -230,6 +291,14 @@ mod tests {
         wheel_radius_m: 0.0508,
     };
 
+    fn setup(law: Law, desired: DesiredModel) -> Setup {
+        Setup {
+            law,
+            desired,
+            anti_windup: law.default_anti_windup(),
+        }
+    }
+
     fn input(leader: Twist, joint: f64) -> FollowerInput {
         let wheels = wheels_from_twist(leader, &G);
         FollowerInput {
@@ -251,8 +320,7 @@ mod tests {
         // The front starts a left turn of R = 1 m at 8 cm/s with the joint still straight:
         // theta_d = 0.2581 rad, e = -0.2581 rad, so P = -0.2581 rad/s (a right turn).
         let (_, out) = step(
-            Law::Paper,
-            DesiredModel::Paper,
+            setup(Law::Paper, DesiredModel::Paper),
             FollowerState::default(),
             &input(Twist::new(0.08, 0.08), 0.0),
             &Gains::SIMULATION,
@@ -270,8 +338,7 @@ mod tests {
     #[test]
     fn straight_driving_keeps_the_joint_straight() {
         let (_, out) = step(
-            Law::Paper,
-            DesiredModel::Exact,
+            setup(Law::Paper, DesiredModel::Exact),
             FollowerState::default(),
             &input(Twist::new(0.2, 0.0), 0.0),
             &Gains::SIMULATION,
@@ -289,8 +356,7 @@ mod tests {
         let leader = Twist::new(0.08, 0.08);
         let phi = crate::control::desired::exact_rad(1.0, &G);
         let (_, out) = step(
-            Law::Feedforward,
-            DesiredModel::Exact,
+            setup(Law::Feedforward, DesiredModel::Exact),
             FollowerState::default(),
             &input(leader, phi),
             &Gains::SIMULATION,
@@ -310,8 +376,7 @@ mod tests {
         let mut i = input(Twist::new(0.08, 0.08), 0.7);
         i.turn_rate_max_rad_s = 0.1;
         let (_, out) = step(
-            Law::Feedforward,
-            DesiredModel::Exact,
+            setup(Law::Feedforward, DesiredModel::Exact),
             FollowerState::default(),
             &i,
             &Gains {
@@ -337,8 +402,7 @@ mod tests {
             ..FollowerState::default()
         };
         let (next, out) = step(
-            Law::Path,
-            DesiredModel::Paper,
+            setup(Law::Path, DesiredModel::Paper),
             state,
             &i,
             &Gains {
@@ -355,7 +419,7 @@ mod tests {
     }
 
     #[test]
-    fn integral_gives_back_what_the_follower_did_not_achieve() {
+    fn tracking_integral_gives_back_what_the_follower_did_not_achieve() {
         // Last tick asked for 0.5 rad/s and the rear turned at 0.2 (its wheels slipped): the
         // integral gives back (0.2 - 0.5) * 0.01 / 0.3 = -0.01 rad/s before this step's update.
         let mut i = input(Twist::new(0.1, 0.0), 0.0);
@@ -372,11 +436,20 @@ mod tests {
             ki: 0.0,
             kd: 0.0,
         };
-        let (next, _) = step(Law::Paper, DesiredModel::Paper, state, &i, &gains, &G, 0.01);
+        let tracking = Setup {
+            anti_windup: AntiWindup::Tracking,
+            ..setup(Law::Paper, DesiredModel::Paper)
+        };
+        let (next, _) = step(tracking, state, &i, &gains, &G, 0.01);
         assert!(
             (next.pid.integral_rad_s - 0.49).abs() < 1e-12,
             "{}",
             next.pid.integral_rad_s
         );
+        // The paper's law as published keeps its integral: nothing saturated.
+        let paper = setup(Law::Paper, DesiredModel::Paper);
+        assert_eq!(paper.anti_windup, AntiWindup::Hold);
+        let (next, _) = step(paper, state, &i, &gains, &G, 0.01);
+        assert_eq!(next.pid.integral_rad_s, 0.5);
     }
 }
