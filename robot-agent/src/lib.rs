@@ -35,3 +35,4 @@ pub mod runtime;
 pub mod shutdown;
 pub mod sim;
 pub mod sim_log;
+pub mod sim_output;

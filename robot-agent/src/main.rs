@@ -8,7 +8,8 @@ use robot_agent::control::desired::DesiredModel;
 use robot_agent::control::follower::{AntiWindup, Law};
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::PlantKind;
-use robot_agent::sim::{self, Scenario};
+use robot_agent::sim::Scenario;
+use robot_agent::sim_output::{self, Outputs};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -101,6 +102,12 @@ struct SimArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "out")]
     out: PathBuf,
+    /// Files to write, comma-separated: metrics, track, svg, mcap.
+    #[arg(long, value_delimiter = ',', default_value = "metrics,track,svg,mcap")]
+    outputs: Vec<robot_agent::sim_output::Output>,
+    /// Rows a second in track.csv [default: the control rate, every tick].
+    #[arg(long)]
+    track_hz: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -201,6 +208,13 @@ fn run_sim(args: SimArgs) -> Result<()> {
     if let Err(e) = scenario.validate() {
         bail!("{e}");
     }
+    let outputs = Outputs {
+        track_every: match args.track_hz {
+            Some(hz) => Outputs::track_every_for(hz, scenario.params.control_hz)?,
+            None => 1,
+        },
+        files: args.outputs,
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let bar = indicatif::ProgressBar::hidden();
@@ -213,22 +227,22 @@ fn run_sim(args: SimArgs) -> Result<()> {
     );
     let started = Instant::now();
     let mut shown = false;
-    let run = sim::run(&scenario, |fraction| {
+    let progress = |fraction: f64| {
         if !shown && started.elapsed() > Duration::from_secs(1) {
             bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
             shown = true;
         }
         bar.set_position((fraction * 1000.0) as u64);
-    })?;
+    };
+    let run = sim_output::run(
+        &scenario,
+        &outputs,
+        &args.out,
+        proto::clock::now_ns(),
+        progress,
+    )?;
     bar.finish_and_clear();
     let out = &args.out;
-    robot_agent::report::write_metrics(&run, &out.join("metrics.json"))
-        .context("writing metrics.json")?;
-    robot_agent::report::write_track(&run, &out.join("track.csv")).context("writing track.csv")?;
-    robot_agent::report::write_svg(&run, &out.join("path.svg")).context("writing path.svg")?;
-    let start_ns = proto::clock::now_ns();
-    robot_agent::sim_log::write(&run, &out.join("run.mcap"), start_ns)
-        .context("writing run.mcap")?;
     let m = &run.metrics;
     println!(
         "{} s simulated in {:.2} s: rear cross-track max {:.4} m, final {:+.4} m, settle {}, joint max {:.3} rad; wrote {}",

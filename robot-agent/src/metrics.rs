@@ -45,25 +45,30 @@ pub fn fit_circle(points: &[Point2<f64>]) -> Option<Circle> {
 /// Signed distance from `p` to the polyline `path` (positive: `p` is left of the path's
 /// direction of travel), or `None` for a path of fewer than two points.
 pub fn signed_distance_to_path(p: Point2<f64>, path: &[Point2<f64>]) -> Option<f64> {
-    let mut best: Option<(f64, f64)> = None; // (distance^2, signed distance)
+    let mut best: Option<(f64, f64)> = None; // (distance, signed distance)
     for seg in path.windows(2) {
-        let (a, b) = (seg[0], seg[1]);
-        let d = b - a;
-        let len2 = d.norm_squared();
-        if len2 == 0.0 {
-            continue;
-        }
-        let t = ((p - a).dot(&d) / len2).clamp(0.0, 1.0);
-        let q = a + d * t;
-        let off = p - q;
-        let dist2 = off.norm_squared();
-        if best.is_none_or(|(b2, _)| dist2 < b2) {
-            let side = d.x * off.y - d.y * off.x;
-            let dist = dist2.sqrt();
-            best = Some((dist2, if side >= 0.0 { dist } else { -dist }));
+        if let Some(offset) = segment_offset(p, seg[0], seg[1])
+            && best.is_none_or(|(d, _)| offset.0 < d)
+        {
+            best = Some(offset);
         }
     }
     best.map(|(_, s)| s)
+}
+
+/// Distance from `p` to the segment `a b` and the same signed (positive on the left), or
+/// `None` for a segment of zero length.
+fn segment_offset(p: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> Option<(f64, f64)> {
+    let d = b - a;
+    let len2 = d.norm_squared();
+    if len2 == 0.0 {
+        return None;
+    }
+    let t = ((p - a).dot(&d) / len2).clamp(0.0, 1.0);
+    let off = p - (a + d * t);
+    let dist = off.norm();
+    let side = d.x * off.y - d.y * off.x;
+    Some((dist, if side >= 0.0 { dist } else { -dist }))
 }
 
 /// A front path decimated to points at least `spacing` apart, with the straight line behind
@@ -73,6 +78,8 @@ pub fn signed_distance_to_path(p: Point2<f64>, path: &[Point2<f64>]) -> Option<f
 pub struct TracedPath {
     points: Vec<Point2<f64>>,
     arc_m: Vec<f64>,
+    /// The segment nearest the last point asked about (where the next search starts).
+    nearest: std::cell::Cell<usize>,
 }
 
 /// Spacing of the decimated path, m.
@@ -116,17 +123,43 @@ impl TracedPath {
             .arc_m
             .partition_point(|&s| s < end - XTRACK_WINDOW_M)
             .saturating_sub(1);
-        signed_distance_to_path(p, &self.points[first..])
-    }
-}
-
-/// Seconds after `entry_s` from which `|error|` stays below `threshold`: 0 if it never exceeded
-/// it, `None` if it still exceeds it at the end. `series` is `(time, error)` after the entry.
-pub fn settle_time_s(series: &[(f64, f64)], entry_s: f64, threshold: f64) -> Option<f64> {
-    match series.iter().rposition(|&(_, e)| e.abs() >= threshold) {
-        None => Some(0.0),
-        Some(i) if i + 1 == series.len() => None,
-        Some(i) => Some(series[i + 1].0 - entry_s),
+        let (points, arc) = (&self.points[first..], &self.arc_m[first..]);
+        // Exactly [`signed_distance_to_path`], without visiting every segment: a path point
+        // `s` metres of arc past `a` is at least `|p - a| - s` from `p`, so once a distance
+        // `bound` is known, the segments ending within `|p - a| - bound` of arc after `a`
+        // cannot be nearer and are jumped over. The bound starts at the segment nearest last
+        // time (the rear moves little between ticks), so most of the window is jumped.
+        let hint = self
+            .nearest
+            .get()
+            .saturating_sub(first)
+            .min(points.len().saturating_sub(2));
+        let mut bound = points
+            .get(hint + 1)
+            .and_then(|&b| segment_offset(p, points[hint], b))
+            .map_or(f64::INFINITY, |(d, _)| d);
+        let mut best: Option<(usize, f64, f64)> = None; // (segment, distance, signed)
+        let mut i = 0;
+        while i + 1 < points.len() {
+            let a = points[i];
+            if let Some((d, signed)) = segment_offset(p, a, points[i + 1])
+                && best.is_none_or(|(_, b, _)| d < b)
+            {
+                best = Some((i, d, signed));
+                bound = bound.min(d);
+            }
+            let reach = arc[i] + ((p - a).norm() - bound);
+            i = if reach > arc[i + 1] {
+                arc.partition_point(|&s| s < reach)
+                    .saturating_sub(1)
+                    .max(i + 1)
+            } else {
+                i + 1
+            };
+        }
+        let (segment, _, signed) = best?;
+        self.nearest.set(first + segment);
+        Some(signed)
     }
 }
 
@@ -170,6 +203,34 @@ mod tests {
     }
 
     #[test]
+    fn cross_track_equals_the_distance_to_every_segment() {
+        // A wavy path of varying curvature, and points all around it, near and far.
+        let mut t = TracedPath::behind_start(Point2::origin());
+        for i in 0..=2000 {
+            let x = i as f64 * 0.0015;
+            let p = Point2::new(x, 0.3 * (7.0 * x).sin() * (1.0 + x));
+            t.record(p);
+        }
+        let end = *t.arc_m.last().expect("arc");
+        let first = t
+            .arc_m
+            .partition_point(|&s| s < end - XTRACK_WINDOW_M)
+            .saturating_sub(1);
+        for k in 0..400 {
+            let angle = k as f64 * 0.37;
+            let radius = 0.002 * k as f64;
+            let last = t.points[t.points.len() - 1];
+            let p = Point2::new(
+                last.x - 0.4 + radius * angle.cos(),
+                last.y + radius * angle.sin(),
+            );
+            let fast = t.cross_track_m(p).expect("path");
+            let every = signed_distance_to_path(p, &t.points[first..]).expect("path");
+            assert_eq!(fast, every, "at {p}");
+        }
+    }
+
+    #[test]
     fn cross_track_uses_only_the_last_metre() {
         // Drive +x 2 m, then back along y = 0.5 in -x: a point at the start is 0.5 m from the
         // newest metre but on the first part of the path.
@@ -185,13 +246,5 @@ mod tests {
         }
         let e = t.cross_track_m(Point2::new(0.5, 0.0)).expect("path");
         assert!((e.abs() - 0.5).abs() < 1e-9, "{e}");
-    }
-
-    #[test]
-    fn settle_time_cases() {
-        let s = [(1.0, 0.02), (2.0, 0.005), (3.0, 0.004)];
-        assert_eq!(settle_time_s(&s, 0.5, 0.01), Some(1.5));
-        assert_eq!(settle_time_s(&[(1.0, 0.001)], 0.5, 0.01), Some(0.0));
-        assert_eq!(settle_time_s(&[(1.0, 0.001), (2.0, 0.02)], 0.5, 0.01), None);
     }
 }

@@ -4,8 +4,8 @@
 use crate::control::controller::{Controller, Strategy};
 use crate::control::kinematics::{Twist, WheelPair};
 use crate::control::pid::PidTerms;
-use crate::metrics::{self, Circle, TracedPath};
-use crate::params::Params;
+use crate::metrics::{self, TracedPath};
+use crate::params::{MAX_MODULES, Params};
 use crate::plant::{self, DriveError, PlantKind};
 use nalgebra::{Isometry2, Point2};
 use serde::Serialize;
@@ -146,35 +146,99 @@ impl Scenario {
     }
 }
 
-/// One control tick of a run, after the plant advanced.
-#[derive(Debug, Clone, PartialEq)]
+/// One control tick of a run, after the plant advanced: fixed-size, so recording a tick does
+/// not allocate. The accessors give the entries in use.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
     /// Simulated time, s.
     pub t_s: f64,
+    /// Number of modules in use.
+    pub modules: usize,
     /// True pose `(x, y, theta)` of every module.
-    pub poses: Vec<(f64, f64, f64)>,
+    pub poses: [(f64, f64, f64); MAX_MODULES],
     /// True body twist of every module.
-    pub twists: Vec<Twist>,
+    pub twists: [Twist; MAX_MODULES],
     /// Measured joint angles, rad.
-    pub joints_rad: Vec<f64>,
+    pub joints_rad: [f64; MAX_MODULES - 1],
     /// Desired joint angles, rad.
-    pub desired_rad: Vec<f64>,
+    pub desired_rad: [f64; MAX_MODULES - 1],
     /// PID terms of every joint.
-    pub terms: Vec<PidTerms>,
+    pub terms: [PidTerms; MAX_MODULES - 1],
     /// The scenario's request for the front.
     pub request: Twist,
     /// The front command in force after shaping.
     pub cmd: Twist,
     /// Wheel commands of every module, rad/s.
-    pub wheel_cmd: Vec<WheelPair>,
+    pub wheel_cmd: [WheelPair; MAX_MODULES],
     /// Measured wheel speeds of every module, rad/s.
-    pub wheel_rad_s: Vec<WheelPair>,
+    pub wheel_rad_s: [WheelPair; MAX_MODULES],
     /// Lateral slip speed of every module, m/s.
-    pub lateral_slip_m_s: Vec<f64>,
+    pub lateral_slip_m_s: [f64; MAX_MODULES],
     /// Rear cross-track error from the front's path, m.
     pub rear_xtrack_m: f64,
     /// Battery energy drawn so far, J, if the plant models motors.
     pub battery_energy_j: Option<f64>,
+}
+
+impl Sample {
+    fn new(modules: usize) -> Self {
+        Self {
+            t_s: 0.0,
+            modules,
+            poses: [(0.0, 0.0, 0.0); MAX_MODULES],
+            twists: [Twist::default(); MAX_MODULES],
+            joints_rad: [0.0; MAX_MODULES - 1],
+            desired_rad: [0.0; MAX_MODULES - 1],
+            terms: [PidTerms::default(); MAX_MODULES - 1],
+            request: Twist::default(),
+            cmd: Twist::default(),
+            wheel_cmd: [WheelPair::default(); MAX_MODULES],
+            wheel_rad_s: [WheelPair::default(); MAX_MODULES],
+            lateral_slip_m_s: [0.0; MAX_MODULES],
+            rear_xtrack_m: 0.0,
+            battery_energy_j: None,
+        }
+    }
+
+    /// Poses of the modules in use.
+    pub fn poses(&self) -> &[(f64, f64, f64)] {
+        &self.poses[..self.modules]
+    }
+
+    /// Twists of the modules in use.
+    pub fn twists(&self) -> &[Twist] {
+        &self.twists[..self.modules]
+    }
+
+    /// Angles of the joints in use, rad.
+    pub fn joints_rad(&self) -> &[f64] {
+        &self.joints_rad[..self.modules - 1]
+    }
+
+    /// Desired angles of the joints in use, rad.
+    pub fn desired_rad(&self) -> &[f64] {
+        &self.desired_rad[..self.modules - 1]
+    }
+
+    /// PID terms of the joints in use.
+    pub fn terms(&self) -> &[PidTerms] {
+        &self.terms[..self.modules - 1]
+    }
+
+    /// Wheel commands of the modules in use, rad/s.
+    pub fn wheel_cmd(&self) -> &[WheelPair] {
+        &self.wheel_cmd[..self.modules]
+    }
+
+    /// Measured wheel speeds of the modules in use, rad/s.
+    pub fn wheel_rad_s(&self) -> &[WheelPair] {
+        &self.wheel_rad_s[..self.modules]
+    }
+
+    /// The last module's lateral slip speed, m/s.
+    pub fn rear_lateral_slip_m_s(&self) -> f64 {
+        self.lateral_slip_m_s[self.modules - 1]
+    }
 }
 
 /// The contract's metrics (and a few more), SI units, angles in radians.
@@ -222,14 +286,18 @@ pub struct Metrics {
 pub struct Run {
     /// What was run.
     pub scenario: Scenario,
-    /// One sample per control tick.
-    pub samples: Vec<Sample>,
     /// Its metrics.
     pub metrics: Metrics,
 }
 
-/// Runs a scenario; `progress` is called with the fraction done now and then.
-pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, ScenarioError> {
+/// Runs a scenario. `on_sample` sees every control tick as it happens (the outputs record from
+/// it; nothing is kept here but what the metrics need); `progress` is called with the fraction
+/// done now and then.
+pub fn run(
+    scenario: &Scenario,
+    mut on_sample: impl FnMut(&Sample),
+    mut progress: impl FnMut(f64),
+) -> Result<Run, ScenarioError> {
     scenario.validate()?;
     let wall = Instant::now();
     let p = &scenario.params;
@@ -237,12 +305,12 @@ pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, Sc
     let mut drive = plant::build_with_step(scenario.plant, p, v, scenario.plant_step_s);
     let mut controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v);
     let dt = p.control_period_s();
-    let duration = scenario.duration_s();
-    let ticks = (duration / dt).round() as usize;
+    let ticks = (scenario.duration_s() / dt).round() as usize;
     let entry = scenario.turn_entry_s();
     let turn = Twist::new(v, v / scenario.radius_m);
-    let mut samples = Vec::with_capacity(ticks);
     let mut trace = TracedPath::behind_start(Point2::origin());
+    let mut sample = Sample::new(p.modules);
+    let mut metrics = MetricsBuilder::new(scenario, ticks as f64 * dt);
     for tick in 0..ticks {
         let t = tick as f64 * dt;
         let request = if t + 1e-9 < entry {
@@ -257,109 +325,218 @@ pub fn run(scenario: &Scenario, mut progress: impl FnMut(f64)) -> Result<Run, Sc
                 "the simulated plant has no ground truth".into(),
             ));
         };
+        let n = sample.modules;
         let front = truth.poses[0].translation.vector;
-        let rear = truth.poses[truth.poses.len() - 1].translation.vector;
+        let rear = truth.poses[n - 1].translation.vector;
         trace.record(Point2::from(front));
-        samples.push(Sample {
-            t_s: t + dt,
-            poses: truth
-                .poses
-                .iter()
-                .map(|q| (q.translation.x, q.translation.y, q.rotation.angle()))
-                .collect(),
-            twists: truth.twists.clone(),
-            joints_rad: reading.joint_rad.clone(),
-            desired_rad: out.joints().iter().map(|j| j.desired_rad).collect(),
-            terms: out.joints().iter().map(|j| j.terms).collect(),
-            request,
-            cmd: out.cmd,
-            wheel_cmd: out.wheels().to_vec(),
-            wheel_rad_s: reading.wheel_rad_s.clone(),
-            lateral_slip_m_s: truth.lateral_slip_m_s.clone(),
-            rear_xtrack_m: trace.cross_track_m(Point2::from(rear)).unwrap_or(0.0),
-            battery_energy_j: truth.battery_energy_j,
-        });
+        sample.t_s = t + dt;
+        for (slot, q) in sample.poses.iter_mut().zip(&truth.poses) {
+            *slot = (q.translation.x, q.translation.y, q.rotation.angle());
+        }
+        sample.twists[..n].copy_from_slice(&truth.twists[..n]);
+        sample.joints_rad[..n - 1].copy_from_slice(&reading.joint_rad[..n - 1]);
+        for (k, j) in out.joints().iter().enumerate() {
+            sample.desired_rad[k] = j.desired_rad;
+            sample.terms[k] = j.terms;
+        }
+        sample.request = request;
+        sample.cmd = out.cmd;
+        sample.wheel_cmd[..n].copy_from_slice(out.wheels());
+        sample.wheel_rad_s[..n].copy_from_slice(&reading.wheel_rad_s[..n]);
+        sample.lateral_slip_m_s[..n].copy_from_slice(&truth.lateral_slip_m_s[..n]);
+        sample.rear_xtrack_m = trace.cross_track_m(Point2::from(rear)).unwrap_or(0.0);
+        sample.battery_energy_j = truth.battery_energy_j;
+        metrics.add(&sample);
+        on_sample(&sample);
         if tick.is_multiple_of(1000) {
             progress(tick as f64 / ticks as f64);
         }
     }
     progress(1.0);
-    let metrics = compute_metrics(scenario, &samples, wall.elapsed().as_secs_f64());
     Ok(Run {
         scenario: scenario.clone(),
-        samples,
-        metrics,
+        metrics: metrics.finish(wall.elapsed().as_secs_f64()),
     })
 }
 
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if n == 0 { 0.0 } else { sum / n as f64 }
+/// The metrics, gathered tick by tick: the last lap's window is known before the run starts,
+/// so only its two paths are kept (for the circle fits).
+struct MetricsBuilder {
+    entry_s: f64,
+    last_lap_start_s: f64,
+    period_s: f64,
+    commanded_radius_m: f64,
+    front_lap: Vec<Point2<f64>>,
+    rear_lap: Vec<Point2<f64>>,
+    lap_ticks: usize,
+    xtrack_max_m: f64,
+    xtrack_lap_sum_m: f64,
+    joint_lap_sum_rad: f64,
+    error_lap_sum_rad: f64,
+    error_lap_range_rad: (f64, f64),
+    joint_max_rad: f64,
+    slip_square_sum: f64,
+    after_entry_ticks: usize,
+    slip_max_m_s: f64,
+    // Settling: the rear's distance travelled since the entry; the first tick after the last
+    // one with |cross-track| at the threshold, with the distance then; and whether the newest
+    // tick was over it.
+    rear_distance_m: f64,
+    ever_exceeded: bool,
+    settled_from: Option<(f64, f64)>,
+    exceeds_at_end: bool,
+    end_s: f64,
+    battery_energy_j: Option<f64>,
 }
 
-fn compute_metrics(s: &Scenario, samples: &[Sample], wall_seconds: f64) -> Metrics {
-    let entry = s.turn_entry_s();
-    let end = samples.last().map_or(0.0, |x| x.t_s);
-    let last_lap_start = (end - s.lap_s()).max(entry);
-    let last_lap: Vec<&Sample> = samples.iter().filter(|x| x.t_s >= last_lap_start).collect();
-    let after_entry: Vec<&Sample> = samples.iter().filter(|x| x.t_s >= entry).collect();
-    let fit = |module: fn(&Sample) -> (f64, f64, f64)| -> Option<Circle> {
-        let pts: Vec<Point2<f64>> = last_lap
+impl MetricsBuilder {
+    fn new(s: &Scenario, end_s: f64) -> Self {
+        let entry_s = s.turn_entry_s();
+        let last_lap_start_s = (end_s - s.lap_s()).max(entry_s);
+        let lap_ticks = ((end_s - last_lap_start_s) / s.params.control_period_s()).ceil() as usize;
+        Self {
+            entry_s,
+            last_lap_start_s,
+            period_s: s.params.control_period_s(),
+            commanded_radius_m: s.radius_m,
+            front_lap: Vec::with_capacity(lap_ticks + 2),
+            rear_lap: Vec::with_capacity(lap_ticks + 2),
+            lap_ticks: 0,
+            xtrack_max_m: 0.0,
+            xtrack_lap_sum_m: 0.0,
+            joint_lap_sum_rad: 0.0,
+            error_lap_sum_rad: 0.0,
+            error_lap_range_rad: (f64::MAX, f64::MIN),
+            joint_max_rad: 0.0,
+            slip_square_sum: 0.0,
+            after_entry_ticks: 0,
+            slip_max_m_s: 0.0,
+            rear_distance_m: 0.0,
+            ever_exceeded: false,
+            settled_from: None,
+            exceeds_at_end: false,
+            end_s,
+            battery_energy_j: None,
+        }
+    }
+
+    fn add(&mut self, x: &Sample) {
+        self.joint_max_rad = x
+            .joints_rad()
             .iter()
-            .map(|x| {
-                let (px, py, _) = module(x);
-                Point2::new(px, py)
-            })
-            .collect();
-        metrics::fit_circle(&pts)
-    };
-    let front = fit(|x| x.poses[0]);
-    let rear = fit(|x| x.poses[x.poses.len() - 1]);
-    let series: Vec<(f64, f64)> = after_entry
-        .iter()
-        .map(|x| (x.t_s, x.rear_xtrack_m))
-        .collect();
-    let settle = metrics::settle_time_s(&series, entry, SETTLED_XTRACK_M);
-    let settle_distance = settle.map(|dt| {
-        after_entry
+            .fold(self.joint_max_rad, |m, j| m.max(j.abs()));
+        self.slip_max_m_s = x.lateral_slip_m_s[..x.modules]
             .iter()
-            .take_while(|x| x.t_s <= entry + dt)
-            .map(|x| x.twists[x.twists.len() - 1].v_m_s.abs() * s.params.control_period_s())
-            .sum()
-    });
-    let rear_slip = |x: &&Sample| x.lateral_slip_m_s[x.lateral_slip_m_s.len() - 1];
-    Metrics {
-        front_radius_m: front.map(|c| c.radius_m),
-        rear_radius_m: rear.map(|c| c.radius_m),
-        rear_xtrack_max_m: after_entry
-            .iter()
-            .map(|x| x.rear_xtrack_m.abs())
-            .fold(0.0, f64::max),
-        rear_xtrack_final_m: mean(last_lap.iter().map(|x| x.rear_xtrack_m)),
-        settle_time_s: settle,
-        settle_distance_m: settle_distance,
-        joint_max_rad: samples
-            .iter()
-            .flat_map(|x| x.joints_rad.iter())
-            .map(|j| j.abs())
-            .fold(0.0, f64::max),
-        joint_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0])),
-        joint_error_final_rad: mean(last_lap.iter().map(|x| x.joints_rad[0] - x.desired_rad[0])),
-        joint_error_p2p_final_rad: {
-            let errors = last_lap.iter().map(|x| x.joints_rad[0] - x.desired_rad[0]);
-            let (lo, hi) = errors.fold((f64::MAX, f64::MIN), |(lo, hi), e| (lo.min(e), hi.max(e)));
-            if hi >= lo { hi - lo } else { 0.0 }
-        },
-        commanded_radius_m: s.radius_m,
-        front_radius_error_m: front.map(|c| c.radius_m - s.radius_m),
-        rear_lateral_slip_rms_m_s: mean(after_entry.iter().map(|x| rear_slip(x).powi(2))).sqrt(),
-        lateral_slip_max_m_s: samples
-            .iter()
-            .flat_map(|x| x.lateral_slip_m_s.iter())
-            .map(|v| v.abs())
-            .fold(0.0, f64::max),
-        battery_energy_j: samples.last().and_then(|x| x.battery_energy_j),
-        sim_seconds: end,
-        wall_seconds,
+            .fold(self.slip_max_m_s, |m, v| m.max(v.abs()));
+        self.battery_energy_j = x.battery_energy_j;
+        if x.t_s >= self.entry_s {
+            let rear_twist = x.twists[x.modules - 1];
+            self.rear_distance_m += rear_twist.v_m_s.abs() * self.period_s;
+            let e = x.rear_xtrack_m.abs();
+            self.xtrack_max_m = self.xtrack_max_m.max(e);
+            if self.exceeds_at_end {
+                self.settled_from = Some((x.t_s, self.rear_distance_m));
+            }
+            self.exceeds_at_end = e >= SETTLED_XTRACK_M;
+            self.ever_exceeded |= self.exceeds_at_end;
+            self.slip_square_sum += x.rear_lateral_slip_m_s().powi(2);
+            self.after_entry_ticks += 1;
+        }
+        if x.t_s >= self.last_lap_start_s {
+            let (front, rear) = (x.poses[0], x.poses[x.modules - 1]);
+            self.front_lap.push(Point2::new(front.0, front.1));
+            self.rear_lap.push(Point2::new(rear.0, rear.1));
+            self.lap_ticks += 1;
+            self.xtrack_lap_sum_m += x.rear_xtrack_m;
+            let error = x.joints_rad[0] - x.desired_rad[0];
+            self.joint_lap_sum_rad += x.joints_rad[0];
+            self.error_lap_sum_rad += error;
+            let (lo, hi) = self.error_lap_range_rad;
+            self.error_lap_range_rad = (lo.min(error), hi.max(error));
+        }
+    }
+
+    fn finish(self, wall_seconds: f64) -> Metrics {
+        let lap_mean = |sum: f64| {
+            if self.lap_ticks == 0 {
+                0.0
+            } else {
+                sum / self.lap_ticks as f64
+            }
+        };
+        let front = metrics::fit_circle(&self.front_lap);
+        let rear = metrics::fit_circle(&self.rear_lap);
+        // Settled from the tick after the last one over the threshold (the contract's rule):
+        // 0 if it never exceeded, never if it still does at the end.
+        let (settle, settle_distance) = match (self.ever_exceeded, self.exceeds_at_end) {
+            (false, _) => (Some(0.0), Some(0.0)),
+            (true, true) => (None, None),
+            (true, false) => match self.settled_from {
+                Some((t, d)) => (Some(t - self.entry_s), Some(d)),
+                None => (None, None),
+            },
+        };
+        let (lo, hi) = self.error_lap_range_rad;
+        Metrics {
+            front_radius_m: front.map(|c| c.radius_m),
+            rear_radius_m: rear.map(|c| c.radius_m),
+            rear_xtrack_max_m: self.xtrack_max_m,
+            rear_xtrack_final_m: lap_mean(self.xtrack_lap_sum_m),
+            settle_time_s: settle,
+            settle_distance_m: settle_distance,
+            joint_max_rad: self.joint_max_rad,
+            joint_final_rad: lap_mean(self.joint_lap_sum_rad),
+            joint_error_final_rad: lap_mean(self.error_lap_sum_rad),
+            joint_error_p2p_final_rad: if hi >= lo { hi - lo } else { 0.0 },
+            commanded_radius_m: self.commanded_radius_m,
+            front_radius_error_m: front.map(|c| c.radius_m - self.commanded_radius_m),
+            rear_lateral_slip_rms_m_s: if self.after_entry_ticks == 0 {
+                0.0
+            } else {
+                (self.slip_square_sum / self.after_entry_ticks as f64).sqrt()
+            },
+            lateral_slip_max_m_s: self.slip_max_m_s,
+            battery_energy_j: self.battery_energy_j,
+            sim_seconds: self.end_s,
+            wall_seconds,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The settling metrics of a cross-track series, one sample a second from t = 1 s, with
+    /// the turn entry at 0.5 s and the rear at 0.1 m/s.
+    fn settling(xtrack_m: &[f64]) -> (Option<f64>, Option<f64>) {
+        let s = Scenario {
+            straight_m: 0.04,
+            params: Params {
+                control_hz: 1.0,
+                ..Params::default()
+            },
+            ..Scenario::default()
+        };
+        let mut b = MetricsBuilder::new(&s, xtrack_m.len() as f64);
+        let mut x = Sample::new(2);
+        x.twists[1] = Twist::new(0.1, 0.0);
+        for (i, &e) in xtrack_m.iter().enumerate() {
+            x.t_s = 1.0 + i as f64;
+            x.rear_xtrack_m = e;
+            b.add(&x);
+        }
+        let m = b.finish(0.0);
+        (m.settle_time_s, m.settle_distance_m)
+    }
+
+    #[test]
+    fn settled_from_the_tick_after_the_last_one_over_the_threshold() {
+        let (t, d) = settling(&[0.02, 0.005, 0.004]);
+        assert_eq!(t, Some(1.5));
+        assert!((d.expect("settled") - 0.2).abs() < 1e-12, "{d:?}");
+        assert_eq!(settling(&[0.001]), (Some(0.0), Some(0.0)));
+        assert_eq!(settling(&[0.001, 0.02]), (None, None));
+        assert_eq!(settling(&[-0.03, 0.0, -0.01, 0.0]).0, Some(3.5));
     }
 }

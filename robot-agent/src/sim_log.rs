@@ -4,8 +4,9 @@
 //! and events at the start and at the turn entry. Stamps are the wall clock at the start of the
 //! write plus simulated time, so a log viewer shows the run at its real pace.
 
+use crate::control::kinematics::Twist;
 use crate::link::{joint_state, module_state};
-use crate::sim::{Run, Sample};
+use crate::sim::{Sample, Scenario};
 use proto::keys::RobotId;
 use proto::log::{LogError, SessionWriter};
 use proto::state::{CmdInForce, LastCmd, Mode};
@@ -58,7 +59,7 @@ pub fn robot_state(
         stamp_ns,
         mode: Mode::Api,
         modules: sample
-            .poses
+            .poses()
             .iter()
             .enumerate()
             .map(|(i, &(x, y, theta))| {
@@ -72,10 +73,10 @@ pub fn robot_state(
             })
             .collect(),
         joints: sample
-            .joints_rad
+            .joints_rad()
             .iter()
-            .zip(&sample.desired_rad)
-            .zip(&sample.terms)
+            .zip(sample.desired_rad())
+            .zip(sample.terms())
             .map(|((&angle, &desired), t)| joint_state(angle, desired, t))
             .collect(),
         cmd: CmdInForce {
@@ -86,71 +87,108 @@ pub fn robot_state(
     }
 }
 
-/// Writes `run` to `path` as an MCAP session log.
-pub fn write(run: &Run, path: &Path, start_ns: u64) -> Result<(), SimLogError> {
-    let robot = RobotId::new(SIM_ROBOT_ID)?;
-    let file = File::create(path).map_err(|source| SimLogError::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let s = &run.scenario;
-    let metadata: BTreeMap<String, String> = [
-        ("source", "robot-agent sim".to_string()),
-        ("plant", format!("{:?}", s.plant).to_lowercase()),
-        ("law", format!("{:?}", s.strategy.law).to_lowercase()),
-        (
-            "anti_windup",
-            format!("{:?}", s.strategy.follower().anti_windup).to_lowercase(),
-        ),
-        ("speed_m_s", s.speed_m_s.to_string()),
-        ("radius_m", s.radius_m.to_string()),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    let mut log = SessionWriter::new(BufWriter::new(file), &robot, &metadata)?;
-    let event = |t_s: f64, kind: &str, detail: String| Event {
-        pose: None,
-        robot: robot.clone(),
-        stamp_ns: to_ns(start_ns, t_s),
-        kind: proto::event::EventKind::from_name(kind),
-        detail,
-    };
-    let start = event(0.0, "mode", "api: scenario started".into());
-    log.write_event(&start, start.stamp_ns, start.stamp_ns)?;
-    let every = (s.params.control_hz / STATE_HZ).round().max(1.0) as usize;
-    let mut last_request = None;
-    let mut last_cmd: Option<LastCmd> = None;
-    let mut cmd_seq = 0u64;
-    for (i, sample) in run.samples.iter().enumerate() {
-        let applied_ns = to_ns(start_ns, sample.t_s - s.params.control_period_s());
-        if last_request != Some(sample.request) {
+/// `run.mcap`, written as the run goes.
+pub struct SimLog {
+    log: SessionWriter<BufWriter<File>>,
+    robot: RobotId,
+    start_ns: u64,
+    period_s: f64,
+    every: usize,
+    tick: usize,
+    last_request: Option<Twist>,
+    last_cmd: Option<LastCmd>,
+    cmd_seq: u64,
+}
+
+/// Bytes gathered before a write to the file.
+const FILE_BUFFER_BYTES: usize = 1 << 20;
+
+impl SimLog {
+    /// Creates `path` for a run of `s` whose simulated time 0 is the wall-clock `start_ns`.
+    pub fn create(path: &Path, s: &Scenario, start_ns: u64) -> Result<Self, SimLogError> {
+        let robot = RobotId::new(SIM_ROBOT_ID)?;
+        let file = File::create(path).map_err(|source| SimLogError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let metadata: BTreeMap<String, String> = [
+            ("source", "robot-agent sim".to_string()),
+            ("plant", format!("{:?}", s.plant).to_lowercase()),
+            ("law", format!("{:?}", s.strategy.law).to_lowercase()),
+            (
+                "anti_windup",
+                format!("{:?}", s.strategy.follower().anti_windup).to_lowercase(),
+            ),
+            ("speed_m_s", s.speed_m_s.to_string()),
+            ("radius_m", s.radius_m.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        let out = BufWriter::with_capacity(FILE_BUFFER_BYTES, file);
+        let mut log = SessionWriter::new(out, &robot, &metadata)?;
+        let start = Self::event_at(&robot, start_ns, 0.0, "mode", "api: scenario started");
+        log.write_event(&start, start.stamp_ns, start.stamp_ns)?;
+        Ok(Self {
+            log,
+            robot,
+            start_ns,
+            period_s: s.params.control_period_s(),
+            every: (s.params.control_hz / STATE_HZ).round().max(1.0) as usize,
+            tick: 0,
+            last_request: None,
+            last_cmd: None,
+            cmd_seq: 0,
+        })
+    }
+
+    fn event_at(robot: &RobotId, start_ns: u64, t_s: f64, kind: &str, detail: &str) -> Event {
+        Event {
+            pose: None,
+            robot: robot.clone(),
+            stamp_ns: to_ns(start_ns, t_s),
+            kind: proto::event::EventKind::from_name(kind),
+            detail: detail.to_string(),
+        }
+    }
+
+    /// Records a tick: a command whenever the scenario's request changes (an event at the turn
+    /// entry), a state every tick at the state rate.
+    pub fn record(&mut self, sample: &Sample) -> Result<(), SimLogError> {
+        let i = self.tick;
+        self.tick += 1;
+        if self.last_request != Some(sample.request) {
+            let applied_ns = to_ns(self.start_ns, sample.t_s - self.period_s);
             let cmd = DriveCommand {
                 v: sample.request.v_m_s,
                 omega: sample.request.omega_rad_s,
-                seq: Some(cmd_seq),
+                seq: Some(self.cmd_seq),
                 source: Source::Api,
                 sent_ns: Some(applied_ns),
             };
-            log.write_cmd(&cmd, applied_ns, applied_ns)?;
-            if cmd_seq > 0 {
-                let entry = event(
-                    sample.t_s,
-                    "mode",
-                    format!("turn entry: omega {:.4} rad/s", cmd.omega),
-                );
-                log.write_event(&entry, entry.stamp_ns, entry.stamp_ns)?;
+            self.log.write_cmd(&cmd, applied_ns, applied_ns)?;
+            if self.cmd_seq > 0 {
+                let detail = format!("turn entry: omega {:.4} rad/s", cmd.omega);
+                let entry = Self::event_at(&self.robot, self.start_ns, sample.t_s, "mode", &detail);
+                self.log
+                    .write_event(&entry, entry.stamp_ns, entry.stamp_ns)?;
             }
-            last_cmd = Some(LastCmd::from_cmd(&cmd, applied_ns, applied_ns));
-            last_request = Some(sample.request);
-            cmd_seq += 1;
+            self.last_cmd = Some(LastCmd::from_cmd(&cmd, applied_ns, applied_ns));
+            self.last_request = Some(sample.request);
+            self.cmd_seq += 1;
         }
-        if i % every == 0 {
-            let stamp = to_ns(start_ns, sample.t_s);
-            let state = robot_state(&robot, (i / every) as u64, stamp, sample, last_cmd);
-            log.write_state(&state, stamp, stamp)?;
+        if i.is_multiple_of(self.every) {
+            let stamp = to_ns(self.start_ns, sample.t_s);
+            let seq = (i / self.every) as u64;
+            let state = robot_state(&self.robot, seq, stamp, sample, self.last_cmd);
+            self.log.write_state(&state, stamp, stamp)?;
         }
+        Ok(())
     }
-    log.finish()?;
-    Ok(())
+
+    /// Writes the summary and the indexes.
+    pub fn finish(self) -> Result<(), SimLogError> {
+        self.log.finish()?;
+        Ok(())
+    }
 }

@@ -26,7 +26,7 @@ fn scenario(plant: PlantKind, speed: f64, law: Law, gains: Gains) -> Scenario {
 }
 
 fn metrics(s: &Scenario) -> Metrics {
-    sim::run(s, |_| {}).expect("scenario runs").metrics
+    sim::run(s, |_| {}, |_| {}).expect("scenario runs").metrics
 }
 
 #[test]
