@@ -6,6 +6,8 @@
 //!
 //! Pure: a [`PathFigure`] in, an SVG document out.
 
+pub mod heatmap;
+
 use svg::Document;
 use svg::node::element::{ClipPath, Definitions, Group, Line, Polyline, Rectangle, Text};
 

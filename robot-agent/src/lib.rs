@@ -36,3 +36,4 @@ pub mod shutdown;
 pub mod sim;
 pub mod sim_log;
 pub mod sim_output;
+pub mod sweep;

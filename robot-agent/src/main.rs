@@ -32,9 +32,85 @@ enum Command {
     /// Run a scenario headless: straight, then a left circle; writes metrics.json, track.csv,
     /// path.svg and run.mcap into --out.
     Sim(SimArgs),
+    /// Run many scenarios on every core (a grid, or a random draw; from flags or --spec) and
+    /// write sweep.csv with every metric and heatmap.svg; --optimize searches the gains.
+    Sweep(Box<SweepArgs>),
     /// Emulate the motor controller on a pseudo-terminal: prints `pty <device>` on stdout, then
     /// serves the serial protocol with a simulated plant in real time until Ctrl-C or SIGTERM.
     EmulateMcu(EmulateArgs),
+}
+
+#[derive(clap::Args)]
+struct SweepArgs {
+    /// The sweep (TOML: speeds, radii, plants, laws, kp, ki, kd, modules, random, seed,
+    /// straight_m, duration_s, desired, anti_windup, shaping); flags override it.
+    #[arg(long)]
+    spec: Option<PathBuf>,
+    /// Speeds of the front, m/s, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    speeds: Option<Vec<f64>>,
+    /// Radii of the circle, m.
+    #[arg(long, value_delimiter = ',')]
+    radii: Option<Vec<f64>>,
+    /// Plants: kinematic, trailer, dynamic.
+    #[arg(long, value_delimiter = ',')]
+    plants: Option<Vec<PlantKind>>,
+    /// Follower laws: paper, feedforward, path.
+    #[arg(long, value_delimiter = ',')]
+    laws: Option<Vec<Law>>,
+    /// Proportional gains.
+    #[arg(long, value_delimiter = ',')]
+    kp: Option<Vec<f64>>,
+    /// Integral gains.
+    #[arg(long, value_delimiter = ',')]
+    ki: Option<Vec<f64>>,
+    /// Derivative gains.
+    #[arg(long, value_delimiter = ',')]
+    kd: Option<Vec<f64>>,
+    /// Module counts.
+    #[arg(long, value_delimiter = ',')]
+    modules: Option<Vec<usize>>,
+    /// Draw this many scenarios at random from the lists' ranges instead of the full grid.
+    #[arg(long)]
+    random: Option<usize>,
+    /// Seed of the random draw.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Simulated seconds of each run [default: turn entry plus 1.5 laps].
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Command shaping: on, or off for the paper's step.
+    #[arg(long, value_parser = ["on", "off"])]
+    shaping: Option<String>,
+    /// The PIDs' anti-windup: hold or tracking [default: each law's].
+    #[arg(long)]
+    anti_windup: Option<AntiWindup>,
+    /// Robot parameters (TOML); the sweep's lists replace its gains and module count.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The metric of heatmap.svg (a metrics.json name, or `objective`).
+    #[arg(long, default_value = "rear_xtrack_max_m")]
+    heatmap: String,
+    /// The heat map's horizontal parameter: speed_m_s, radius_m, modules, kp, ki or kd.
+    #[arg(long, default_value = "speed_m_s")]
+    heatmap_x: String,
+    /// Its vertical parameter.
+    #[arg(long, default_value = "radius_m")]
+    heatmap_y: String,
+    /// Search the gains that minimise the objective over the sweep's scenarios (the rear's
+    /// largest cross-track error, plus 0.1 m per rad of joint overshoot and 1 m if it never
+    /// settles, on the worst scenario), starting from the first gains of the lists.
+    #[arg(long)]
+    optimize: bool,
+    /// Most simplex steps of the search.
+    #[arg(long, default_value_t = 60)]
+    iterations: u64,
+    /// Worker threads [default: one per core].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/sweep")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -164,6 +240,7 @@ fn parse_gains(text: &str) -> Result<Gains, String> {
 fn main() -> std::process::ExitCode {
     let result = match Cli::parse().command {
         Command::Sim(args) => run_sim(args),
+        Command::Sweep(args) => run_sweep(*args),
         Command::Run(args) => run_agent(args),
         Command::EmulateMcu(args) => run_emulator(args),
     };
@@ -217,14 +294,8 @@ fn run_sim(args: SimArgs) -> Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let bar = indicatif::ProgressBar::hidden();
-    bar.set_length(1000);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} simulating [{bar:40}] {percent}% {elapsed}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = progress_bar(1000, "{spinner} simulating [{bar:40}] {percent}% {elapsed}");
+    bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     let started = Instant::now();
     let mut shown = false;
     let progress = |fraction: f64| {
@@ -255,6 +326,146 @@ fn run_sim(args: SimArgs) -> Result<()> {
         m.joint_max_rad,
         out.display()
     );
+    Ok(())
+}
+
+/// A progress bar of `len` steps drawn with `template` (on standard error).
+fn progress_bar(len: u64, template: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+fn run_sweep(args: SweepArgs) -> Result<()> {
+    use robot_agent::sweep::{self, SweepSpec, optimize};
+    let mut spec = match &args.spec {
+        Some(path) => SweepSpec::load(path)?,
+        None => SweepSpec::default(),
+    };
+    let base = match &args.config {
+        Some(path) => Params::load(path)?,
+        None => Params::default(),
+    };
+    if args.config.is_some() && args.spec.is_none() {
+        // The robot file's gains and module count are the lists' defaults.
+        spec.kp = vec![base.gains.kp];
+        spec.ki = vec![base.gains.ki];
+        spec.kd = vec![base.gains.kd];
+        spec.modules = vec![base.modules];
+    }
+    macro_rules! set {
+        ($($field:ident),*) => { $(if let Some(v) = args.$field { spec.$field = v; })* };
+    }
+    set!(
+        speeds, radii, plants, laws, kp, ki, kd, modules, random, seed
+    );
+    if let Some(d) = args.duration {
+        spec.duration_s = Some(d);
+    }
+    if let Some(s) = &args.shaping {
+        spec.shaping = s == "on";
+    }
+    if args.anti_windup.is_some() {
+        spec.anti_windup = args.anti_windup;
+    }
+    let scenarios = spec.scenarios(&base)?;
+    let threads = args.threads.unwrap_or(0);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let bar = progress_bar(
+        scenarios.len() as u64,
+        "{spinner} sweeping [{bar:40}] {pos}/{len} {elapsed} (eta {eta})",
+    );
+    let started = Instant::now();
+    let runs = pool.install(|| sweep::run_all(&scenarios, || bar.inc(1)));
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    sweep::write_csv(&args.out.join("sweep.csv"), &runs)?;
+    let map = sweep::heatmap(&runs, &args.heatmap, &args.heatmap_x, &args.heatmap_y)
+        .map_err(anyhow::Error::msg)?;
+    let map_path = args.out.join("heatmap.svg");
+    svg::save(&map_path, &map.to_svg())
+        .with_context(|| format!("cannot write {}", map_path.display()))?;
+    let refused = runs.iter().filter(|r| r.outcome.is_err()).count();
+    println!(
+        "{} scenarios in {wall:.2} s ({:.1} per second on {} threads){}; wrote {}",
+        runs.len(),
+        runs.len() as f64 / wall.max(1e-9),
+        pool.current_num_threads(),
+        if refused > 0 {
+            format!(", {refused} refused (see the error column)")
+        } else {
+            String::new()
+        },
+        args.out.display()
+    );
+    if args.optimize {
+        let start = scenarios.first().map_or(base.gains, |s| s.params.gains);
+        let bar = progress_bar(
+            args.iterations,
+            "{spinner} searching gains [{bar:40}] {pos}/{len} {msg} {elapsed}",
+        );
+        let shown = bar.clone();
+        let progress: optimize::Progress = std::sync::Arc::new(move |step, best| {
+            shown.set_position(step);
+            shown.set_message(format!("best {best:.5} m"));
+        });
+        let objective = optimize::Objective::default();
+        let found = pool.install(|| {
+            optimize::optimize(&scenarios, start, objective, args.iterations, progress)
+        })?;
+        bar.finish_and_clear();
+        let worst = |runs: &[sweep::SweepRun], name: &str| {
+            runs.iter()
+                .filter_map(|r| r.outcome.as_ref().ok())
+                .filter_map(|m| sweep::metric(m, name))
+                .fold(f64::NAN, f64::max)
+        };
+        println!(
+            "{:<10} {:>8} {:>10} {:>8} {:>12} {:>16} {:>14}",
+            "gains", "kp", "ki", "kd", "objective m", "xtrack max m", "joint max rad"
+        );
+        for (name, g, cost, runs) in [
+            ("start", found.start, found.start_cost, &found.start_runs),
+            ("optimum", found.gains, found.cost, &found.runs),
+        ] {
+            println!(
+                "{name:<10} {:>8.4} {:>10.4} {:>8.4} {cost:>12.5} {:>16.5} {:>14.4}",
+                g.kp,
+                g.ki,
+                g.kd,
+                worst(runs, "rear_xtrack_max_m"),
+                worst(runs, "joint_max_rad")
+            );
+        }
+        println!(
+            "{} evaluations of {} scenarios each; try: --gains {},{},{}",
+            found.evaluations,
+            scenarios.len(),
+            found.gains.kp,
+            found.gains.ki,
+            found.gains.kd
+        );
+        let path = args.out.join("optimum.json");
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "objective": {
+                "overshoot_m_per_rad": objective.overshoot_m_per_rad,
+                "no_settle_m": objective.no_settle_m,
+            },
+            "start": {"kp": found.start.kp, "ki": found.start.ki, "kd": found.start.kd, "cost": found.start_cost},
+            "optimum": {"kp": found.gains.kp, "ki": found.gains.ki, "kd": found.gains.kd, "cost": found.cost},
+            "evaluations": found.evaluations,
+        }))?;
+        std::fs::write(&path, text + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     Ok(())
 }
 

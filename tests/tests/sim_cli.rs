@@ -164,3 +164,96 @@ fn bad_flags_get_a_clear_error_and_write_nothing() -> Result<()> {
     }
     Ok(())
 }
+
+/// A metric as written: `sweep.csv`'s cell and `metrics.json`'s value, both `None` for null.
+fn number(cell: &str) -> Option<f64> {
+    cell.parse().ok()
+}
+
+#[test]
+fn a_sweep_row_is_what_sim_gives_for_the_same_scenario() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("sweep");
+    let sweep = Command::new(binary("robot-agent")?)
+        .args([
+            "sweep",
+            "--plants",
+            "kinematic",
+            "--speeds",
+            "0.08,0.15",
+            "--radii",
+            "1.0,1.5",
+            "--kp",
+            "0.6,1",
+            "--duration",
+            "25",
+            "--threads",
+            "2",
+            "--heatmap-x",
+            "kp",
+            "--out",
+        ])
+        .arg(&out)
+        .output()?;
+    ensure!(
+        sweep.status.success(),
+        "sweep failed: {}",
+        String::from_utf8_lossy(&sweep.stderr)
+    );
+    let mut csv = csv::Reader::from_path(out.join("sweep.csv"))?;
+    let header: Vec<String> = csv.headers()?.iter().map(String::from).collect();
+    let rows: Vec<csv::StringRecord> = csv.records().collect::<Result<_, _>>()?;
+    ensure!(rows.len() == 8, "{} rows for a 2 x 2 x 2 grid", rows.len());
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .context(name.to_string())
+    };
+    let heatmap = std::fs::read_to_string(out.join("heatmap.svg"))?;
+    ensure!(heatmap.starts_with("<svg") && heatmap.contains(">\nkp\n</text>"));
+    // Every row, run alone through `sim`: every metric the same, bit for bit.
+    for row in &rows {
+        let get = |name: &str| -> Result<String> { Ok(row[col(name)?].to_string()) };
+        let one = dir.path().join(format!("run-{}", get("run")?));
+        let sim = Command::new(binary("robot-agent")?)
+            .args([
+                "sim",
+                "--plant",
+                "kinematic",
+                "--duration",
+                "25",
+                "--outputs",
+                "metrics",
+            ])
+            .args(["--speed", &get("speed_m_s")?, "--radius", &get("radius_m")?])
+            .args([
+                "--gains",
+                &format!("{},{},{}", get("kp")?, get("ki")?, get("kd")?),
+            ])
+            .arg("--out")
+            .arg(&one)
+            .output()?;
+        ensure!(
+            sim.status.success(),
+            "sim failed: {}",
+            String::from_utf8_lossy(&sim.stderr)
+        );
+        let metrics: Value = serde_json::from_slice(&std::fs::read(one.join("metrics.json"))?)?;
+        ensure!(get("error")?.is_empty(), "{row:?}");
+        let mut compared = 0;
+        for (name, value) in metrics.as_object().context("metrics")? {
+            if name == "scenario" || name == "wall_seconds" {
+                continue;
+            }
+            let cell = get(name)?;
+            ensure!(
+                number(&cell) == value.as_f64(),
+                "{name}: sweep {cell}, sim {value} ({row:?})"
+            );
+            compared += 1;
+        }
+        ensure!(compared >= 15, "only {compared} metrics compared");
+    }
+    Ok(())
+}
