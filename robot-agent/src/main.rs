@@ -98,13 +98,18 @@ struct SweepArgs {
     #[arg(long, default_value = "radius_m")]
     heatmap_y: String,
     /// Search the gains that minimise the objective over the sweep's scenarios (the rear's
-    /// largest cross-track error, plus 0.1 m per rad of joint overshoot and 1 m if it never
-    /// settles, on the worst scenario), starting from the first gains of the lists.
+    /// largest cross-track error, plus how far the front was pushed off its circle, 0.1 m per
+    /// rad of joint overshoot and 1 m if it never settles, on the worst scenario), starting
+    /// from the first gains of the lists.
     #[arg(long)]
     optimize: bool,
     /// Most simplex steps of the search.
     #[arg(long, default_value_t = 60)]
     iterations: u64,
+    /// Largest gain the search tries (the model has no sensor noise, so on it high gains
+    /// always look better) [default: 10, at most 1000].
+    #[arg(long, default_value_t = robot_agent::sweep::optimize::GAIN_MAX)]
+    gain_max: f64,
     /// Worker threads [default: one per core].
     #[arg(long)]
     threads: Option<usize>,
@@ -372,6 +377,13 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         spec.anti_windup = args.anti_windup;
     }
     let scenarios = spec.scenarios(&base)?;
+    if !(args.gain_max > 0.0 && args.gain_max <= proto::Gains::MAX) {
+        bail!(
+            "--gain-max must be above 0 and at most {}, got {}",
+            proto::Gains::MAX,
+            args.gain_max
+        );
+    }
     let threads = args.threads.unwrap_or(0);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -419,7 +431,13 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         });
         let objective = optimize::Objective::default();
         let found = pool.install(|| {
-            optimize::optimize(&scenarios, start, objective, args.iterations, progress)
+            optimize::optimize(
+                &scenarios,
+                start,
+                objective,
+                (args.iterations, args.gain_max),
+                progress,
+            )
         })?;
         bar.finish_and_clear();
         let worst = |runs: &[sweep::SweepRun], name: &str| {
@@ -428,20 +446,34 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
                 .filter_map(|m| sweep::metric(m, name))
                 .fold(f64::NAN, f64::max)
         };
+        let worst_abs = |runs: &[sweep::SweepRun], name: &str| {
+            runs.iter()
+                .filter_map(|r| r.outcome.as_ref().ok())
+                .filter_map(|m| sweep::metric(m, name))
+                .fold(f64::NAN, |w, v| w.max(v.abs()))
+        };
         println!(
-            "{:<10} {:>8} {:>10} {:>8} {:>12} {:>16} {:>14}",
-            "gains", "kp", "ki", "kd", "objective m", "xtrack max m", "joint max rad"
+            "{:<10} {:>8} {:>10} {:>8} {:>12} {:>14} {:>14} {:>14}",
+            "gains",
+            "kp",
+            "ki",
+            "kd",
+            "objective m",
+            "xtrack max m",
+            "front off m",
+            "joint max rad"
         );
         for (name, g, cost, runs) in [
             ("start", found.start, found.start_cost, &found.start_runs),
             ("optimum", found.gains, found.cost, &found.runs),
         ] {
             println!(
-                "{name:<10} {:>8.4} {:>10.4} {:>8.4} {cost:>12.5} {:>16.5} {:>14.4}",
+                "{name:<10} {:>8.4} {:>10.4} {:>8.4} {cost:>12.5} {:>14.5} {:>14.5} {:>14.4}",
                 g.kp,
                 g.ki,
                 g.kd,
                 worst(runs, "rear_xtrack_max_m"),
+                worst_abs(runs, "front_radius_error_m"),
                 worst(runs, "joint_max_rad")
             );
         }
@@ -456,6 +488,7 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         let path = args.out.join("optimum.json");
         let text = serde_json::to_string_pretty(&serde_json::json!({
             "objective": {
+                "front_off_m_per_m": objective.front_off_m_per_m,
                 "overshoot_m_per_rad": objective.overshoot_m_per_rad,
                 "no_settle_m": objective.no_settle_m,
             },

@@ -1,15 +1,16 @@
 //! What `robot-agent sim` writes, and how it keeps the writing out of the simulation's way.
 //!
-//! The simulation thread hands every tick, in batches, to one writer thread that owns the
-//! chosen files (`track.csv`, `path.svg`, `run.mcap`); `metrics.json` is written at the end.
-//! With metrics alone there is no writer thread at all. Batches go back to the loop once
-//! written, so a run of any length records through a few fixed buffers.
+//! The simulation thread hands every tick, in shared batches, to one writer thread per chosen
+//! file (`track.csv`, `path.svg`, `run.mcap`), so the files are written side by side on the
+//! cores the loop leaves free; `metrics.json` is written at the end. With metrics alone there
+//! is no writer thread at all. A bounded channel per writer keeps a few batches in flight, so
+//! a run of any length records in bounded memory.
 
 use crate::report::{self, PathSvg, TrackCsv};
 use crate::sim::{self, Run, Sample, Scenario, ScenarioError};
 use crate::sim_log::{SimLog, SimLogError};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 
 /// One of the files a run can write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum)]
@@ -91,85 +92,78 @@ pub enum OutputError {
     Writer,
 }
 
-/// Ticks handed to the writer at a time.
+/// Ticks handed to the writers at a time.
 const BATCH: usize = 256;
-/// Batches in flight between the loop and the writer.
+/// Batches in flight between the loop and each writer.
 const BATCHES: usize = 4;
 
-/// The files being written, owned by the writer thread.
-struct Files {
-    dir: PathBuf,
-    track: Option<TrackCsv>,
-    svg: Option<PathSvg>,
-    mcap: Option<SimLog>,
+/// One file being written, on a thread of its own.
+enum File {
+    Track(TrackCsv),
+    Svg(PathSvg),
+    Mcap(Box<SimLog>),
 }
 
-impl Files {
-    fn open(
-        scenario: &Scenario,
-        outputs: &Outputs,
-        dir: &Path,
-        start_ns: u64,
-    ) -> Result<Self, OutputError> {
-        let track = if outputs.wants(Output::Track) {
-            let path = dir.join("track.csv");
-            let modules = scenario.params.modules;
-            let csv = TrackCsv::create(&path, modules, outputs.track_every)
-                .map_err(|source| OutputError::Io { path, source })?;
-            Some(csv)
-        } else {
-            None
-        };
-        let mcap = if outputs.wants(Output::Mcap) {
-            Some(SimLog::create(&dir.join("run.mcap"), scenario, start_ns)?)
-        } else {
-            None
-        };
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            track,
-            svg: outputs.wants(Output::Svg).then(|| PathSvg::new(scenario)),
-            mcap,
-        })
+impl File {
+    fn name(&self) -> &'static str {
+        match self {
+            Self::Track(_) => "track.csv",
+            Self::Svg(_) => "path.svg",
+            Self::Mcap(_) => "run.mcap",
+        }
     }
 
-    fn is_empty(&self) -> bool {
-        self.track.is_none() && self.svg.is_none() && self.mcap.is_none()
-    }
-
-    fn record(&mut self, sample: &Sample) -> Result<(), OutputError> {
-        if let Some(track) = &mut self.track {
-            track.record(sample).map_err(|source| OutputError::Io {
-                path: self.dir.join("track.csv"),
+    fn record(&mut self, sample: &Sample, dir: &Path) -> Result<(), OutputError> {
+        match self {
+            Self::Track(t) => t.record(sample).map_err(|source| OutputError::Io {
+                path: dir.join("track.csv"),
                 source,
-            })?;
+            }),
+            Self::Svg(f) => {
+                f.record(sample);
+                Ok(())
+            }
+            Self::Mcap(m) => Ok(m.record(sample)?),
         }
-        if let Some(svg) = &mut self.svg {
-            svg.record(sample);
-        }
-        if let Some(mcap) = &mut self.mcap {
-            mcap.record(sample)?;
-        }
-        Ok(())
     }
 
-    fn finish(self) -> Result<(), OutputError> {
-        let io = |name: &str| {
-            let path = self.dir.join(name);
-            move |source| OutputError::Io { path, source }
+    fn finish(self, dir: &Path) -> Result<(), OutputError> {
+        let path = dir.join(self.name());
+        let io = |source| OutputError::Io {
+            path: path.clone(),
+            source,
         };
-        if let Some(track) = self.track {
-            track.finish().map_err(io("track.csv"))?;
+        match self {
+            Self::Track(t) => t.finish().map_err(io),
+            Self::Svg(f) => f.save(&path).map_err(io),
+            Self::Mcap(m) => Ok(m.finish()?),
         }
-        if let Some(svg) = self.svg {
-            svg.save(&self.dir.join("path.svg"))
-                .map_err(io("path.svg"))?;
-        }
-        if let Some(mcap) = self.mcap {
-            mcap.finish()?;
-        }
-        Ok(())
     }
+}
+
+/// Creates the chosen files in `dir`.
+fn open(
+    scenario: &Scenario,
+    outputs: &Outputs,
+    dir: &Path,
+    start_ns: u64,
+) -> Result<Vec<File>, OutputError> {
+    let mut files = Vec::new();
+    if outputs.wants(Output::Track) {
+        let path = dir.join("track.csv");
+        let modules = scenario.params.modules;
+        let csv = TrackCsv::create(&path, modules, outputs.track_every)
+            .map_err(|source| OutputError::Io { path, source })?;
+        files.push(File::Track(csv));
+    }
+    if outputs.wants(Output::Svg) {
+        files.push(File::Svg(PathSvg::new(scenario)));
+    }
+    if outputs.wants(Output::Mcap) {
+        let log = SimLog::create(&dir.join("run.mcap"), scenario, start_ns)?;
+        files.push(File::Mcap(Box::new(log)));
+    }
+    Ok(files)
 }
 
 /// Runs `scenario` and writes the chosen `outputs` into `dir` (which must exist); `start_ns`
@@ -182,59 +176,67 @@ pub fn run(
     progress: impl FnMut(f64),
 ) -> Result<Run, OutputError> {
     scenario.validate()?;
-    let mut files = Files::open(scenario, outputs, dir, start_ns)?;
-    let run = if files.is_empty() {
-        sim::run(scenario, |_| {}, progress)?
-    } else {
-        let (full_tx, full_rx) = mpsc::sync_channel::<Vec<Sample>>(BATCHES);
-        let (empty_tx, empty_rx) = mpsc::sync_channel::<Vec<Sample>>(BATCHES + 1);
+    let files = open(scenario, outputs, dir, start_ns)?;
+    // Each file's thread takes shared batches from a channel of its own.
+    let mut senders = Vec::with_capacity(files.len());
+    let mut writers = Vec::with_capacity(files.len());
+    for mut file in files {
+        let (tx, rx) = mpsc::sync_channel::<Arc<Vec<Sample>>>(BATCHES);
+        let file_dir = dir.to_path_buf();
         let writer = std::thread::Builder::new()
-            .name("sim-output".into())
+            .name(format!("sim-{}", file.name()))
             .spawn(move || -> Result<(), OutputError> {
-                for batch in full_rx {
-                    for sample in &batch {
-                        files.record(sample)?;
+                for batch in rx {
+                    for sample in batch.iter() {
+                        file.record(sample, &file_dir)?;
                     }
-                    let mut batch = batch;
-                    batch.clear();
-                    // The loop may have finished; a batch nobody takes back is just dropped.
-                    let _ = empty_tx.try_send(batch);
                 }
-                files.finish()
+                file.finish(&file_dir)
             })
             .map_err(|source| OutputError::Io {
                 path: dir.to_path_buf(),
                 source,
             })?;
-        let mut batch: Vec<Sample> = Vec::with_capacity(BATCH);
-        let mut writer_gone = false;
-        let simulated = sim::run(
-            scenario,
-            |sample| {
-                if writer_gone {
-                    return;
-                }
-                batch.push(*sample);
-                if batch.len() == BATCH {
-                    let next = empty_rx
-                        .try_recv()
-                        .unwrap_or_else(|_| Vec::with_capacity(BATCH));
-                    let full = std::mem::replace(&mut batch, next);
-                    // A writer that stopped has an error to report, below.
-                    writer_gone = full_tx.send(full).is_err();
-                }
-            },
-            progress,
-        );
-        if !batch.is_empty() && !writer_gone {
-            let _ = full_tx.send(batch);
-        }
-        drop(full_tx);
-        let written = writer.join().map_err(|_| OutputError::Writer)?;
-        let run = simulated?;
-        written?;
-        run
+        senders.push(tx);
+        writers.push(writer);
+    }
+    let recording = !writers.is_empty();
+    let mut batch: Vec<Sample> = Vec::new();
+    // Owns the senders: dropping it closes the channels, which ends the writers.
+    let mut hand_over = move |batch: Vec<Sample>| {
+        let shared = Arc::new(batch);
+        // A writer that stopped has an error to report, below; the others go on.
+        senders.retain(|tx| tx.send(shared.clone()).is_ok());
     };
+    let simulated = sim::run(
+        scenario,
+        |sample| {
+            if !recording {
+                return;
+            }
+            if batch.capacity() == 0 {
+                batch.reserve_exact(BATCH);
+            }
+            batch.push(*sample);
+            if batch.len() == BATCH {
+                hand_over(std::mem::take(&mut batch));
+            }
+        },
+        progress,
+    );
+    if !batch.is_empty() {
+        hand_over(batch);
+    }
+    drop(hand_over);
+    let mut written = Ok(());
+    for writer in writers {
+        let result = writer.join().map_err(|_| OutputError::Writer)?;
+        if written.is_ok() {
+            written = result;
+        }
+    }
+    let run = simulated?;
+    written?;
     if outputs.wants(Output::Metrics) {
         let path = dir.join("metrics.json");
         report::write_metrics(&run, &path).map_err(|source| OutputError::Io { path, source })?;

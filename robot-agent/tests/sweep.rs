@@ -19,7 +19,7 @@ fn the_search_finds_gains_at_least_as_good_as_the_papers_on_the_default_scenario
         &scenarios,
         Gains::SIMULATION,
         Objective::default(),
-        12,
+        (12, optimize::GAIN_MAX),
         progress,
     )
     .expect("searches");

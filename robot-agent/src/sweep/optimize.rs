@@ -2,11 +2,17 @@
 //! scenarios, found by Nelder-Mead (`argmin`) started at the robot's gains.
 //!
 //! The objective of one run ([`Objective::of`]) is the rear's largest cross-track error plus
-//! penalties, in metres: [`Objective::overshoot_m_per_rad`] for each radian the joint swings
-//! past its final angle, and [`Objective::no_settle_m`] if the rear never settles within 1 cm
-//! of the front's path. Over a sweep it is the worst run's, so the gains found hold on every
-//! scenario. Gains outside `0..=`[`GAIN_MAX`] and runs that fail cost [`Objective::no_settle_m`]
-//! times ten, which the simplex walks away from.
+//! penalties, in metres: how far the chain pushed the front off its commanded circle (times
+//! [`Objective::front_off_m_per_m`]: else the search finds rear wheels that drag the front
+//! into a tighter circle the rear then tracks well), [`Objective::overshoot_m_per_rad`] for
+//! each radian the joint swings past its final angle, and [`Objective::no_settle_m`] if the
+//! rear never settles within 1 cm of the front's path. Over a sweep it is the worst run's, so
+//! the gains found hold on every scenario. Gains outside `0..=gain_max` and runs that fail
+//! cost [`Objective::no_settle_m`] times ten, which the simplex walks away from.
+//!
+//! The model has no encoder noise, no backlash and no delay but the wheels' lag, so on it high
+//! gains look better and better: the search stays within `gain_max` ([`GAIN_MAX`] unless told),
+//! and its result is a start for tuning on the robot, not a replacement.
 
 use super::SweepRun;
 use crate::params::Gains;
@@ -15,12 +21,15 @@ use argmin::core::{CostFunction, Error, Executor, State};
 use argmin::solver::neldermead::NelderMead;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Largest gain the search may try (each of Kp, Ki, Kd).
-pub const GAIN_MAX: f64 = 50.0;
+/// Largest gain the search tries unless told otherwise (each of Kp, Ki, Kd): ten times the
+/// paper's simulation Kp.
+pub const GAIN_MAX: f64 = 10.0;
 
 /// What the search minimises.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Objective {
+    /// Metres of cost per metre the front's fitted radius is off the commanded one.
+    pub front_off_m_per_m: f64,
     /// Metres of cost per radian of joint overshoot past its final angle.
     pub overshoot_m_per_rad: f64,
     /// Metres of cost for a rear that never settles.
@@ -30,6 +39,7 @@ pub struct Objective {
 impl Default for Objective {
     fn default() -> Self {
         Self {
+            front_off_m_per_m: 1.0,
             overshoot_m_per_rad: 0.1,
             no_settle_m: 1.0,
         }
@@ -45,7 +55,14 @@ impl Objective {
         } else {
             0.0
         };
-        m.rear_xtrack_max_m + self.overshoot_m_per_rad * overshoot + unsettled
+        // A front whose path is no circle at all counts as pushed off by the whole radius.
+        let front_off = m
+            .front_radius_error_m
+            .map_or(m.commanded_radius_m, f64::abs);
+        m.rear_xtrack_max_m
+            + self.front_off_m_per_m * front_off
+            + self.overshoot_m_per_rad * overshoot
+            + unsettled
     }
 
     /// The cost of a sweep: its worst run's (a refused run costs ten no-settles).
@@ -93,6 +110,7 @@ fn with_gains(scenarios: &[Scenario], gains: Gains) -> Vec<Scenario> {
 struct Problem<'a> {
     scenarios: &'a [Scenario],
     objective: Objective,
+    gain_max: f64,
     evaluations: &'a AtomicU64,
 }
 
@@ -105,7 +123,10 @@ impl CostFunction for Problem<'_> {
             return Err(Error::msg("three gains expected"));
         };
         self.evaluations.fetch_add(1, Ordering::Relaxed);
-        if ![kp, ki, kd].iter().all(|g| (0.0..=GAIN_MAX).contains(*g)) {
+        if ![kp, ki, kd]
+            .iter()
+            .all(|g| (0.0..=self.gain_max).contains(*g))
+        {
             return Ok(10.0 * self.objective.no_settle_m);
         }
         let gains = Gains {
@@ -126,13 +147,13 @@ pub enum OptimizeError {
     Solver(String),
 }
 
-/// Searches the gains minimising `objective` over `scenarios`, from `start`, for at most
-/// `iterations` simplex steps; `step` is called after each with the best cost so far.
+/// Searches the gains within `0..=gain_max` minimising `objective` over `scenarios`, from
+/// `start`, for at most `iterations` simplex steps; `step` is told after each.
 pub fn optimize(
     scenarios: &[Scenario],
     start: Gains,
     objective: Objective,
-    iterations: u64,
+    (iterations, gain_max): (u64, f64),
     step: Progress,
 ) -> Result<Optimum, OptimizeError> {
     let solver_error = |e: Error| OptimizeError::Solver(e.to_string());
@@ -152,6 +173,7 @@ pub fn optimize(
     let problem = Problem {
         scenarios,
         objective,
+        gain_max,
         evaluations: &evaluations,
     };
     let result = Executor::new(problem, solver)
