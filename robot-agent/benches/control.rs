@@ -25,7 +25,8 @@ fn control_step(c: &mut Criterion) {
                 shaping: true,
                 anti_windup: None,
             };
-            let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
+            let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1)
+                .expect("valid parameters");
             // Drive into a turn so the readings, the path histories and the PIDs are realistic.
             let mut drive = plant::build(PlantKind::Kinematic, &params, 0.1);
             let turn = Twist::new(0.1, 0.1);

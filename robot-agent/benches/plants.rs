@@ -47,7 +47,8 @@ fn main() {
             },
             Isometry2::identity(),
             0.1,
-        );
+        )
+        .expect("valid parameters");
         let (start, cpu) = (Instant::now(), ThreadTime::now());
         for _ in 0..ticks {
             let out = controller.step(Twist::new(0.1, 0.1), drive.reading(), dt);

@@ -11,6 +11,28 @@ use std::path::Path;
 /// preallocated storage; raise it if a longer crawler is ever built.
 pub const MAX_MODULES: usize = 8;
 
+/// The fewest modules a chain has: one joint.
+pub const MIN_MODULES: usize = 2;
+
+/// Whether a chain of `modules` is one this crate drives (`MIN_MODULES..=MAX_MODULES`): the
+/// one rule for module counts, in the parameters, the controller, the serial protocol and the
+/// driver.
+pub const fn module_count_ok(modules: usize) -> bool {
+    modules >= MIN_MODULES && modules <= MAX_MODULES
+}
+
+/// [`module_count_ok`] as the error a parameter check returns.
+pub fn check_module_count(modules: usize) -> Result<(), ParamsError> {
+    if module_count_ok(modules) {
+        Ok(())
+    } else {
+        Err(ParamsError::Invalid {
+            field: "modules",
+            reason: "must be 2..=8",
+        })
+    }
+}
+
 /// Hitch and wheel geometry, the same for every module and joint of the chain.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -205,8 +227,10 @@ pub struct Limits {
     /// Share of the joint range the steady-state turn limit may use (Eq. 16 uses all of it);
     /// the rest is headroom for the transient overshoot at turn entry.
     pub turn_limit_share: f64,
-    /// Largest rate of change of the turn-rate command, rad/s^2.
-    pub omega_rate_max_rad_s3: f64,
+    /// Largest rate of change of the turn-rate command, rad/s^2 (`omega_rate_max_rad_s3`, the
+    /// old name, still loads).
+    #[serde(alias = "omega_rate_max_rad_s3")]
+    pub omega_rate_max_rad_s2: f64,
     /// Largest wheel speed command, rad/s (the no-load speed at 14.8 V is 5.55 rad/s).
     pub wheel_speed_max_rad_s: f64,
     /// Bound on the integral term of the PID, rad/s (anti-windup).
@@ -224,7 +248,7 @@ impl Default for Limits {
             a_max_m_s2: 0.5,
             joint_max_rad: std::f64::consts::FRAC_PI_4,
             turn_limit_share: 0.8,
-            omega_rate_max_rad_s3: 1.0,
+            omega_rate_max_rad_s2: 1.0,
             wheel_speed_max_rad_s: 5.5,
             integral_max_rad_s: 1.0,
             follower_turn_rate_max_rad_s: 2.0,
@@ -337,12 +361,7 @@ impl Params {
                 })
             }
         };
-        if !(2..=MAX_MODULES).contains(&self.modules) {
-            return Err(ParamsError::Invalid {
-                field: "modules",
-                reason: "must be 2..=8",
-            });
-        }
+        check_module_count(self.modules)?;
         let g = &self.geometry;
         positive("geometry.d1_m", g.d1_m)?;
         positive("geometry.d2_m", g.d2_m)?;
@@ -394,7 +413,7 @@ impl Params {
                 reason: "must be <= 1",
             });
         }
-        positive("limits.omega_rate_max_rad_s3", l.omega_rate_max_rad_s3)?;
+        positive("limits.omega_rate_max_rad_s2", l.omega_rate_max_rad_s2)?;
         positive("limits.wheel_speed_max_rad_s", l.wheel_speed_max_rad_s)?;
         positive("limits.integral_max_rad_s", l.integral_max_rad_s)?;
         positive(
@@ -440,6 +459,14 @@ mod tests {
         assert_eq!(p.modules, 3);
         assert_eq!(p.gains, Gains::EXPERIMENTAL);
         assert_eq!(p.geometry, Geometry::default());
+    }
+
+    #[test]
+    fn the_old_name_of_the_turn_rate_rate_limit_still_loads() {
+        for name in ["omega_rate_max_rad_s2", "omega_rate_max_rad_s3"] {
+            let p = Params::from_toml_str(&format!("[limits]\n{name} = 0.5\n")).expect("valid");
+            assert_eq!(p.limits.omega_rate_max_rad_s2, 0.5, "{name}");
+        }
     }
 
     #[test]

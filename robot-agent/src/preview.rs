@@ -42,6 +42,15 @@ pub enum PreviewError {
     /// A number that must be finite (and a horizon or sample period that must be positive).
     #[error("{0} must be finite and positive")]
     NotFinite(&'static str),
+    /// The robot's parameters cannot be driven (a module count out of range).
+    #[error("{0}")]
+    Params(String),
+}
+
+impl From<crate::params::ParamsError> for PreviewError {
+    fn from(e: crate::params::ParamsError) -> Self {
+        Self::Params(e.to_string())
+    }
 }
 
 /// Every module's centre every `sample_s` over `horizon_s` (at most [`MAX_HORIZON_S`] and
@@ -96,7 +105,7 @@ pub fn preview(
         Translation2::new(start[0].x, start[0].y),
         UnitComplex::new(start[0].theta),
     );
-    let mut controller = Controller::new(params, strategy, front, v_m_s);
+    let mut controller = Controller::new(params, strategy, front, v_m_s)?;
     let dt = params.control_period_s();
     let mut paths: Vec<Vec<(f64, f64)>> = start[..n].iter().map(|m| vec![(m.x, m.y)]).collect();
     let steps = (horizon_s / dt).round() as usize;

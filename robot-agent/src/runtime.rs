@@ -300,7 +300,10 @@ pub fn spawn(
     let (writer, snapshots) = triple_buffer::triple_buffer(&Snapshot::default());
     let stop = Arc::new(AtomicBool::new(false));
     let inputs_dropped = Arc::new(AtomicU64::new(0));
-    let mut core = LoopCore::new(params, strategy, drive, inputs_dropped.clone());
+    // A chain the controller cannot drive is refused before the thread starts.
+    let controller = Controller::new(params, strategy, Isometry2::identity(), 0.0)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+    let mut core = LoopCore::new(params, controller, drive, inputs_dropped.clone());
     let stop_flag = stop.clone();
     let thread = std::thread::Builder::new()
         .name("control".into())
@@ -348,7 +351,7 @@ struct LoopCore {
 impl LoopCore {
     fn new(
         params: &Params,
-        strategy: Strategy,
+        controller: Controller,
         drive: Box<dyn Drive>,
         inputs_dropped: Arc<AtomicU64>,
     ) -> Self {
@@ -358,7 +361,7 @@ impl LoopCore {
             .expect("constant histogram bounds are valid");
         Self {
             params: params.clone(),
-            controller: Controller::new(params, strategy, Isometry2::identity(), 0.0),
+            controller,
             supervisor: Supervisor::new(watchdog_ns),
             drive,
             pending: None,

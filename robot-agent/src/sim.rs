@@ -303,7 +303,7 @@ pub fn run(
     let p = &scenario.params;
     let v = scenario.speed_m_s;
     let mut drive = plant::build_with_step(scenario.plant, p, v, scenario.plant_step_s);
-    let mut controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v);
+    let mut controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v)?;
     let dt = p.control_period_s();
     let ticks = (scenario.duration_s() / dt).round() as usize;
     let entry = scenario.turn_entry_s();

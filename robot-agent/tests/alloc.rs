@@ -28,7 +28,8 @@ fn control_step_does_not_allocate() {
                 shaping: true,
                 anti_windup: None,
             };
-            let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1);
+            let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.1)
+                .expect("valid parameters");
             let mut drive = plant::build(PlantKind::Kinematic, &params, 0.1);
             for tick in 0..500 {
                 let request = Twist::new(0.1, if tick > 100 { 0.2 } else { 0.0 });

@@ -36,7 +36,8 @@ fn drive(segments: &[Segment], law: Law, modules: usize, gains: Gains) -> Result
         shaping: true,
         anti_windup: None,
     };
-    let mut controller = Controller::new(&params, strategy, Isometry2::identity(), 0.0);
+    let mut controller =
+        Controller::new(&params, strategy, Isometry2::identity(), 0.0).expect("valid parameters");
     let mut drive = plant::build(PlantKind::Kinematic, &params, 0.0);
     for (i, &(v, w, ticks)) in segments.iter().enumerate() {
         for tick in 0..ticks {

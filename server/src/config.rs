@@ -48,8 +48,10 @@ impl fmt::Debug for TokenLists {
 #[serde(deny_unknown_fields, default)]
 pub struct ServerLimits {
     /// A site-wide cap on |v|, m/s (e.g. a slower speed while people work near a hull); the
-    /// robot's own `v_max` still applies when lower. `None`: the robots' limits only.
-    pub v_max: Option<f64>,
+    /// robot's own `v_max` still applies when lower. `None`: the robots' limits only. The old
+    /// name `v_max` still loads.
+    #[serde(alias = "v_max")]
+    pub v_max_m_s: Option<f64>,
 }
 
 /// How the HTTP side protects itself: timeouts, connection caps, and the names it answers to.
@@ -234,11 +236,11 @@ impl ServerConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         proto::keys::KeySpace::new(&self.prefix)
             .map_err(|e| ConfigError::Invalid(format!("prefix: {e}")))?;
-        if let Some(v) = self.limits.v_max
+        if let Some(v) = self.limits.v_max_m_s
             && !(v.is_finite() && v > 0.0)
         {
             return Err(ConfigError::Invalid(format!(
-                "limits.v_max must be finite and > 0, got {v}"
+                "limits.v_max_m_s must be finite and > 0, got {v}"
             )));
         }
         let h = &self.http;
@@ -327,7 +329,9 @@ mod tests {
         assert!(toml::from_str::<ServerConfig>("bindd = \"x\"\n").is_err());
         assert!(toml::from_str::<ServerConfig>("[tokens]\nroot = [\"x\"]\n").is_err());
         let capped: ServerConfig = toml::from_str("[limits]\nv_max = 0.1\n").expect("valid");
-        assert_eq!(capped.limits.v_max, Some(0.1));
+        assert_eq!(capped.limits.v_max_m_s, Some(0.1));
+        let renamed: ServerConfig = toml::from_str("[limits]\nv_max_m_s = 0.1\n").expect("valid");
+        assert_eq!(renamed, capped);
         capped.validate().expect("a positive cap");
         let bad: ServerConfig = toml::from_str("[limits]\nv_max = -0.1\n").expect("parses");
         assert!(bad.validate().is_err());

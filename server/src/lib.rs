@@ -219,7 +219,7 @@ pub async fn start(
         relay: relay.clone(),
         fleet: fleet.clone(),
         leases: lease::Leases::new(config.lease_ms.saturating_mul(1_000_000)),
-        v_cap: config.limits.v_max.unwrap_or(f64::INFINITY),
+        v_cap: config.limits.v_max_m_s.unwrap_or(f64::INFINITY),
         holds: hold::Holds::default(),
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);

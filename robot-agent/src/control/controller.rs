@@ -18,7 +18,7 @@ use crate::control::kinematics::{
 use crate::control::odometry;
 use crate::control::path::PathHistory;
 use crate::control::shaping::{self, ShaperState, ShapingLimits};
-use crate::params::{Gains, MAX_MODULES, Params};
+use crate::params::{self, Gains, MAX_MODULES, Params, ParamsError};
 use crate::plant::Reading;
 use nalgebra::{Isometry2, Point2};
 
@@ -109,6 +109,37 @@ impl ControlOutput {
 }
 
 /// The leader-follower controller of one chain.
+///
+/// Each step takes the operator's command for the front and the drive's reading, and gives
+/// every module's wheel commands: the front's from the (shaped) command, each follower's from
+/// its law.
+///
+/// ```
+/// use nalgebra::Isometry2;
+/// use robot_agent::control::controller::{Controller, Strategy};
+/// use robot_agent::control::kinematics::Twist;
+/// use robot_agent::params::Params;
+/// use robot_agent::plant::{self, Drive, PlantKind};
+///
+/// // Two modules of Table 1 at 100 Hz, the paper's law and gains, on the paper's plant.
+/// let params = Params::default();
+/// let mut controller = Controller::new(&params, Strategy::default(), Isometry2::identity(), 0.0)?;
+/// let mut robot = plant::build(PlantKind::Kinematic, &params, 0.0);
+/// let dt = params.control_period_s();
+/// // A 1 m left circle at 8 cm/s for 30 s.
+/// for _ in 0..3000 {
+///     let out = controller.step(Twist::new(0.08, 0.08), robot.reading(), dt);
+///     robot.step(out.wheels(), dt)?;
+/// }
+/// // The joint has settled at Eq. 10's angle, (d1 + d2) / R = 0.2581 rad.
+/// let joint = controller.output().joints()[0];
+/// assert!((joint.desired_rad - 0.2581).abs() < 1e-4);
+/// assert!((robot.reading().joint_rad[0] - joint.desired_rad).abs() < 1e-3);
+/// // A chain it cannot drive is refused, not changed.
+/// let single = Params { modules: 1, ..Params::default() };
+/// assert!(Controller::new(&single, Strategy::default(), Isometry2::identity(), 0.0).is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Controller {
     params: Params,
@@ -121,16 +152,20 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// A controller for `params` (validated by the caller) that believes the chain is straight
-    /// at `front` and moving at `v_m_s` (the command in force starts there, so a robot already
-    /// in steady motion is not jolted).
-    pub fn new(params: &Params, strategy: Strategy, front: Isometry2<f64>, v_m_s: f64) -> Self {
-        let modules = params.modules.clamp(2, MAX_MODULES);
+    /// A controller for `params` (otherwise validated by the caller) that believes the chain
+    /// is straight at `front` and moving at `v_m_s` (the command in force starts there, so a
+    /// robot already in steady motion is not jolted). A module count it cannot drive is
+    /// refused, never changed.
+    pub fn new(
+        params: &Params,
+        strategy: Strategy,
+        front: Isometry2<f64>,
+        v_m_s: f64,
+    ) -> Result<Self, ParamsError> {
+        let modules = params.modules;
+        params::check_module_count(modules)?;
         let mut c = Self {
-            params: Params {
-                modules,
-                ..params.clone()
-            },
+            params: params.clone(),
             strategy,
             limits: ShapingLimits::from_params(params),
             shaper: ShaperState {
@@ -146,7 +181,7 @@ impl Controller {
         for k in 0..modules - 1 {
             c.paths[k].seed_straight(&c.output.poses[k]);
         }
-        c
+        Ok(c)
     }
 
     /// The shaping limits in force (turn limit included).

@@ -50,7 +50,7 @@ impl ShapingLimits {
                 p.modules,
                 &p.geometry,
             ),
-            omega_rate_max_rad_s2: l.omega_rate_max_rad_s3,
+            omega_rate_max_rad_s2: l.omega_rate_max_rad_s2,
             wheel_speed_max_rad_s: l.wheel_speed_max_rad_s,
             half_track_per_radius: p.geometry.width_m / (2.0 * p.geometry.wheel_radius_m),
             wheel_radius_m: p.geometry.wheel_radius_m,

@@ -62,8 +62,7 @@ const _: () = assert!(
 /// The largest COBS-encoded frame, without its delimiters.
 pub const MAX_ENCODED_FRAME_BYTES: usize = cobs::max_encoding_length(MAX_FRAME_BYTES);
 
-/// The fewest modules a chain has.
-pub const MIN_MODULES: usize = 2;
+pub use crate::params::MIN_MODULES;
 
 /// The frame check: CRC-32/ISO-HDLC (poly 0x04C11DB7 reflected, init and xorout 0xFFFFFFFF),
 /// the CRC of zlib and Ethernet, so that any tool (`zlib.crc32`) can check a captured frame.

@@ -349,7 +349,7 @@ impl SerialDrive {
     /// threads.
     pub fn open(path: &Path, params: &Params, config: SerialConfig) -> Result<Self, SerialError> {
         let modules = params.modules;
-        if !(MIN_MODULES..=MAX_MODULES).contains(&modules) {
+        if !crate::params::module_count_ok(modules) {
             return Err(SerialError::BadModuleCount { modules });
         }
         let path = path.to_path_buf();

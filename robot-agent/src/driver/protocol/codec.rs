@@ -96,7 +96,7 @@ pub(super) fn write_payload(message: &Message, out: &mut FrameBuf) -> Result<(),
 
 /// The module count as its wire byte, refused outside `2..=MAX_MODULES`.
 fn module_count(modules: usize) -> Result<u8, ProtocolError> {
-    if (MIN_MODULES..=MAX_MODULES).contains(&modules) {
+    if crate::params::module_count_ok(modules) {
         u8::try_from(modules).map_err(|_| ProtocolError::BadModuleCount { modules })
     } else {
         Err(ProtocolError::BadModuleCount { modules })

@@ -190,7 +190,7 @@ impl Telemetry {
     /// [`MAX_MODULES`] modules.
     pub fn from_reading(reading: &Reading) -> Result<Self, ProtocolError> {
         let modules = reading.wheel_rad_s.len();
-        if !(MIN_MODULES..=MAX_MODULES).contains(&modules)
+        if !crate::params::module_count_ok(modules)
             || reading.yaw_rate_rad_s.len() != modules
             || reading.motor_current_a.len() != modules
         {
