@@ -739,12 +739,7 @@ impl SceneBuilder {
 }
 
 fn push_if_moved(path: &mut Vec<Point3>, x: f64, y: f64) {
-    let moved = path
-        .last()
-        .is_none_or(|p| (p.x - x).hypot(p.y - y) >= PATH_STEP_M);
-    if moved {
-        path.push(Point3 { x, y, z: 0.0 });
-    }
+    crate::path::push_if_moved(path, Point3 { x, y, z: 0.0 }, |p| (p.x, p.y), PATH_STEP_M);
 }
 
 fn path_line(points: Vec<Point3>, color: Color) -> LinePrimitive {

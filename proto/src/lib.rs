@@ -37,6 +37,7 @@ pub mod info;
 pub mod keys;
 pub mod log;
 pub mod message;
+pub mod path;
 pub mod schema;
 pub mod state;
 

@@ -170,12 +170,7 @@ impl PathSvg {
     /// Adds a tick's module positions (those that moved far enough).
     pub fn record(&mut self, x: &Sample) {
         for (path, &(px, py, _)) in self.paths.iter_mut().zip(x.poses()) {
-            let far = path
-                .last()
-                .is_none_or(|&(lx, ly)| (px - lx).hypot(py - ly) >= FIGURE_SPACING_M);
-            if far {
-                path.push((px, py));
-            }
+            proto::path::push_if_moved(path, (px, py), |&p| p, FIGURE_SPACING_M);
         }
         // Where the front was as the turn began: the rear's transient follows just after it.
         if self.entry.is_none() && x.t_s >= self.scenario.turn_entry_s() {

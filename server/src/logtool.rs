@@ -494,12 +494,7 @@ impl Digest {
 }
 
 fn push_if_moved(path: &mut Vec<(f64, f64)>, x: f64, y: f64) {
-    if path
-        .last()
-        .is_none_or(|&(px, py)| (px - x).hypot(py - y) >= SVG_STEP_M)
-    {
-        path.push((x, y));
-    }
+    proto::path::push_if_moved(path, (x, y), |&p| p, SVG_STEP_M);
 }
 
 /// Writes `topic`'s messages (default: the first state topic) in `format`.

@@ -40,20 +40,36 @@ impl ShapingLimits {
     /// `turn_limit_share` of `joint_max_rad`.
     pub fn from_params(p: &Params) -> Self {
         let l = &p.limits;
+        let curvature_max_per_m =
+            chain_curvature_max_per_m(l.joint_max_rad * l.turn_limit_share, p.modules, &p.geometry);
         Self {
-            v_max_m_s: l
-                .v_max_m_s
-                .min(l.wheel_speed_max_rad_s * p.geometry.wheel_radius_m),
             a_max_m_s2: l.a_max_m_s2,
-            curvature_max_per_m: chain_curvature_max_per_m(
-                l.joint_max_rad * l.turn_limit_share,
-                p.modules,
-                &p.geometry,
-            ),
             omega_rate_max_rad_s2: l.omega_rate_max_rad_s2,
-            wheel_speed_max_rad_s: l.wheel_speed_max_rad_s,
-            half_track_per_radius: p.geometry.width_m / (2.0 * p.geometry.wheel_radius_m),
-            wheel_radius_m: p.geometry.wheel_radius_m,
+            ..Self::with_wheels(
+                l.v_max_m_s,
+                curvature_max_per_m,
+                l.wheel_speed_max_rad_s,
+                &p.geometry,
+            )
+        }
+    }
+
+    /// The speed and turn limits of wheels that turn at most `wheel_speed_max_rad_s` (the
+    /// forward speed cannot exceed what they give), with the rate limits unbounded.
+    fn with_wheels(
+        v_max_m_s: f64,
+        curvature_max_per_m: f64,
+        wheel_speed_max_rad_s: f64,
+        g: &Geometry,
+    ) -> Self {
+        Self {
+            v_max_m_s: v_max_m_s.min(wheel_speed_max_rad_s * g.wheel_radius_m),
+            a_max_m_s2: f64::INFINITY,
+            curvature_max_per_m,
+            omega_rate_max_rad_s2: f64::INFINITY,
+            wheel_speed_max_rad_s,
+            half_track_per_radius: g.width_m / (2.0 * g.wheel_radius_m),
+            wheel_radius_m: g.wheel_radius_m,
         }
     }
 
@@ -69,21 +85,16 @@ impl ShapingLimits {
             width_m: info.geometry.w,
             wheel_radius_m: info.geometry.r_w,
         };
-        let wheel_speed_max_rad_s = info.limits.wheel_speed_max.unwrap_or(f64::INFINITY);
-        Self {
-            v_max_m_s: info
-                .limits
-                .v_max
-                .min(wheel_speed_max_rad_s * g.wheel_radius_m),
-            a_max_m_s2: f64::INFINITY,
-            curvature_max_per_m: info.limits.curvature_max.unwrap_or_else(|| {
-                chain_curvature_max_per_m(info.limits.joint_max, info.modules, &g)
-            }),
-            omega_rate_max_rad_s2: f64::INFINITY,
-            wheel_speed_max_rad_s,
-            half_track_per_radius: g.width_m / (2.0 * g.wheel_radius_m),
-            wheel_radius_m: g.wheel_radius_m,
-        }
+        let curvature_max_per_m = info
+            .limits
+            .curvature_max
+            .unwrap_or_else(|| chain_curvature_max_per_m(info.limits.joint_max, info.modules, &g));
+        Self::with_wheels(
+            info.limits.v_max,
+            curvature_max_per_m,
+            info.limits.wheel_speed_max.unwrap_or(f64::INFINITY),
+            &g,
+        )
     }
 
     /// Largest |omega| allowed at forward speed `v`, rad/s: the turn limit, and what the outer
