@@ -36,6 +36,7 @@ pub mod foxglove;
 pub mod info;
 pub mod keys;
 pub mod log;
+pub mod logging;
 pub mod message;
 pub mod path;
 pub mod schema;

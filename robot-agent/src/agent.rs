@@ -9,6 +9,7 @@ use crate::runtime;
 use proto::keys::{KeySpace, RobotId};
 use proto::{Gains, Geometry, Limits, RobotInfo};
 use tokio_util::sync::CancellationToken;
+use tracing::Instrument;
 use zenoh::Session;
 
 /// Why the agent could not run.
@@ -77,6 +78,8 @@ pub async fn run_on(
     };
     let control = runtime::spawn(&config.robot, strategy, drive)?;
     let info = robot_info(config, &robot);
+    // Every log line of this robot's link carries its id.
+    let span = tracing::info_span!("robot", robot = %robot);
     Ok(link::serve(
         session,
         &keys,
@@ -86,5 +89,6 @@ pub async fn run_on(
         config.state_hz,
         shutdown,
     )
+    .instrument(span)
     .await?)
 }

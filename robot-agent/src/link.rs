@@ -324,6 +324,11 @@ pub async fn serve(
         .await
         .map_err(zerr)?;
     let mut info_json = info.to_json().map_err(zerr)?;
+    tracing::info!(
+        key = %keys.state(robot),
+        state_hz,
+        "link up: {robot} publishes its state at {state_hz} Hz and is alive on Zenoh"
+    );
     let mut timer = tokio::time::interval(Duration::from_secs_f64(1.0 / state_hz));
     timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut stats = LinkStats::default();
@@ -335,10 +340,10 @@ pub async fn serve(
         match e.to_json() {
             Ok(bytes) => {
                 if let Err(err) = events_out.put(bytes).await {
-                    eprintln!("cannot publish event: {err}");
+                    tracing::warn!("cannot publish event: {err}");
                 }
             }
-            Err(err) => eprintln!("cannot encode event: {err}"),
+            Err(err) => tracing::error!("cannot encode event: {err}"),
         }
     };
     let bad_input = |key: &str, reason: String| Event {
@@ -394,7 +399,7 @@ pub async fn serve(
             query = info_q.recv() => {
                 let Some(query) = query else { break };
                 if let Err(e) = query.reply(query.key_expr().clone(), info_json.clone()).await {
-                    eprintln!("cannot answer info query: {e}");
+                    tracing::warn!("cannot answer info query: {e}");
                 }
             }
             _ = timer.tick() => {
@@ -411,9 +416,9 @@ pub async fn serve(
                     match state.to_json_into(&mut buf) {
                         Ok(()) => match state_pub.put(buf.clone()).attachment(instance.to_vec()).await {
                             Ok(()) => stats.states += 1,
-                            Err(e) => eprintln!("cannot publish state: {e}"),
+                            Err(e) => tracing::warn!("cannot publish state: {e}"),
                         },
-                        Err(e) => eprintln!("cannot encode state: {e}"),
+                        Err(e) => tracing::error!("cannot encode state: {e}"),
                     }
                 }
                 let events: Vec<LoopEvent> = control.events.try_iter().collect();

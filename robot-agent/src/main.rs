@@ -22,6 +22,10 @@ use std::time::{Duration, Instant};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log lines on standard error: text or json (one object per line); filtered by RUST_LOG
+    /// [default: info].
+    #[arg(long, default_value = "text", global = true)]
+    log_format: proto::logging::LogFormat,
 }
 
 #[derive(Subcommand)]
@@ -243,7 +247,12 @@ fn parse_gains(text: &str) -> Result<Gains, String> {
 }
 
 fn main() -> std::process::ExitCode {
-    let result = match Cli::parse().command {
+    let cli = Cli::parse();
+    if let Err(e) = proto::logging::init(cli.log_format) {
+        eprintln!("error: {e}");
+        return std::process::ExitCode::from(2);
+    }
+    let result = match cli.command {
         Command::Sim(args) => run_sim(args),
         Command::Sweep(args) => run_sweep(*args),
         Command::Run(args) => run_agent(args),
@@ -562,17 +571,25 @@ fn run_agent(args: RunArgs) -> Result<()> {
             robot_agent::shutdown::signal("robot-agent").await;
             signal.cancel();
         });
-        eprintln!(
-            "robot-agent: {} up ({backend}), zenoh {}",
-            config.robot_id,
-            session.zid()
+        tracing::info!(
+            robot = %config.robot_id,
+            zenoh_id = %session.zid(),
+            "robot-agent: {} up ({backend})",
+            config.robot_id
         );
-        eprintln!("robot-agent: {zenoh_said}");
-        eprintln!("robot-agent: {}", join_hint(&config.zenoh));
+        tracing::info!("robot-agent: {zenoh_said}");
+        tracing::info!("robot-agent: {}", join_hint(&config.zenoh));
         let stats = robot_agent::agent::run_on(&session, &config, drive, shutdown).await?;
-        eprintln!(
+        tracing::info!(
+            robot = %config.robot_id,
+            states = stats.states,
+            commands = stats.commands,
+            bad_inputs = stats.bad_inputs,
             "robot-agent: {} stopped after {} states, {} commands, {} bad inputs",
-            config.robot_id, stats.states, stats.commands, stats.bad_inputs
+            config.robot_id,
+            stats.states,
+            stats.commands,
+            stats.bad_inputs
         );
         session
             .close()
@@ -614,7 +631,7 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
     writeln!(stdout, "pty {}", device.display())
         .and_then(|()| stdout.flush())
         .context("writing the device path")?;
-    eprintln!(
+    tracing::info!(
         "emulate-mcu: {:?} plant, {modules} modules, telemetry {} Hz on {}",
         args.plant,
         args.telemetry_hz,

@@ -277,7 +277,7 @@ impl LoopHandle {
         if let Some(t) = self.thread.take()
             && t.join().is_err()
         {
-            eprintln!("control loop thread panicked");
+            tracing::error!("control loop thread panicked");
         }
     }
 }
@@ -425,7 +425,7 @@ impl LoopCore {
             .step(&self.zero[..n], self.params.control_period_s())
             .is_err()
         {
-            eprintln!(
+            tracing::error!(
                 "control loop: the drive refused the final zero command; the motor controller's watchdog \
              (100 ms without setpoints) must stop the wheels: check the robot"
             );

@@ -7,7 +7,7 @@
 pub async fn signal(program: &str) {
     let ctrl_c = async {
         if let Err(e) = tokio::signal::ctrl_c().await {
-            eprintln!("{program}: no Ctrl-C handler: {e}");
+            tracing::warn!("{program}: no Ctrl-C handler: {e}");
             std::future::pending::<()>().await;
         }
     };
@@ -22,7 +22,7 @@ pub async fn signal(program: &str) {
                 }
             }
             Err(e) => {
-                eprintln!("{program}: no SIGTERM handler ({e}); Ctrl-C only");
+                tracing::warn!("{program}: no SIGTERM handler ({e}); Ctrl-C only");
                 ctrl_c.await;
             }
         }

@@ -236,7 +236,7 @@ impl Commander {
                         if this.still_holding(&id, &who)
                             && let Err(e) = this.send(&who, &robot, &stop, Arming::PerCommand, false).await
                         {
-                            eprintln!(
+                            tracing::warn!(
                                 "command: the end of a held command could not stop {robot} ({e}); \
                                  its watchdog stops it within its watchdog time"
                             );

@@ -415,16 +415,16 @@ pub async fn track(
                             if fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched())
                                 && let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await
                             {
-                                eprintln!("fleet: cannot re-assert the e-stop of {robot}: {e}");
+                                tracing::error!(robot = %robot, "fleet: cannot re-assert the e-stop of {robot}: {e}");
                             }
                             match relay.info(&robot).await {
                                 Ok(info) => fleet.set_info(info),
-                                Err(e) => eprintln!("fleet: {e}"),
+                                Err(e) => tracing::warn!("fleet: {e}"),
                             }
                         });
                     }
                     Ok(_) => {}
-                    Err(e) => eprintln!("fleet: ignoring liveliness sample: {e}"),
+                    Err(e) => tracing::warn!("fleet: ignoring liveliness sample: {e}"),
                 }
             }
             sample = states.recv() => {
@@ -439,7 +439,7 @@ pub async fn track(
                                  it (e-stops still reach both). Stop one of them, or start it \
                                  with another --id"
                             );
-                            eprintln!("fleet: {detail}");
+                            tracing::warn!("fleet: {detail}");
                             let event = proto::Event::new(
                                 robot.clone(),
                                 crate::command::now_ns(),
@@ -455,12 +455,12 @@ pub async fn track(
                             let relay = relay.clone();
                             queries.spawn(async move {
                                 if let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await {
-                                    eprintln!("fleet: cannot re-assert the e-stop of {robot}: {e}");
+                                    tracing::error!(robot = %robot, "fleet: cannot re-assert the e-stop of {robot}: {e}");
                                 }
                             });
                         }
                     }
-                    Err(e) => eprintln!("fleet: ignoring state sample: {e}"),
+                    Err(e) => tracing::warn!("fleet: ignoring state sample: {e}"),
                 }
             }
             Some(_) = queries.join_next(), if !queries.is_empty() => {}

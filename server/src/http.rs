@@ -126,7 +126,7 @@ pub async fn serve(
             Ok(pair) => pair,
             Err(e) => {
                 // Out of file descriptors, mostly: the caps keep this rare; never spin on it.
-                eprintln!("http: cannot accept a connection: {e}");
+                tracing::warn!("http: cannot accept a connection: {e}");
                 tokio::time::sleep(ACCEPT_BACKOFF).await;
                 continue;
             }
@@ -153,7 +153,7 @@ pub async fn serve(
         .await
         .is_err()
     {
-        eprintln!("http: some connections did not finish in time");
+        tracing::warn!("http: some connections did not finish in time");
     }
 }
 
@@ -192,7 +192,7 @@ async fn connection(
         // Timeouts and clients that go away mid-request are routine; say so only for the rest.
         let routine = e.is_timeout() || e.is_incomplete_message() || e.is_canceled();
         if !routine && !e.to_string().contains("connection") {
-            eprintln!("http: connection from {peer}: {e}");
+            tracing::debug!("http: connection from {peer}: {e}");
         }
     }
 }

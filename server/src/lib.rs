@@ -362,7 +362,7 @@ async fn lease_keeper(
             change = changes.recv() => match change {
                 Ok(change) => forward(change),
                 Err(broadcast::error::RecvError::Lagged(n)) => {
-                    eprintln!("server: {n} lease changes were not logged (listener too slow)");
+                    tracing::warn!("server: {n} lease changes were not logged (listener too slow)");
                 }
                 Err(broadcast::error::RecvError::Closed) => return Ok(()),
             },
@@ -397,7 +397,7 @@ async fn drain(
         .await
         .is_err()
     {
-        eprintln!("server: some WebSockets did not close in time");
+        tracing::warn!("server: some WebSockets did not close in time");
     }
     for robot in commander.fleet.list().into_iter().map(|(id, _)| id) {
         if let Some(lease) = commander.leases.current(&robot) {
@@ -406,7 +406,7 @@ async fn drain(
                     r.robots_stopped
                         .push((robot.to_string(), lease.holder.name.to_string()));
                 }),
-                Err(e) => eprintln!(
+                Err(e) => tracing::warn!(
                     "server: cannot send {robot} its stop ({e}); its watchdog stops it within its \
                      watchdog time"
                 ),

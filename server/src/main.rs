@@ -30,6 +30,10 @@ struct Args {
     data_dir: Option<PathBuf>,
     #[command(flatten)]
     zenoh: robot_agent::config::ZenohFlags,
+    /// Log lines on standard error: text or json (one object per line); filtered by RUST_LOG
+    /// [default: info].
+    #[arg(long, default_value = "text", global = true)]
+    log_format: proto::logging::LogFormat,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -61,6 +65,10 @@ fn config_from(args: Args) -> Result<ServerConfig, server::config::ConfigError> 
 #[tokio::main]
 async fn main() -> ExitCode {
     let args = Args::parse();
+    if let Err(e) = proto::logging::init(args.log_format) {
+        eprintln!("msmr-server: {e}");
+        return ExitCode::FAILURE;
+    }
     if let Some(Command::Log(log)) = &args.command {
         return match server::logtool::run(log, &mut std::io::stdout().lock()) {
             Ok(()) => ExitCode::SUCCESS,

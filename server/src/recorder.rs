@@ -149,13 +149,13 @@ async fn start_writer(
             match &indexed {
                 Ok(report) => {
                     for (path, why) in &report.skipped {
-                        eprintln!("recorder: not indexing {}: {why}", path.display());
+                        tracing::warn!("recorder: not indexing {}: {why}", path.display());
                     }
                     for (path, what) in &report.recovered {
-                        eprintln!("recorder: {} was left unfinished: {what}", path.display());
+                        tracing::warn!("recorder: {} was left unfinished: {what}", path.display());
                     }
                 }
-                Err(e) => eprintln!("{e}"),
+                Err(e) => tracing::error!("{e}"),
             }
             sessions.mark_indexed();
             // The receiver only goes away if `run` was dropped mid-start; nothing to tell then.
@@ -284,7 +284,7 @@ async fn follow(
                 let lost_now: u64 = lost.iter().map(|c| c.swap(0, std::sync::atomic::Ordering::Relaxed)).sum();
                 if lost_now > 0 {
                     stats.dropped.fetch_add(lost_now, std::sync::atomic::Ordering::Relaxed);
-                    eprintln!("recorder: fell behind Zenoh; {lost_now} messages not recorded");
+                    tracing::warn!("recorder: fell behind Zenoh; {lost_now} messages not recorded");
                 }
                 Some(Record::Flush { at_ns: robot_agent::runtime::now_ns() })
             }
@@ -318,7 +318,7 @@ async fn follow(
                 }),
                 Err(broadcast::error::RecvError::Lagged(missed)) => {
                     stats.dropped.fetch_add(missed, std::sync::atomic::Ordering::Relaxed);
-                    eprintln!("recorder: fell behind the server's events, {missed} not recorded");
+                    tracing::warn!("recorder: fell behind the server's events, {missed} not recorded");
                     None
                 }
                 Err(broadcast::error::RecvError::Closed) => {
@@ -346,7 +346,7 @@ async fn hand_over(queue: &mpsc::Sender<Record>, record: Record, stats: &Recorde
         Err(mpsc::error::TrySendError::Full(_)) => {
             let n = RecorderStats::count(&stats.dropped);
             if n == 1 || n.is_multiple_of(1000) {
-                eprintln!("recorder: the writer is behind; {n} messages dropped so far");
+                tracing::warn!("recorder: the writer is behind; {n} messages dropped so far");
             }
             true
         }
@@ -361,7 +361,7 @@ fn liveliness(keys: &KeySpace, sample: &Sample, at_ns: u64) -> Option<Record> {
             SampleKind::Delete => Record::Offline { robot, at_ns },
         }),
         _ => {
-            eprintln!("recorder: ignoring liveliness on {}", sample.key_expr());
+            tracing::debug!("recorder: ignoring liveliness on {}", sample.key_expr());
             None
         }
     }

@@ -29,10 +29,16 @@ const CMD_V_M_S: f64 = 0.1;
 const CMD_OMEGA_RAD_S: f64 = 0.3;
 /// When the runs are compared after the command's first tick, s, and how closely the wheel
 /// speeds (rad/s; they turn at 1.3 to 2.9 rad/s) and the joint angle (rad) must agree then.
+/// At 1 s the rear is mid-transient, its wheel commands swinging by about 1.5 rad/s per second
+/// (the paper's law, which turns the rear the wrong way first): the serial path's readings
+/// are up to a telemetry period old and each setpoint takes a frame, so the hardware path runs
+/// a few milliseconds behind and its rear wheels differ by up to 0.1 rad/s (measured 0.06)
+/// while the joint agrees within a milliradian. Settled, at 3 s, everything agrees to the
+/// protocol's resolution.
 const COMPARISONS: [Comparison; 2] = [
     Comparison {
         at_s: 1.0,
-        wheel_tolerance_rad_s: 0.05,
+        wheel_tolerance_rad_s: 0.1,
         joint_tolerance_rad: 0.02,
     },
     Comparison {

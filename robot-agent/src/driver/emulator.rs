@@ -272,7 +272,7 @@ impl Emulator {
         if let Some(t) = self.thread.take()
             && t.join().is_err()
         {
-            eprintln!("mcu-emulator thread panicked");
+            tracing::error!("mcu-emulator thread panicked");
         }
     }
 }

@@ -436,7 +436,7 @@ impl SerialDrive {
             Err(e) => {
                 shared.stop.store(true, Ordering::Release);
                 if receiver.join().is_err() {
-                    eprintln!("serial-rx thread panicked");
+                    tracing::error!("serial-rx thread panicked");
                 }
                 return Err(SerialError::Thread(e));
             }
@@ -615,7 +615,7 @@ impl Drop for SerialDrive {
             if let Some(t) = thread
                 && t.join().is_err()
             {
-                eprintln!("{name} thread panicked");
+                tracing::error!("{name} thread panicked");
             }
         }
     }

@@ -17,6 +17,7 @@ mod sessions;
 mod socket;
 mod telemetry;
 pub mod teleop;
+pub mod trace;
 
 pub use command::{
     ClampedCmd, CmdAccepted, EstopAnswer, GainsAccepted, LeaseReleased, MarkMade, Preview,
@@ -154,7 +155,7 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
 }
 
 /// The layers every router of the server has, innermost first: the body limit and timeout,
-/// JSON errors, and the guard.
+/// JSON errors, the guard, and the request trace ([`trace`]).
 fn finish(router: Router<AppState>, state: AppState) -> Router {
     router
         .layer(DefaultBodyLimit::max(body::BODY_LIMIT_BYTES))
@@ -166,6 +167,7 @@ fn finish(router: Router<AppState>, state: AppState) -> Router {
             state.guard.clone(),
             guard::check,
         ))
+        .layer(trace::layer())
         .with_state(state)
 }
 

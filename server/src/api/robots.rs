@@ -178,7 +178,7 @@ pub(super) async fn robot_info(
                 state.fleet.set_info(info.clone());
                 return Ok(Json(info));
             }
-            Err(e) => eprintln!("fleet: {e}"),
+            Err(e) => tracing::warn!("fleet: {e}"),
         }
     }
     entry

@@ -206,7 +206,7 @@ pub(super) async fn session_mcap(
         .flatten()
         .ok_or_else(|| ApiError::UnknownSession(shown(&session_id)))?;
     let file = tokio::fs::File::open(&info.path).await.map_err(|e| {
-        eprintln!(
+        tracing::warn!(
             "sessions: {} is indexed but {} cannot be opened: {e}",
             info.id,
             info.path.display()

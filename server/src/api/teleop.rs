@@ -465,7 +465,7 @@ impl Teleop {
         }
         self.drove_last = false;
         if let Err(e) = self.commander.zero(&self.robot, Source::Teleop).await {
-            eprintln!(
+            tracing::warn!(
                 "teleop: cannot send {} its stop ({e}); its watchdog stops it within its watchdog time",
                 self.robot
             );

@@ -193,7 +193,7 @@ impl Writer {
                 // The first few, then one in a thousand: a misbehaving client must not flood
                 // the log.
                 if n <= 5 || n.is_multiple_of(1000) {
-                    eprintln!("recorder: ignoring {topic} of {robot} ({n} so far): {why}");
+                    tracing::warn!(robot = %robot, "recorder: ignoring {topic} of {robot} ({n} so far): {why}");
                 }
                 return;
             }
@@ -224,14 +224,23 @@ impl Writer {
                 RecorderStats::count(&self.stats().write_errors);
                 self.stats()
                     .fail(robot, at_ns, &format!("writing its file failed: {e}"));
-                eprintln!("recorder: writing the session of {robot} failed, closing it: {e}");
+                let session = self
+                    .open
+                    .get(robot)
+                    .map(|o| o.id.to_string())
+                    .unwrap_or_default();
+                tracing::error!(
+                    robot = %robot,
+                    session = %session,
+                    "recorder: writing the session of {robot} failed, closing it: {e}"
+                );
                 self.close(robot, at_ns, "write error");
                 self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
             }
             // Validated before writing, so this is a bug in the check, not in the input.
             Err(e) => {
                 RecorderStats::count(&self.stats().bad_payloads);
-                eprintln!("recorder: message of {robot} not written: {e}");
+                tracing::warn!(robot = %robot, "recorder: message of {robot} not written: {e}");
             }
         }
     }
@@ -291,7 +300,7 @@ impl Writer {
             Err(e) => {
                 RecorderStats::count(&self.stats().write_errors);
                 self.stats().fail(robot, at_ns, &e.to_string());
-                eprintln!("recorder: cannot start a session of {robot}: {e}");
+                tracing::error!(robot = %robot, "recorder: cannot start a session of {robot}: {e}");
                 self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
                 None
             }
@@ -571,8 +580,8 @@ impl Writer {
             .and_then(|file| file.sync_all().map_err(|e| LogError::Mcap(e.into())));
         if let Err(e) = finished {
             RecorderStats::count(&self.stats().write_errors);
-            eprintln!(
-                "recorder: session {} of {robot} could not be finished: {e}",
+            tracing::warn!(
+                robot = %robot, "recorder: session {} of {robot} could not be finished: {e}",
                 open.id
             );
         }
