@@ -41,6 +41,7 @@ pub mod message;
 pub mod path;
 pub mod schema;
 pub mod state;
+pub mod track;
 
 pub use command::{CmdRequest, DriveCommand, EstopRequest, Gains, PreviewRequest, Source};
 pub use event::{Event, EventKind, EventPose, MarkRequest, MissionStart};

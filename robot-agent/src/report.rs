@@ -3,7 +3,6 @@
 
 use crate::figure::{Inset, PathFigure, Trace};
 use crate::sim::{Run, Sample, Scenario};
-use std::fmt::Write as _;
 use std::fs::{self, File};
 use std::io;
 use std::path::Path;
@@ -36,110 +35,64 @@ pub fn write_metrics(run: &Run, path: &Path) -> io::Result<()> {
     fs::write(path, text + "\n")
 }
 
-/// `track.csv`, written as the run goes: one row every `every` control ticks with time, every
-/// module's pose, every joint's angle and target, the commands, and the rear's cross-track
-/// error and lateral slip.
+/// `track.csv` ([`proto::track`], the layout `msmr-server log report` writes too), written
+/// as the run goes: one row every `every` control ticks, each the state the run's `run.mcap`
+/// would hold for that tick, with the simulator's own columns after the standard ones: the
+/// scenario's request (`request_v_m_s`, `request_omega_rad_s`), the rear's cross-track error
+/// (`rear_xtrack_m`) and lateral slip speed (`rear_lateral_slip_m_s`).
 pub struct TrackCsv {
-    out: csv::Writer<File>,
+    out: proto::track::TrackCsv<File>,
+    robot: proto::RobotId,
+    start_ns: u64,
     every: usize,
     tick: usize,
-    field: String,
 }
 
-/// Bytes the CSV writer gathers before it writes to the file.
-const CSV_BUFFER_BYTES: usize = 1 << 20;
+/// The simulator's columns after the standard ones.
+const SIM_COLUMNS: [&str; 4] = [
+    "request_v_m_s",
+    "request_omega_rad_s",
+    "rear_xtrack_m",
+    "rear_lateral_slip_m_s",
+];
 
 impl TrackCsv {
-    /// Creates the file with its header for a chain of `modules`, keeping one tick in `every`.
-    pub fn create(path: &Path, modules: usize, every: usize) -> io::Result<Self> {
-        let file = File::create(path)?;
-        let mut out = csv::WriterBuilder::new()
-            .buffer_capacity(CSV_BUFFER_BYTES)
-            .from_writer(file);
-        let mut header = vec!["t_s".to_string()];
-        for i in 0..modules {
-            header.extend([
-                format!("x{i}_m"),
-                format!("y{i}_m"),
-                format!("theta{i}_rad"),
-            ]);
-        }
-        for j in 0..modules - 1 {
-            header.extend([format!("joint{j}_rad"), format!("desired{j}_rad")]);
-        }
-        header.extend(
-            [
-                "request_v_m_s",
-                "request_omega_rad_s",
-                "cmd_v_m_s",
-                "cmd_omega_rad_s",
-            ]
-            .map(String::from),
-        );
-        for i in 0..modules {
-            header.extend([
-                format!("wheel{i}_right_cmd_rad_s"),
-                format!("wheel{i}_left_cmd_rad_s"),
-            ]);
-        }
-        header.extend(["rear_xtrack_m", "rear_lateral_slip_m_s"].map(String::from));
-        out.write_record(&header).map_err(io::Error::other)?;
+    /// Creates the file, keeping one tick in `every`; times count from simulated time 0.
+    pub fn create(path: &Path, every: usize) -> io::Result<Self> {
+        let robot = proto::RobotId::new(crate::sim_log::SIM_ROBOT_ID).map_err(io::Error::other)?;
+        // Stamps are simulated nanoseconds; any origin works, since times count from it.
+        let start_ns = 0;
         Ok(Self {
-            out,
+            out: proto::track::TrackCsv::new(File::create(path)?, Some(start_ns), &SIM_COLUMNS),
+            robot,
+            start_ns,
             every: every.max(1),
             tick: 0,
-            field: String::with_capacity(32),
         })
-    }
-
-    /// Writes one field with `decimals` decimals, formatted without allocating.
-    fn number(&mut self, value: f64, decimals: usize) -> io::Result<()> {
-        self.field.clear();
-        let _ = write!(self.field, "{value:.decimals$}");
-        self.out
-            .write_field(self.field.as_bytes())
-            .map_err(io::Error::other)
     }
 
     /// Records a tick (every `every`-th one becomes a row, the first included).
     pub fn record(&mut self, x: &Sample) -> io::Result<()> {
         let keep = self.tick.is_multiple_of(self.every);
+        let seq = self.tick as u64;
         self.tick += 1;
         if !keep {
             return Ok(());
         }
-        self.number(x.t_s, 4)?;
-        for &(px, py, th) in x.poses() {
-            for v in [px, py, th] {
-                self.number(v, 6)?;
-            }
-        }
-        for (&a, &d) in x.joints_rad().iter().zip(x.desired_rad()) {
-            self.number(a, 6)?;
-            self.number(d, 6)?;
-        }
-        for v in [
-            x.request.v_m_s,
-            x.request.omega_rad_s,
-            x.cmd.v_m_s,
-            x.cmd.omega_rad_s,
-        ] {
-            self.number(v, 6)?;
-        }
-        for wc in x.wheel_cmd() {
-            self.number(wc.right, 5)?;
-            self.number(wc.left, 5)?;
-        }
-        self.number(x.rear_xtrack_m, 6)?;
-        self.number(x.rear_lateral_slip_m_s(), 6)?;
-        self.out
-            .write_record(None::<&[u8]>)
-            .map_err(io::Error::other)
+        let stamp = self.start_ns + (x.t_s * 1e9).round() as u64;
+        let state = crate::sim_log::robot_state(&self.robot, seq, stamp, x, None);
+        let extra = [
+            Some(x.request.v_m_s),
+            Some(x.request.omega_rad_s),
+            Some(x.rear_xtrack_m),
+            Some(x.rear_lateral_slip_m_s()),
+        ];
+        self.out.row(&state, &extra).map(|_| ())
     }
 
     /// Flushes the last rows.
-    pub fn finish(mut self) -> io::Result<()> {
-        self.out.flush()
+    pub fn finish(self) -> io::Result<()> {
+        self.out.finish().map(|_| ())
     }
 }
 

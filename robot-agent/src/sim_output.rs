@@ -151,8 +151,7 @@ fn open(
     let mut files = Vec::new();
     if outputs.wants(Output::Track) {
         let path = dir.join("track.csv");
-        let modules = scenario.params.modules;
-        let csv = TrackCsv::create(&path, modules, outputs.track_every)
+        let csv = TrackCsv::create(&path, outputs.track_every)
             .map_err(|source| OutputError::Io { path, source })?;
         files.push(File::Track(csv));
     }

@@ -9,6 +9,7 @@
 
 use crate::recorder::index::utc_stamp;
 use proto::log::{self, FileRecord, ReadEnd};
+use proto::track::TrackCsv;
 use proto::{DriveCommand, Event, Message, RobotState};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -507,7 +508,10 @@ fn export(
     let mut written = 0u64;
     let mut failure: Option<std::io::Error> = None;
     let mut chosen: Option<String> = topic.map(str::to_owned);
-    let mut csv = CsvTrack::default();
+    let mut sink = match format {
+        ExportFormat::Jsonl => Sink::Jsonl(out),
+        ExportFormat::Csv => Sink::Csv(Box::new(TrackCsv::new(out, None, &[]))),
+    };
     visit(file, |record| {
         let FileRecord::Message {
             topic,
@@ -533,10 +537,10 @@ fn export(
         if !wanted {
             return;
         }
-        let result = match format {
-            ExportFormat::Jsonl => jsonl_line(out, log_time_ns, publish_time_ns, data),
-            ExportFormat::Csv => match RobotState::from_json(data) {
-                Ok(state) => csv.row(out, &state),
+        let result = match &mut sink {
+            Sink::Jsonl(out) => jsonl_line(*out, log_time_ns, publish_time_ns, data),
+            Sink::Csv(track) => match RobotState::from_json(data) {
+                Ok(state) => track.row(&state, &[]).map(|_| ()),
                 // Not a state: nothing a state CSV can hold.
                 Err(_) => Ok(()),
             },
@@ -546,6 +550,11 @@ fn export(
             Err(e) => failure = Some(e),
         }
     })?;
+    if let Sink::Csv(track) = sink
+        && let Err(e) = track.finish()
+    {
+        failure.get_or_insert(e);
+    }
     if let Some(e) = failure {
         return Err(LogToolError::Io {
             path: "output".into(),
@@ -584,53 +593,10 @@ fn jsonl_line(
     }
 }
 
-/// States as CSV rows, columns fixed by the first state's chain length (rows of another length
-/// are skipped): `t_s` from the first state's stamp, `seq`, `mode`, each module's pose, each
-/// joint's angle, and the command in force.
-#[derive(Debug, Default)]
-struct CsvTrack {
-    columns: Option<(usize, usize, u64)>,
-}
-
-impl CsvTrack {
-    fn row(&mut self, out: &mut dyn Write, state: &RobotState) -> std::io::Result<()> {
-        let (modules, joints, t0_ns) = match self.columns {
-            Some(c) => c,
-            None => {
-                let c = (state.modules.len(), state.joints.len(), state.stamp_ns);
-                let mut header = vec!["t_s".to_owned(), "seq".into(), "mode".into()];
-                for i in 0..c.0 {
-                    header.extend([
-                        format!("x{i}_m"),
-                        format!("y{i}_m"),
-                        format!("theta{i}_rad"),
-                    ]);
-                }
-                header.extend((0..c.1).map(|i| format!("joint{i}_rad")));
-                header.extend(["cmd_v_m_s".to_owned(), "cmd_omega_rad_s".into()]);
-                writeln!(out, "{}", header.join(","))?;
-                self.columns = Some(c);
-                c
-            }
-        };
-        if state.modules.len() != modules || state.joints.len() != joints {
-            return Ok(());
-        }
-        let mut row = format!(
-            "{:.6},{},{}",
-            state.stamp_ns.saturating_sub(t0_ns) as f64 * 1e-9,
-            state.seq,
-            state.mode
-        );
-        for m in &state.modules {
-            row.push_str(&format!(",{},{},{}", m.x, m.y, m.theta));
-        }
-        for j in &state.joints {
-            row.push_str(&format!(",{}", j.angle));
-        }
-        row.push_str(&format!(",{},{}", state.cmd.v, state.cmd.omega));
-        writeln!(out, "{row}")
-    }
+/// Where `export` writes: JSON lines, or the states as `track.csv` ([`proto::track`]).
+enum Sink<'a> {
+    Jsonl(&'a mut dyn Write),
+    Csv(Box<TrackCsv<&'a mut dyn Write>>),
 }
 
 #[cfg(test)]
@@ -788,14 +754,21 @@ mod tests {
             out: None,
         });
         let mut rows = csv.lines();
-        assert_eq!(
-            rows.next(),
-            Some(
-                "t_s,seq,mode,x0_m,y0_m,theta0_rad,x1_m,y1_m,theta1_rad,joint0_rad,cmd_v_m_s,cmd_omega_rad_s"
-            )
+        // The contract's columns first, in its order; the added ones after them.
+        let header = rows.next().expect("header");
+        assert!(
+            header.starts_with(
+                "t_s,seq,mode,x0_m,y0_m,theta0_rad,x1_m,y1_m,theta1_rad,joint0_rad,cmd_v_m_s,\
+                 cmd_omega_rad_s,desired0_rad,"
+            ),
+            "{header}"
         );
         let last = rows.last().expect("rows");
-        assert!(last.starts_with("1.000000,50,api,1,0,0,0.742"), "{last}");
+        assert!(
+            last.starts_with("1.000000,50,api,1.000000,0.000000,0.000000,0.742"),
+            "{last}"
+        );
+        assert_eq!(last.split(',').count(), header.split(',').count());
         let mut sink = Vec::new();
         let none = run(
             &LogCommand::Export {

@@ -56,8 +56,17 @@ pub async fn start(sim_robots: usize) -> Result<TestServer> {
     start_inner(config, Some(data_dir)).await
 }
 
-/// A server of `config` as it is (its `data_dir` is the caller's).
-pub async fn start_with(config: ServerConfig) -> Result<TestServer> {
+/// A server of `config` as it is: its `data_dir` is the caller's, unless it is the default
+/// (`./msmr-data`), which a test never shares with others: then a fresh temporary directory.
+/// (Test processes run side by side; one server starting in a directory where another is
+/// recording takes that one's open files for a crashed server's, and each keeps indexing the
+/// files all the others left behind.)
+pub async fn start_with(mut config: ServerConfig) -> Result<TestServer> {
+    if config.data_dir == ServerConfig::default().data_dir {
+        let data_dir = tempfile::tempdir()?;
+        config.data_dir = data_dir.path().to_path_buf();
+        return start_inner(config, Some(data_dir)).await;
+    }
     start_inner(config, None).await
 }
 
