@@ -82,18 +82,15 @@ pub fn spawn_sim_agent(id: &str, zenoh: &[&str]) -> anyhow::Result<ChildGuard> {
     ChildGuard::spawn(&binary("robot-agent")?, &args)
 }
 
-/// A Zenoh configuration for a test client: peer mode, no multicast scouting, connected to
-/// `endpoint` only.
+/// A Zenoh configuration for a test client, built as the binaries build theirs
+/// (`robot_agent::link::zenoh_config`): peer mode, listening nowhere, no multicast scouting,
+/// connected to `endpoint` only.
 pub fn zenoh_client_config(endpoint: &str) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v)
-            .map_err(|e| anyhow::anyhow!("{k}: {e}"))
+    let settings = robot_agent::config::ZenohSettings {
+        connect: vec![endpoint.to_string()],
+        ..robot_agent::config::ZenohSettings::default()
     };
-    set(&mut c, "mode", "\"peer\"")?;
-    set(&mut c, "connect/endpoints", &format!("[\"{endpoint}\"]"))?;
-    set(&mut c, "scouting/multicast/enabled", "false")?;
-    Ok(c)
+    Ok(robot_agent::link::zenoh_config(&settings)?)
 }
 
 /// Warnings of `pymcap-cli doctor` that do not fail a file: `CHUNK_COMPRESSION_INEFFICIENT`

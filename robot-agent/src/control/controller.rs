@@ -216,6 +216,25 @@ impl Controller {
         &self.output
     }
 
+    /// A chain told to stand still stands still: every wheel at zero. No law may steer a
+    /// follower in place to correct its joint while the front stands (that only scrubs the
+    /// wheels on the hull and pushes the front along); the integrators hold, and each joint's
+    /// error is reported against the last desired angle.
+    fn stand_still(&mut self, reading: &Reading) -> &ControlOutput {
+        self.output.wheels = [WheelPair::default(); MAX_MODULES];
+        for k in 0..self.output.modules - 1 {
+            let joint = reading.joint_rad.get(k).copied().unwrap_or(0.0);
+            let desired = self.output.joints[k].desired_rad;
+            self.output.joints[k] = FollowerOutput {
+                desired_rad: desired,
+                error_rad: joint - desired,
+                ..FollowerOutput::default()
+            };
+            self.followers[k].previous_turn_rate_rad_s = 0.0;
+        }
+        &self.output
+    }
+
     /// Updates the odometry from a reading without commanding anything (while halted).
     pub fn observe(&mut self, reading: &Reading, dt_s: f64) {
         self.update_odometry(reading, dt_s);
@@ -243,6 +262,12 @@ impl Controller {
             self.shaper = ShaperState { cmd: clamped };
             clamped
         };
+        if cmd == Twist::default() {
+            // Before the leader's guard: standing, nothing drives the joint, so it has nothing
+            // to guard against.
+            self.output.cmd = cmd;
+            return self.stand_still(reading);
+        }
         let g = self.params.geometry;
         // The front module leads joint 0: near that joint's stop, the operator's turn may not
         // drive it further than the guard allows (whatever the follower can do, e.g. when
@@ -369,5 +394,55 @@ fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
     WheelPair {
         right: w.right.clamp(-max, max),
         left: w.left.clamp(-max, max),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{self, PlantKind};
+
+    #[test]
+    fn told_to_stand_still_no_module_moves_even_with_the_joint_bent() {
+        let params = Params::default();
+        let dt = params.control_period_s();
+        for law in [Law::Paper, Law::Feedforward, Law::Path] {
+            let strategy = Strategy {
+                law,
+                ..Strategy::default()
+            };
+            let mut c = Controller::new(&params, strategy, Isometry2::identity(), 0.0)
+                .expect("valid parameters");
+            let mut robot = plant::build(PlantKind::Dynamic, &params, 0.0);
+            // Into a tight turn, then stop dead while the joint is bent.
+            for _ in 0..300 {
+                let out = c.step(Twist::new(0.1, 0.25), robot.reading(), dt);
+                robot.step(out.wheels(), dt).expect("steps");
+            }
+            let bent = robot.reading().joint_rad[0];
+            assert!(bent.abs() > 0.05, "{law:?}: joint {bent}");
+            let stopped_at = robot.truth().expect("truth").poses[0].translation.vector;
+            for _ in 0..500 {
+                let out = c.step(Twist::default(), robot.reading(), dt);
+                assert!(
+                    out.wheels().iter().all(|w| *w == WheelPair::default()),
+                    "{law:?}: {:?}",
+                    out.wheels()
+                );
+                robot.step(out.wheels(), dt).expect("steps");
+            }
+            let truth = robot.truth().expect("truth");
+            // The wheels' lag and the chain coast a few millimetres, then nothing moves.
+            let drift = (truth.poses[0].translation.vector - stopped_at).norm();
+            assert!(drift < 0.01, "{law:?}: the front moved {drift} m");
+            assert!(
+                truth
+                    .twists
+                    .iter()
+                    .all(|t| t.v_m_s.abs() < 1e-3 && t.omega_rad_s.abs() < 1e-3),
+                "{law:?}: {:?}",
+                truth.twists
+            );
+        }
     }
 }
