@@ -358,13 +358,13 @@ pub async fn serve(
             () = shutdown.cancelled() => break,
             sample = cmd_sub.recv() => {
                 let Some(sample) = sample else { break };
-                let (received_ns, received_at) = (now_ns(), std::time::Instant::now());
+                let (received_ns, received_monotonic_ns) = (now_ns(), proto::clock::monotonic_ns());
                 match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(cmd) => {
                         let source = cmd.source;
                         let input = Input::Command {
                             cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
-                            source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns, received_at,
+                            source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns, received_monotonic_ns,
                         };
                         if control.send(input) { stats.commands += 1; }
                     }

@@ -7,8 +7,17 @@
 //! [`Snapshot`] into a triple buffer (the reader always gets the newest, nobody waits) and
 //! [`LoopEvent`]s into a second bounded channel. Nothing in a tick allocates, locks or touches
 //! the network.
+//!
+//! The tick itself is [`LoopCore`], which reads time from a [`Clock`]: here the system's, in the
+//! simulator ([`crate::sim`]) and the loop's tests a [`ManualClock`] that moves one period per
+//! tick, so the simulator runs exactly what a robot runs, as fast as the machine allows.
 
+pub mod clock;
+pub mod loop_core;
 pub mod supervisor;
+
+pub use clock::{Clock, ManualClock, Now, SystemClock};
+pub use loop_core::LoopCore;
 
 use crate::control::controller::{Controller, Strategy};
 use crate::control::kinematics::{Twist, WheelPair};
@@ -37,9 +46,6 @@ struct Inboxes {
     inputs: Receiver<(u64, Input)>,
     estops: Receiver<(u64, bool)>,
 }
-
-/// Joint readings beyond the range by more than this are implausible, rad.
-const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
 
 /// Puts the calling thread under SCHED_FIFO at a middle priority (leaving room above for the
 /// kernel's own real-time threads); `false` if the system does not allow it.
@@ -77,9 +83,9 @@ pub enum Input {
         sent_ns: Option<u64>,
         /// When the agent received it, ns since the Unix epoch (for `last_cmd`).
         received_ns: u64,
-        /// When the agent received it on the monotonic clock: the watchdog's time, which a
-        /// step of the system clock cannot stretch.
-        received_at: Instant,
+        /// When the agent received it on the loop's monotonic clock ([`Now::monotonic_ns`]):
+        /// the watchdog's time, which a step of the system clock cannot stretch.
+        received_monotonic_ns: u64,
     },
     /// Engage (`true`) or release an e-stop.
     Estop(bool),
@@ -303,12 +309,14 @@ pub fn spawn(
     // A chain the controller cannot drive is refused before the thread starts.
     let controller = Controller::new(params, strategy, Isometry2::identity(), 0.0)
         .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
-    let mut core = LoopCore::new(params, controller, drive, inputs_dropped.clone());
+    let core = LoopCore::new(params, controller, drive, SystemClock);
+    let period = Duration::from_secs_f64(params.control_period_s());
+    let mut runner = Runner::new(core, period, inputs_dropped.clone());
     let stop_flag = stop.clone();
     let thread = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
-            core.run(
+            runner.run(
                 &Inboxes {
                     inputs: inbox,
                     estops: estop_inbox,
@@ -330,52 +338,66 @@ pub fn spawn(
     })
 }
 
-/// The loop's state, owned by its thread.
-struct LoopCore {
-    params: Params,
-    controller: Controller,
-    supervisor: Supervisor,
-    drive: Box<dyn Drive>,
-    pending: Option<AppliedCmd>,
-    last_cmd: Option<AppliedCmd>,
-    snapshot: Snapshot,
+/// The real-time side of a running loop, owned by its thread: deadlines, timing statistics and
+/// the hand-offs around the [`LoopCore`].
+struct Runner {
+    core: LoopCore<SystemClock>,
+    period: Duration,
     lateness: hdrhistogram::Histogram<u64>,
     inputs_dropped: Arc<AtomicU64>,
-    zero: [WheelPair; MAX_MODULES],
-    sensor_fault: Option<FaultReason>,
-    drive_failed: bool,
-    /// The origin of the supervisor's monotonic time.
-    epoch: Instant,
 }
 
-impl LoopCore {
-    fn new(
-        params: &Params,
-        controller: Controller,
-        drive: Box<dyn Drive>,
-        inputs_dropped: Arc<AtomicU64>,
-    ) -> Self {
-        let watchdog_ns = params.limits.watchdog_ms * 1_000_000;
+/// Inputs handed over before one tick, e-stops and the rest merged back into hand-off order (a
+/// command that came before a release must not resume the robot after it).
+struct Merged<'a> {
+    estops: heapless::Deque<(u64, bool), ESTOP_CAPACITY>,
+    inputs: &'a Receiver<(u64, Input)>,
+    next: Option<(u64, Input)>,
+}
+
+impl<'a> Merged<'a> {
+    fn drain(inbox: &'a Inboxes) -> Self {
+        let mut estops = heapless::Deque::new();
+        while let Ok(estop) = inbox.estops.try_recv() {
+            // The channel holds at most ESTOP_CAPACITY, so there is always room.
+            let _ = estops.push_back(estop);
+        }
+        Self {
+            estops,
+            inputs: &inbox.inputs,
+            next: None,
+        }
+    }
+}
+
+impl Iterator for Merged<'_> {
+    type Item = Input;
+
+    fn next(&mut self) -> Option<Input> {
+        if self.next.is_none() {
+            self.next = self.inputs.try_recv().ok();
+        }
+        match (self.estops.front(), self.next) {
+            (Some(&(e, _)), Some((o, _))) if e < o => {
+                self.estops.pop_front().map(|(_, engage)| Input::Estop(engage))
+            }
+            (_, Some(_)) => self.next.take().map(|(_, input)| input),
+            (Some(_), None) => self.estops.pop_front().map(|(_, engage)| Input::Estop(engage)),
+            (None, None) => None,
+        }
+    }
+}
+
+impl Runner {
+    fn new(core: LoopCore<SystemClock>, period: Duration, inputs_dropped: Arc<AtomicU64>) -> Self {
         // 1 ns to 10 s at 3 significant digits: constant bounds that hdrhistogram accepts.
         let lateness = hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
             .expect("constant histogram bounds are valid");
         Self {
-            params: params.clone(),
-            controller,
-            supervisor: Supervisor::new(watchdog_ns),
-            drive,
-            pending: None,
-            last_cmd: None,
-            snapshot: Snapshot {
-                modules: params.modules,
-                ..Snapshot::default()
-            },
+            core,
+            period,
             lateness,
             inputs_dropped,
-            zero: [WheelPair::default(); MAX_MODULES],
-            sensor_fault: None,
-            drive_failed: false,
-            epoch: Instant::now(),
         }
     }
 
@@ -386,12 +408,15 @@ impl LoopCore {
         events: &SyncSender<LoopEvent>,
         stop: &AtomicBool,
     ) {
-        self.snapshot.stats.realtime = make_realtime();
-        let period = Duration::from_secs_f64(self.params.control_period_s());
+        self.core.snapshot_mut().stats.realtime = make_realtime();
+        let period = self.period;
         let mut deadline = Instant::now() + period;
         while !stop.load(Ordering::Acquire) {
-            self.tick(inbox, events);
-            snapshots.write(self.snapshot);
+            // Events are best effort: a full channel never stalls the loop.
+            self.core.tick(Merged::drain(inbox), |event| {
+                let _ = events.try_send(event);
+            });
+            snapshots.write(*self.core.snapshot());
             // Absolute deadlines: the next tick is due one period after the last deadline, not
             // one period after now, so the loop does not drift.
             // Sleep to just before the deadline, then spin: the kernel's timer slack and the
@@ -409,22 +434,18 @@ impl LoopCore {
             let late = woke.saturating_duration_since(deadline);
             let _ = self.lateness.record(late.as_nanos().max(1) as u64);
             deadline += period;
+            let stats = &mut self.core.snapshot_mut().stats;
             if woke > deadline {
-                self.snapshot.stats.overruns += 1;
+                stats.overruns += 1;
                 deadline = woke + period;
             }
-            self.snapshot.stats.ticks += 1;
-            if self.snapshot.stats.ticks.is_multiple_of(100) {
+            stats.ticks += 1;
+            if stats.ticks.is_multiple_of(100) {
                 self.update_stats();
             }
         }
         // Shutdown: zero wheel speed before the thread ends.
-        let n = self.params.modules;
-        if self
-            .drive
-            .step(&self.zero[..n], self.params.control_period_s())
-            .is_err()
-        {
+        if !self.core.stop_wheels() {
             tracing::error!(
                 "control loop: the drive refused the final zero command; the motor controller's watchdog \
              (100 ms without setpoints) must stop the wheels: check the robot"
@@ -433,207 +454,10 @@ impl LoopCore {
     }
 
     fn update_stats(&mut self) {
-        let s = &mut self.snapshot.stats;
+        let s = &mut self.core.snapshot_mut().stats;
         s.lateness_p50_ns = self.lateness.value_at_quantile(0.5);
         s.lateness_p99_ns = self.lateness.value_at_quantile(0.99);
         s.lateness_max_ns = self.lateness.max();
         s.inputs_dropped = self.inputs_dropped.load(Ordering::Relaxed);
-    }
-
-    /// `at` in ns since the loop started, on the monotonic clock (0 for earlier instants).
-    fn monotonic_ns(&self, at: Instant) -> u64 {
-        u64::try_from(at.saturating_duration_since(self.epoch).as_nanos()).unwrap_or(u64::MAX)
-    }
-
-    fn emit(events: &SyncSender<LoopEvent>, event: LoopEvent) {
-        // Events are best effort: a full channel never stalls the loop.
-        let _ = events.try_send(event);
-    }
-
-    fn tick(&mut self, inbox: &Inboxes, events: &SyncSender<LoopEvent>) {
-        let now = now_ns();
-        // E-stops and other inputs, merged in the order they were handed over.
-        let mut estops: heapless::Deque<(u64, bool), ESTOP_CAPACITY> = heapless::Deque::new();
-        while let Ok(estop) = inbox.estops.try_recv() {
-            // The channel holds at most ESTOP_CAPACITY, so there is always room.
-            let _ = estops.push_back(estop);
-        }
-        while let Ok((order, input)) = inbox.inputs.try_recv() {
-            while let Some(&(_, engage)) = estops.front().filter(|(o, _)| *o < order) {
-                self.supervisor.estop(engage);
-                estops.pop_front();
-            }
-            match input {
-                Input::Command {
-                    cmd,
-                    source,
-                    seq,
-                    sent_ns,
-                    received_ns,
-                    received_at,
-                } => {
-                    let at = self.monotonic_ns(received_at);
-                    self.supervisor.command(cmd, source, at);
-                    self.pending = Some(AppliedCmd {
-                        seq,
-                        source,
-                        sent_ns,
-                        received_ns,
-                        applied_ns: 0,
-                    });
-                }
-                // Sent through the e-stop channel by `LoopHandle::send`; kept for completeness.
-                Input::Estop(engage) => self.supervisor.estop(engage),
-                Input::Gains(gains) => {
-                    self.controller.set_gains(gains);
-                    Self::emit(
-                        events,
-                        LoopEvent::Gains {
-                            gains,
-                            stamp_ns: now,
-                        },
-                    );
-                }
-            }
-        }
-        while let Some((_, engage)) = estops.pop_front() {
-            self.supervisor.estop(engage);
-        }
-        let sensor_fault = self.check_sensors();
-        if let Some(reason) = sensor_fault
-            && self.sensor_fault != Some(reason)
-        {
-            Self::emit(
-                events,
-                LoopEvent::Fault {
-                    reason,
-                    stamp_ns: now,
-                },
-            );
-        }
-        self.sensor_fault = sensor_fault;
-        // A drive that failed last tick stays a fault until it steps cleanly again.
-        let fault_present = sensor_fault.is_some() || self.drive_failed;
-        let monotonic_ns = self.monotonic_ns(Instant::now());
-        /// Wheel speed below which a wheel is at rest, rad/s (an encoder's noise floor).
-        const AT_REST_RAD_S: f64 = 1e-3;
-        if self
-            .drive
-            .reading()
-            .wheel_rad_s
-            .iter()
-            .all(|w| w.right.abs() < AT_REST_RAD_S && w.left.abs() < AT_REST_RAD_S)
-        {
-            self.supervisor.standing_still(monotonic_ns);
-        }
-        let (action, notice) = self.supervisor.tick(monotonic_ns, fault_present);
-        if let Some(supervisor::Notice::ModeChanged { from, to }) = notice {
-            Self::emit(
-                events,
-                LoopEvent::Mode {
-                    from,
-                    to,
-                    stamp_ns: now,
-                },
-            );
-        }
-        let dt = self.params.control_period_s();
-        let n = self.params.modules;
-        let wheels: [WheelPair; MAX_MODULES] = match action {
-            supervisor::Action::Drive(cmd) => {
-                if let Some(mut p) = self.pending.take() {
-                    p.applied_ns = now;
-                    self.last_cmd = Some(p);
-                }
-                self.controller.step(cmd, self.drive.reading(), dt).wheels
-            }
-            supervisor::Action::Halt => {
-                self.controller.halt();
-                // An implausible reading would poison the odometry for good: skip it.
-                if sensor_fault.is_none() {
-                    self.controller.observe(self.drive.reading(), dt);
-                }
-                self.zero
-            }
-        };
-        let failed = self.drive.step(&wheels[..n], dt).is_err();
-        if failed && !self.drive_failed {
-            Self::emit(
-                events,
-                LoopEvent::Fault {
-                    reason: FaultReason::Drive,
-                    stamp_ns: now,
-                },
-            );
-        }
-        self.drive_failed = failed;
-        self.fill_snapshot(now, &wheels);
-    }
-
-    /// A fault in the newest reading, if any.
-    fn check_sensors(&self) -> Option<FaultReason> {
-        let r = self.drive.reading();
-        let limit = self.params.limits.joint_max_rad + JOINT_PLAUSIBILITY_MARGIN_RAD;
-        if r.joint_rad
-            .iter()
-            .any(|j| !j.is_finite() || j.abs() > limit)
-        {
-            return Some(FaultReason::JointImplausible);
-        }
-        let wheels_ok = r
-            .wheel_rad_s
-            .iter()
-            .all(|w| w.right.is_finite() && w.left.is_finite());
-        if !wheels_ok || r.yaw_rate_rad_s.iter().any(|w| !w.is_finite()) {
-            return Some(FaultReason::SensorNotFinite);
-        }
-        None
-    }
-
-    fn fill_snapshot(&mut self, now: u64, wheels: &[WheelPair; MAX_MODULES]) {
-        let out = self.controller.output();
-        let n = self.params.modules;
-        let s = &mut self.snapshot;
-        s.seq += 1;
-        s.stamp_ns = now;
-        s.mode = self.supervisor.mode();
-        s.modules = n;
-        s.cmd = if matches!(s.mode, Mode::Teleop | Mode::Api) {
-            out.cmd
-        } else {
-            Twist::default()
-        };
-        s.last_cmd = self.last_cmd;
-        s.wheel_cmd_rad_s = *wheels;
-        let reading = self.drive.reading();
-        for k in 0..n {
-            s.wheel_rad_s[k] = reading.wheel_rad_s.get(k).copied().unwrap_or_default();
-        }
-        match self.drive.truth() {
-            Some(truth) => {
-                for k in 0..n.min(truth.poses.len()) {
-                    s.poses[k] = truth.poses[k];
-                    s.twists[k] = truth.twists[k];
-                }
-            }
-            None => {
-                let g = &self.params.geometry;
-                for k in 0..n {
-                    s.poses[k] = out.poses[k];
-                    let v =
-                        crate::control::kinematics::twist_from_wheels(s.wheel_rad_s[k], g).v_m_s;
-                    s.twists[k] =
-                        Twist::new(v, reading.yaw_rate_rad_s.get(k).copied().unwrap_or(0.0));
-                }
-            }
-        }
-        for j in 0..n - 1 {
-            let f = &out.joints[j];
-            s.joints[j] = JointSnapshot {
-                angle_rad: reading.joint_rad.get(j).copied().unwrap_or(0.0),
-                desired_rad: f.desired_rad,
-                terms: f.terms,
-            };
-        }
     }
 }

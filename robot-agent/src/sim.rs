@@ -6,7 +6,8 @@ use crate::control::kinematics::{Twist, WheelPair};
 use crate::control::pid::PidTerms;
 use crate::metrics::{self, TracedPath};
 use crate::params::{MAX_MODULES, Params};
-use crate::plant::{self, DriveError, PlantKind};
+use crate::plant::{self, PlantKind};
+use crate::runtime::{Clock, FaultReason, Input, LoopCore, LoopEvent, ManualClock, Source};
 use nalgebra::{Isometry2, Point2};
 use serde::Serialize;
 use std::time::Instant;
@@ -64,9 +65,15 @@ pub enum ScenarioError {
     /// The parameters are invalid.
     #[error(transparent)]
     Params(#[from] crate::params::ParamsError),
-    /// The plant refused a setpoint (a bug: the controller clamps everything).
-    #[error(transparent)]
-    Drive(#[from] DriveError),
+    /// The loop's supervisor stopped the chain (the drive failed or a sensor read something
+    /// impossible), as it would have stopped the robot.
+    #[error("the control loop stopped the chain at t = {at_s:.3} s: {reason}")]
+    Stopped {
+        /// Simulated time of the stop, s.
+        at_s: f64,
+        /// Why (a [`FaultReason`]'s sentence).
+        reason: &'static str,
+    },
 }
 
 impl Scenario {
@@ -302,9 +309,12 @@ pub fn run(
     let wall = Instant::now();
     let p = &scenario.params;
     let v = scenario.speed_m_s;
-    let mut drive = plant::build_with_step(scenario.plant, p, v, scenario.plant_step_s);
-    let mut controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v)?;
+    let drive = plant::build_with_step(scenario.plant, p, v, scenario.plant_step_s);
+    let controller = Controller::new(p, scenario.strategy, Isometry2::identity(), v)?;
+    // The robot's own tick (supervisor, shaping, law, drive) on simulated time.
+    let mut core = LoopCore::new(p, controller, drive, ManualClock::default());
     let dt = p.control_period_s();
+    let dt_ns = (dt * 1e9).round() as u64;
     let ticks = (scenario.duration_s() / dt).round() as usize;
     let entry = scenario.turn_entry_s();
     let turn = Twist::new(v, v / scenario.radius_m);
@@ -318,8 +328,31 @@ pub fn run(
         } else {
             turn
         };
-        let out = controller.step(request, drive.reading(), dt);
-        drive.step(out.wheels(), dt)?;
+        // The scenario is an autonomy client commanding every tick, so the watchdog never
+        // trips; anything else that stops the loop ends the run.
+        let now = core.clock().now();
+        let command = Input::Command {
+            cmd: request,
+            source: Source::Api,
+            seq: None,
+            sent_ns: None,
+            received_ns: now.wall_ns,
+            received_monotonic_ns: now.monotonic_ns,
+        };
+        let mut fault = None;
+        core.tick([command], |event| {
+            if let LoopEvent::Fault { reason, .. } = event {
+                fault.get_or_insert(reason);
+            }
+        });
+        if let Some(reason) = fault {
+            return Err(ScenarioError::Stopped {
+                at_s: t,
+                reason: FaultReason::describe(reason),
+            });
+        }
+        core.clock_mut().advance_ns(dt_ns);
+        let (out, drive) = (core.controller().output(), core.drive());
         let (Some(truth), reading) = (drive.truth(), drive.reading()) else {
             return Err(ScenarioError::Invalid(
                 "the simulated plant has no ground truth".into(),

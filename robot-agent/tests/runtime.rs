@@ -1,9 +1,12 @@
-//! The control loop on its own thread, in real time, with a simulated drive.
+//! The control loop on its own thread, in real time, with a simulated drive: the hand-offs
+//! (channels, their order, a flood), the deadlines and a dead thread. What one tick does is
+//! tested on simulated time in `loop_core.rs`.
 
 use robot_agent::control::controller::Strategy;
 use robot_agent::control::kinematics::Twist;
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::{self, PlantKind};
+use proto::clock::monotonic_ns;
 use robot_agent::runtime::{self, Input, LoopEvent, LoopHandle, Mode, Snapshot, Source, now_ns};
 use std::time::{Duration, Instant};
 
@@ -43,61 +46,8 @@ fn command(v: f64, omega: f64, seq: u64) -> Input {
         seq: Some(seq),
         sent_ns: None,
         received_ns: now_ns(),
-        received_at: Instant::now(),
+        received_monotonic_ns: monotonic_ns(),
     }
-}
-
-#[test]
-fn commands_drive_and_silence_trips_the_watchdog() {
-    let mut h = start(100.0);
-    let s = wait_for(&mut h, Duration::from_secs(2), |s| s.seq > 3);
-    assert_eq!(s.mode, Mode::Idle);
-    // Stream commands for half a second: the robot moves and reports the command's seq.
-    let mut last_sent = 0;
-    for seq in 0..25 {
-        assert!(h.send(command(0.1, 0.0, seq)));
-        last_sent = now_ns();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let s = wait_for(&mut h, Duration::from_secs(1), |s| s.twists[0].v_m_s > 0.05);
-    assert_eq!(s.mode, Mode::Teleop);
-    assert!(s.twists[0].v_m_s > 0.05, "{:?}", s.twists[0]);
-    let last = s.last_cmd.expect("a command was applied");
-    assert_eq!(last.seq, Some(24));
-    assert!(
-        last.applied_ns >= last.received_ns && last.applied_ns - last.received_ns <= 20_000_000
-    );
-    // Silence: the watchdog stops the wheels within 250 ms plus a control period (plus the
-    // scheduling slack of a busy machine, which the event's stamp tells apart).
-    let s = wait_for(&mut h, Duration::from_secs(2), |s| s.mode == Mode::Watchdog);
-    assert_eq!(s.mode, Mode::Watchdog);
-    assert!(
-        s.wheel_cmd_rad_s
-            .iter()
-            .all(|w| w.right == 0.0 && w.left == 0.0)
-    );
-    let tripped = h
-        .events
-        .try_iter()
-        .find_map(|e| match e {
-            LoopEvent::Mode {
-                to: Mode::Watchdog,
-                stamp_ns,
-                ..
-            } => Some(stamp_ns),
-            _ => None,
-        })
-        .expect("a watchdog event");
-    let after_ms = (tripped - last_sent) as f64 / 1e6;
-    assert!(
-        (250.0..=250.0 + 10.0 + 50.0).contains(&after_ms),
-        "tripped {after_ms} ms after the last command"
-    );
-    // The next command resumes.
-    h.send(command(0.1, 0.0, 99));
-    let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Teleop);
-    assert_eq!(s.mode, Mode::Teleop);
-    h.shutdown();
 }
 
 #[test]
@@ -131,35 +81,6 @@ fn a_command_handed_over_before_a_release_does_not_resume_the_robot() {
     let later = s.seq + 5;
     let s = wait_for(&mut h, Duration::from_secs(2), |s| s.seq >= later);
     assert_eq!(s.mode, Mode::Idle);
-}
-
-#[test]
-fn estop_latches_over_streaming_commands_until_released() {
-    let mut h = start(100.0);
-    h.send(command(0.1, 0.0, 0));
-    wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Teleop);
-    h.send(Input::Estop(true));
-    for seq in 1..20 {
-        h.send(command(0.1, 0.0, seq));
-        std::thread::sleep(Duration::from_millis(10));
-        let s = *h.snapshots.read();
-        if s.seq > 0 && s.mode != Mode::Teleop {
-            assert_eq!(s.mode, Mode::Estop);
-            assert!(
-                s.wheel_cmd_rad_s
-                    .iter()
-                    .all(|w| w.right == 0.0 && w.left == 0.0)
-            );
-        }
-    }
-    let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Estop);
-    assert_eq!(s.mode, Mode::Estop);
-    h.send(Input::Estop(false));
-    let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode != Mode::Estop);
-    assert_eq!(s.mode, Mode::Idle, "release does not resume an old command");
-    h.send(command(0.1, 0.0, 50));
-    let s = wait_for(&mut h, Duration::from_secs(1), |s| s.mode == Mode::Teleop);
-    assert_eq!(s.mode, Mode::Teleop);
 }
 
 #[test]
