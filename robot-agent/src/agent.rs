@@ -92,3 +92,31 @@ pub async fn run_on(
     .instrument(span)
     .await?)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn limits_from_the_reported_info_clamp_as_the_agent_does() {
+        let config = crate::config::AgentConfig::default();
+        let robot = proto::RobotId::new("r").expect("id");
+        let mut info = robot_info(&config, &robot);
+        let own = crate::control::shaping::ShapingLimits::from_params(&config.robot);
+        let reported = crate::control::shaping::ShapingLimits::from_info(&info);
+        for (v, omega) in [(0.1, 2.0), (-0.5, -3.0), (0.28, 0.5), (0.02, -0.01)] {
+            assert_eq!(
+                crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(v, omega), &own),
+                crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(v, omega), &reported)
+            );
+        }
+        // An agent that reports neither optional limit: the full joint range, no wheel budget,
+        // so the clamp is looser than the agent's but still bounded.
+        info.limits.curvature_max = None;
+        info.limits.wheel_speed_max = None;
+        let old = crate::control::shaping::ShapingLimits::from_info(&info);
+        let loose = crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(0.1, 9.0), &old);
+        assert!(loose.omega_rad_s > crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(0.1, 9.0), &own).omega_rad_s);
+        assert!(loose.omega_rad_s < 9.0);
+    }
+}

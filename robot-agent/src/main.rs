@@ -210,7 +210,7 @@ struct RunArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     #[command(flatten)]
-    zenoh: robot_agent::config::ZenohFlags,
+    zenoh: bus::ZenohFlags,
     /// Key-expression prefix [default: msmr].
     #[arg(long)]
     prefix: Option<String>,
@@ -560,15 +560,15 @@ fn run_agent(args: RunArgs) -> Result<()> {
         .enable_all()
         .build()?;
     runtime.block_on(async move {
-        let zenoh_config = robot_agent::link::zenoh_config(&config.zenoh)?;
-        let zenoh_said = robot_agent::link::describe(&zenoh_config);
+        let zenoh_config = bus::zenoh_config(&config.zenoh)?;
+        let zenoh_said = bus::describe(&zenoh_config);
         let session = zenoh::open(zenoh_config)
             .await
             .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
         let shutdown = tokio_util::sync::CancellationToken::new();
         let signal = shutdown.clone();
         tokio::spawn(async move {
-            robot_agent::shutdown::signal("robot-agent").await;
+            bus::shutdown::signal("robot-agent").await;
             signal.cancel();
         });
         tracing::info!(
@@ -643,7 +643,7 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
     runtime.block_on(async {
         let mut check = tokio::time::interval(Duration::from_millis(100));
         tokio::select! {
-            () = robot_agent::shutdown::signal("robot-agent") => {}
+            () = bus::shutdown::signal("robot-agent") => {}
             () = async {
                 while emulator.is_running() {
                     check.tick().await;
@@ -664,7 +664,7 @@ fn run_emulator(args: EmulateArgs) -> Result<()> {
 }
 
 /// How a server reaches this agent, in one line for the start-up output.
-fn join_hint(zenoh: &robot_agent::config::ZenohSettings) -> String {
+fn join_hint(zenoh: &bus::ZenohSettings) -> String {
     match (zenoh.listen.first(), zenoh.connect.is_empty()) {
         (Some(endpoint), _) => format!(
             "to join a fleet, start msmr-server with --connect {endpoint} (this machine's \

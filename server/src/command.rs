@@ -17,8 +17,8 @@ use crate::fleet::Fleet;
 use crate::lease::{Claimant, Conflict, Leases};
 use crate::relay::{Relay, RelayError};
 use proto::{DriveCommand, RobotId, RobotInfo, Source};
-use robot_agent::control::kinematics::Twist;
-use robot_agent::control::shaping::{ShapingLimits, clamp_only};
+use control::kinematics::Twist;
+use control::shaping::{ShapingLimits, clamp_only};
 use std::sync::Arc;
 
 /// Why a command was refused; nothing was sent then.
@@ -100,9 +100,9 @@ pub const ESTOP_SEND_PATIENCE: std::time::Duration = std::time::Duration::from_s
 
 /// A robot's control parameters as its description gives them (the rest at the agent's
 /// defaults), for computing what the robot will do (a preview).
-pub fn params_of(info: &RobotInfo) -> robot_agent::params::Params {
-    let defaults = robot_agent::params::Params::default();
-    let mut p = robot_agent::params::Params {
+pub fn params_of(info: &RobotInfo) -> control::params::Params {
+    let defaults = control::params::Params::default();
+    let mut p = control::params::Params {
         modules: info.modules,
         control_hz: info.control_hz,
         ..defaults.clone()
@@ -111,7 +111,7 @@ pub fn params_of(info: &RobotInfo) -> robot_agent::params::Params {
     p.geometry.d2_m = info.geometry.d2;
     p.geometry.width_m = info.geometry.w;
     p.geometry.wheel_radius_m = info.geometry.r_w;
-    p.gains = robot_agent::params::Gains {
+    p.gains = control::params::Gains {
         kp: info.gains.kp,
         ki: info.gains.ki,
         kd: info.gains.kd,
@@ -128,15 +128,12 @@ pub fn params_of(info: &RobotInfo) -> robot_agent::params::Params {
     p
 }
 
-/// The agent's default control strategy (its law and desired-angle model, shaping on): what a
-/// robot runs unless configured otherwise (a description does not say).
-pub fn default_strategy() -> robot_agent::control::controller::Strategy {
-    let agent = robot_agent::config::AgentConfig::default();
-    robot_agent::control::controller::Strategy {
-        law: agent.law,
-        desired: agent.desired,
+/// The agent's default control strategy (the core's default law and desired-angle model,
+/// shaping on): what a robot runs unless configured otherwise (a description does not say).
+pub fn default_strategy() -> control::controller::Strategy {
+    control::controller::Strategy {
         shaping: true,
-        anti_windup: agent.anti_windup,
+        ..control::controller::Strategy::default()
     }
 }
 
@@ -336,6 +333,16 @@ impl Commander {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_preview_assumes_the_strategy_an_agent_runs_by_default() {
+        let agent = robot_agent::config::AgentConfig::default();
+        let assumed = default_strategy();
+        assert_eq!(
+            (assumed.law, assumed.desired, assumed.anti_windup, assumed.shaping),
+            (agent.law, agent.desired, agent.anti_windup, true)
+        );
+    }
 
     #[test]
     fn clamping_keeps_seq_and_stamps_and_bounds_speed_and_turn() {

@@ -1,6 +1,6 @@
 //! The server's configuration: one typed struct, loaded from TOML, then the environment, then flags.
 
-use robot_agent::config::ZenohSettings;
+use bus::ZenohSettings;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::net::{Ipv4Addr, SocketAddr};
@@ -114,7 +114,8 @@ pub struct ServerConfig {
     pub bind: SocketAddr,
     /// Where session logs go.
     pub data_dir: PathBuf,
-    /// Simulated robots started in-process (`sim-1` .. `sim-N`); 0 for a real fleet.
+    /// Simulated robots started in-process (`sim-1` .. `sim-N`); 0 for a real fleet. Only a
+    /// build with the `sim` feature (the default) has them.
     pub sim_robots: usize,
     /// How long a control lease lasts without commands, ms.
     pub lease_ms: u64,
@@ -140,7 +141,7 @@ impl Default for ServerConfig {
         Self {
             bind: SocketAddr::from((Ipv4Addr::LOCALHOST, 8080)),
             data_dir: PathBuf::from("./msmr-data"),
-            sim_robots: 2,
+            sim_robots: if cfg!(feature = "sim") { 2 } else { 0 },
             lease_ms: 2000,
             limits: ServerLimits::default(),
             tokens: TokenLists::default(),
@@ -268,6 +269,13 @@ impl ServerConfig {
             return Err(ConfigError::Invalid(
                 "recorder.split_duration_s must be positive (leave it out for no split)".into(),
             ));
+        }
+        if self.sim_robots > 0 && !cfg!(feature = "sim") {
+            return Err(ConfigError::Invalid(format!(
+                "sim_robots = {}: this server was built without simulated robots (cargo feature \
+                 `sim`); set sim_robots = 0",
+                self.sim_robots
+            )));
         }
         if self.lease_ms == 0 {
             return Err(ConfigError::Invalid("lease_ms must be positive".into()));

@@ -10,7 +10,7 @@ use crate::fanout::{Fanout, Frame};
 use crate::relay::Relay;
 use proto::keys::{KeySpace, Topic};
 use proto::{Message, Mode, RobotId, RobotInfo, RobotState};
-use robot_agent::inbox::drop_oldest;
+use bus::inbox::drop_oldest;
 use std::collections::BTreeMap;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};

@@ -16,6 +16,12 @@
 //! - [`api`]: the router ([`api::app`]), its handlers and its OpenAPI description.
 //! - [`web`]: the operator's page, embedded, served at `/` under a strict CSP.
 //! - [`http`]: the listener: connection caps with a reserve for e-stops, and timeouts.
+//! - `demo` (cargo feature `sim`, on by default): the in-process simulated robots, started
+//!   through the agent's public API.
+//!
+//! The server depends on `proto` (the contract), `bus` (the Zenoh plumbing), `control` (the
+//! pure control core, for the command clamp and the path preview) and `figure` (log reports);
+//! on `robot-agent` only for the demo's robots.
 //!
 //! [`start`] brings everything up and returns a [`Running`] server; [`run`] also prints the
 //! URL and waits for shutdown.
@@ -24,6 +30,8 @@ pub mod api;
 pub mod auth;
 pub mod command;
 pub mod config;
+#[cfg(feature = "sim")]
+pub mod demo;
 pub mod error;
 pub mod fanout;
 pub mod fleet;
@@ -39,8 +47,6 @@ pub mod web;
 pub use config::ServerConfig;
 
 use proto::keys::KeySpace;
-use robot_agent::config::AgentConfig;
-use robot_agent::plant::{self, PlantKind};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -62,9 +68,9 @@ pub enum ServerError {
     /// Bad configuration.
     #[error(transparent)]
     Config(#[from] config::ConfigError),
-    /// Zenoh could not open.
+    /// Zenoh could not be configured or opened.
     #[error(transparent)]
-    Link(#[from] robot_agent::link::LinkError),
+    Bus(#[from] bus::BusError),
     /// The HTTP address could not be bound or served.
     #[error("http on {addr}: {source}")]
     Http {
@@ -74,6 +80,7 @@ pub enum ServerError {
         source: std::io::Error,
     },
     /// A simulated robot failed.
+    #[cfg(feature = "sim")]
     #[error("simulated robot {robot}: {source}")]
     Sim {
         /// Its id.
@@ -196,11 +203,11 @@ pub async fn start(
     config.validate()?;
     let keys = KeySpace::new(&config.prefix)
         .map_err(|e| config::ConfigError::Invalid(format!("prefix: {e}")))?;
-    let zenoh_config = robot_agent::link::zenoh_config(&config.zenoh)?;
-    let zenoh = robot_agent::link::describe(&zenoh_config);
+    let zenoh_config = bus::zenoh_config(&config.zenoh)?;
+    let zenoh = bus::describe(&zenoh_config);
     let session = zenoh::open(zenoh_config)
         .await
-        .map_err(|e| robot_agent::link::LinkError::Zenoh(e.to_string()))?;
+        .map_err(|e| bus::BusError::Open(e.to_string()))?;
     // One child token: a failing task stops the rest without touching the caller's token.
     let stop = shutdown.child_token();
     // Shutdown runs in stages. `stop` ends HTTP and the sockets (each stops its robot) and
@@ -260,25 +267,14 @@ pub async fn start(
         report.clone(),
     ));
 
-    for n in 1..=config.sim_robots {
-        let agent = AgentConfig {
-            robot_id: format!("sim-{n}"),
-            prefix: config.prefix.clone(),
-            ..AgentConfig::default()
-        };
-        let drive = plant::build(PlantKind::Dynamic, &agent.robot, 0.0);
-        let session = session.clone();
-        let stop = drained.clone();
-        tasks.spawn(async move {
-            robot_agent::agent::run_on(&session, &agent, drive, stop)
-                .await
-                .map(|_stats| ())
-                .map_err(|source| ServerError::Sim {
-                    robot: agent.robot_id.clone(),
-                    source: Box::new(source),
-                })
-        });
-    }
+    #[cfg(feature = "sim")]
+    demo::spawn(
+        &mut tasks,
+        &session,
+        &config.prefix,
+        config.sim_robots,
+        &drained,
+    );
 
     let listener = tokio::net::TcpListener::bind(config.bind)
         .await

@@ -464,7 +464,7 @@ impl Digest {
     /// The front (blue) and rear (red, on top, dashed) paths on axes in metres, with an inset of
     /// the first turn's entry ([`robot_agent::figure`]).
     fn path_svg(&self) -> String {
-        use robot_agent::figure::{Inset, PathFigure, Trace, turn_entry};
+        use figure::{Inset, PathFigure, Trace, turn_entry};
         let figure = PathFigure {
             title: format!(
                 "session of {}: front and rear paths",

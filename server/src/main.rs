@@ -29,7 +29,7 @@ struct Args {
     #[arg(long)]
     data_dir: Option<PathBuf>,
     #[command(flatten)]
-    zenoh: robot_agent::config::ZenohFlags,
+    zenoh: bus::ZenohFlags,
     /// Log lines on standard error: text or json (one object per line); filtered by RUST_LOG
     /// [default: info].
     #[arg(long, default_value = "text", global = true)]
@@ -88,7 +88,7 @@ async fn main() -> ExitCode {
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
     tokio::spawn(async move {
-        robot_agent::shutdown::signal("msmr-server").await;
+        bus::shutdown::signal("msmr-server").await;
         signal.cancel();
     });
     match server::run(config, shutdown).await {

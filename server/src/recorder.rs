@@ -27,7 +27,7 @@ pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 use crate::config::RecorderSettings;
 use proto::keys::{KeySpace, Topic};
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
-use robot_agent::inbox::drop_oldest;
+use bus::inbox::drop_oldest;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc};
@@ -99,7 +99,7 @@ pub async fn run(
     .await;
     // Whatever ended the loop, the files are finished: shutdown first, then the thread's end.
     let stop = Record::Shutdown {
-        at_ns: robot_agent::runtime::now_ns(),
+        at_ns: proto::clock::now_ns(),
     };
     // A closed queue means the thread is gone already; joining it tells why.
     let _unsent = queue.send(stop).await;
@@ -232,7 +232,7 @@ async fn follow(
     // Data subscribers first, then liveliness with history: a robot already online is seen
     // as a put at once, and none of its messages after that is missed.
     // Drop-oldest inboxes: a recorder that falls behind loses (and counts) messages; it never
-    // blocks whoever publishes them (see `robot_agent::inbox`).
+    // blocks whoever publishes them (see `bus::inbox`).
     let mut states = session
         .declare_subscriber(keys.all(Topic::State))
         .with(drop_oldest(DATA_INBOX))
@@ -273,7 +273,7 @@ async fn follow(
                 // The server's last events (the leases released at shutdown) were sent before
                 // the shutdown: record what is queued.
                 while let Ok(event) = server_events.try_recv() {
-                    let log_ns = clock.stamp(robot_agent::runtime::now_ns());
+                    let log_ns = clock.stamp(proto::clock::now_ns());
                     if !hand_over(queue, Record::ServerEvent { event, log_ns }, stats).await {
                         break;
                     }
@@ -286,23 +286,23 @@ async fn follow(
                     stats.dropped.fetch_add(lost_now, std::sync::atomic::Ordering::Relaxed);
                     tracing::warn!("recorder: fell behind Zenoh; {lost_now} messages not recorded");
                 }
-                Some(Record::Flush { at_ns: robot_agent::runtime::now_ns() })
+                Some(Record::Flush { at_ns: proto::clock::now_ns() })
             }
             sample = alive.recv() => {
                 let Some(sample) = sample else { return Ok(()) };
-                liveliness(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()))
+                liveliness(keys, &sample, clock.stamp(proto::clock::now_ns()))
             }
             sample = states.recv() => {
                 let Some(sample) = sample else { return Ok(()) };
-                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+                data(keys, &sample, clock.stamp(proto::clock::now_ns()), stats)
             }
             sample = cmds.recv() => {
                 let Some(sample) = sample else { return Ok(()) };
-                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+                data(keys, &sample, clock.stamp(proto::clock::now_ns()), stats)
             }
             sample = events.recv() => {
                 let Some(sample) = sample else { return Ok(()) };
-                data(keys, &sample, clock.stamp(robot_agent::runtime::now_ns()), stats)
+                data(keys, &sample, clock.stamp(proto::clock::now_ns()), stats)
             }
             request = missions.recv(), if missions_open => match request {
                 Some(request) => Some(Record::Mission(request)),
@@ -314,7 +314,7 @@ async fn follow(
             event = server_events.recv(), if server_events_open => match event {
                 Ok(event) => Some(Record::ServerEvent {
                     event,
-                    log_ns: clock.stamp(robot_agent::runtime::now_ns()),
+                    log_ns: clock.stamp(proto::clock::now_ns()),
                 }),
                 Err(broadcast::error::RecvError::Lagged(missed)) => {
                     stats.dropped.fetch_add(missed, std::sync::atomic::Ordering::Relaxed);

@@ -178,8 +178,8 @@ mod tests {
     #[tokio::test(flavor = "multi_thread")]
     async fn an_error_reply_is_said_in_words() {
         // One in-process session, listening nowhere: the queryable answers its own query.
-        let settings = robot_agent::config::ZenohSettings::default();
-        let session = robot_agent::link::open(&settings).await.expect("session");
+        let settings = bus::ZenohSettings::default();
+        let session = bus::open(&settings).await.expect("session");
         let keys = KeySpace::new("msmr-relay-test").expect("prefix");
         let robot = RobotId::new("r1").expect("id");
         let _queryable = session

@@ -83,14 +83,14 @@ pub fn spawn_sim_agent(id: &str, zenoh: &[&str]) -> anyhow::Result<ChildGuard> {
 }
 
 /// A Zenoh configuration for a test client, built as the binaries build theirs
-/// (`robot_agent::link::zenoh_config`): peer mode, listening nowhere, no multicast scouting,
+/// (`bus::zenoh_config`): peer mode, listening nowhere, no multicast scouting,
 /// connected to `endpoint` only.
 pub fn zenoh_client_config(endpoint: &str) -> anyhow::Result<zenoh::Config> {
-    let settings = robot_agent::config::ZenohSettings {
+    let settings = bus::ZenohSettings {
         connect: vec![endpoint.to_string()],
-        ..robot_agent::config::ZenohSettings::default()
+        ..bus::ZenohSettings::default()
     };
-    Ok(robot_agent::link::zenoh_config(&settings)?)
+    Ok(bus::zenoh_config(&settings)?)
 }
 
 /// Warnings of `pymcap-cli doctor` that do not fail a file: `CHUNK_COMPRESSION_INEFFICIENT`

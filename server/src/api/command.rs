@@ -468,22 +468,22 @@ pub(super) async fn post_preview(
     let asked = DriveCommand::new(ask.v, ask.omega, Source::Api);
     let cmd = crate::command::clamp(&asked, &info, state.commander.v_cap);
     let horizon_s = ask.horizon_s.unwrap_or(proto::PreviewRequest::HORIZON_S);
-    let start: Vec<robot_agent::preview::ModulePose> = robot_state
+    let start: Vec<control::preview::ModulePose> = robot_state
         .modules
         .iter()
-        .map(|m| robot_agent::preview::ModulePose {
+        .map(|m| control::preview::ModulePose {
             x: m.x,
             y: m.y,
             theta: m.theta,
         })
         .collect();
     let v_now = robot_state.modules.first().map_or(0.0, |m| m.v);
-    let paths = robot_agent::preview::preview(
+    let paths = control::preview::preview(
         &crate::command::params_of(&info),
         crate::command::default_strategy(),
         &start,
         v_now,
-        robot_agent::control::kinematics::Twist::new(cmd.v, cmd.omega),
+        control::kinematics::Twist::new(cmd.v, cmd.omega),
         horizon_s,
         PREVIEW_SAMPLE_S,
     )

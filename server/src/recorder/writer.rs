@@ -128,7 +128,7 @@ impl Writer {
             }
             self.handle(record);
         }
-        self.close_all(robot_agent::runtime::now_ns(), "recorder stopped");
+        self.close_all(proto::clock::now_ns(), "recorder stopped");
     }
 
     fn stats(&self) -> &RecorderStats {
@@ -547,7 +547,7 @@ impl Writer {
                         s.messages = messages;
                     });
                 }
-                Err(e) => self.after_write(&robot, Err(e), robot_agent::runtime::now_ns()),
+                Err(e) => self.after_write(&robot, Err(e), proto::clock::now_ns()),
             }
         }
     }

@@ -18,7 +18,7 @@
 //! RK4 step, its sums regrouped); near a stop, and for passive followers, the stages are
 //! evaluated one by one.
 
-use crate::control::kinematics::{Twist, WheelPair, forward};
+use crate::kinematics::{Twist, WheelPair, forward};
 use crate::params::{Geometry, Params};
 use crate::plant::{Drive, DriveError, Reading, Truth, check_setpoints};
 use nalgebra::{Isometry2, Translation2, UnitComplex, Vector2};
@@ -595,7 +595,7 @@ impl<const N: usize> KinematicPlant<N> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::{follower_pose, wheels_from_twist};
+    use crate::kinematics::{follower_pose, wheels_from_twist};
 
     fn run(plant: &mut KinematicPlant<2>, setpoints: &[WheelPair], seconds: f64) {
         for _ in 0..(seconds / 0.01).round() as usize {
@@ -620,7 +620,7 @@ mod tests {
         let mut plant = KinematicPlant::<2>::new(&p, Followers::Passive, 0.1);
         let front = wheels_from_twist(Twist::new(0.1, 0.1), &p.geometry);
         run(&mut plant, &[front, front], 60.0);
-        let exact = crate::control::desired::exact_rad(1.0, &p.geometry);
+        let exact = crate::desired::exact_rad(1.0, &p.geometry);
         assert!(
             (plant.reading().joint_rad[0] - exact).abs() < 1e-6,
             "{}",

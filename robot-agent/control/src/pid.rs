@@ -42,8 +42,8 @@ pub struct PidBounds {
 /// `e_dot` (rad/s, measured rather than differenced, Eq. 12) and the step `dt_s`.
 ///
 /// ```
-/// use robot_agent::control::pid::{PidBounds, PidState, step};
-/// use robot_agent::params::Gains;
+/// use control::pid::{PidBounds, PidState, step};
+/// use control::params::Gains;
 ///
 /// let gains = Gains { kp: 1.0, ki: 2.0, kd: 0.5 };
 /// let bounds = PidBounds { output_min: -0.5, output_max: 0.5, integral_max: 0.2 };

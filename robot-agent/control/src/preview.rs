@@ -6,8 +6,8 @@
 //! Pure: no I/O, no clock; the caller supplies the state, the robot's parameters and the
 //! command (validated).
 
-use crate::control::controller::{Controller, Strategy};
-use crate::control::kinematics::Twist;
+use crate::controller::{Controller, Strategy};
+use crate::kinematics::Twist;
 use crate::params::Params;
 use crate::plant::kinematic::{self, Followers, Placement};
 use nalgebra::{Isometry2, Translation2, UnitComplex};

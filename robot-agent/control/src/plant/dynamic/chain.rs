@@ -258,7 +258,7 @@ impl Chain {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::follower_pose;
+    use crate::kinematics::follower_pose;
     use nalgebra::Isometry2;
 
     fn three_module_chain() -> (Params, Chain, DVector<f64>, DVector<f64>) {

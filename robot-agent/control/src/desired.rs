@@ -121,16 +121,11 @@ pub fn chain_curvature_max_per_m(joint_max_rad: f64, modules: usize, g: &Geometr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::{follower_pose, left};
+    use crate::kinematics::{follower_pose, left};
     use nalgebra::{Isometry2, Vector2};
     use std::f64::consts::FRAC_PI_4;
 
-    const G: Geometry = Geometry {
-        d1_m: 0.1303,
-        d2_m: 0.1278,
-        width_m: 0.2692,
-        wheel_radius_m: 0.0508,
-    };
+    const G: Geometry = Geometry::TABLE_1;
 
     /// Independent check of the exact angle: put the leader on a circle, then search numerically
     /// for the follower heading whose centre velocity under rigid rotation about the circle's

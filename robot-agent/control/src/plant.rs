@@ -20,7 +20,7 @@
 pub mod dynamic;
 pub mod kinematic;
 
-use crate::control::kinematics::{Twist, WheelPair};
+use crate::kinematics::{Twist, WheelPair};
 use crate::params::Params;
 use nalgebra::Isometry2;
 

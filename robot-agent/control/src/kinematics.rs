@@ -137,12 +137,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 mod tests {
     use super::*;
 
-    const G: Geometry = Geometry {
-        d1_m: 0.1303,
-        d2_m: 0.1278,
-        width_m: 0.2692,
-        wheel_radius_m: 0.0508,
-    };
+    const G: Geometry = Geometry::TABLE_1;
 
     #[test]
     fn wheels_and_twist_are_inverse() {

@@ -5,8 +5,8 @@
 //! entry the joint overshoots that, so the shaper also limits how fast the turn-rate command may
 //! change, and the steady limit only uses `limits.turn_limit_share` of the range.
 
-use crate::control::desired::chain_curvature_max_per_m;
-use crate::control::kinematics::Twist;
+use crate::desired::chain_curvature_max_per_m;
+use crate::kinematics::Twist;
 use crate::params::{Geometry, Params};
 
 /// The shaper's memory: the command in force after the previous step.
@@ -197,28 +197,5 @@ mod tests {
         );
         assert!(s.cmd.v_m_s.is_finite() && s.cmd.omega_rad_s.is_finite());
         assert!(s.cmd.v_m_s < 0.1);
-    }
-
-    #[test]
-    fn limits_from_the_reported_info_clamp_as_the_agent_does() {
-        let config = crate::config::AgentConfig::default();
-        let robot = proto::RobotId::new("r").expect("id");
-        let mut info = crate::agent::robot_info(&config, &robot);
-        let own = ShapingLimits::from_params(&config.robot);
-        let reported = ShapingLimits::from_info(&info);
-        for (v, omega) in [(0.1, 2.0), (-0.5, -3.0), (0.28, 0.5), (0.02, -0.01)] {
-            assert_eq!(
-                clamp_only(Twist::new(v, omega), &own),
-                clamp_only(Twist::new(v, omega), &reported)
-            );
-        }
-        // An agent that reports neither optional limit: the full joint range, no wheel budget,
-        // so the clamp is looser than the agent's but still bounded.
-        info.limits.curvature_max = None;
-        info.limits.wheel_speed_max = None;
-        let old = ShapingLimits::from_info(&info);
-        let loose = clamp_only(Twist::new(0.1, 9.0), &old);
-        assert!(loose.omega_rad_s > clamp_only(Twist::new(0.1, 9.0), &own).omega_rad_s);
-        assert!(loose.omega_rad_s < 9.0);
     }
 }

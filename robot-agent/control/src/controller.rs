@@ -8,16 +8,16 @@
 //! module, or a middle module for the joint behind it) has a looser barrier of its own, the
 //! second line for when the follower has no room left to hold the joint.
 
-use crate::control::desired::DesiredModel;
-use crate::control::follower::{
+use crate::desired::DesiredModel;
+use crate::follower::{
     self, AntiWindup, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget,
 };
-use crate::control::kinematics::{
+use crate::kinematics::{
     Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist,
 };
-use crate::control::odometry;
-use crate::control::path::PathHistory;
-use crate::control::shaping::{self, ShaperState, ShapingLimits};
+use crate::odometry;
+use crate::path::PathHistory;
+use crate::shaping::{self, ShaperState, ShapingLimits};
 use crate::params::{self, Gains, MAX_MODULES, Params, ParamsError};
 use crate::plant::Reading;
 use nalgebra::{Isometry2, Point2};
@@ -116,10 +116,10 @@ impl ControlOutput {
 ///
 /// ```
 /// use nalgebra::Isometry2;
-/// use robot_agent::control::controller::{Controller, Strategy};
-/// use robot_agent::control::kinematics::Twist;
-/// use robot_agent::params::Params;
-/// use robot_agent::plant::{self, Drive, PlantKind};
+/// use control::controller::{Controller, Strategy};
+/// use control::kinematics::Twist;
+/// use control::params::Params;
+/// use control::plant::{self, Drive, PlantKind};
 ///
 /// // Two modules of Table 1 at 100 Hz, the paper's law and gains, on the paper's plant.
 /// let params = Params::default();

@@ -23,12 +23,12 @@
 //! the IMU by default, since on a hull a rear whose wheels slip does not turn as commanded and
 //! an integral that never hears of it winds up; any law can be run with either.
 
-use crate::control::desired::{DesiredModel, desired_rad};
-use crate::control::kinematics::{
+use crate::desired::{DesiredModel, desired_rad};
+use crate::kinematics::{
     Twist, WheelPair, curvature_per_m, trailer_speed_m_s, trailer_turn_rate_rad_s,
     twist_from_wheels, wheels_from_twist, wrap_angle,
 };
-use crate::control::pid::{self, PidBounds, PidState, PidTerms};
+use crate::pid::{self, PidBounds, PidState, PidTerms};
 use crate::params::{Gains, Geometry};
 
 /// Which follower law runs.
@@ -284,12 +284,7 @@ pub fn step(
 mod tests {
     use super::*;
 
-    const G: Geometry = Geometry {
-        d1_m: 0.1303,
-        d2_m: 0.1278,
-        width_m: 0.2692,
-        wheel_radius_m: 0.0508,
-    };
+    const G: Geometry = Geometry::TABLE_1;
 
     fn setup(law: Law, desired: DesiredModel) -> Setup {
         Setup {
@@ -354,7 +349,7 @@ mod tests {
         // At the exact steady angle the rolling follower turns exactly as fast as the leader,
         // so the feedforward alone holds the joint and the PID sees no error.
         let leader = Twist::new(0.08, 0.08);
-        let phi = crate::control::desired::exact_rad(1.0, &G);
+        let phi = crate::desired::exact_rad(1.0, &G);
         let (_, out) = step(
             setup(Law::Feedforward, DesiredModel::Exact),
             FollowerState::default(),

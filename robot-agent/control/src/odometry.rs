@@ -5,7 +5,7 @@
 //! the midpoint heading. Every other module's pose follows from the rigid chain (corrected
 //! Eq. 2) and the joint encoders, so the chain estimate never breaks its own geometry.
 
-use crate::control::kinematics::twist_from_wheels;
+use crate::kinematics::twist_from_wheels;
 use crate::params::Geometry;
 use crate::plant::Reading;
 use nalgebra::{Isometry2, Translation2, UnitComplex, Vector2};
@@ -53,7 +53,7 @@ pub fn chain_from_front(poses: &mut [Isometry2<f64>], joint_rad: &[f64], g: &Geo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::{Twist, follower_pose, wheels_from_twist};
+    use crate::kinematics::{Twist, follower_pose, wheels_from_twist};
 
     #[test]
     fn a_circle_closes() {

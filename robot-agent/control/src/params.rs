@@ -47,14 +47,19 @@ pub struct Geometry {
     pub wheel_radius_m: f64,
 }
 
+impl Geometry {
+    /// The prototype's geometry (Table 1).
+    pub const TABLE_1: Self = Self {
+        d1_m: 0.1303,
+        d2_m: 0.1278,
+        width_m: 0.2692,
+        wheel_radius_m: 0.0508,
+    };
+}
+
 impl Default for Geometry {
     fn default() -> Self {
-        Self {
-            d1_m: 0.1303,
-            d2_m: 0.1278,
-            width_m: 0.2692,
-            wheel_radius_m: 0.0508,
-        }
+        Self::TABLE_1
     }
 }
 

@@ -95,7 +95,7 @@ use self::chain::heading_index;
 use self::contact::{Convergence, Lateral, Stop};
 use self::integrator::{Integrator, Model, State, StepReport};
 use super::{Drive, DriveError, Reading, Truth, check_setpoints};
-use crate::control::kinematics::{Twist, WheelPair};
+use crate::kinematics::{Twist, WheelPair};
 use crate::params::Params;
 use nalgebra::{DVector, Isometry2, Vector2};
 

@@ -1,0 +1,28 @@
+//! The leader-follower control core of a multi-segment crawler, and the plants it is designed
+//! and tested against. Equation numbers refer to `docs/paper.md`.
+//!
+//! Nothing here reads a clock, touches the network, spawns or allocates per step: every
+//! function takes its state, its parameters and `dt`, and returns what it decided. The crate
+//! builds without tokio or Zenoh, so anything that must compute what a robot will do (the
+//! server's path preview and command clamp) can depend on it alone.
+//!
+//! Map:
+//! - [`params`]: Table 1, gains and limits, loadable from TOML.
+//! - The core: [`kinematics`], [`desired`] (the joint angle to hold, Eq. 8-10), [`pid`]
+//!   (Eq. 11-13), [`follower`] (the laws, Eq. 14-15), [`shaping`] (command limits, Eq. 16),
+//!   [`odometry`], [`path`], and the [`controller`] that strings them together for a chain.
+//! - [`plant`]: the [`plant::Drive`] trait and the simulated plants behind it (kinematic, and
+//!   dynamic with motors, traction and magnets).
+//! - [`preview`]: where the chain will go under a held command, from a robot's state.
+
+pub mod controller;
+pub mod desired;
+pub mod follower;
+pub mod kinematics;
+pub mod odometry;
+pub mod params;
+pub mod path;
+pub mod pid;
+pub mod plant;
+pub mod preview;
+pub mod shaping;
