@@ -23,6 +23,15 @@ pub enum ProtoError {
         /// The limit, bytes.
         max: usize,
     },
+    /// The payload is not UTF-8 (JSON must be).
+    #[error("bad JSON: not UTF-8 (at byte {at})")]
+    NotUtf8 {
+        /// Offset of the first invalid byte.
+        at: usize,
+    },
+    /// The payload is not a JSON object (every message is one).
+    #[error("bad JSON: a message must be a JSON object")]
+    NotAnObject,
     /// Malformed JSON, a wrong type, a missing field or an unknown enum value (including a
     /// `NaN` token or a number out of the `f64` range, which JSON cannot carry).
     #[error("bad JSON: {0}")]
@@ -88,7 +97,18 @@ pub fn parse_json<T: Message>(bytes: &[u8], max_len: usize) -> Result<T, ProtoEr
             max: max_len,
         });
     }
-    let message: T = serde_json::from_slice(bytes)?;
+    // Every message is a JSON object. serde would also take a struct from an array of its
+    // field values in order (`[0.1, 0.0]` as a DriveCommand): a shape no client is told about.
+    // (Any other non-object is a serde error already.)
+    if bytes.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'[') {
+        return Err(ProtoError::NotAnObject);
+    }
+    // JSON is UTF-8 throughout; serde checks only the strings it keeps, so bad bytes in a
+    // field it skips (an unknown one) would pass.
+    let text = std::str::from_utf8(bytes).map_err(|e| ProtoError::NotUtf8 {
+        at: e.valid_up_to(),
+    })?;
+    let message: T = serde_json::from_str(text)?;
     message.validate()?;
     Ok(message)
 }

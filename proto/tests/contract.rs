@@ -12,42 +12,11 @@ use proto::{
 use serde_json::Value;
 use serde_json::error::Category;
 
+mod common;
+use common::{EXAMPLES, golden};
+
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-/// The public contract.
-const INTERFACE: &str = include_str!("../../docs/interface.md");
-
-/// The names of the golden blocks the tests below use.
-const GOLDEN_NAMES: [&str; 6] = [
-    "drive-command",
-    "robot-state",
-    "estop",
-    "gains",
-    "event",
-    "robot-info",
-];
-
-/// The body of the fenced block of `docs/interface.md` whose info string is `json {name}`.
-/// Panics, saying which, when there is no such block, more than one, or it is not closed.
-fn golden(name: &str) -> &'static str {
-    let fence = format!("\n```json {name}\n");
-    let mut found = INTERFACE.match_indices(fence.as_str());
-    let (at, _) = found
-        .next()
-        .unwrap_or_else(|| panic!("docs/interface.md has no fenced block named `json {name}`"));
-    assert!(
-        found.next().is_none(),
-        "docs/interface.md has more than one fenced block named `json {name}`"
-    );
-    let rest = &INTERFACE[at + fence.len()..];
-    if rest.starts_with("```") {
-        return "";
-    }
-    let end = rest.find("\n```").unwrap_or_else(|| {
-        panic!("the fenced block `json {name}` of docs/interface.md is not closed")
-    });
-    &rest[..end]
-}
 
 // The contract gave the Event only as a pattern:
 // {"robot": "crawler-1", "stamp_ns": ..., "kind": "watchdog" | "estop" | "fault" | "mode" | ..., "detail": "..."}
@@ -63,7 +32,7 @@ fn event_json(kind: &str) -> Result<String, serde_json::Error> {
 
 #[test]
 fn every_golden_block_is_a_json_object() -> TestResult {
-    for name in GOLDEN_NAMES {
+    for name in EXAMPLES {
         let value: Value = serde_json::from_str(golden(name))?;
         assert!(value.is_object(), "`json {name}` is not a JSON object");
     }
@@ -350,4 +319,35 @@ fn robot_info_with_invalid_values_is_refused() -> TestResult {
     let err = RobotInfo::from_json(value.to_string().as_bytes());
     assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "geometry.r_w"));
     Ok(())
+}
+
+#[test]
+fn a_message_must_be_a_json_object() {
+    // serde alone would take a struct from its field values in order.
+    for payload in [&b"[0.1, 0.0]"[..], b"  [0.1, 0.0, 7]", b"[]"] {
+        assert!(
+            matches!(
+                parse_json::<DriveCommand>(payload, MAX_PAYLOAD_BYTES),
+                Err(ProtoError::NotAnObject)
+            ),
+            "{}",
+            String::from_utf8_lossy(payload)
+        );
+    }
+    for payload in [&b"0.1"[..], b"\"v\"", b"null", b""] {
+        assert!(matches!(
+            parse_json::<DriveCommand>(payload, MAX_PAYLOAD_BYTES),
+            Err(ProtoError::Json(_))
+        ));
+    }
+    assert!(parse_json::<DriveCommand>(b" \n{\"v\": 0.1, \"omega\": 0.0}", MAX_PAYLOAD_BYTES).is_ok());
+}
+
+#[test]
+fn a_message_must_be_utf8_even_where_it_is_ignored() {
+    let bad = b"{\"v\": 0.1, \"omega\": 0.0, \"extra\": \"\xff\xfe\"}";
+    assert!(matches!(
+        parse_json::<DriveCommand>(bad, MAX_PAYLOAD_BYTES),
+        Err(ProtoError::NotUtf8 { at: 35 })
+    ));
 }

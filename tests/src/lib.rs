@@ -2,6 +2,7 @@
 //! talks to them over real sockets and files. This library holds the helpers they share.
 
 pub mod bench;
+pub mod fuzz;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
