@@ -32,13 +32,7 @@ pub enum DesiredModel {
 impl std::str::FromStr for DesiredModel {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "paper" => Ok(Self::Paper),
-            "exact" => Ok(Self::Exact),
-            other => Err(format!(
-                "unknown desired-angle model `{other}` (expected paper or exact)"
-            )),
-        }
+        crate::parse_name(s, "desired-angle model", "paper or exact")
     }
 }
 

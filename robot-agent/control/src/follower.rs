@@ -38,7 +38,8 @@ pub enum Law {
     /// The paper's Eq. 11-15.
     #[default]
     Paper,
-    /// Rolling-without-slip feedforward plus PID.
+    /// Rolling-without-slip feedforward plus PID (`ff` for short).
+    #[serde(alias = "ff")]
     Feedforward,
     /// Path following: aim at the leader's traced path, with feedforward of the target's rate.
     Path,
@@ -47,14 +48,7 @@ pub enum Law {
 impl std::str::FromStr for Law {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "paper" => Ok(Self::Paper),
-            "feedforward" | "ff" => Ok(Self::Feedforward),
-            "path" => Ok(Self::Path),
-            other => Err(format!(
-                "unknown law `{other}` (expected paper, feedforward or path)"
-            )),
-        }
+        crate::parse_name(s, "law", "paper, feedforward or path")
     }
 }
 
@@ -89,13 +83,7 @@ pub enum AntiWindup {
 impl std::str::FromStr for AntiWindup {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "hold" => Ok(Self::Hold),
-            "tracking" => Ok(Self::Tracking),
-            other => Err(format!(
-                "unknown anti-windup `{other}` (expected hold or tracking)"
-            )),
-        }
+        crate::parse_name(s, "anti-windup", "hold or tracking")
     }
 }
 

@@ -26,3 +26,34 @@ pub mod pid;
 pub mod plant;
 pub mod preview;
 pub mod shaping;
+
+/// A choice from its name as TOML and JSON spell it (the enum's serde names and aliases), for
+/// the `FromStr` of flags; the error names what was asked for and what is expected.
+fn parse_name<T: serde::de::DeserializeOwned>(
+    name: &str,
+    what: &str,
+    expected: &str,
+) -> Result<T, String> {
+    use serde::de::value::{Error, StrDeserializer};
+    T::deserialize(StrDeserializer::<Error>::new(name))
+        .map_err(|_| format!("unknown {what} `{name}` (expected {expected})"))
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::desired::DesiredModel;
+    use crate::follower::{AntiWindup, Law};
+
+    #[test]
+    fn choices_parse_by_their_serde_names_and_refuse_the_rest_by_name() {
+        assert_eq!("feedforward".parse::<Law>(), Ok(Law::Feedforward));
+        assert_eq!("ff".parse::<Law>(), Ok(Law::Feedforward));
+        assert_eq!("exact".parse::<DesiredModel>(), Ok(DesiredModel::Exact));
+        assert_eq!("tracking".parse::<AntiWindup>(), Ok(AntiWindup::Tracking));
+        assert_eq!(
+            "Paper".parse::<Law>(),
+            Err("unknown law `Paper` (expected paper, feedforward or path)".to_owned())
+        );
+        assert!("".parse::<AntiWindup>().is_err());
+    }
+}
