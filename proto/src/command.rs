@@ -41,13 +41,21 @@ pub struct DriveCommand {
     /// Turn rate of the front module, rad/s, positive counter-clockwise (turning left).
     pub omega: f64,
     /// Sender's sequence number, so that a sender can match echoes (`last_cmd.seq`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::message::whole_u64"
+    )]
     pub seq: Option<u64>,
     /// Who sent it; `"api"` when absent.
     #[serde(default)]
     pub source: Source,
     /// When the sender sent it, ns since the Unix epoch (sender's clock).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::message::whole_u64"
+    )]
     pub sent_ns: Option<u64>,
 }
 
@@ -97,10 +105,13 @@ impl_message!(EstopRequest, "msmr.EstopRequest");
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Gains {
     /// Proportional gain, (rad/s) per rad.
+    #[schemars(range(min = 0.0, max = 1000.0))]
     pub kp: f64,
     /// Integral gain, (rad/s) per (rad s).
+    #[schemars(range(min = 0.0, max = 1000.0))]
     pub ki: f64,
     /// Derivative gain, (rad/s) per (rad/s).
+    #[schemars(range(min = 0.0, max = 1000.0))]
     pub kd: f64,
 }
 
@@ -204,6 +215,7 @@ pub struct PreviewRequest {
     pub omega: f64,
     /// How far ahead, s (default 3, at most 10).
     #[serde(default)]
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0))]
     pub horizon_s: Option<f64>,
 }
 
@@ -240,7 +252,12 @@ pub struct CmdRequest {
     pub cmd: DriveCommand,
     /// How long to hold it, ms, 1 to [`CmdRequest::MAX_DURATION_MS`]; without it the command
     /// is sent once and the robot's watchdog stops it if no other follows.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::message::whole_u64"
+    )]
+    #[schemars(range(min = 1, max = 10_000))]
     pub duration_ms: Option<u64>,
 }
 

@@ -196,12 +196,21 @@ impl Event {
     }
 }
 
+/// JSON Schema pattern of one line of text: no control characters (Unicode's `Cc`, which
+/// `char::is_control` refuses).
+const NO_CONTROL_CHARACTERS: &str = "^[^\\u0000-\\u001f\\u007f-\\u009f]*$";
+/// [`NO_CONTROL_CHARACTERS`], and something besides white space.
+const SOME_TEXT: &str = "^[^\\u0000-\\u001f\\u007f-\\u009f]*\
+                         [^\\s\\u0000-\\u001f\\u007f-\\u009f]\
+                         [^\\u0000-\\u001f\\u007f-\\u009f]*$";
+
 /// The body of `POST /api/robots/{id}/mark`: a place an operator wants to find again.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct MarkRequest {
     /// What is there ("weld crack here"), at most [`MarkRequest::NOTE_MAX_CHARS`] characters;
     /// empty for a bare mark.
     #[serde(default)]
+    #[schemars(length(max = 500), extend("pattern" = NO_CONTROL_CHARACTERS))]
     pub note: String,
 }
 
@@ -235,6 +244,7 @@ impl_message!(MarkRequest, "msmr.MarkRequest");
 pub struct MissionStart {
     /// One line, 1 to [`MissionStart::NAME_MAX_CHARS`] characters once trimmed, e.g.
     /// `"Hull port side, frames 30-40"`.
+    #[schemars(length(min = 1, max = 80), extend("pattern" = SOME_TEXT))]
     pub name: String,
 }
 

@@ -351,3 +351,16 @@ fn a_message_must_be_utf8_even_where_it_is_ignored() {
         Err(ProtoError::NotUtf8 { at: 35 })
     ));
 }
+
+#[test]
+fn integers_may_be_written_with_no_fraction_as_json_schema_allows() {
+    let cmd = DriveCommand::from_json(br#"{"v": 0.1, "omega": 0, "seq": 17.0, "sent_ns": 1.7e1}"#)
+        .expect("integral numbers are integers");
+    assert_eq!((cmd.seq, cmd.sent_ns), (Some(17), Some(17)));
+    let nulls = DriveCommand::from_json(br#"{"v": 0.1, "omega": 0, "seq": null}"#).expect("null");
+    assert_eq!(nulls.seq, None);
+    for bad in [r#""seq": 17.5"#, r#""seq": -1"#, r#""seq": -1.0"#, r#""seq": 1e20"#, r#""seq": "17""#] {
+        let json = format!(r#"{{"v": 0.1, "omega": 0, {bad}}}"#);
+        assert!(DriveCommand::from_json(json.as_bytes()).is_err(), "{bad}");
+    }
+}

@@ -101,6 +101,7 @@ pub struct LeaseReleased {
         (status = 404, description = "unknown robot", body = ErrorBody),
         (status = 409, description = "another holder has the lease, or the robot is e-stopped", body = ErrorBody),
         (status = 413, description = "body too large", body = ErrorBody),
+        (status = 415, description = "the body is not declared as application/json", body = ErrorBody),
         (status = 422, description = "wrong fields or values", body = ErrorBody),
         (status = 503, description = "robot offline", body = ErrorBody),
     )

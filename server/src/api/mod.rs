@@ -7,11 +7,13 @@
 //! - [`guard`]: what every request must pass first (host, sizes, origin).
 //! - [`sessions`]: the session logs (`GET /api/sessions`, `GET /api/sessions/{id}/mcap`).
 //! - [`mission`]: missions, named stretches of a robot's recording.
+//! - [`openapi`]: the description as served, with the contract's schemas for the bodies.
 
 pub mod body;
 mod command;
 pub mod guard;
 mod mission;
+pub mod openapi;
 mod robots;
 mod sessions;
 mod socket;
@@ -149,7 +151,8 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(sessions::session_foxglove_layout))
         .split_for_parts();
     // Swagger UI at /docs, reading the description it also serves at /openapi.json.
-    let docs = utoipa_swagger_ui::SwaggerUi::new("/docs").url("/openapi.json", openapi.clone());
+    let docs = utoipa_swagger_ui::SwaggerUi::new("/docs")
+        .external_url_unchecked("/openapi.json", openapi::described(&openapi));
     let router = finish(router.merge(docs).fallback(no_endpoint), state);
     (router, openapi)
 }

@@ -173,6 +173,7 @@ pub(super) async fn list_sessions(
         (status = 200, description = "the MCAP file", content_type = "application/octet-stream"),
         (status = 206, description = "one byte range of it (`Range: bytes=a-b`)", content_type = "application/octet-stream"),
         (status = 416, description = "a range beyond the file", body = ErrorBody),
+        (status = 400, description = "a malformed query parameter", body = ErrorBody),
         (status = 401, description = "no or bad token, or a bad or expired signed link", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
     )
@@ -382,6 +383,7 @@ pub(super) struct Window {
     ),
     responses(
         (status = 200, description = "the columns", body = crate::review::Track),
+        (status = 400, description = "a malformed query parameter", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
         (status = 503, description = "the file cannot be read", body = ErrorBody),
