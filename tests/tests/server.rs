@@ -89,6 +89,29 @@ impl Http {
         }
     }
 
+    /// Polls `GET /api/sessions` until `done` holds for it.
+    async fn sessions_until(&self, what: &str, done: impl Fn(&Value) -> bool) -> Result<()> {
+        let until = Instant::now() + Duration::from_secs(30);
+        loop {
+            let sessions: Value = self
+                .client
+                .get(format!("{}/api/sessions", self.base))
+                .bearer_auth(VIEWER)
+                .send()
+                .await?
+                .json()
+                .await?;
+            if done(&sessions) {
+                return Ok(());
+            }
+            ensure!(
+                Instant::now() < until,
+                "timed out waiting for {what}; last {sessions}"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
     async fn cmd(&self, robot: &str, body: Value) -> Result<(u16, Value)> {
         let response = self
             .client
@@ -131,11 +154,26 @@ async fn agents_joining_and_dying_change_the_fleet() -> Result<()> {
     })
     .await?;
 
-    // ...and one that dies (no clean exit) goes offline within the Zenoh lease (10 s).
+    // ...and one that dies (no clean exit) goes offline within the Zenoh lease (10 s)...
+    let recording = |sessions: &Value, robot: &str, open: bool| {
+        sessions.as_array().is_some_and(|list| {
+            list.iter()
+                .any(|s| s["robot"] == robot && s["end_ns"].is_null() == open)
+        })
+    };
+    http.sessions_until("e2e-b recorded", |s| recording(s, "e2e-b", true))
+        .await?;
+    let killed = Instant::now();
     second.0.kill()?;
     second.0.wait()?;
     http.robots_until("e2e-b offline", Duration::from_secs(20), |r| {
         online(r, "e2e-b") == Some(false) && online(r, "e2e-a") == Some(true)
+    })
+    .await?;
+    println!("SIGKILLed agent offline after {:?}", killed.elapsed());
+    // ...and its session closes, while the other robot's goes on.
+    http.sessions_until("e2e-b's session closed", |s| {
+        recording(s, "e2e-b", false) && !recording(s, "e2e-b", true) && recording(s, "e2e-a", true)
     })
     .await?;
     Ok(())
