@@ -61,6 +61,11 @@ pub const METADATA_END_REASON: &str = "reason";
 /// Target uncompressed chunk size, bytes (256 KiB: about 8 s of 50 Hz state). Smaller chunks
 /// lose less when a recording is cut off; larger ones compress a little better.
 pub const CHUNK_SIZE_BYTES: u64 = 256 * 1024;
+/// zstd level of the chunks. Level 1's hash tables are 48 KiB, level 3's (zstd's default)
+/// 768 KiB, which a server keeps touched for every robot it records: 1.17 MiB per robot online
+/// at level 3, 0.45 MiB at level 1. On states the files come out no larger (117 B per
+/// 2-module state against 118), and the writer is faster (`docs/benchmarks.md`).
+pub const ZSTD_LEVEL: u32 = 1;
 
 /// `/robot/{id}/state`: every `RobotState`, schema `msmr.RobotState`.
 pub fn state_topic(robot: &RobotId) -> String {
@@ -170,6 +175,7 @@ impl<W: Write + Seek> SessionWriter<W> {
     ) -> Result<Self, LogError> {
         let options = WriteOptions::new()
             .compression(Some(Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
             .chunk_size(Some(CHUNK_SIZE_BYTES))
             .library(format!(
                 "msmr-proto/{}; {}",
@@ -844,6 +850,7 @@ pub fn recover<W: Write + Seek>(
 ) -> Result<Recovery, LogError> {
     let options = WriteOptions::new()
         .compression(Some(Compression::Zstd))
+        .compression_level(ZSTD_LEVEL)
         .chunk_size(Some(CHUNK_SIZE_BYTES))
         .compression_threads(0);
     let mut writer = options.create(output)?;

@@ -20,16 +20,17 @@
 //! (5,000 commands at 50 Hz per case, 100 s each; `MSMR_BENCH_COMMANDS=500` shortens it,
 //! `MSMR_BENCH_CASES=1,50` picks cases).
 
+#[path = "support/fleet.rs"]
+mod fleet;
+
 use anyhow::{Context, Result, anyhow, bail};
 use futures_util::{SinkExt, StreamExt};
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
     Floor, OPERATOR, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
-    now_ns, spawn_agent, zenoh_config,
+    now_ns, spawn_agent,
 };
-use proto::keys::KeySpace;
-use proto::state::{CmdInForce, JointState, Mode, ModuleState, PidTerms, WheelSpeeds};
-use proto::{Message, RobotId, RobotState};
+use proto::{Message, RobotState};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 use tokio::time::Instant;
@@ -102,7 +103,7 @@ async fn main() -> Result<()> {
     }
     if let Some(i) = args.iter().position(|a| a == FLEET_FLAG) {
         let n = arg(i + 2).parse().context("fleet size")?;
-        return fleet(&arg(i + 1), n).await;
+        return fleet::run(&arg(i + 1), n).await;
     }
     if !args.iter().any(|a| a == "--bench") {
         return Ok(()); // `cargo test --benches` only checks that it builds
@@ -331,87 +332,3 @@ impl Run {
     }
 }
 
-/// The fake fleet (child process): `n` robots as the server sees them on the network, until
-/// killed.
-async fn fleet(endpoint: &str, n: usize) -> Result<()> {
-    let mut robots = tokio::task::JoinSet::new();
-    for i in 1..=n {
-        let endpoint = endpoint.to_string();
-        // Staggered over one state period, as independent robots would be.
-        let offset = PERIOD.mul_f64(i as f64 / n as f64);
-        robots.spawn(async move { fake_robot(&endpoint, i, offset).await });
-    }
-    while let Some(done) = robots.join_next().await {
-        done??;
-    }
-    Ok(())
-}
-
-async fn fake_robot(endpoint: &str, i: usize, offset: Duration) -> Result<()> {
-    let zerr = |e: zenoh::Error| anyhow!("fleet-{i}: {e}");
-    let session = zenoh::open(zenoh_config("client", "connect", endpoint)?)
-        .await
-        .map_err(zerr)?;
-    let keys = KeySpace::default();
-    let id = RobotId::new(&format!("fleet-{i}"))?;
-    let info = robot_agent::agent::robot_info(&robot_agent::config::AgentConfig::default(), &id)
-        .to_json()?;
-    let queryable = session
-        .declare_queryable(keys.info(&id))
-        .await
-        .map_err(zerr)?;
-    let _cmd = session
-        .declare_subscriber(keys.cmd(&id))
-        .callback(|_| {})
-        .await
-        .map_err(zerr)?;
-    let publisher = session
-        .declare_publisher(keys.state(&id))
-        .await
-        .map_err(zerr)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys.alive(&id))
-        .await
-        .map_err(zerr)?;
-    let module = ModuleState {
-        wheel_cmd: Some(WheelSpeeds::default()),
-        ..ModuleState::default()
-    };
-    let mut state = RobotState {
-        robot: id.clone(),
-        seq: 0,
-        stamp_ns: 0,
-        mode: Mode::Idle,
-        modules: vec![
-            module,
-            ModuleState {
-                x: -0.258,
-                ..module
-            },
-        ],
-        joints: vec![JointState {
-            terms: Some(PidTerms::default()),
-            ..JointState::default()
-        }],
-        cmd: CmdInForce::default(),
-        last_cmd: None,
-    };
-    let mut buf = Vec::new();
-    let mut tick = tokio::time::interval_at(Instant::now() + offset, PERIOD);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    loop {
-        tokio::select! {
-            _ = tick.tick() => {
-                state.seq += 1;
-                state.stamp_ns = now_ns();
-                state.to_json_into(&mut buf)?;
-                publisher.put(buf.clone()).await.map_err(zerr)?;
-            }
-            query = queryable.recv_async() => {
-                let query = query.map_err(|e| anyhow!("fleet-{i}: {e}"))?;
-                query.reply(keys.info(&id), info.clone()).await.map_err(zerr)?;
-            }
-        }
-    }
-}
