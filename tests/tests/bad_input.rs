@@ -316,8 +316,21 @@ async fn damaged_bodies_ids_and_frames_get_clear_refusals_and_change_nothing() -
     let mut cmd: Value = serde_json::from_str(golden("drive-command"))?;
     cmd["seq"] = json!(987_654_321u64);
     let path = format!("/api/robots/{ROBOT}/cmd");
-    let (status, _) = checked(server.post(&path, cmd.to_string().into_bytes()).await?, &path).await?;
-    ensure!(status < 300, "the last command got {status}");
+    // The closed socket gives its lease up as the server notices the close: until then the
+    // command may find it held (409).
+    let until = Instant::now() + PATIENCE;
+    loop {
+        let answer = server.post(&path, cmd.to_string().into_bytes()).await?;
+        let (status, body) = checked(answer, &path).await?;
+        if status < 300 {
+            break;
+        }
+        ensure!(
+            status == 409 && Instant::now() < until,
+            "the last command got {status}: {body}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     server
         .wait_until("the last command applied", |s| async move {
             let state: Value = s
