@@ -2,14 +2,22 @@
 # Runs every test of the workspace: unit, integration, end-to-end (real processes) and doc tests,
 # then the operator page's tests: its logic (vitest) and the page in headless Chromium against a
 # real msmr-server, which serves the page it embeds.
-# Installs what the tests need first: the official Python MCAP reader (pip), Chromium (apt) and
-# the page's npm packages (npm ci, which the server's build script also runs when needed).
+# Installs what the tests need first: the official Python MCAP reader and schemathesis (pip),
+# Chromium (apt), a Zenoh router (`cargo install zenohd`, of the workspace's Zenoh version, once:
+# about 6 minutes) and the page's npm packages (npm ci, which the server's build script also
+# runs when needed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check -r tests/requirements.txt
 if [ -z "${CHROMIUM_BIN:-}" ] && ! command -v chromium >/dev/null 2>&1; then
     echo "test.sh: installing Chromium for the browser tests (apt-get install -y chromium)"
     apt-get update -qq && apt-get install -y -qq chromium >/dev/null
+fi
+zenoh_version="$(grep -A1 '^name = "zenoh"$' Cargo.lock | sed -n 's/^version = "\(.*\)"$/\1/p')"
+zenohd_bin="${CARGO_HOME:-$HOME/.cargo}/bin/zenohd"
+if [ -z "${MSMR_ZENOHD:-}" ] && ! "$zenohd_bin" --version 2>/dev/null | grep -q "v$zenoh_version"; then
+    echo "test.sh: installing zenohd $zenoh_version for the router-mesh test (cargo install, once)"
+    cargo install zenohd --version "$zenoh_version" --locked --quiet
 fi
 command -v npm >/dev/null 2>&1 || { echo "test.sh: the page's tests need Node.js 20 and npm" >&2; exit 1; }
 if [ ! -f web-ui/node_modules/.package-lock.json ] \
