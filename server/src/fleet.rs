@@ -11,7 +11,7 @@ use crate::relay::Relay;
 use proto::keys::{KeySpace, Topic};
 use proto::{Message, Mode, RobotId, RobotInfo, RobotState};
 use bus::inbox::drop_oldest;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 use tokio::sync::broadcast;
@@ -157,6 +157,8 @@ pub struct EstopNotice {
 pub struct Fleet {
     robots: Arc<RwLock<BTreeMap<RobotId, RobotEntry>>>,
     notices: broadcast::Sender<EstopNotice>,
+    /// Orders the e-stop puts of a release and of a re-assertion (see [`Fleet::estop_gate`]).
+    estop_gates: Arc<std::sync::Mutex<HashMap<RobotId, Arc<tokio::sync::Mutex<()>>>>>,
 }
 
 impl Default for Fleet {
@@ -164,6 +166,7 @@ impl Default for Fleet {
         Self {
             robots: Arc::default(),
             notices: broadcast::channel(NOTICE_QUEUE).0,
+            estop_gates: Arc::default(),
         }
     }
 }
@@ -236,6 +239,15 @@ impl Fleet {
         // No listener is fine: nobody drives it now.
         let _ = self.notices.send(EstopNotice { robot, epoch, by });
         epoch
+    }
+
+    /// The robot's e-stop gate: a release (clear the latch, then put the release) and a
+    /// re-assertion (check the latch, then put an engage) each hold it throughout, so a
+    /// re-assertion decided before a release can never reach the robot after it and latch it
+    /// again behind the operator's back.
+    pub fn estop_gate(&self, robot: &RobotId) -> Arc<tokio::sync::Mutex<()>> {
+        let mut gates = self.estop_gates.lock().unwrap_or_else(|e| e.into_inner());
+        gates.entry(robot.clone()).or_default().clone()
     }
 
     /// Clears the server's latch; whether there was one.
@@ -452,8 +464,14 @@ pub async fn track(
                         if reassert {
                             // Latched here but the robot says otherwise: it restarted, or a
                             // client went around the server. Stop it again.
-                            let relay = relay.clone();
+                            let (relay, fleet) = (relay.clone(), fleet.clone());
                             queries.spawn(async move {
+                                let gate = fleet.estop_gate(&robot);
+                                let _held = gate.lock().await;
+                                // Released meanwhile: the operator's release stands.
+                                if !fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched()) {
+                                    return;
+                                }
                                 if let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await {
                                     tracing::error!(robot = %robot, "fleet: cannot re-assert the e-stop of {robot}: {e}");
                                 }

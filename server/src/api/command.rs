@@ -201,13 +201,18 @@ pub(super) async fn post_estop_release(
             latch.by
         )));
     }
+    // The latch goes first, under the robot's e-stop gate, so that no re-assertion of it can
+    // follow this release onto the robot. Should the put fail, the robot still reports its
+    // e-stop, commands stay refused, and the release can be sent again.
+    let gate = state.commander.fleet.estop_gate(&id);
+    let _held = gate.lock().await;
+    state.commander.fleet.release_estop(&id);
     state
         .commander
         .relay
         .estop(&id, false, &caller.name)
         .await
         .map_err(CommandError::from)?;
-    state.commander.fleet.release_estop(&id);
     Ok(Json(EstopAnswer {
         robot,
         estop: false,
