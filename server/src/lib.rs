@@ -286,7 +286,7 @@ pub async fn start(
         addr: config.bind.to_string(),
         source,
     })?;
-    let state = api::AppState {
+    let state = api::AppState::new(api::Shared {
         tokens: Arc::new(auth::TokenTable::new(&config.tokens)),
         fleet: fleet.clone(),
         commander,
@@ -306,7 +306,7 @@ pub async fn start(
         server_events: events.clone(),
         sessions: sessions.clone(),
         missions,
-    };
+    });
     let app = api::app(state.clone());
     let reserve = api::reserve_app(state);
     let http_stop = stop.clone();

@@ -4,7 +4,10 @@
 //! Beside it, the same load on a trivial axum handler in a child process of this benchmark (same
 //! Tokio runtime settings as the server: multi-thread, one worker per core) that checks the
 //! token, parses the JSON body and answers a small JSON object: the floor of HTTP on this
-//! machine. One operator token holds the robot's lease, so every request uses it. `cpu%` is
+//! machine. And the fair baseline (the issue's): the same trivial handler that also decodes the
+//! body into a `DriveCommand` and puts it on Zenoh to the same agent (the agent connects to it
+//! as well as to the server), `express`, as the server's relay does: the floor of HTTP plus the
+//! relay. One operator token holds the robot's lease, so every request uses it. `cpu%` is
 //! the target process's CPU time over the run (100 = one core), `agent%` the robot agent's,
 //! which receives every relayed command on the same two cores.
 //!
@@ -16,7 +19,9 @@ use anyhow::{Context, Result, anyhow, bail, ensure};
 use axum::http::{HeaderMap, StatusCode};
 use axum::routing::post;
 use axum::{Json, Router};
-use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average, spawn_agent};
+use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average};
+use proto::keys::KeySpace;
+use proto::{DriveCommand, Message, RobotId};
 use msmr_tests::{ChildGuard, free_port};
 use std::collections::HashMap;
 use std::process::{Command, Stdio};
@@ -24,6 +29,8 @@ use std::time::{Duration, Instant};
 
 const ROBOT: &str = "bench";
 const TRIVIAL_FLAG: &str = "--trivial";
+/// The fair baseline's flag: `--fair PORT ZENOH_ENDPOINT` (it listens on the endpoint).
+const FAIR_FLAG: &str = "--fair";
 const BODY: &str = r#"{"v": 0.05, "omega": 0.0, "source": "api"}"#;
 /// wrk runs: (threads, connections).
 const LOADS: [(u32, u32); 3] = [(1, 1), (2, 16), (2, 64)];
@@ -176,11 +183,77 @@ async fn trivial(port: &str) -> Result<()> {
     Ok(())
 }
 
+/// The fair baseline's handler: the token checked, the body decoded into a `DriveCommand`, put
+/// on the robot's `cmd` key as the relay puts it (express, dropped under congestion), a small
+/// JSON answer.
+async fn fair_cmd(
+    axum::extract::State(relay): axum::extract::State<(zenoh::Session, String)>,
+    headers: HeaderMap,
+    body: axum::body::Bytes,
+) -> Result<Json<serde_json::Value>, StatusCode> {
+    let expected = format!("Bearer {OPERATOR}");
+    if headers
+        .get(axum::http::header::AUTHORIZATION)
+        .is_none_or(|h| h.as_bytes() != expected.as_bytes())
+    {
+        return Err(StatusCode::UNAUTHORIZED);
+    }
+    let mut cmd = DriveCommand::from_json(&body).map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
+    cmd.sent_ns = Some(proto::clock::now_ns());
+    let json = cmd.to_json().map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
+    let (session, key) = &relay;
+    session
+        .put(key.as_str(), json)
+        .express(true)
+        .priority(zenoh::qos::Priority::InteractiveHigh)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .await
+        .map_err(|_| StatusCode::SERVICE_UNAVAILABLE)?;
+    Ok(Json(
+        serde_json::json!({"accepted": true, "cmd": {"v": cmd.v, "omega": cmd.omega}}),
+    ))
+}
+
+/// The fair baseline (child process), until killed: HTTP on `port`, Zenoh listening on
+/// `endpoint` for the agent.
+async fn fair(port: &str, endpoint: &str) -> Result<()> {
+    let session = bus::open(&bus::ZenohSettings {
+        listen: vec![endpoint.to_owned()],
+        ..bus::ZenohSettings::default()
+    })
+    .await?;
+    let key = KeySpace::default().cmd(&RobotId::new(ROBOT)?).to_string();
+    let app = Router::new()
+        .route("/api/robots/{id}/cmd", post(fair_cmd))
+        .with_state((session, key));
+    let listener = tokio::net::TcpListener::bind(format!("127.0.0.1:{port}")).await?;
+    axum::serve(listener, app).await?;
+    Ok(())
+}
+
+/// Waits until `url` answers the body with 200.
+async fn wait_answering(http: &reqwest::Client, url: &str, body: &serde_json::Value) -> Result<()> {
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let answer = http.post(url).bearer_auth(OPERATOR).json(body).send().await;
+        if answer.is_ok_and(|a| a.status() == 200) {
+            return Ok(());
+        }
+        ensure!(Instant::now() < until, "{url} did not answer");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == TRIVIAL_FLAG) {
         return trivial(args.get(i + 1).map_or("", String::as_str)).await;
+    }
+    if let Some(i) = args.iter().position(|a| a == FAIR_FLAG) {
+        let port = args.get(i + 1).context("fair port")?;
+        let endpoint = args.get(i + 2).context("fair endpoint")?;
+        return fair(port, endpoint).await;
     }
     if !args.iter().any(|a| a == "--bench") {
         return Ok(()); // `cargo test --benches` only checks that it builds
@@ -200,7 +273,19 @@ async fn main() -> Result<()> {
     let seconds = env_count("MSMR_BENCH_SECONDS", 20);
 
     let server = ServerProc::spawn(0).await?;
-    let agent = spawn_agent(ROBOT, &server.zenoh, 50)?;
+    // The agent joins the server and the fair baseline alike.
+    let fair_zenoh = format!("tcp/127.0.0.1:{}", free_port()?);
+    let fair_port = free_port()?;
+    let fair_child = ChildGuard(
+        Command::new(std::env::current_exe()?)
+            .args([FAIR_FLAG, &fair_port.to_string(), &fair_zenoh])
+            .stdin(Stdio::null())
+            .spawn()?,
+    );
+    let agent = msmr_tests::spawn_sim_agent(
+        ROBOT,
+        &["--connect", &server.zenoh, "--connect", &fair_zenoh, "--state-hz", "50"],
+    )?;
     server.wait_online(&[ROBOT.to_string()]).await?;
     let body: serde_json::Value = serde_json::from_str(BODY)?;
     let path = format!("/api/robots/{ROBOT}/cmd");
@@ -215,21 +300,9 @@ async fn main() -> Result<()> {
             .spawn()?,
     );
     let trivial_url = format!("http://127.0.0.1:{trivial_port}{path}");
-    let until = Instant::now() + Duration::from_secs(20);
-    loop {
-        let answer = server
-            .http
-            .post(&trivial_url)
-            .bearer_auth(OPERATOR)
-            .json(&body)
-            .send()
-            .await;
-        if answer.is_ok_and(|a| a.status() == 200) {
-            break;
-        }
-        ensure!(Instant::now() < until, "the trivial server did not answer");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let fair_url = format!("http://127.0.0.1:{fair_port}{path}");
+    wait_answering(&server.http, &trivial_url, &body).await?;
+    wait_answering(&server.http, &fair_url, &body).await?;
 
     let dir = tempfile::tempdir()?;
     let script = dir.path().join("cmd.lua");
@@ -240,6 +313,7 @@ async fn main() -> Result<()> {
             format!("{}{path}", server.base),
             server.pid(),
         ),
+        ("trivial + zenoh put", fair_url, fair_child.0.id()),
         ("trivial axum handler", trivial_url, trivial_child.0.id()),
     ];
     println!(
@@ -250,6 +324,11 @@ async fn main() -> Result<()> {
         "{:<24} {:>7} {:>10} {:>8} {:>8} {:>8} {:>9} {:>10} {:>7} {:>6} {:>6}",
         "target", "t x c", "req/s", "p50", "p90", "p99", "max", "200s", "other", "cpu%", "agent%"
     );
+    // A short unreported run on each first: the first seconds of a fresh process (its
+    // allocator, the agent's link, the CPU's clock) are not what it does once running.
+    for (_, url, pid) in &targets {
+        run_wrk(&script, url, (1, 1), 2, (*pid, agent.0.id()))?;
+    }
     for load in LOADS {
         for (name, url, pid) in &targets {
             let r = run_wrk(&script, url, load, seconds, (*pid, agent.0.id()))?;

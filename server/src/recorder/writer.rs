@@ -21,6 +21,10 @@ pub const LATE_GRACE_NS: u64 = 2_000_000_000;
 /// After a file could not be created or written, how long to wait before trying again for that
 /// robot, ns (so a full disk costs one error line per robot every few seconds, not 50 a second).
 pub const RETRY_AFTER_NS: u64 = 5_000_000_000;
+/// How long the writer thread lets records gather once it has emptied its queue. Far below the
+/// flush period (what a download or a crash may miss), and far below the time the queue takes
+/// to fill (2048 records: 40 ms at 50,000 a second).
+const GATHER: std::time::Duration = std::time::Duration::from_millis(5);
 /// Buffer between the MCAP writer and the file, bytes: fewer, larger writes.
 const FILE_BUFFER_BYTES: usize = 64 * 1024;
 /// The `source` the recorder puts in each session's metadata.
@@ -119,14 +123,21 @@ impl Writer {
     }
 
     /// Handles records until [`Record::Shutdown`] or until the async side hangs up, then
-    /// finishes every file.
+    /// finishes every file. Records are taken in batches: once the queue is empty the thread
+    /// lets the next batch gather for [`GATHER`] before it waits again, so a busy fleet wakes it
+    /// (a thread switch) at most about 200 times a second instead of once per message.
     pub(super) fn run(mut self, mut records: mpsc::Receiver<Record>) {
-        while let Some(record) = records.blocking_recv() {
-            if let Record::Shutdown { at_ns } = record {
-                self.close_all(at_ns, "shutdown");
-                return;
+        while let Some(first) = records.blocking_recv() {
+            let mut next = Some(first);
+            while let Some(record) = next {
+                if let Record::Shutdown { at_ns } = record {
+                    self.close_all(at_ns, "shutdown");
+                    return;
+                }
+                self.handle(record);
+                next = records.try_recv().ok();
             }
-            self.handle(record);
+            std::thread::sleep(GATHER);
         }
         self.close_all(proto::clock::now_ns(), "recorder stopped");
     }
