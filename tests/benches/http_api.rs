@@ -155,18 +155,21 @@ fn run_wrk(
     })
 }
 
+/// The baselines' token check: the operator's bearer token, compared as bytes.
+fn authorized(headers: &HeaderMap) -> Result<(), StatusCode> {
+    let expected = format!("Bearer {OPERATOR}");
+    match headers.get(axum::http::header::AUTHORIZATION) {
+        Some(h) if h.as_bytes() == expected.as_bytes() => Ok(()),
+        _ => Err(StatusCode::UNAUTHORIZED),
+    }
+}
+
 /// The trivial handler: the token checked, the body parsed, a small JSON answer.
 async fn trivial_cmd(
     headers: HeaderMap,
     Json(cmd): Json<serde_json::Value>,
 ) -> Result<Json<serde_json::Value>, StatusCode> {
-    let expected = format!("Bearer {OPERATOR}");
-    if headers
-        .get(axum::http::header::AUTHORIZATION)
-        .is_none_or(|h| h.as_bytes() != expected.as_bytes())
-    {
-        return Err(StatusCode::UNAUTHORIZED);
-    }
+    authorized(&headers)?;
     let (Some(v), Some(omega)) = (cmd["v"].as_f64(), cmd["omega"].as_f64()) else {
         return Err(StatusCode::UNPROCESSABLE_ENTITY);
     };
@@ -191,13 +194,7 @@ async fn fair_cmd(
     headers: HeaderMap,
     body: axum::body::Bytes,
 ) -> Result<Json<serde_json::Value>, StatusCode> {
-    let expected = format!("Bearer {OPERATOR}");
-    if headers
-        .get(axum::http::header::AUTHORIZATION)
-        .is_none_or(|h| h.as_bytes() != expected.as_bytes())
-    {
-        return Err(StatusCode::UNAUTHORIZED);
-    }
+    authorized(&headers)?;
     let mut cmd = DriveCommand::from_json(&body).map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
     cmd.sent_ns = Some(proto::clock::now_ns());
     let json = cmd.to_json().map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
