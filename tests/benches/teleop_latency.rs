@@ -22,19 +22,19 @@
 
 #[path = "support/fleet.rs"]
 mod fleet;
+#[path = "support/teleop.rs"]
+mod teleop;
 
-use anyhow::{Context, Result, anyhow, bail};
-use futures_util::{SinkExt, StreamExt};
+use anyhow::{Context, Result};
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
     Floor, OPERATOR, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
-    now_ns, spawn_agent,
+    spawn_agent,
 };
-use proto::{Message, RobotState};
 use std::process::{Command, Stdio};
 use std::time::Duration;
+use teleop::{Run, send};
 use tokio::time::Instant;
-use tokio_tungstenite::tungstenite::Message as WsMessage;
 
 /// The commanded robot.
 const ROBOT: &str = "bench";
@@ -50,9 +50,6 @@ const WARMUP_SEQ: u64 = 1 << 40;
 const OTHERS: usize = 49;
 /// The child-process flag that runs the fake fleet.
 const FLEET_FLAG: &str = "--fleet";
-
-type Socket =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Others {
@@ -193,12 +190,7 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     .await
     .context("teleop socket")?;
 
-    let slots = usize::try_from(commands)?;
-    let mut run = Run {
-        sent: vec![0; slots],
-        received: vec![0; slots],
-        errors: 0,
-    };
+    let mut run = Run::new(usize::try_from(commands)?);
     // Warm-up: the lease, the robot's description, every connection's buffers.
     let mut next = Instant::now();
     for seq in WARMUP_SEQ..WARMUP_SEQ + WARMUP_COMMANDS {
@@ -212,9 +204,7 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     for seq in 0..commands {
         let t = send(&mut teleop, seq).await?;
         floor.put().await?;
-        if let Some(slot) = usize::try_from(seq).ok().and_then(|i| run.sent.get_mut(i)) {
-            *slot = t;
-        }
+        run.sent_at(seq, t);
         next += PERIOD;
         run.listen_until(next, &mut telemetry, &mut teleop).await?;
     }
@@ -234,15 +224,8 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     if !status.success() {
         println!("note: msmr-server exited with {status}");
     }
-    let latencies = run
-        .sent
-        .iter()
-        .zip(&run.received)
-        .filter(|&(&t, &r)| t > 0 && r > 0)
-        .map(|(&t, &r)| r.saturating_sub(t))
-        .collect();
     Ok(Outcome {
-        teleop: Summary::of(latencies),
+        teleop: Summary::of(run.latencies()),
         floor: Summary::of(floor),
         sent: commands,
         errors: run.errors,
@@ -250,85 +233,3 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
         server_hwm_mib: after.hwm_kib as f64 / 1024.0,
     })
 }
-
-/// Sends one teleop command stamped now; returns the stamp.
-async fn send(teleop: &mut Socket, seq: u64) -> Result<u64> {
-    let t = now_ns();
-    let cmd =
-        format!(r#"{{"v": 0.05, "omega": 0.0, "seq": {seq}, "source": "teleop", "sent_ns": {t}}}"#);
-    teleop.send(WsMessage::text(cmd)).await?;
-    Ok(t)
-}
-
-/// What one case has seen so far.
-struct Run {
-    /// `sent_ns` per measured `seq` (0: not sent).
-    sent: Vec<u64>,
-    /// `received_ns` per measured `seq`, from the first state that echoed it (0: never seen).
-    received: Vec<u64>,
-    /// Error frames on the teleop socket.
-    errors: u64,
-}
-
-impl Run {
-    /// Reads both sockets until `deadline`.
-    async fn listen_until(
-        &mut self,
-        deadline: Instant,
-        telemetry: &mut Socket,
-        teleop: &mut Socket,
-    ) -> Result<()> {
-        loop {
-            tokio::select! {
-                () = tokio::time::sleep_until(deadline) => return Ok(()),
-                frame = telemetry.next() => self.on_state(frame)?,
-                frame = teleop.next() => self.on_teleop(frame)?,
-            }
-        }
-    }
-
-    fn on_state(
-        &mut self,
-        frame: Option<Result<WsMessage, tokio_tungstenite::tungstenite::Error>>,
-    ) -> Result<()> {
-        let text = match frame {
-            Some(Ok(WsMessage::Text(text))) => text,
-            Some(Ok(_)) => return Ok(()),
-            Some(Err(e)) => bail!("telemetry socket: {e}"),
-            None => bail!("telemetry socket closed"),
-        };
-        let state = RobotState::from_json(text.as_bytes())?;
-        if let Some(c) = state.last_cmd
-            && let Some(slot) = c
-                .seq
-                .and_then(|seq| usize::try_from(seq).ok())
-                .and_then(|i| self.received.get_mut(i))
-            && *slot == 0
-        {
-            *slot = c.received_ns;
-        }
-        Ok(())
-    }
-
-    fn on_teleop(
-        &mut self,
-        frame: Option<Result<WsMessage, tokio_tungstenite::tungstenite::Error>>,
-    ) -> Result<()> {
-        match frame {
-            Some(Ok(WsMessage::Text(text))) => {
-                let value: serde_json::Value = serde_json::from_str(&text)?;
-                if value["type"] == "error" {
-                    if self.errors < 5 {
-                        println!("teleop error frame: {value}");
-                    }
-                    self.errors += 1;
-                }
-                Ok(())
-            }
-            Some(Ok(_)) => Ok(()),
-            Some(Err(e)) => Err(anyhow!("teleop socket: {e}")),
-            None => Err(anyhow!("teleop socket closed")),
-        }
-    }
-}
-
