@@ -22,7 +22,7 @@ use anyhow::{Context, Result, ensure};
 use futures_util::StreamExt;
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
-    Floor, OPERATOR, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
+    Floor, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
     spawn_agent,
 };
 use std::process::{Command, Stdio};
@@ -109,16 +109,7 @@ async fn main() -> Result<()> {
 
     // The operator of `bench`, and the floor beside it.
     let floor = Floor::start().await?;
-    let (mut telemetry, _) = tokio_tungstenite::connect_async(
-        server.ws_url(&format!("/api/robots/{DRIVEN}/telemetry"), VIEWER),
-    )
-    .await
-    .context("the driven robot's telemetry")?;
-    let (mut teleop, _) = tokio_tungstenite::connect_async(
-        server.ws_url(&format!("/api/robots/{DRIVEN}/teleop"), OPERATOR),
-    )
-    .await
-    .context("the driven robot's teleop")?;
+    let (mut telemetry, mut teleop) = teleop::connect(&server, DRIVEN).await?;
     let commands = seconds * 1000 / COMMAND_PERIOD.as_millis() as u64;
     let mut run = teleop::Run::new(usize::try_from(commands)?);
 

@@ -28,7 +28,7 @@ mod teleop;
 use anyhow::{Context, Result};
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
-    Floor, OPERATOR, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
+    Floor, ProcUsage, ServerProc, Summary, env_count, floor_echo, load_average,
     spawn_agent,
 };
 use std::process::{Command, Stdio};
@@ -179,16 +179,7 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     };
     server.wait_online(&ids).await?;
     let floor = Floor::start().await?;
-    let (mut telemetry, _) = tokio_tungstenite::connect_async(
-        server.ws_url(&format!("/api/robots/{ROBOT}/telemetry"), VIEWER),
-    )
-    .await
-    .context("telemetry socket")?;
-    let (mut teleop, _) = tokio_tungstenite::connect_async(
-        server.ws_url(&format!("/api/robots/{ROBOT}/teleop"), OPERATOR),
-    )
-    .await
-    .context("teleop socket")?;
+    let (mut telemetry, mut teleop) = teleop::connect(&server, ROBOT).await?;
 
     let mut run = Run::new(usize::try_from(commands)?);
     // Warm-up: the lease, the robot's description, every connection's buffers.

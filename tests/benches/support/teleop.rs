@@ -3,9 +3,9 @@
 //! agent's `received_ns` (echoed in its state's `last_cmd`). Shared by the teleop latency and
 //! fleet load benchmarks.
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use futures_util::{SinkExt, StreamExt};
-use msmr_tests::bench::now_ns;
+use msmr_tests::bench::{OPERATOR, ServerProc, VIEWER, now_ns};
 use proto::{Message, RobotState};
 use tokio::time::Instant;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
@@ -13,6 +13,21 @@ use tokio_tungstenite::tungstenite::Message as WsMessage;
 /// A client WebSocket.
 pub type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// The operator's two sockets on `robot` of `server`: (telemetry, teleop).
+pub async fn connect(server: &ServerProc, robot: &str) -> Result<(Socket, Socket)> {
+    let (telemetry, _) = tokio_tungstenite::connect_async(
+        server.ws_url(&format!("/api/robots/{robot}/telemetry"), VIEWER),
+    )
+    .await
+    .with_context(|| format!("the telemetry socket of {robot}"))?;
+    let (teleop, _) = tokio_tungstenite::connect_async(
+        server.ws_url(&format!("/api/robots/{robot}/teleop"), OPERATOR),
+    )
+    .await
+    .with_context(|| format!("the teleop socket of {robot}"))?;
+    Ok((telemetry, teleop))
+}
 
 /// Sends one teleop command stamped now; returns the stamp.
 pub async fn send(teleop: &mut Socket, seq: u64) -> Result<u64> {
