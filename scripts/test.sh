@@ -25,12 +25,14 @@ if [ ! -f web-ui/node_modules/.package-lock.json ] \
     (cd web-ui && npm ci --no-audit --no-fund)
 fi
 cargo build --workspace --bins
-# The crate edges hold: the control core builds without tokio or Zenoh, and a fleet server
-# (no demo robots) builds without the agent.
-if cargo tree -p control -e normal --prefix none | grep -qE '^(tokio|zenoh) '; then
-    echo "test.sh: the control crate depends on tokio or zenoh" >&2
-    exit 1
-fi
+# The crate edges hold: the control core and the serial protocol build without tokio or Zenoh,
+# and a fleet server (no demo robots) builds without the agent.
+for pure in control motor-protocol; do
+    if cargo tree -p "$pure" -e normal --prefix none | grep -qE '^(tokio|zenoh) '; then
+        echo "test.sh: the $pure crate depends on tokio or zenoh" >&2
+        exit 1
+    fi
+done
 if cargo tree -p server --no-default-features -e normal --prefix none | grep -q '^robot-agent '; then
     echo "test.sh: the server without its sim feature still depends on robot-agent" >&2
     exit 1

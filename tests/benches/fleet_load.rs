@@ -22,8 +22,7 @@ use anyhow::{Context, Result, ensure};
 use futures_util::StreamExt;
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
-    Floor, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average,
-    spawn_agent,
+    Floor, ProcUsage, ServerProc, Summary, VIEWER, env_count, floor_echo, load_average, spawn_agent,
 };
 use std::process::{Command, Stdio};
 use std::sync::Arc;

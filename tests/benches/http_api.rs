@@ -20,9 +20,9 @@ use axum::http::{HeaderMap, StatusCode};
 use axum::routing::post;
 use axum::{Json, Router};
 use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average};
+use msmr_tests::{ChildGuard, free_port};
 use proto::keys::KeySpace;
 use proto::{DriveCommand, Message, RobotId};
-use msmr_tests::{ChildGuard, free_port};
 use std::collections::HashMap;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -197,7 +197,9 @@ async fn fair_cmd(
     authorized(&headers)?;
     let mut cmd = DriveCommand::from_json(&body).map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
     cmd.sent_ns = Some(proto::clock::now_ns());
-    let json = cmd.to_json().map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
+    let json = cmd
+        .to_json()
+        .map_err(|_| StatusCode::UNPROCESSABLE_ENTITY)?;
     let (session, key) = &relay;
     session
         .put(key.as_str(), json)
@@ -281,7 +283,14 @@ async fn main() -> Result<()> {
     );
     let agent = msmr_tests::spawn_sim_agent(
         ROBOT,
-        &["--connect", &server.zenoh, "--connect", &fair_zenoh, "--state-hz", "50"],
+        &[
+            "--connect",
+            &server.zenoh,
+            "--connect",
+            &fair_zenoh,
+            "--state-hz",
+            "50",
+        ],
     )?;
     server.wait_online(&[ROBOT.to_string()]).await?;
     let body: serde_json::Value = serde_json::from_str(BODY)?;

@@ -15,6 +15,9 @@
 //!   2-core machine in a way the robots' own computers spare a real server.
 //! - `sim49`: the other way, for comparison: `--sim-robots 49` inside the server process,
 //!   control loops and all.
+//! - `flood`: a second `robot-agent` process (`flooded`), whose teleop socket another client
+//!   floods with 10,000 frames a second all through the run: the measured operator's latency
+//!   while the server sheds someone else's flood.
 //!
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench teleop_latency`
 //! (5,000 commands at 50 Hz per case, 100 s each; `MSMR_BENCH_COMMANDS=500` shortens it,
@@ -26,12 +29,14 @@ mod fleet;
 mod teleop;
 
 use anyhow::{Context, Result};
+use futures_util::{SinkExt, StreamExt};
 use msmr_tests::ChildGuard;
 use msmr_tests::bench::{
-    Floor, ProcUsage, ServerProc, Summary, env_count, floor_echo, load_average,
-    spawn_agent,
+    Floor, ProcUsage, ServerProc, Summary, env_count, floor_echo, load_average, spawn_agent,
 };
 use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 use teleop::{Run, send};
 use tokio::time::Instant;
@@ -56,6 +61,7 @@ enum Others {
     None,
     Fleet,
     Sim,
+    Flood,
 }
 
 struct Case {
@@ -64,7 +70,7 @@ struct Case {
     others: Others,
 }
 
-const CASES: [Case; 3] = [
+const CASES: [Case; 4] = [
     Case {
         key: "1",
         name: "1 robot",
@@ -80,7 +86,16 @@ const CASES: [Case; 3] = [
         name: "50 robots (agent + --sim-robots 49)",
         others: Others::Sim,
     },
+    Case {
+        key: "flood",
+        name: "1 robot, another robot's socket flooded at 10,000 frames/s",
+        others: Others::Flood,
+    },
 ];
+/// The flooded robot of the `flood` case.
+const FLOODED: &str = "flooded";
+/// Frames a second the flood sends.
+const FLOOD_RATE: u64 = 10_000;
 
 struct Outcome {
     teleop: Summary,
@@ -106,7 +121,7 @@ async fn main() -> Result<()> {
         return Ok(()); // `cargo test --benches` only checks that it builds
     }
     let commands = env_count("MSMR_BENCH_COMMANDS", 5_000);
-    let chosen = std::env::var("MSMR_BENCH_CASES").unwrap_or_else(|_| "1,50,sim49".into());
+    let chosen = std::env::var("MSMR_BENCH_CASES").unwrap_or_else(|_| "1,50,sim49,flood".into());
     let mut results = Vec::new();
     for case in CASES
         .iter()
@@ -164,6 +179,10 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     let mut ids = vec![ROBOT.to_string()];
     let _fleet = match case.others {
         Others::None => None,
+        Others::Flood => {
+            ids.push(FLOODED.to_string());
+            Some(spawn_agent(FLOODED, &server.zenoh, 50)?)
+        }
         Others::Sim => {
             ids.extend((1..=OTHERS).map(|i| format!("sim-{i}")));
             None
@@ -180,6 +199,14 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     server.wait_online(&ids).await?;
     let floor = Floor::start().await?;
     let (mut telemetry, mut teleop) = teleop::connect(&server, ROBOT).await?;
+    let flooded = Arc::new(AtomicU64::new(0));
+    let mut flood = match case.others {
+        Others::Flood => {
+            let (_, socket) = teleop::connect(&server, FLOODED).await?;
+            Some(flood_socket(socket, FLOOD_RATE, flooded.clone()))
+        }
+        _ => None,
+    };
 
     let mut run = Run::new(usize::try_from(commands)?);
     // Warm-up: the lease, the robot's description, every connection's buffers.
@@ -208,6 +235,14 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
     .await?;
     let after = ProcUsage::sample(server.pid())?;
     let elapsed = started.elapsed().as_secs_f64();
+    if let Some(flood) = flood.as_mut() {
+        flood.abort_all();
+        println!(
+            "the flood sent {} frames to {FLOODED} ({:.0} a second)",
+            flooded.load(Ordering::Relaxed),
+            flooded.load(Ordering::Relaxed) as f64 / elapsed
+        );
+    }
     let floor = floor.finish().await?;
     teleop.close(None).await.ok();
     telemetry.close(None).await.ok();
@@ -223,4 +258,42 @@ async fn run_case(case: &Case, commands: u64) -> Result<Outcome> {
         server_cpu_pct: 100.0 * (after.cpu_s - before.cpu_s) / elapsed,
         server_hwm_mib: after.hwm_kib as f64 / 1024.0,
     })
+}
+
+/// Floods `socket` (a teleop socket of another robot) with `rate` command frames a second, in
+/// bursts every 10 ms, reading whatever the server answers so that its side never backs up,
+/// until the task is aborted. Counts the frames sent into `sent`.
+fn flood_socket(
+    socket: teleop::Socket,
+    rate: u64,
+    sent: std::sync::Arc<std::sync::atomic::AtomicU64>,
+) -> tokio::task::JoinSet<()> {
+    let burst_period = std::time::Duration::from_millis(10);
+    let per_burst = rate * burst_period.as_millis() as u64 / 1000;
+    let (mut tx, mut rx) = socket.split();
+    let mut tasks = tokio::task::JoinSet::new();
+    tasks.spawn(async move { while let Some(Ok(_)) = rx.next().await {} });
+    tasks.spawn(async move {
+        let mut tick = tokio::time::interval(burst_period);
+        let mut seq = 0u64;
+        loop {
+            tick.tick().await;
+            for _ in 0..per_burst {
+                seq += 1;
+                let frame = format!(r#"{{"v": 0.08, "omega": 0.1, "seq": {seq}}}"#);
+                if tx
+                    .feed(tokio_tungstenite::tungstenite::Message::text(frame))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
+            if tx.flush().await.is_err() {
+                return;
+            }
+            sent.store(seq, std::sync::atomic::Ordering::Relaxed);
+        }
+    });
+    tasks
 }

@@ -5,9 +5,9 @@
 //! module count, checked against `2..=MAX_MODULES` when the message is encoded or decoded.
 
 use super::{MIN_MODULES, ProtocolError};
-use crate::control::kinematics::WheelPair;
-use crate::params::MAX_MODULES;
-use crate::plant::Reading;
+use control::kinematics::WheelPair;
+use control::params::MAX_MODULES;
+use control::plant::Reading;
 
 /// Most yaw joints a chain has.
 pub const MAX_JOINTS: usize = MAX_MODULES - 1;
@@ -190,7 +190,7 @@ impl Telemetry {
     /// [`MAX_MODULES`] modules.
     pub fn from_reading(reading: &Reading) -> Result<Self, ProtocolError> {
         let modules = reading.wheel_rad_s.len();
-        if !crate::params::module_count_ok(modules)
+        if !control::params::module_count_ok(modules)
             || reading.yaw_rate_rad_s.len() != modules
             || reading.motor_current_a.len() != modules
         {

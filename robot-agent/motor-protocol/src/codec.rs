@@ -9,8 +9,8 @@ use super::message::{
     Hello, HelloRequest, ModuleTelemetry, Setpoints, StatusFlags, Telemetry, WheelEnable,
 };
 use super::{Header, MAX_FRAME_BYTES, MIN_MODULES, Message, MessageType, ProtocolError};
-use crate::control::kinematics::WheelPair;
-use crate::params::MAX_MODULES;
+use control::kinematics::WheelPair;
+use control::params::MAX_MODULES;
 
 /// Wheel speeds, setpoint and encoder: 1 LSB = 1 mrad/s, so `i16` spans +/-32.767 rad/s
 /// (six times the 5.55 rad/s no-load speed) in steps of 0.05 mm/s at the wheel rim.
@@ -96,7 +96,7 @@ pub(super) fn write_payload(message: &Message, out: &mut FrameBuf) -> Result<(),
 
 /// The module count as its wire byte, refused outside `2..=MAX_MODULES`.
 fn module_count(modules: usize) -> Result<u8, ProtocolError> {
-    if crate::params::module_count_ok(modules) {
+    if control::params::module_count_ok(modules) {
         u8::try_from(modules).map_err(|_| ProtocolError::BadModuleCount { modules })
     } else {
         Err(ProtocolError::BadModuleCount { modules })

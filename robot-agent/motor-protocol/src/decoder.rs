@@ -169,7 +169,7 @@ impl FrameDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::driver::protocol::{HelloRequest, encode};
+    use crate::{HelloRequest, encode};
 
     fn hello_request(seq: u16) -> Vec<u8> {
         let mut out = Vec::new();

@@ -6,22 +6,22 @@
 
 #[cfg(debug_assertions)]
 use assert_no_alloc::{AllocDisabler, assert_no_alloc};
-use proptest::prelude::*;
-use robot_agent::control::kinematics::WheelPair;
-use robot_agent::driver::protocol::{
+use control::kinematics::WheelPair;
+use control::plant::Reading;
+use motor_protocol::{
     DecoderStats, FrameDecoder, Hello, HelloRequest, INPUT_CAPACITY_BYTES, JOINT_ANGLE_LSB_PER_RAD,
     MAX_ENCODED_FRAME_BYTES, MOTOR_CURRENT_LSB_PER_A, Message, MessageType, ModuleTelemetry,
     PROTOCOL_VERSION, ProtocolError, SUPPLY_LSB_PER_V, Setpoints, StatusFlags, Telemetry,
     WHEEL_SPEED_LSB_PER_RAD_S, Wheel, WheelEnable, YAW_RATE_LSB_PER_RAD_S, decode_frame, encode,
 };
-use robot_agent::plant::Reading;
+use proptest::prelude::*;
 
 // The allocation check only exists in builds with debug assertions.
 #[cfg(debug_assertions)]
 #[global_allocator]
 static ALLOCATOR: AllocDisabler = AllocDisabler;
 
-const SPEC: &str = include_str!("../../docs/serial-protocol.md");
+const SPEC: &str = include_str!("../../../docs/serial-protocol.md");
 
 /// The example frames of the specification's section 9.
 const GOLDEN_SETPOINTS: &str = "00 04 01 01 07 03 02 0f 07 dc 05 e8 03 06 ff 01 05 97 19 fd 02 00";

@@ -35,7 +35,7 @@ pub use message::{
     WheelEnable,
 };
 
-use crate::params::MAX_MODULES;
+use control::params::MAX_MODULES;
 
 /// The protocol version this implementation speaks (the header's first byte).
 pub const PROTOCOL_VERSION: u8 = 1;
@@ -62,7 +62,7 @@ const _: () = assert!(
 /// The largest COBS-encoded frame, without its delimiters.
 pub const MAX_ENCODED_FRAME_BYTES: usize = cobs::max_encoding_length(MAX_FRAME_BYTES);
 
-pub use crate::params::MIN_MODULES;
+pub use control::params::MIN_MODULES;
 
 /// The frame check: CRC-32/ISO-HDLC (poly 0x04C11DB7 reflected, init and xorout 0xFFFFFFFF),
 /// the CRC of zlib and Ethernet, so that any tool (`zlib.crc32`) can check a captured frame.
@@ -390,7 +390,7 @@ fn first_array<const N: usize>(bytes: &[u8]) -> Option<[u8; N]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::kinematics::WheelPair;
+    use control::kinematics::WheelPair;
 
     #[test]
     fn crc_is_iso_hdlc() {
