@@ -17,7 +17,6 @@ use common::{EXAMPLES, golden};
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-
 // The contract gave the Event only as a pattern:
 // {"robot": "crawler-1", "stamp_ns": ..., "kind": "watchdog" | "estop" | "fault" | "mode" | ..., "detail": "..."}
 // The document's concrete example is tried with each listed kind in turn.
@@ -340,7 +339,9 @@ fn a_message_must_be_a_json_object() {
             Err(ProtoError::Json(_))
         ));
     }
-    assert!(parse_json::<DriveCommand>(b" \n{\"v\": 0.1, \"omega\": 0.0}", MAX_PAYLOAD_BYTES).is_ok());
+    assert!(
+        parse_json::<DriveCommand>(b" \n{\"v\": 0.1, \"omega\": 0.0}", MAX_PAYLOAD_BYTES).is_ok()
+    );
 }
 
 #[test]
@@ -359,7 +360,13 @@ fn integers_may_be_written_with_no_fraction_as_json_schema_allows() {
     assert_eq!((cmd.seq, cmd.sent_ns), (Some(17), Some(17)));
     let nulls = DriveCommand::from_json(br#"{"v": 0.1, "omega": 0, "seq": null}"#).expect("null");
     assert_eq!(nulls.seq, None);
-    for bad in [r#""seq": 17.5"#, r#""seq": -1"#, r#""seq": -1.0"#, r#""seq": 1e20"#, r#""seq": "17""#] {
+    for bad in [
+        r#""seq": 17.5"#,
+        r#""seq": -1"#,
+        r#""seq": -1.0"#,
+        r#""seq": 1e20"#,
+        r#""seq": "17""#,
+    ] {
         let json = format!(r#"{{"v": 0.1, "omega": 0, {bad}}}"#);
         assert!(DriveCommand::from_json(json.as_bytes()).is_err(), "{bad}");
     }

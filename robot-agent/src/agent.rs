@@ -106,8 +106,14 @@ mod tests {
         let reported = crate::control::shaping::ShapingLimits::from_info(&info);
         for (v, omega) in [(0.1, 2.0), (-0.5, -3.0), (0.28, 0.5), (0.02, -0.01)] {
             assert_eq!(
-                crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(v, omega), &own),
-                crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(v, omega), &reported)
+                crate::control::shaping::clamp_only(
+                    crate::control::kinematics::Twist::new(v, omega),
+                    &own
+                ),
+                crate::control::shaping::clamp_only(
+                    crate::control::kinematics::Twist::new(v, omega),
+                    &reported
+                )
             );
         }
         // An agent that reports neither optional limit: the full joint range, no wheel budget,
@@ -115,8 +121,18 @@ mod tests {
         info.limits.curvature_max = None;
         info.limits.wheel_speed_max = None;
         let old = crate::control::shaping::ShapingLimits::from_info(&info);
-        let loose = crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(0.1, 9.0), &old);
-        assert!(loose.omega_rad_s > crate::control::shaping::clamp_only(crate::control::kinematics::Twist::new(0.1, 9.0), &own).omega_rad_s);
+        let loose = crate::control::shaping::clamp_only(
+            crate::control::kinematics::Twist::new(0.1, 9.0),
+            &old,
+        );
+        assert!(
+            loose.omega_rad_s
+                > crate::control::shaping::clamp_only(
+                    crate::control::kinematics::Twist::new(0.1, 9.0),
+                    &own
+                )
+                .omega_rad_s
+        );
         assert!(loose.omega_rad_s < 9.0);
     }
 }

@@ -19,14 +19,14 @@
 
 /// The control core (the `control` crate).
 pub use ::control;
-/// Path figures and heat maps (the `figure` crate).
-pub use ::figure;
 /// Parameters: Table 1, gains and limits.
 pub use ::control::params;
 /// The drive trait and the simulated plants.
 pub use ::control::plant;
 /// Where the chain will go under a held command.
 pub use ::control::preview;
+/// Path figures and heat maps (the `figure` crate).
+pub use ::figure;
 
 pub mod agent;
 pub mod config;

@@ -6,8 +6,8 @@
 //! is decoded with a size limit and validated by `proto`; a bad one is dropped, counted, and
 //! reported on the `event` key, and changes nothing.
 
-use bus::inbox::drop_oldest;
 use crate::runtime::{Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
+use bus::inbox::drop_oldest;
 use proto::keys::{KeySpace, RobotId};
 use proto::state::{CmdInForce, JointState, LastCmd, ModuleState, PidTerms, WheelSpeeds};
 use proto::{DriveCommand, EstopRequest, Event, Message, RobotInfo, RobotState};

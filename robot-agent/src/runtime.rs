@@ -378,11 +378,15 @@ impl Iterator for Merged<'_> {
             self.next = self.inputs.try_recv().ok();
         }
         match (self.estops.front(), self.next) {
-            (Some(&(e, _)), Some((o, _))) if e < o => {
-                self.estops.pop_front().map(|(_, engage)| Input::Estop(engage))
-            }
+            (Some(&(e, _)), Some((o, _))) if e < o => self
+                .estops
+                .pop_front()
+                .map(|(_, engage)| Input::Estop(engage)),
             (_, Some(_)) => self.next.take().map(|(_, input)| input),
-            (Some(_), None) => self.estops.pop_front().map(|(_, engage)| Input::Estop(engage)),
+            (Some(_), None) => self
+                .estops
+                .pop_front()
+                .map(|(_, engage)| Input::Estop(engage)),
             (None, None) => None,
         }
     }

@@ -106,7 +106,10 @@ fn silence_stops_the_wheels_on_the_first_tick_past_the_watchdog() {
     assert!(s.twists[0].v_m_s > 0.05, "{:?}", s.twists[0]);
     let last = s.last_cmd.expect("a command was applied");
     assert_eq!(last.seq, Some(48));
-    assert_eq!(last.applied_ns, last.received_ns, "used on the tick it came");
+    assert_eq!(
+        last.applied_ns, last.received_ns,
+        "used on the tick it came"
+    );
     // Silence: driving up to the watchdog time, stopped on the first tick past it.
     let watchdog_ns = Params::default().limits.watchdog_ms * 1_000_000;
     while b.mode() == Mode::Teleop {
@@ -158,7 +161,11 @@ fn an_estop_wins_over_every_command_until_released_and_commanded_again() {
     let stale = b.command(0.1, 300);
     b.tick([stale, Input::Estop(false)]);
     for _ in 0..20 {
-        assert_eq!(b.mode(), Mode::Idle, "release does not resume an old command");
+        assert_eq!(
+            b.mode(),
+            Mode::Idle,
+            "release does not resume an old command"
+        );
         assert!(b.wheels_zero());
         b.tick([]);
     }
@@ -199,7 +206,10 @@ impl Drive for FaultyDrive {
 }
 
 fn faulty() -> (Bench, Arc<AtomicBool>, Arc<AtomicBool>) {
-    let (fail, bad_joint) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
+    let (fail, bad_joint) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
     let inner = plant::build(PlantKind::Kinematic, &Params::default(), 0.0);
     let reading = inner.reading().clone();
     let drive = FaultyDrive {
@@ -237,7 +247,11 @@ fn a_failing_drive_halts_the_chain_until_it_steps_again_and_a_fresh_command_come
     assert_eq!(b.mode(), Mode::Fault);
     assert!(b.wheels_zero());
     assert!(b.core.drive_failed());
-    assert_eq!(faults(&b), [FaultReason::Drive], "one event, not one per tick");
+    assert_eq!(
+        faults(&b),
+        [FaultReason::Drive],
+        "one event, not one per tick"
+    );
     // The link is back: the robot waits for a command sent after the fault.
     fail.store(false, Ordering::Relaxed);
     b.tick([]);

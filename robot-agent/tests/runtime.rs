@@ -2,11 +2,11 @@
 //! (channels, their order, a flood), the deadlines and a dead thread. What one tick does is
 //! tested on simulated time in `loop_core.rs`.
 
+use proto::clock::monotonic_ns;
 use robot_agent::control::controller::Strategy;
 use robot_agent::control::kinematics::Twist;
 use robot_agent::params::{Gains, Params};
 use robot_agent::plant::{self, PlantKind};
-use proto::clock::monotonic_ns;
 use robot_agent::runtime::{self, Input, LoopEvent, LoopHandle, Mode, Snapshot, Source, now_ns};
 use std::time::{Duration, Instant};
 

@@ -16,9 +16,9 @@ use crate::error::ApiError;
 use crate::fleet::Fleet;
 use crate::lease::{Claimant, Conflict, Leases};
 use crate::relay::{Relay, RelayError};
-use proto::{DriveCommand, RobotId, RobotInfo, Source};
 use control::kinematics::Twist;
 use control::shaping::{ShapingLimits, clamp_only};
+use proto::{DriveCommand, RobotId, RobotInfo, Source};
 use std::sync::Arc;
 
 /// Why a command was refused; nothing was sent then.
@@ -339,7 +339,12 @@ mod tests {
         let agent = robot_agent::config::AgentConfig::default();
         let assumed = default_strategy();
         assert_eq!(
-            (assumed.law, assumed.desired, assumed.anti_windup, assumed.shaping),
+            (
+                assumed.law,
+                assumed.desired,
+                assumed.anti_windup,
+                assumed.shaping
+            ),
             (agent.law, agent.desired, agent.anti_windup, true)
         );
     }

@@ -8,9 +8,9 @@
 
 use crate::fanout::{Fanout, Frame};
 use crate::relay::Relay;
+use bus::inbox::drop_oldest;
 use proto::keys::{KeySpace, Topic};
 use proto::{Message, Mode, RobotId, RobotInfo, RobotState};
-use bus::inbox::drop_oldest;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};

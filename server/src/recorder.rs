@@ -25,9 +25,9 @@ pub use mission::{MissionAnswer, MissionChange, MissionError, MissionInbox, Miss
 pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 
 use crate::config::RecorderSettings;
+use bus::inbox::drop_oldest;
 use proto::keys::{KeySpace, Topic};
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
-use bus::inbox::drop_oldest;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc};

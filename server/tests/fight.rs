@@ -79,10 +79,18 @@ fn wheels_zero(state: &Value) -> bool {
 /// Sends a command with `seq` on a teleop socket and waits for its fate: applied by the robot
 /// (`true`) or refused with an error frame naming `seq` (`false`).
 async fn teleop_command(server: &TestServer, person: &mut Person, seq: u64) -> Result<bool> {
-    send_json(&mut person.socket, &json!({"v": 0.05, "omega": 0.1, "seq": seq})).await?;
+    send_json(
+        &mut person.socket,
+        &json!({"v": 0.05, "omega": 0.1, "seq": seq}),
+    )
+    .await?;
     let until = Instant::now() + PATIENCE;
     loop {
-        ensure!(Instant::now() < until, "command {seq} of {} had no fate", person.name);
+        ensure!(
+            Instant::now() < until,
+            "command {seq} of {} had no fate",
+            person.name
+        );
         match tokio::time::timeout(Duration::from_millis(10), person.socket.next()).await {
             Ok(Some(Ok(Message::Text(text)))) => {
                 let frame: Value = serde_json::from_str(&text)?;
@@ -107,7 +115,9 @@ async fn arm(person: &mut Person) -> Result<bool> {
     let frame = common::next_json(&mut person.socket, "an arm answer", |f| {
         (f["type"] == "arm" && f["why"] == "armed by the operator")
             || (f["type"] == "error"
-                && f["error"].as_str().is_some_and(|e| e.starts_with("cannot arm")))
+                && f["error"]
+                    .as_str()
+                    .is_some_and(|e| e.starts_with("cannot arm")))
     })
     .await?;
     Ok(frame["type"] == "arm" && frame["armed"] == true)
@@ -131,9 +141,16 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
     let mut people = Vec::new();
     for (token, name) in [(OPERATOR, "operator-1"), (OPERATOR_2, "operator-2")] {
         let mut socket = server.teleop(ROBOT, token).await?;
-        let hello = common::next_json(&mut socket, "armed on connect", |f| f["type"] == "arm").await?;
+        let hello =
+            common::next_json(&mut socket, "armed on connect", |f| f["type"] == "arm").await?;
         ensure!(hello["armed"] == true, "{hello}");
-        people.push(Person { token, name, socket, armed: true, last_applied: None });
+        people.push(Person {
+            token,
+            name,
+            socket,
+            armed: true,
+            last_applied: None,
+        });
     }
     const AUTONOMY_NAME: &str = "operator-3";
 
@@ -156,8 +173,16 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
         };
         // A disarmed operator re-arms now and then, as one would.
         let rearm = actor < 2 && !people[actor].armed && estop.is_none() && dice.below(2) == 0;
-        let what = if what == "command" && rearm { "arm" } else { what };
-        let token = if actor < 2 { people[actor].token } else { AUTONOMY };
+        let what = if what == "command" && rearm {
+            "arm"
+        } else {
+            what
+        };
+        let token = if actor < 2 {
+            people[actor].token
+        } else {
+            AUTONOMY
+        };
         let context = || format!("step {step} ({what} by actor {actor}), seed {seed}");
         match what {
             "command" => {
@@ -166,7 +191,8 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
                 // The silence rule (500 ms) may release a quiet socket's lease around now.
                 let holder_quiet = people.iter().any(|p| {
                     holder.as_ref().is_some_and(|(h, _)| h == p.name)
-                        && p.last_applied.is_none_or(|t| t.elapsed() > Duration::from_millis(300))
+                        && p.last_applied
+                            .is_none_or(|t| t.elapsed() > Duration::from_millis(300))
                 });
                 let (name, source) = if actor < 2 {
                     (people[actor].name, "teleop")
@@ -204,7 +230,11 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
                     checked += 1;
                 }
                 if estop.is_some() {
-                    ensure!(!got, "{}: a command was applied during an e-stop", context());
+                    ensure!(
+                        !got,
+                        "{}: a command was applied during an e-stop",
+                        context()
+                    );
                 }
                 if got {
                     tally.0 += 1;
@@ -223,16 +253,26 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
                     p.armed = false;
                 }
                 let latched = server
-                    .get_until(&format!("/api/robots/{ROBOT}/state"), "estop mode", |_, s| {
-                        s["mode"] == "estop"
-                    })
+                    .get_until(
+                        &format!("/api/robots/{ROBOT}/state"),
+                        "estop mode",
+                        |_, s| s["mode"] == "estop",
+                    )
                     .await?;
                 frozen = Some(applied_seq(&latched));
-                ensure!(lease(&server).await?.is_none(), "{}: the e-stop kept a lease", context());
+                ensure!(
+                    lease(&server).await?.is_none(),
+                    "{}: the e-stop kept a lease",
+                    context()
+                );
             }
             "release" => {
                 let (status, answer) = server
-                    .post(&format!("/api/robots/{ROBOT}/estop/release"), token, json!({}))
+                    .post(
+                        &format!("/api/robots/{ROBOT}/estop/release"),
+                        token,
+                        json!({}),
+                    )
                     .await?;
                 if Some(token) == estop {
                     ensure!(status == 200, "{}: {status} {answer}", context());
@@ -245,9 +285,17 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
                             s["mode"] != "estop"
                         })
                         .await?;
-                    ensure!(wheels_zero(&s), "{}: wheels turn after a release: {s}", context());
+                    ensure!(
+                        wheels_zero(&s),
+                        "{}: wheels turn after a release: {s}",
+                        context()
+                    );
                 } else {
-                    ensure!(status == 403, "{}: another's release got {status}", context());
+                    ensure!(
+                        status == 403,
+                        "{}: another's release got {status}",
+                        context()
+                    );
                 }
             }
             "arm" => {
@@ -262,9 +310,22 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
         // command since the e-stop has been applied.
         if let Some(before) = frozen {
             let s = state(&server).await?;
-            ensure!(s["mode"] == "estop", "{}: mode {} while latched", context(), s["mode"]);
-            ensure!(wheels_zero(&s), "{}: wheels turn while latched: {s}", context());
-            ensure!(applied_seq(&s) == before, "{}: a command was applied while latched", context());
+            ensure!(
+                s["mode"] == "estop",
+                "{}: mode {} while latched",
+                context(),
+                s["mode"]
+            );
+            ensure!(
+                wheels_zero(&s),
+                "{}: wheels turn while latched: {s}",
+                context()
+            );
+            ensure!(
+                applied_seq(&s) == before,
+                "{}: a command was applied while latched",
+                context()
+            );
         }
     }
     let (applied, refused, estops, releases, arms) = tally;
@@ -273,8 +334,14 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
          applied, {refused} refused; {estops} e-stops, {releases} releases, {arms} arm frames"
     );
     // A sequence that never fought proves nothing.
-    ensure!(checked > STEPS / 4, "too few outcomes could be checked: {checked}");
-    ensure!(applied > 0 && refused > 0 && estops > 0, "a sequence without a fight: {tally:?}");
+    ensure!(
+        checked > STEPS / 4,
+        "too few outcomes could be checked: {checked}"
+    );
+    ensure!(
+        applied > 0 && refused > 0 && estops > 0,
+        "a sequence without a fight: {tally:?}"
+    );
     drop(people);
     server.stop().await
 }

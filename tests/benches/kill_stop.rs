@@ -44,7 +44,11 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i]
 }
 
-async fn one_kill(agent_ep: &str, heard: &Arc<Mutex<Heard>>, data: &std::path::Path) -> Result<f64> {
+async fn one_kill(
+    agent_ep: &str,
+    heard: &Arc<Mutex<Heard>>,
+    data: &std::path::Path,
+) -> Result<f64> {
     let port = free_port()?;
     let mut server = ChildGuard(
         Command::new(binary("msmr-server")?)
@@ -89,7 +93,11 @@ async fn one_kill(agent_ep: &str, heard: &Arc<Mutex<Heard>>, data: &std::path::P
         }
         ensure!(Instant::now() < drive_until, "the robot never drove");
     }
-    let watchdogs_before = heard.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.watchdogs.len();
+    let watchdogs_before = heard
+        .lock()
+        .map_err(|_| anyhow::anyhow!("poisoned"))?
+        .watchdogs
+        .len();
     server.0.kill().context("SIGKILL")?;
     server.0.wait()?;
     let until = Instant::now() + PATIENCE;

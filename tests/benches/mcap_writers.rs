@@ -44,8 +44,15 @@ fn python_count(file: &std::path::Path) -> Result<u64> {
     let script = "import sys\nfrom mcap.reader import make_reader\n\
                   r = make_reader(open(sys.argv[1], 'rb'))\n\
                   print(sum(1 for _ in r.iter_messages(topics=['/robot/bench-1/state'])))";
-    let out = Command::new("python3").args(["-c", script]).arg(file).output()?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(file)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     Ok(String::from_utf8(out.stdout)?.trim().parse()?)
 }
 
@@ -80,14 +87,21 @@ fn main() -> Result<()> {
     }
     lines.flush()?;
     let schema = dir.path().join("schema.json");
-    std::fs::write(&schema, serde_json::to_vec(&proto::schema::json_schema::<RobotState>())?)?;
+    std::fs::write(
+        &schema,
+        serde_json::to_vec(&proto::schema::json_schema::<RobotState>())?,
+    )?;
     let python_file = dir.path().join("python.mcap");
     let out = Command::new("python3")
         .arg(workspace_root().join("scripts/mcap_python_writer.py"))
         .args([&input, &python_file, &schema])
         .output()
         .context("python3")?;
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let said = String::from_utf8(out.stdout)?;
     let python_s: f64 = said
         .split_whitespace()

@@ -18,13 +18,25 @@ pub fn json() -> impl Strategy<Value = Value> {
         any::<f64>().prop_filter_map("JSON has no NaN or infinity", |f| {
             serde_json::Number::from_f64(f).map(Value::Number)
         }),
-        prop::sample::select(vec![0.0, -0.0, 1e308, -1e308, 5e-324, 1e3, 1.0e-9, 0.5, 7.0])
-            .prop_map(Value::from),
+        prop::sample::select(vec![
+            0.0, -0.0, 1e308, -1e308, 5e-324, 1e3, 1.0e-9, 0.5, 7.0
+        ])
+        .prop_map(Value::from),
         any::<i64>().prop_map(Value::from),
         any::<u64>().prop_map(Value::from),
     ];
     let word = prop::sample::select(vec![
-        "teleop", "api", "arm", "estop", "crawler-1", "sim-1", "Crawler", "", "NaN", "inf", "-1",
+        "teleop",
+        "api",
+        "arm",
+        "estop",
+        "crawler-1",
+        "sim-1",
+        "Crawler",
+        "",
+        "NaN",
+        "inf",
+        "-1",
         "null",
     ]);
     let leaf = prop_oneof![
@@ -88,7 +100,11 @@ pub fn damaged(template: Value) -> impl Strategy<Value = Vec<u8>> {
             v.to_string().into_bytes()
         }),
         prop::collection::vec(
-            (any::<usize>(), 0usize..4, prop::collection::vec(any::<u8>(), 0..4)),
+            (
+                any::<usize>(),
+                0usize..4,
+                prop::collection::vec(any::<u8>(), 0..4)
+            ),
             1..4
         )
         .prop_map(move |edits| edited(&text, &edits)),

@@ -89,8 +89,8 @@ async fn checked(response: reqwest::Response, what: &str) -> Result<(u16, Value)
     let status = response.status().as_u16();
     let text = response.text().await.context("body")?;
     ensure!(status < 500, "{what}: {status} {text}");
-    let body: Value =
-        serde_json::from_str(&text).with_context(|| format!("{what}: {status}, not JSON: {text}"))?;
+    let body: Value = serde_json::from_str(&text)
+        .with_context(|| format!("{what}: {status}, not JSON: {text}"))?;
     if status >= 400 {
         ensure!(
             body["error"].as_str().is_some_and(|e| !e.is_empty()),
@@ -128,20 +128,21 @@ impl Server {
             port,
             http: reqwest::Client::new(),
         };
-        server.wait_until("sim-1 online", |s| async move {
-            let list: Value = s
-                .http
-                .get(format!("{}/api/robots", s.base))
-                .bearer_auth(OPERATOR)
-                .send()
-                .await?
-                .json()
-                .await?;
-            Ok(list
-                .as_array()
-                .is_some_and(|l| l.iter().any(|r| r["id"] == ROBOT && r["online"] == true)))
-        })
-        .await?;
+        server
+            .wait_until("sim-1 online", |s| async move {
+                let list: Value = s
+                    .http
+                    .get(format!("{}/api/robots", s.base))
+                    .bearer_auth(OPERATOR)
+                    .send()
+                    .await?
+                    .json()
+                    .await?;
+                Ok(list
+                    .as_array()
+                    .is_some_and(|l| l.iter().any(|r| r["id"] == ROBOT && r["online"] == true)))
+            })
+            .await?;
         Ok(server)
     }
 
@@ -259,7 +260,10 @@ async fn damaged_bodies_ids_and_frames_get_clear_refusals_and_change_nothing() -
                 );
             }
             if status < 300 {
-                ensure!(proto_ok, "{what}: accepted with {status}, but proto refuses it");
+                ensure!(
+                    proto_ok,
+                    "{what}: accepted with {status}, but proto refuses it"
+                );
             }
         }
         server.alive()?;
@@ -268,10 +272,7 @@ async fn damaged_bodies_ids_and_frames_get_clear_refusals_and_change_nothing() -
     // Robot ids that are unknown, malformed, long, or full of escapes.
     let ids = draws(proptest::string::string_regex(".{0,80}")?, n)?;
     for id in ids {
-        let escaped: String = id
-            .bytes()
-            .map(|b| format!("%{b:02X}"))
-            .collect();
+        let escaped: String = id.bytes().map(|b| format!("%{b:02X}")).collect();
         let path = format!("/api/robots/{escaped}/cmd");
         let body = golden("drive-command").as_bytes().to_vec();
         let (status, _) = checked(server.post(&path, body).await?, &path).await?;
@@ -296,14 +297,21 @@ async fn damaged_bodies_ids_and_frames_get_clear_refusals_and_change_nothing() -
             Ok(text) => Frame::text(text),
             Err(e) => Frame::binary(e.into_bytes()),
         };
-        socket.send(frame).await.context("the socket closed under bad frames")?;
+        socket
+            .send(frame)
+            .await
+            .context("the socket closed under bad frames")?;
     }
     // It still answers. Frames over the socket's rate are dropped, so ask until it does.
     let until = Instant::now() + PATIENCE;
     loop {
-        ensure!(Instant::now() < until, "the socket never answered an arm frame again");
+        ensure!(
+            Instant::now() < until,
+            "the socket never answered an arm frame again"
+        );
         socket.send(Frame::text(r#"{"type": "arm"}"#)).await?;
-        let wait = tokio::time::timeout(Duration::from_millis(200), next_of_type(&mut socket, "arm"));
+        let wait =
+            tokio::time::timeout(Duration::from_millis(200), next_of_type(&mut socket, "arm"));
         if let Ok(answer) = wait.await {
             answer?;
             break;

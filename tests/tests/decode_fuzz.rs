@@ -10,8 +10,8 @@
 use msmr_tests::fuzz::{EXAMPLES, damaged, golden};
 use proptest::prelude::*;
 use proto::{
-    CmdRequest, DriveCommand, EstopRequest, Event, Gains, MAX_PAYLOAD_BYTES, MarkRequest,
-    Message, MissionStart, PreviewRequest, RobotInfo, RobotState, parse_json,
+    CmdRequest, DriveCommand, EstopRequest, Event, Gains, MAX_PAYLOAD_BYTES, MarkRequest, Message,
+    MissionStart, PreviewRequest, RobotInfo, RobotState, parse_json,
 };
 use serde_json::Value;
 use std::fmt::Debug;
@@ -21,7 +21,10 @@ fn accepted_means_valid<T: Message + PartialEq + Debug>(bytes: &[u8]) -> Result<
     let Ok(message) = parse_json::<T>(bytes, MAX_PAYLOAD_BYTES) else {
         return Ok(());
     };
-    prop_assert!(message.validate().is_ok(), "accepted but invalid: {message:?}");
+    prop_assert!(
+        message.validate().is_ok(),
+        "accepted but invalid: {message:?}"
+    );
     let encoded = message
         .to_json()
         .map_err(|e| TestCaseError::fail(format!("accepted but cannot encode: {e}")))?;

@@ -43,7 +43,10 @@ async fn relay(listen: u16, to: u16) -> Result<JoinHandle<()>> {
 type Newest = Arc<Mutex<Option<RobotState>>>;
 
 fn newest(heard: &Newest) -> Result<Option<RobotState>> {
-    Ok(heard.lock().map_err(|_| anyhow::anyhow!("poisoned"))?.clone())
+    Ok(heard
+        .lock()
+        .map_err(|_| anyhow::anyhow!("poisoned"))?
+        .clone())
 }
 
 /// Opens a teleop socket and drives at 0.1 m/s until the agent has applied one of its
@@ -53,7 +56,10 @@ async fn drive_until_applied(port: u16, heard: &Newest, first_seq: u64) -> Resul
     let url = format!("ws://127.0.0.1:{port}/api/robots/{ROBOT}/teleop?token={OPERATOR}");
     let mut seq = first_seq;
     loop {
-        ensure!(started.elapsed() < PATIENCE, "teleop never drove the robot again");
+        ensure!(
+            started.elapsed() < PATIENCE,
+            "teleop never drove the robot again"
+        );
         // The socket is refused (404/503) until the server knows the robot is back.
         let Ok((mut socket, _)) = tokio_tungstenite::connect_async(url.as_str()).await else {
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -87,8 +93,17 @@ async fn a_cut_link_stops_the_robot_and_both_sides_reconnect_by_themselves() -> 
     let data = tempfile::tempdir()?;
     let mut server = ChildGuard(
         Command::new(binary("msmr-server")?)
-            .args(["--bind", &format!("127.0.0.1:{http_port}"), "--sim-robots", "0"])
-            .args(["--no-multicast", "--connect", &format!("tcp/127.0.0.1:{relay_port}")])
+            .args([
+                "--bind",
+                &format!("127.0.0.1:{http_port}"),
+                "--sim-robots",
+                "0",
+            ])
+            .args([
+                "--no-multicast",
+                "--connect",
+                &format!("tcp/127.0.0.1:{relay_port}"),
+            ])
             .arg("--data-dir")
             .arg(data.path())
             .env("MSMR_OPERATOR_TOKEN", OPERATOR)

@@ -46,13 +46,20 @@ async fn every_endpoint_answers_as_its_openapi_description_says() -> Result<()> 
         .await
         .map_or(true, |r| !r.status().is_success())
     {
-        ensure!(Instant::now() < until, "the server never showed sim-1's state");
+        ensure!(
+            Instant::now() < until,
+            "the server never showed sim-1's state"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 
     // The operations schemathesis is to test: every one the description has but the sockets.
-    let description: serde_json::Value =
-        http.get(format!("{base}/openapi.json")).send().await?.json().await?;
+    let description: serde_json::Value = http
+        .get(format!("{base}/openapi.json"))
+        .send()
+        .await?
+        .json()
+        .await?;
     let operations = description["paths"]
         .as_object()
         .context("no paths in /openapi.json")?
@@ -98,7 +105,10 @@ async fn every_endpoint_answers_as_its_openapi_description_says() -> Result<()> 
         String::from_utf8_lossy(&output.stdout),
         String::from_utf8_lossy(&output.stderr)
     );
-    ensure!(output.status.success(), "schemathesis found problems:\n{report}");
+    ensure!(
+        output.status.success(),
+        "schemathesis found problems:\n{report}"
+    );
     // It ran the operations (not, say, zero of them for a description it could not read).
     ensure!(
         report.contains(&format!("Tested: {operations}")),

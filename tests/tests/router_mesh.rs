@@ -32,7 +32,9 @@ fn zenohd() -> Result<PathBuf> {
     {
         return Ok(path);
     }
-    let found = Command::new("sh").args(["-c", "command -v zenohd"]).output()?;
+    let found = Command::new("sh")
+        .args(["-c", "command -v zenohd"])
+        .output()?;
     ensure!(
         found.status.success(),
         "zenohd is missing: run ./scripts/test.sh, which installs it (cargo install zenohd)"
@@ -54,7 +56,13 @@ fn router(listen: &str, connect: Option<&str>) -> Result<ChildGuard> {
 }
 
 async fn get(http: &reqwest::Client, url: String) -> Result<Value> {
-    Ok(http.get(url).bearer_auth(VIEWER).send().await?.json().await?)
+    Ok(http
+        .get(url)
+        .bearer_auth(VIEWER)
+        .send()
+        .await?
+        .json()
+        .await?)
 }
 
 /// One-way latencies of `COMMANDS` commands to `robot`, ns, each applied before the next.
@@ -69,16 +77,25 @@ async fn latencies(http: &reqwest::Client, base: &str, robot: &str) -> Result<Ve
             .json(&body)
             .send()
             .await?;
-        ensure!(answer.status() == 200, "{robot}: command {seq}: {}", answer.status());
+        ensure!(
+            answer.status() == 200,
+            "{robot}: command {seq}: {}",
+            answer.status()
+        );
         let until = Instant::now() + PATIENCE;
         loop {
             let state = get(http, format!("{base}/api/robots/{robot}/state")).await?;
             if state["last_cmd"]["seq"] == seq {
-                let received = state["last_cmd"]["received_ns"].as_u64().context("received_ns")?;
+                let received = state["last_cmd"]["received_ns"]
+                    .as_u64()
+                    .context("received_ns")?;
                 out.push(received.saturating_sub(sent_ns));
                 break;
             }
-            ensure!(Instant::now() < until, "{robot}: command {seq} never applied");
+            ensure!(
+                Instant::now() < until,
+                "{robot}: command {seq} never applied"
+            );
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
     }
@@ -104,8 +121,19 @@ async fn a_fleet_across_two_routers_works_unchanged() -> Result<()> {
     let data = tempfile::tempdir()?;
     let _server = ChildGuard(
         Command::new(binary("msmr-server")?)
-            .args(["--bind", &format!("127.0.0.1:{http_port}"), "--sim-robots", "0"])
-            .args(["--no-multicast", "--connect", &router_b, "--connect", &direct_ep])
+            .args([
+                "--bind",
+                &format!("127.0.0.1:{http_port}"),
+                "--sim-robots",
+                "0",
+            ])
+            .args([
+                "--no-multicast",
+                "--connect",
+                &router_b,
+                "--connect",
+                &direct_ep,
+            ])
             .arg("--data-dir")
             .arg(data.path())
             .env("MSMR_OPERATOR_TOKEN", OPERATOR)
@@ -131,7 +159,10 @@ async fn a_fleet_across_two_routers_works_unchanged() -> Result<()> {
         {
             break;
         }
-        ensure!(Instant::now() < until, "the robots never came online through the mesh");
+        ensure!(
+            Instant::now() < until,
+            "the robots never came online through the mesh"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     // Its description answers through both routers too.

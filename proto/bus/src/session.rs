@@ -21,7 +21,6 @@ pub enum BusError {
     Open(String),
 }
 
-
 /// Builds a Zenoh configuration from the settings (file first, then the fields on top).
 pub fn zenoh_config(settings: &ZenohSettings) -> Result<zenoh::Config, BusError> {
     let mut config = match &settings.config_file {

@@ -12,14 +12,12 @@ use crate::desired::DesiredModel;
 use crate::follower::{
     self, AntiWindup, FollowerInput, FollowerOutput, FollowerState, Law, PathTarget,
 };
-use crate::kinematics::{
-    Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist,
-};
+use crate::kinematics::{Twist, WheelPair, hitch_behind, twist_from_wheels, wheels_from_twist};
 use crate::odometry;
-use crate::path::PathHistory;
-use crate::shaping::{self, ShaperState, ShapingLimits};
 use crate::params::{self, Gains, MAX_MODULES, Params, ParamsError};
+use crate::path::PathHistory;
 use crate::plant::Reading;
+use crate::shaping::{self, ShaperState, ShapingLimits};
 use nalgebra::{Isometry2, Point2};
 
 /// How the controller is set up: which law, which desired angle, shaping on or off.

@@ -28,8 +28,8 @@ use crate::kinematics::{
     Twist, WheelPair, curvature_per_m, trailer_speed_m_s, trailer_turn_rate_rad_s,
     twist_from_wheels, wheels_from_twist, wrap_angle,
 };
-use crate::pid::{self, PidBounds, PidState, PidTerms};
 use crate::params::{Gains, Geometry};
+use crate::pid::{self, PidBounds, PidState, PidTerms};
 
 /// Which follower law runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]

@@ -166,8 +166,7 @@ mod tests {
         }
         let now = Point2::new(1.0_f64.sin(), 1.0 - 1.0_f64.cos());
         let leader = Isometry2::new(now.coords, 1.0);
-        let hitch =
-            crate::kinematics::hitch_behind(&leader, &crate::params::Geometry::default());
+        let hitch = crate::kinematics::hitch_behind(&leader, &crate::params::Geometry::default());
         let p = h.point_behind(now, hitch, 0.1278).expect("found");
         let radius = (p - Point2::new(0.0, 1.0)).norm();
         assert!((radius - 1.0).abs() < 1e-5, "{radius}");

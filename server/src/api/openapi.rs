@@ -19,9 +19,21 @@ pub fn described(openapi: &utoipa::openapi::OpenApi) -> Value {
     let bodies = [
         ("/api/robots/{id}/cmd", "post", json_schema::<CmdRequest>()),
         ("/api/robots/{id}/gains", "put", json_schema::<Gains>()),
-        ("/api/robots/{id}/mark", "post", json_schema::<MarkRequest>()),
-        ("/api/robots/{id}/preview", "post", json_schema::<PreviewRequest>()),
-        ("/api/robots/{id}/mission", "post", json_schema::<MissionStart>()),
+        (
+            "/api/robots/{id}/mark",
+            "post",
+            json_schema::<MarkRequest>(),
+        ),
+        (
+            "/api/robots/{id}/preview",
+            "post",
+            json_schema::<PreviewRequest>(),
+        ),
+        (
+            "/api/robots/{id}/mission",
+            "post",
+            json_schema::<MissionStart>(),
+        ),
     ];
     for (path, method, schema) in bodies {
         let pointer = format!(
@@ -55,7 +67,9 @@ fn unsigned(value: &mut Value) {
     match value {
         Value::Object(fields) => {
             let is_integer = |t: &Value| {
-                t == "integer" || t.as_array().is_some_and(|ts| ts.iter().any(|t| t == "integer"))
+                t == "integer"
+                    || t.as_array()
+                        .is_some_and(|ts| ts.iter().any(|t| t == "integer"))
             };
             let from_zero = fields.get("minimum").and_then(Value::as_f64) == Some(0.0);
             let largest = match fields.get("format").and_then(Value::as_str) {
@@ -101,7 +115,10 @@ mod tests {
         assert_eq!(v["a"]["maximum"], serde_json::json!(u64::MAX));
         assert_eq!(v["b"]["minimum"], 1);
         assert_eq!(v["b"]["maximum"], 10);
-        assert_eq!(v["c"], serde_json::json!({"type": "integer", "format": "int64"}));
+        assert_eq!(
+            v["c"],
+            serde_json::json!({"type": "integer", "format": "int64"})
+        );
         assert_eq!(v["d"]["format"], "double");
         assert_eq!(v["e"]["maximum"], serde_json::json!(u64::MAX));
         assert_eq!(v["f"]["maximum"], u32::MAX);
