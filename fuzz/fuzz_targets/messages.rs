@@ -6,8 +6,8 @@
 
 use libfuzzer_sys::fuzz_target;
 use proto::{
-    CmdRequest, DriveCommand, EstopRequest, Event, Gains, MAX_PAYLOAD_BYTES, MarkRequest,
-    Message, MissionStart, PreviewRequest, RobotInfo, RobotState, parse_json,
+    CmdRequest, DriveCommand, EstopRequest, Event, Gains, MAX_PAYLOAD_BYTES, MarkRequest, Message,
+    MissionStart, PreviewRequest, RobotInfo, RobotState, parse_json,
 };
 use std::fmt::Debug;
 
@@ -15,7 +15,10 @@ fn accepted_means_valid<T: Message + PartialEq + Debug>(bytes: &[u8]) {
     let Ok(message) = parse_json::<T>(bytes, MAX_PAYLOAD_BYTES) else {
         return;
     };
-    assert!(message.validate().is_ok(), "accepted but invalid: {message:?}");
+    assert!(
+        message.validate().is_ok(),
+        "accepted but invalid: {message:?}"
+    );
     let encoded = message.to_json().expect("an accepted message encodes");
     let back = parse_json::<T>(&encoded, MAX_PAYLOAD_BYTES).expect("its own encoding decodes");
     assert_eq!(back, message);
