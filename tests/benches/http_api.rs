@@ -5,11 +5,13 @@
 //! Tokio runtime settings as the server: multi-thread, one worker per core) that checks the
 //! token, parses the JSON body and answers a small JSON object: the floor of HTTP on this
 //! machine. And the fair baseline (the issue's): the same trivial handler that also decodes the
-//! body into a `DriveCommand` and puts it on Zenoh to the same agent (the agent connects to it
-//! as well as to the server), `express`, as the server's relay does: the floor of HTTP plus the
-//! relay. One operator token holds the robot's lease, so every request uses it. `cpu%` is
-//! the target process's CPU time over the run (100 = one core), `agent%` the robot agent's,
-//! which receives every relayed command on the same two cores.
+//! body into a `DriveCommand` and puts it on Zenoh, `express` as the server's relay does, to an
+//! agent of its own: a second `robot-agent run` process of the same id, connected to the
+//! baseline only, so that neither Zenoh network reaches the other (were they to meet, the
+//! server would see two agents claim the robot and refuse the commands: the `other` column).
+//! The floor of HTTP plus the relay. One operator token holds the robot's lease, so every
+//! request uses it. `cpu%` is the target process's CPU time over the run (100 = one core),
+//! `agent%` that of the agent receiving its commands, on the same two cores.
 //!
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench http_api`
 //! (20 s per run; `MSMR_BENCH_SECONDS=5` shortens it). Needs `wrk` on PATH
@@ -19,7 +21,7 @@ use anyhow::{Context, Result, anyhow, bail, ensure};
 use axum::http::{HeaderMap, StatusCode};
 use axum::routing::post;
 use axum::{Json, Router};
-use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average};
+use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average, spawn_agent};
 use msmr_tests::{ChildGuard, free_port};
 use proto::keys::KeySpace;
 use proto::{DriveCommand, Message, RobotId};
@@ -272,7 +274,8 @@ async fn main() -> Result<()> {
     let seconds = env_count("MSMR_BENCH_SECONDS", 20);
 
     let server = ServerProc::spawn(0).await?;
-    // The agent joins the server and the fair baseline alike.
+    let agent = spawn_agent(ROBOT, &server.zenoh, 50)?;
+    // The fair baseline and its own agent: a Zenoh network apart from the server's.
     let fair_zenoh = format!("tcp/127.0.0.1:{}", free_port()?);
     let fair_port = free_port()?;
     let fair_child = ChildGuard(
@@ -281,17 +284,7 @@ async fn main() -> Result<()> {
             .stdin(Stdio::null())
             .spawn()?,
     );
-    let agent = msmr_tests::spawn_sim_agent(
-        ROBOT,
-        &[
-            "--connect",
-            &server.zenoh,
-            "--connect",
-            &fair_zenoh,
-            "--state-hz",
-            "50",
-        ],
-    )?;
+    let fair_agent = spawn_agent(ROBOT, &fair_zenoh, 50)?;
     server.wait_online(&[ROBOT.to_string()]).await?;
     let body: serde_json::Value = serde_json::from_str(BODY)?;
     let path = format!("/api/robots/{ROBOT}/cmd");
@@ -313,14 +306,26 @@ async fn main() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let script = dir.path().join("cmd.lua");
     std::fs::write(&script, lua_script())?;
+    // (name, url, the target's pid, the pid of the agent its commands reach).
     let targets = [
         (
             "msmr-server POST /cmd",
             format!("{}{path}", server.base),
             server.pid(),
+            agent.0.id(),
         ),
-        ("trivial + zenoh put", fair_url, fair_child.0.id()),
-        ("trivial axum handler", trivial_url, trivial_child.0.id()),
+        (
+            "trivial + zenoh put",
+            fair_url,
+            fair_child.0.id(),
+            fair_agent.0.id(),
+        ),
+        (
+            "trivial axum handler",
+            trivial_url,
+            trivial_child.0.id(),
+            agent.0.id(),
+        ),
     ];
     println!(
         "wrk, {seconds} s per run, closed loop; latencies from wrk (us); load average {}",
@@ -332,12 +337,12 @@ async fn main() -> Result<()> {
     );
     // A short unreported run on each first: the first seconds of a fresh process (its
     // allocator, the agent's link, the CPU's clock) are not what it does once running.
-    for (_, url, pid) in &targets {
-        run_wrk(&script, url, (1, 1), 2, (*pid, agent.0.id()))?;
+    for (_, url, pid, robot) in &targets {
+        run_wrk(&script, url, (1, 1), 2, (*pid, *robot))?;
     }
     for load in LOADS {
-        for (name, url, pid) in &targets {
-            let r = run_wrk(&script, url, load, seconds, (*pid, agent.0.id()))?;
+        for (name, url, pid, robot) in &targets {
+            let r = run_wrk(&script, url, load, seconds, (*pid, *robot))?;
             println!(
                 "{name:<24} {:>7} {:>10.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>10} {:>7} {:>6.0} {:>6.0}",
                 format!("{}x{}", load.0, load.1),
