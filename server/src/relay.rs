@@ -13,7 +13,10 @@
 
 use proto::keys::KeySpace;
 use proto::{DriveCommand, EstopRequest, Gains, Message, ProtoError, RobotId, RobotInfo};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
@@ -55,12 +58,44 @@ fn zerr(e: zenoh::Error) -> RelayError {
 pub struct Relay {
     session: Session,
     keys: KeySpace,
+    /// A declared publisher per robot's `cmd` key, made on its first command: a put through one
+    /// skips parsing the key and resolving its routes, the largest part of a relayed command's
+    /// cost in the server. One per robot commanded (ids the fleet has seen), kept while the
+    /// server runs.
+    commands: Arc<Mutex<HashMap<RobotId, Arc<Publisher<'static>>>>>,
 }
 
 impl Relay {
     /// A relay over `session` in key space `keys`.
     pub fn new(session: Session, keys: KeySpace) -> Self {
-        Self { session, keys }
+        Self {
+            session,
+            keys,
+            commands: Arc::default(),
+        }
+    }
+
+    /// The publisher of `robot`'s commands: express, at the commands' priority, dropped under
+    /// congestion.
+    fn command_publisher(&self, robot: &RobotId) -> Result<Arc<Publisher<'static>>, RelayError> {
+        let mut commands = self
+            .commands
+            .lock()
+            .map_err(|_| RelayError::Zenoh("the command publishers' lock is poisoned".into()))?;
+        if let Some(publisher) = commands.get(robot) {
+            return Ok(publisher.clone());
+        }
+        let publisher = Arc::new(
+            self.session
+                .declare_publisher(self.keys.cmd(robot))
+                .express(true)
+                .priority(COMMAND_PRIORITY)
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(zerr)?,
+        );
+        commands.insert(robot.clone(), publisher.clone());
+        Ok(publisher)
     }
 
     /// The session, for declaring per-connection publishers.
@@ -76,11 +111,9 @@ impl Relay {
     /// Puts a drive command on the robot's `cmd` key (dropped under congestion: the next one
     /// follows within a tick of the client's). Never blocks.
     pub async fn command(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
-        self.session
-            .put(self.keys.cmd(robot), cmd.to_json()?)
-            .express(true)
-            .priority(COMMAND_PRIORITY)
-            .congestion_control(CongestionControl::Drop)
+        let payload = cmd.to_json()?;
+        self.command_publisher(robot)?
+            .put(payload)
             .await
             .map_err(zerr)
     }
