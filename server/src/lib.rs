@@ -221,7 +221,9 @@ pub async fn start(
 
     let fleet = fleet::Fleet::default();
     let fanout = fanout::Fanout::default();
-    let relay = relay::Relay::new(session.clone(), keys.clone());
+    let sessions = recorder::Sessions::default();
+    let intake = recorder::Intake::default();
+    let relay = relay::Relay::new(session.clone(), keys.clone(), intake.tap(&sessions));
     let commander = command::Commander {
         relay: relay.clone(),
         fleet: fleet.clone(),
@@ -230,7 +232,6 @@ pub async fn start(
         holds: hold::Holds::default(),
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);
-    let sessions = recorder::Sessions::default();
     let (missions, mission_inbox) = recorder::Missions::new();
     let recording = recorder::run(
         session.clone(),
@@ -240,6 +241,7 @@ pub async fn start(
         events.subscribe(),
         mission_inbox,
         sessions.clone(),
+        intake,
         logged.clone(),
     );
     tasks.spawn(async move { Ok(recording.await?) });

@@ -3,7 +3,8 @@
 //!
 //! [`run`] is the async side: it follows liveliness and the `state`, `cmd` and `event` keys of
 //! every robot, stamps each message with its receive time (the MCAP `log_time`) and hands it to
-//! the writer thread ([`writer`]) over a bounded queue. Writing, compression and `fsync` never
+//! the writer thread ([`writer`]) over a bounded queue. The commands the server sends itself
+//! come through the relay's [`Tap`] straight to that queue instead ([`tap`]). Writing, compression and `fsync` never
 //! run on the Tokio runtime; when the thread falls behind, messages are dropped and counted
 //! (never queued without bound), while the rarer liveliness, flush and shutdown records wait
 //! for room so that no session is left open. [`index`] holds the shared [`Sessions`] index,
@@ -18,10 +19,12 @@
 
 pub mod index;
 pub mod mission;
+pub mod tap;
 mod writer;
 
 pub use index::{RecorderStats, RecordingFailure, SessionInfo, Sessions, is_session_id};
 pub use mission::{MissionAnswer, MissionChange, MissionError, MissionInbox, Missions};
+pub use tap::{Intake, QUEUE_CAPACITY, Tap};
 pub use writer::{LATE_GRACE_NS, RETRY_AFTER_NS};
 
 use crate::config::RecorderSettings;
@@ -34,16 +37,13 @@ use tokio::sync::{broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
 use writer::{Record, Writer};
 use zenoh::Session;
-use zenoh::sample::{Sample, SampleKind};
+use zenoh::sample::{Locality, Sample, SampleKind};
 
 /// How often open files are flushed (and their listed size updated): the most a server killed
 /// at a random moment loses, besides what was still queued for the writer.
 pub const FLUSH_PERIOD: Duration = Duration::from_millis(500);
 /// Messages of one kind the recorder may fall behind Zenoh by before it loses the oldest.
 const DATA_INBOX: usize = 8192;
-/// Records the writer thread may be behind by: about 40 s of one robot's 50 Hz state, or 4 s
-/// of ten robots with their commands and Foxglove messages.
-pub const QUEUE_CAPACITY: usize = 2048;
 
 /// Why the recorder stopped.
 #[derive(Debug, thiserror::Error)]
@@ -71,7 +71,8 @@ pub enum RecorderError {
 /// open file before returning. `server_events` carries events the server makes itself (lease
 /// changes); each goes to the event topic of the robot it names. `sessions` is filled with the
 /// files already in `data_dir` before anything new is recorded. `missions` brings the
-/// operators' mission requests.
+/// operators' mission requests. `intake` is the writer thread's queue, whose [`Tap`]s record
+/// the server's own commands.
 #[allow(clippy::too_many_arguments)] // each is one of the recorder's inputs, named at the call
 pub async fn run(
     session: Session,
@@ -81,14 +82,21 @@ pub async fn run(
     mut server_events: broadcast::Receiver<Event>,
     mut missions: MissionInbox,
     sessions: Sessions,
+    intake: Intake,
     shutdown: CancellationToken,
 ) -> Result<(), RecorderError> {
-    let thread = start_writer(data_dir, settings, sessions.clone()).await?;
+    let Intake {
+        queue,
+        records,
+        clock,
+    } = intake;
+    let thread = start_writer(data_dir, settings, sessions.clone(), queue, records).await?;
     let queue = thread.queue.clone();
     let recorded = follow(
         &session,
         &keys,
         &queue,
+        clock,
         Inputs {
             server_events: &mut server_events,
             missions: &mut missions.0,
@@ -131,8 +139,9 @@ async fn start_writer(
     data_dir: PathBuf,
     settings: RecorderSettings,
     sessions: Sessions,
+    queue: mpsc::Sender<Record>,
+    records: mpsc::Receiver<Record>,
 ) -> Result<WriterThread, RecorderError> {
-    let (queue, records) = mpsc::channel(QUEUE_CAPACITY);
     let (ready_tx, ready) = tokio::sync::oneshot::channel();
     let handle = std::thread::Builder::new()
         .name("msmr-recorder".into())
@@ -201,25 +210,12 @@ struct Inputs<'a> {
     missions: &'a mut mpsc::Receiver<mission::MissionRequest>,
 }
 
-/// Log times in the order messages arrive: the system clock, but never earlier than the last
-/// stamp given, so a file's log times stay ordered even if the clock steps back.
-#[derive(Debug, Default)]
-struct LogClock {
-    last_ns: u64,
-}
-
-impl LogClock {
-    fn stamp(&mut self, now_ns: u64) -> u64 {
-        self.last_ns = self.last_ns.max(now_ns);
-        self.last_ns
-    }
-}
-
 /// The subscription loop; returns when `shutdown` fires, Zenoh closes, or the thread is gone.
 async fn follow(
     session: &Session,
     keys: &KeySpace,
     queue: &mpsc::Sender<Record>,
+    clock: tap::LogClock,
     inputs: Inputs<'_>,
     sessions: &Sessions,
     shutdown: &CancellationToken,
@@ -232,7 +228,8 @@ async fn follow(
     // Data subscribers first, then liveliness with history: a robot already online is seen
     // as a put at once, and none of its messages after that is missed.
     // Drop-oldest inboxes: a recorder that falls behind loses (and counts) messages; it never
-    // blocks whoever publishes them (see `bus::inbox`).
+    // blocks whoever publishes them (see `bus::inbox`). Commands from other processes only:
+    // the server's own reach the writer through the relay's tap.
     let mut states = session
         .declare_subscriber(keys.all(Topic::State))
         .with(drop_oldest(DATA_INBOX))
@@ -240,6 +237,7 @@ async fn follow(
         .map_err(zerr)?;
     let mut cmds = session
         .declare_subscriber(keys.all(Topic::Cmd))
+        .allowed_origin(Locality::Remote)
         .with(drop_oldest(DATA_INBOX))
         .await
         .map_err(zerr)?;
@@ -263,7 +261,6 @@ async fn follow(
     ];
     let mut flush = tokio::time::interval(FLUSH_PERIOD);
     flush.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut clock = LogClock::default();
     let mut server_events_open = true;
     let mut missions_open = true;
     let stats = sessions.stats();
@@ -344,10 +341,7 @@ async fn hand_over(queue: &mpsc::Sender<Record>, record: Record, stats: &Recorde
     match queue.try_send(record) {
         Ok(()) => true,
         Err(mpsc::error::TrySendError::Full(_)) => {
-            let n = RecorderStats::count(&stats.dropped);
-            if n == 1 || n.is_multiple_of(1000) {
-                tracing::warn!("recorder: the writer is behind; {n} messages dropped so far");
-            }
+            stats.writer_behind();
             true
         }
         Err(mpsc::error::TrySendError::Closed(_)) => false,
@@ -381,18 +375,4 @@ fn data(keys: &KeySpace, sample: &Sample, log_ns: u64, stats: &RecorderStats) ->
         payload: payload.to_bytes().into_owned(),
         log_ns,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn log_times_never_go_back() {
-        let mut clock = LogClock::default();
-        assert_eq!(clock.stamp(100), 100);
-        // The system clock stepped back 50 ns: the stamp stays at 100.
-        assert_eq!(clock.stamp(50), 100);
-        assert_eq!(clock.stamp(120), 120);
-    }
 }

@@ -1,5 +1,6 @@
 //! The server's way to the robots: drive commands, e-stops and gains put on their Zenoh keys,
-//! and the `info` query.
+//! and the `info` query. Every drive command put is also recorded, through the recorder's
+//! [`Tap`] (not back through Zenoh: see [`crate::recorder::tap`]).
 //!
 //! Commands go out `express` (no batching) at interactive priority, each as it arrives, and are
 //! dropped under congestion (the next one follows). E-stops and their releases go at real-time
@@ -11,6 +12,7 @@
 //! congestion may block for seconds, so those run on Tokio's blocking pool, never on a runtime
 //! worker: a congested link can delay its own put, never the server.
 
+use crate::recorder::Tap;
 use proto::keys::KeySpace;
 use proto::{DriveCommand, EstopRequest, Gains, Message, ProtoError, RobotId, RobotInfo};
 use std::collections::HashMap;
@@ -63,15 +65,18 @@ pub struct Relay {
     /// cost in the server. One per robot commanded (ids the fleet has seen), kept while the
     /// server runs.
     commands: Arc<Mutex<HashMap<RobotId, Arc<Publisher<'static>>>>>,
+    /// Where the commands put are recorded.
+    tap: Tap,
 }
 
 impl Relay {
-    /// A relay over `session` in key space `keys`.
-    pub fn new(session: Session, keys: KeySpace) -> Self {
+    /// A relay over `session` in key space `keys`, recording its commands through `tap`.
+    pub fn new(session: Session, keys: KeySpace, tap: Tap) -> Self {
         Self {
             session,
             keys,
             commands: Arc::default(),
+            tap,
         }
     }
 
@@ -115,14 +120,18 @@ impl Relay {
         self.command_publisher(robot)?
             .put(payload)
             .await
-            .map_err(zerr)
+            .map_err(zerr)?;
+        self.tap.command(robot, cmd);
+        Ok(())
     }
 
     /// Puts the zero command that stops a robot when its commander goes away: like
     /// [`Relay::command`], but it waits out congestion instead of being dropped.
     pub async fn stop(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
         self.put_waiting(self.keys.cmd(robot), cmd.to_json()?, COMMAND_PRIORITY)
-            .await
+            .await?;
+        self.tap.command(robot, cmd);
+        Ok(())
     }
 
     /// Engages (`true`) or releases the robot's e-stop latch.
@@ -222,7 +231,9 @@ mod tests {
             })
             .await
             .expect("queryable");
-        let relay = Relay::new(session.clone(), keys);
+        let intake = crate::recorder::Intake::default();
+        let tap = intake.tap(&crate::recorder::Sessions::default());
+        let relay = Relay::new(session.clone(), keys, tap);
         let error = relay
             .info(&robot)
             .await

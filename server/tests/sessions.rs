@@ -447,3 +447,134 @@ async fn the_foxglove_layout_of_a_session_reads_only_what_its_file_has() -> Resu
     }
     Ok(())
 }
+
+/// The `seq` of every command in a session file, in file order (`None` for those without one).
+fn command_seqs(bytes: &[u8]) -> Result<Vec<Option<u64>>> {
+    let mut seqs = Vec::new();
+    for message in mcap::MessageStream::new(bytes)? {
+        let message = message?;
+        if message.channel.topic.ends_with("/cmd") {
+            let cmd: Value = serde_json::from_slice(&message.data)?;
+            seqs.push(cmd["seq"].as_u64());
+        }
+    }
+    Ok(seqs)
+}
+
+/// Every command is recorded once, whoever sends it: the server's own (over HTTP) through the
+/// recorder's tap, another process's from Zenoh. Neither is missed, and the server's are not
+/// recorded a second time on their way back through Zenoh.
+#[tokio::test(flavor = "multi_thread")]
+async fn every_command_is_recorded_once_whoever_sends_it() -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut settings = config(1)?;
+    settings.zenoh.listen = vec![endpoint.clone()];
+    let server = start_with(settings).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let session = server
+        .get_until("/api/sessions", "a recording session of sim-1", |s, b| {
+            s == 200 && recording(b).is_some()
+        })
+        .await?;
+    let id = recording(&session).context("recording")?["id"]
+        .as_str()
+        .context("id")?
+        .to_owned();
+
+    for seq in 1..=3 {
+        let (status, body) = server
+            .post(
+                "/api/robots/sim-1/cmd",
+                OPERATOR,
+                serde_json::json!({"v": 0.02, "omega": 0.0, "seq": seq}),
+            )
+            .await?;
+        ensure!(status == 200, "cmd {seq}: {status} {body}");
+    }
+
+    // Another process's commands, straight on Zenoh: put (a new seq each time) until the
+    // server's session hears one, so that the route to the recorder is known to exist.
+    let outside = bus::open(&bus::ZenohSettings {
+        connect: vec![endpoint],
+        multicast_scouting: Some(false),
+        ..bus::ZenohSettings::default()
+    })
+    .await?;
+    let heard = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut outside_seqs = Vec::new();
+    let until = Instant::now() + PATIENCE;
+    'putting: for seq in 100.. {
+        ensure!(
+            Instant::now() < until,
+            "the server never heard the outside commands"
+        );
+        let cmd = serde_json::json!({"v": 0.0, "omega": 0.0, "seq": seq}).to_string();
+        outside
+            .put("msmr/robot/sim-1/cmd", cmd)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        outside_seqs.push(seq);
+        let wait = tokio::time::timeout(Duration::from_millis(100), heard.recv_async()).await;
+        if let Ok(Ok(sample)) = wait {
+            let said: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+            if said["seq"].as_u64() >= Some(100) {
+                break 'putting;
+            }
+        }
+    }
+    // The file while recording holds them all (the three over HTTP and the one heard) within
+    // a flush period.
+    let url = format!("{}/api/sessions/{id}/mcap", server.base);
+    loop {
+        let partial = server
+            .http
+            .get(&url)
+            .bearer_auth(VIEWER)
+            .send()
+            .await?
+            .bytes()
+            .await?;
+        let (counts, _) = topics(&partial)?;
+        if counts.get("/robot/sim-1/cmd").copied().unwrap_or(0) >= 4 {
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "the commands were not recorded: {counts:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    outside.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let dir = server.stop_keeping_data().await?.context("data dir")?;
+
+    let bytes = std::fs::read(dir.path().join(format!("{id}.mcap")))?;
+    let seqs = command_seqs(&bytes)?;
+    for seq in 1..=3 {
+        let n = seqs.iter().filter(|s| **s == Some(seq)).count();
+        ensure!(n == 1, "HTTP command {seq} recorded {n} times: {seqs:?}");
+    }
+    let outside_recorded: Vec<u64> = seqs
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|s| *s >= 100)
+        .collect();
+    ensure!(
+        !outside_recorded.is_empty(),
+        "no outside command recorded: {seqs:?}"
+    );
+    let mut unique = outside_recorded.clone();
+    unique.dedup();
+    ensure!(
+        unique.len() == outside_recorded.len() && unique.iter().all(|s| outside_seqs.contains(s)),
+        "outside commands recorded twice or unknown: {seqs:?}"
+    );
+    Ok(())
+}

@@ -14,7 +14,8 @@
 //! `agent%` that of the agent receiving its commands, on the same two cores.
 //!
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench http_api`
-//! (20 s per run; `MSMR_BENCH_SECONDS=5` shortens it). Needs `wrk` on PATH
+//! (20 s per run; `MSMR_BENCH_SECONDS=5` shortens it, `MSMR_BENCH_CONNECTIONS=64` runs only
+//! the loads with 64 connections). Needs `wrk` on PATH
 //! (`apt-get install -y wrk`); without it the benchmark says so and fails.
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
@@ -340,7 +341,12 @@ async fn main() -> Result<()> {
     for (_, url, pid, robot) in &targets {
         run_wrk(&script, url, (1, 1), 2, (*pid, *robot))?;
     }
-    for load in LOADS {
+    // `MSMR_BENCH_CONNECTIONS=64` runs only the loads with that many connections (to profile one).
+    let only = std::env::var("MSMR_BENCH_CONNECTIONS").ok();
+    let loads = LOADS
+        .into_iter()
+        .filter(|(_, c)| only.as_deref().is_none_or(|o| o.trim() == c.to_string()));
+    for load in loads {
         for (name, url, pid, robot) in &targets {
             let r = run_wrk(&script, url, load, seconds, (*pid, *robot))?;
             println!(

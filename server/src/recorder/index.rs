@@ -80,6 +80,15 @@ impl RecorderStats {
         counter.fetch_add(1, Ordering::Relaxed) + 1
     }
 
+    /// Counts a message dropped because the writer thread's queue was full; says so the
+    /// first time and every thousandth.
+    pub(crate) fn writer_behind(&self) {
+        let n = Self::count(&self.dropped);
+        if n == 1 || n.is_multiple_of(1000) {
+            tracing::warn!("recorder: the writer is behind; {n} messages dropped so far");
+        }
+    }
+
     fn failing(&self) -> std::sync::MutexGuard<'_, BTreeMap<RobotId, RecordingFailure>> {
         // A poisoned lock only means a panic mid-update of plain data; keep going.
         self.failures.lock().unwrap_or_else(|e| e.into_inner())

@@ -44,6 +44,12 @@ pub(super) enum Record {
         payload: Vec<u8>,
         log_ns: u64,
     },
+    /// A command the server sent the robot itself, at `log_ns` ([`super::Tap`]).
+    Command {
+        robot: RobotId,
+        cmd: DriveCommand,
+        log_ns: u64,
+    },
     /// An event the server made (a lease change), received at `log_ns`.
     ServerEvent { event: Event, log_ns: u64 },
     /// Time to flush every open file, publish its size, and split the files that are due.
@@ -164,6 +170,14 @@ impl Writer {
                 payload,
                 log_ns,
             } => self.sample(&robot, topic, &payload, log_ns),
+            Record::Command { robot, cmd, log_ns } => {
+                if let Some(open) = self.accepting(&robot, log_ns) {
+                    let written = open
+                        .log
+                        .write_cmd(&cmd, log_ns, cmd.sent_ns.unwrap_or(log_ns));
+                    self.after_write(&robot, written, log_ns);
+                }
+            }
             Record::ServerEvent { event, log_ns } => {
                 let robot = event.robot.clone();
                 if let Some(open) = self.accepting(&robot, log_ns) {
