@@ -2,6 +2,12 @@
 //! debug event when it is answered, with the status and the time taken. Never the query string
 //! or a header: the page's URL and the API's `Authorization` header carry tokens. See them with
 //! `RUST_LOG=server::api::trace=debug`; server errors (5xx) are logged at `error` always.
+//!
+//! The span is at debug level (tower-http's own default), so that it costs nothing unless
+//! asked for: an enabled span (made, its fields formatted, entered at every poll) was about
+//! 3 us of the server's CPU per request, a twentieth of an HTTP command
+//! (`cargo bench -p msmr-tests --bench http_api`). Without it, a line logged while a request
+//! is served (a 5xx included) does not name the request's path.
 
 use axum::body::Body;
 use axum::http::{Request, Response};
@@ -12,7 +18,7 @@ use tracing::Span;
 
 /// The span of one request.
 fn span(request: &Request<Body>) -> Span {
-    tracing::info_span!(
+    tracing::debug_span!(
         "request",
         method = %request.method(),
         path = %request.uri().path(),
