@@ -68,6 +68,18 @@ struct OpenSession {
     file: File,
     start_ns: u64,
     lineage: Lineage,
+    /// The latest log time written.
+    last_log_ns: u64,
+}
+
+impl OpenSession {
+    /// The log time to write a message received at `ns` with: never earlier than the one
+    /// before it in this file (the contract's order), whichever producer queued it first (the
+    /// subscription loop and the relay's tap queue side by side).
+    fn log_time(&mut self, ns: u64) -> u64 {
+        self.last_log_ns = self.last_log_ns.max(ns);
+        self.last_log_ns
+    }
 }
 
 /// Where a file stands in its chain of parts.
@@ -172,6 +184,7 @@ impl Writer {
             } => self.sample(&robot, topic, &payload, log_ns),
             Record::Command { robot, cmd, log_ns } => {
                 if let Some(open) = self.accepting(&robot, log_ns) {
+                    let log_ns = open.log_time(log_ns);
                     let written = open
                         .log
                         .write_cmd(&cmd, log_ns, cmd.sent_ns.unwrap_or(log_ns));
@@ -181,6 +194,7 @@ impl Writer {
             Record::ServerEvent { event, log_ns } => {
                 let robot = event.robot.clone();
                 if let Some(open) = self.accepting(&robot, log_ns) {
+                    let log_ns = open.log_time(log_ns);
                     let written = open.log.write_event(&event, log_ns, event.stamp_ns);
                     self.after_write(&robot, written, log_ns);
                 }
@@ -226,6 +240,7 @@ impl Writer {
         let Some(open) = self.accepting(robot, log_ns) else {
             return;
         };
+        let log_ns = open.log_time(log_ns);
         let written = match &message {
             // States are kept exactly as they arrived; commands and events are written in full
             // (so each command shows its source even when the sender left it to the default).
@@ -410,6 +425,7 @@ impl Writer {
     /// Writes a mission event into the robot's open file and finishes it; the file's id.
     fn cut(&mut self, robot: &RobotId, at_ns: u64, detail: &str, reason: &str) -> Option<String> {
         let open = self.open.get_mut(robot)?;
+        let at_ns = open.log_time(at_ns);
         let event = Event::new(robot.clone(), at_ns, EventKind::Mission, detail.to_owned());
         let written = open.log.write_event(&event, at_ns, at_ns);
         let id = open.id.clone();
@@ -439,6 +455,7 @@ impl Writer {
         let Some(open) = self.session_for(robot, at_ns) else {
             return Err(unwritable(self));
         };
+        let at_ns = open.log_time(at_ns);
         let event = Event::new(robot.clone(), at_ns, EventKind::Mission, detail.to_owned());
         let written = open.log.write_event(&event, at_ns, at_ns);
         let id = open.id.clone();
@@ -548,6 +565,7 @@ impl Writer {
             file: sizer,
             start_ns,
             lineage,
+            last_log_ns: start_ns,
         })
     }
 
@@ -777,6 +795,57 @@ mod tests {
         let end = file.session_end.expect("end record");
         assert_eq!(end[log::METADATA_END_REASON], "offline");
         assert_eq!(file.session[log::METADATA_SESSION_ID], closed.id);
+    }
+
+    #[test]
+    fn log_times_never_go_back_within_a_file_whoever_queued_first() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = Sessions::default();
+        let mut writer = Writer::new(
+            dir.path().to_path_buf(),
+            sessions.clone(),
+            RecorderSettings::default(),
+        );
+        // The relay's tap queued a command stamped after a state the subscription loop stamped
+        // first but queued second.
+        let cmd = DriveCommand::new(0.1, 0.0, proto::Source::Api);
+        writer.handle(Record::Command {
+            robot: robot(),
+            cmd,
+            log_ns: T0_NS + 50 * MS,
+        });
+        writer.handle(sample(Topic::State, state_json(1, T0_NS), T0_NS + 40 * MS));
+        writer.handle(Record::Command {
+            robot: robot(),
+            cmd,
+            log_ns: T0_NS + 60 * MS,
+        });
+        writer.handle(Record::Shutdown {
+            at_ns: T0_NS + 70 * MS,
+        });
+        let bytes = std::fs::read(only(&sessions).path).expect("file");
+        let times: Vec<(String, u64)> = mcap::MessageStream::new(&bytes)
+            .expect("mcap")
+            .map(|m| m.expect("message"))
+            .map(|m| (m.channel.topic.clone(), m.log_time))
+            .collect();
+        let topics: Vec<&str> = times.iter().map(|(t, _)| t.as_str()).collect();
+        assert_eq!(
+            topics,
+            [
+                "/robot/r1/cmd",
+                "/robot/r1/state",
+                "/robot/r1/tf",
+                "/robot/r1/scene",
+                "/robot/r1/cmd"
+            ]
+        );
+        let logged: Vec<u64> = times.iter().map(|(_, t)| *t).collect();
+        assert_eq!(
+            logged,
+            [50, 50, 50, 50, 60].map(|ms| T0_NS + ms * MS),
+            "the state is raised to the command before it"
+        );
     }
 
     #[test]
