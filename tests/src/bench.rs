@@ -163,7 +163,20 @@ impl ServerProc {
         let data = tempfile::tempdir()?;
         let addr: SocketAddr = format!("127.0.0.1:{}", free_port()?).parse()?;
         let zenoh = format!("tcp/127.0.0.1:{}", free_port()?);
-        let child = Command::new(binary("msmr-server")?)
+        // `MSMR_SERVER_WRAPPER=heaptrack` (or `perf record -g --`...) runs the server under a
+        // profiler, from its first allocation. The figures of `pid` are then the wrapper's, and
+        // a wrapper that runs the server as its child leaves it running when the benchmark
+        // ends: stop it with SIGTERM to let the profiler write its report.
+        let mut command = match std::env::var("MSMR_SERVER_WRAPPER") {
+            Ok(wrapper) if !wrapper.trim().is_empty() => {
+                let mut words = wrapper.split_whitespace();
+                let mut command = Command::new(words.next().unwrap_or_default());
+                command.args(words).arg(binary("msmr-server")?);
+                command
+            }
+            _ => Command::new(binary("msmr-server")?),
+        };
+        let child = command
             .args(["--bind", &addr.to_string()])
             .args(["--sim-robots", &sim_robots.to_string()])
             .arg("--data-dir")
