@@ -4,11 +4,11 @@
 //! [`run`] is the async side: it follows liveliness and the `state`, `cmd` and `event` keys of
 //! every robot, stamps each message with its receive time (the MCAP `log_time`) and hands it to
 //! the writer thread ([`writer`]) over a bounded queue. The commands the server sends itself
-//! come through the relay's [`Tap`] straight to that queue instead ([`tap`]). Writing, compression and `fsync` never
-//! run on the Tokio runtime; when the thread falls behind, messages are dropped and counted
-//! (never queued without bound), while the rarer liveliness, flush and shutdown records wait
-//! for room so that no session is left open. [`index`] holds the shared [`Sessions`] index,
-//! rebuilt from the data directory at start-up.
+//! come through the relay's [`Tap`] straight to that queue instead ([`tap`]). Writing,
+//! compression and `fsync` never run on the Tokio runtime; when the thread falls behind,
+//! messages are dropped and counted (never queued without bound), while the rarer liveliness,
+//! flush and shutdown records wait for room so that no session is left open. [`index`] holds
+//! the shared [`Sessions`] index, rebuilt from the data directory at start-up.
 //!
 //! A session opens when the robot's liveliness token appears (or its first message arrives)
 //! and is finished (end metadata, summary, indexes) when the token goes away and at shutdown.
