@@ -21,12 +21,10 @@
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench fanout`
 //! (60 s window; `MSMR_BENCH_SECONDS=10` shortens it, `MSMR_BENCH_VIEWERS` changes the count).
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, ensure};
 use futures_util::StreamExt;
-use msmr_tests::bench::{
-    ProcUsage, ServerProc, Summary, VIEWER, env_count, load_average, now_ns, spawn_agent,
-};
-use msmr_tests::zenoh_client_config;
+use msmr_tests::bench::{ProcUsage, ServerProc, Summary, VIEWER, env_count, load_average, now_ns};
+use msmr_tests::{free_port, spawn_sim_agent, zenoh_client_config};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -138,14 +136,28 @@ async fn main() -> Result<()> {
     let viewers = usize::try_from(env_count("MSMR_BENCH_VIEWERS", 100))?;
     println!("load average at start: {}", load_average());
     let mut server = ServerProc::spawn(0).await?;
-    let _agent = spawn_agent(ROBOT, &server.zenoh, STATE_HZ)?;
+    // The agent also listens, for the reference: a server in peer mode does not pass one
+    // peer's samples on to another, so the reference connects to the agent itself.
+    let agent_endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let hz = STATE_HZ.to_string();
+    let _agent = spawn_sim_agent(
+        ROBOT,
+        &[
+            "--connect",
+            &server.zenoh,
+            "--listen",
+            &agent_endpoint,
+            "--state-hz",
+            &hz,
+        ],
+    )?;
     server.wait_online(&[ROBOT.to_string()]).await?;
     let path = format!("/api/robots/{ROBOT}/telemetry");
     let url = server.ws_url(&path, VIEWER);
 
     // The reference: the robot's states straight from Zenoh.
     let direct: Arc<Mutex<Vec<(u64, u64, u64)>>> = Arc::default();
-    let session = zenoh::open(zenoh_client_config(&server.zenoh)?)
+    let session = zenoh::open(zenoh_client_config(&agent_endpoint)?)
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let sink = direct.clone();
@@ -223,6 +235,11 @@ async fn main() -> Result<()> {
         .iter()
         .filter(|(_, t, _)| (from..=to).contains(t))
         .count();
+    // Losses and delays are measured against the reference: without it they would read 0.
+    ensure!(
+        direct_in_window > 0,
+        "the direct subscriber got no state in the window: nothing to measure the viewers against"
+    );
 
     let windows: Vec<ViewerWindow> = all
         .iter()
