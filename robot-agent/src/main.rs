@@ -553,7 +553,8 @@ fn run_agent(args: RunArgs) -> Result<()> {
         None => {
             let plant = args.sim.unwrap_or(PlantKind::Dynamic);
             let drive = robot_agent::plant::build(plant, &config.robot, 0.0);
-            (drive, format!("{plant:?} plant"))
+            let drive = robot_agent::driver::live_plant::LivePlant::new(drive);
+            (Box::new(drive), format!("{plant:?} plant"))
         }
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -301,3 +301,75 @@ async fn killing_the_agent_removes_its_liveliness_token() -> Result<()> {
     ensure!(gone.kind() == zenoh::sample::SampleKind::Delete);
     Ok(())
 }
+
+/// A simulated robot lives in wall-clock time: a `--sim` agent whose process is stopped three
+/// times for 40 ms (the control loop drops ticks, as on a loaded machine) still travels as far
+/// as its speed and its states' stamps say. Before the plant caught up the ticks lost, it
+/// travelled about a fifth short over this window.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_stalled_sim_agent_keeps_pace_with_the_clock() -> Result<()> {
+    const V_M_S: f64 = 0.1;
+    let id = "e2e-stalled";
+    let agent = start_agent(id).await?;
+    let s = &agent.session;
+    let state_sub = s
+        .declare_subscriber(format!("msmr/robot/{id}/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let cmd_key = format!("msmr/robot/{id}/cmd");
+    // Commands every 20 ms, well inside the 250 ms watchdog, on a task of their own.
+    let (stop, mut stopped) = tokio::sync::oneshot::channel::<()>();
+    let sender = {
+        let (s, key) = (s.clone(), cmd_key.clone());
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_millis(20));
+            for seq in 0u64.. {
+                tokio::select! {
+                    _ = &mut stopped => break,
+                    _ = tick.tick() => {}
+                }
+                let cmd =
+                    format!(r#"{{"v": {V_M_S}, "omega": 0.0, "seq": {seq}, "source": "teleop"}}"#);
+                put(&s, &key, &cmd).await?;
+            }
+            anyhow::Ok(())
+        })
+    };
+    let front_moves = |st: &RobotState| (st.modules[0].v - V_M_S).abs() < 1e-3;
+    let start = state_until(&state_sub, "the front at speed", front_moves).await?;
+
+    let pid = agent.process.0.id().to_string();
+    let signal = |sig: &str| {
+        let status = std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()?;
+        ensure!(status.success(), "kill {sig} {pid}: {status}");
+        Ok(())
+    };
+    for _ in 0..3 {
+        signal("-STOP")?;
+        tokio::time::sleep(Duration::from_millis(40)).await;
+        signal("-CONT")?;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Drain what came during the stalls, then take the newest state.
+    let until = start.stamp_ns + 600_000_000;
+    let end = state_until(&state_sub, "600 ms after the start", |st| {
+        st.stamp_ns >= until
+    })
+    .await?;
+    stop.send(()).ok();
+    sender.await??;
+
+    ensure!(front_moves(&end), "the front slowed down: {end:?}");
+    let (a, b) = (&start.modules[0], &end.modules[0]);
+    let travelled_m = (b.x - a.x).hypot(b.y - a.y);
+    let elapsed_s = (end.stamp_ns - start.stamp_ns) as f64 / 1e9;
+    let ratio = travelled_m / (V_M_S * elapsed_s);
+    eprintln!("travelled {travelled_m:.4} m in {elapsed_s:.3} s of stamps: {ratio:.3} of v t");
+    ensure!(
+        (0.95..1.05).contains(&ratio),
+        "the robot travelled {travelled_m} m in {elapsed_s} s at {V_M_S} m/s ({ratio} of it)"
+    );
+    Ok(())
+}

@@ -9,6 +9,10 @@
 //!   took, the hardware's is the newest telemetry, sampled up to a telemetry period (5 ms)
 //!   before the tick, so the serial run lags the simulated one by about 12 ms (observed: 0.01
 //!   rad of a joint swinging at about 0.75 rad/s, 0.02 rad/s on the follower's wheels);
+//!   both runs live in wall-clock time, so a busy machine that makes the loop drop ticks does
+//!   not slow either robot down: the emulator steps its plant by the time elapsed, and the
+//!   `--sim` agent's plant catches up the ticks lost (`LivePlant`; before it did, a loaded CI
+//!   run left the simulated joint 0.026 rad behind);
 //! - at steady state, three seconds after it, within the wire's resolution (1 mrad/s, 0.1 mrad)
 //!   and a little (observed: under 1 mrad/s and 0.1 mrad).
 
