@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod fuzz;
 
+use anyhow::Context;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -109,7 +110,8 @@ pub fn mcap_doctor(file: &Path) -> anyhow::Result<String> {
         .args(["doctor", "--format", "jsonl"])
         .arg(file)
         .env("NO_COLOR", "1")
-        .output()?;
+        .output()
+        .context("pymcap-cli did not start: run ./scripts/test.sh, which installs it (pip)")?;
     let report = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
