@@ -159,6 +159,8 @@ pub struct Fleet {
     notices: broadcast::Sender<EstopNotice>,
     /// Orders the e-stop puts of a release and of a re-assertion (see [`Fleet::estop_gate`]).
     estop_gates: Arc<std::sync::Mutex<HashMap<RobotId, Arc<tokio::sync::Mutex<()>>>>>,
+    /// Woken whenever a robot reports that it has left its e-stop (rare: no cost per state).
+    estop_left: Arc<tokio::sync::Notify>,
 }
 
 impl Default for Fleet {
@@ -167,6 +169,7 @@ impl Default for Fleet {
             robots: Arc::default(),
             notices: broadcast::channel(NOTICE_QUEUE).0,
             estop_gates: Arc::default(),
+            estop_left: Arc::default(),
         }
     }
 }
@@ -255,6 +258,25 @@ impl Fleet {
         self.write(|m| m.get_mut(robot).and_then(|e| e.latch.take()).is_some())
     }
 
+    /// Waits until the robot is no longer e-stopped (neither latched here nor reporting it), at
+    /// most `within`; whether it is out. A release answers after it, so that a command sent
+    /// once the release has answered is not refused for a state that predates the release.
+    pub async fn until_out_of_estop(&self, robot: &RobotId, within: Duration) -> bool {
+        let deadline = tokio::time::Instant::now() + within;
+        loop {
+            // Listening before looking: a state that comes between the two still wakes us.
+            let left = self.estop_left.notified();
+            tokio::pin!(left);
+            left.as_mut().enable();
+            if !self.command_view(robot).is_some_and(|v| v.estopped) {
+                return true;
+            }
+            if tokio::time::timeout_at(deadline, left).await.is_err() {
+                return false;
+            }
+        }
+    }
+
     /// Stores a robot's newest state. A robot reporting an e-stop it was not in advances its
     /// epoch (and is announced) as if engaged here. Returns whether the server's latch should
     /// be re-asserted: the robot is latched here but reports another mode (it restarted, or a
@@ -268,10 +290,11 @@ impl Fleet {
     pub fn set_state_from(&self, state: RobotState, instance: Option<&[u8]>) -> (bool, bool) {
         let robot = state.robot.clone();
         let now = Instant::now();
-        let (reassert, notice, duplicate) = self.write(|m| {
+        let (reassert, notice, duplicate, left_estop) = self.write(|m| {
             let entry = m.entry(robot.clone()).or_default();
             let duplicate = entry.heard(instance, now);
             let entered_estop = state.mode == Mode::Estop && entry.mode() != Some(Mode::Estop);
+            let left_estop = state.mode != Mode::Estop && entry.mode() == Some(Mode::Estop);
             let mut notice = None;
             if entered_estop && entry.latch.is_none() {
                 entry.estop_epoch += 1;
@@ -290,10 +313,13 @@ impl Fleet {
                 entry.reasserted = Some(now);
             }
             entry.state = Some(state);
-            (reassert, notice, duplicate)
+            (reassert, notice, duplicate, left_estop)
         });
         if let Some(notice) = notice {
             let _ = self.notices.send(notice);
+        }
+        if left_estop {
+            self.estop_left.notify_waiters();
         }
         (reassert, duplicate)
     }
@@ -592,6 +618,45 @@ mod tests {
         assert_eq!(
             notices.try_recv().map(|n| n.by.to_string()),
             Ok("robot".into())
+        );
+    }
+
+    #[tokio::test]
+    async fn a_release_waits_for_the_robot_to_leave_its_estop() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        fleet.engage_estop(a.clone(), "operator-1".into());
+        fleet.set_state(state("a", Mode::Estop));
+        fleet.release_estop(&a);
+        // Its last state still says e-stop: waiting, until a state says otherwise.
+        let later = fleet.clone();
+        let reporter = tokio::spawn(async move {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            later.set_state(state("a", Mode::Estop));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+            later.set_state(state("a", Mode::Idle));
+        });
+        assert!(fleet.until_out_of_estop(&a, Duration::from_secs(10)).await);
+        assert_eq!(fleet.get("a").and_then(|e| e.mode()), Some(Mode::Idle));
+        reporter.await.expect("reporter");
+        // Out already: at once.
+        assert!(fleet.until_out_of_estop(&a, Duration::ZERO).await);
+        // A robot that never leaves it, or one latched here: no longer than asked.
+        fleet.set_state(state("a", Mode::Estop));
+        let started = Instant::now();
+        assert!(
+            !fleet
+                .until_out_of_estop(&a, Duration::from_millis(100))
+                .await
+        );
+        assert!(started.elapsed() >= Duration::from_millis(100));
+        fleet.set_state(state("a", Mode::Idle));
+        fleet.engage_estop(a.clone(), "operator-1".into());
+        assert!(
+            !fleet
+                .until_out_of_estop(&a, Duration::from_millis(10))
+                .await
         );
     }
 }

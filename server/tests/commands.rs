@@ -609,10 +609,14 @@ async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()
         .post("/api/robots/sim-1/estop/release", OPERATOR_2, json!({}))
         .await?;
     ensure!(
-        status == 200 && answer["estop"] == false,
+        status == 200 && answer["estop"] == false && answer["confirmed"] == true,
         "{status} {answer}"
     );
-    state_until(&server, "sim-1", "estop released", |s| s["mode"] != "estop").await?;
+    let (_, s) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
+    ensure!(
+        s["mode"] != "estop",
+        "confirmed, yet the state says e-stop: {s}"
+    );
     let still = Instant::now() + Duration::from_millis(600);
     while Instant::now() < still {
         let (_, s) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
@@ -697,10 +701,14 @@ async fn an_estop_disarms_open_sockets_and_ends_the_lease() -> Result<()> {
     })
     .await?;
     // The admin releases; an HTTP command arms itself, so an autonomy client may drive again.
-    let (status, _) = server
+    // The release answers once the robot has left the e-stop, so the next command is taken.
+    let (status, answer) = server
         .post("/api/robots/sim-1/estop/release", ADMIN, json!({}))
         .await?;
-    ensure!(status == 200);
+    ensure!(
+        status == 200 && answer["confirmed"] == true,
+        "{status} {answer}"
+    );
     let (status, answer) = server
         .post(
             "/api/robots/sim-1/cmd",

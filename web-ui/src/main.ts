@@ -444,8 +444,12 @@ class App {
     const id = this.selected;
     if (!id) return;
     try {
-      await this.api.release(id);
-      this.banners.set('estop', 'info', `E-stop of ${id} released. The robot stays still until you press ARM and drive.`);
+      const answer = await this.api.release(id);
+      if (answer.confirmed === false) {
+        this.banners.set('estop', 'warn', `E-stop of ${id} released, but the robot has not confirmed it yet: it stays stopped until it does.`);
+      } else {
+        this.banners.set('estop', 'info', `E-stop of ${id} released. The robot stays still until you press ARM and drive.`);
+      }
     } catch (e) {
       this.banners.set('estop', 'error', `Release refused: ${(e as Error).message}`);
     }

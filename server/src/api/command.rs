@@ -44,7 +44,15 @@ pub struct EstopAnswer {
     pub robot: String,
     /// `true` once engaged, `false` once released.
     pub estop: bool,
+    /// A release only: whether the robot reported that it left the e-stop before the answer
+    /// (within [`RELEASE_CONFIRMATION`]); until it does, commands are still refused.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confirmed: Option<bool>,
 }
+
+/// How long a release waits for the robot to report that it left the e-stop (it publishes its
+/// state at 50 Hz: about 20 ms).
+pub const RELEASE_CONFIRMATION: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The answer to accepted gains.
 #[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
@@ -165,11 +173,18 @@ pub(super) async fn post_estop(
     caller.require(Role::Operator)?;
     let id = RobotId::new(&robot).map_err(|_| ApiError::UnknownRobot(robot.clone()))?;
     state.commander.estop(&id, &caller.name).await?;
-    Ok(Json(EstopAnswer { robot, estop: true }))
+    Ok(Json(EstopAnswer {
+        robot,
+        estop: true,
+        confirmed: None,
+    }))
 }
 
 /// Releases the e-stop latch; only who engaged it (the same token) or an admin may. The robot
-/// stays still until a client re-arms: a new HTTP command, or a teleop socket's arm frame.
+/// stays still until a client re-arms: a new HTTP command, or a teleop socket's arm frame. It
+/// answers once the robot reports that it left the e-stop (`confirmed`), or after
+/// [`RELEASE_CONFIRMATION`] without that (`confirmed: false`: commands stay refused until it
+/// does).
 #[utoipa::path(
     post,
     path = "/api/robots/{id}/estop/release",
@@ -177,7 +192,7 @@ pub(super) async fn post_estop(
     security(("bearer" = [])),
     params(("id" = String, Path, description = "robot id")),
     responses(
-        (status = 200, description = "released", body = EstopAnswer),
+        (status = 200, description = "released; `confirmed` says whether the robot reported it within 1 s", body = EstopAnswer),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low, or engaged by another token (only it or an admin may release)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
@@ -205,7 +220,7 @@ pub(super) async fn post_estop_release(
     // follow this release onto the robot. Should the put fail, the robot still reports its
     // e-stop, commands stay refused, and the release can be sent again.
     let gate = state.commander.fleet.estop_gate(&id);
-    let _held = gate.lock().await;
+    let held = gate.lock().await;
     state.commander.fleet.release_estop(&id);
     state
         .commander
@@ -213,9 +228,17 @@ pub(super) async fn post_estop_release(
         .estop(&id, false, &caller.name)
         .await
         .map_err(CommandError::from)?;
+    drop(held);
+    // Answered once the robot says it is out, so that a command sent next is not refused.
+    let confirmed = state
+        .commander
+        .fleet
+        .until_out_of_estop(&id, RELEASE_CONFIRMATION)
+        .await;
     Ok(Json(EstopAnswer {
         robot,
         estop: false,
+        confirmed: Some(confirmed),
     }))
 }
 
