@@ -266,8 +266,15 @@ async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Resu
         .get(&format!("/api/sessions/{id}/track"), Some(VIEWER))
         .await?;
     ensure!(status == 200 && whole["decimated"] == false, "{status}");
+    // One row per state of the file (the summary counts them), and there are many: the robot
+    // was driven for a second at 50 states a second (how many exactly depends on how busy the
+    // machine was).
     let rows = whole["t_ns"].as_array().context("t_ns")?.len();
-    ensure!(rows > 50, "{rows} rows");
+    ensure!(
+        summary["states"].as_u64() == Some(rows as u64) && rows > 25,
+        "{rows} rows, {} states",
+        summary["states"]
+    );
     for column in ["mode", "cmd_v", "asked_v", "source"] {
         ensure!(
             whole[column].as_array().map(Vec::len) == Some(rows),
