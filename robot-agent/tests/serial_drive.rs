@@ -484,6 +484,16 @@ fn an_mcu_restart_fails_the_step_once_and_the_drive_recovers() {
         |r, _| matches!(r, Err(DriveError::Link(why)) if why.contains("restarted")),
     );
     assert_eq!(drive.stats().mcu_restarts, 1);
+    // The emulator publishes its status after the Hello is on the wire, so the host may have
+    // read the Hello first.
+    let restarted = Instant::now();
+    while mcu.status().hellos_sent == hellos {
+        assert!(
+            restarted.elapsed() < Duration::from_secs(1),
+            "no status after the Hello"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
     assert_eq!(mcu.status().hellos_sent, hellos + 1);
 
     // The next setpoints re-arm the restarted MCU: the drive is healthy again, with no second
