@@ -89,6 +89,17 @@ async fn put(session: &Session, key: &str, payload: &str) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+/// A put that waits out congestion rather than being dropped (a put's default), for a test that
+/// counts what each put causes: on a busy machine Zenoh's queue may not drain within the 1 ms
+/// a dropping put waits, most of all for a payload in fragments.
+async fn put_every_one(session: &Session, key: &str, payload: &str) -> Result<()> {
+    session
+        .put(key, payload.to_string())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn agent_over_zenoh() -> Result<()> {
     let id = "e2e-agent";
@@ -190,9 +201,9 @@ async fn agent_over_zenoh() -> Result<()> {
         r#"{"omega": 0.1}"#,
         r#"{"v": 1e999, "omega": 0}"#,
     ] {
-        put(s, &cmd_key, bad).await?;
+        put_every_one(s, &cmd_key, bad).await?;
     }
-    put(s, &cmd_key, &"x".repeat(100_000)).await?;
+    put_every_one(s, &cmd_key, &"x".repeat(100_000)).await?;
     let mut bad_events = 0;
     let until = Instant::now() + Duration::from_secs(5);
     while bad_events < 6 && Instant::now() < until {
