@@ -4,13 +4,17 @@
 //! Everything runs in one task that selects over the subscribers, the queryable, the state
 //! timer and the shutdown token, so it owns the loop handle outright (no locks). Every payload
 //! is decoded with a size limit and validated by `proto`; a bad one is dropped, counted, and
-//! reported on the `event` key, and changes nothing.
+//! reported on the `event` key, and changes nothing. Events go out through [`event_out`], so
+//! that a congested network neither loses them nor holds up this task.
+
+pub mod event_out;
 
 use crate::runtime::{Input, LoopEvent, LoopHandle, Mode, Snapshot, now_ns};
 use bus::inbox::drop_oldest;
+use event_out::EventOut;
 use proto::keys::{KeySpace, RobotId};
 use proto::state::{CmdInForce, JointState, LastCmd, ModuleState, PidTerms, WheelSpeeds};
-use proto::{DriveCommand, EstopRequest, Event, Message, RobotInfo, RobotState};
+use proto::{DriveCommand, EstopRequest, Event, Message as _, RobotInfo, RobotState};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -52,6 +56,8 @@ pub struct LinkStats {
     pub commands: u64,
     /// Payloads dropped as malformed, invalid or oversized.
     pub bad_inputs: u64,
+    /// Events not published because the outbox's queue was full (a flood of bad input).
+    pub events_dropped: u64,
 }
 
 /// The contract's `ModuleState` for a module's pose, twist, measured and commanded wheels.
@@ -198,10 +204,7 @@ pub async fn serve(
         .map_err(zerr)?;
     // Attached to every state, so that a second agent claiming this robot's id is noticed.
     let instance = instance_id();
-    let event_pub = session
-        .declare_publisher(keys.event(robot))
-        .await
-        .map_err(zerr)?;
+    let mut events = EventOut::declare(session, keys.event(robot)).await?;
     // Each input key has its own inbox: a flood of commands can neither block whoever puts
     // them nor crowd out an e-stop (see [`bus::inbox`]).
     let mut cmd_sub = session
@@ -241,17 +244,6 @@ pub async fn serve(
     let mut buf = Vec::with_capacity(4096);
     // The control tick of the newest published state: a tick is published at most once.
     let mut published_tick = 0;
-    let events_out = &event_pub;
-    let publish_event = move |e: Event| async move {
-        match e.to_json() {
-            Ok(bytes) => {
-                if let Err(err) = events_out.put(bytes).await {
-                    tracing::warn!("cannot publish event: {err}");
-                }
-            }
-            Err(err) => tracing::error!("cannot encode event: {err}"),
-        }
-    };
     let bad_input = |key: &str, reason: String| Event {
         pose: None,
         robot: robot.clone(),
@@ -274,7 +266,7 @@ pub async fn serve(
                         };
                         if control.send(input) { stats.commands += 1; }
                     }
-                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("cmd", e.to_string())).await; }
+                    Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("cmd", e.to_string())); }
                 }
             }
             sample = estop_sub.recv() => {
@@ -289,17 +281,17 @@ pub async fn serve(
                             tokio::time::sleep(Duration::from_millis(1)).await;
                         }
                         let verb = if req.engage { "engaged" } else { "released" };
-                        publish_event(Event { pose: None, robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
-                            detail: format!("{verb} by {}", if req.source.is_empty() { "unknown" } else { &req.source }) }).await;
+                        events.send(&Event { pose: None, robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
+                            detail: format!("{verb} by {}", if req.source.is_empty() { "unknown" } else { &req.source }) });
                     }
-                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("estop", e.to_string())).await; }
+                    Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("estop", e.to_string())); }
                 }
             }
             sample = gains_sub.recv() => {
                 let Some(sample) = sample else { break };
                 match proto::parse_json::<proto::Gains>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(g) => { control.send(Input::Gains(crate::params::Gains { kp: g.kp, ki: g.ki, kd: g.kd })); }
-                    Err(e) => { stats.bad_inputs += 1; publish_event(bad_input("gains", e.to_string())).await; }
+                    Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("gains", e.to_string())); }
                 }
             }
             query = info_q.recv() => {
@@ -327,28 +319,31 @@ pub async fn serve(
                         Err(e) => tracing::error!("cannot encode state: {e}"),
                     }
                 }
-                let events: Vec<LoopEvent> = control.events.try_iter().collect();
-                for e in events {
+                let happened: Vec<LoopEvent> = control.events.try_iter().collect();
+                for e in happened {
                     if let LoopEvent::Gains { gains, .. } = e {
                         // The info queryable reports the gains in force.
                         info.gains = proto::Gains { kp: gains.kp, ki: gains.ki, kd: gains.kd };
                         info_json = info.to_json().map_err(zerr)?;
                     }
-                    publish_event(loop_event(robot, e)).await;
+                    events.send(&loop_event(robot, e));
                 }
             }
         }
     }
     // Zero wheels first, then leave the network: the loop commands zero on its way out.
     control.shutdown();
-    publish_event(Event {
+    events.send(&Event {
         pose: None,
         robot: robot.clone(),
         stamp_ns: now_ns(),
         kind: proto::event::EventKind::Shutdown,
         detail: "agent stopped; wheels commanded to zero".into(),
-    })
-    .await;
+    });
+    stats.events_dropped = events.dropped();
+    if !events.close().await {
+        tracing::warn!("the last events were still waiting for the network at shutdown");
+    }
     token.undeclare().await.map_err(zerr)?;
     Ok(stats)
 }
