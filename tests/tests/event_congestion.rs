@@ -23,6 +23,12 @@ const BAD_INPUT_PERIOD: Duration = Duration::from_millis(50);
 /// Kernel socket buffers of the stalled direction, bytes (Linux doubles and floors them): small,
 /// so that Zenoh's own queue fills within the stall.
 const SOCKET_BUFFER: u32 = 4096;
+/// The agent's Zenoh queue for states made small too (one batch of 4 KiB, a state or two), so
+/// that it fills within the stall even when a busy machine slows the agent's states down; the
+/// queue of events keeps Zenoh's default size (two batches).
+const AGENT_ZENOH: &str = "{ transport: { link: { tx: { batch_size: 4096, queue: { size: { \
+    control: 2, real_time: 2, interactive_high: 2, interactive_low: 2, data_high: 2, data: 1, \
+    data_low: 2, background: 2 } } } } } }";
 
 /// A TCP relay on `listen` to `to`: what comes from `to` is passed on only while `flowing`
 /// holds; the other direction always flows.
@@ -151,11 +157,21 @@ async fn events_survive_a_congested_link_and_states_give_way() -> Result<()> {
         &config,
         "state_hz = 500.0\n[robot]\nmodules = 8\ncontrol_hz = 500.0\n",
     )?;
+    let zenoh_config = dir.path().join("zenoh.json5");
+    std::fs::write(&zenoh_config, AGENT_ZENOH)?;
     let agent_endpoint = format!("tcp/127.0.0.1:{agent_port}#so_sndbuf={SOCKET_BUFFER}");
     let config_arg = config.to_string_lossy().into_owned();
+    let zenoh_arg = zenoh_config.to_string_lossy().into_owned();
     let _agent = spawn_sim_agent(
         ROBOT,
-        &["--config", &config_arg, "--listen", &agent_endpoint],
+        &[
+            "--config",
+            &config_arg,
+            "--zenoh-config",
+            &zenoh_arg,
+            "--listen",
+            &agent_endpoint,
+        ],
     )?;
     let (flow, flowing) = watch::channel(true);
     stallable_relay(relay_port, agent_port, flowing).await?;
@@ -244,7 +260,11 @@ async fn events_survive_a_congested_link_and_states_give_way() -> Result<()> {
         .sum::<u64>();
     ensure!(
         lost_states > 0,
-        "no state was dropped: the link was never congested, so this test proves nothing"
+        "no state was dropped: the link was never congested, so this test proves nothing \
+         ({} states heard, seq {:?} to {:?}, the stall from seq {stalled_at_state})",
+        seqs.len(),
+        seqs.first(),
+        seqs.last()
     );
     let wanted = before + BAD_INPUTS;
     let outcome = heard_until(&heard, "every bad_input event", |h| {
