@@ -316,15 +316,31 @@ pub fn spawn(
     let thread = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
-            runner.run(
-                &Inboxes {
-                    inputs: inbox,
-                    estops: estop_inbox,
-                },
-                writer,
-                &event_tx,
-                &stop_flag,
-            );
+            let inboxes = Inboxes {
+                inputs: inbox,
+                estops: estop_inbox,
+            };
+            let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                runner.run(&inboxes, writer, &event_tx, &stop_flag);
+            }));
+            if let Err(panic) = ran {
+                // A panic mid-tick must not leave the last speeds on the motors: zero them
+                // (the drive may panic again; then only the controller's watchdog is left),
+                // then let the thread die as it would have, for the handle to see.
+                let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    runner.core.stop_wheels()
+                }));
+                if stopped.is_ok_and(|zeroed| zeroed) {
+                    tracing::error!("control loop panicked; wheels commanded to zero");
+                } else {
+                    tracing::error!(
+                        "control loop panicked and the drive refused the zero command; the motor \
+                         controller's watchdog (100 ms without setpoints) must stop the wheels: \
+                         check the robot"
+                    );
+                }
+                std::panic::resume_unwind(panic);
+            }
         })?;
     Ok(LoopHandle {
         inputs,
@@ -348,24 +364,37 @@ struct Runner {
 }
 
 /// Inputs handed over before one tick, e-stops and the rest merged back into hand-off order (a
-/// command that came before a release must not resume the robot after it).
+/// command that came before a release must not resume the robot after it, and one that came
+/// after an e-stop must not move it before the e-stop takes hold).
 struct Merged<'a> {
     estops: heapless::Deque<(u64, bool), ESTOP_CAPACITY>,
+    estop_inbox: &'a Receiver<(u64, bool)>,
     inputs: &'a Receiver<(u64, Input)>,
     next: Option<(u64, Input)>,
 }
 
 impl<'a> Merged<'a> {
     fn drain(inbox: &'a Inboxes) -> Self {
-        let mut estops = heapless::Deque::new();
-        while let Ok(estop) = inbox.estops.try_recv() {
-            // The channel holds at most ESTOP_CAPACITY, so there is always room.
-            let _ = estops.push_back(estop);
-        }
-        Self {
-            estops,
+        let mut merged = Self {
+            estops: heapless::Deque::new(),
+            estop_inbox: &inbox.estops,
             inputs: &inbox.inputs,
             next: None,
+        };
+        merged.take_estops();
+        merged
+    }
+
+    /// Takes the e-stops handed over so far, as many as there is room for (the rest stay in
+    /// their channel, in order, for the next call).
+    fn take_estops(&mut self) {
+        while !self.estops.is_full() {
+            match self.estop_inbox.try_recv() {
+                Ok(estop) => {
+                    let _ = self.estops.push_back(estop);
+                }
+                Err(_) => break,
+            }
         }
     }
 }
@@ -376,6 +405,11 @@ impl Iterator for Merged<'_> {
     fn next(&mut self) -> Option<Input> {
         if self.next.is_none() {
             self.next = self.inputs.try_recv().ok();
+        }
+        if self.next.is_some() {
+            // An e-stop handed over after the drain but before this input must still come
+            // first: the link hands inputs over one at a time, so it is in its channel by now.
+            self.take_estops();
         }
         match (self.estops.front(), self.next) {
             (Some(&(e, _)), Some((o, _))) if e < o => self
@@ -463,5 +497,80 @@ impl Runner {
         s.lateness_p99_ns = self.lateness.value_at_quantile(0.99);
         s.lateness_max_ns = self.lateness.max();
         s.inputs_dropped = self.inputs_dropped.load(Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn command(seq: u64) -> Input {
+        Input::Command {
+            cmd: Twist::new(0.1, 0.0),
+            source: Source::Teleop,
+            seq: Some(seq),
+            sent_ns: None,
+            received_ns: 0,
+            received_monotonic_ns: 0,
+        }
+    }
+
+    /// What a tick takes, in order: `E`/`R` for an e-stop engaged/released, the command's seq.
+    fn taken(merged: Merged<'_>) -> Vec<String> {
+        merged
+            .map(|input| match input {
+                Input::Estop(true) => "E".to_owned(),
+                Input::Estop(false) => "R".to_owned(),
+                Input::Command { seq, .. } => format!("{}", seq.unwrap_or(0)),
+                Input::Gains(_) => "G".to_owned(),
+            })
+            .collect()
+    }
+
+    /// The senders of a loop's two channels, and their receiving ends.
+    type Channels = (SyncSender<(u64, Input)>, SyncSender<(u64, bool)>, Inboxes);
+
+    fn inboxes() -> Channels {
+        let (inputs, inbox) = sync_channel(CHANNEL_CAPACITY);
+        let (estops, estop_inbox) = sync_channel(ESTOP_CAPACITY);
+        let inboxes = Inboxes {
+            inputs: inbox,
+            estops: estop_inbox,
+        };
+        (inputs, estops, inboxes)
+    }
+
+    #[test]
+    fn inputs_are_taken_in_hand_over_order_across_the_two_channels() {
+        let (inputs, estops, inboxes) = inboxes();
+        inputs.send((0, command(1))).expect("room");
+        estops.send((1, true)).expect("room");
+        estops.send((2, false)).expect("room");
+        inputs.send((3, command(2))).expect("room");
+        assert_eq!(taken(Merged::drain(&inboxes)), ["1", "E", "R", "2"]);
+    }
+
+    #[test]
+    fn an_estop_handed_over_during_the_tick_still_comes_before_a_later_command() {
+        let (inputs, estops, inboxes) = inboxes();
+        let merged = Merged::drain(&inboxes);
+        // Both arrive after the tick drained the e-stops, the e-stop first.
+        estops.send((0, true)).expect("room");
+        inputs.send((1, command(7))).expect("room");
+        assert_eq!(taken(merged), ["E", "7"]);
+    }
+
+    #[test]
+    fn more_estops_than_a_tick_holds_keep_their_order_before_a_command() {
+        let (inputs, estops, inboxes) = inboxes();
+        let merged = Merged::drain(&inboxes);
+        let n = ESTOP_CAPACITY as u64;
+        for order in 0..n {
+            estops.send((order, order % 2 == 0)).expect("room");
+        }
+        inputs.send((n, command(9))).expect("room");
+        let got = taken(merged);
+        assert_eq!(got.len(), ESTOP_CAPACITY + 1);
+        assert_eq!(got.last().map(String::as_str), Some("9"));
     }
 }

@@ -109,10 +109,13 @@ fn gains_change_live_and_1khz_runs() {
     );
 }
 
-/// A drive whose firmware "crashes" the process's control thread: it panics on its `n`-th step.
+/// A drive whose firmware "crashes" the process's control thread: it panics on its `n`-th step,
+/// once; it records the setpoints of every step after that.
 struct PanickingDrive {
     inner: Box<dyn plant::Drive>,
     steps_left: usize,
+    after_panic:
+        std::sync::Arc<std::sync::Mutex<Vec<Vec<robot_agent::control::kinematics::WheelPair>>>>,
 }
 
 impl plant::Drive for PanickingDrive {
@@ -125,8 +128,18 @@ impl plant::Drive for PanickingDrive {
         setpoints: &[robot_agent::control::kinematics::WheelPair],
         dt_s: f64,
     ) -> Result<(), plant::DriveError> {
-        assert!(self.steps_left > 0, "the drive crashed the control thread");
-        self.steps_left -= 1;
+        match self.steps_left {
+            0 => {
+                if let Ok(mut seen) = self.after_panic.lock() {
+                    seen.push(setpoints.to_vec());
+                }
+            }
+            1 => {
+                self.steps_left = 0;
+                panic!("the drive crashed the control thread");
+            }
+            _ => self.steps_left -= 1,
+        }
         self.inner.step(setpoints, dt_s)
     }
 
@@ -136,14 +149,17 @@ impl plant::Drive for PanickingDrive {
 }
 
 #[test]
-fn a_dead_control_thread_is_seen_by_the_handle() {
+fn a_dead_control_thread_is_seen_by_the_handle_and_zeroes_the_wheels_first() {
     let params = Params::default();
+    let after_panic = std::sync::Arc::default();
     let drive = PanickingDrive {
         inner: plant::build(PlantKind::Kinematic, &params, 0.0),
         steps_left: 20,
+        after_panic: std::sync::Arc::clone(&after_panic),
     };
     let h = runtime::spawn(&params, Strategy::default(), Box::new(drive)).expect("starts");
-    assert!(h.is_running());
+    // Driving when the drive crashes.
+    h.send(command(0.1, 0.0, 1));
     let until = Instant::now() + Duration::from_secs(5);
     while h.is_running() {
         assert!(Instant::now() < until, "the loop never died");
@@ -151,4 +167,11 @@ fn a_dead_control_thread_is_seen_by_the_handle() {
     }
     // Inputs to a dead loop are refused, not queued for nobody.
     assert!(!h.send(Input::Estop(true)));
+    // The one step after the panic commanded zero on every wheel.
+    let seen = after_panic.lock().expect("not poisoned").clone();
+    assert_eq!(seen.len(), 1, "one step after the panic: {seen:?}");
+    assert!(
+        seen[0].iter().all(|w| w.left == 0.0 && w.right == 0.0),
+        "the wheels were not zeroed: {seen:?}"
+    );
 }
