@@ -354,6 +354,20 @@ fn fault_flags_fail_the_step_until_they_clear() {
         |r, _| matches!(r, Err(DriveError::Link(why)) if why.contains("MOTOR_FAULT")),
     );
     assert!(took < Duration::from_millis(100), "{took:?}");
+    // A faulted MCU gets zeros, whatever the caller asks for.
+    let applied = mcu.status().setpoints_applied;
+    let zero = pairs(2, 0.0, 0.0);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "zeros applied while faulted",
+        |r, _| {
+            let now = mcu.status();
+            assert!(r.is_err(), "a step succeeded while the MCU reports a fault");
+            now.setpoints_applied > applied && now.applied_rad_s == zero
+        },
+    );
     // A reserved bit alone is no fault.
     mcu.set_status(StatusFlags::from_bits_retain(1 << 12));
     step_until(

@@ -589,13 +589,20 @@ impl Drive for SerialDrive {
         self.modules
     }
 
-    /// Hands `setpoints` to the transmit thread and takes the newest telemetry; `dt_s` is not
-    /// used (the MCU keeps its own time).
+    /// Takes the newest telemetry and, if the link and the MCU are fit to drive, hands
+    /// `setpoints` to the transmit thread; if not, it hands over zeros and fails, so that a
+    /// restarted, faulted or silent MCU never gets this tick's speeds. `dt_s` is not used (the
+    /// MCU keeps its own time).
     fn step(&mut self, setpoints: &[WheelPair], _dt_s: f64) -> Result<(), DriveError> {
         check_setpoints(setpoints, self.modules)?;
-        self.hand_over(setpoints)?;
         self.take_telemetry();
-        self.health()
+        if let Err(unfit) = self.health() {
+            let zero = [WheelPair::default(); MAX_MODULES];
+            // The fault is what the caller must hear; a zero that cannot go out changes nothing.
+            let _ = self.hand_over(&zero[..self.modules]);
+            return Err(unfit);
+        }
+        self.hand_over(setpoints)
     }
 
     fn reading(&self) -> &Reading {
