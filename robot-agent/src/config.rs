@@ -9,6 +9,9 @@ use std::path::Path;
 /// How the agent joins the Zenoh network (shared with the server).
 pub use bus::{ZenohFlags, ZenohSettings};
 
+/// The control rates a live loop (`robot-agent run`) accepts, Hz.
+pub const LIVE_CONTROL_HZ: std::ops::RangeInclusive<f64> = 10.0..=2000.0;
+
 /// Everything `robot-agent run` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -95,6 +98,15 @@ impl AgentConfig {
             return Err(ConfigError::Invalid(format!(
                 "state_hz must be within (0, 1000], got {}",
                 self.state_hz
+            )));
+        }
+        // The simulator runs any rate off the clock; a live loop must keep its deadlines.
+        if !(LIVE_CONTROL_HZ.contains(&self.robot.control_hz)) {
+            return Err(ConfigError::Invalid(format!(
+                "robot.control_hz must be within 10..=2000 for a live loop (the watchdog must \
+                 act within the motor controller's 100 ms, and a tick needs time for its \
+                 deadline), got {}",
+                self.robot.control_hz
             )));
         }
         if let Some(mode) = &self.zenoh.mode
@@ -184,5 +196,27 @@ mod tests {
             ..AgentConfig::default()
         };
         assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn a_live_loop_keeps_its_rate_and_its_watchdog_within_reach() {
+        let with = |control_hz: f64, watchdog_ms: u64| {
+            let mut c = AgentConfig::default();
+            c.robot.control_hz = control_hz;
+            c.robot.limits.watchdog_ms = watchdog_ms;
+            c.validate()
+        };
+        for hz in [10.0, 100.0, 2000.0] {
+            with(hz, 250).expect("a live rate");
+        }
+        for hz in [1.0, 9.9, 2000.5, 5000.0, f64::NAN] {
+            let err = with(hz, 250).expect_err("no live rate").to_string();
+            assert!(err.contains("control_hz"), "{err}");
+        }
+        with(100.0, 5000).expect("a long but real watchdog");
+        for ms in [0, 5001, 250_000] {
+            let err = with(100.0, ms).expect_err("no watchdog").to_string();
+            assert!(err.contains("watchdog_ms"), "{err}");
+        }
     }
 }

@@ -11,6 +11,9 @@ use std::path::Path;
 /// preallocated storage; raise it if a longer crawler is ever built.
 pub const MAX_MODULES: usize = 8;
 
+/// The longest command silence the watchdog may be set to wait, ms.
+pub const WATCHDOG_MS_MAX: u64 = 5_000;
+
 /// The fewest modules a chain has: one joint.
 pub const MIN_MODULES: usize = 2;
 
@@ -425,10 +428,10 @@ impl Params {
             "limits.follower_turn_rate_max_rad_s",
             l.follower_turn_rate_max_rad_s,
         )?;
-        if l.watchdog_ms == 0 {
+        if !(1..=WATCHDOG_MS_MAX).contains(&l.watchdog_ms) {
             return Err(ParamsError::Invalid {
                 field: "limits.watchdog_ms",
-                reason: "must be > 0",
+                reason: "must be within 1..=5000 (a longer silence is no watchdog at all)",
             });
         }
         positive("control_hz", self.control_hz)?;
