@@ -381,6 +381,39 @@ fn fault_flags_fail_the_step_until_they_clear() {
 }
 
 #[test]
+fn a_stuck_mcu_control_loop_fails_the_step_until_its_heartbeat_moves_again() {
+    let _turn = exclusive();
+    let mcu = emulator(2);
+    let mut drive = open(&mcu, 2);
+    let wanted = pairs(2, 0.5, -0.5);
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    // Telemetry keeps coming, but the control loop behind it no longer ticks.
+    mcu.set_stuck(true);
+    let telemetry = drive.stats().telemetry_frames;
+    let took = step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "a fault from the frozen heartbeat",
+        |r, _| matches!(r, Err(DriveError::Link(why)) if why.contains("stuck")),
+    );
+    assert!(took < Duration::from_millis(300), "{took:?}");
+    assert!(
+        drive.stats().telemetry_frames > telemetry,
+        "telemetry stopped: this is a silent MCU, not a stuck one"
+    );
+    mcu.set_stuck(false);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "the heartbeat to move again",
+        |r, _| r.is_ok(),
+    );
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(100));
+}
+
+#[test]
 fn the_mcu_watchdog_trips_when_the_host_stalls() {
     let _turn = exclusive();
     let mcu = emulator(2);

@@ -162,6 +162,7 @@ struct Controls {
     silent: AtomicBool,
     injected_status: AtomicU16,
     reboot: AtomicBool,
+    stuck: AtomicBool,
 }
 
 /// A running MCU emulator on a pseudo-terminal; stopped (and the terminal closed, which hangs
@@ -237,6 +238,13 @@ impl Emulator {
         self.controls
             .injected_status
             .store(flags.bits(), Ordering::Relaxed);
+    }
+
+    /// Freezes the control loop's `heartbeat` (`true`) while telemetry keeps going out, as a
+    /// hung control loop would under telemetry that a timer or DMA still sends; or lets it
+    /// count again.
+    pub fn set_stuck(&self, stuck: bool) {
+        self.controls.stuck.store(stuck, Ordering::Relaxed);
     }
 
     /// Restarts the emulated MCU, as a brown-out would: its setpoints, watchdog, clock and
@@ -406,7 +414,9 @@ impl Mcu {
                     self.status.plant_error = Some(e.to_string());
                 }
             }
-            self.heartbeat = self.heartbeat.wrapping_add(1);
+            if !self.controls.stuck.load(Ordering::Relaxed) {
+                self.heartbeat = self.heartbeat.wrapping_add(1);
+            }
             if now >= next_telemetry {
                 if let Err(why) = self.send_telemetry(now) {
                     return self.fail(why);

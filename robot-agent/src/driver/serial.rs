@@ -322,6 +322,11 @@ pub struct SerialDrive {
     seen_telemetry: u64,
     seen_restarts: u64,
     status: StatusFlags,
+    /// The newest telemetry's `heartbeat` (the MCU control loop's tick counter), and since when
+    /// it has had that value: a heartbeat that stands still while telemetry arrives is a stuck
+    /// control loop.
+    heartbeat: Option<u16>,
+    heartbeat_since: Instant,
     setpoints: Arc<Mailbox>,
     setpoints_seq: u16,
     /// Encoding buffer, reused so that a step does not allocate.
@@ -453,6 +458,8 @@ impl SerialDrive {
             seen_telemetry: 0,
             seen_restarts: 0,
             status: StatusFlags::empty(),
+            heartbeat: None,
+            heartbeat_since: Instant::now(),
             setpoints: mailbox,
             setpoints_seq: 0,
             scratch: Vec::with_capacity(MAX_ENCODED_FRAME_BYTES + 2),
@@ -536,6 +543,11 @@ impl SerialDrive {
             self.seen_telemetry = latest.count;
             latest.telemetry.fill_reading(&mut self.reading);
             self.status = latest.telemetry.status;
+            let heartbeat = latest.telemetry.heartbeat;
+            if self.heartbeat != Some(heartbeat) {
+                self.heartbeat = Some(heartbeat);
+                self.heartbeat_since = Instant::now();
+            }
         }
     }
 
@@ -553,6 +565,8 @@ impl SerialDrive {
             self.seen_restarts = restarts;
             // The restarted MCU's watchdog is tripped until our setpoints reach it again.
             self.watchdog_grace_until = None;
+            self.heartbeat = None;
+            self.heartbeat_since = Instant::now();
             return Err(DriveError::Link(format!(
                 "{}: the MCU restarted (Hello mid-session)",
                 self.path.display()
@@ -565,6 +579,19 @@ impl SerialDrive {
                 self.path.display(),
                 age.as_secs_f64() * 1e3,
                 self.config.telemetry_timeout.as_millis()
+            )));
+        }
+        // Telemetry is fresh (above), so the MCU's control loop must be ticking: each frame
+        // comes at most once a tick (protocol section 5.3).
+        let still = self.heartbeat_since.elapsed();
+        if still > self.config.telemetry_timeout {
+            return Err(DriveError::Link(format!(
+                "{}: the MCU's control loop is stuck: heartbeat {} unchanged for {:.1} ms while \
+                 telemetry arrives",
+                self.path.display(),
+                self.heartbeat
+                    .map_or_else(|| "none".to_owned(), |h| h.to_string()),
+                still.as_secs_f64() * 1e3
             )));
         }
         let mut faults = self.status & StatusFlags::FAULTS;
