@@ -59,6 +59,10 @@ pub struct RobotEntry {
     pub created: Instant,
     /// When the latch was last re-asserted on the robot.
     reasserted: Option<Instant>,
+    /// An e-stop the robot reported itself (engaged around this server) and has not reported
+    /// released since: the agent instance that reported it. If another instance (its agent
+    /// restarted) reports another mode first, the server e-stops the robot again.
+    reported_estop: Option<Vec<u8>>,
     /// The agent instances heard publishing its states, and when each was last heard.
     instances: Vec<(Vec<u8>, Instant)>,
 }
@@ -74,6 +78,7 @@ impl Default for RobotEntry {
             estop_epoch: 0,
             created: Instant::now(),
             reasserted: None,
+            reported_estop: None,
             instances: Vec::new(),
         }
     }
@@ -90,9 +95,16 @@ impl RobotEntry {
         self.latch.is_some()
     }
 
-    /// Whether the robot is stopped by an e-stop: latched here, or reported by the robot.
+    /// Whether the robot is stopped by an e-stop: latched here, or reported by the robot (and,
+    /// if its agent restarted since, not released).
     pub fn estopped(&self) -> bool {
-        self.latch.is_some() || self.mode() == Some(Mode::Estop)
+        self.estop_held() || self.mode() == Some(Mode::Estop)
+    }
+
+    /// Whether an e-stop is to be held on the robot whatever it reports: latched here, or
+    /// reported by the robot and not released before its agent restarted.
+    pub fn estop_held(&self) -> bool {
+        self.latch.is_some() || self.reported_estop.is_some()
     }
 
     /// Agents heard publishing this robot's states within [`DUPLICATE_WINDOW`] (0 if its
@@ -217,6 +229,11 @@ impl Fleet {
             let entry = m.entry(robot).or_default();
             entry.online = online;
             entry.seen_online |= online;
+            if !online {
+                // No agent holds its token: none is publishing, and an agent that restarts is
+                // not a second claimant of the id.
+                entry.instances.clear();
+            }
         });
     }
 
@@ -253,9 +270,15 @@ impl Fleet {
         gates.entry(robot.clone()).or_default().clone()
     }
 
-    /// Clears the server's latch; whether there was one.
+    /// Clears the server's latch, and any e-stop the robot reported that it holds; whether the
+    /// server had a latch.
     pub fn release_estop(&self, robot: &RobotId) -> bool {
-        self.write(|m| m.get_mut(robot).and_then(|e| e.latch.take()).is_some())
+        self.write(|m| {
+            m.get_mut(robot).is_some_and(|e| {
+                e.reported_estop = None;
+                e.latch.take().is_some()
+            })
+        })
     }
 
     /// Waits until the robot is no longer e-stopped (neither latched here nor reporting it), at
@@ -278,9 +301,11 @@ impl Fleet {
     }
 
     /// Stores a robot's newest state. A robot reporting an e-stop it was not in advances its
-    /// epoch (and is announced) as if engaged here. Returns whether the server's latch should
-    /// be re-asserted: the robot is latched here but reports another mode (it restarted, or a
-    /// client bypassing the server released it).
+    /// epoch (and is announced) as if engaged here. Returns whether the e-stop should be
+    /// re-asserted: the robot is latched here but reports another mode (it restarted, or a
+    /// client bypassing the server released it), or it reported an e-stop itself and now
+    /// another agent instance reports another mode with no release between (its agent
+    /// restarted and forgot the e-stop).
     pub fn set_state(&self, state: RobotState) -> bool {
         self.set_state_from(state, None).0
     }
@@ -296,6 +321,23 @@ impl Fleet {
             let entered_estop = state.mode == Mode::Estop && entry.mode() != Some(Mode::Estop);
             let left_estop = state.mode != Mode::Estop && entry.mode() == Some(Mode::Estop);
             let mut notice = None;
+            let mut restarted_unreleased = false;
+            let instance = instance.filter(|i| i.len() <= proto::keys::INSTANCE_ID_MAX_BYTES);
+            if state.mode == Mode::Estop {
+                if entry.latch.is_none()
+                    && let Some(instance) = instance
+                {
+                    entry.reported_estop = Some(instance.to_vec());
+                }
+            } else if let Some(reported_by) = &entry.reported_estop {
+                match instance {
+                    // Released on the robot, by whoever: that release stands.
+                    Some(i) if i == reported_by.as_slice() => entry.reported_estop = None,
+                    Some(_) => restarted_unreleased = true,
+                    // A state without its agent's id cannot tell a restart from a release.
+                    None => entry.reported_estop = None,
+                }
+            }
             if entered_estop && entry.latch.is_none() {
                 entry.estop_epoch += 1;
                 notice = Some(EstopNotice {
@@ -304,7 +346,7 @@ impl Fleet {
                     by: "robot".into(),
                 });
             }
-            let reassert = entry.latch.is_some()
+            let reassert = (entry.latch.is_some() || restarted_unreleased)
                 && state.mode != Mode::Estop
                 && entry
                     .reasserted
@@ -489,16 +531,22 @@ pub async fn track(
                         }
                         if reassert {
                             // Latched here but the robot says otherwise: it restarted, or a
-                            // client went around the server. Stop it again.
+                            // client went around the server; or its own e-stop was lost in a
+                            // restart. Stop it again.
                             let (relay, fleet) = (relay.clone(), fleet.clone());
                             queries.spawn(async move {
                                 let gate = fleet.estop_gate(&robot);
                                 let _held = gate.lock().await;
                                 // Released meanwhile: the operator's release stands.
-                                if !fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched()) {
+                                let Some(entry) = fleet.get(robot.as_str()).filter(|e| e.estop_held()) else {
                                     return;
-                                }
-                                if let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await {
+                                };
+                                let source = if entry.estop_latched() {
+                                    "msmr-server (latched)"
+                                } else {
+                                    "msmr-server (the robot's own e-stop, not released before its agent restarted)"
+                                };
+                                if let Err(e) = relay.estop(&robot, true, source).await {
                                     tracing::error!(robot = %robot, "fleet: cannot re-assert the e-stop of {robot}: {e}");
                                 }
                             });
@@ -619,6 +667,61 @@ mod tests {
             notices.try_recv().map(|n| n.by.to_string()),
             Ok("robot".into())
         );
+    }
+
+    #[test]
+    fn a_robots_own_estop_outlives_its_agent_until_released() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        let (first, second, third) = (b"agent-1".as_slice(), b"agent-2".as_slice(), b"agent-3");
+        let reassert = |mode, instance| fleet.set_state_from(state("a", mode), instance).0;
+        let estopped = || fleet.get("a").is_some_and(|e| e.estopped());
+        // Engaged around the server: the robot reports it, nothing to re-assert.
+        assert!(!reassert(Mode::Teleop, Some(first)));
+        assert!(!reassert(Mode::Estop, Some(first)));
+        assert!(estopped());
+        assert!(fleet.get("a").is_some_and(|e| !e.estop_latched()));
+        // Its agent restarts and comes up idle, the e-stop forgotten: stop it again, and
+        // refuse commands meanwhile.
+        assert!(reassert(Mode::Idle, Some(second)));
+        assert!(estopped());
+        // The new agent took the e-stop; released on the robot itself, the release stands.
+        assert!(!reassert(Mode::Estop, Some(second)));
+        assert!(!reassert(Mode::Idle, Some(second)));
+        assert!(!estopped());
+        // Released through the server before a restart: nothing held either.
+        reassert(Mode::Estop, Some(second));
+        assert!(!fleet.release_estop(&a), "no latch of the server's");
+        assert!(!reassert(Mode::Idle, Some(third)));
+        assert!(!estopped());
+        // A robot whose states carry no agent id cannot tell a restart from a release.
+        reassert(Mode::Estop, None);
+        assert!(!reassert(Mode::Idle, Some(third)));
+    }
+
+    #[test]
+    fn an_agent_that_restarts_is_not_a_second_claimant() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        fleet.set_state_from(state("a", Mode::Idle), Some(b"agent-1"));
+        // Another agent while the first still publishes: two claimants.
+        assert!(
+            fleet
+                .set_state_from(state("a", Mode::Idle), Some(b"agent-2"))
+                .1
+        );
+        assert_eq!(fleet.get("a").map(|e| e.publishers()), Some(2));
+        // Both gone (the token with them), then one back: one claimant.
+        fleet.set_online(a.clone(), false);
+        fleet.set_online(a.clone(), true);
+        assert!(
+            !fleet
+                .set_state_from(state("a", Mode::Idle), Some(b"agent-3"))
+                .1
+        );
+        assert_eq!(fleet.get("a").map(|e| e.publishers()), Some(1));
     }
 
     #[tokio::test]

@@ -245,3 +245,82 @@ async fn stopping_the_server_stops_the_robots_it_was_driving() -> Result<()> {
     }
     Ok(())
 }
+
+fn entry<'a>(robots: &'a Value, id: &str) -> Option<&'a Value> {
+    robots.as_array()?.iter().find(|r| r["id"] == id)
+}
+
+/// An e-stop engaged around the server (straight on the robot's Zenoh `estop` key, as a
+/// pendant or another service may) must not be lost when the robot's agent dies and comes back:
+/// the new agent starts unlatched, so the server stops it again and refuses commands until a
+/// release.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robots_own_estop_outlives_its_agent_until_released() -> Result<()> {
+    const ROBOT: &str = "e2e-pendant";
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let data = tempfile::tempdir()?;
+    let http_port = free_port()?;
+    let mut first = agent(ROBOT, &endpoint)?;
+    let _server = server(http_port, data.path(), &[&endpoint])?;
+    let http = Http::new(http_port);
+    let patience = Duration::from_secs(30);
+    let mode = |r: &Value| entry(r, ROBOT).map(|e| (e["online"].clone(), e["mode"].clone()));
+    http.robots_until("robot online", patience, |r| {
+        mode(r) == Some((json!(true), json!("idle")))
+    })
+    .await?;
+
+    // The pendant: this test, on the agent's own endpoint.
+    let pendant = zenoh::open(zenoh_client_config(&endpoint)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    pendant
+        .put(
+            format!("msmr/robot/{ROBOT}/estop"),
+            json!({"engage": true, "source": "pendant"}).to_string(),
+        )
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    http.robots_until("the robot's e-stop", patience, |r| {
+        mode(r) == Some((json!(true), json!("estop")))
+    })
+    .await?;
+    drop(pendant);
+
+    // The agent dies and another starts in its place: it knows nothing of the e-stop.
+    first.0.kill()?;
+    first.0.wait()?;
+    http.robots_until("the dead agent offline", patience, |r| {
+        entry(r, ROBOT).is_some_and(|e| e["online"] == json!(false))
+    })
+    .await?;
+    let _second = agent(ROBOT, &endpoint)?;
+    http.robots_until("the new agent e-stopped by the server", patience, |r| {
+        mode(r) == Some((json!(true), json!("estop")))
+    })
+    .await?;
+    let (status, answer) = http.cmd(ROBOT, json!({"v": 0.1, "omega": 0.0})).await?;
+    ensure!(
+        status == 409,
+        "a command while e-stopped: {status} {answer}"
+    );
+
+    // A release through the server ends it, and the robot drives again.
+    let released: Value = http
+        .client
+        .post(format!("{}/api/robots/{ROBOT}/estop/release", http.base))
+        .bearer_auth(OPERATOR)
+        .send()
+        .await?
+        .json()
+        .await?;
+    ensure!(released["confirmed"] == json!(true), "{released}");
+    let (status, answer) = http.cmd(ROBOT, json!({"v": 0.1, "omega": 0.0})).await?;
+    ensure!(
+        status == 200,
+        "a command after the release: {status} {answer}"
+    );
+    Ok(())
+}
