@@ -293,3 +293,59 @@ fn ten_minutes_of_driving_run_on_simulated_time() {
     assert!((x - 60.0).abs() < 0.5, "10 min at 0.1 m/s went {x} m");
     println!("600 s simulated in {:?}", started.elapsed());
 }
+
+/// A drive like the hardware: no ground truth (the loop's poses are its odometry), and the
+/// robot moves for the time that really passed, whatever period the loop assumes.
+struct RealTimeDrive {
+    inner: Box<dyn Drive>,
+    passed_ns: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Drive for RealTimeDrive {
+    fn modules(&self) -> usize {
+        self.inner.modules()
+    }
+
+    fn step(&mut self, setpoints: &[WheelPair], _dt_s: f64) -> Result<(), DriveError> {
+        let passed = self.passed_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+        self.inner.step(setpoints, passed)
+    }
+
+    fn reading(&self) -> &Reading {
+        self.inner.reading()
+    }
+}
+
+#[test]
+fn late_ticks_integrate_the_time_that_passed_so_the_odometry_keeps_up() {
+    let params = Params::default();
+    let passed_ns = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let truth = plant::build(PlantKind::Kinematic, &params, 0.0);
+    let mut b = Bench::new(Box::new(RealTimeDrive {
+        inner: truth,
+        passed_ns: passed_ns.clone(),
+    }));
+    let period = b.period_ns;
+    passed_ns.store(period, Ordering::Relaxed);
+    // Up to speed, on time.
+    for seq in 0..100 {
+        let cmd = b.command(0.1, seq);
+        b.tick([cmd]);
+    }
+    let x_before = b.core.snapshot().poses[0].translation.x;
+    // A busy machine: every tick comes three periods after the last (ticks missed).
+    passed_ns.store(3 * period, Ordering::Relaxed);
+    let ticks = 30;
+    for seq in 100..100 + ticks {
+        b.core.clock_mut().advance_ns(2 * period);
+        let cmd = b.command(0.1, seq);
+        b.tick([cmd]);
+    }
+    let odometry = b.core.snapshot().poses[0].translation.x - x_before;
+    // The robot's real advance: its speed over the time that passed.
+    let real = 0.1 * (ticks * 3 * period) as f64 * 1e-9;
+    assert!(
+        (odometry - real).abs() < 0.05 * real,
+        "odometry {odometry:.4} m against {real:.4} m driven"
+    );
+}

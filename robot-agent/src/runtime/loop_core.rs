@@ -18,6 +18,15 @@ const JOINT_PLAUSIBILITY_MARGIN_RAD: f64 = 0.1;
 /// Wheel speed below which a wheel is at rest, rad/s (an encoder's noise floor).
 const AT_REST_RAD_S: f64 = 1e-3;
 
+/// A tick later than this many control periods after the previous one integrates the time
+/// that really passed; an earlier one, the nominal period (the loop's absolute deadlines make
+/// up for a little lateness by the next tick, but not for ticks missed altogether).
+const LATE_TICK_PERIODS: f64 = 1.5;
+/// The most time one tick integrates, in control periods: a longer stall is a fault of the
+/// machine, and the motor controller's watchdog (100 ms, 10 periods at 100 Hz) has stopped the
+/// wheels by then.
+const MAX_TICK_PERIODS: f64 = 5.0;
+
 /// The loop's state: supervisor, controller and drive, stepped one tick at a time.
 pub struct LoopCore<C: Clock> {
     params: Params,
@@ -31,6 +40,8 @@ pub struct LoopCore<C: Clock> {
     zero: [WheelPair; MAX_MODULES],
     sensor_fault: Option<FaultReason>,
     drive_failed: bool,
+    /// The previous tick's time on the loop's monotonic clock.
+    last_tick_ns: Option<u64>,
 }
 
 impl<C: Clock> LoopCore<C> {
@@ -52,6 +63,21 @@ impl<C: Clock> LoopCore<C> {
             zero: [WheelPair::default(); MAX_MODULES],
             sensor_fault: None,
             drive_failed: false,
+            last_tick_ns: None,
+        }
+    }
+
+    /// The time this tick integrates (odometry, PID, slew limits): the control period, or for
+    /// a late tick the time since the previous one (at most [`MAX_TICK_PERIODS`]).
+    fn tick_dt(&mut self, monotonic_ns: u64) -> f64 {
+        let period = self.params.control_period_s();
+        let elapsed = self
+            .last_tick_ns
+            .map(|prev| monotonic_ns.saturating_sub(prev) as f64 * 1e-9);
+        self.last_tick_ns = Some(monotonic_ns);
+        match elapsed {
+            Some(e) if e > LATE_TICK_PERIODS * period => e.min(MAX_TICK_PERIODS * period),
+            _ => period,
         }
     }
 
@@ -168,7 +194,7 @@ impl<C: Clock> LoopCore<C> {
                 stamp_ns: now,
             });
         }
-        let dt = self.params.control_period_s();
+        let dt = self.tick_dt(monotonic_ns);
         let n = self.params.modules;
         let wheels: [WheelPair; MAX_MODULES] = match action {
             supervisor::Action::Drive(cmd) => {
@@ -187,7 +213,12 @@ impl<C: Clock> LoopCore<C> {
                 self.zero
             }
         };
-        let failed = self.drive.step(&wheels[..n], dt).is_err();
+        // The drive keeps the nominal period: a live plant catches up with the clock by itself
+        // and the motor controller keeps its own time.
+        let failed = self
+            .drive
+            .step(&wheels[..n], self.params.control_period_s())
+            .is_err();
         if failed && !self.drive_failed {
             emit(LoopEvent::Fault {
                 reason: FaultReason::Drive,
