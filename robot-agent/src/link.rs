@@ -274,7 +274,7 @@ pub async fn serve(
                 match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(req) => {
                         // An e-stop must never be lost to a full channel: retry until taken.
-                        while !control.send(Input::Estop(req.engage)) {
+                        while !control.offer(Input::Estop(req.engage)) {
                             if !control.is_running() {
                                 return Err(LinkError::LoopStopped);
                             }

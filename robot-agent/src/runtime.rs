@@ -255,17 +255,24 @@ pub struct LoopHandle {
 }
 
 impl LoopHandle {
-    /// Hands an input to the loop without blocking; `false` if the loop is saturated or gone.
+    /// Hands an input to the loop without blocking; `false` if the loop is saturated or gone
+    /// (counted as a dropped input).
     pub fn send(&self, input: Input) -> bool {
-        let order = self.order.fetch_add(1, Ordering::Relaxed);
-        let sent = match input {
-            Input::Estop(engage) => self.estops.try_send((order, engage)).is_ok(),
-            other => self.inputs.try_send((order, other)).is_ok(),
-        };
+        let sent = self.offer(input);
         if !sent {
             self.inputs_dropped.fetch_add(1, Ordering::Relaxed);
         }
         sent
+    }
+
+    /// [`Self::send`] for a caller that tries again until the input is taken (an e-stop must
+    /// never be lost): a refusal is not counted as a dropped input.
+    pub fn offer(&self, input: Input) -> bool {
+        let order = self.order.fetch_add(1, Ordering::Relaxed);
+        match input {
+            Input::Estop(engage) => self.estops.try_send((order, engage)).is_ok(),
+            other => self.inputs.try_send((order, other)).is_ok(),
+        }
     }
 
     /// Whether the loop's thread is still running (it ends only when asked to, or by a panic).
@@ -485,8 +492,9 @@ impl Runner {
         // Shutdown: zero wheel speed before the thread ends.
         if !self.core.stop_wheels() {
             tracing::error!(
-                "control loop: the drive refused the final zero command; the motor controller's watchdog \
-             (100 ms without setpoints) must stop the wheels: check the robot"
+                "control loop: the final zero command failed (the drive refused it, or reported \
+                 that it is not fit to drive); the motor controller's watchdog (100 ms without \
+                 setpoints) must stop the wheels: check the robot"
             );
         }
     }
