@@ -94,6 +94,18 @@ pub enum Arming {
     Epoch(u64),
 }
 
+/// A command [`Commander::send`] relayed.
+struct Sent {
+    /// As sent: clamped, with its source.
+    sent: DriveCommand,
+    /// Its robot.
+    id: RobotId,
+    /// The robot's description it was clamped with.
+    info: Arc<RobotInfo>,
+    /// For a command that took over the robot's driving: the count a hold of it must find.
+    takeover: Option<crate::hold::Takeover>,
+}
+
 /// How long an e-stop request waits for Zenoh to take it before the answer says so (it is
 /// latched in the server at once, and keeps being sent).
 pub const ESTOP_SEND_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);
@@ -202,7 +214,7 @@ impl Commander {
         cmd: &DriveCommand,
         arming: Arming,
     ) -> Result<DriveCommand, CommandError> {
-        Ok(self.send(who, robot, cmd, arming, true).await?.0)
+        Ok(self.send(who, robot, cmd, arming, true).await?.sent)
     }
 
     /// [`Self::drive`], then holds the command for `duration`: re-sent within the robot's
@@ -215,10 +227,19 @@ impl Commander {
         cmd: &DriveCommand,
         duration: std::time::Duration,
     ) -> Result<(DriveCommand, u64), CommandError> {
-        let (sent, id, info) = self.send(who, robot, cmd, Arming::PerCommand, true).await?;
+        let Sent {
+            sent,
+            id,
+            info,
+            takeover,
+        } = self.send(who, robot, cmd, Arming::PerCommand, true).await?;
         let until_ns =
             now_ns().saturating_add(u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX));
-        let hold = self.holds.begin(&id);
+        // Something newer (a stop, another command, an e-stop) was relayed while this one was
+        // on its way: it stands, and this command is not held.
+        let Some(hold) = takeover.and_then(|after| self.holds.begin(&id, after)) else {
+            return Ok((sent, until_ns));
+        };
         let period = crate::hold::resend_period(info.limits.watchdog_ms);
         let (this, who, robot) = (self.clone(), who.clone(), robot.to_owned());
         tokio::spawn(async move {
@@ -273,7 +294,7 @@ impl Commander {
         cmd: &DriveCommand,
         arming: Arming,
         ends_hold: bool,
-    ) -> Result<(DriveCommand, RobotId, Arc<RobotInfo>), CommandError> {
+    ) -> Result<Sent, CommandError> {
         let (id, info) = self.commandable(robot, arming)?;
         let info = match info {
             Some(info) => info,
@@ -288,13 +309,25 @@ impl Commander {
             source: who.source,
             ..clamp(cmd, &info, self.v_cap)
         };
-        // An e-stop may have come in while the robot's info was fetched: it wins.
-        self.commandable(robot, arming)?;
-        if ends_hold {
-            self.holds.end(&id);
+        // An e-stop may have come in while the robot's info was fetched, or while the lease
+        // was claimed: it wins, and it ends every lease, the one just claimed too.
+        if let Err(refused) = self.commandable(robot, arming) {
+            if matches!(
+                refused,
+                CommandError::Estopped(_) | CommandError::Disarmed(_)
+            ) {
+                self.leases.end_for_estop(&id);
+            }
+            return Err(refused);
         }
+        let takeover = ends_hold.then(|| self.holds.take_over(&id));
         self.relay.command(&id, &sent).await?;
-        Ok((sent, id, info))
+        Ok(Sent {
+            sent,
+            id,
+            info,
+            takeover,
+        })
     }
 
     /// Engages the robot's e-stop for `by`: latched in the server first (from then on no

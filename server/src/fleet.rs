@@ -270,6 +270,24 @@ impl Fleet {
         gates.entry(robot.clone()).or_default().clone()
     }
 
+    /// [`Self::release_estop`] for a release decided at e-stop `epoch`: if another e-stop came
+    /// since (its epoch advanced), nothing is cleared and `Err` says who engaged it.
+    pub fn release_estop_at(&self, robot: &RobotId, epoch: u64) -> Result<bool, Arc<str>> {
+        self.write(|m| {
+            let Some(e) = m.get_mut(robot) else {
+                return Ok(false);
+            };
+            if e.estop_epoch != epoch {
+                return Err(e
+                    .latch
+                    .as_ref()
+                    .map_or_else(|| "robot".into(), |l| l.by.clone()));
+            }
+            e.reported_estop = None;
+            Ok(e.latch.take().is_some())
+        })
+    }
+
     /// Clears the server's latch, and any e-stop the robot reported that it holds; whether the
     /// server had a latch.
     pub fn release_estop(&self, robot: &RobotId) -> bool {
@@ -492,11 +510,16 @@ pub async fn track(
                             // This server's e-stop latch outlives the agent: a robot that
                             // restarted (or was stopped before it was ever seen) is stopped
                             // again as it comes online, until an operator releases it.
+                            // Under the gate, as every re-assertion: a release that got in
+                            // first stands.
+                            let gate = fleet.estop_gate(&robot);
+                            let held = gate.lock().await;
                             if fleet.get(robot.as_str()).is_some_and(|e| e.estop_latched())
                                 && let Err(e) = relay.estop(&robot, true, "msmr-server (latched)").await
                             {
                                 tracing::error!(robot = %robot, "fleet: cannot re-assert the e-stop of {robot}: {e}");
                             }
+                            drop(held);
                             match relay.info(&robot).await {
                                 Ok(info) => fleet.set_info(info),
                                 Err(e) => tracing::warn!("fleet: {e}"),
@@ -698,6 +721,27 @@ mod tests {
         // A robot whose states carry no agent id cannot tell a restart from a release.
         reassert(Mode::Estop, None);
         assert!(!reassert(Mode::Idle, Some(third)));
+    }
+
+    #[test]
+    fn a_release_decided_before_a_newer_estop_leaves_it_latched() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        let first = fleet.engage_estop(a.clone(), "operator-1".into());
+        // operator-1's release is decided at `first`; operator-2 engages before it lands.
+        fleet.engage_estop(a.clone(), "operator-2".into());
+        assert_eq!(
+            fleet
+                .release_estop_at(&a, first)
+                .map_err(|by| by.to_string()),
+            Err("operator-2".to_owned())
+        );
+        assert!(fleet.get("a").is_some_and(|e| e.estop_latched()));
+        // Decided at the newest epoch, it releases.
+        let now = fleet.get("a").map_or(0, |e| e.estop_epoch);
+        assert_eq!(fleet.release_estop_at(&a, now), Ok(true));
+        assert!(fleet.get("a").is_some_and(|e| !e.estop_latched()));
     }
 
     #[test]

@@ -6,7 +6,9 @@
 //! A hold ends at once, without its stop, when something newer takes over: another accepted
 //! command for the robot (from anyone), a stop, an e-stop, the holder's lease going (released,
 //! or taken by an admin), or the server shutting down. One hold per robot: a new one replaces
-//! the old.
+//! the old. A hold that would begin after something newer took over (a stop relayed while the
+//! held command was on its way) does not begin at all: every command that takes over counts in
+//! [`Holds::take_over`], and [`Holds::begin`] takes the count its command saw.
 
 use proto::RobotId;
 use std::collections::HashMap;
@@ -30,11 +32,22 @@ pub fn resend_period(watchdog_ms: u64) -> Duration {
 /// The holds running now, one per robot; clones share them.
 #[derive(Debug, Clone, Default)]
 pub struct Holds {
-    running: Arc<Mutex<HashMap<RobotId, (u64, CancellationToken)>>>,
+    running: Arc<Mutex<Running>>,
     next_id: Arc<AtomicU64>,
     /// Parent of every hold's token: cancelled at shutdown.
     all: CancellationToken,
 }
+
+/// Under one lock: each robot's hold, and how many times something took over its driving.
+#[derive(Debug, Default)]
+struct Running {
+    holds: HashMap<RobotId, (u64, CancellationToken)>,
+    takeovers: HashMap<RobotId, u64>,
+}
+
+/// What [`Holds::take_over`] counted: a hold may begin only if nothing took over since.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Takeover(u64);
 
 /// One hold's registration: its id and the token that ends it.
 #[derive(Debug)]
@@ -46,45 +59,65 @@ pub struct Hold {
 }
 
 impl Holds {
-    fn map(&self) -> std::sync::MutexGuard<'_, HashMap<RobotId, (u64, CancellationToken)>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Running> {
         // A poisoned lock only means a panic mid-update of plain data; keep going.
         self.running.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Registers a new hold of `robot`, ending the one it replaces.
-    pub fn begin(&self, robot: &RobotId) -> Hold {
-        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let ended = self.all.child_token();
-        if let Some((_, old)) = self.map().insert(robot.clone(), (id, ended.clone())) {
-            old.cancel();
-        }
-        Hold { id, ended }
-    }
-
-    /// Ends `robot`'s hold, if one runs.
-    pub fn end(&self, robot: &RobotId) {
-        if let Some((_, token)) = self.map().remove(robot) {
+    /// Something newer takes over `robot`'s driving (an accepted command, a stop, an e-stop),
+    /// before it is relayed: ends the hold that runs, and counts it.
+    pub fn take_over(&self, robot: &RobotId) -> Takeover {
+        let mut running = self.lock();
+        if let Some((_, token)) = running.holds.remove(robot) {
             token.cancel();
         }
+        let count = running.takeovers.entry(robot.clone()).or_default();
+        *count += 1;
+        Takeover(*count)
+    }
+
+    /// Registers a new hold of `robot` for the command whose takeover was `after`, ending the
+    /// one it replaces; `None` (no hold) if something took over since: a newer command or a
+    /// stop was relayed while this one was on its way, and it stands.
+    pub fn begin(&self, robot: &RobotId, after: Takeover) -> Option<Hold> {
+        let mut running = self.lock();
+        if running.takeovers.get(robot) != Some(&after.0) {
+            return None;
+        }
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let ended = self.all.child_token();
+        if let Some((_, old)) = running.holds.insert(robot.clone(), (id, ended.clone())) {
+            old.cancel();
+        }
+        Some(Hold { id, ended })
+    }
+
+    /// Ends `robot`'s hold, if one runs (and no hold decided before this may begin after it).
+    pub fn end(&self, robot: &RobotId) {
+        self.take_over(robot);
     }
 
     /// Forgets hold `id` of `robot` once its task is done (a newer hold is left alone).
     pub fn finished(&self, robot: &RobotId, id: u64) {
-        let mut map = self.map();
-        if map.get(robot).is_some_and(|(running, _)| *running == id) {
-            map.remove(robot);
+        let mut running = self.lock();
+        if running
+            .holds
+            .get(robot)
+            .is_some_and(|(current, _)| *current == id)
+        {
+            running.holds.remove(robot);
         }
     }
 
     /// Whether `robot` has a hold running.
     pub fn is_held(&self, robot: &RobotId) -> bool {
-        self.map().contains_key(robot)
+        self.lock().holds.contains_key(robot)
     }
 
     /// Ends every hold (server shutdown).
     pub fn end_all(&self) {
         self.all.cancel();
-        self.map().clear();
+        self.lock().holds.clear();
     }
 }
 
@@ -92,23 +125,47 @@ impl Holds {
 mod tests {
     use super::*;
 
+    fn hold(holds: &Holds, r: &RobotId) -> Hold {
+        let ticket = holds.take_over(r);
+        holds.begin(r, ticket).expect("nothing took over")
+    }
+
     #[test]
     fn a_new_hold_replaces_the_old_and_only_its_own_end_forgets_it() {
         let holds = Holds::default();
         let r = RobotId::new("r").expect("id");
-        let first = holds.begin(&r);
-        let second = holds.begin(&r);
+        let first = hold(&holds, &r);
+        let second = hold(&holds, &r);
         assert!(first.ended.is_cancelled() && !second.ended.is_cancelled());
         holds.finished(&r, first.id);
         assert!(holds.is_held(&r), "the old hold's end leaves the new one");
         holds.finished(&r, second.id);
         assert!(!holds.is_held(&r));
-        let third = holds.begin(&r);
+        let third = hold(&holds, &r);
         holds.end(&r);
         assert!(third.ended.is_cancelled() && !holds.is_held(&r));
-        let fourth = holds.begin(&r);
+        let fourth = hold(&holds, &r);
         holds.end_all();
         assert!(fourth.ended.is_cancelled());
+    }
+
+    #[test]
+    fn a_hold_whose_command_was_overtaken_on_its_way_never_begins() {
+        let holds = Holds::default();
+        let (r, other) = (
+            RobotId::new("r").expect("id"),
+            RobotId::new("o").expect("id"),
+        );
+        // The held command is relayed; a stop takes over before its hold registers.
+        let held = holds.take_over(&r);
+        holds.take_over(&other);
+        holds.end(&r);
+        assert!(holds.begin(&r, held).is_none());
+        assert!(!holds.is_held(&r));
+        // Another robot's commands change nothing here.
+        let held = holds.take_over(&r);
+        holds.take_over(&other);
+        assert!(holds.begin(&r, held).is_some());
     }
 
     #[test]

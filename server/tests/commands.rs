@@ -546,6 +546,55 @@ async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Res
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn a_flood_of_malformed_frames_over_the_rate_is_dropped_not_answered() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
+    next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
+    const FLOOD: u64 = 300;
+    for _ in 0..FLOOD {
+        socket.feed(Message::text("not json")).await?;
+    }
+    socket.flush().await?;
+    // Each frame is answered (within the rate) or dropped and counted in the notices that
+    // come once a second while frames are dropped.
+    let (mut answered, mut dropped) = (0u64, 0u64);
+    while answered + dropped < FLOOD {
+        let frame = next_json(&mut socket, "an answer or a notice", |f| {
+            f["type"] == "error"
+        })
+        .await?;
+        let error = frame["error"].as_str().unwrap_or_default();
+        match error.strip_prefix("rate limit: ") {
+            Some(rest) => {
+                dropped += rest
+                    .split(' ')
+                    .next()
+                    .and_then(|n| n.parse::<u64>().ok())
+                    .unwrap_or(0);
+            }
+            None => answered += 1,
+        }
+    }
+    println!("{FLOOD} malformed frames: {answered} answered, {dropped} dropped");
+    ensure!(
+        answered + dropped == FLOOD,
+        "{answered} answered and {dropped} dropped of {FLOOD}"
+    );
+    // Over the rate or not, an arm frame is answered.
+    send_json(&mut socket, &json!({"type": "arm"})).await?;
+    next_json(&mut socket, "the arm answer", |f| {
+        f["type"] == "arm" && f["why"] == "armed by the operator"
+    })
+    .await?;
+    ensure!(
+        answered < FLOOD / 2,
+        "{answered} of {FLOOD} malformed frames over the rate were answered one by one"
+    );
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn estop_wins_over_a_streaming_teleop_client_until_released() -> Result<()> {
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
@@ -871,6 +920,18 @@ async fn an_unseen_robot_can_be_estopped_and_is_stopped_when_it_appears() -> Res
         )
         .await?;
     ensure!(status == 503 || status == 409, "{status}");
+    // Released while it is away: refused, and the latch holds.
+    let (status, answer) = server
+        .post("/api/robots/ghost-7/estop/release", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 503, "{status} {answer}");
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    ensure!(
+        robots.as_array().is_some_and(|l| l
+            .iter()
+            .any(|r| r["id"] == "ghost-7" && r["estop"]["latched"] == true)),
+        "{robots}"
+    );
     // When it comes online it is stopped at once, and stays so until released: the server's
     // latch outlives the agent (a restarted agent forgets its own).
     let robot = extra_robot(&server, "ghost-7");

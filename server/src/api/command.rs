@@ -196,7 +196,8 @@ pub(super) async fn post_estop(
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low, or engaged by another token (only it or an admin may release)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
-        (status = 503, description = "robot offline", body = ErrorBody),
+        (status = 409, description = "a newer e-stop came while the release waited; it stands", body = ErrorBody),
+        (status = 503, description = "robot offline (the latch holds, and is re-asserted when it comes back)", body = ErrorBody),
     )
 )]
 pub(super) async fn post_estop_release(
@@ -206,8 +207,13 @@ pub(super) async fn post_estop_release(
 ) -> Result<Json<EstopAnswer>, ApiError> {
     caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
-    let latch = state.commander.fleet.get(&robot).and_then(|e| e.latch);
-    if let Some(latch) = latch
+    let entry = state.commander.fleet.get(&robot);
+    // The latch holds while the robot is away, and is re-asserted when it comes back.
+    if !entry.as_ref().is_some_and(|e| e.online) {
+        return Err(CommandError::Offline(id).into());
+    }
+    let epoch = entry.as_ref().map_or(0, |e| e.estop_epoch);
+    if let Some(latch) = entry.and_then(|e| e.latch)
         && caller.role < Role::Admin
         && latch.by != caller.name
     {
@@ -218,10 +224,16 @@ pub(super) async fn post_estop_release(
     }
     // The latch goes first, under the robot's e-stop gate, so that no re-assertion of it can
     // follow this release onto the robot. Should the put fail, the robot still reports its
-    // e-stop, commands stay refused, and the release can be sent again.
+    // e-stop, commands stay refused, and the release can be sent again. An e-stop that came
+    // while this release waited for the gate is newer than it, and stands.
     let gate = state.commander.fleet.estop_gate(&id);
     let held = gate.lock().await;
-    state.commander.fleet.release_estop(&id);
+    if let Err(by) = state.commander.fleet.release_estop_at(&id, epoch) {
+        return Err(ApiError::Conflict(format!(
+            "a newer e-stop of `{robot}` (by {by}) came while this release waited; it stands: \
+             release again to end it"
+        )));
+    }
     state
         .commander
         .relay

@@ -209,10 +209,12 @@ impl Teleop {
         let mut silence_at: Option<Instant> = None;
         // When the pending command may go out.
         let mut pending_at: Option<Instant> = None;
+        // When to say how many frames were not relayed, while some were dropped.
+        let mut notice_at: Option<Instant> = None;
         loop {
             tokio::select! {
                 () = stop.cancelled() => {
-                    let _ = socket.send(Message::Close(None)).await;
+                    let _ = tokio::time::timeout(STUCK_CLIENT, socket.send(Message::Close(None))).await;
                     break;
                 }
                 incoming = socket.recv() => match incoming {
@@ -230,6 +232,9 @@ impl Teleop {
                             Ok(Outcome::Nothing) => None,
                             Ok(Outcome::Reply(frame)) | Err(frame) => Some(frame),
                         };
+                        if self.not_relayed > 0 && notice_at.is_none() {
+                            notice_at = Some(self.notice_due());
+                        }
                         if let Some(frame) = reply
                             && send(&mut socket, &frame).await.is_err()
                         {
@@ -257,6 +262,14 @@ impl Teleop {
                     {
                         break;
                     }
+                    if let Some(frame) = self.limit_notice()
+                        && send(&mut socket, &frame).await.is_err()
+                    {
+                        break;
+                    }
+                }
+                () = sleep_until(notice_at) => {
+                    notice_at = None;
                     if let Some(frame) = self.limit_notice()
                         && send(&mut socket, &frame).await.is_err()
                     {
@@ -311,30 +324,43 @@ impl Teleop {
         text: &[u8],
         pending_at: &mut Option<Instant>,
     ) -> Result<Outcome, ServerFrame<'static>> {
-        let within_rate = self.pending.is_none() && self.limiter.check().is_ok();
         let kind = serde_json::from_slice::<Control>(text)
             .ok()
             .and_then(|c| c.kind);
+        // An arm frame relays nothing and is always answered: a client that re-arms right
+        // after driving must not have it dropped for the rate of its commands.
+        if kind.as_deref() == Some("arm") {
+            return self.arm().map(Outcome::Reply);
+        }
+        let within_rate = self.pending.is_none() && self.limiter.check().is_ok();
         if let Some(kind) = kind {
             if !within_rate {
                 self.not_relayed += 1;
                 return Ok(Outcome::Nothing);
             }
-            return match kind.as_str() {
-                "arm" => self.arm().map(Outcome::Reply),
-                other => Err(ServerFrame::Error {
-                    error: format!(
-                        "unknown frame type `{}`: send DriveCommand frames or {{\"type\": \"arm\"}}",
-                        other.chars().take(40).collect::<String>()
-                    ),
-                    seq: frame_seq(text),
-                }),
-            };
+            return Err(ServerFrame::Error {
+                error: format!(
+                    "unknown frame type `{}`: send DriveCommand frames or {{\"type\": \"arm\"}}",
+                    kind.chars().take(40).collect::<String>()
+                ),
+                seq: frame_seq(text),
+            });
         }
-        let cmd: DriveCommand = crate::api::body::decode(text).map_err(|e| ServerFrame::Error {
-            error: e.to_string(),
-            seq: frame_seq(text),
-        })?;
+        let cmd: DriveCommand = match crate::api::body::decode(text) {
+            Ok(cmd) => cmd,
+            // Over the rate, a bad frame is dropped like any other (counted, and said once a
+            // second), not answered: a flood of them must not become a flood of answers.
+            Err(_) if !within_rate => {
+                self.not_relayed += 1;
+                return Ok(Outcome::Nothing);
+            }
+            Err(e) => {
+                return Err(ServerFrame::Error {
+                    error: e.to_string(),
+                    seq: frame_seq(text),
+                });
+            }
+        };
         if within_rate {
             self.relay(&cmd).await?;
             return Ok(Outcome::Command);
@@ -427,6 +453,12 @@ impl Teleop {
     }
 
     /// The once-a-second word on frames over the rate, if any were not relayed.
+    /// When the next rate-limit notice may go: a period after the last one.
+    fn notice_due(&self) -> Instant {
+        self.last_notice
+            .map_or_else(Instant::now, |at| at + LIMIT_NOTICE_PERIOD)
+    }
+
     fn limit_notice(&mut self) -> Option<ServerFrame<'static>> {
         let now = Instant::now();
         let due = self
@@ -505,8 +537,19 @@ async fn sleep_until(at: Option<Instant>) {
     }
 }
 
+/// How long one frame may wait for a client that does not read its socket before the socket
+/// is closed (and the robot it drove stopped): a stuck send must not hold up the socket's
+/// silence stop, lease and e-stop notices.
+const STUCK_CLIENT: Duration = Duration::from_secs(1);
+
 async fn send(socket: &mut WebSocket, frame: &ServerFrame<'_>) -> Result<(), axum::Error> {
     // Serialising these plain structs cannot fail; an empty object would still be valid JSON.
     let text = serde_json::to_string(frame).unwrap_or_else(|_| "{}".into());
-    socket.send(Message::Text(text.into())).await
+    match tokio::time::timeout(STUCK_CLIENT, socket.send(Message::Text(text.into()))).await {
+        Ok(sent) => sent,
+        Err(_) => Err(axum::Error::new(format!(
+            "the client read nothing for {} ms",
+            STUCK_CLIENT.as_millis()
+        ))),
+    }
 }
