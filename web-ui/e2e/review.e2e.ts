@@ -292,6 +292,28 @@ describe('review page, real server', () => {
   });
 });
 
+describe('review page, switching sessions', () => {
+  it('the plots of a session left are destroyed (uPlot keeps each one in its cursor-sync group)', async () => {
+    const synced = () => page.evaluate('window.msmrReview.syncedPlots()') as Promise<number>;
+    const open = async () => {
+      await page.evaluate((id) => (window as unknown as { msmrReview: { go(r: unknown): void } }).msmrReview.go({ page: 'session', id }), session.id);
+      await waitFor('the plots built', () => review<boolean>('!!v && !!v.plots() && v.plots().kinds().length > 0'), 15_000);
+      return review<number>('v.plots().kinds().length');
+    };
+    const list = () => page.evaluate(() => (window as unknown as { msmrReview: { go(r: unknown): void } }).msmrReview.go({ page: 'sessions' }));
+    let perSession = 0;
+    for (let k = 0; k < 3; k++) {
+      perSession = await open();
+      await list();
+    }
+    console.log(`plots per session: ${perSession}; in the sync group after 3 sessions left: ${await synced()}`);
+    expect(await synced()).toBe(0);
+    expect(await open()).toBe(perSession);
+    expect(await synced()).toBe(perSession);
+    await list();
+  });
+});
+
 describe('review page, an hour-long session', () => {
   it('draws from the decimated overview and fetches a zoomed window at full resolution', async () => {
     const syn = syntheticSession(3600, 50);

@@ -1,7 +1,8 @@
 // The page's wiring: token and role, the fleet (polled robot list, one telemetry socket per
 // robot), the robot picked (RobotInfo, its teleop socket when the role allows), the inputs and
 // the drive loop with its safety rules, E-STOP / release / arm, marks, gains, missions, the
-// recorder's health (a banner while recording fails), and the views.
+// recorder's health (a banner while recording fails), what the server says is wrong with a
+// robot (its `problem`, e.g. two agents claiming its id), and the views.
 // It also routes: /sessions and /sessions/{id} load the review page (src/review/) instead.
 // Each concept lives in its own module; this file only connects them.
 import './styles.css';
@@ -10,7 +11,7 @@ import { chainJointAngles, turnLimitAt } from './chain';
 import { DriveController, type Cmd } from './drive';
 import { pollGamepads, GamepadDriver } from './input/gamepad';
 import { Joystick } from './input/joystick';
-import { attachKeyboard, isTyping, KeyboardState } from './input/keyboard';
+import { attachKeyboard, isTextEntry, KeyboardState } from './input/keyboard';
 import { mix, NEUTRAL, scaleFromLimits, toCommand } from './input/mix';
 import { LatencyTracker } from './latency';
 import { missionControl, missionNameProblem, missionOf } from './mission';
@@ -50,6 +51,16 @@ class App {
   private readonly telemetry = new Map<string, TelemetryLink>();
   private readonly marks = new Map<string, MarkAnswer[]>();
   private selected: string | undefined;
+  /** A robot list request is under way: the next poll waits for it. */
+  private robotsInFlight = false;
+  /** The robot each open dialog was opened for (and names): the one it acts on. */
+  private releaseFor: string | undefined;
+  private markFor: string | undefined;
+  /** The robot whose gains the gain inputs hold (read from its RobotInfo, or typed since it
+   * was picked); Apply sends them to no other. */
+  private gainsFor: string | undefined;
+  /** The problem banner's text now (also after the operator dismissed it). */
+  private problemShown: string | undefined;
   private teleop: TeleopLink | undefined;
   private lease: { lease: LeaseView | null; you: boolean } | undefined;
   /** This page's own arm latch: off after any e-stop it sees, on only by the Arm button. */
@@ -105,7 +116,7 @@ class App {
     });
     // Space must never click a focused button on its keyup.
     window.addEventListener('keyup', (e) => {
-      if (e.code === 'Space' && !isTyping(e.target)) e.preventDefault();
+      if (e.code === 'Space' && !isTextEntry(e.target)) e.preventDefault();
     });
     window.addEventListener('blur', () => this.drive.stopAndForget('the window lost focus'));
     document.addEventListener('visibilitychange', () => {
@@ -139,7 +150,9 @@ class App {
     ($('estop') as HTMLButtonElement).disabled = !this.canOperate;
     if (!this.canOperate) $('estop').title = 'E-STOP needs an operator token';
     await this.pollRobots();
-    setInterval(() => void this.pollRobots(), ROBOTS_POLL_MS);
+    setInterval(() => {
+      if (!this.robotsInFlight) void this.pollRobots();
+    }, ROBOTS_POLL_MS);
     void this.pollRecorder();
     setInterval(() => {
       if (document.visibilityState === 'visible' && !this.recorderInFlight) void this.pollRecorder();
@@ -153,7 +166,12 @@ class App {
 
   // --- fleet ---------------------------------------------------------------------------
 
+  /** One at a time: on a slow server, polls started every second while the earlier ones hang
+   * would fill the browser's connection pool for the host (six on HTTP/1.1), and the E-STOP
+   * POST would queue behind them until it timed out. */
   private async pollRobots(): Promise<void> {
+    if (this.robotsInFlight) return;
+    this.robotsInFlight = true;
     let list: RobotSummary[];
     try {
       list = await this.api.robots();
@@ -161,6 +179,8 @@ class App {
     } catch (e) {
       this.banners.set('robots', 'error', `Cannot list robots: ${(e as Error).message}`);
       return;
+    } finally {
+      this.robotsInFlight = false;
     }
     for (const r of list) {
       let m = this.models.get(r.id);
@@ -188,6 +208,20 @@ class App {
     if (this.selected === undefined && list.length) this.select(list[0].id);
     const sel = this.selected && this.models.get(this.selected);
     if (sel && sel.summary?.estop?.latched) this.sawEstop();
+    this.showProblem();
+  }
+
+  /** The server's word on what is wrong with the robot picked (two agents claiming its id: it
+   * refuses to drive it and its telemetry mixes two robots), as a banner while it lasts. Set
+   * only when the text changes, so a dismissed banner stays dismissed until then. */
+  private showProblem(): void {
+    const id = this.selected;
+    const problem = id ? this.models.get(id)?.summary?.problem : undefined;
+    const text = id && problem ? `Problem with ${id}: ${problem}` : undefined;
+    if (text === this.problemShown) return;
+    this.problemShown = text;
+    if (text) this.banners.set('problem', 'error', text);
+    else this.banners.clear('problem');
   }
 
   private get token(): string {
@@ -213,6 +247,8 @@ class App {
   private select(id: string | undefined): void {
     if (id === this.selected) return;
     this.drive.stopAndForget('another robot was picked');
+    // A dialog names the robot it was opened for: it must not stay open over another one.
+    this.closeDialogs(id);
     this.teleop?.stop();
     this.teleop = undefined;
     this.lease = undefined;
@@ -229,6 +265,12 @@ class App {
     this.path.setModel(m, m?.info?.geometry ?? DEFAULT_GEOMETRY);
     this.path.setMarks(id ? (this.marks.get(id) ?? []) : []);
     this.renderMarks();
+    // Nothing of the previous robot's RobotInfo stays on show (render() shows this one's only
+    // once it has one), and its gains cannot be applied to this one.
+    this.clearGains();
+    this.joints.setLimits(m?.info?.limits.joint_max ?? 0, m ? this.turnLimitAngles(m) : []);
+    if (id && m?.info) this.showGains(id, m.info.gains);
+    this.showProblem();
     if (!id) return;
     void this.loadInfo(id);
     if (this.canOperate) this.openTeleop(id);
@@ -244,7 +286,7 @@ class App {
       if (id !== this.selected) return;
       this.path.setModel(m, info.geometry);
       this.joints.setLimits(info.limits.joint_max, this.turnLimitAngles(m));
-      this.showGains(info.gains);
+      this.showGains(id, info.gains);
     } catch (e) {
       if (id !== this.selected) return;
       if (e instanceof ApiError && e.missing) {
@@ -440,9 +482,8 @@ class App {
     }
   }
 
-  private async release(): Promise<void> {
-    const id = this.selected;
-    if (!id) return;
+  /** Releases the e-stop of `id`: the robot the dialog named, whatever is picked now. */
+  private async release(id: string): Promise<void> {
     try {
       const answer = await this.api.release(id);
       if (answer.confirmed === false) {
@@ -464,19 +505,60 @@ class App {
     this.tick();
   }
 
+  private openRelease(): void {
+    const id = this.selected;
+    if (!id) return;
+    const d = $<HTMLDialogElement>('release-dialog');
+    this.releaseFor = id;
+    $('release-robot').textContent = id;
+    d.returnValue = '';
+    this.forgetKeys();
+    // Not modal: E-STOP stays reachable.
+    if (!d.open) d.show();
+    $('release-cancel').focus();
+  }
+
   private openMark(): void {
-    if (!this.canOperate || !this.selected) return;
+    const id = this.selected;
+    if (!this.canOperate || !id) return;
     const d = $<HTMLDialogElement>('mark-dialog');
     if (d.open) return;
+    this.markFor = id;
+    $('mark-robot').textContent = id;
     ($('mark-note') as HTMLInputElement).value = '';
+    d.returnValue = '';
+    // Keys held when M was pressed stop driving: the operator is typing now. (Focus entering
+    // the note forgets them too; this does it whatever takes the focus.)
+    this.forgetKeys();
     // Not modal: E-STOP stays reachable while typing the note.
     d.show();
     $('mark-note').focus();
   }
 
-  private async saveMark(note: string): Promise<void> {
-    const id = this.selected;
-    if (!id) return;
+  /** Drops the held drive keys at once; the drive loop sends its zero frame. */
+  private forgetKeys(): void {
+    if (!this.keyboard.active) return;
+    this.keyboard.forget();
+    this.tick();
+  }
+
+  /** Closes the dialogs opened for another robot than `next` (now picked), acting on none. */
+  private closeDialogs(next: string | undefined): void {
+    const picked = next ?? 'no robot';
+    const release = $<HTMLDialogElement>('release-dialog');
+    if (release.open) {
+      release.close('cancel');
+      this.banners.set('dialog', 'info', `The release dialog of ${this.releaseFor} was closed because ${picked} was picked: nothing was released.`);
+    }
+    const mark = $<HTMLDialogElement>('mark-dialog');
+    if (mark.open) {
+      mark.close('cancel');
+      this.banners.set('dialog', 'info', `The mark for ${this.markFor} was not saved: ${picked} was picked.`);
+    }
+  }
+
+  /** Records a mark on `id`: the robot the dialog was opened for, whatever is picked now. */
+  private async saveMark(id: string, note: string): Promise<void> {
     try {
       const mk = await this.api.mark(id, note);
       const list = this.marks.get(id) ?? [];
@@ -510,30 +592,56 @@ class App {
     );
   }
 
-  private showGains(g: { kp: number; ki: number; kd: number }): void {
+  /** The gains of `id` in force, and in the inputs (unless one is being edited); only for
+   * the robot picked. */
+  private showGains(id: string, g: { kp: number; ki: number; kd: number }): void {
+    if (id !== this.selected) return;
     $('gains-now').textContent = `Kp ${g.kp} · Ki ${g.ki} · Kd ${g.kd}`;
     for (const k of ['kp', 'ki', 'kd'] as const) {
       const input = $<HTMLInputElement>(k);
       if (document.activeElement !== input) input.value = String(g[k]);
     }
+    this.gainsFor = id;
+  }
+
+  /** No gains shown or in the inputs: none are known for the robot picked yet. */
+  private clearGains(): void {
+    $('gains-now').textContent = '—';
+    for (const k of ['kp', 'ki', 'kd']) $<HTMLInputElement>(k).value = '';
+    const msg = $('gains-msg');
+    msg.textContent = '';
+    msg.className = 'msg';
+    this.gainsFor = undefined;
   }
 
   private async applyGains(): Promise<void> {
     const id = this.selected;
     if (!id) return;
-    const read = (k: string) => Number($<HTMLInputElement>(k).value);
-    const g = { kp: read('kp'), ki: read('ki'), kd: read('kd') };
     const msg = $('gains-msg');
-    if (![g.kp, g.ki, g.kd].every((x) => Number.isFinite(x) && x >= 0 && x <= 1000)) {
-      msg.textContent = 'Gains must be numbers from 0 to 1000.';
-      msg.className = 'msg err';
+    // Only this call's robot hears of it: another may be picked while it runs.
+    const say = (text: string, cls = '') => {
+      if (this.selected !== id) return;
+      msg.textContent = text;
+      msg.className = cls ? `msg ${cls}` : 'msg';
+    };
+    if (this.gainsFor !== id) {
+      say(`The gains of ${id} are not known yet: wait for its RobotInfo, or type all three.`, 'err');
       return;
     }
-    msg.textContent = 'Sending…';
-    msg.className = 'msg';
+    // An empty field is no gain (Number('') would be 0).
+    const read = (k: string) => {
+      const text = $<HTMLInputElement>(k).value.trim();
+      return text === '' ? NaN : Number(text);
+    };
+    const g = { kp: read('kp'), ki: read('ki'), kd: read('kd') };
+    if (![g.kp, g.ki, g.kd].every((x) => Number.isFinite(x) && x >= 0 && x <= 1000)) {
+      say('Gains must be numbers from 0 to 1000.', 'err');
+      return;
+    }
+    say('Sending…');
     try {
       await this.api.gains(id, g);
-      msg.textContent = 'Sent; reading back the gains in force…';
+      say('Sent; reading back the gains in force…');
       // The robot applies them on its own time: read RobotInfo back to show what is in force.
       for (let i = 0; i < 10; i++) {
         await new Promise((r) => setTimeout(r, 200));
@@ -542,17 +650,15 @@ class App {
         const m = this.models.get(id);
         if (m) m.info = info;
         if (info.gains.kp === g.kp && info.gains.ki === g.ki && info.gains.kd === g.kd) {
-          this.showGains(info.gains);
-          msg.textContent = `In force: Kp ${info.gains.kp}, Ki ${info.gains.ki}, Kd ${info.gains.kd}`;
-          msg.className = 'msg ok';
+          this.showGains(id, info.gains);
+          say(`In force: Kp ${info.gains.kp}, Ki ${info.gains.ki}, Kd ${info.gains.kd}`, 'ok');
           return;
         }
       }
-      msg.textContent = this.infoMissing ? 'Sent (this server cannot show the gains in force).' : 'Sent, but RobotInfo does not show them yet.';
+      say(this.infoMissing ? 'Sent (this server cannot show the gains in force).' : 'Sent, but RobotInfo does not show them yet.');
     } catch (e) {
       const why = (e as Error).message;
-      msg.textContent = e instanceof ApiError && e.status === 409 && !/lease/.test(why) ? `Refused: ${why} (someone else holds the lease)` : `Refused: ${why}`;
-      msg.className = 'msg err';
+      say(e instanceof ApiError && e.status === 409 && !/lease/.test(why) ? `Refused: ${why} (someone else holds the lease)` : `Refused: ${why}`, 'err');
     }
   }
 
@@ -571,21 +677,20 @@ class App {
       if (performance.now() - pressedAt > 1000) void this.estop();
     });
     $('arm').addEventListener('click', () => this.arm());
-    $('release').addEventListener('click', () => {
-      if (!this.selected) return;
-      $('release-robot').textContent = this.selected;
-      $<HTMLDialogElement>('release-dialog').show();
-      $('release-cancel').focus();
-    });
+    $('release').addEventListener('click', () => this.openRelease());
     $<HTMLDialogElement>('release-dialog').addEventListener('close', () => {
-      if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm') void this.release();
+      const id = this.releaseFor;
+      this.releaseFor = undefined;
+      if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm' && id) void this.release(id);
     });
     $('release-cancel').addEventListener('click', () => $<HTMLDialogElement>('release-dialog').close('cancel'));
     $('mark-cancel').addEventListener('click', () => $<HTMLDialogElement>('mark-dialog').close('cancel'));
     $('mark').addEventListener('click', () => this.openMark());
     $<HTMLDialogElement>('mark-dialog').addEventListener('close', () => {
+      const id = this.markFor;
+      this.markFor = undefined;
       const d = $<HTMLDialogElement>('mark-dialog');
-      if (d.returnValue === 'save') void this.saveMark($<HTMLInputElement>('mark-note').value.trim());
+      if (d.returnValue === 'save' && id) void this.saveMark(id, $<HTMLInputElement>('mark-note').value.trim());
     });
     $('drop-lease').addEventListener('click', async () => {
       if (!this.selected) return;
@@ -602,6 +707,10 @@ class App {
     $('gains').addEventListener('submit', (e) => {
       e.preventDefault();
       void this.applyGains();
+    });
+    // Typed since this robot was picked (the inputs were emptied then): meant for it.
+    $('gains').addEventListener('input', () => {
+      this.gainsFor = this.selected;
     });
     const speed = $<HTMLInputElement>('speed');
     const showSpeed = () => {
@@ -685,7 +794,7 @@ class App {
     if (m) {
       this.joints.update(m, now);
       if (m.info) this.joints.setLimits(m.info.limits.joint_max, this.turnLimitAngles(m));
-      if (m.info) this.showGainsIfIdle(m.info.gains);
+      if (m.info && id) this.showGainsIfIdle(id, m.info.gains);
     }
     this.fleet.render([...this.models.values()], id, now);
   }
@@ -706,13 +815,13 @@ class App {
   }
 
   /** The gains in force always; the inputs follow them unless the operator is editing. */
-  private showGainsIfIdle(g: { kp: number; ki: number; kd: number }): void {
+  private showGainsIfIdle(id: string, g: { kp: number; ki: number; kd: number }): void {
     const now = `Kp ${g.kp} · Ki ${g.ki} · Kd ${g.kd}`;
     if ($('gains-now').textContent !== now) $('gains-now').textContent = now;
     const form = $('gains');
     if (form.contains(document.activeElement) && document.activeElement?.tagName === 'INPUT') return;
     if ($('gains-msg').textContent === 'Sending…') return;
-    this.showGains(g);
+    this.showGains(id, g);
   }
 
   private debugHook() {
@@ -736,4 +845,27 @@ const token = adoptToken(sessionTokenStore());
 if (!token) askForToken();
 else if (route.page === 'live') new App(token);
 // The review page (/sessions, /sessions/{id}) is its own chunk, loaded only there.
-else void import('./review/review').then((m) => m.startReview(token));
+else
+  void import('./review/review')
+    .then((m) => m.startReview(token))
+    .catch((e: unknown) => reviewFailed(e));
+
+/** The review page's chunk did not load (the server was updated under the page, the network
+ * went): say so instead of leaving a blank page, and hide the live page's controls, which
+ * nothing drives here (an E-STOP button that did nothing would be worse than none). */
+function reviewFailed(e: unknown): void {
+  document.getElementById('app')?.classList.add('hidden');
+  const root = document.createElement('div');
+  root.className = 'banners review-failed';
+  document.body.prepend(root);
+  const why = e instanceof Error ? e.message : String(e);
+  new Banners(root).set('review', 'error', `Cannot load the review page: ${why}. Reload to try again.`, {
+    label: 'Reload',
+    run: () => location.reload(),
+  });
+  const live = document.createElement('a');
+  live.className = 'navlink';
+  live.href = '/';
+  live.textContent = 'Live page';
+  root.append(live);
+}

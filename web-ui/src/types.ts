@@ -96,6 +96,12 @@ export interface RobotSummary {
   mode: Mode | null;
   lease: LeaseView | null;
   estop?: { latched: boolean; by: string | null };
+  /** Agent processes heard publishing its states in the last 2 s (0 for agents that attach no
+   * instance id); more than one: two agents claim this id. Absent from older servers. */
+  publishers?: number;
+  /** What is wrong with the robot, in words (two agents claiming its id: the server refuses to
+   * drive it and its telemetry mixes two robots), or null. Absent from older servers. */
+  problem?: string | null;
 }
 
 export interface WhoAmI {

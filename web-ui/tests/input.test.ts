@@ -145,6 +145,16 @@ describe('gamepad deadman', () => {
     expect(g.read([pad(false, 0, true)]).estop).toBe(false);
   });
 
+  it('a B press that wakes a sleeping pad is an e-stop', () => {
+    // Browsers show a pad only after a press: that press may be B.
+    const g = new GamepadDriver();
+    expect(g.read([pad(false, 0, true)]).estop).toBe(true);
+    expect(g.read([pad(false, 0, true)]).estop).toBe(false);
+    // Unplugged and back with B down: an e-stop again.
+    g.read([null]);
+    expect(g.read([pad(false, 0, true, 1)]).estop).toBe(true);
+  });
+
   it('stick deadzone', () => {
     expect(stickAxes([0.05, -0.1])).toEqual({ fwd: 0, turn: 0 });
     expect(stickAxes([-1, 0]).turn).toBeCloseTo(1);

@@ -60,6 +60,77 @@ describe('keyboard wiring', () => {
     expect(r.calls.estop).toBe(0);
   });
 
+  it('Space e-stops from a select, a checkbox or a button, and with any modifier', () => {
+    const r = rig();
+    const targets = [{ tagName: 'SELECT' }, { tagName: 'INPUT', type: 'checkbox' }, { tagName: 'BUTTON' }, { tagName: 'INPUT', type: 'range' }];
+    for (const target of targets) {
+      const e = key('keydown', 'Space');
+      Object.defineProperty(e, 'target', { value: target });
+      r.win.dispatchEvent(e);
+      // The select would open, the button would click: neither may take the press.
+      expect(e.defaultPrevented).toBe(true);
+    }
+    for (const mod of ['ctrlKey', 'altKey', 'metaKey']) r.win.dispatchEvent(key('keydown', 'Space', { [mod]: true }));
+    expect(r.calls.estop).toBe(targets.length + 3);
+  });
+
+  it('Space types in text-entry fields', () => {
+    const r = rig();
+    const fields = [
+      { tagName: 'INPUT', type: 'text' },
+      { tagName: 'INPUT', type: 'number' },
+      { tagName: 'INPUT', type: 'search' },
+      { tagName: 'INPUT', type: 'password' },
+      { tagName: 'TEXTAREA' },
+      { tagName: 'DIV', isContentEditable: true },
+    ];
+    for (const target of fields) {
+      const e = key('keydown', 'Space', { ctrlKey: target.tagName === 'TEXTAREA' });
+      Object.defineProperty(e, 'target', { value: target });
+      r.win.dispatchEvent(e);
+      expect(e.defaultPrevented).toBe(false);
+    }
+    expect(r.calls.estop).toBe(0);
+  });
+
+  it('focus entering a text field (a dialog opening on its note) forgets held keys', () => {
+    const r = rig();
+    r.win.dispatchEvent(key('keydown', 'ArrowUp'));
+    expect(r.state.active).toBe(true);
+    // Focus on a button or the canvas leaves the keys held.
+    const onButton = new Event('focusin');
+    Object.defineProperty(onButton, 'target', { value: { tagName: 'BUTTON' } });
+    r.win.dispatchEvent(onButton);
+    expect(r.state.active).toBe(true);
+    const changed = r.calls.changed;
+    const onNote = new Event('focusin');
+    Object.defineProperty(onNote, 'target', { value: { tagName: 'INPUT', type: 'text' } });
+    r.win.dispatchEvent(onNote);
+    expect(r.state.active).toBe(false);
+    // The caller re-reads the axes: the drive loop sends its zero frame.
+    expect(r.calls.changed).toBe(changed + 1);
+    // Its auto-repeat does not bring it back.
+    r.win.dispatchEvent(key('keydown', 'ArrowUp', { repeat: true }));
+    expect(r.state.active).toBe(false);
+  });
+
+  it('a Meta (Cmd) press or release forgets held keys (macOS sends no keyup under Cmd)', () => {
+    const r = rig();
+    r.win.dispatchEvent(key('keydown', 'ArrowUp'));
+    r.win.dispatchEvent(key('keydown', 'MetaLeft', { key: 'Meta', metaKey: true }));
+    expect(r.state.active).toBe(false);
+    const changed = r.calls.changed;
+    r.win.dispatchEvent(key('keydown', 'KeyW'));
+    expect(r.state.active).toBe(true);
+    // The release of Cmd alone (its keyup has metaKey false).
+    r.win.dispatchEvent(key('keyup', 'MetaRight', { key: 'Meta' }));
+    expect(r.state.active).toBe(false);
+    expect(r.calls.changed).toBe(changed + 2);
+    // A key pressed with Cmd down is not held at all.
+    r.win.dispatchEvent(key('keydown', 'ArrowLeft', { metaKey: true }));
+    expect(r.state.active).toBe(false);
+  });
+
   it('a page that may not drive holds nothing', () => {
     const r = rig(false);
     r.win.dispatchEvent(key('keydown', 'KeyW'));

@@ -1,8 +1,9 @@
 // Gamepad driving with a deadman button (Gamepad API, "standard" mapping): nothing moves
 // unless the deadman (LB, button 4) is held. Left stick: forward/back (Y) and turn (X); button
-// B (1) is an e-stop. After `forget()` or a (re)connection the deadman must be seen released
-// before it counts again, so a pad whose button is still down never resumes by itself. Pure
-// logic in GamepadDriver (fed snapshots); `pollGamepad` reads navigator.getGamepads().
+// B (1) is an e-stop on its press edge, and a B already down when a pad appears counts as
+// pressed. After `forget()` or a (re)connection the deadman must be seen released before it
+// counts again, so a pad whose button is still down never resumes by itself. Pure logic in
+// GamepadDriver (fed snapshots); `pollGamepad` reads navigator.getGamepads().
 import { deadzone, type Axes, NEUTRAL } from './mix';
 
 export const DEADMAN_BUTTON = 4;
@@ -33,7 +34,9 @@ export class GamepadDriver {
   private padIndex: number | undefined;
   /** The deadman was seen up since the last forget/connect. */
   private cleared = false;
-  private estopWasDown = true;
+  /** B was down at the last reading. False on a new pad: browsers show a pad only after a
+   * press, and the press that wakes it may be B; a spurious e-stop is the safe side. */
+  private estopWasDown = false;
   id = '';
 
   get connected(): boolean {
@@ -62,7 +65,7 @@ export class GamepadDriver {
         this.padIndex = pad.index;
         this.id = pad.id;
         this.cleared = false;
-        this.estopWasDown = true;
+        this.estopWasDown = false;
       }
     }
     if (!pad) return { live: false, axes: NEUTRAL, deadmanHeld: false, estop: false, why: 'no gamepad', disconnected };

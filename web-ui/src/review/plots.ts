@@ -4,7 +4,9 @@
 // speeds against their commands. The hover cursor is synced across plots; a drag selects a
 // time window (all plots zoom, the page fetches it at full resolution), a double click zooms
 // out, a click seeks. The shared cursor time is a line over every plot (a DOM element, so a
-// playing cursor costs no redraw); events are thin lines on every plot.
+// playing cursor costs no redraw); events are thin lines on every plot. `destroy()` must be
+// called when the plots go: uPlot keeps every plot, with its data, in its global cursor-sync
+// group until the plot is destroyed.
 import uPlot from 'uplot';
 import 'uplot/dist/uPlot.min.css';
 import type { SessionEvent, Track } from '../types';
@@ -13,6 +15,8 @@ import { runs, wheelRight } from './columns';
 
 const DEG = 180 / Math.PI;
 const HEIGHT = 180;
+/** The plots' cursor-sync group (uPlot keeps every plot in it until the plot is destroyed). */
+const SYNC_KEY = 'msmr-review';
 export const SOURCE_COLOURS: Record<string, string> = { teleop: 'rgba(31, 191, 74, 0.22)', api: 'rgba(43, 140, 255, 0.26)' };
 const EVENT_COLOURS: Record<string, string> = {
   estop: '#ff3b3b',
@@ -63,17 +67,32 @@ export class ReviewPlots {
   private cursorS = 0;
   private shape = '';
   private span = { min: 0, max: 1 };
+  private readonly resizer: ResizeObserver;
+  private destroyed = false;
 
   constructor(
     private readonly root: HTMLElement,
     private readonly hooks: PlotHooks,
   ) {
-    new ResizeObserver(() => this.resize()).observe(root);
+    this.resizer = new ResizeObserver(() => this.resize());
+    this.resizer.observe(root);
+  }
+
+  /** Destroys every plot (out of the sync group, its data with it); data set afterwards, by
+   * an answer that arrives late, builds nothing. */
+  destroy(): void {
+    this.destroyed = true;
+    this.resizer.disconnect();
+    for (const p of this.plots) p.u.destroy();
+    this.plots = [];
+    this.shape = '';
+    this.root.replaceChildren();
   }
 
   /** The plots' data: every column of `track`, x in s since `originNs`; `span` is the whole
    * session (s), shown when no window is selected. */
   setData(track: Track, originNs: number, span: { min: number; max: number }, events: SessionEvent[]): void {
+    if (this.destroyed) return;
     const n = track.t_ns.length;
     this.span = span;
     this.xs = track.t_ns.map((t) => (t - originNs) / 1e9);
@@ -207,7 +226,7 @@ export class ReviewPlots {
         axes,
         legend: { show: true, live: true },
         cursor: {
-          sync: { key: 'msmr-review', setSeries: false },
+          sync: { key: SYNC_KEY, setSeries: false },
           drag: { x: true, y: false, setScale: false },
           points: { show: false },
         },
@@ -282,6 +301,11 @@ export class ReviewPlots {
     for (const p of this.plots) if (p.u.width !== w) p.u.setSize({ width: w, height: HEIGHT });
     this.placeCursors();
   }
+}
+
+/** How many plots the cursor-sync group holds (tests: destroyed plots leave it). */
+export function syncedPlots(): number {
+  return uPlot.sync(SYNC_KEY).plots.length;
 }
 
 /** A tick of session time: s below a minute, m:ss (h:mm:ss) above, with decimals when the

@@ -8,6 +8,7 @@ import { sessionTokenStore } from '../token';
 import { Banners } from '../view/banners';
 import { askForToken } from '../view/tokenprompt';
 import { SessionList } from './list';
+import { syncedPlots } from './plots';
 import { parseRoute, routePath, type Route } from './route';
 import { SessionView } from './session';
 
@@ -83,6 +84,7 @@ export function startReview(token: string): void {
     view: () => view?.debug(),
     list: () => list,
     go,
+    syncedPlots,
   };
   const r = parseRoute(location.pathname);
   show(r.page === 'live' ? { page: 'sessions' } : r);

@@ -266,6 +266,9 @@ export class SessionView {
     this.destroyed = true;
     cancelAnimationFrame(this.raf);
     this.path?.destroy();
+    // uPlot holds every plot in its cursor-sync group until it is destroyed.
+    this.plots?.destroy();
+    this.plots = undefined;
     window.removeEventListener('keydown', this.onKey);
     window.removeEventListener('keyup', this.onKeyUp);
     if (this.detailTimer) clearTimeout(this.detailTimer);

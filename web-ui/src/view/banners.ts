@@ -1,8 +1,12 @@
 // Messages across the top of the page, one per key (a missing endpoint, a refused token, an
-// e-stop the server refused, the teleop socket's last refusal, a failing recorder), each set
-// and cleared by key (the container is an aria-live region, so each is read out).
+// e-stop the server refused, the teleop socket's last refusal, a failing recorder, a robot two
+// agents claim), each set and cleared by key (the container is an aria-live region, so each is
+// read out). The gravest come first (e-stop, error, warning, information), in the order they
+// came within each kind, so that a safety message is not pushed down by news.
 
 export type BannerKind = 'info' | 'warn' | 'error' | 'estop';
+
+const RANK: Record<BannerKind, number> = { estop: 0, error: 1, warn: 2, info: 3 };
 
 export class Banners {
   private readonly items = new Map<string, HTMLElement>();
@@ -21,7 +25,13 @@ export class Banners {
       el = document.createElement('div');
       el.dataset.banner = key;
       this.items.set(key, el);
-      this.root.append(el);
+    }
+    if (el.dataset.kind !== kind || !el.isConnected) {
+      el.dataset.kind = kind;
+      // Before the first banner of a lesser kind.
+      const after = [...this.root.children].find((b) => b !== el && RANK[(b as HTMLElement).dataset.kind as BannerKind] > RANK[kind]);
+      if (after) this.root.insertBefore(el, after);
+      else this.root.append(el);
     }
     el.className = `banner ${kind}`;
     const span = document.createElement('span');

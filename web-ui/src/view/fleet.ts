@@ -1,6 +1,8 @@
 // The fleet list: every robot with its online state, mode, lease holder, speed and the age of
-// its last state, and a small live path thumbnail (the front module's trace, fitted); a click
-// picks the robot to watch and drive. Items are kept and updated in place.
+// its last state, a marker when the server says something is wrong with it (its `problem`,
+// e.g. two agents claiming its id; the text is its tooltip), and a small live path thumbnail
+// (the front module's trace, fitted); a click picks the robot to watch and drive. Items are
+// kept and updated in place.
 import type { RobotModel } from '../robot';
 import { MODE_WORDS } from './status';
 import { setClass, setText } from './dom';
@@ -11,6 +13,7 @@ interface Item {
   canvas: HTMLCanvasElement;
   meta: HTMLElement;
   mode: HTMLElement;
+  problem: HTMLElement;
   drawnVersion: number;
   drawnAt: number;
 }
@@ -36,6 +39,11 @@ export class FleetList {
       const latched = m.summary?.estop?.latched || mode === 'estop';
       setText(it.mode, latched ? 'E-STOPPED' : mode ? MODE_WORDS[mode] : '—');
       setClass(it.mode, `pill ${latched ? 'mode-estop' : mode ? `mode-${mode}` : ''}`);
+      const problem = m.summary?.problem;
+      const publishers = m.summary?.publishers ?? 0;
+      setText(it.problem, problem ? (publishers > 1 ? `⚠ ${publishers} agents` : '⚠ problem') : '');
+      setClass(it.problem, problem ? 'pill fleet-problem' : 'pill fleet-problem hidden');
+      if (it.problem.title !== (problem ?? '')) it.problem.title = problem ?? '';
       const age = Number.isFinite(m.stateAtMs) ? (nowMs - m.stateAtMs) / 1000 : NaN;
       const v = m.state?.modules[0]?.v;
       const lease = m.summary?.lease;
@@ -73,15 +81,17 @@ export class FleetList {
     name.textContent = id;
     const mode = document.createElement('span');
     mode.className = 'pill';
+    const problem = document.createElement('span');
+    problem.className = 'pill fleet-problem hidden';
     const meta = document.createElement('div');
     meta.className = 'fmeta';
     meta.style.whiteSpace = 'pre-line';
-    text.append(name, mode, meta);
+    text.append(name, mode, problem, meta);
     button.append(canvas, text);
     button.addEventListener('click', () => this.pick(id));
     li.append(button);
     this.root.append(li);
-    const it: Item = { li, button, canvas, meta, mode, drawnVersion: -1, drawnAt: -Infinity };
+    const it: Item = { li, button, canvas, meta, mode, problem, drawnVersion: -1, drawnAt: -Infinity };
     this.items.set(id, it);
     return it;
   }

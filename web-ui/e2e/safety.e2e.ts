@@ -1,0 +1,300 @@
+// The live page's safety rules that need a real browser, against a real msmr-server with two
+// simulated robots (sim-1, sim-2), each result checked through the HTTP API: a dialog opening
+// while a key is held stops the robot; Space on a focused select is an e-stop; the release and
+// mark dialogs act on the robot they were opened for and close when another robot is picked;
+// a hung robot list is asked one request at a time; a robot without RobotInfo shows neither the
+// previous robot's gains nor its joint limits and takes no stale gains; a robot two agents
+// claim shows the server's `problem`; a review chunk that fails to load says so. Request
+// routing (page.route) stands in for a slow server, a missing RobotInfo, a second agent and a
+// failed chunk, which the demo server cannot make.
+import { afterAll, afterEach, beforeAll, describe, expect, it } from 'vitest';
+import type { Browser, BrowserContext, Page, Request, Route } from 'playwright-core';
+import { api, holdsFor, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
+
+const A = 'sim-1';
+const B = 'sim-2';
+
+interface StateLite {
+  mode: string;
+  modules: { v: number }[];
+  cmd: { v: number; omega: number };
+}
+
+let server: Server;
+let host: PageHost;
+let browser: Browser;
+let page: Page;
+
+const op = () => api(server);
+const state = (id = A) => op().json<StateLite>(`/api/robots/${id}/state`);
+const speed = async (id = A) => (await state(id)).modules[0].v;
+const estopped = async (id: string) => (await state(id)).mode === 'estop';
+const sleep = (ms: number) => new Promise((r) => setTimeout(r, ms));
+const hook = <T>(fn: string) => page.evaluate(`(() => { const m = window.msmr; return ${fn}; })()`) as Promise<T>;
+const text = async (p: Page, sel: string) => ((await p.locator(sel).textContent()) ?? '').trim();
+
+async function openPage(): Promise<{ context: BrowserContext; page: Page }> {
+  const context = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
+  const p = await context.newPage();
+  p.on('pageerror', (e) => console.error('page error:', e.message));
+  return { context, page: p };
+}
+
+async function goLive(p: Page): Promise<void> {
+  await p.goto(`${host.base}/#token=${encodeURIComponent(TOKENS.operator)}`);
+  await p.locator(`.fleet-item[data-robot="${A}"]`).waitFor({ timeout: 20_000 });
+  await p.locator(`.fleet-item[data-robot="${B}"]`).waitFor({ timeout: 20_000 });
+}
+
+async function pick(p: Page, id: string): Promise<void> {
+  await p.locator(`.fleet-item[data-robot="${id}"]`).click();
+  await waitFor(`${id} picked`, async () => (await text(p, '#robot-name')) === id, 3000);
+}
+
+/** Releases a robot's e-stop over the API and arms this page again if it shows that robot. */
+async function releaseAndArm(id: string): Promise<void> {
+  if (await estopped(id)) expect((await op().call('POST', `/api/robots/${id}/estop/release`)).status).toBe(200);
+  await waitFor(`${id} released`, async () => !(await estopped(id)), 3000);
+  if ((await text(page, '#robot-name')) !== id) return;
+  await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+  await page.locator('#arm').click();
+}
+
+async function armIfShown(): Promise<void> {
+  await sleep(300);
+  if (await page.locator('#arm').isVisible()) await page.locator('#arm').click();
+}
+
+async function ready(): Promise<void> {
+  await waitFor('the page to be ready to drive', () => hook<boolean>('m.teleopOpen() && !m.drive.blocked'), 15_000);
+}
+
+beforeAll(async () => {
+  server = await startServer(2);
+  host = await pageHost(server);
+  console.log(`page served by ${host.mode} at ${host.base}; server ${server.origin}${host.why ? ` (${host.why})` : ''}`);
+  browser = await launchBrowser();
+  await waitFor('both robots online', async () => {
+    const r = await op().json<{ id: string; online: boolean }[]>('/api/robots');
+    return [A, B].every((id) => r.some((x) => x.id === id && x.online));
+  }, 20_000);
+  ({ page } = await openPage());
+  await goLive(page);
+});
+
+afterEach(async () => {
+  await page.keyboard.up('ArrowUp').catch(() => {});
+  // A failed test leaves no dialog open for the next.
+  await page.evaluate(() => {
+    for (const id of ['mark-dialog', 'release-dialog']) {
+      const d = document.getElementById(id) as HTMLDialogElement;
+      if (d.open) d.close('cancel');
+    }
+  });
+});
+
+afterAll(async () => {
+  await browser?.close();
+  await host?.stop();
+  await server?.stop();
+});
+
+describe('keys and dialogs', () => {
+  it('M while a key is held: the mark dialog opens and the robot stops, and stays still while the note is typed', async () => {
+    await pick(page, A);
+    await ready();
+    await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
+    await page.keyboard.down('ArrowUp');
+    await waitFor('the robot to move', async () => (await speed()) > 0.01, 5000);
+    await page.keyboard.press('KeyM');
+    await waitFor('the mark dialog', () => page.locator('#mark-dialog').isVisible(), 2000);
+    await waitFor('the robot to stop when the dialog opens', async () => Math.abs(await speed()) < 0.002, 4000);
+    // Space types in the note; it is no e-stop there.
+    await page.keyboard.type('weld seam 3');
+    expect(await page.locator('#mark-note').inputValue()).toBe('weld seam 3');
+    await holdsFor('the robot still, ArrowUp still held', async () => {
+      const s = await state();
+      return s.mode !== 'estop' && s.cmd.v === 0 && Math.abs(s.modules[0].v) < 0.01;
+    }, 1000);
+    await page.locator('#mark-cancel').click();
+    await page.keyboard.up('ArrowUp');
+  });
+
+  it('Space on a focused select is an e-stop', async () => {
+    await page.locator('#trace-length').focus();
+    await page.keyboard.press('Space');
+    await waitFor('the robot e-stopped by Space on the select', () => estopped(A), 3000);
+    await releaseAndArm(A);
+  });
+
+  it('the release dialog: picking another robot closes it, releasing neither; it releases the robot it names', async () => {
+    for (const id of [A, B]) expect((await op().call('POST', `/api/robots/${id}/estop`)).status).toBe(200);
+    await pick(page, A);
+    await waitFor('the release button', () => page.locator('#release').isVisible(), 3000);
+    await page.locator('#release').click();
+    expect(await text(page, '#release-robot')).toBe(A);
+    // Not modal: the fleet list stays usable while the dialog is open.
+    await pick(page, B);
+    await waitFor('the release dialog to close when another robot is picked', async () => !(await page.locator('#release-dialog').isVisible()), 2000);
+    await holdsFor('both robots still latched', async () => (await estopped(A)) && (await estopped(B)), 800);
+    // Opened on sim-2, it releases sim-2 and nothing else.
+    await page.locator('#release').click();
+    expect(await text(page, '#release-robot')).toBe(B);
+    await page.locator('#release-confirm').click();
+    await waitFor('sim-2 released', async () => !(await estopped(B)), 3000);
+    expect(await estopped(A)).toBe(true);
+    await releaseAndArm(A);
+    await pick(page, A);
+    await armIfShown();
+  });
+
+  it('the mark dialog: picking another robot closes it, and no mark goes to that robot', async () => {
+    const marks: string[] = [];
+    const seen = (r: Request) => {
+      if (r.method() === 'POST' && /\/mark$/.test(r.url())) marks.push(new URL(r.url()).pathname);
+    };
+    page.on('request', seen);
+    try {
+      await pick(page, A);
+      await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
+      await page.keyboard.press('KeyM');
+      await waitFor('the mark dialog', () => page.locator('#mark-dialog').isVisible(), 2000);
+      await page.fill('#mark-note', 'meant for sim-1');
+      await pick(page, B);
+      await waitFor('the mark dialog to close when another robot is picked', async () => !(await page.locator('#mark-dialog').isVisible()), 2000);
+      await sleep(300);
+      expect(marks).toEqual([]);
+    } finally {
+      page.off('request', seen);
+      await pick(page, A);
+    }
+  });
+});
+
+describe('the fleet poll and the robot picked', () => {
+  it('a hung robot list is asked one request at a time (the E-STOP POST needs a free connection)', async () => {
+    const held: Route[] = [];
+    await page.route('**/api/robots', (r) => {
+      held.push(r);
+    });
+    try {
+      // The page polls every second; no answer comes for 4.5 s.
+      await sleep(4500);
+    } finally {
+      await page.unroute('**/api/robots');
+    }
+    const asked = held.length;
+    for (const r of held) await r.continue().catch(() => {});
+    console.log(`robot list requests started while the first hung: ${asked}`);
+    expect(asked).toBe(1);
+    // Answered, the poll goes on.
+    await waitFor('the robot list read again', async () => {
+      const next = page.waitForRequest((r) => r.url().endsWith('/api/robots'), { timeout: 3000 });
+      return !!(await next);
+    }, 5000);
+  });
+
+  it('a robot without RobotInfo: the previous robot\'s gains and joint limits go, and Apply sends them nowhere', async () => {
+    const gains = { kp: 1.75, ki: 0.25, kd: 0.5 };
+    expect((await op().call('PUT', `/api/robots/${A}/gains`, gains)).status).toBe(200);
+    await waitFor('the gains in sim-1\'s RobotInfo', async () => {
+      const i = await op().json<{ gains: typeof gains }>(`/api/robots/${A}/info`);
+      return i.gains.kp === gains.kp && i.gains.ki === gains.ki && i.gains.kd === gains.kd;
+    }, 5000, 100);
+    const fresh = await openPage();
+    const p = fresh.page;
+    // sim-1 with joint stops of 0.6 rad (34°), so that they differ from the default 45°;
+    // sim-2 without RobotInfo.
+    await fresh.context.route(`**/api/robots/${A}/info`, async (r) => {
+      const res = await r.fetch();
+      const info = (await res.json()) as { limits: { joint_max: number } };
+      info.limits.joint_max = 0.6;
+      await r.fulfill({ response: res, json: info });
+    });
+    await fresh.context.route(`**/api/robots/${B}/info`, (r) =>
+      r.fulfill({ status: 404, contentType: 'application/json', body: JSON.stringify({ error: `no RobotInfo from ${B}` }) }),
+    );
+    const puts: { url: string; body: unknown }[] = [];
+    p.on('request', (r) => {
+      if (r.method() === 'PUT' && r.url().endsWith('/gains')) puts.push({ url: new URL(r.url()).pathname, body: r.postDataJSON() });
+    });
+    const stop0 = () => text(p, '#joints .joint[data-joint="0"] .gauge-scale span:first-child');
+    try {
+      await goLive(p);
+      await waitFor('sim-1 picked', async () => (await text(p, '#robot-name')) === A, 5000);
+      await waitFor('sim-1\'s gains shown', async () => (await text(p, '#gains-now')) === 'Kp 1.75 · Ki 0.25 · Kd 0.5', 5000);
+      expect(await p.locator('#kp').inputValue()).toBe('1.75');
+      await waitFor('sim-1\'s joint stops', async () => (await stop0()) === '−34° stop', 5000);
+      await pick(p, B);
+      await waitFor('the page to say sim-2 has no RobotInfo', async () => /No RobotInfo for sim-2/.test(await text(p, '#banners')), 3000);
+      await sleep(300);
+      expect(await text(p, '#gains-now')).toBe('—');
+      for (const k of ['#kp', '#ki', '#kd']) expect(await p.locator(k).inputValue()).toBe('');
+      expect(await stop0()).toBe('−45° stop');
+      await p.locator('#gains-apply').click();
+      await sleep(500);
+      expect(puts).toEqual([]);
+      // Gains typed for sim-2 go to sim-2.
+      await p.fill('#kp', '0.4');
+      await p.fill('#ki', '0');
+      await p.fill('#kd', '0');
+      await p.locator('#gains-apply').click();
+      await waitFor('the typed gains sent', () => puts.length > 0, 3000);
+      expect(puts).toEqual([{ url: `/api/robots/${B}/gains`, body: { kp: 0.4, ki: 0, kd: 0 } }]);
+    } finally {
+      await fresh.context.close();
+    }
+  });
+
+  it('a robot two agents claim: the server\'s problem is shown for it, and marked in the fleet list', async () => {
+    const problem = `2 agents publish states as \`${B}\`: stop all but one, or give the others their own --id; driving is refused meanwhile`;
+    await page.route('**/api/robots', async (r) => {
+      const res = await r.fetch();
+      const list = (await res.json()) as { id: string; publishers?: number; problem?: string | null }[];
+      for (const x of list) if (x.id === B) Object.assign(x, { publishers: 2, problem });
+      await r.fulfill({ response: res, json: list });
+    });
+    const marker = (id: string) => page.locator(`.fleet-item[data-robot="${id}"] .fleet-problem`);
+    const banner = page.locator('[data-banner="problem"]');
+    try {
+      await pick(page, A);
+      await waitFor('the marker on sim-2 in the fleet list', () => marker(B).isVisible(), 3000);
+      expect(await marker(A).isVisible()).toBe(false);
+      expect(await banner.count()).toBe(0);
+      await pick(page, B);
+      await waitFor('the problem banner', () => banner.isVisible(), 3000);
+      expect(await banner.textContent()).toContain(problem);
+      expect(await banner.getAttribute('class')).toMatch(/\berror\b/);
+      // Above the news (the released e-stop, the dialog closed): the gravest banner first.
+      expect(await page.locator('#banners > .banner').first().getAttribute('data-banner')).toBe('problem');
+      await page.screenshot({ path: screenshotPath('s-01-problem') });
+      await pick(page, A);
+      await waitFor('no problem banner for sim-1', async () => (await banner.count()) === 0, 2000);
+    } finally {
+      await page.unroute('**/api/robots');
+    }
+    await waitFor('the marker gone once the server says nothing is wrong', async () => !(await marker(B).isVisible()), 3000);
+  });
+});
+
+describe('the review page', () => {
+  it('a review chunk that fails to load shows an error banner, not a blank page', async () => {
+    const fresh = await openPage();
+    const errors: string[] = [];
+    fresh.page.on('pageerror', (e) => errors.push(e.message));
+    await fresh.context.route(/\/assets\/review-[^/]*\.js$/, (r) => r.abort());
+    try {
+      await fresh.page.goto(`${host.base}/sessions#token=${encodeURIComponent(TOKENS.viewer)}`);
+      const banner = fresh.page.locator('.banner.error');
+      await waitFor('the error banner', () => banner.isVisible(), 5000);
+      expect(await banner.textContent()).toMatch(/Cannot load the review page/);
+      // The live page's controls (an E-STOP that would do nothing) are not shown in its place.
+      expect(await fresh.page.locator('#estop').isVisible()).toBe(false);
+      await fresh.page.screenshot({ path: screenshotPath('s-02-review-failed') });
+      await sleep(200);
+      expect(errors).toEqual([]);
+    } finally {
+      await fresh.context.close();
+    }
+  });
+});
