@@ -124,12 +124,15 @@ fn bearer(parts: &Parts) -> Option<String> {
 }
 
 /// Whether the request asks to become a WebSocket.
+/// A WebSocket handshake: a GET with `Upgrade: websocket` (a POST with that header is no
+/// handshake, and gets no query token).
 fn is_websocket_upgrade(parts: &Parts) -> bool {
-    parts
-        .headers
-        .get(axum::http::header::UPGRADE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.eq_ignore_ascii_case("websocket"))
+    parts.method == axum::http::Method::GET
+        && parts
+            .headers
+            .get(axum::http::header::UPGRADE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.eq_ignore_ascii_case("websocket"))
 }
 
 fn query_token(parts: &Parts) -> Option<String> {
@@ -293,6 +296,9 @@ mod tests {
             .headers
             .insert("upgrade", "websocket".parse().expect("header"));
         assert_eq!(role(t.authenticate(&upgrade)), Ok(Role::Admin));
+        // Not on a POST that carries the header: that is no handshake.
+        upgrade.method = axum::http::Method::POST;
+        assert_eq!(t.authenticate(&upgrade), Err(ApiError::Unauthorized));
         assert_eq!(
             t.authenticate(&parts("/x", None)),
             Err(ApiError::Unauthorized)

@@ -219,6 +219,49 @@ async fn websockets_are_capped() -> Result<()> {
 }
 
 #[tokio::test(flavor = "multi_thread")]
+async fn viewers_cannot_take_the_sockets_kept_for_teleop() -> Result<()> {
+    let mut config = config(1)?;
+    // A quarter, 2 of 8, kept for teleop.
+    config.http.max_websockets = 8;
+    let server = start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let path = "/api/robots/sim-1/telemetry";
+    let mut viewers = Vec::new();
+    let until = Instant::now() + PATIENCE;
+    loop {
+        match server.ws(path, VIEWER).await {
+            Ok(socket) => viewers.push(socket),
+            Err(503) => break,
+            Err(other) => anyhow::bail!("refused with {other}"),
+        }
+        ensure!(viewers.len() <= 8, "{} viewers open", viewers.len());
+        // A socket counts once its task runs, just after the handshake: wait for it.
+        loop {
+            let (_, stats) = server.get("/api/stats", Some(VIEWER)).await?;
+            if stats["sockets"].as_u64() == Some(viewers.len() as u64) {
+                break;
+            }
+            ensure!(
+                Instant::now() < until,
+                "the sockets were never counted: {stats}"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+    ensure!(
+        viewers.len() == 6,
+        "{} viewers, not 8 less the 2 kept",
+        viewers.len()
+    );
+    let teleop = server.teleop("sim-1", OPERATOR).await;
+    ensure!(
+        teleop.is_ok(),
+        "teleop refused with the viewers at their cap"
+    );
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
 async fn an_oversized_websocket_frame_gets_close_code_1009() -> Result<()> {
     let server = common::start(1).await?;
     server.wait_online(&["sim-1"]).await?;

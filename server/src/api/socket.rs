@@ -1,7 +1,7 @@
 //! What both WebSockets share: the upgrade, with a JSON error when the request is not one, a
-//! cap on how many are open, small buffers, a frame size limit (a frame over it closes the
-//! socket with code 1009), and tracking, so that shutdown waits for every socket to say
-//! goodbye.
+//! cap on how many are open (the last ones kept for teleop, so that viewers cannot lock the
+//! operators out), small buffers, a frame size limit (a frame over it closes the socket with
+//! code 1009), and tracking, so that shutdown waits for every socket to say goodbye.
 
 use crate::api::AppState;
 use crate::error::ApiError;
@@ -36,11 +36,28 @@ const READ_BUFFER: usize = 4 * 1024;
 const WRITE_BUFFER: usize = 16 * 1024;
 const MAX_WRITE_BUFFER: usize = 64 * 1024;
 
+/// What a socket is for: the cap keeps the last [`teleop_reserve`] sockets for teleop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum SocketKind {
+    /// A telemetry viewer.
+    Viewer,
+    /// An operator's teleop socket.
+    Teleop,
+}
+
+/// Most sockets kept for teleop out of `max_sockets`: a quarter, at most 32 (an operator
+/// needs one per robot driven).
+pub(super) fn teleop_reserve(max_sockets: usize) -> usize {
+    (max_sockets / 4).min(32)
+}
+
 /// Accepts the upgrade and runs `serve` on the socket as a tracked task; frames (and messages)
-/// over `frame_limit` bytes close the socket. 503 when [`AppState::max_sockets`] are open.
+/// over `frame_limit` bytes close the socket. 503 when [`AppState::max_sockets`] are open, or
+/// for a viewer when only the teleop reserve is left.
 pub(super) fn upgrade<F, Fut>(
     state: &AppState,
     ws: Upgrade,
+    kind: SocketKind,
     frame_limit: usize,
     serve: F,
 ) -> Result<Response, ApiError>
@@ -48,10 +65,17 @@ where
     F: FnOnce(WebSocket) -> Fut + Send + 'static,
     Fut: Future<Output = ()> + Send + 'static,
 {
-    if state.sockets.len() >= state.max_sockets {
+    let cap = match kind {
+        SocketKind::Teleop => state.max_sockets,
+        SocketKind::Viewer => state.max_sockets - teleop_reserve(state.max_sockets),
+    };
+    if state.sockets.len() >= cap {
         return Err(ApiError::Unavailable(format!(
-            "too many WebSockets open ({}): close some, or raise http.max_websockets",
-            state.max_sockets
+            "too many WebSockets open ({} of {}; the last {} are kept for teleop): close some, \
+             or raise http.max_websockets",
+            state.sockets.len(),
+            state.max_sockets,
+            teleop_reserve(state.max_sockets)
         )));
     }
     let sockets = state.sockets.clone();

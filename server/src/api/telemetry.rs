@@ -50,9 +50,13 @@ pub(super) async fn telemetry(
     let id = known_robot(&state, &robot)?;
     let viewer = state.fanout.watch(&id);
     let stop = state.stop.clone();
-    upgrade(&state, ws, VIEWER_FRAME_LIMIT, move |socket| {
-        watch(socket, viewer, stop)
-    })
+    upgrade(
+        &state,
+        ws,
+        super::socket::SocketKind::Viewer,
+        VIEWER_FRAME_LIMIT,
+        move |socket| watch(socket, viewer, stop),
+    )
 }
 
 /// Forwards frames until the viewer leaves or the server stops.

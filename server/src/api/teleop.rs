@@ -134,9 +134,13 @@ pub(super) async fn teleop(
     };
     let session = Teleop::new(who, robot, &state.commander);
     let stop = state.stop.clone();
-    upgrade(&state, ws, TELEOP_FRAME_LIMIT, move |socket| {
-        session.serve(socket, stop)
-    })
+    upgrade(
+        &state,
+        ws,
+        super::socket::SocketKind::Teleop,
+        TELEOP_FRAME_LIMIT,
+        move |socket| session.serve(socket, stop),
+    )
 }
 
 /// What a client frame came to.
