@@ -296,10 +296,20 @@ async fn session_file(
         .ok_or_else(|| ApiError::UnknownSession(shown(session_id)))
 }
 
-/// Runs a file read off the async runtime.
+/// Review reads of whole files running at once; more wait their turn. Tokio's blocking pool
+/// also carries the e-stop puts (`relay.rs`), so the reads must never fill it, and each read
+/// holds a window of a session in memory.
+const REVIEW_READS: usize = 4;
+static READING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(REVIEW_READS);
+
+/// Runs a file read off the async runtime, at most [`REVIEW_READS`] at once.
 async fn off_runtime<T: Send + 'static>(
     read: impl FnOnce() -> Result<T, String> + Send + 'static,
 ) -> Result<T, ApiError> {
+    let _turn = READING
+        .acquire()
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("the session reader is closed: {e}")))?;
     tokio::task::spawn_blocking(read)
         .await
         .map_err(|e| ApiError::Unavailable(format!("the session reader failed: {e}")))?
@@ -561,4 +571,70 @@ fn shown(session_id: &str) -> String {
         .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
         .take(crate::recorder::index::SESSION_ID_MAX_LEN)
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Condvar, Mutex};
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn review_reads_beyond_their_share_wait_for_a_turn() {
+        // A gate that holds the reads until the test opens it, or until the test ends (a
+        // failed assertion must not leave reads blocked, or the runtime never shuts down).
+        struct Gate(Arc<(Mutex<bool>, Condvar)>);
+        impl Gate {
+            fn open(&self) {
+                let (open, changed) = &*self.0;
+                *open.lock().unwrap_or_else(|e| e.into_inner()) = true;
+                changed.notify_all();
+            }
+        }
+        impl Drop for Gate {
+            fn drop(&mut self) {
+                self.open();
+            }
+        }
+        let gate = Arc::new((Mutex::new(false), Condvar::new()));
+        let opener = Gate(gate.clone());
+        let held = |gate: Arc<(Mutex<bool>, Condvar)>| {
+            move || {
+                let (open, changed) = &*gate;
+                let mut open = open.lock().map_err(|e| e.to_string())?;
+                while !*open {
+                    open = changed.wait(open).map_err(|e| e.to_string())?;
+                }
+                Ok(())
+            }
+        };
+        let mut reads = tokio::task::JoinSet::new();
+        for _ in 0..REVIEW_READS {
+            reads.spawn(off_runtime(held(gate.clone())));
+        }
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while READING.available_permits() > 0 {
+            assert!(
+                std::time::Instant::now() < until,
+                "the reads never took their turns"
+            );
+            tokio::task::yield_now().await;
+        }
+        // One more: it waits for a turn, and its read has not started.
+        let started = Arc::new(AtomicBool::new(false));
+        let flag = started.clone();
+        let mut extra = Box::pin(off_runtime(move || {
+            flag.store(true, Ordering::SeqCst);
+            Ok(())
+        }));
+        assert!(futures_util::poll!(&mut extra).is_pending());
+        assert!(!started.load(Ordering::SeqCst), "a fifth read ran at once");
+        // The gate opens: every read ends, the waiting one too.
+        opener.open();
+        while let Some(read) = reads.join_next().await {
+            assert!(read.expect("joined").is_ok());
+        }
+        assert!(extra.await.is_ok());
+        assert!(started.load(Ordering::SeqCst));
+    }
 }
