@@ -14,6 +14,7 @@ use serde::Serialize;
 use std::collections::VecDeque;
 use std::fs::File;
 use std::io::BufReader;
+use std::ops::Range;
 use std::path::Path;
 
 /// Rows a track answers by default.
@@ -152,121 +153,169 @@ impl Track {
         self.asked_omega.push(asked.map(|a| a.1));
     }
 
-    /// Merges the rows into `max_points / 2` time buckets of two rows each (see the module
-    /// docs); a track within `max_points` is left whole.
-    fn decimate(&mut self, max_points: usize) {
-        let n = self.t_ns.len();
-        let buckets = (max_points / 2).max(1);
-        if n <= max_points || n < 2 {
-            return;
+    /// Rows held.
+    fn len(&self) -> usize {
+        self.t_ns.len()
+    }
+
+    /// Forgets the rows before `start`.
+    fn forget_before(&mut self, start: usize) {
+        self.t_ns.drain(..start);
+        self.mode.drain(..start);
+        self.source.drain(..start);
+        self.asked_v.drain(..start);
+        self.asked_omega.drain(..start);
+        let numbers = (self.x.iter_mut())
+            .chain(self.y.iter_mut())
+            .chain(self.theta.iter_mut())
+            .chain(self.joint_angle.iter_mut())
+            .chain(self.joint_desired.iter_mut())
+            .chain(self.joint_error.iter_mut())
+            .chain(self.wheel_right.iter_mut())
+            .chain(self.wheel_left.iter_mut())
+            .chain(self.wheel_cmd_right.iter_mut())
+            .chain(self.wheel_cmd_left.iter_mut())
+            .chain([&mut self.cmd_v, &mut self.cmd_omega]);
+        for column in numbers {
+            column.drain(..start);
         }
-        let (first, last) = (self.t_ns[0], self.t_ns[n - 1]);
-        let span = (last - first).max(1);
-        // Each bucket's rows, as an index range.
-        let mut ranges: Vec<(usize, usize)> = Vec::with_capacity(buckets);
-        let mut start = 0;
-        while start < n {
-            let b =
-                ((self.t_ns[start] - first) as u128 * buckets as u128 / (span as u128 + 1)) as u64;
-            let edge = first + ((b + 1) as u128 * (span as u128 + 1) / buckets as u128) as u64;
-            let mut end = start + 1;
-            while end < n && self.t_ns[end] < edge {
-                end += 1;
-            }
-            ranges.push((start, end));
-            start = end;
+    }
+
+    /// Adds `src`'s rows `rows` as one bucket of two rows: poses (and time, mode, source) are
+    /// the bucket's first and last samples; every other number is its minimum, then its
+    /// maximum.
+    fn push_bucket(&mut self, src: &Track, rows: Range<usize>) {
+        let (a, z) = (rows.start, rows.end - 1);
+        self.t_ns.extend([src.t_ns[a], src.t_ns[z]]);
+        self.mode.extend([src.mode[a], src.mode[z]]);
+        self.source.extend([src.source[a], src.source[z]]);
+        let poses = pairs(&mut self.x, &src.x)
+            .chain(pairs(&mut self.y, &src.y))
+            .chain(pairs(&mut self.theta, &src.theta));
+        for (to, from) in poses {
+            to.extend([from[a], from[z]]);
         }
-        let pick = |v: &[u64]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| [v[a], v[b - 1]])
-                .collect::<Vec<_>>()
-        };
-        let ends = |v: &[f64]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| [v[a], v[b - 1]])
-                .collect::<Vec<_>>()
-        };
-        let envelope = |v: &[f64]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| {
-                    let part = &v[a..b];
-                    let lo = part.iter().copied().fold(f64::INFINITY, f64::min);
-                    let hi = part.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                    [lo, hi]
-                })
-                .collect::<Vec<_>>()
-        };
-        let envelope_opt = |v: &[Option<f64>]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| {
-                    let part = v[a..b].iter().flatten().copied();
-                    let lo = part
-                        .clone()
-                        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.min(x))));
-                    let hi = part.fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
-                    [lo, hi]
-                })
-                .collect::<Vec<_>>()
-        };
-        let at_ends = |v: &[proto::Mode]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| [v[a], v[b - 1]])
-                .collect::<Vec<_>>()
-        };
-        let sources = |v: &[Option<proto::Source>]| {
-            ranges
-                .iter()
-                .flat_map(|&(a, b)| [v[a], v[b - 1]])
-                .collect::<Vec<_>>()
-        };
-        let each = |cols: &mut Vec<Vec<f64>>, f: &dyn Fn(&[f64]) -> Vec<f64>| {
-            for c in cols.iter_mut() {
-                *c = f(c);
-            }
-        };
-        self.t_ns = pick(&self.t_ns);
-        self.mode = at_ends(&self.mode);
-        self.source = sources(&self.source);
-        // Poses are real samples: the bucket's first and last.
-        each(&mut self.x, &ends);
-        each(&mut self.y, &ends);
-        each(&mut self.theta, &ends);
-        // Signals carry the bucket's minimum, then its maximum.
-        for cols in [
-            &mut self.joint_angle,
-            &mut self.joint_desired,
-            &mut self.joint_error,
-            &mut self.wheel_right,
-            &mut self.wheel_left,
-            &mut self.wheel_cmd_right,
-            &mut self.wheel_cmd_left,
+        let signals = pairs(&mut self.joint_angle, &src.joint_angle)
+            .chain(pairs(&mut self.joint_desired, &src.joint_desired))
+            .chain(pairs(&mut self.joint_error, &src.joint_error))
+            .chain(pairs(&mut self.wheel_right, &src.wheel_right))
+            .chain(pairs(&mut self.wheel_left, &src.wheel_left))
+            .chain(pairs(&mut self.wheel_cmd_right, &src.wheel_cmd_right))
+            .chain(pairs(&mut self.wheel_cmd_left, &src.wheel_cmd_left))
+            .chain([
+                (&mut self.cmd_v, &src.cmd_v),
+                (&mut self.cmd_omega, &src.cmd_omega),
+            ]);
+        for (to, from) in signals {
+            let part = &from[a..=z];
+            let lo = part.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = part.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            to.extend([lo, hi]);
+        }
+        for (to, from) in [
+            (&mut self.asked_v, &src.asked_v),
+            (&mut self.asked_omega, &src.asked_omega),
         ] {
-            each(cols, &envelope);
+            let part = from[a..=z].iter().flatten().copied();
+            let lo = part.clone().reduce(f64::min);
+            let hi = part.reduce(f64::max);
+            to.extend([lo, hi]);
         }
-        self.cmd_v = envelope(&self.cmd_v);
-        self.cmd_omega = envelope(&self.cmd_omega);
-        self.asked_v = envelope_opt(&self.asked_v);
-        self.asked_omega = envelope_opt(&self.asked_omega);
-        self.decimated = true;
     }
 }
 
-/// Rows of a track as messages arrive: the command asked for so far, and the states in the
-/// window.
+/// Each column of `to` beside the same column of `from`.
+fn pairs<'a>(
+    to: &'a mut [Vec<f64>],
+    from: &'a [Vec<f64>],
+) -> impl Iterator<Item = (&'a mut Vec<f64>, &'a Vec<f64>)> {
+    to.iter_mut().zip(from)
+}
+
+/// The time buckets of a decimated window: `max_points / 2` of equal length, from the window's
+/// first state to its last.
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    first_ns: u64,
+    /// The buckets' total length, ns (at least 2).
+    span_ns: u128,
+    buckets: u128,
+}
+
+impl Grid {
+    fn new(first_ns: u64, last_ns: u64, max_points: usize) -> Self {
+        Self {
+            first_ns,
+            span_ns: u128::from(last_ns.saturating_sub(first_ns).max(1)) + 1,
+            buckets: (max_points as u128 / 2).max(1),
+        }
+    }
+
+    /// The bucket of a row at `t_ns` (a row outside the window goes to the nearest end).
+    fn bucket(&self, t_ns: u64) -> u128 {
+        let offset = u128::from(t_ns.saturating_sub(self.first_ns));
+        (offset * self.buckets / self.span_ns).min(self.buckets - 1)
+    }
+
+    /// The rows of `t_ns` (in time order) grouped by bucket, as index ranges.
+    fn groups(&self, t_ns: &[u64]) -> Vec<Range<usize>> {
+        let mut start = 0;
+        t_ns.chunk_by(|a, b| self.bucket(*a) == self.bucket(*b))
+            .map(|group| {
+                start += group.len();
+                start - group.len()..start
+            })
+            .collect()
+    }
+}
+
+/// A track built as its messages arrive, in memory bounded by `max_points`: the rows are kept
+/// whole while they fit; once they go past, they are folded into the grid's buckets, and from
+/// then on each bucket is folded as soon as a row of the next one arrives, and the bucket being
+/// filled is summed up every [`PARTIAL_ROWS`] rows. The grid is made before the rows are read (from the
+/// window's first and last state), so a window of an 8-hour session is never held whole.
 struct TrackBuilder {
     from: u64,
     to: u64,
-    out: Option<Track>,
+    max_points: usize,
+    grid: Grid,
+    /// The newest command relayed so far.
     asked: Option<(f64, f64)>,
+    /// The rows not folded yet: all of them while they fit, then the current bucket's.
+    rows: Option<Track>,
+    /// The buckets folded so far, once the rows went past `max_points`.
+    folded: Option<Track>,
+    /// Room to sum up the current bucket in.
+    summed: Track,
 }
 
+/// Rows of one bucket held before they are summed up in two (see [`TrackBuilder`]).
+const PARTIAL_ROWS: usize = 256;
+
 impl TrackBuilder {
-    fn message(&mut self, schema_name: &str, log_time_ns: u64, data: &[u8]) {
+    fn new(from: u64, to: u64, grid: Grid, max_points: usize) -> Self {
+        Self {
+            from,
+            to,
+            max_points,
+            grid,
+            asked: None,
+            rows: None,
+            folded: None,
+            summed: Track::default(),
+        }
+    }
+
+    fn record(&mut self, record: &FileRecord<'_>) {
+        let FileRecord::Message {
+            schema_name,
+            log_time_ns,
+            data,
+            ..
+        } = *record
+        else {
+            return;
+        };
         match schema_name {
             DriveCommand::SCHEMA_NAME => {
                 if let Ok(cmd) = DriveCommand::from_json(data) {
@@ -274,26 +323,77 @@ impl TrackBuilder {
                 }
             }
             RobotState::SCHEMA_NAME if (self.from..=self.to).contains(&log_time_ns) => {
-                let Ok(state) = RobotState::from_json(data) else {
-                    return;
-                };
-                let asked = self.asked;
-                self.out
-                    .get_or_insert_with(|| Track::with_chain(state.modules.len()))
-                    .push(log_time_ns, &state, asked);
+                if let Ok(state) = RobotState::from_json(data) {
+                    self.state(log_time_ns, &state);
+                }
             }
             _ => {}
+        }
+    }
+
+    fn state(&mut self, t_ns: u64, state: &RobotState) {
+        let rows = self
+            .rows
+            .get_or_insert_with(|| Track::with_chain(state.modules.len()));
+        if let Some(folded) = &mut self.folded {
+            if rows
+                .t_ns
+                .first()
+                .is_some_and(|&t| self.grid.bucket(t) != self.grid.bucket(t_ns))
+            {
+                folded.push_bucket(rows, 0..rows.len());
+                rows.forget_before(rows.len());
+            } else if rows.len() >= PARTIAL_ROWS {
+                // A long bucket is summed up as it fills: its two rows (first and last samples,
+                // minima and maxima) fold with the rest exactly as the rows they stand for.
+                let summed = &mut self.summed;
+                summed.forget_before(summed.len());
+                summed.push_bucket(rows, 0..rows.len());
+                std::mem::swap(rows, summed);
+            }
+            rows.push(t_ns, state, self.asked);
+            return;
+        }
+        rows.push(t_ns, state, self.asked);
+        if rows.len() > self.max_points {
+            // Past the budget: fold every full bucket; the last may still grow.
+            let groups = self.grid.groups(&rows.t_ns);
+            if let Some((current, full)) = groups.split_last() {
+                let mut folded = Track::with_chain(rows.modules);
+                for group in full {
+                    folded.push_bucket(rows, group.clone());
+                }
+                rows.forget_before(current.start);
+                self.summed = Track::with_chain(rows.modules);
+                self.folded = Some(folded);
+            }
+        }
+    }
+
+    fn finish(self) -> Track {
+        match (self.rows, self.folded) {
+            (None, _) => Track::default(),
+            (Some(rows), None) => rows,
+            (Some(rows), Some(mut folded)) => {
+                if rows.len() > 0 {
+                    folded.push_bucket(&rows, 0..rows.len());
+                }
+                folded.decimated = true;
+                folded
+            }
         }
     }
 }
 
 /// The track of `file` over `[from_ns, to_ns]` (log time; `None`: from the start, to the end),
-/// in at most `max_points` rows (clamped to 2..=[`MAX_POINTS`]).
+/// in at most `max_points` rows (clamped to 2..=[`MAX_POINTS`]), in memory bounded by
+/// `max_points` whatever the window's length.
 ///
 /// A finished file is read through its index: only the chunks that overlap the window, plus
-/// the first and last chunk with states (the session's extent) and the last chunk with a
-/// command before the window (the command asked for at its start). A file still recording,
-/// or cut off, is read through from the start.
+/// the first and last chunk with states (the session's extent, and the window's first and last
+/// state) and the last chunk with a command before the window (the command asked for at its
+/// start). A file still recording, or cut off, is read through from the start (twice if it
+/// holds more messages than `max_points`: once for the window's first and last state).
 pub fn track(
     file: &Path,
     from_ns: Option<u64>,
@@ -304,66 +404,44 @@ pub fn track(
         path: file.display().to_string(),
         reason,
     };
-    let mut builder = TrackBuilder {
-        from: from_ns.unwrap_or(0),
-        to: to_ns.unwrap_or(u64::MAX),
-        out: None,
-        asked: None,
-    };
+    let max_points = max_points.clamp(2, MAX_POINTS);
+    let window = (from_ns.unwrap_or(0), to_ns.unwrap_or(u64::MAX));
     let info = log::read_session_file(file).map_err(|e| error(e.to_string()))?;
     let robot = info.session.get(log::METADATA_ROBOT).cloned();
     let indexed = if info.finished {
-        indexed_track(file, robot.as_deref(), &mut builder).map_err(error)?
+        indexed_track(file, robot.as_deref(), window, max_points).map_err(error)?
     } else {
         None
     };
-    let (start_ns, end_ns) = match indexed {
-        Some(extent) => extent,
-        None => {
-            builder = TrackBuilder {
-                out: None,
-                asked: None,
-                ..builder
-            };
-            let (mut start_ns, mut end_ns) = (None, None);
-            read(file, |record| {
-                if let FileRecord::Message {
-                    schema_name,
-                    log_time_ns,
-                    data,
-                    ..
-                } = record
-                {
-                    if schema_name == RobotState::SCHEMA_NAME {
-                        start_ns.get_or_insert(log_time_ns);
-                        end_ns = Some(log_time_ns);
-                    }
-                    builder.message(schema_name, log_time_ns, data);
-                }
-            })?;
-            (start_ns, end_ns)
-        }
+    let (mut track, (start_ns, end_ns)) = match indexed {
+        Some(read) => read,
+        None => linear_track(file, &info, window, max_points)?,
     };
-    let mut track = builder.out.unwrap_or_default();
     track.robot = robot;
     track.start_ns = start_ns;
     track.end_ns = end_ns;
     track.from_ns = from_ns.or(start_ns).unwrap_or(0);
     track.to_ns = to_ns.or(end_ns).unwrap_or(0);
-    track.decimate(max_points.clamp(2, MAX_POINTS));
     Ok(track)
 }
 
 /// Log times of a session's first and last state, ns.
 type Extent = (Option<u64>, Option<u64>);
 
-/// The indexed reads of [`track`] for a finished file; the log times of its first and last
-/// state, or `None` if the file has no summary after all.
+/// The grid of a window whose first and last state are `ends` (any grid if it has none).
+fn grid_of(ends: Extent, max_points: usize) -> Grid {
+    let first = ends.0.unwrap_or(0);
+    Grid::new(first, ends.1.unwrap_or(first), max_points)
+}
+
+/// The indexed reads of [`track`] for a finished file, with the log times of its first and
+/// last state; `None` if the file has no summary after all.
 fn indexed_track(
     file: &Path,
     robot: Option<&str>,
-    builder: &mut TrackBuilder,
-) -> Result<Option<Extent>, String> {
+    (from, to): (u64, u64),
+    max_points: usize,
+) -> Result<Option<(Track, Extent)>, String> {
     let Some(robot) = robot.and_then(|r| proto::RobotId::new(r).ok()) else {
         return Ok(None);
     };
@@ -375,64 +453,103 @@ fn indexed_track(
         to_ns,
         newest_first,
     };
-    // The session's extent: its first and its last state.
-    let mut extent = [None, None];
-    for (slot, newest_first) in [(0, false), (1, true)] {
-        let found = log::visit_indexed(
-            &mut input,
-            &query(&[&state_topic], None, None, newest_first),
-            |record| {
-                if let FileRecord::Message { log_time_ns, .. } = record {
-                    extent[slot] = Some(log_time_ns);
-                }
-                log::Visit::Done
-            },
-        )
-        .map_err(|e| e.to_string())?;
-        if !found {
-            return Ok(None);
+    // The first and last state between two log times: one chunk read for each.
+    let mut ends = |from_ns, to_ns| -> Result<Option<Extent>, String> {
+        let mut found = [None, None];
+        for (slot, newest_first) in [(0, false), (1, true)] {
+            let indexed = log::visit_indexed(
+                &mut input,
+                &query(&[&state_topic], from_ns, to_ns, newest_first),
+                |record| {
+                    if let FileRecord::Message { log_time_ns, .. } = record {
+                        found[slot] = Some(log_time_ns);
+                    }
+                    log::Visit::Done
+                },
+            )
+            .map_err(|e| e.to_string())?;
+            if !indexed {
+                return Ok(None);
+            }
         }
-    }
+        Ok(Some((found[0], found[1])))
+    };
+    let Some(extent) = ends(None, None)? else {
+        return Ok(None);
+    };
+    let window_ends = if (from, to) == (0, u64::MAX) {
+        extent
+    } else {
+        ends(Some(from), Some(to))?.unwrap_or_default()
+    };
+    let mut builder = TrackBuilder::new(from, to, grid_of(window_ends, max_points), max_points);
     // The command asked for as the window opens: the newest one before it.
-    if builder.from > 0 {
+    if from > 0 {
         log::visit_indexed(
             &mut input,
-            &query(&[&cmd_topic], None, Some(builder.from - 1), true),
+            &query(&[&cmd_topic], None, Some(from - 1), true),
             |record| {
-                if let FileRecord::Message {
-                    schema_name,
-                    log_time_ns,
-                    data,
-                    ..
-                } = record
-                {
-                    builder.message(schema_name, log_time_ns, data);
-                }
+                builder.record(&record);
                 log::Visit::Done
             },
         )
         .map_err(|e| e.to_string())?;
     }
-    let window = query(
-        &[&state_topic, &cmd_topic],
-        Some(builder.from),
-        Some(builder.to),
-        false,
-    );
+    let window = query(&[&state_topic, &cmd_topic], Some(from), Some(to), false);
     log::visit_indexed(&mut input, &window, |record| {
-        if let FileRecord::Message {
-            schema_name,
-            log_time_ns,
-            data,
-            ..
-        } = record
-        {
-            builder.message(schema_name, log_time_ns, data);
-        }
+        builder.record(&record);
         log::Visit::More
     })
     .map_err(|e| e.to_string())?;
-    Ok(Some((extent[0], extent[1])))
+    Ok(Some((builder.finish(), extent)))
+}
+
+/// The reads of [`track`] for a file without an index (still recording, or cut off), from the
+/// start, with the log times of its first and last state.
+fn linear_track(
+    file: &Path,
+    info: &log::SessionFileInfo,
+    (from, mut to): (u64, u64),
+    max_points: usize,
+) -> Result<(Track, Extent), ReviewError> {
+    let is_state = |record: &FileRecord<'_>| match record {
+        FileRecord::Message {
+            schema_name,
+            log_time_ns,
+            ..
+        } => (*schema_name == RobotState::SCHEMA_NAME).then_some(*log_time_ns),
+        FileRecord::Metadata(_) => None,
+    };
+    let window_ends = if info.messages > max_points as u64 {
+        // The window may outgrow the budget: find its first and last state for the grid.
+        let mut ends: Extent = (None, None);
+        read(file, |record| {
+            if let Some(t) = is_state(&record).filter(|t| (from..=to).contains(t)) {
+                ends.0.get_or_insert(t);
+                ends.1 = Some(t);
+            }
+        })?;
+        ends
+    } else {
+        // It cannot: any grid will do.
+        info.log_time_range_ns
+            .map_or((None, None), |(a, b)| (Some(a.max(from)), Some(b.min(to))))
+    };
+    // A recording grows while it is read: what came after the look above is left out, so the
+    // rows never outgrow the grid made for them.
+    if let Some(last) = window_ends.1 {
+        to = to.min(last);
+    }
+    let mut builder = TrackBuilder::new(from, to, grid_of(window_ends, max_points), max_points);
+    let mut extent: Extent = (None, None);
+    read(file, |record| {
+        if let Some(t) = is_state(&record) {
+            extent.0.get_or_insert(t);
+            extent.1 = Some(t);
+        }
+        builder.record(&record);
+    })?;
+    Ok((builder.finish(), extent))
 }
 
 /// One event of a session, on the track's time axis.
@@ -585,30 +702,22 @@ fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
 mod tests {
     use super::*;
 
-    fn track_of(times: &[u64], values: &[f64]) -> Track {
-        let mut t = Track::with_chain(2);
-        for (&time, &v) in times.iter().zip(values) {
-            t.t_ns.push(time);
-            t.mode.push(proto::Mode::Teleop);
-            t.source.push(None);
-            for k in 0..2 {
-                t.x[k].push(time as f64);
-                t.y[k].push(0.0);
-                t.theta[k].push(0.0);
-                t.wheel_right[k].push(0.0);
-                t.wheel_left[k].push(0.0);
-                t.wheel_cmd_right[k].push(0.0);
-                t.wheel_cmd_left[k].push(0.0);
-            }
-            t.joint_angle[0].push(v);
-            t.joint_desired[0].push(0.0);
-            t.joint_error[0].push(v);
-            t.cmd_v.push(v);
-            t.cmd_omega.push(0.0);
-            t.asked_v.push(None);
-            t.asked_omega.push(None);
+    /// A track of the rows at `times` with `values` as the joint error, built in `max_points`;
+    /// also the most rows the builder held unfolded at any time. A pose tells its row: the
+    /// front's `x` is the row's time.
+    fn built(times: &[u64], values: &[f64], max_points: usize) -> (Track, usize) {
+        let mut state: RobotState =
+            serde_json::from_str(include_str!("review/state.json")).expect("a state");
+        let grid = Grid::new(times[0], times[times.len() - 1], max_points);
+        let mut builder = TrackBuilder::new(0, u64::MAX, grid, max_points);
+        let mut held = 0;
+        for (&t, &v) in times.iter().zip(values) {
+            state.modules[0].x = t as f64;
+            state.joints[0].error = v;
+            builder.state(t, &state);
+            held = held.max(builder.rows.as_ref().map_or(0, Track::len));
         }
-        t
+        (builder.finish(), held)
     }
 
     /// A 10-minute session at 50 Hz with a command every 5 s (many chunks), finished or left
@@ -700,32 +809,39 @@ mod tests {
     }
 
     #[test]
-    fn decimation_keeps_every_spike_and_real_poses() {
-        let n = 10_000u64;
+    fn decimation_keeps_every_spike_and_real_poses_in_bounded_memory() {
+        let n = 100_000u64;
         let times: Vec<u64> = (0..n).collect();
         let mut values = vec![0.0; n as usize];
-        values[4321] = 9.0;
+        values[43_210] = 9.0;
         values[777] = -5.0;
-        let mut t = track_of(&times, &values);
-        t.decimate(100);
-        assert!(t.decimated);
-        assert!(t.t_ns.len() <= 100, "{}", t.t_ns.len());
-        assert_eq!(t.t_ns.len(), t.joint_error[0].len());
-        let max = t.joint_error[0].iter().copied().fold(f64::MIN, f64::max);
-        let min = t.joint_error[0].iter().copied().fold(f64::MAX, f64::min);
-        assert_eq!((max, min), (9.0, -5.0), "no spike disappears");
-        // Poses are samples that exist: x equals the row's time here.
-        assert!(
-            t.x[0]
-                .iter()
-                .zip(&t.t_ns)
-                .all(|(&x, &time)| x == time as f64)
-        );
-        assert!(t.t_ns.windows(2).all(|w| w[0] <= w[1]));
+        values[99_998] = 7.0;
+        for max_points in [100, 2] {
+            let (t, held) = built(&times, &values, max_points);
+            assert!(t.decimated);
+            // Equal buckets of rows evenly spread: every bucket has two rows.
+            assert_eq!(t.t_ns.len(), max_points);
+            assert_eq!(t.t_ns.len(), t.joint_error[0].len());
+            assert_eq!(t.t_ns.len(), t.x[1].len());
+            let max = t.joint_error[0].iter().copied().fold(f64::MIN, f64::max);
+            let min = t.joint_error[0].iter().copied().fold(f64::MAX, f64::min);
+            assert_eq!((max, min), (9.0, -5.0), "no spike disappears");
+            // Poses are samples that exist, the buckets' ends among them.
+            assert!(
+                t.x[0]
+                    .iter()
+                    .zip(&t.t_ns)
+                    .all(|(&x, &time)| x == time as f64)
+            );
+            assert_eq!((t.t_ns[0], t.t_ns[max_points - 1]), (0, n - 1));
+            assert!(t.t_ns.windows(2).all(|w| w[0] <= w[1]));
+            // Never more than the budget (and one) held row by row, or one summed-up bucket.
+            assert!(held <= max_points.max(PARTIAL_ROWS) + 1, "{held} rows held");
+        }
         // Within the budget nothing changes.
-        let mut small = track_of(&times[..50], &values[..50]);
-        small.decimate(100);
+        let (small, _) = built(&times[..50], &values[..50], 100);
         assert!(!small.decimated && small.t_ns.len() == 50);
+        assert_eq!(small.x[0][49], 49.0);
     }
 
     #[test]

@@ -3,13 +3,14 @@
 //! directory, a real `msmr-server` indexing them at start-up, and the time to answer
 //! `GET /api/sessions/{id}/summary` (cold, then cached) and `/track?max_points=2000` (whole
 //! session) and a zoomed `/track` (one minute at full resolution); then the time to recover a
-//! 100 MB unfinished file (`proto::log::recover`, in this process). Figures only.
+//! 100 MB unfinished file (`proto::log::recover`, in this process); and the server's peak
+//! resident set after start-up and after each session's reads. Figures only.
 //!
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench review`
 //! (`MSMR_BENCH_STATES` changes the session length, `MSMR_BENCH_RECOVER_MB` the file size).
 
 use anyhow::{Context, Result, ensure};
-use msmr_tests::bench::{VIEWER, env_count};
+use msmr_tests::bench::{ProcUsage, VIEWER, env_count};
 use msmr_tests::{ChildGuard, binary, free_port};
 use proto::log::SessionWriter;
 use proto::{RobotId, RobotState};
@@ -132,6 +133,16 @@ async fn main() -> Result<()> {
         ensure!(Instant::now() < until, "the server did not come up");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+    let pid = _server.0.id();
+    let peak = |after: &str| -> Result<()> {
+        let usage = ProcUsage::sample(pid)?;
+        println!(
+            "server peak RSS (VmHWM) {after}: {:.1} MiB",
+            usage.hwm_kib as f64 / 1024.0
+        );
+        Ok(())
+    };
+    peak("after start-up")?;
     for id in ids {
         for label in ["cold", "cached"] {
             let started = Instant::now();
@@ -166,6 +177,7 @@ async fn main() -> Result<()> {
             started.elapsed().as_secs_f64() * 1e3,
             size
         );
+        peak(&format!("after {id}'s reads"))?;
     }
 
     // Recovery of a large unfinished file.
