@@ -4,9 +4,11 @@
 // mark dialogs act on the robot they were opened for and close when another robot is picked;
 // a hung robot list is asked one request at a time; a robot without RobotInfo shows neither the
 // previous robot's gains nor its joint limits and takes no stale gains; a robot two agents
-// claim shows the server's `problem`; a review chunk that fails to load says so. Request
-// routing (page.route) stands in for a slow server, a missing RobotInfo, a second agent and a
-// failed chunk, which the demo server cannot make.
+// claim shows the server's `problem`; a robot whose states stop coming shows NO TELEMETRY in
+// the fleet list; an error frame repeated at the frame rate sets its banner once; a review chunk that fails to load says so. Request routing (page.route,
+// page.routeWebSocket) stands in for a slow server, a missing RobotInfo, a second agent, a
+// stalled telemetry link, a stream of refusals and a failed chunk, which the demo server cannot
+// make.
 import { afterAll, afterEach, beforeAll, describe, expect, it } from 'vitest';
 import type { Browser, BrowserContext, Page, Request, Route } from 'playwright-core';
 import { api, holdsFor, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
@@ -274,6 +276,80 @@ describe('the fleet poll and the robot picked', () => {
       await page.unroute('**/api/robots');
     }
     await waitFor('the marker gone once the server says nothing is wrong', async () => !(await marker(B).isVisible()), 3000);
+  });
+});
+
+describe('banners', () => {
+  it('an error frame repeated 30 times a second sets its banner once: the live region is not re-read', async () => {
+    const fresh = await openPage();
+    // sim-1's teleop socket, passed through both ways, with the server's error frames added.
+    let say: ((frame: string) => void) | undefined;
+    await fresh.page.routeWebSocket(new RegExp(`/api/robots/${A}/teleop`), (ws) => {
+      ws.connectToServer();
+      say = (frame) => ws.send(frame);
+    });
+    try {
+      await goLive(fresh.page);
+      await pick(fresh.page, A);
+      await waitFor('the teleop socket routed', () => say !== undefined, 5000);
+      await fresh.page.evaluate(() => {
+        const w = window as unknown as { bannerChanges: number };
+        w.bannerChanges = 0;
+        new MutationObserver((records) => (w.bannerChanges += records.length)).observe(document.getElementById('banners')!, {
+          childList: true,
+          subtree: true,
+          characterData: true,
+          attributes: true,
+        });
+      });
+      const frame = JSON.stringify({ type: 'error', error: 'the lease is held by op-2 (teleop)', seq: null });
+      for (let k = 0; k < 60; k++) {
+        say!(frame);
+        await sleep(33);
+      }
+      const banner = fresh.page.locator('[data-banner="teleop"]');
+      await waitFor('the refusal shown', () => banner.isVisible(), 3000);
+      expect(await banner.textContent()).toContain('the lease is held by op-2 (teleop)');
+      const changes = await fresh.page.evaluate(() => (window as unknown as { bannerChanges: number }).bannerChanges);
+      // The banner's insertion (and whatever else the page says meanwhile), not 60 rewrites.
+      expect(changes).toBeLessThan(10);
+      // Other words do show.
+      say!(JSON.stringify({ type: 'error', error: 'speed is not a finite number', seq: null }));
+      await waitFor('the new refusal shown', async () => ((await banner.textContent()) ?? '').includes('speed is not a finite number'), 3000);
+    } finally {
+      await fresh.context.close();
+    }
+  });
+});
+
+describe('the fleet list', () => {
+  it('a robot whose states stop coming shows NO TELEMETRY, not the mode it last had, until they come again', async () => {
+    const fresh = await openPage();
+    // The network between the page and the server, for sim-2's telemetry: its states can be
+    // held back while the socket stays open (a stalled link, a hung agent).
+    let pass = true;
+    await fresh.page.routeWebSocket(new RegExp(`/api/robots/${B}/telemetry`), (ws) => {
+      const real = ws.connectToServer();
+      real.onMessage((m) => {
+        if (pass) ws.send(m);
+      });
+    });
+    const pill = (id: string) => fresh.page.locator(`.fleet-item[data-robot="${id}"] .pill:not(.fleet-problem)`);
+    const word = async (id: string) => ((await pill(id).textContent()) ?? '').trim();
+    try {
+      await goLive(fresh.page);
+      await waitFor('sim-2 shows a mode', async () => !['', '—', 'NO TELEMETRY'].includes(await word(B)), 5000);
+      pass = false;
+      await waitFor('NO TELEMETRY on sim-2', async () => (await word(B)) === 'NO TELEMETRY', 3000);
+      expect(await pill(B).getAttribute('class')).toMatch(/\bmode-stale\b/);
+      // The other robot's states still come: it shows its mode.
+      expect(['', '—', 'NO TELEMETRY']).not.toContain(await word(A));
+      await fresh.page.screenshot({ path: screenshotPath('s-02-fleet-stale') });
+      pass = true;
+      await waitFor('sim-2 shows its mode again', async () => !['', '—', 'NO TELEMETRY'].includes(await word(B)), 3000);
+    } finally {
+      await fresh.context.close();
+    }
   });
 });
 

@@ -29,11 +29,9 @@ import { FleetList } from './view/fleet';
 import { JointsPanel } from './view/joints';
 import { missionMessage, missionNameInput, renderMission } from './view/mission';
 import { PathView } from './view/path';
-import { renderStatus } from './view/status';
+import { renderStatus, STALE_MS } from './view/status';
 import { askForToken } from './view/tokenprompt';
 
-/** No telemetry for this long while driving: stop and forget held input. */
-const STALE_MS = 500;
 /** How often the drive loop runs (the frame scheduler keeps 20-50 Hz on top of it). */
 const TICK_MS = 10;
 const ROBOTS_POLL_MS = 1000;

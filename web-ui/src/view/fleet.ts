@@ -1,10 +1,10 @@
-// The fleet list: every robot with its online state, mode, lease holder, speed and the age of
-// its last state, a marker when the server says something is wrong with it (its `problem`,
-// e.g. two agents claiming its id; the text is its tooltip), and a small live path thumbnail
-// (the front module's trace, fitted); a click picks the robot to watch and drive. Items are
-// kept and updated in place.
+// The fleet list: every robot with its online state, mode (NO TELEMETRY once its states stop
+// coming), lease holder, speed and the age of its last state, a marker when the server says
+// something is wrong with it (its `problem`, e.g. two agents claiming its id; the text is its
+// tooltip), and a small live path thumbnail (the front module's trace, fitted); a click picks
+// the robot to watch and drive. Items are kept and updated in place.
 import type { RobotModel } from '../robot';
-import { MODE_WORDS } from './status';
+import { MODE_WORDS, STALE_MS } from './status';
 import { setClass, setText } from './dom';
 
 interface Item {
@@ -37,8 +37,11 @@ export class FleetList {
       const online = m.summary?.online ?? !!m.state;
       const mode = !online ? 'offline' : (m.state?.mode ?? m.summary?.mode ?? null);
       const latched = m.summary?.estop?.latched || mode === 'estop';
-      setText(it.mode, latched ? 'E-STOPPED' : mode ? MODE_WORDS[mode] : '—');
-      setClass(it.mode, `pill ${latched ? 'mode-estop' : mode ? `mode-${mode}` : ''}`);
+      // A state that stopped coming says nothing about the robot now: as the status bar does,
+      // the pill says so rather than show the mode it last had.
+      const stale = online && !latched && !(nowMs - m.stateAtMs <= STALE_MS);
+      setText(it.mode, latched ? 'E-STOPPED' : stale ? MODE_WORDS.stale : mode ? MODE_WORDS[mode] : '—');
+      setClass(it.mode, `pill ${latched ? 'mode-estop' : stale ? 'mode-stale' : mode ? `mode-${mode}` : ''}`);
       const problem = m.summary?.problem;
       const publishers = m.summary?.publishers ?? 0;
       setText(it.problem, problem ? (publishers > 1 ? `⚠ ${publishers} agents` : '⚠ problem') : '');
@@ -50,7 +53,7 @@ export class FleetList {
       const meta = [
         lease ? `lease: ${lease.holder} (${lease.source})` : 'lease: free',
         `speed ${v === undefined ? '—' : (Math.abs(v) < 5e-4 ? 0 : v * 100).toFixed(1) + ' cm/s'}`,
-        `last state ${Number.isFinite(age) ? (age < 1 ? '<1 s' : age.toFixed(0) + ' s') + ' ago' : 'never'}`,
+        `last state ${Number.isFinite(age) ? (age < 1 && !stale ? '<1 s' : age.toFixed(age < 10 ? 1 : 0) + ' s') + ' ago' : 'never'}`,
       ].join('\n');
       setText(it.meta, meta);
       if (m.version !== it.drawnVersion && nowMs - it.drawnAt > 500) {

@@ -5,6 +5,10 @@ import type { LinkState } from '../socket';
 import type { Mode, LeaseView, WhoAmI } from '../types';
 import { setClass, setText } from './dom';
 
+/** No state for this long: the robot's mode is not known any more (the page says so, and
+ * stops driving). */
+export const STALE_MS = 500;
+
 export const MODE_WORDS: Record<Mode | 'offline' | 'none' | 'stale', string> = {
   idle: 'IDLE',
   teleop: 'TELEOP',
