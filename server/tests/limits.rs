@@ -205,16 +205,60 @@ async fn websockets_are_capped() -> Result<()> {
         .ws(path, VIEWER)
         .await
         .map_err(|s| anyhow::anyhow!("{s}"))?;
+    // Counted from the handshake on: the third is refused at once.
+    match server.ws(path, VIEWER).await {
+        Err(503) => {}
+        Ok(_) => anyhow::bail!("a third socket opened with a cap of 2"),
+        Err(other) => anyhow::bail!("refused with {other}"),
+    }
+    drop(_a);
+    // A socket closed gives its place back (once the server sees the close).
     let until = Instant::now() + PATIENCE;
-    loop {
-        match server.ws(path, VIEWER).await {
-            Err(503) => break,
-            // Still counting the first two in.
-            Ok(_) => ensure!(Instant::now() < until, "the cap never applied"),
-            Err(other) => anyhow::bail!("refused with {other}"),
-        }
+    while let Err(status) = server.ws(path, VIEWER).await {
+        ensure!(status == 503, "refused with {status}");
+        ensure!(Instant::now() < until, "a closed socket kept its place");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    server.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn websocket_handshakes_at_once_cannot_overshoot_the_cap() -> Result<()> {
+    let mut config = config(1)?;
+    // 6 for viewers, 2 kept for teleop.
+    config.http.max_websockets = 8;
+    let server = start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    // 24 connections made first, then their handshakes sent together.
+    let mut streams = Vec::new();
+    for _ in 0..24 {
+        streams.push(TcpStream::connect(server.addr).await?);
+    }
+    let handshake = format!(
+        "GET /api/robots/sim-1/telemetry HTTP/1.1\r\nHost: {}\r\nAuthorization: Bearer \
+         {VIEWER}\r\nConnection: Upgrade\r\nUpgrade: websocket\r\nSec-WebSocket-Version: \
+         13\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n",
+        server.addr
+    );
+    futures_util::future::try_join_all(
+        streams
+            .iter_mut()
+            .map(|s| s.write_all(handshake.as_bytes())),
+    )
+    .await?;
+    let mut statuses = Vec::new();
+    for stream in &mut streams {
+        let mut head = [0u8; 12];
+        tokio::time::timeout(PATIENCE, stream.read_exact(&mut head))
+            .await
+            .context("no answer to a handshake")??;
+        statuses.push(String::from_utf8_lossy(&head[9..12]).into_owned());
+    }
+    let opened = statuses.iter().filter(|s| *s == "101").count();
+    ensure!(
+        opened == 6 && statuses.iter().all(|s| s == "101" || s == "503"),
+        "24 viewer handshakes at once, with room for 6: {statuses:?}"
+    );
     server.stop().await
 }
 
@@ -227,7 +271,6 @@ async fn viewers_cannot_take_the_sockets_kept_for_teleop() -> Result<()> {
     server.wait_online(&["sim-1"]).await?;
     let path = "/api/robots/sim-1/telemetry";
     let mut viewers = Vec::new();
-    let until = Instant::now() + PATIENCE;
     loop {
         match server.ws(path, VIEWER).await {
             Ok(socket) => viewers.push(socket),
@@ -235,18 +278,6 @@ async fn viewers_cannot_take_the_sockets_kept_for_teleop() -> Result<()> {
             Err(other) => anyhow::bail!("refused with {other}"),
         }
         ensure!(viewers.len() <= 8, "{} viewers open", viewers.len());
-        // A socket counts once its task runs, just after the handshake: wait for it.
-        loop {
-            let (_, stats) = server.get("/api/stats", Some(VIEWER)).await?;
-            if stats["sockets"].as_u64() == Some(viewers.len() as u64) {
-                break;
-            }
-            ensure!(
-                Instant::now() < until,
-                "the sockets were never counted: {stats}"
-            );
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
     }
     ensure!(
         viewers.len() == 6,

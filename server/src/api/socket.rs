@@ -69,16 +69,19 @@ where
         SocketKind::Teleop => state.max_sockets,
         SocketKind::Viewer => state.max_sockets - teleop_reserve(state.max_sockets),
     };
-    if state.sockets.len() >= cap {
+    // The socket counts from before its check until it closes, so upgrades on their way
+    // (answered, not yet upgraded) count too, and concurrent ones cannot overshoot the cap:
+    // each sees the others' tokens.
+    let counted = state.sockets.token();
+    if state.sockets.len() > cap {
         return Err(ApiError::Unavailable(format!(
             "too many WebSockets open ({} of {}; the last {} are kept for teleop): close some, \
              or raise http.max_websockets",
-            state.sockets.len(),
+            state.sockets.len() - 1,
             state.max_sockets,
             teleop_reserve(state.max_sockets)
         )));
     }
-    let sockets = state.sockets.clone();
     Ok(ws
         .0
         .read_buffer_size(READ_BUFFER)
@@ -86,7 +89,10 @@ where
         .max_write_buffer_size(MAX_WRITE_BUFFER)
         .max_message_size(frame_limit)
         .max_frame_size(frame_limit)
-        .on_upgrade(move |socket| sockets.track_future(serve(socket))))
+        .on_upgrade(move |socket| async move {
+            serve(socket).await;
+            drop(counted);
+        }))
 }
 
 /// Ends a socket whose read failed: a frame over the limit gets the close code 1009 ("message
