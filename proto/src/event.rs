@@ -205,7 +205,7 @@ const SOME_TEXT: &str = "^[^\\u0000-\\u001f\\u007f-\\u009f]*\
                          [^\\u0000-\\u001f\\u007f-\\u009f]*$";
 
 /// The body of `POST /api/robots/{id}/mark`: a place an operator wants to find again.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct MarkRequest {
     /// What is there ("weld crack here"), at most [`MarkRequest::NOTE_MAX_CHARS`] characters;
     /// empty for a bare mark.

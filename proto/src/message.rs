@@ -177,7 +177,7 @@ pub(crate) use impl_message;
 /// `Option<u64>` fields that take an integer the way JSON Schema's `integer` does: `17`, and
 /// also `17.0` or `1.7e1` (a number with no fraction, as some JSON writers put every number),
 /// within `0..2^64`. For `#[serde(default, deserialize_with = "...")]`.
-pub(crate) fn whole_u64<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+pub fn whole_u64<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
     struct Whole;
     impl serde::de::Visitor<'_> for Whole {
         type Value = Option<u64>;

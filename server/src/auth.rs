@@ -100,13 +100,23 @@ impl TokenTable {
     /// accepted: URLs end up in logs, histories and `Referer` headers, and a link that acts
     /// with its bearer's rights is one click from a cross-site request.
     pub fn authenticate(&self, parts: &Parts) -> Result<Principal, ApiError> {
-        let token = bearer(parts).or_else(|| {
-            is_websocket_upgrade(parts)
-                .then(|| query_token(parts))
-                .flatten()
-        });
-        token
-            .and_then(|t| self.identify(&t))
+        if let Some(token) = bearer(parts) {
+            return self.identify(&token).ok_or(ApiError::Unauthorized);
+        }
+        let raw = is_websocket_upgrade(parts)
+            .then(|| query_token(parts))
+            .flatten()
+            .ok_or(ApiError::Unauthorized)?;
+        // As sent (a URL-safe token), or percent-encoded, as `encodeURIComponent` and URL
+        // libraries send a token with `+`, `/` or `=` (`+` is no space here: this is a URL,
+        // not a form).
+        self.identify(raw)
+            .or_else(|| {
+                let decoded = percent_encoding::percent_decode_str(raw)
+                    .decode_utf8()
+                    .ok()?;
+                self.identify(&decoded)
+            })
             .ok_or(ApiError::Unauthorized)
     }
 }
@@ -135,12 +145,12 @@ fn is_websocket_upgrade(parts: &Parts) -> bool {
             .is_some_and(|v| v.eq_ignore_ascii_case("websocket"))
 }
 
-fn query_token(parts: &Parts) -> Option<String> {
+/// The `token` of the request's query, as it stands in the URL.
+fn query_token(parts: &Parts) -> Option<&str> {
     let query = parts.uri.query()?;
     query.split('&').find_map(|pair| {
         let (key, value) = pair.split_once('=')?;
-        // Generated and sensible tokens are URL-safe; no percent-decoding is attempted.
-        (key == "token").then(|| value.to_string())
+        (key == "token").then_some(value)
     })
 }
 
@@ -244,8 +254,8 @@ mod tests {
     fn table() -> TokenTable {
         TokenTable::new(&TokenLists {
             admin: vec!["adm".into()],
-            operator: vec!["op1".into(), "op2".into()],
-            viewer: vec!["view".into()],
+            operator: vec!["op1".into(), "op2".into(), "b64+/x=".into()],
+            viewer: vec!["view".into(), "50%off".into()],
         })
     }
 
@@ -296,6 +306,22 @@ mod tests {
             .headers
             .insert("upgrade", "websocket".parse().expect("header"));
         assert_eq!(role(t.authenticate(&upgrade)), Ok(Role::Admin));
+        // A token with `+`, `/` or `=`, percent-encoded as a browser sends it, or as it stands;
+        // and a `%` that stands for itself.
+        let socket = |uri: &str| {
+            let mut p = parts(uri, None);
+            p.headers
+                .insert("upgrade", "websocket".parse().expect("header"));
+            role(t.authenticate(&p))
+        };
+        assert_eq!(socket("/x?token=b64%2B%2Fx%3D"), Ok(Role::Operator));
+        assert_eq!(socket("/x?token=b64+/x="), Ok(Role::Operator));
+        assert_eq!(socket("/x?token=50%off"), Ok(Role::Viewer));
+        assert_eq!(socket("/x?token=50%25off"), Ok(Role::Viewer));
+        assert_eq!(
+            socket("/x?token=b64%20%2Fx%3D"),
+            Err(ApiError::Unauthorized)
+        );
         // Not on a POST that carries the header: that is no handshake.
         upgrade.method = axum::http::Method::POST;
         assert_eq!(t.authenticate(&upgrade), Err(ApiError::Unauthorized));

@@ -530,6 +530,12 @@ async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Res
         .await?;
     let error = next_json(&mut socket, "error frame", |f| f["type"] == "error").await?;
     ensure!(error["seq"] == 5, "{error}");
+    // Written as a JSON writer may put every number: the same integer.
+    socket
+        .send(Message::text(r#"{"v": 0.1, "omgea": 0, "seq": 6.0}"#))
+        .await?;
+    let error = next_json(&mut socket, "error frame", |f| f["type"] == "error").await?;
+    ensure!(error["seq"] == 6, "{error}");
     socket.send(Message::binary(vec![1u8, 2, 3])).await?;
     next_json(&mut socket, "binary refused", |f| f["type"] == "error").await?;
     // None of it took the lease or moved the robot; a good frame still works.
@@ -1055,6 +1061,24 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
     ensure!(status == 422);
     let (status, _) = mark(OPERATOR, json!({"note": "x"})).await?;
     ensure!(status == 200);
+    // A bare mark needs no body at all; a body of another type is still refused.
+    let (status, made) = server
+        .send(
+            reqwest::Method::POST,
+            "/api/robots/sim-1/mark",
+            Some(OPERATOR),
+            None,
+        )
+        .await?;
+    ensure!(status == 200 && made["note"] == "", "{status} {made}");
+    let refused = reqwest::Client::new()
+        .post(format!("{}/api/robots/sim-1/mark", server.base))
+        .bearer_auth(OPERATOR)
+        .header("content-type", "text/plain")
+        .body("hello")
+        .send()
+        .await?;
+    ensure!(refused.status() == 415, "{}", refused.status());
     let (status, _) = server
         .post("/api/robots/nobody/mark", OPERATOR, json!({}))
         .await?;
@@ -1065,7 +1089,7 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
         .into_iter()
         .filter(|e| e["kind"] == "mark")
         .collect();
-    ensure!(marks.len() == 2, "{marks:?}");
+    ensure!(marks.len() == 3, "{marks:?}");
     let first = &marks[0];
     ensure!(
         first["detail"]

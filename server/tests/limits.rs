@@ -29,6 +29,29 @@ async fn raw(addr: std::net::SocketAddr, request: &str) -> Result<String> {
     read_to_close(&mut stream).await
 }
 
+/// Sends a request until it is answered 200 on a reserve connection. The slot of an earlier
+/// request's connection may take a moment to be freed after its answer: a refusal for the
+/// connection limit is retried; any other answer fails.
+async fn served(what: &str, request: impl Fn() -> reqwest::RequestBuilder) -> Result<()> {
+    let until = Instant::now() + PATIENCE;
+    loop {
+        let answer = request().send().await?;
+        let status = answer.status().as_u16();
+        let body: serde_json::Value = answer.json().await?;
+        if status == 200 {
+            return Ok(());
+        }
+        let at_limit = body["error"]
+            .as_str()
+            .is_some_and(|e| e.contains("connection limit"));
+        ensure!(
+            at_limit && Instant::now() < until,
+            "{what}: {status} {body}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// A client that opens a new connection for every request.
 fn fresh_client() -> Result<reqwest::Client> {
     Ok(reqwest::Client::builder()
@@ -117,31 +140,16 @@ async fn over_the_connection_caps_only_the_estop_reserve_is_served() -> Result<(
         ensure!(Instant::now() < until, "the cap never applied");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    // (A slot of the probe above may take a moment to be freed: a refusal for the connection
-    // limit is retried, anything else is an answer.)
-    let until = Instant::now() + PATIENCE;
-    loop {
-        let estop = client
+    served("the e-stop at the cap", || {
+        client
             .post(url("/api/robots/sim-1/estop"))
             .bearer_auth(OPERATOR)
-            .send()
-            .await?;
-        let status = estop.status().as_u16();
-        let body: serde_json::Value = estop.json().await?;
-        if status == 200 {
-            break;
-        }
-        let at_limit = body["error"]
-            .as_str()
-            .is_some_and(|e| e.contains("connection limit"));
-        ensure!(
-            at_limit && Instant::now() < until,
-            "e-stop at the cap: {status} {body}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    let health = client.get(url("/api/health")).send().await?;
-    ensure!(health.status().as_u16() == 200);
+    })
+    .await?;
+    served("the health check at the cap", || {
+        client.get(url("/api/health"))
+    })
+    .await?;
     // The reserve taken too: refused at once, with a JSON reason. (Connections of the requests
     // above may still hold reserve slots for a moment; whenever a probe is served, one more
     // idle connection takes the slot it found.)

@@ -5,7 +5,8 @@
 // a hung robot list is asked one request at a time; a robot without RobotInfo shows neither the
 // previous robot's gains nor its joint limits and takes no stale gains; a robot two agents
 // claim shows the server's `problem`; a robot whose states stop coming shows NO TELEMETRY in
-// the fleet list; an error frame repeated at the frame rate sets its banner once; a review chunk that fails to load says so. Request routing (page.route,
+// the fleet list; an error frame repeated at the frame rate sets its banner once; teleop
+// handshakes the server keeps refusing are said in a banner; a review chunk that fails to load says so. Request routing (page.route,
 // page.routeWebSocket) stands in for a slow server, a missing RobotInfo, a second agent, a
 // stalled telemetry link, a stream of refusals and a failed chunk, which the demo server cannot
 // make.
@@ -318,6 +319,27 @@ describe('banners', () => {
       await waitFor('the new refusal shown', async () => ((await banner.textContent()) ?? '').includes('speed is not a finite number'), 3000);
     } finally {
       await fresh.context.close();
+    }
+  });
+});
+
+describe('a teleop socket the server refuses', () => {
+  it('handshakes refused again and again (the server at its WebSocket limit) are said in a banner', async () => {
+    // One socket in all: the page's telemetry takes it, and every teleop handshake gets 503.
+    const tight = await startServer(1, '127.0.0.1:0', ['[http]', 'max_websockets = 1']);
+    const tightHost = await pageHost(tight);
+    const fresh = await openPage();
+    try {
+      await fresh.page.goto(`${tightHost.base}/#token=${encodeURIComponent(TOKENS.operator)}`);
+      const banner = fresh.page.locator('[data-banner="teleop-closed"]');
+      await waitFor('the refusal banner', () => banner.isVisible(), 10_000);
+      expect(await banner.textContent()).toContain('keeps failing to connect');
+      expect(await banner.getAttribute('class')).toMatch(/\berror\b/);
+      await fresh.page.screenshot({ path: screenshotPath('s-03-teleop-refused') });
+    } finally {
+      await fresh.context.close();
+      await tightHost.stop();
+      await tight.stop();
     }
   });
 });

@@ -35,6 +35,8 @@ import { askForToken } from './view/tokenprompt';
 /** How often the drive loop runs (the frame scheduler keeps 20-50 Hz on top of it). */
 const TICK_MS = 10;
 const ROBOTS_POLL_MS = 1000;
+/** Teleop handshakes failed in a row before the page says so in a banner. */
+const TELEOP_REFUSALS_SHOWN = 2;
 /** How often the recorder's health and the session list (the missions) are read, while the
  * page is visible. */
 const RECORDER_POLL_MS = 3000;
@@ -402,10 +404,17 @@ class App {
       },
       link: () => {},
       opened: () => this.banners.clear('teleop-closed'),
-      closed: (why) => {
+      closed: (_why, unopened) => {
         this.drive.stopAndForget('the teleop socket closed');
         this.lease = undefined;
-        if (/403/.test(why)) this.banners.set('teleop-closed', 'error', 'The teleop socket was refused: this token may not drive.');
+        // A refused handshake reaches the page as a bare 1006, whatever the server answered:
+        // say what it may be once it is not a passing hiccup.
+        if (unopened >= TELEOP_REFUSALS_SHOWN)
+          this.banners.set(
+            'teleop-closed',
+            'error',
+            `The teleop socket of ${id} keeps failing to connect (the browser does not say why): the server may be at its WebSocket limit, refuse this page's origin or token, or be unreachable. Driving is off until it connects.`,
+          );
       },
       sent: (seq, at) => this.latency.sent(seq, at),
     });

@@ -12,8 +12,10 @@ export type LinkState =
 export interface LinkHooks {
   message(data: string): void;
   opened(): void;
-  /** The socket closed or failed (not when stop() was called). */
-  closed(why: string): void;
+  /** The socket closed or failed (not when stop() was called); `unopened` counts the tries in
+   * a row that failed before the socket opened (a refused handshake: the browser never says
+   * why, with what status). */
+  closed(why: string, unopened: number): void;
   changed(state: LinkState): void;
 }
 
@@ -28,6 +30,8 @@ export class Link {
   private timer: ReturnType<typeof setTimeout> | undefined;
   private readonly backoff = new Backoff();
   private stopped = false;
+  /** Tries in a row that failed before the socket opened. */
+  private unopened = 0;
   state: LinkState = { kind: 'connecting', attempt: 0 };
 
   constructor(
@@ -83,6 +87,7 @@ export class Link {
     }
     this.ws = ws;
     ws.onopen = () => {
+      this.unopened = 0;
       this.backoff.opened(performance.now());
       this.set({ kind: 'open', since: performance.now() });
       this.hooks.opened();
@@ -104,9 +109,10 @@ export class Link {
     this.ws = undefined;
     if (ws) ws.onopen = ws.onclose = ws.onerror = ws.onmessage = null;
     if (this.stopped) return;
+    if (this.state.kind !== 'open') this.unopened++;
     const delay = this.backoff.failed(performance.now());
     this.set({ kind: 'waiting', retryAt: performance.now() + delay, attempt: this.backoff.attempts, why });
-    this.hooks.closed(why);
+    this.hooks.closed(why, this.unopened);
     this.timer = setTimeout(() => this.connect(), delay);
   }
 }

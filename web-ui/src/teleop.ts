@@ -12,7 +12,8 @@ export interface TeleopHooks {
   error(message: string, seq: number | null): void;
   link(state: LinkState): void;
   opened(): void;
-  closed(why: string): void;
+  /** See `LinkHooks.closed`. */
+  closed(why: string, unopened: number): void;
   /** A frame with this seq went out now (ms, performance clock). */
   sent(seq: number, atMs: number): void;
 }
@@ -45,7 +46,7 @@ export class TeleopLink {
         this.serverArmed = false;
         hooks.opened();
       },
-      closed: (why) => hooks.closed(why),
+      closed: (why, unopened) => hooks.closed(why, unopened),
       changed: (s) => hooks.link(s),
     });
   }

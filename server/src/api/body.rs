@@ -186,20 +186,55 @@ where
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         if !declared_json(&req) {
-            return Err(ApiError::UnsupportedMediaType(
-                "send the body as JSON with `Content-Type: application/json` (curl: -H 'content-type: application/json')"
-                    .into(),
-            ));
+            return Err(undeclared());
         }
-        let bytes = Bytes::from_request(req, state).await.map_err(|e| {
-            if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::TooLarge(BODY_LIMIT_BYTES)
-            } else {
-                ApiError::BadRequest(e.body_text())
-            }
-        })?;
-        decode(&bytes).map(JsonBody)
+        decode(&bytes_of(req, state).await?).map(JsonBody)
     }
+}
+
+/// [`JsonBody`] for a message whose every field may be left out: a request with no body at
+/// all (no bytes; declared as JSON or not declared) is the message's default. Any other body
+/// is taken as [`JsonBody`] takes it.
+pub struct OptionalJsonBody<T>(pub T);
+
+impl<S, T> FromRequest<S> for OptionalJsonBody<T>
+where
+    S: Send + Sync,
+    T: Body + Default,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let declared = declared_json(&req);
+        let undeclared_type = !req.headers().contains_key(axum::http::header::CONTENT_TYPE);
+        let bytes = bytes_of(req, state).await?;
+        if bytes.is_empty() && (declared || undeclared_type) {
+            return Ok(Self(T::default()));
+        }
+        if !declared {
+            return Err(undeclared());
+        }
+        decode(&bytes).map(OptionalJsonBody)
+    }
+}
+
+/// The answer to a body not declared as JSON.
+fn undeclared() -> ApiError {
+    ApiError::UnsupportedMediaType(
+        "send the body as JSON with `Content-Type: application/json` (curl: -H 'content-type: application/json')"
+            .into(),
+    )
+}
+
+/// The request's body, within [`BODY_LIMIT_BYTES`].
+async fn bytes_of<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes, ApiError> {
+    Bytes::from_request(req, state).await.map_err(|e| {
+        if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::TooLarge(BODY_LIMIT_BYTES)
+        } else {
+            ApiError::BadRequest(e.body_text())
+        }
+    })
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! gains, and giving up the lease.
 
 use crate::api::AppState;
-use crate::api::body::JsonBody;
+use crate::api::body::{JsonBody, OptionalJsonBody};
 use crate::api::robots::known_robot;
 use crate::auth::{Caller, Operator, Role};
 use crate::command::{Arming, CommandError};
@@ -379,7 +379,7 @@ pub(super) async fn post_stop(
     tag = "command",
     security(("bearer" = [])),
     params(("id" = String, Path, description = "robot id")),
-    request_body(content = Object, description = "MarkRequest: note (optional, one line, at most 500 characters)"),
+    request_body(content = Object, description = "MarkRequest: note (optional, one line, at most 500 characters); the body may be left out"),
     responses(
         (status = 200, description = "marked", body = MarkMade),
         (status = 400, description = "not a JSON object", body = ErrorBody),
@@ -394,7 +394,7 @@ pub(super) async fn post_mark(
     Operator(caller): Operator,
     State(state): State<AppState>,
     Path(robot): Path<String>,
-    JsonBody(mark): JsonBody<MarkRequest>,
+    OptionalJsonBody(mark): OptionalJsonBody<MarkRequest>,
 ) -> Result<Json<MarkMade>, ApiError> {
     let id = known_robot(&state, &robot)?;
     let front = state

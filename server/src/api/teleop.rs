@@ -528,6 +528,8 @@ impl Teleop {
 fn frame_seq(text: &[u8]) -> Option<u64> {
     #[derive(serde::Deserialize)]
     struct Seq {
+        // `17.0` is 17, as in every message.
+        #[serde(default, deserialize_with = "proto::message::whole_u64")]
         seq: Option<u64>,
     }
     serde_json::from_slice::<Seq>(text).ok()?.seq
