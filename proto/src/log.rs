@@ -61,6 +61,11 @@ pub const METADATA_END_REASON: &str = "reason";
 /// Target uncompressed chunk size, bytes (256 KiB: about 8 s of 50 Hz state). Smaller chunks
 /// lose less when a recording is cut off; larger ones compress a little better.
 pub const CHUNK_SIZE_BYTES: u64 = 256 * 1024;
+
+/// Largest record a session file is read with, bytes, compressed or not: a damaged length
+/// field (a torn write, a bad disk) must give a read error, not an allocation of its size
+/// that aborts the server. Our chunks are [`CHUNK_SIZE_BYTES`] and one message more.
+pub const RECORD_LIMIT_BYTES: usize = 64 << 20;
 /// zstd level of the chunks. Level 1's hash tables are 48 KiB, level 3's (zstd's default)
 /// 768 KiB, which a server keeps touched for every robot it records: 1.17 MiB per robot online
 /// at level 3, 0.45 MiB at level 1. On states the files come out no larger (117 B per
@@ -595,7 +600,9 @@ impl SessionFileInfo {
 fn read_summary(file: &mut File) -> mcap::McapResult<Option<mcap::Summary>> {
     let size = file.seek(SeekFrom::End(0))?;
     let mut reader = SummaryReader::new_with_options(
-        mcap::sans_io::SummaryReaderOptions::default().with_file_size(size),
+        mcap::sans_io::SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
     while let Some(event) = reader.next_event() {
         match event? {
@@ -685,7 +692,9 @@ pub fn visit_records(
     // End magic not expected: a recording's download ends at a record boundary without one,
     // and a finished file stops being read at its footer.
     let mut reader = LinearReader::new_with_options(
-        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(true),
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
     let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
@@ -773,11 +782,13 @@ pub fn visit_indexed(
     let Some(summary) = read_summary(file)? else {
         return Ok(false);
     };
-    let mut options = IndexedReaderOptions::new().with_order(if query.newest_first {
-        ReadOrder::ReverseLogTime
-    } else {
-        ReadOrder::LogTime
-    });
+    let mut options = IndexedReaderOptions::new()
+        .with_order(if query.newest_first {
+            ReadOrder::ReverseLogTime
+        } else {
+            ReadOrder::LogTime
+        })
+        .with_record_length_limit(RECORD_LIMIT_BYTES);
     if !query.topics.is_empty() {
         options = options.include_topics(query.topics.iter().cloned());
     }
@@ -855,7 +866,9 @@ pub fn recover<W: Write + Seek>(
         .compression_threads(0);
     let mut writer = options.create(output)?;
     let mut reader = LinearReader::new_with_options(
-        mcap::sans_io::LinearReaderOptions::default().with_skip_end_magic(true),
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
     let mut out = Recovery {
         messages: 0,
@@ -1148,6 +1161,38 @@ mod tests {
         assert_eq!(finished.session, unfinished.session);
         let end = finished.session_end.ok_or("no session_end")?;
         assert_eq!(end[METADATA_END_REASON], "shutdown");
+        Ok(())
+    }
+
+    #[test]
+    fn a_damaged_length_field_ends_the_read_instead_of_allocating_its_size() -> TestResult {
+        let file = tempfile::NamedTempFile::new()?;
+        let writer = recording(&file, 10)?;
+        // An unfinished recording whose next record claims a terabyte: a metadata record
+        // (opcode 0x0C), then a chunk (0x06) whose sizes are torn.
+        let mut bytes = std::fs::read(file.path())?;
+        // Dropping would finish the file: keep it as a recording leaves it.
+        std::mem::forget(writer);
+        let cut = complete_prefix(&mut std::io::Cursor::new(&bytes))?;
+        bytes.truncate(usize::try_from(cut)?);
+        let good = bytes.len();
+        for opcode in [0x0C_u8, 0x06] {
+            bytes.truncate(good);
+            bytes.push(opcode);
+            bytes.extend_from_slice(&(1u64 << 40).to_le_bytes());
+            bytes.extend_from_slice(&[0xFF; 64]);
+            std::fs::write(file.path(), &bytes)?;
+            let info = read_session_file(file.path())?;
+            assert!(!info.finished);
+            assert_eq!(info.messages, 21, "opcode {opcode:#x}");
+            let recovered = recover(
+                &mut std::io::Cursor::new(&bytes),
+                std::io::Cursor::new(Vec::new()),
+                &BTreeMap::new(),
+            )?;
+            assert_eq!(recovered.messages, 21, "opcode {opcode:#x}");
+            assert!(recovered.cut_off);
+        }
         Ok(())
     }
 
