@@ -302,18 +302,23 @@ async fn session_file(
 const REVIEW_READS: usize = 4;
 static READING: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(REVIEW_READS);
 
-/// Runs a file read off the async runtime, at most [`REVIEW_READS`] at once.
+/// Runs a file read off the async runtime, at most [`REVIEW_READS`] at once. The read holds
+/// its turn itself: a client that goes away drops this future, not the read, which runs on
+/// to its end.
 async fn off_runtime<T: Send + 'static>(
     read: impl FnOnce() -> Result<T, String> + Send + 'static,
 ) -> Result<T, ApiError> {
-    let _turn = READING
+    let turn = READING
         .acquire()
         .await
         .map_err(|e| ApiError::Unavailable(format!("the session reader is closed: {e}")))?;
-    tokio::task::spawn_blocking(read)
-        .await
-        .map_err(|e| ApiError::Unavailable(format!("the session reader failed: {e}")))?
-        .map_err(ApiError::Unavailable)
+    tokio::task::spawn_blocking(move || {
+        let _turn = turn;
+        read()
+    })
+    .await
+    .map_err(|e| ApiError::Unavailable(format!("the session reader failed: {e}")))?
+    .map_err(ApiError::Unavailable)
 }
 
 /// `GET /api/sessions/{id}/summary`'s answer: [`crate::logtool::Summary`] with the session.
@@ -620,6 +625,14 @@ mod tests {
             );
             tokio::task::yield_now().await;
         }
+        // Their clients go away: the requests end, the reads run on, and keep their turns.
+        reads.abort_all();
+        while reads.join_next().await.is_some() {}
+        assert_eq!(
+            READING.available_permits(),
+            0,
+            "turns freed by reads still running"
+        );
         // One more: it waits for a turn, and its read has not started.
         let started = Arc::new(AtomicBool::new(false));
         let flag = started.clone();
@@ -629,11 +642,8 @@ mod tests {
         }));
         assert!(futures_util::poll!(&mut extra).is_pending());
         assert!(!started.load(Ordering::SeqCst), "a fifth read ran at once");
-        // The gate opens: every read ends, the waiting one too.
+        // The gate opens: every read ends, and the waiting one takes a turn.
         opener.open();
-        while let Some(read) = reads.join_next().await {
-            assert!(read.expect("joined").is_ok());
-        }
         assert!(extra.await.is_ok());
         assert!(started.load(Ordering::SeqCst));
     }
