@@ -383,7 +383,7 @@ pub fn recover_file(path: &Path) -> Result<(log::SessionFileInfo, String), Strin
     });
     match checked {
         Ok((info, recovery)) => {
-            std::fs::rename(&recovering, path).map_err(|e| fail("replace", &e))?;
+            durable_replace(&recovering, path).map_err(|e| fail("replace", &e))?;
             Ok((
                 info,
                 format!(
@@ -440,6 +440,19 @@ fn from_file(
         previous: text(log::METADATA_PREVIOUS).filter(|p| is_session_id(p)),
         path,
     })
+}
+
+/// Puts the file `from` in the place of `to` so that a power cut leaves one or the other whole:
+/// `from`'s data on disk first, then the rename, then the directory entry. (Without the first
+/// sync, some filesystems may keep the new name with no data: an empty session.)
+fn durable_replace(from: &Path, to: &Path) -> std::io::Result<()> {
+    std::fs::File::open(from)?.sync_all()?;
+    std::fs::rename(from, to)?;
+    let dir = match to.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir,
+        _ => Path::new("."),
+    };
+    std::fs::File::open(dir)?.sync_all()
 }
 
 #[cfg(test)]
