@@ -62,6 +62,16 @@ pub enum RecorderError {
         /// Why.
         source: std::io::Error,
     },
+    /// Another process records into the data directory.
+    #[error(
+        "recorder: another msmr-server records into {path} (it holds {path}/{LOCK_FILE}): two \
+         servers on one data directory would each take the other's open files for crashed \
+         ones. Stop it, or give this one its own --data-dir"
+    )]
+    Busy {
+        /// The directory.
+        path: String,
+    },
     /// The writer thread could not start or panicked.
     #[error("recorder: writer thread: {0}")]
     Thread(String),
@@ -150,10 +160,20 @@ async fn start_writer(
                 path: data_dir.display().to_string(),
                 source,
             };
-            let indexed = std::fs::create_dir_all(&data_dir)
-                .and_then(|()| probe_writable(&data_dir))
-                .and_then(|()| index::scan_dir(&data_dir, &sessions))
-                .map_err(dir_error);
+            let started = std::fs::create_dir_all(&data_dir)
+                .map_err(dir_error)
+                .and_then(|()| lock_dir(&data_dir))
+                .and_then(|lock| {
+                    probe_writable(&data_dir)
+                        .and_then(|()| index::scan_dir(&data_dir, &sessions))
+                        .map(|report| (lock, report))
+                        .map_err(dir_error)
+                });
+            // The directory stays this process's until the writer is done with it.
+            let (_lock, indexed) = match started {
+                Ok((lock, report)) => (Some(lock), Ok(report)),
+                Err(e) => (None, Err(e)),
+            };
             let ok = indexed.is_ok();
             match &indexed {
                 Ok(report) => {
@@ -186,6 +206,42 @@ async fn start_writer(
             .await
             .err()
             .unwrap_or_else(|| RecorderError::Thread("stopped before indexing".into()))),
+    }
+}
+
+/// The file in the data directory that the recording server holds locked.
+pub const LOCK_FILE: &str = ".msmr.lock";
+/// How long a lock held by another process is waited for: a server restarted at once may start
+/// before the one it replaces has quite gone.
+const LOCK_PATIENCE: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Takes the data directory for this process (an exclusive lock on [`LOCK_FILE`], which the
+/// system lets go when the process ends, however it ends): a second server recording into it
+/// would take the first one's open files for crashed ones and "recover" them from under it.
+fn lock_dir(dir: &std::path::Path) -> Result<std::fs::File, RecorderError> {
+    let shown = || dir.display().to_string();
+    let failed = |source| RecorderError::DataDir {
+        path: shown(),
+        source,
+    };
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(dir.join(LOCK_FILE))
+        .map_err(failed)?;
+    let until = std::time::Instant::now() + LOCK_PATIENCE;
+    loop {
+        match file.try_lock() {
+            Ok(()) => return Ok(file),
+            Err(std::fs::TryLockError::WouldBlock) if std::time::Instant::now() < until => {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            Err(std::fs::TryLockError::WouldBlock) => {
+                return Err(RecorderError::Busy { path: shown() });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(failed(e)),
+        }
     }
 }
 

@@ -6,7 +6,7 @@
 mod common;
 
 use anyhow::{Context, Result, ensure};
-use common::{OPERATOR, PATIENCE, VIEWER, config, start_with, topics};
+use common::{OPERATOR, PATIENCE, VIEWER, config, start, start_with, topics};
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
 
@@ -283,6 +283,36 @@ async fn a_data_directory_that_stops_taking_files_is_reported_and_driving_goes_o
     Ok(())
 }
 
+#[tokio::test(flavor = "multi_thread")]
+async fn a_second_server_on_the_same_data_directory_refuses_to_start_and_says_why() -> Result<()> {
+    let first = start(1).await?;
+    first.wait_online(&["sim-1"]).await?;
+    let dir = first.data_dir.as_ref().context("a data directory")?.path();
+    let started = std::time::Instant::now();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_msmr-server"))
+        .args(["--sim-robots", "0", "--bind", "127.0.0.1:0", "--data-dir"])
+        .arg(dir)
+        .env("MSMR_OPERATOR_TOKEN", "t")
+        .output()?;
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    ensure!(!output.status.success(), "started anyway: {stderr}");
+    ensure!(
+        stderr.contains("another msmr-server records into") && stderr.contains("--data-dir"),
+        "{stderr}"
+    );
+    // It waited a moment for a server on its way out, no more.
+    ensure!(started.elapsed() < std::time::Duration::from_secs(30));
+    // The first server's recording is untouched: it still records, and its file is its own.
+    let (status, sessions) = first.get("/api/sessions", Some(VIEWER)).await?;
+    ensure!(status == 200, "{status}");
+    ensure!(
+        sessions
+            .as_array()
+            .is_some_and(|l| l.iter().any(|s| s["end_ns"].is_null())),
+        "{sessions}"
+    );
+    first.stop().await
+}
 #[test]
 fn a_server_whose_data_directory_cannot_be_written_refuses_to_start_and_says_why() -> Result<()> {
     let dir = tempfile::tempdir()?;
