@@ -379,7 +379,7 @@ pub(super) async fn post_stop(
     tag = "command",
     security(("bearer" = [])),
     params(("id" = String, Path, description = "robot id")),
-    request_body(content = Object, description = "MarkRequest: note (optional, one line, at most 500 characters); the body may be left out"),
+    request_body(content = Option<Object>, description = "MarkRequest: note (optional, one line, at most 500 characters); the body may be left out"),
     responses(
         (status = 200, description = "marked", body = MarkMade),
         (status = 400, description = "not a JSON object", body = ErrorBody),
