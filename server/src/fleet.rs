@@ -19,9 +19,10 @@ use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::sample::{Sample, SampleKind};
 
-/// Robots never seen online that are kept at most (the oldest goes first).
+/// Robots never seen online that are kept at most (released ones go first, then the oldest).
 pub const MAX_GHOSTS: usize = 256;
-/// How long a robot never seen online is kept.
+/// How long a robot never seen online is kept once its e-stop is released (a latched one is
+/// kept until its release).
 pub const GHOST_TTL: Duration = Duration::from_secs(600);
 /// How often at most the server re-asserts its latch on a robot that reports another mode.
 const REASSERT_PERIOD: Duration = Duration::from_millis(200);
@@ -438,19 +439,23 @@ impl Fleet {
     }
 }
 
-/// Forgets ghosts (robots never seen online) older than [`GHOST_TTL`], then the oldest beyond
-/// [`MAX_GHOSTS`].
+/// Forgets ghosts (robots never seen online) older than [`GHOST_TTL`] whose e-stop was
+/// released, then, beyond [`MAX_GHOSTS`], released ones before latched ones, oldest first.
 fn prune_ghosts(m: &mut BTreeMap<RobotId, RobotEntry>, now: Instant) {
-    m.retain(|_, e| e.seen_online || now.duration_since(e.created) < GHOST_TTL);
+    // A ghost's e-stop holds until it is released, however long the robot takes to come.
+    m.retain(|_, e| {
+        e.seen_online || e.latch.is_some() || now.duration_since(e.created) < GHOST_TTL
+    });
     let ghosts = m.values().filter(|e| !e.seen_online).count();
     if ghosts > MAX_GHOSTS {
-        let mut by_age: Vec<(Instant, RobotId)> = m
+        // Released ones first, then the oldest.
+        let mut by_age: Vec<(bool, Instant, RobotId)> = m
             .iter()
             .filter(|(_, e)| !e.seen_online)
-            .map(|(id, e)| (e.created, id.clone()))
+            .map(|(id, e)| (e.latch.is_some(), e.created, id.clone()))
             .collect();
         by_age.sort();
-        for (_, id) in by_age.into_iter().take(ghosts - MAX_GHOSTS) {
+        for (_, _, id) in by_age.into_iter().take(ghosts - MAX_GHOSTS) {
             m.remove(&id);
         }
     }
@@ -666,6 +671,36 @@ mod tests {
             "the oldest ghost went first"
         );
         assert!(fleet.get(&format!("ghost-{}", MAX_GHOSTS + 9)).is_some());
+    }
+
+    #[test]
+    fn a_ghost_e_stop_holds_past_the_ghost_time_until_released() {
+        let fleet = Fleet::default();
+        let (held, released) = (
+            RobotId::new("held").expect("id"),
+            RobotId::new("gone").expect("id"),
+        );
+        fleet.engage_estop(held.clone(), "op".into());
+        fleet.engage_estop(released.clone(), "op".into());
+        assert!(fleet.release_estop(&released));
+        let later = Instant::now() + GHOST_TTL + Duration::from_secs(1);
+        fleet.write(|m| prune_ghosts(m, later));
+        assert!(
+            fleet.get("held").and_then(|e| e.latch).is_some(),
+            "the latch of a robot never seen was forgotten"
+        );
+        assert!(fleet.get("gone").is_none(), "a released ghost is kept");
+        // Over the cap, a released ghost goes before any latched one.
+        fleet.engage_estop(released.clone(), "op".into());
+        assert!(fleet.release_estop(&released));
+        for n in 0..MAX_GHOSTS - 1 {
+            fleet.engage_estop(
+                RobotId::new(&format!("ghost-{n}")).expect("id"),
+                "op".into(),
+            );
+        }
+        assert!(fleet.get("gone").is_none());
+        assert!(fleet.get("held").is_some());
     }
 
     #[test]
