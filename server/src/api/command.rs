@@ -163,6 +163,7 @@ pub(super) async fn post_cmd(
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "not a valid robot id", body = ErrorBody),
+        (status = 503, description = "latched, but Zenoh did not take the put within 1 s: it goes on; the e-stop may be sent again", body = ErrorBody),
     )
 )]
 pub(super) async fn post_estop(

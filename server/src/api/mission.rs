@@ -56,6 +56,7 @@ fn online_robot(state: &AppState, robot: &str) -> Result<proto::RobotId, ApiErro
         (status = 409, description = "the robot is offline", body = ErrorBody),
         (status = 415, description = "the body is not declared as application/json", body = ErrorBody),
         (status = 422, description = "a blank, too long or multi-line name, or unknown fields", body = ErrorBody),
+        (status = 429, description = "too many mission requests wait at once", body = ErrorBody),
         (status = 503, description = "the recorder cannot open the mission's file (full or unwritable data directory)", body = ErrorBody),
     )
 )]
@@ -89,6 +90,7 @@ pub(super) async fn post_mission(
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
         (status = 409, description = "no mission is running", body = ErrorBody),
+        (status = 429, description = "too many mission requests wait at once", body = ErrorBody),
         (status = 503, description = "the recorder cannot open the next file", body = ErrorBody),
     )
 )]
