@@ -36,8 +36,8 @@ const NOTICE_QUEUE: usize = 256;
 /// The server's e-stop latch of a robot.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Latch {
-    /// Who engaged it: a token name (`operator-1`), or `robot` when the robot reported the
-    /// e-stop itself.
+    /// Who engaged it: a token name (`operator-1`). (An e-stop only the robot reported is
+    /// no latch: see `RobotEntry::reported_estop`.)
     pub by: Arc<str>,
 }
 
