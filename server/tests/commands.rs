@@ -477,12 +477,14 @@ async fn a_silent_teleop_socket_stops_the_robot_and_gives_up_the_lease() -> Resu
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
     let mut socket = server.teleop("sim-1", OPERATOR).await?;
+    // Taken before the command goes: the server's silence clock starts later, when it
+    // receives it (after the grant, the time measured could be short of the silence).
+    let sent = Instant::now();
     send_json(&mut socket, &json!({"v": 0.06, "omega": 0.0, "seq": 1})).await?;
     next_json(&mut socket, "lease granted", |f| {
         f["type"] == "lease" && f["you"] == true
     })
     .await?;
-    let sent = Instant::now();
     // No more commands: after the silence time the server releases the lease and says so.
     let released = next_json(&mut socket, "lease released", |f| {
         f["type"] == "lease" && f["change"] == "released"
