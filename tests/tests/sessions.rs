@@ -29,6 +29,32 @@ fn python_reader(script: &str, file: &Path) -> Result<Value> {
     Ok(serde_json::from_slice(&out.stdout)?)
 }
 
+/// The session's MCAP file as `GET /api/sessions/{id}/mcap` serves it.
+async fn download(http: &reqwest::Client, base: &str, id: &str) -> Result<Vec<u8>> {
+    Ok(http
+        .get(format!("{base}/api/sessions/{id}/mcap"))
+        .bearer_auth(VIEWER)
+        .send()
+        .await?
+        .bytes()
+        .await?
+        .to_vec())
+}
+
+/// `command` (`msmr-server`, or what runs it) with the arguments of a server of one simulated
+/// robot on `port`, recording into `data`, with the test's tokens.
+fn with_one_robot(mut command: Command, port: u16, data: &Path) -> Command {
+    command
+        .args(["--bind", &format!("127.0.0.1:{port}")])
+        .args(["--sim-robots", "1", "--no-multicast"])
+        .arg("--data-dir")
+        .arg(data)
+        .env("MSMR_VIEWER_TOKEN", VIEWER)
+        .env("MSMR_OPERATOR_TOKEN", OPERATOR)
+        .stdin(Stdio::null());
+    command
+}
+
 fn recording_with_messages(sessions: &Value) -> Option<Value> {
     sessions
         .as_array()?
@@ -46,14 +72,7 @@ async fn the_server_records_a_session_readable_while_recording_and_finished_at_s
     let port = free_port()?;
     let base = format!("http://127.0.0.1:{port}");
     let mut server = ChildGuard(
-        Command::new(binary("msmr-server")?)
-            .args(["--bind", &format!("127.0.0.1:{port}")])
-            .args(["--sim-robots", "1", "--no-multicast"])
-            .arg("--data-dir")
-            .arg(data.path())
-            .env("MSMR_VIEWER_TOKEN", VIEWER)
-            .env("MSMR_OPERATOR_TOKEN", OPERATOR)
-            .stdin(Stdio::null())
+        with_one_robot(Command::new(binary("msmr-server")?), port, data.path())
             .stdout(Stdio::piped())
             .spawn()?,
     );
@@ -171,15 +190,7 @@ async fn a_session_cut_off_by_sigkill_is_recovered_at_restart_with_every_complet
     let base = format!("http://127.0.0.1:{port}");
     let start = || -> Result<ChildGuard> {
         Ok(ChildGuard(
-            Command::new(binary("msmr-server")?)
-                .args(["--bind", &format!("127.0.0.1:{port}")])
-                .args(["--sim-robots", "1"])
-                .arg("--data-dir")
-                .arg(data.path())
-                .env("MSMR_VIEWER_TOKEN", VIEWER)
-                .env("MSMR_OPERATOR_TOKEN", OPERATOR)
-                .stdin(Stdio::null())
-                .spawn()?,
+            with_one_robot(Command::new(binary("msmr-server")?), port, data.path()).spawn()?,
         ))
     };
     let http = reqwest::Client::new();
@@ -247,13 +258,7 @@ async fn a_session_cut_off_by_sigkill_is_recovered_at_restart_with_every_complet
     let info = proto::log::read_session_file(&file)?;
     ensure!(info.finished, "{info:?}");
     msmr_tests::mcap_doctor(&file)?;
-    let download = http
-        .get(format!("{base}/api/sessions/{id}/mcap"))
-        .bearer_auth(VIEWER)
-        .send()
-        .await?
-        .bytes()
-        .await?;
+    let download = download(&http, &base, &id).await?;
     ensure!(
         Some(download.len() as u64) == listed["bytes"].as_u64(),
         "listed {listed}, downloaded {}",
@@ -275,6 +280,78 @@ async fn a_session_cut_off_by_sigkill_is_recovered_at_restart_with_every_complet
     println!(
         "cut-off session: {on_disk} bytes on disk, {clean} complete, recovered into {}: {states} states",
         download.len()
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_file_cut_off_by_a_write_error_is_listed_up_to_its_last_complete_record() -> Result<()> {
+    // The server under a file size limit (`ulimit -f`, in KiB, with SIGXFSZ ignored): a write
+    // past it fails as on a full disk, so each session file breaks off there, mid-record.
+    const LIMIT_KIB: u64 = 24;
+    let data = tempfile::tempdir()?;
+    let port = free_port()?;
+    let base = format!("http://127.0.0.1:{port}");
+    let mut limited = Command::new("bash");
+    limited
+        .arg("-c")
+        .arg(format!(
+            "trap '' XFSZ; ulimit -f {LIMIT_KIB}; exec \"$0\" \"$@\""
+        ))
+        .arg(binary("msmr-server")?);
+    let _server = ChildGuard(
+        with_one_robot(limited, port, data.path())
+            .stdout(Stdio::null())
+            .spawn()?,
+    );
+    let http = reqwest::Client::new();
+    // The first file ends when its write fails (about 3 s of states).
+    let until = Instant::now() + PATIENCE;
+    let ended = loop {
+        if let Ok(response) = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await
+        {
+            let sessions: Value = response.json().await?;
+            if let Some(s) = sessions
+                .as_array()
+                .and_then(|l| l.iter().find(|s| !s["end_ns"].is_null()))
+            {
+                break s.clone();
+            }
+        }
+        ensure!(
+            Instant::now() < until,
+            "no session ended by the write error"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let id = ended["id"].as_str().context("an id")?;
+    let on_disk = std::fs::read(data.path().join(format!("{id}.mcap")))?;
+    let complete = proto::log::complete_prefix(&mut std::io::Cursor::new(&on_disk))?;
+    ensure!(
+        (complete as usize) < on_disk.len() && on_disk.len() as u64 <= LIMIT_KIB * 1024,
+        "the write error did not tear the file: {} bytes, {complete} complete",
+        on_disk.len()
+    );
+    ensure!(
+        ended["bytes"] == complete,
+        "listed with {} bytes; its records end at {complete} (on disk {})",
+        ended["bytes"],
+        on_disk.len()
+    );
+    // Its download ends at that record boundary.
+    let download = download(&http, &base, id).await?;
+    ensure!(
+        download.len() as u64 == complete,
+        "{} bytes served",
+        download.len()
+    );
+    ensure!(
+        proto::log::complete_prefix(&mut std::io::Cursor::new(&download))? == complete,
+        "the download ends inside a record"
     );
     Ok(())
 }

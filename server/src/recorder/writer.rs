@@ -621,18 +621,36 @@ impl Writer {
                     .map_err(|e| LogError::Mcap(e.into_error().into()))
             })
             .and_then(|file| file.sync_all().map_err(|e| LogError::Mcap(e.into())));
-        if let Err(e) = finished {
-            RecorderStats::count(&self.stats().write_errors);
-            tracing::warn!(
-                robot = %robot, "recorder: session {} of {robot} could not be finished: {e}",
-                open.id
-            );
-        }
-        let bytes = file_len(&open.file);
+        let finished = match finished {
+            Ok(()) => true,
+            Err(e) => {
+                RecorderStats::count(&self.stats().write_errors);
+                tracing::warn!(
+                    robot = %robot, "recorder: session {} of {robot} could not be finished: {e}",
+                    open.id
+                );
+                false
+            }
+        };
+        // A file that could not be finished may end inside a record (the chunk whose write
+        // failed): it is listed, and served, up to its last complete record (else as of its last
+        // flush), with the messages of its last flush; the next start-up recovers it.
+        let bytes = if finished {
+            Some(file_len(&open.file))
+        } else {
+            self.sessions.get(&open.id).and_then(|s| {
+                let mut file = File::open(&s.path).ok()?;
+                log::complete_prefix(&mut file).ok()
+            })
+        };
         self.sessions.update(&open.id, |s| {
             s.end_ns = Some(at_ns.max(s.start_ns));
-            s.bytes = bytes;
-            s.messages = messages;
+            if let Some(bytes) = bytes {
+                s.bytes = bytes;
+            }
+            if finished {
+                s.messages = messages;
+            }
         });
     }
 }
