@@ -29,6 +29,17 @@ fn python_reader(script: &str, file: &Path) -> Result<Value> {
     Ok(serde_json::from_slice(&out.stdout)?)
 }
 
+/// `msmr-server` run under a file size limit of `kib` KiB (`ulimit -f`, with SIGXFSZ
+/// ignored): a write past it fails with `EFBIG`, as one on a full disk fails.
+fn size_limited(kib: u64) -> Result<Command> {
+    let mut command = Command::new("bash");
+    command
+        .arg("-c")
+        .arg(format!("trap '' XFSZ; ulimit -f {kib}; exec \"$0\" \"$@\""))
+        .arg(binary("msmr-server")?);
+    Ok(command)
+}
+
 /// The session's MCAP file as `GET /api/sessions/{id}/mcap` serves it.
 async fn download(http: &reqwest::Client, base: &str, id: &str) -> Result<Vec<u8>> {
     Ok(http
@@ -292,15 +303,8 @@ async fn a_file_cut_off_by_a_write_error_is_listed_up_to_its_last_complete_recor
     let data = tempfile::tempdir()?;
     let port = free_port()?;
     let base = format!("http://127.0.0.1:{port}");
-    let mut limited = Command::new("bash");
-    limited
-        .arg("-c")
-        .arg(format!(
-            "trap '' XFSZ; ulimit -f {LIMIT_KIB}; exec \"$0\" \"$@\""
-        ))
-        .arg(binary("msmr-server")?);
     let _server = ChildGuard(
-        with_one_robot(limited, port, data.path())
+        with_one_robot(size_limited(LIMIT_KIB)?, port, data.path())
             .stdout(Stdio::null())
             .spawn()?,
     );
@@ -352,6 +356,56 @@ async fn a_file_cut_off_by_a_write_error_is_listed_up_to_its_last_complete_recor
     ensure!(
         proto::log::complete_prefix(&mut std::io::Cursor::new(&download))? == complete,
         "the download ends inside a record"
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_file_whose_header_cannot_be_written_is_not_left_behind() -> Result<()> {
+    // A file size limit under the size of a session file's header (about 8 KiB): every file
+    // the recorder opens fails as on a full disk.
+    let data = tempfile::tempdir()?;
+    let port = free_port()?;
+    let base = format!("http://127.0.0.1:{port}");
+    let _server = ChildGuard(
+        with_one_robot(size_limited(4)?, port, data.path())
+            .stdout(Stdio::null())
+            .spawn()?,
+    );
+    let http = reqwest::Client::new();
+    let until = Instant::now() + PATIENCE;
+    loop {
+        if let Ok(response) = http
+            .get(format!("{base}/api/stats"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await
+        {
+            let stats: Value = response.json().await?;
+            if stats["recorder"]["status"] == "failing" {
+                break;
+            }
+        }
+        ensure!(Instant::now() < until, "the recorder never failed");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let left: Vec<String> = std::fs::read_dir(data.path())?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.ends_with(".mcap"))
+        .collect();
+    ensure!(left.is_empty(), "left behind: {left:?}");
+    let (status, sessions) = {
+        let response = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await?;
+        (response.status(), response.json::<Value>().await?)
+    };
+    ensure!(
+        status == 200 && sessions.as_array().is_some_and(Vec::is_empty),
+        "{status} {sessions}"
     );
     Ok(())
 }

@@ -522,12 +522,31 @@ impl Writer {
                 path: path.display().to_string(),
                 source,
             })?;
+        // A file whose header cannot be written (a full disk) is no session: it goes again,
+        // rather than be left behind and listed, after a restart, as an empty one.
+        let begun = self.begin_session(robot, &id, &path, file, start_ns, lineage);
+        if begun.is_err() {
+            let _ = std::fs::remove_file(&path);
+        }
+        begun
+    }
+
+    /// Writes the header of the session `id` into its new `file` at `path` and lists it.
+    fn begin_session(
+        &self,
+        robot: &RobotId,
+        id: &str,
+        path: &std::path::Path,
+        file: File,
+        start_ns: u64,
+        lineage: Lineage,
+    ) -> Result<OpenSession, OpenError> {
         let sizer = file.try_clone().map_err(|source| OpenError::Io {
             path: path.display().to_string(),
             source,
         })?;
         let mut metadata = BTreeMap::from([
-            (log::METADATA_SESSION_ID.to_owned(), id.clone()),
+            (log::METADATA_SESSION_ID.to_owned(), id.to_owned()),
             (log::METADATA_START_NS.to_owned(), start_ns.to_string()),
             ("source".to_owned(), METADATA_SOURCE.to_owned()),
             (log::METADATA_PART.to_owned(), lineage.part.to_string()),
@@ -548,7 +567,7 @@ impl Writer {
         log.flush()?;
         let bytes = file_len(&sizer);
         self.sessions.insert(SessionInfo {
-            id: id.clone(),
+            id: id.to_owned(),
             robot: robot.clone(),
             start_ns,
             end_ns: None,
@@ -557,10 +576,10 @@ impl Writer {
             mission: lineage.mission.clone(),
             part: lineage.part,
             previous: lineage.previous.clone(),
-            path,
+            path: path.to_path_buf(),
         });
         Ok(OpenSession {
-            id,
+            id: id.to_owned(),
             log,
             file: sizer,
             start_ns,
