@@ -100,12 +100,16 @@ pub async fn run(
         records,
         clock,
     } = intake;
-    let thread = start_writer(data_dir, settings, sessions.clone(), queue, records).await?;
-    let queue = thread.queue.clone();
-    let recorded = follow(
+    // Subscribed while the data directory is indexed (recovering crashed files can take
+    // seconds): what comes meanwhile waits in the writer's queue, which the writer takes up
+    // once the index is complete (what does not fit is dropped and counted), rather than
+    // being missed. No file is opened before the index is complete.
+    let following_queue = queue.clone();
+    let writer = start_writer(data_dir, settings, sessions.clone(), queue, records);
+    let following = follow(
         &session,
         &keys,
-        &queue,
+        &following_queue,
         clock,
         Inputs {
             server_events: &mut server_events,
@@ -113,8 +117,15 @@ pub async fn run(
         },
         &sessions,
         &shutdown,
-    )
-    .await;
+    );
+    tokio::pin!(writer, following);
+    let (thread, recorded) = tokio::select! {
+        started = &mut writer => (started?, following.await),
+        // Shut down (or Zenoh gone) before the index was complete: the writer still starts,
+        // to finish what it has.
+        recorded = &mut following => (writer.await?, recorded),
+    };
+    let queue = thread.queue.clone();
     // Whatever ended the loop, the files are finished: shutdown first, then the thread's end.
     let stop = Record::Shutdown {
         at_ns: proto::clock::now_ns(),

@@ -409,3 +409,87 @@ async fn a_session_file_whose_header_cannot_be_written_is_not_left_behind() -> R
     );
     Ok(())
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn what_comes_while_crashed_files_are_recovered_at_start_up_is_recorded() -> Result<()> {
+    // A session left unfinished by a crash, long enough that its recovery takes a while.
+    let data = tempfile::tempdir()?;
+    let crashed = data.path().join("old-20260101T000000Z.mcap");
+    const T0_NS: u64 = 1_767_225_600_000_000_000;
+    let robot = proto::RobotId::new("old")?;
+    let mut writer = proto::log::SessionWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(&crashed)?),
+        &robot,
+        &std::collections::BTreeMap::from([("start_ns".to_owned(), T0_NS.to_string())]),
+    )?;
+    for k in 0..600_000u64 {
+        let t = T0_NS + k * 20_000_000;
+        let json = format!(
+            r#"{{"robot":"old","seq":{k},"stamp_ns":{t},"mode":"teleop","modules":[{{"x":{x},"y":0.5,"theta":0.1,"v":0.08,"omega":0.0,"wheel":{{"right":1.6,"left":1.5}}}}],"joints":[],"cmd":{{"v":0.08,"omega":0.0}},"last_cmd":null}}"#,
+            x = k as f64 * 0.0016
+        );
+        writer.write_raw(writer.state_channel(), json.as_bytes(), t, t)?;
+    }
+    writer.flush()?;
+    // Dropping would finish the file: leave it as a crash leaves it.
+    std::mem::forget(writer);
+
+    let port = free_port()?;
+    let base = format!("http://127.0.0.1:{port}");
+    let mut server = ChildGuard(
+        with_one_robot(Command::new(binary("msmr-server")?), port, data.path()).spawn()?,
+    );
+    let http = reqwest::Client::new();
+    let until = Instant::now() + PATIENCE;
+    let session = loop {
+        if let Ok(response) = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await
+            && let Some(session) = recording_with_messages(&response.json().await?)
+        {
+            break session;
+        }
+        ensure!(Instant::now() < until, "sim-1 is not recorded");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    server.terminate()?;
+    // The crashed file was recovered at start-up, and says when.
+    let recovered = proto::log::read_session_file(&crashed)?;
+    ensure!(recovered.finished, "{recovered:?}");
+    let mut recovered_ns: Option<u64> = None;
+    proto::log::visit_records(&mut std::fs::read(&crashed)?.as_slice(), |record| {
+        if let proto::log::FileRecord::Metadata(m) = record
+            && m.name == proto::log::RECOVERED_METADATA_NAME
+        {
+            recovered_ns = m.metadata.get("recovered_ns").and_then(|t| t.parse().ok());
+        }
+    })?;
+    let recovered_ns = recovered_ns.context("no recovery note in the recovered file")?;
+    // sim-1's first state was received, and recorded, before that recovery ended.
+    let id = session["id"].as_str().context("an id")?;
+    let file = data.path().join(format!("{id}.mcap"));
+    let first_ns = {
+        let bytes = std::fs::read(&file)?;
+        let mut first = None;
+        proto::log::visit_records(&mut bytes.as_slice(), |record| {
+            if let proto::log::FileRecord::Message {
+                schema_name: <proto::RobotState as proto::Message>::SCHEMA_NAME,
+                log_time_ns,
+                ..
+            } = record
+            {
+                first.get_or_insert(log_time_ns);
+            }
+        })?;
+        first.context("no state recorded")?
+    };
+    ensure!(
+        first_ns < recovered_ns,
+        "sim-1's first recorded state came {} ms after the start-up recovery ended: what came \
+         during it was missed",
+        (first_ns - recovered_ns) / 1_000_000
+    );
+    Ok(())
+}
