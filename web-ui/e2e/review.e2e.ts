@@ -398,6 +398,30 @@ describe('review page, an hour-long session', () => {
       expect(await p.locator('#resolution').textContent()).toMatch(/full resolution/);
       await p.locator('#review-plots').scrollIntoViewIfNeeded();
       await p.screenshot({ path: screenshotPath('2x-07-hour-zoomed'), fullPage: true });
+      // A step from the window's last state goes to the next real state (1/50 s on), not to
+      // the overview's next row, seconds away; and back from its first, the same.
+      const settle = (what: string, from: number) =>
+        waitFor(what, () => rv<boolean>(`!v.busy() && Math.abs(v.time() - ${from}) > 1e-6`), 10_000);
+      for (const [edge, key, sign] of [['at(-1)', 'ArrowRight', 1], ['at(0)', 'ArrowLeft', -1]] as const) {
+        await rv(`v.seek((v.detail().t_ns.${edge} - v.origin()) / 1e9)`);
+        const t0 = await rv<number>('v.time()');
+        await p.keyboard.press(key);
+        await settle(`the step ${key} from the window's edge`, t0);
+        const dt = ((await rv<number>('v.time()')) - t0) * sign;
+        expect(dt).toBeGreaterThan(0.015);
+        expect(dt).toBeLessThan(0.025);
+      }
+      // Two presses in a stretch only the overview covers: two states on, each real.
+      // (On one of the overview's rows, a real state, about 2500 s in.)
+      await rv('v.seek((v.overview().t_ns[Math.round(v.overview().t_ns.length * 2500 / 3600)] - v.origin()) / 1e9)');
+      const t1 = await rv<number>('v.time()');
+      await p.keyboard.press('ArrowRight');
+      await p.keyboard.press('ArrowRight');
+      await waitFor('both steps', async () => (await rv<number>('v.time()')) - t1 > 0.03 && !(await rv<boolean>('v.busy()')), 10_000);
+      await sleep(300);
+      const two = (await rv<number>('v.time()')) - t1;
+      expect(two).toBeGreaterThan(0.035);
+      expect(two).toBeLessThan(0.045);
     } finally {
       await c.close();
     }

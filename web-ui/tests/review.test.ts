@@ -338,6 +338,10 @@ describe('session list', () => {
     expect(formatMetres(null)).toBe('—');
     expect(formatClock(65.25)).toBe('1:05.3');
     expect(formatClock(3725)).toBe('1:02:05.0');
+    // A tenth that rounds up carries into the minute and the hour.
+    expect(formatClock(59.97)).toBe('1:00.0');
+    expect(formatClock(3599.96)).toBe('1:00:00.0');
+    expect(formatClock(-59.97)).toBe('-1:00.0');
   });
 });
 

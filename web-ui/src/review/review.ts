@@ -34,6 +34,8 @@ export function startReview(token: string): void {
   live.id = 'nav-live';
   top.append(brand, crumb, el('span', 'spacer'), live);
   const bannerRoot = el('div', 'banners');
+  // Read out as on the live page: a failed load or a refused download is heard too.
+  bannerRoot.setAttribute('aria-live', 'polite');
   const content = el('main', 'review-content');
   root.append(top, bannerRoot, content);
   document.body.prepend(root);

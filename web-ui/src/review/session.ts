@@ -84,6 +84,8 @@ export class SessionView {
   private endS = 0;
   private dirty = true;
   private raf = 0;
+  /** The steps asked for, run one after another. */
+  private steps: Promise<void> = Promise.resolve();
   private detailSeq = 0;
   private detailTimer: ReturnType<typeof setTimeout> | undefined;
   private detailBusy = false;
@@ -146,7 +148,8 @@ export class SessionView {
     layout.id = 'download-layout';
     layout.addEventListener('click', () => void this.downloadLayout());
     const reload = button('Reload', 'subtle hidden', 'this session is still recording: fetch what was written since');
-    reload.addEventListener('click', () => void this.load());
+    // What was written since, as the automatic refresh does: the zoom, its detail and the camera stay.
+    reload.addEventListener('click', () => void this.load(true));
     const fox = el('p', 'hint foxglove');
     fox.id = 'foxglove-hint';
     fox.textContent = foxgloveHint(robotOfId(id));
@@ -478,16 +481,30 @@ export class SessionView {
     return s?.state_rate_hz || (s && s.duration_s > 0 ? s.states / s.duration_s : 50);
   }
 
-  private async step(dir: 1 | -1): Promise<void> {
+  /** One state forward or back. Steps run one after another (a held key queues them), so
+   * that each starts where the one before ended, with the full-resolution window it fetched. */
+  private step(dir: 1 | -1): Promise<void> {
     this.clock.pause(performance.now());
-    if (!this.overview) return;
+    this.steps = this.steps
+      .then(() => this.stepOnce(dir))
+      .catch((e) => this.banners.set('step', 'error', `Cannot step: ${(e as Error).message}`));
+    return this.steps;
+  }
+
+  private async stepOnce(dir: 1 | -1): Promise<void> {
+    const ov = this.overview;
+    if (!ov || this.destroyed) return;
     const tNs = this.cursorNs;
-    if (!fullResolutionAt(this.overview, this.detail, tNs))
+    const target = () => (this.merged ? stepIndex(this.merged.t_ns, tNs, dir) : -1);
+    // The state stepped to must be a real one too: at the edge of a full-resolution window
+    // the next row of the merged view is the overview's, seconds away.
+    const i = target();
+    const landsInDetail = i < 0 || !this.merged || fullResolutionAt(ov, this.detail, this.merged.t_ns[i]);
+    if (!fullResolutionAt(ov, this.detail, tNs) || !landsInDetail)
       await this.fetchDetail(tNs - STEP_WINDOW_S * 1e9, tNs + STEP_WINDOW_S * 1e9);
     const m = this.merged;
-    if (!m) return;
-    const i = stepIndex(m.t_ns, tNs, dir);
-    if (i >= 0) this.seek((m.t_ns[i] - this.originNs) / 1e9);
+    const j = target();
+    if (m && j >= 0) this.seek((m.t_ns[j] - this.originNs) / 1e9);
   }
 
   private key(e: KeyboardEvent): void {

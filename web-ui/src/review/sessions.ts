@@ -114,7 +114,8 @@ export function formatMetres(m: number | null | undefined, digits = 2): string {
 export function formatClock(s: number): string {
   if (!Number.isFinite(s)) return '—';
   const neg = s < 0;
-  const a = Math.abs(s);
+  // Rounded to the tenth shown first, so that 59.97 s reads 1:00.0, not 0:60.0.
+  const a = Math.round(Math.abs(s) * 10) / 10;
   const h = Math.floor(a / 3600);
   const m = Math.floor((a % 3600) / 60);
   const sec = a % 60;
