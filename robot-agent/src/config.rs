@@ -10,7 +10,7 @@ use std::path::Path;
 pub use bus::{ZenohFlags, ZenohSettings};
 
 /// The control rates a live loop (`robot-agent run`) accepts, Hz.
-pub const LIVE_CONTROL_HZ: std::ops::RangeInclusive<f64> = 10.0..=2000.0;
+pub use control::params::LIVE_CONTROL_HZ;
 
 /// Everything `robot-agent run` needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -133,8 +133,10 @@ pub fn params_of(info: &RobotInfo) -> control::params::Params {
     if let Some(w) = info.limits.wheel_speed_max {
         p.limits.wheel_speed_max_rad_s = w;
     }
-    // A description out of range (from a newer or broken agent) falls back to the defaults.
-    if p.validate().is_err() {
+    // A description out of range (from a newer or broken agent) falls back to the defaults;
+    // so does a control rate no live agent runs at (a preview takes one step per tick of its
+    // horizon: a billion a second would hold a runtime worker for minutes).
+    if p.validate().is_err() || !control::params::LIVE_CONTROL_HZ.contains(&p.control_hz) {
         return defaults;
     }
     p
@@ -366,6 +368,23 @@ impl Commander {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_control_rate_no_agent_runs_at_previews_at_the_default() {
+        let agent = robot_agent::config::AgentConfig::default();
+        let info = robot_agent::agent::robot_info(&agent, &RobotId::new("r1").expect("id"));
+        assert_eq!(params_of(&info).control_hz, info.control_hz);
+        for rate in [1e9, 5.0] {
+            let odd = RobotInfo {
+                control_hz: rate,
+                ..info.clone()
+            };
+            assert_eq!(
+                params_of(&odd).control_hz,
+                control::params::Params::default().control_hz
+            );
+        }
+    }
 
     #[test]
     fn the_preview_assumes_the_strategy_an_agent_runs_by_default() {

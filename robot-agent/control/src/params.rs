@@ -287,6 +287,10 @@ pub struct Params {
     pub control_hz: f64,
 }
 
+/// The control rates a live loop (`robot-agent run`) accepts, Hz; also those the server's
+/// preview believes of an agent's description.
+pub const LIVE_CONTROL_HZ: std::ops::RangeInclusive<f64> = 10.0..=2000.0;
+
 impl Default for Params {
     fn default() -> Self {
         Self {
