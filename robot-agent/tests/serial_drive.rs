@@ -381,6 +381,32 @@ fn fault_flags_fail_the_step_until_they_clear() {
 }
 
 #[test]
+fn setpoints_that_cannot_go_out_fail_the_step_and_zeros_go_instead() {
+    let _turn = exclusive();
+    let mcu = emulator(2);
+    let mut drive = open(&mcu, 2);
+    let wanted = pairs(2, 0.5, 0.5);
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    // Past the wire's range (32.767 rad/s), and not finite: the MCU must not keep 0.5 rad/s.
+    let zero = pairs(2, 0.0, 0.0);
+    for bad in [pairs(2, 40.0, 0.5), pairs(2, f64::NAN, 0.5)] {
+        step_ok_for(&mut drive, &wanted, Duration::from_millis(100));
+        let applied = mcu.status().setpoints_applied;
+        step_until(
+            &mut drive,
+            &bad,
+            Duration::from_secs(1),
+            "zeros applied for setpoints that cannot go out",
+            |r, _| {
+                assert!(r.is_err(), "a step of {bad:?} succeeded");
+                let now = mcu.status();
+                now.setpoints_applied > applied && now.applied_rad_s == zero
+            },
+        );
+    }
+}
+
+#[test]
 fn a_stuck_mcu_control_loop_fails_the_step_until_its_heartbeat_moves_again() {
     let _turn = exclusive();
     let mcu = emulator(2);

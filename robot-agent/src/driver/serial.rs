@@ -617,19 +617,22 @@ impl Drive for SerialDrive {
     }
 
     /// Takes the newest telemetry and, if the link and the MCU are fit to drive, hands
-    /// `setpoints` to the transmit thread; if not, it hands over zeros and fails, so that a
-    /// restarted, faulted or silent MCU never gets this tick's speeds. `dt_s` is not used (the
-    /// MCU keeps its own time).
+    /// `setpoints` to the transmit thread; if not, or if the setpoints themselves cannot go out
+    /// (not finite, the wrong count, past the wire's range), it hands over zeros and fails, so
+    /// that the MCU never keeps an earlier tick's speeds, nor gets this one's from a restarted,
+    /// faulted or silent state. `dt_s` is not used (the MCU keeps its own time).
     fn step(&mut self, setpoints: &[WheelPair], _dt_s: f64) -> Result<(), DriveError> {
-        check_setpoints(setpoints, self.modules)?;
         self.take_telemetry();
-        if let Err(unfit) = self.health() {
+        let sent = check_setpoints(setpoints, self.modules)
+            .and_then(|()| self.health())
+            .and_then(|()| self.hand_over(setpoints));
+        if sent.is_err() {
             let zero = [WheelPair::default(); MAX_MODULES];
-            // The fault is what the caller must hear; a zero that cannot go out changes nothing.
+            // The failure is what the caller must hear; a zero that cannot go out changes
+            // nothing.
             let _ = self.hand_over(&zero[..self.modules]);
-            return Err(unfit);
         }
-        self.hand_over(setpoints)
+        sent
     }
 
     fn reading(&self) -> &Reading {
