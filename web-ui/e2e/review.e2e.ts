@@ -292,6 +292,27 @@ describe('review page, real server', () => {
   });
 });
 
+describe('review page, a summary the server cannot give', () => {
+  it('the list says the figures failed, with the reason, rather than "…" forever', async () => {
+    const fresh = await newPage();
+    // The server's answer for a file it cannot read (503, a JSON reason).
+    await fresh.context.route('**/api/sessions/*/summary', (r) =>
+      r.fulfill({ status: 503, contentType: 'application/json', body: JSON.stringify({ error: 'cannot read the session file' }) }),
+    );
+    try {
+      await fresh.page.goto(`${host.base}/sessions#token=${TOKENS.viewer}`);
+      const row = fresh.page.locator(`tr[data-session="${session.id}"]`);
+      await row.waitFor({ timeout: 10_000 });
+      await waitFor('the row says its summary failed', async () => ((await row.textContent()) ?? '').includes('failed'), 10_000);
+      const cells = await row.locator('td').allTextContents();
+      expect(cells.filter((c) => c === '…')).toEqual([]);
+      expect(await row.getAttribute('title')).toMatch(/summary: .*cannot read the session file/);
+    } finally {
+      await fresh.context.close();
+    }
+  });
+});
+
 describe('review page, switching sessions', () => {
   it('the plots of a session left are destroyed (uPlot keeps each one in its cursor-sync group)', async () => {
     const synced = () => page.evaluate('window.msmrReview.syncedPlots()') as Promise<number>;

@@ -138,6 +138,9 @@ export class SessionList {
 
   private row(s: SessionInfo): HTMLTableRowElement {
     const sum = this.summaries.get(s.id)?.s;
+    const failed = this.summaries.get(s.id)?.failed;
+    // Not "…" forever: a summary the server could not give says so (the reason in the tooltip).
+    const pending = failed && !sum ? 'failed' : '…';
     const tr = el('tr', 'session-row');
     tr.dataset.session = s.id;
     const recording = sum ? sum.recording : s.end_ns === null;
@@ -151,7 +154,7 @@ export class SessionList {
     const startTd = el('td');
     startTd.append(a);
     const dur = sum?.duration_s ?? (s.end_ns !== null ? (s.end_ns - s.start_ns) / 1e9 : (Date.now() * 1e6 - s.start_ns) / 1e9);
-    const count = (n: number | undefined) => (sum ? String(n ?? 0) : '…');
+    const count = (n: number | undefined) => (sum ? String(n ?? 0) : pending);
     const mission = el('td', s.mission ? 'mission-cell' : 'mission-cell none', missionLabel(s));
     if (s.previous) mission.title = `continues ${s.previous}`;
     const cells: (string | HTMLElement)[] = [
@@ -159,9 +162,9 @@ export class SessionList {
       mission,
       startTd,
       formatDuration(dur),
-      sum ? formatMetres(sum.front_distance_m) : '…',
-      sum ? formatMetres(sum.rear_xtrack_max_m, 3) : '…',
-      sum ? formatMetres(sum.rear_xtrack_mean_m, 3) : '…',
+      sum ? formatMetres(sum.front_distance_m) : pending,
+      sum ? formatMetres(sum.rear_xtrack_max_m, 3) : pending,
+      sum ? formatMetres(sum.rear_xtrack_mean_m, 3) : pending,
       count(sum?.estops),
       count(sum?.faults),
       count(sum?.marks),
@@ -174,8 +177,10 @@ export class SessionList {
     const state = el('td');
     state.append(el('span', recording ? 'pill recording' : 'pill finished', recording ? 'recording' : 'finished'));
     tr.append(state);
-    const failed = this.summaries.get(s.id)?.failed;
-    if (failed) tr.title = failed;
+    if (failed) {
+      tr.title = failed;
+      tr.classList.add('summary-failed');
+    }
     if (sum && sum.estops > 0) tr.classList.add('had-estop');
     tr.addEventListener('click', (e) => {
       if ((e.target as HTMLElement).closest('a')) return;
