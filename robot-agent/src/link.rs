@@ -207,14 +207,23 @@ pub async fn serve(
     let mut events = EventOut::declare(session, keys.event(robot)).await?;
     // Each input key has its own inbox: a flood of commands can neither block whoever puts
     // them nor crowd out an e-stop (see [`bus::inbox`]).
-    let mut cmd_sub = session
+    // Commands and e-stops are numbered as they arrive, in Zenoh's callbacks: read from two
+    // inboxes below in either order, they still reach the loop in the order they came (a
+    // command that came before a release must not drive after it).
+    let (cmd_in, mut cmd_sub) = drop_oldest::<(u64, zenoh::sample::Sample)>(CMD_INBOX);
+    let (estop_in, mut estop_sub) = drop_oldest::<(u64, zenoh::sample::Sample)>(ESTOP_INBOX);
+    let arrivals = control.arrivals();
+    let _cmd_subscriber = session
         .declare_subscriber(keys.cmd(robot))
-        .with(drop_oldest(CMD_INBOX))
+        .callback({
+            let arrivals = arrivals.clone();
+            move |sample| cmd_in.call((arrivals.next(), sample))
+        })
         .await
         .map_err(zerr)?;
-    let mut estop_sub = session
+    let _estop_subscriber = session
         .declare_subscriber(keys.estop(robot))
-        .with(drop_oldest(ESTOP_INBOX))
+        .callback(move |sample| estop_in.call((arrivals.next(), sample)))
         .await
         .map_err(zerr)?;
     let mut gains_sub = session
@@ -255,7 +264,7 @@ pub async fn serve(
         tokio::select! {
             () = shutdown.cancelled() => break,
             sample = cmd_sub.recv() => {
-                let Some(sample) = sample else { break };
+                let Some((order, sample)) = sample else { break };
                 let (received_ns, received_monotonic_ns) = (now_ns(), proto::clock::monotonic_ns());
                 match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(cmd) => {
@@ -264,17 +273,17 @@ pub async fn serve(
                             cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
                             source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns, received_monotonic_ns,
                         };
-                        if control.send(input) { stats.commands += 1; }
+                        if control.send_at(order, input) { stats.commands += 1; }
                     }
                     Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("cmd", e.to_string())); }
                 }
             }
             sample = estop_sub.recv() => {
-                let Some(sample) = sample else { break };
+                let Some((order, sample)) = sample else { break };
                 match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(req) => {
                         // An e-stop must never be lost to a full channel: retry until taken.
-                        while !control.offer(Input::Estop(req.engage)) {
+                        while !control.offer_at(order, Input::Estop(req.engage)) {
                             if !control.is_running() {
                                 return Err(LinkError::LoopStopped);
                             }

@@ -45,6 +45,22 @@ const ESTOP_CAPACITY: usize = 64;
 struct Inboxes {
     inputs: Receiver<(u64, Input)>,
     estops: Receiver<(u64, bool)>,
+    /// The order of the newest e-stop or release applied: a command that arrived before it
+    /// (and was handed over after it, in a later tick) is stale, and is not applied.
+    fence: std::cell::Cell<Option<u64>>,
+}
+
+/// The arrival order of the loop's inputs, to be taken where they arrive (in the Zenoh
+/// callbacks), so that a command and an e-stop read from two inboxes in either order keep the
+/// order in which they came.
+#[derive(Debug, Clone)]
+pub struct Arrivals(Arc<AtomicU64>);
+
+impl Arrivals {
+    /// The next input's order.
+    pub fn next(&self) -> u64 {
+        self.0.fetch_add(1, Ordering::Relaxed)
+    }
 }
 
 /// Puts the calling thread under SCHED_FIFO at a middle priority (leaving room above for the
@@ -242,9 +258,9 @@ pub struct LoopHandle {
     inputs: SyncSender<(u64, Input)>,
     /// E-stops go through a channel of their own, so a flood of commands cannot crowd them out.
     estops: SyncSender<(u64, bool)>,
-    /// Hand-off order of every input, so the loop applies e-stops and commands in the order
-    /// they came (a command that came before a release must not resume the robot after it).
-    order: AtomicU64,
+    /// Order of every input, so the loop applies e-stops and commands in the order they came
+    /// (a command that came before a release must not resume the robot after it).
+    order: Arrivals,
     inputs_dropped: Arc<AtomicU64>,
     /// Newest snapshot.
     pub snapshots: triple_buffer::Output<Snapshot>,
@@ -268,7 +284,26 @@ impl LoopHandle {
     /// [`Self::send`] for a caller that tries again until the input is taken (an e-stop must
     /// never be lost): a refusal is not counted as a dropped input.
     pub fn offer(&self, input: Input) -> bool {
-        let order = self.order.fetch_add(1, Ordering::Relaxed);
+        self.offer_at(self.order.next(), input)
+    }
+
+    /// The orders to stamp inputs with where they arrive, for [`Self::send_at`] and
+    /// [`Self::offer_at`].
+    pub fn arrivals(&self) -> Arrivals {
+        self.order.clone()
+    }
+
+    /// [`Self::send`] for an input whose order was taken when it arrived ([`Self::arrivals`]).
+    pub fn send_at(&self, order: u64, input: Input) -> bool {
+        let sent = self.offer_at(order, input);
+        if !sent {
+            self.inputs_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        sent
+    }
+
+    /// [`Self::offer`] for an input whose order was taken when it arrived.
+    pub fn offer_at(&self, order: u64, input: Input) -> bool {
         match input {
             Input::Estop(engage) => self.estops.try_send((order, engage)).is_ok(),
             other => self.inputs.try_send((order, other)).is_ok(),
@@ -326,6 +361,7 @@ pub fn spawn(
             let inboxes = Inboxes {
                 inputs: inbox,
                 estops: estop_inbox,
+                fence: std::cell::Cell::new(None),
             };
             let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 runner.run(&inboxes, writer, &event_tx, &stop_flag);
@@ -352,7 +388,7 @@ pub fn spawn(
     Ok(LoopHandle {
         inputs,
         estops,
-        order: AtomicU64::new(0),
+        order: Arrivals(Arc::new(AtomicU64::new(0))),
         inputs_dropped,
         snapshots,
         events,
@@ -378,6 +414,7 @@ struct Merged<'a> {
     estop_inbox: &'a Receiver<(u64, bool)>,
     inputs: &'a Receiver<(u64, Input)>,
     next: Option<(u64, Input)>,
+    fence: &'a std::cell::Cell<Option<u64>>,
 }
 
 impl<'a> Merged<'a> {
@@ -387,6 +424,7 @@ impl<'a> Merged<'a> {
             estop_inbox: &inbox.estops,
             inputs: &inbox.inputs,
             next: None,
+            fence: &inbox.fence,
         };
         merged.take_estops();
         merged
@@ -410,25 +448,37 @@ impl Iterator for Merged<'_> {
     type Item = Input;
 
     fn next(&mut self) -> Option<Input> {
-        if self.next.is_none() {
-            self.next = self.inputs.try_recv().ok();
-        }
-        if self.next.is_some() {
-            // An e-stop handed over after the drain but before this input must still come
-            // first: the link hands inputs over one at a time, so it is in its channel by now.
-            self.take_estops();
-        }
-        match (self.estops.front(), self.next) {
-            (Some(&(e, _)), Some((o, _))) if e < o => self
-                .estops
-                .pop_front()
-                .map(|(_, engage)| Input::Estop(engage)),
-            (_, Some(_)) => self.next.take().map(|(_, input)| input),
-            (Some(_), None) => self
-                .estops
-                .pop_front()
-                .map(|(_, engage)| Input::Estop(engage)),
-            (None, None) => None,
+        loop {
+            if self.next.is_none() {
+                self.next = self.inputs.try_recv().ok();
+            }
+            if self.next.is_some() {
+                // An e-stop handed over after the drain but before this input must still come
+                // first: the link hands inputs over one at a time, so it is in its channel by
+                // now.
+                self.take_estops();
+            }
+            let estop_first = match (self.estops.front(), &self.next) {
+                (Some(&(e, _)), Some((o, _))) => e < *o,
+                (Some(_), None) => true,
+                (None, Some(_)) => false,
+                (None, None) => return None,
+            };
+            if estop_first {
+                let (order, engage) = self.estops.pop_front()?;
+                self.fence
+                    .set(Some(self.fence.get().map_or(order, |f| f.max(order))));
+                return Some(Input::Estop(engage));
+            }
+            let (order, input) = self.next.take()?;
+            // A command that came before the newest e-stop or release, but was read after it
+            // (the link reads its inboxes in either order), must not drive after it.
+            if matches!(input, Input::Command { .. })
+                && self.fence.get().is_some_and(|fence| order < fence)
+            {
+                continue;
+            }
+            return Some(input);
         }
     }
 }
@@ -544,6 +594,7 @@ mod tests {
         let inboxes = Inboxes {
             inputs: inbox,
             estops: estop_inbox,
+            fence: std::cell::Cell::new(None),
         };
         (inputs, estops, inboxes)
     }
@@ -566,6 +617,22 @@ mod tests {
         estops.send((0, true)).expect("room");
         inputs.send((1, command(7))).expect("room");
         assert_eq!(taken(merged), ["E", "7"]);
+    }
+
+    #[test]
+    fn a_command_that_came_before_a_release_read_after_it_does_not_drive_after_it() {
+        let (inputs, estops, inboxes) = inboxes();
+        // The release (order 6) is read first and applied in one tick; the command that came
+        // before it (order 5) is read in the next.
+        estops.send((6, false)).expect("room");
+        assert_eq!(taken(Merged::drain(&inboxes)), ["R"]);
+        inputs.send((5, command(1))).expect("room");
+        inputs.send((7, command(2))).expect("room");
+        assert_eq!(taken(Merged::drain(&inboxes)), ["2"]);
+        // Within one tick, too.
+        estops.send((9, false)).expect("room");
+        inputs.send((8, command(3))).expect("room");
+        assert_eq!(taken(Merged::drain(&inboxes)), ["3", "R"]);
     }
 
     #[test]

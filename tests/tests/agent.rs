@@ -384,3 +384,51 @@ async fn a_stalled_sim_agent_keeps_pace_with_the_clock() -> Result<()> {
     );
     Ok(())
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_command_that_came_before_a_release_never_drives_after_it() -> Result<()> {
+    let id = "order-1";
+    let agent = start_agent(id).await?;
+    let s = &agent.session;
+    let state_sub = s
+        .declare_subscriber(format!("msmr/robot/{id}/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (cmd_key, estop_key) = (
+        format!("msmr/robot/{id}/cmd"),
+        format!("msmr/robot/{id}/estop"),
+    );
+    for round in 0..50u64 {
+        put_every_one(s, &estop_key, r#"{"engage": true, "source": "test"}"#).await?;
+        state_until(&state_sub, "the e-stop", |st| {
+            st.mode == proto::state::Mode::Estop
+        })
+        .await?;
+        // A command, then at once the release: the command came first, and must not drive
+        // after the release, however the agent reads its two inboxes.
+        put_every_one(
+            s,
+            &cmd_key,
+            &format!(r#"{{"v": 0.1, "omega": 0.0, "seq": {round}}}"#),
+        )
+        .await?;
+        put_every_one(s, &estop_key, r#"{"engage": false, "source": "test"}"#).await?;
+        let mut st = state_until(&state_sub, "the release", |st| {
+            st.mode != proto::state::Mode::Estop
+        })
+        .await?;
+        for _ in 0..5 {
+            let still = st.mode == proto::state::Mode::Idle
+                && st
+                    .modules
+                    .iter()
+                    .all(|m| m.wheel_cmd.is_none_or(|w| w.right == 0.0 && w.left == 0.0));
+            ensure!(
+                still,
+                "round {round}: a command sent before the release drives after it: {st:?}"
+            );
+            st = next(&state_sub).await?;
+        }
+    }
+    Ok(())
+}
