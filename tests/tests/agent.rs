@@ -82,6 +82,17 @@ async fn query_info(session: &Session, id: &str) -> Result<RobotInfo> {
     Ok(RobotInfo::from_json(&sample.payload().to_bytes())?)
 }
 
+/// A subscriber of the robot's states.
+async fn states(
+    session: &Session,
+    id: &str,
+) -> Result<zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>> {
+    session
+        .declare_subscriber(format!("msmr/robot/{id}/state"))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 async fn put(session: &Session, key: &str, payload: &str) -> Result<()> {
     session
         .put(key, payload.to_string())
@@ -105,10 +116,7 @@ async fn agent_over_zenoh() -> Result<()> {
     let id = "e2e-agent";
     let mut agent = start_agent(id).await?;
     let s = &agent.session;
-    let state_sub = s
-        .declare_subscriber(format!("msmr/robot/{id}/state"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_sub = states(s, id).await?;
     let event_sub = s
         .declare_subscriber(format!("msmr/robot/{id}/event"))
         .await
@@ -323,10 +331,7 @@ async fn a_stalled_sim_agent_keeps_pace_with_the_clock() -> Result<()> {
     let id = "e2e-stalled";
     let agent = start_agent(id).await?;
     let s = &agent.session;
-    let state_sub = s
-        .declare_subscriber(format!("msmr/robot/{id}/state"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_sub = states(s, id).await?;
     let cmd_key = format!("msmr/robot/{id}/cmd");
     // Commands every 20 ms, well inside the 250 ms watchdog, on a task of their own.
     let (stop, mut stopped) = tokio::sync::oneshot::channel::<()>();
@@ -390,10 +395,7 @@ async fn a_command_that_came_before_a_release_never_drives_after_it() -> Result<
     let id = "order-1";
     let agent = start_agent(id).await?;
     let s = &agent.session;
-    let state_sub = s
-        .declare_subscriber(format!("msmr/robot/{id}/state"))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_sub = states(s, id).await?;
     let (cmd_key, estop_key) = (
         format!("msmr/robot/{id}/cmd"),
         format!("msmr/robot/{id}/estop"),
