@@ -229,6 +229,9 @@ impl Controller {
                 ..FollowerOutput::default()
             };
             self.followers[k].previous_turn_rate_rad_s = 0.0;
+            // The path target's heading may drift while standing (the IMU, the hull pushing):
+            // on moving again its rate starts afresh, not as that drift over one tick.
+            self.followers[k].previous_target_heading_rad = None;
         }
         &self.output
     }
@@ -399,6 +402,39 @@ fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
 mod tests {
     use super::*;
     use crate::plant::{self, PlantKind};
+
+    #[test]
+    fn after_standing_while_the_heading_drifts_the_path_law_does_not_kick() {
+        let params = Params::default();
+        let dt = params.control_period_s();
+        let strategy = Strategy {
+            law: Law::Path,
+            ..Strategy::default()
+        };
+        let mut c = Controller::new(&params, strategy, Isometry2::identity(), 0.0)
+            .expect("valid parameters");
+        let mut robot = plant::build(PlantKind::Kinematic, &params, 0.0);
+        for _ in 0..300 {
+            let out = c.step(Twist::new(0.1, 0.0), robot.reading(), dt);
+            robot.step(out.wheels(), dt).expect("steps");
+        }
+        // A minute standing while the front's IMU drifts at 0.005 rad/s (0.3 rad in all).
+        let mut standing = robot.reading().clone();
+        standing.wheel_rad_s.fill(WheelPair::default());
+        standing.yaw_rate_rad_s.fill(0.0);
+        standing.yaw_rate_rad_s[0] = 0.005;
+        for _ in 0..(60.0 / dt) as usize {
+            c.step(Twist::default(), &standing, dt);
+        }
+        // Moving again: no turn rate from the drift divided by one tick.
+        standing.yaw_rate_rad_s[0] = 0.0;
+        let out = c.step(Twist::new(0.1, 0.0), &standing, dt);
+        let ff = out.joints()[0].feedforward_rad_s;
+        assert!(
+            ff.abs() < 0.1,
+            "a feed-forward of {ff} rad/s after standing"
+        );
+    }
 
     #[test]
     fn told_to_stand_still_no_module_moves_even_with_the_joint_bent() {
