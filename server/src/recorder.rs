@@ -8,7 +8,8 @@
 //! compression and `fsync` never run on the Tokio runtime; when the thread falls behind,
 //! messages are dropped and counted (never queued without bound), while the rarer liveliness,
 //! flush and shutdown records wait for room so that no session is left open. [`index`] holds
-//! the shared [`Sessions`] index, rebuilt from the data directory at start-up.
+//! the shared [`Sessions`] index, rebuilt from the data directory at start-up; files a crash
+//! left unfinished are rewritten by [`recovery`] while recording goes on.
 //!
 //! A session opens when the robot's liveliness token appears (or its first message arrives)
 //! and is finished (end metadata, summary, indexes) when the token goes away and at shutdown.
@@ -19,6 +20,7 @@
 
 pub mod index;
 pub mod mission;
+mod recovery;
 pub mod tap;
 mod writer;
 
@@ -31,6 +33,7 @@ use crate::config::RecorderSettings;
 use bus::inbox::drop_oldest;
 use proto::keys::{KeySpace, Topic};
 use proto::{Event, MAX_PAYLOAD_BYTES, RobotId};
+use recovery::Recovery;
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc};
@@ -181,27 +184,27 @@ async fn start_writer(
                         .map_err(dir_error)
                 });
             // The directory stays this process's until the writer is done with it.
-            let (_lock, indexed) = match started {
-                Ok((lock, report)) => (Some(lock), Ok(report)),
-                Err(e) => (None, Err(e)),
-            };
-            let ok = indexed.is_ok();
-            match &indexed {
-                Ok(report) => {
+            let (_lock, indexed, unfinished) = match started {
+                Ok((lock, report)) => {
                     for (path, why) in &report.skipped {
                         tracing::warn!("recorder: not indexing {}: {why}", path.display());
                     }
-                    for (path, what) in &report.recovered {
-                        tracing::warn!("recorder: {} was left unfinished: {what}", path.display());
-                    }
+                    (Some(lock), Ok(()), report.unfinished)
                 }
-                Err(e) => tracing::error!("{e}"),
-            }
+                Err(e) => {
+                    tracing::error!("{e}");
+                    (None, Err(e), Vec::new())
+                }
+            };
+            let ok = indexed.is_ok();
             sessions.mark_indexed();
             // The receiver only goes away if `run` was dropped mid-start; nothing to tell then.
-            let _unheard = ready_tx.send(indexed.map(|_| ()));
+            let _unheard = ready_tx.send(indexed);
             if ok {
+                // Crashed files are rewritten while the writer records what robots send.
+                let recovery = Recovery::start(unfinished, sessions.clone());
                 Writer::new(data_dir, sessions, settings).run(records);
+                recovery.stop();
             }
         })
         .map_err(|e| RecorderError::Thread(e.to_string()))?;

@@ -151,14 +151,28 @@ async fn a_server_killed_during_teleop_loses_at_most_a_second_of_what_the_robot_
             tokio::time::sleep(Duration::from_millis(100)).await;
         };
         if round == KILLS {
-            // The last start recovered the last cut-off file; stop cleanly.
-            let listed = sessions().await?;
-            for (cut, _) in &killed {
-                let entry = listed
-                    .as_array()
-                    .and_then(|l| l.iter().find(|s| s["id"] == cut.as_str()))
-                    .with_context(|| format!("{cut} not listed: {listed}"))?;
-                ensure!(entry["end_ns"].as_u64().is_some(), "{entry}");
+            // The last start recovers the last cut-off file while it records; once that is
+            // done, stop cleanly.
+            let until = Instant::now() + PATIENCE;
+            loop {
+                let listed = sessions().await?;
+                let mut recovering = false;
+                for (cut, _) in &killed {
+                    let entry = listed
+                        .as_array()
+                        .and_then(|l| l.iter().find(|s| s["id"] == cut.as_str()))
+                        .with_context(|| format!("{cut} not listed: {listed}"))?;
+                    ensure!(entry["end_ns"].as_u64().is_some(), "{entry}");
+                    recovering |= entry["recovering"] == true;
+                }
+                if !recovering {
+                    break;
+                }
+                ensure!(
+                    Instant::now() < until,
+                    "the recovery does not end: {listed}"
+                );
+                tokio::time::sleep(Duration::from_millis(100)).await;
             }
             ensure!(server.terminate()?.success());
             break;

@@ -259,13 +259,17 @@ async fn a_session_cut_off_by_sigkill_is_recovered_at_restart_with_every_complet
             && let Some(s) = list
                 .as_array()
                 .and_then(|l| l.iter().find(|s| s["id"] == id.as_str()))
+            && s["recovering"] != true
         {
             break s.clone();
         }
-        ensure!(Instant::now() < until, "the cut-off session is not listed");
+        ensure!(
+            Instant::now() < until,
+            "the cut-off session is not listed as recovered"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
-    // Rewritten into a finished file at start-up: summary, indexes, a note of the recovery.
+    // Rewritten into a finished file after start-up: summary, indexes, a note of the recovery.
     let info = proto::log::read_session_file(&file)?;
     ensure!(info.finished, "{info:?}");
     msmr_tests::mcap_doctor(&file)?;
@@ -422,7 +426,9 @@ async fn what_comes_while_crashed_files_are_recovered_at_start_up_is_recorded() 
         &robot,
         &std::collections::BTreeMap::from([("start_ns".to_owned(), T0_NS.to_string())]),
     )?;
-    for k in 0..600_000u64 {
+    /// Enough that the rewrite takes seconds.
+    const STATES: u64 = 2_000_000;
+    for k in 0..STATES {
         let t = T0_NS + k * 20_000_000;
         let json = format!(
             r#"{{"robot":"old","seq":{k},"stamp_ns":{t},"mode":"teleop","modules":[{{"x":{x},"y":0.5,"theta":0.1,"v":0.08,"omega":0.0,"wheel":{{"right":1.6,"left":1.5}}}}],"joints":[],"cmd":{{"v":0.08,"omega":0.0}},"last_cmd":null}}"#,
@@ -440,24 +446,69 @@ async fn what_comes_while_crashed_files_are_recovered_at_start_up_is_recorded() 
         with_one_robot(Command::new(binary("msmr-server")?), port, data.path()).spawn()?,
     );
     let http = reqwest::Client::new();
-    let until = Instant::now() + PATIENCE;
-    let session = loop {
-        if let Ok(response) = http
+    let list = || async {
+        let response = http
             .get(format!("{base}/api/sessions"))
             .bearer_auth(VIEWER)
             .send()
-            .await
-            && let Some(session) = recording_with_messages(&response.json().await?)
+            .await?;
+        anyhow::Ok(response.json::<Value>().await?)
+    };
+    let old = |list: &Value| {
+        list.as_array()
+            .and_then(|l| l.iter().find(|s| s["robot"] == "old"))
+            .cloned()
+    };
+    let until = Instant::now() + PATIENCE;
+    let session = loop {
+        if let Ok(list) = list().await
+            && let Some(session) = recording_with_messages(&list)
         {
             break session;
         }
         ensure!(Instant::now() < until, "sim-1 is not recorded");
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
+    // The crashed file is listed as it is while it is rewritten, and sim-1 is recorded
+    // meanwhile: its file grows while the crashed one is still `recovering`.
+    let until = Instant::now() + PATIENCE;
+    let mut recorded_during: Option<u64> = None;
+    let mut grew_during = false;
+    let mut last_seen = None;
+    loop {
+        let listed = list().await?;
+        let old = old(&listed).context("the crashed session is not listed")?;
+        ensure!(old["messages"].as_u64() == Some(STATES), "{old}");
+        if old["recovering"] != true {
+            break;
+        }
+        let messages = recording_with_messages(&listed).and_then(|s| s["messages"].as_u64());
+        grew_during |= recorded_during.is_some_and(|before| messages > Some(before));
+        recorded_during = recorded_during.or(messages);
+        last_seen = messages.or(last_seen);
+        ensure!(Instant::now() < until, "the recovery does not end: {old}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    ensure!(
+        grew_during,
+        "sim-1's recording did not grow while the crashed file was recovered (first seen with \
+         {recorded_during:?} messages)"
+    );
+    println!(
+        "while the crashed file was recovered, sim-1's recording grew from {recorded_during:?} \
+         to {last_seen:?} messages"
+    );
     server.terminate()?;
-    // The crashed file was recovered at start-up, and says when.
+    // The crashed file was recovered after start-up, and says when.
     let recovered = proto::log::read_session_file(&crashed)?;
     ensure!(recovered.finished, "{recovered:?}");
+    // The rewrite's last write, once all of it was read back.
+    let rewritten_ns = u64::try_from(
+        std::fs::metadata(&crashed)?
+            .modified()?
+            .duration_since(std::time::UNIX_EPOCH)?
+            .as_nanos(),
+    )?;
     let mut recovered_ns: Option<u64> = None;
     proto::log::visit_records(&mut std::fs::read(&crashed)?.as_slice(), |record| {
         if let proto::log::FileRecord::Metadata(m) = record
@@ -466,7 +517,10 @@ async fn what_comes_while_crashed_files_are_recovered_at_start_up_is_recorded() 
             recovered_ns = m.metadata.get("recovered_ns").and_then(|t| t.parse().ok());
         }
     })?;
-    let recovered_ns = recovered_ns.context("no recovery note in the recovered file")?;
+    ensure!(
+        recovered_ns.is_some(),
+        "no recovery note in the recovered file"
+    );
     // sim-1's first state was received, and recorded, before that recovery ended.
     let id = session["id"].as_str().context("an id")?;
     let file = data.path().join(format!("{id}.mcap"));
@@ -486,10 +540,10 @@ async fn what_comes_while_crashed_files_are_recovered_at_start_up_is_recorded() 
         first.context("no state recorded")?
     };
     ensure!(
-        first_ns < recovered_ns,
-        "sim-1's first recorded state came {} ms after the start-up recovery ended: what came \
-         during it was missed",
-        (first_ns - recovered_ns) / 1_000_000
+        first_ns < rewritten_ns,
+        "sim-1's first recorded state came {} ms after the crashed file was rewritten: what \
+         came during it was missed",
+        (first_ns - rewritten_ns) / 1_000_000
     );
     Ok(())
 }

@@ -111,6 +111,9 @@ pub struct SessionSummary {
     pub part: u32,
     /// The session it continues (the previous part), or `null` for the first.
     pub previous: Option<String>,
+    /// Whether the file, cut off by a crash before this start-up, is being rewritten into a
+    /// finished one; until then `bytes` and `messages` are what it holds as it is.
+    pub recovering: bool,
 }
 
 impl From<SessionInfo> for SessionSummary {
@@ -125,6 +128,7 @@ impl From<SessionInfo> for SessionSummary {
             mission: info.mission,
             part: info.part,
             previous: info.previous,
+            recovering: info.recovering,
         }
     }
 }
@@ -202,11 +206,13 @@ pub(super) async fn session_mcap(
     sessions.wait_indexed(INDEX_PATIENCE).await;
     // Only ids in the index lead to a file; the check first keeps odd strings out of the
     // lookup and the error message.
-    let info = is_session_id(&session_id)
-        .then(|| sessions.get(&session_id))
+    // Opened with its entry, so that `bytes` describes this very file even if a recovery
+    // replaces it meanwhile (a local open; the reads are async).
+    let (info, opened) = is_session_id(&session_id)
+        .then(|| sessions.open(&session_id))
         .flatten()
         .ok_or_else(|| ApiError::UnknownSession(shown(&session_id)))?;
-    let file = tokio::fs::File::open(&info.path).await.map_err(|e| {
+    let file = opened.map(tokio::fs::File::from_std).map_err(|e| {
         tracing::warn!(
             "sessions: {} is indexed but {} cannot be opened: {e}",
             info.id,

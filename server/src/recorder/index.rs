@@ -37,6 +37,9 @@ pub struct SessionInfo {
     pub part: u32,
     /// The session this one continues (the previous part), if any.
     pub previous: Option<String>,
+    /// Whether the file, cut off by a crash before this start-up, is being rewritten into a
+    /// finished one ([`super::recovery`]); until then it is served as it is.
+    pub recovering: bool,
     /// Where the file is.
     #[serde(skip)]
     pub path: PathBuf,
@@ -188,6 +191,29 @@ impl Sessions {
         });
     }
 
+    /// Runs `f` on the entry `id` with the index locked, so that no reader opens the file while
+    /// `f` replaces it (see [`Self::open`]); `Ok(false)` if `id` is not indexed.
+    pub(crate) fn replace_file(
+        &self,
+        id: &str,
+        f: impl FnOnce(&mut SessionInfo) -> std::io::Result<()>,
+    ) -> std::io::Result<bool> {
+        let mut guard = self.entries.write().unwrap_or_else(|e| e.into_inner());
+        match guard.get_mut(id) {
+            Some(info) => f(info).map(|()| true),
+            None => Ok(false),
+        }
+    }
+
+    /// The session `id` and its file, opened together: the entry (its `bytes` above all)
+    /// describes the very file opened, even while a recovery puts a rewritten file in its place.
+    pub fn open(&self, id: &str) -> Option<(SessionInfo, std::io::Result<std::fs::File>)> {
+        self.read(|m| {
+            m.get(id)
+                .map(|info| (info.clone(), std::fs::File::open(&info.path)))
+        })
+    }
+
     fn read<R>(&self, f: impl FnOnce(&BTreeMap<String, SessionInfo>) -> R) -> R {
         // A poisoned lock only means a writer panicked mid-update of plain data; keep serving.
         let guard = self.entries.read().unwrap_or_else(|e| e.into_inner());
@@ -273,14 +299,15 @@ pub struct ScanReport {
     pub indexed: usize,
     /// Files left out, with why.
     pub skipped: Vec<(PathBuf, String)>,
-    /// Unfinished files rewritten into finished ones, with what was kept and lost.
-    pub recovered: Vec<(PathBuf, String)>,
+    /// Files cut off by a crash (no summary), indexed as they are, to be recovered: their
+    /// session ids and paths.
+    pub unfinished: Vec<(String, PathBuf)>,
 }
 
 /// Indexes every session file already in `dir` (a `.mcap` whose stem is a session id):
-/// finished ones from their summary; unfinished ones (the server was killed) are first
-/// recovered into finished files ([`recover_file`]), and if that fails, indexed by reading
-/// them through up to their last complete record.
+/// finished ones from their summary; unfinished ones (the server was killed) by reading them
+/// through up to their last complete record, marked `recovering` and listed in the report,
+/// for [`super::recovery`] to rewrite once recording has started.
 pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> {
     let mut report = ScanReport::default();
     for entry in std::fs::read_dir(dir)? {
@@ -297,37 +324,28 @@ pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> 
             report.skipped.push((path, "not a session id".into()));
             continue;
         };
-        let read = log::read_session_file(&path).map_err(|e| e.to_string());
-        let read = match read {
-            Ok(file) if !file.finished => match recover_file(&path) {
-                Ok((recovered, what)) => {
-                    report.recovered.push((path.clone(), what));
-                    Ok(recovered)
-                }
-                Err(why) => {
-                    report.recovered.push((
-                        path.clone(),
-                        format!("not recovered ({why}); served as it is"),
-                    ));
-                    Ok(file)
-                }
-            },
-            other => other,
-        };
-        let indexed = read.and_then(|file| {
-            // A file cut off by a crash is served up to its last complete record, so that
-            // readers end cleanly instead of on the placeholder length of a chunk.
-            let bytes = if file.finished {
-                std::fs::metadata(&path).map_err(|e| e.to_string())?.len()
-            } else {
-                std::fs::File::open(&path)
-                    .and_then(|mut f| log::complete_prefix(&mut f))
-                    .map_err(|e| e.to_string())?
-            };
-            from_file(id, path.clone(), bytes, &file)
-        });
+        let indexed = log::read_session_file(&path)
+            .map_err(|e| e.to_string())
+            .and_then(|file| {
+                // A file cut off by a crash is served up to its last complete record, so that
+                // readers end cleanly instead of on the placeholder length of a chunk.
+                let bytes = if file.finished {
+                    std::fs::metadata(&path).map_err(|e| e.to_string())?.len()
+                } else {
+                    std::fs::File::open(&path)
+                        .and_then(|mut f| log::complete_prefix(&mut f))
+                        .map_err(|e| e.to_string())?
+                };
+                from_file(id.clone(), path.clone(), bytes, &file).map(|info| SessionInfo {
+                    recovering: !file.finished,
+                    ..info
+                })
+            });
         match indexed {
             Ok(info) => {
+                if info.recovering {
+                    report.unfinished.push((id, path));
+                }
                 sessions.insert(info);
                 report.indexed += 1;
             }
@@ -337,72 +355,10 @@ pub fn scan_dir(dir: &Path, sessions: &Sessions) -> std::io::Result<ScanReport> 
     Ok(report)
 }
 
-/// Rewrites the unfinished session file at `path` into a finished one (summary, indexes, an
-/// `msmr.recovered` record saying when, from how many bytes, and how many were lost), keeping
-/// every complete record. The original is replaced only once the recovered file has been read
-/// back whole; until then it stays as it was. The new file's description and a line on what
-/// was kept.
-pub fn recover_file(path: &Path) -> Result<(log::SessionFileInfo, String), String> {
-    use std::io::{Read, Seek};
-    let fail = |what: &str, e: &dyn std::fmt::Display| format!("{what}: {e}");
-    let mut original = std::fs::File::open(path).map_err(|e| fail("open", &e))?;
-    let len = original.metadata().map_err(|e| fail("size", &e))?.len();
-    let prefix = log::complete_prefix(&mut original).map_err(|e| fail("scan", &e))?;
-    original
-        .seek(std::io::SeekFrom::Start(0))
-        .map_err(|e| fail("seek", &e))?;
-    let recovering = path.with_extension("mcap.recovering");
-    let extra = BTreeMap::from([
-        ("from_bytes".to_owned(), len.to_string()),
-        ("lost_bytes".to_owned(), (len - prefix).to_string()),
-        (
-            "recovered_ns".to_owned(),
-            crate::command::now_ns().to_string(),
-        ),
-    ]);
-    let written = std::fs::File::create(&recovering)
-        .map_err(|e| fail("create", &e))
-        .and_then(|out| {
-            log::recover(
-                &mut original.take(prefix),
-                std::io::BufWriter::new(out),
-                &extra,
-            )
-            .map_err(|e| fail("rewrite", &e))
-        });
-    let checked = written.and_then(|recovery| {
-        let info = log::read_session_file(&recovering).map_err(|e| fail("read back", &e))?;
-        if info.finished && info.messages == recovery.messages {
-            Ok((info, recovery))
-        } else {
-            Err(format!(
-                "read back {} of {} messages",
-                info.messages, recovery.messages
-            ))
-        }
-    });
-    match checked {
-        Ok((info, recovery)) => {
-            durable_replace(&recovering, path).map_err(|e| fail("replace", &e))?;
-            Ok((
-                info,
-                format!(
-                    "recovered {} messages, up to {} of {len} bytes",
-                    recovery.messages, prefix
-                ),
-            ))
-        }
-        Err(why) => {
-            let _ = std::fs::remove_file(&recovering);
-            Err(why)
-        }
-    }
-}
-
 /// The index entry of a file that is no longer being recorded. The recorder's metadata gives
 /// the times; a file without it (written by something else, or cut off before the end record)
 /// falls back to its messages' log times.
-fn from_file(
+pub(super) fn from_file(
     id: String,
     path: PathBuf,
     bytes: u64,
@@ -438,21 +394,9 @@ fn from_file(
             .and_then(|p| p.parse().ok())
             .unwrap_or(1),
         previous: text(log::METADATA_PREVIOUS).filter(|p| is_session_id(p)),
+        recovering: false,
         path,
     })
-}
-
-/// Puts the file `from` in the place of `to` so that a power cut leaves one or the other whole:
-/// `from`'s data on disk first, then the rename, then the directory entry. (Without the first
-/// sync, some filesystems may keep the new name with no data: an empty session.)
-fn durable_replace(from: &Path, to: &Path) -> std::io::Result<()> {
-    std::fs::File::open(from)?.sync_all()?;
-    std::fs::rename(from, to)?;
-    let dir = match to.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => dir,
-        _ => Path::new("."),
-    };
-    std::fs::File::open(dir)?.sync_all()
 }
 
 #[cfg(test)]
@@ -527,6 +471,7 @@ mod tests {
             mission: None,
             part: 1,
             previous: None,
+            recovering: false,
             path: PathBuf::from(format!("{id}.mcap")),
         };
         sessions.insert(entry("b", 1));

@@ -576,6 +576,7 @@ impl Writer {
             mission: lineage.mission.clone(),
             part: lineage.part,
             previous: lineage.previous.clone(),
+            recovering: false,
             path: path.to_path_buf(),
         });
         Ok(OpenSession {
