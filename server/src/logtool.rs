@@ -92,12 +92,12 @@ pub enum LogToolError {
 pub fn run(command: &LogCommand, stdout: &mut dyn Write) -> Result<(), LogToolError> {
     match command {
         LogCommand::Info { file } => {
-            let digest = Digest::read(file)?;
+            let digest = Digest::read(file, Paths::Skipped)?;
             let text = digest.info_text(file);
             stdout.write_all(text.as_bytes()).map_err(io_at("stdout"))
         }
         LogCommand::Summary { file } => {
-            let summary = Digest::read(file)?.summary();
+            let summary = Digest::read(file, Paths::Skipped)?.summary();
             write_json(stdout, &summary).map_err(io_at("stdout"))
         }
         LogCommand::Export {
@@ -115,7 +115,7 @@ pub fn run(command: &LogCommand, stdout: &mut dyn Write) -> Result<(), LogToolEr
         },
         LogCommand::Report { file, out } => {
             std::fs::create_dir_all(out).map_err(io_at(out))?;
-            let digest = Digest::read(file)?;
+            let digest = Digest::read(file, Paths::Kept)?;
             let summary_path = out.join("summary.json");
             let mut summary = BufWriter::new(create(&summary_path)?);
             write_json(&mut summary, &digest.summary()).map_err(io_at(&summary_path))?;
@@ -163,7 +163,17 @@ fn visit(file: &Path, visit: impl FnMut(FileRecord<'_>)) -> Result<ReadEnd, LogT
 
 /// The summary of a session file (what `msmr-server log summary` prints), in one pass.
 pub fn summarize(file: &Path) -> Result<Summary, LogToolError> {
-    Digest::read(file).map(|d| d.summary())
+    Digest::read(file, Paths::Skipped).map(|d| d.summary())
+}
+
+/// Whether a [`Digest`] keeps the modules' paths, which only `path.svg` draws: a summary needs
+/// no more than where the front started, and the paths of a day's session are megabytes (a
+/// point every [`SVG_STEP_M`]: 0.1 m/s for 8 hours is 576,000 points a module).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+enum Paths {
+    Kept,
+    #[default]
+    Skipped,
 }
 
 /// Least distance between two points drawn in `path.svg`, m.
@@ -191,7 +201,10 @@ struct Digest {
     joint_samples: u64,
     commands: BTreeMap<String, u64>,
     events: BTreeMap<String, u64>,
-    /// The front and last module's centres, thinned to [`SVG_STEP_M`].
+    paths: Paths,
+    /// Where the front module's centre was first.
+    front_start: Option<(f64, f64)>,
+    /// The front and last module's centres, thinned to [`SVG_STEP_M`], if [`Paths::Kept`].
     front_path: Vec<(f64, f64)>,
     rear_path: Vec<(f64, f64)>,
     /// Times the robot entered each mode (e-stops, faults, watchdog stops), from its states.
@@ -267,11 +280,12 @@ pub struct Summary {
 }
 
 impl Digest {
-    fn read(file: &Path) -> Result<Self, LogToolError> {
+    fn read(file: &Path, paths: Paths) -> Result<Self, LogToolError> {
         let mut digest = Digest {
             finished: log::read_session_file(file)
                 .map(|info| info.finished)
                 .unwrap_or(false),
+            paths,
             ..Digest::default()
         };
         let end = visit(file, |record| digest.add(record))?;
@@ -361,8 +375,11 @@ impl Digest {
         }
         self.xtrack.add(&state);
         if let (Some(front), Some(rear)) = (state.modules.first(), state.modules.last()) {
-            push_if_moved(&mut self.front_path, front.x, front.y);
-            push_if_moved(&mut self.rear_path, rear.x, rear.y);
+            self.front_start.get_or_insert((front.x, front.y));
+            if self.paths == Paths::Kept {
+                push_if_moved(&mut self.front_path, front.x, front.y);
+                push_if_moved(&mut self.rear_path, rear.x, rear.y);
+            }
         }
         self.last = Some(state);
     }
@@ -377,8 +394,8 @@ impl Digest {
             (Some(first), Some(last)) => last.stamp_ns.saturating_sub(*first) as f64 * 1e-9,
             _ => 0.0,
         };
-        let displacement = match (self.front_path.first(), &self.last) {
-            (Some(&(x0, y0)), Some(last)) => last
+        let displacement = match (self.front_start, &self.last) {
+            (Some((x0, y0)), Some(last)) => last
                 .modules
                 .first()
                 .map_or(0.0, |m| (m.x - x0).hypot(m.y - y0)),
@@ -703,6 +720,18 @@ mod tests {
             serde_json::json!({"api": 1, "teleop": 1})
         );
         assert_eq!(summary["events"], serde_json::json!({"lease": 1}));
+    }
+
+    #[test]
+    fn only_the_report_keeps_the_paths() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = session(dir.path(), true);
+        let summary = Digest::read(&file, Paths::Skipped).expect("read");
+        let report = Digest::read(&file, Paths::Kept).expect("read");
+        assert!(summary.front_path.is_empty() && summary.rear_path.is_empty());
+        // 50 steps of 2 cm, a point every 5 mm or more: all 51.
+        assert_eq!((report.front_path.len(), report.rear_path.len()), (51, 51));
+        assert_eq!(summary.front_start, report.front_path.first().copied());
     }
 
     #[test]
