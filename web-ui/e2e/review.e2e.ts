@@ -7,7 +7,8 @@
 import { afterAll, beforeAll, describe, expect, it } from 'vitest';
 import type { Browser, BrowserContext, Page, Route } from 'playwright-core';
 import { api, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
-import { syntheticSession } from './synthetic';
+import { syntheticSession, type Synthetic } from './synthetic';
+import { formatClock } from '../src/review/sessions';
 import type { SessionEvent, SessionInfo, Track } from '../src/types';
 
 const ROBOT = 'sim-1';
@@ -167,6 +168,19 @@ describe('review page, real server', () => {
     await page.screenshot({ path: screenshotPath('2x-03-session-end') });
   });
 
+  it('the time slider reads out the clock, kept up to date', async () => {
+    const end = await review<number>('v.end()');
+    const spoken = () => page.locator('#time-slider').getAttribute('aria-valuetext');
+    await setSlider(page, 0);
+    expect(await spoken()).toBe(`0:00.0 of ${formatClock(end)}`);
+    await setSlider(page, 3.25);
+    expect(await spoken()).toBe(`${formatClock(3.25)} of ${formatClock(end)}`);
+    await page.locator('#play').click();
+    await expect.poll(spoken, { timeout: 5000 }).not.toBe(`${formatClock(3.25)} of ${formatClock(end)}`);
+    await page.locator('#play').click();
+    expect(await spoken()).toBe(`${formatClock(await review<number>('v.time()'))} of ${formatClock(end)}`);
+  });
+
   it('a click on an event seeks the slider to its time', async () => {
     const events = await review<SessionEvent[]>('v.events()');
     const origin = await review<number>('v.origin()');
@@ -261,6 +275,21 @@ describe('review page, real server', () => {
     expect(await page.locator('#foxglove-hint').textContent()).toContain(`/robot/${ROBOT}/tf`);
   });
 
+  it('a download that works clears the banner of one refused before', async () => {
+    const banner = page.locator('[data-banner="download"]');
+    const link = '**/api/sessions/*/link';
+    await page.route(link, (r) => r.fulfill({ status: 503, contentType: 'application/json', body: JSON.stringify({ error: 'recorder unavailable' }) }), { times: 1 });
+    try {
+      await page.locator('#download').click();
+      await banner.waitFor({ timeout: 5000 });
+      expect(await banner.textContent()).toMatch(/Download refused: .*recorder unavailable/);
+    } finally {
+      await page.unroute(link);
+    }
+    await Promise.all([page.waitForEvent('download', { timeout: 10_000 }), page.locator('#download').click()]);
+    await expect.poll(() => banner.count()).toBe(0);
+  });
+
   it('the Foxglove layout downloads as a file: JSON for this robot; the hint says how to use it', async () => {
     const hint = (await page.locator('#foxglove-hint').textContent()) ?? '';
     expect(hint).toMatch(/Open the downloaded \.mcap in Foxglove/);
@@ -313,6 +342,81 @@ describe('review page, a summary the server cannot give', () => {
   });
 });
 
+describe("review page, the list's refresh", () => {
+  it('keeps the focus and the rows where they were', async () => {
+    const fresh = await newPage();
+    try {
+      const p = fresh.page;
+      const link = p.locator(`tr[data-session="${session.id}"] a`);
+      await link.waitFor({ timeout: 10_000 });
+      await link.focus();
+      await p.evaluate(() => {
+        const a = document.activeElement as HTMLElement & { kept?: boolean };
+        a.kept = true;
+        (a.closest('tr') as HTMLElement & { kept?: boolean }).kept = true;
+      });
+      // Two more reads of the list (every 5 s): the first one's rows and summaries are in by
+      // the time the second is asked.
+      let polls = 0;
+      p.on('request', (r) => {
+        if (new URL(r.url()).pathname === '/api/sessions') polls++;
+      });
+      await waitFor('two reads of the list', () => polls >= 2, 15_000);
+      const kept = await p.evaluate((id) => {
+        const a = document.activeElement as (HTMLElement & { kept?: boolean }) | null;
+        const tr = document.querySelector(`tr[data-session="${id}"]`) as (HTMLElement & { kept?: boolean }) | null;
+        return { focus: a?.tagName, link: !!a?.kept, row: !!tr?.kept };
+      }, session.id);
+      expect(kept).toEqual({ focus: 'A', link: true, row: true });
+    } finally {
+      await fresh.context.close();
+    }
+  });
+});
+
+describe('review page, a session still recording', () => {
+  it('a refresh reads only what was written since: the tail of the track, the events when there are more', async () => {
+    const fresh = await newPage(TOKENS.viewer, `/sessions/${session.id}`);
+    try {
+      const p = fresh.page;
+      const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
+      const asked: string[] = [];
+      p.on('request', (r) => {
+        const u = new URL(r.url());
+        if (u.pathname.startsWith('/api/sessions')) asked.push(u.pathname + u.search);
+      });
+      await waitFor('the track loaded', () => rv<boolean>('!!v && !!v.overview() && v.overview().t_ns.length > 10'), 15_000);
+      expect(await rv<boolean>('v.recording()')).toBe(true);
+      const initial = asked.length;
+      const since = () => asked.slice(initial);
+      const lastRow = () => rv<number>('v.overview().t_ns.at(-1)');
+      const last0 = await lastRow();
+      const end0 = await rv<number>('v.end()');
+      const lists = () => since().filter((a) => a === '/api/sessions').length;
+      await waitFor('two refreshes', async () => lists() >= 2 && (await lastRow()) > last0, 20_000);
+      const tracks = since().filter((a) => a.includes('/track'));
+      console.log(`two refreshes of a recording session asked: ${since().join(', ')}`);
+      // The states after the last row, never the whole session again.
+      expect(tracks.length).toBeGreaterThanOrEqual(1);
+      for (const t of tracks) expect(t).toMatch(/\/track\?from_ns=\d+&max_points=\d+$/);
+      // The events only when the figures count more (another test's lease running out may add
+      // one): never at every refresh, as before.
+      expect(since().filter((a) => a.endsWith('/events')).length).toBeLessThan(lists());
+      expect(await rv<number>('v.end()')).toBeGreaterThan(end0);
+      const t = await rv<number[]>('v.overview().t_ns');
+      for (let i = 1; i < t.length; i++) expect(t[i]).toBeGreaterThan(t[i - 1]);
+      // A mark is an event: the events are read again.
+      const note = 'refresh e2e';
+      const eventReads = since().filter((a) => a.endsWith('/events')).length;
+      expect((await op().call('POST', `/api/robots/${ROBOT}/mark`, { note })).status).toBe(200);
+      await waitFor('the mark listed', () => rv<boolean>(`v.events().some((e) => e.kind === 'mark' && (e.detail ?? '').includes(${JSON.stringify(note)}))`), 20_000);
+      expect(since().filter((a) => a.endsWith('/events')).length).toBeGreaterThan(eventReads);
+    } finally {
+      await fresh.context.close();
+    }
+  });
+});
+
 describe('review page, switching sessions', () => {
   it('the plots of a session left are destroyed (uPlot keeps each one in its cursor-sync group)', async () => {
     const synced = () => page.evaluate('window.msmrReview.syncedPlots()') as Promise<number>;
@@ -336,11 +440,17 @@ describe('review page, switching sessions', () => {
 });
 
 describe('review page, an hour-long session', () => {
-  it('draws from the decimated overview and fetches a zoomed window at full resolution', async () => {
-    const syn = syntheticSession(3600, 50);
+  let syn: Synthetic;
+  beforeAll(() => {
+    syn = syntheticSession(3600, 50);
+  });
+
+  /** A page on the synthetic session, its answers served by the test; `asked` logs the paths
+   * and queries asked, `bytes` the JSON served. */
+  async function openHourLong() {
     const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
     const asked: string[] = [];
-    let bytes = 0;
+    const served = { bytes: 0 };
     const serve = async (route: Route) => {
       const u = new URL(route.request().url());
       const p = u.pathname;
@@ -352,20 +462,25 @@ describe('review page, an hour-long session', () => {
       else if (p.endsWith('/track')) body = syn.track(q('from_ns'), q('to_ns'), q('max_points'));
       else return route.continue();
       const text = JSON.stringify(body);
-      bytes += text.length;
+      served.bytes += text.length;
       await route.fulfill({ status: 200, contentType: 'application/json', body: text });
     };
     await c.route(`**/api/sessions/${syn.id}/**`, serve);
     const p = await c.newPage();
     p.on('pageerror', (e) => console.error('page error:', e.message));
+    await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
+    const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
+    await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), 20_000);
+    return { c, p, rv, asked, served };
+  }
+
+  it('draws from the decimated overview and fetches a zoomed window at full resolution', async () => {
+    const t0 = Date.now();
+    const { c, p, rv, asked, served } = await openHourLong();
     try {
-      const t0 = Date.now();
-      await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
-      const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
-      await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), 20_000);
       const shownMs = Date.now() - t0;
       const rows = await rv<number>('v.overview().t_ns.length');
-      console.log(`hour-long session (${syn.rows} states): shown in ${shownMs} ms from navigation; overview ${rows} rows, ${(bytes / 1e6).toFixed(2)} MB of JSON`);
+      console.log(`hour-long session (${syn.rows} states): shown in ${shownMs} ms from opening the page; overview ${rows} rows, ${(served.bytes / 1e6).toFixed(2)} MB of JSON`);
       expect(rows).toBeLessThanOrEqual(2000);
       const trackAsks = asked.filter((a) => a.includes('/track'));
       expect(trackAsks).toHaveLength(1);
@@ -395,7 +510,7 @@ describe('review page, an hour-long session', () => {
       await rv('v.seek(1200)');
       await p.locator('#play').click();
       await waitFor('full resolution ahead at 1x', () =>
-        rv<boolean>('!!v.detail() && !v.detail().decimated && v.detail().from_ns <= v.origin() + 1200e9 && v.detail().to_ns >= v.origin() + 1230e9'), 10_000);
+        rv<boolean>('!!v.cursorDetail() && !v.cursorDetail().decimated && v.cursorDetail().from_ns <= v.origin() + 1200e9 && v.cursorDetail().to_ns >= v.origin() + 1230e9'), 10_000);
       expect(await p.locator('#resolution').textContent()).toMatch(/full resolution/);
       await p.locator('#play').click();
       // Zoom into one minute: fetched at full resolution, spliced into the overview.
@@ -404,10 +519,10 @@ describe('review page, an hour-long session', () => {
       await rv('v.zoom({ min: 600, max: 660 })');
       // (A window fetched while playing is there already: wait for this one.)
       await waitFor('the window at full resolution', () =>
-        rv<boolean>('!!v.detail() && !v.busy() && v.detail().from_ns <= v.origin() + 600e9 + 1e6 && v.detail().to_ns >= v.origin() + 660e9 - 1e6'), 20_000);
+        rv<boolean>('!!v.zoomDetail() && !v.busy() && v.zoomDetail().from_ns <= v.origin() + 600e9 + 1e6 && v.zoomDetail().to_ns >= v.origin() + 660e9 - 1e6'), 20_000);
       const zoomMs = Date.now() - z0;
       const q = asked.slice(before).find((a) => a.includes('/track'))!;
-      const d = await rv<{ n: number; decimated: boolean; merged: number }>('({ n: v.detail().t_ns.length, decimated: v.detail().decimated, merged: v.merged().t_ns.length })');
+      const d = await rv<{ n: number; decimated: boolean; merged: number }>('({ n: v.zoomDetail().t_ns.length, decimated: v.zoomDetail().decimated, merged: v.merged().t_ns.length })');
       console.log(`zoom to 600-660 s: ${q}; ${d.n} rows, decimated ${d.decimated}, merged ${d.merged} rows, ${zoomMs} ms`);
       expect(q).toMatch(/from_ns=\d+&to_ns=\d+&max_points=20000/);
       expect(d.decimated).toBe(false);
@@ -424,7 +539,7 @@ describe('review page, an hour-long session', () => {
       const settle = (what: string, from: number) =>
         waitFor(what, () => rv<boolean>(`!v.busy() && Math.abs(v.time() - ${from}) > 1e-6`), 10_000);
       for (const [edge, key, sign] of [['at(-1)', 'ArrowRight', 1], ['at(0)', 'ArrowLeft', -1]] as const) {
-        await rv(`v.seek((v.detail().t_ns.${edge} - v.origin()) / 1e9)`);
+        await rv(`v.seek((v.zoomDetail().t_ns.${edge} - v.origin()) / 1e9)`);
         const t0 = await rv<number>('v.time()');
         await p.keyboard.press(key);
         await settle(`the step ${key} from the window's edge`, t0);
@@ -443,6 +558,44 @@ describe('review page, an hour-long session', () => {
       const two = (await rv<number>('v.time()')) - t1;
       expect(two).toBeGreaterThan(0.035);
       expect(two).toBeLessThan(0.045);
+    } finally {
+      await c.close();
+    }
+  });
+
+  it('a zoomed window stays at full resolution through a step and playback elsewhere', async () => {
+    const { c, p, rv } = await openHourLong();
+    /** Rows of the merged view between two session times, s. */
+    const rowsIn = (a: number, b: number) =>
+      rv<number>(`v.merged().t_ns.filter((t) => t >= v.origin() + ${a}e9 && t <= v.origin() + ${b}e9).length`);
+    // 60 s at 50 Hz: 3001 states when at full resolution, about 33 rows of the overview.
+    const zoomFull = async () => (await rowsIn(600, 660)) > 2900;
+    const label = () => p.locator('#zoom-window').textContent({ timeout: 2000 });
+    try {
+      await rv('v.zoom({ min: 600, max: 660 })');
+      await waitFor('the zoom at full resolution', async () => !(await rv<boolean>('v.busy()')) && (await zoomFull()), 20_000);
+      // A step far outside the window fetches its own window around the cursor.
+      await rv('v.seek((v.overview().t_ns[Math.round(v.overview().t_ns.length * 2500 / 3600)] - v.origin()) / 1e9)');
+      const t1 = await rv<number>('v.time()');
+      await p.keyboard.press('ArrowRight');
+      await waitFor('the step', async () => !(await rv<boolean>('v.busy()')) && Math.abs((await rv<number>('v.time()')) - t1) > 1e-6, 10_000);
+      expect(await rowsIn(2495, 2505)).toBeGreaterThan(400);
+      console.log(`after a step at ${t1.toFixed(1)} s: ${await rowsIn(600, 660)} rows in the zoom's 600-660 s`);
+      expect(await rowsIn(600, 660)).toBeGreaterThan(2900);
+      expect(await label()).toBe('window 10:00.0–11:00.0 · full resolution');
+      // Playback from 20 min fetches the stretch ahead of the playhead: the zoom's stays too.
+      const ahead = await rv<number>('v.aheadFetches()');
+      await rv('v.seek(1200)');
+      await p.locator('#play').click();
+      await waitFor('a window fetched ahead', async () => (await rv<number>('v.aheadFetches()')) > ahead && !(await rv<boolean>('v.busy()')), 10_000);
+      await p.locator('#play').click();
+      expect(await rowsIn(1200, 1230)).toBeGreaterThan(1400);
+      expect(await rowsIn(600, 660)).toBeGreaterThan(2900);
+      expect(await label()).toBe('window 10:00.0–11:00.0 · full resolution');
+      // A window too long for one answer at full resolution says so.
+      await rv('v.zoom({ min: 0, max: 1800 })');
+      await waitFor('the long window', async () => /min\/max per bucket/.test((await label()) ?? ''), 10_000);
+      await p.screenshot({ path: screenshotPath('2x-08-hour-zoom-kept') });
     } finally {
       await c.close();
     }

@@ -152,6 +152,9 @@ export interface SessionInfo {
   part?: number;
   /** The session this file continues (the previous part), null for the first. */
   previous?: string | null;
+  /** True while a file cut off by a crash is rewritten into a finished one after the server's
+   * start-up; absent on servers that recover before listing. */
+  recovering?: boolean;
 }
 
 export interface JointSummary {

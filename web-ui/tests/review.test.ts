@@ -1,6 +1,7 @@
 import { describe, expect, it } from 'vitest';
 import {
   angleDiff,
+  appendTrack,
   bucketOf,
   buckets,
   detailMaxPoints,
@@ -15,6 +16,7 @@ import {
   rowCount,
   runs,
   stepIndex,
+  tailQuery,
   wheelRight,
 } from '../src/review/columns';
 import { PlaybackClock } from '../src/review/clock';
@@ -154,13 +156,76 @@ describe('merging a detail window into the overview', () => {
   it('says where the view is at full resolution and when a fetch is needed', () => {
     const ov = track(100, 1_000_000_000, true);
     const det = track(10, 1_500_000_000, false);
-    expect(fullResolutionAt(ov, det, 1_600_000_000)).toBe(true);
-    expect(fullResolutionAt(ov, det, 1_900_000_000)).toBe(false);
-    expect(fullResolutionAt(track(3), undefined, 0)).toBe(true);
-    expect(needsDetail(track(3), undefined, 0, 1e9)).toBe(false);
-    expect(needsDetail(ov, det, 1_550_000_000, 1_600_000_000)).toBe(false);
-    expect(needsDetail(ov, det, 1_400_000_000, 1_600_000_000)).toBe(true);
-    expect(needsDetail(ov, undefined, 0, 1)).toBe(true);
+    expect(fullResolutionAt(ov, [det], 1_600_000_000)).toBe(true);
+    expect(fullResolutionAt(ov, [det], 1_900_000_000)).toBe(false);
+    expect(fullResolutionAt(track(3), [], 0)).toBe(true);
+    expect(needsDetail(track(3), [], 0, 1e9)).toBe(false);
+    expect(needsDetail(ov, [det], 1_550_000_000, 1_600_000_000)).toBe(false);
+    expect(needsDetail(ov, [det], 1_400_000_000, 1_600_000_000)).toBe(true);
+    expect(needsDetail(ov, [], 0, 1)).toBe(true);
+  });
+  it("splices two windows, the zoom's and the cursor's, and neither replaces the other", () => {
+    const ov = track(100, 1_000_000_000, true, 1); // 0..1.98 s
+    const zoom = track(10, 1_200_000_000, false, 2); // 0.2..0.38 s
+    const cursor = track(10, 1_600_000_000, false, 3); // 0.6..0.78 s
+    const m = mergeTrack(ov, zoom, cursor);
+    const tag = (tNs: number) => m.y[0][m.t_ns.indexOf(tNs)];
+    expect(m.y[0].filter((y) => y === 2)).toHaveLength(10);
+    expect(m.y[0].filter((y) => y === 3)).toHaveLength(10);
+    expect(tag(1_300_000_000)).toBe(2);
+    expect(tag(1_700_000_000)).toBe(3);
+    expect(tag(1_900_000_000)).toBe(1);
+    for (let i = 1; i < m.t_ns.length; i++) expect(m.t_ns[i]).toBeGreaterThan(m.t_ns[i - 1]);
+    // Where they overlap, the later one's rows.
+    const late = track(10, 1_300_000_000, false, 3); // 0.3..0.48 s
+    const o = mergeTrack(ov, zoom, late);
+    expect(o.y[0][o.t_ns.indexOf(1_340_000_000)]).toBe(3);
+    expect(o.y[0][o.t_ns.indexOf(1_260_000_000)]).toBe(2);
+    // Either window is full resolution, and either is cover for a fetch or for playback.
+    expect(fullResolutionAt(ov, [zoom, cursor], 1_300_000_000)).toBe(true);
+    expect(fullResolutionAt(ov, [zoom, cursor], 1_700_000_000)).toBe(true);
+    expect(fullResolutionAt(ov, [zoom, cursor], 1_500_000_000)).toBe(false);
+    expect(needsDetail(ov, [zoom, cursor], 1_250_000_000, 1_300_000_000)).toBe(false);
+    expect(needsDetail(ov, [zoom, cursor], 1_650_000_000, 1_700_000_000)).toBe(false);
+    expect(needsDetail(ov, [zoom, cursor], 1_300_000_000, 1_700_000_000)).toBe(true);
+  });
+});
+
+describe('a session still recording: the tail after the overview', () => {
+  it('asks from just after the last row: every state while the overview has every state', () => {
+    const ov = track(100); // rows every 20 ms from 1 s
+    expect(tailQuery(ov, 5e9)).toEqual({ from_ns: ov.t_ns[99] + 1000, max_points: 20_000 });
+  });
+  it("in buckets as wide as the overview's once it is decimated", () => {
+    // 2000 rows over 1000 s: 1000 buckets of 1 s.
+    const ov = { ...track(2000), decimated: true };
+    ov.t_ns = ov.t_ns.map((_, i) => 1e9 + i * 0.5e9);
+    expect(tailQuery(ov, 5e9)!.max_points).toBe(2 * Math.ceil(5e9 / (1999 * 0.5e9 / 1000)));
+    expect(tailQuery(ov, 0)!.max_points).toBe(2);
+    expect(tailQuery(ov, 1e15)!.max_points).toBe(20_000);
+  });
+  it('asks for the whole session again once the overview outgrew twice its budget, or has no rows', () => {
+    expect(tailQuery(track(4001), 5e9)).toBeUndefined();
+    expect(tailQuery(track(4000), 5e9)).toBeDefined();
+    expect(tailQuery(track(0), 5e9)).toBeUndefined();
+  });
+  it("appends the rows after the last one, every column, with the tail's end", () => {
+    const ov = track(100, 1_000_000_000, false, 1); // to 2.98 s
+    const tail = track(20, ov.t_ns[98], false, 2); // from the last row but one: two seen already
+    tail.end_ns = 9e9;
+    tail.to_ns = 8e9;
+    const m = appendTrack(ov, tail);
+    expect(rowCount(m)).toBe(118);
+    expect(m.x[0]).toHaveLength(118);
+    expect(m.source).toHaveLength(118);
+    expect(m.y[0].slice(99)).toEqual([1, ...Array(18).fill(2)]);
+    for (let i = 1; i < m.t_ns.length; i++) expect(m.t_ns[i]).toBeGreaterThan(m.t_ns[i - 1]);
+    expect(m.end_ns).toBe(9e9);
+    expect(m.to_ns).toBe(8e9);
+    expect(m.decimated).toBe(false);
+    expect(appendTrack(ov, { ...tail, decimated: true }).decimated).toBe(true);
+    // Nothing new: the same rows.
+    expect(rowCount(appendTrack(ov, track(0)))).toBe(100);
   });
 });
 
@@ -201,29 +266,29 @@ describe('full resolution ahead of the playhead', () => {
   const end = 1e9 + 600e9;
   const win = (fromS: number, toS: number, decimated = false) => ({ ...track(2), decimated, from_ns: 1e9 + fromS * 1e9, to_ns: 1e9 + toS * 1e9 });
   it('asks a minute of wall-clock play from just behind the playhead', () => {
-    const w = playbackWindow(ov, undefined, 1e9 + 100e9, 1, 50, end)!;
+    const w = playbackWindow(ov, [], 1e9 + 100e9, 1, 50, end)!;
     expect(w.from_ns).toBe(1e9 + 99e9);
     expect(w.to_ns).toBe(1e9 + 159e9);
   });
   it('at speed, as much as one full-resolution answer holds, never past the end', () => {
-    const w = playbackWindow(ov, undefined, 1e9 + 100e9, 16, 50, end)!;
+    const w = playbackWindow(ov, [], 1e9 + 100e9, 16, 50, end)!;
     const states = ((w.to_ns - w.from_ns) / 1e9) * 50;
     expect(states).toBeGreaterThan(15_000);
     expect(detailMaxPoints(w.from_ns, w.to_ns, 50, 800).full).toBe(true);
-    const last = playbackWindow(ov, undefined, 1e9 + 590e9, 16, 50, end)!;
+    const last = playbackWindow(ov, [], 1e9 + 590e9, 16, 50, end)!;
     expect(last.to_ns).toBe(end);
   });
   it('asks nothing while the detail covers what is played next, nor for a full overview', () => {
-    expect(playbackWindow(ov, win(99, 159), 1e9 + 120e9, 1, 50, end)).toBeUndefined();
+    expect(playbackWindow(ov, [win(99, 159)], 1e9 + 120e9, 1, 50, end)).toBeUndefined();
     // Less than 10 s of play left in it: the next window.
-    expect(playbackWindow(ov, win(99, 159), 1e9 + 150e9, 1, 50, end)?.from_ns).toBe(1e9 + 149e9);
+    expect(playbackWindow(ov, [win(99, 159)], 1e9 + 150e9, 1, 50, end)?.from_ns).toBe(1e9 + 149e9);
     // A decimated detail is no cover; nor is one behind the playhead.
-    expect(playbackWindow(ov, win(99, 159, true), 1e9 + 120e9, 1, 50, end)).toBeDefined();
-    expect(playbackWindow(ov, win(0, 60), 1e9 + 120e9, 1, 50, end)).toBeDefined();
+    expect(playbackWindow(ov, [win(99, 159, true)], 1e9 + 120e9, 1, 50, end)).toBeDefined();
+    expect(playbackWindow(ov, [win(0, 60)], 1e9 + 120e9, 1, 50, end)).toBeDefined();
     // The end of the session covered: nothing more to ask.
-    expect(playbackWindow(ov, win(590, 600), 1e9 + 595e9, 4, 50, end)).toBeUndefined();
-    expect(playbackWindow(ov, undefined, end, 1, 50, end)).toBeUndefined();
-    expect(playbackWindow({ ...ov, decimated: false }, undefined, 1e9 + 100e9, 1, 50, end)).toBeUndefined();
+    expect(playbackWindow(ov, [win(590, 600)], 1e9 + 595e9, 4, 50, end)).toBeUndefined();
+    expect(playbackWindow(ov, [], end, 1, 50, end)).toBeUndefined();
+    expect(playbackWindow({ ...ov, decimated: false }, [], 1e9 + 100e9, 1, 50, end)).toBeUndefined();
   });
 });
 
@@ -376,5 +441,17 @@ describe('replay model', () => {
     expect(s.cmd).toEqual({ v: 1, omega: 0 });
     expect(trackBox(t)).toEqual({ x0: 0, y0: 0, x1: 0.04, y1: 0 });
     expect(trackBox(track(0))).toBeUndefined();
+  });
+});
+
+import { stateLabel } from '../src/review/list';
+
+describe('the session list', () => {
+  const entry = (over: Partial<SessionInfo>): SessionInfo => ({ id: 'r1-x', robot: 'r1', start_ns: 1, end_ns: 2, bytes: 10, messages: 1, ...over });
+  it('says a file the server is rewriting after a crash is recovering, until it is done', () => {
+    expect(stateLabel(entry({ recovering: true }), false)).toBe('recovering');
+    expect(stateLabel(entry({ recovering: false }), false)).toBe('finished');
+    expect(stateLabel(entry({}), false)).toBe('finished');
+    expect(stateLabel(entry({ end_ns: null }), true)).toBe('recording');
   });
 });

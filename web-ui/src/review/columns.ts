@@ -1,8 +1,9 @@
 // The review page's pure column logic over a session track (GET /api/sessions/{id}/track): time
 // to row lookups, the pose at any time (interpolated between real samples), splicing a
 // full-resolution window into the decimated overview, runs of a string column (the command
-// source bands), the bucket arithmetic of the server's min/max decimation, and the window
-// fetched ahead of the playhead during playback. No DOM.
+// source bands), the bucket arithmetic of the server's min/max decimation, the window fetched
+// ahead of the playhead during playback, and what a session still recording wrote since it was
+// read (its tail, appended). No DOM.
 import type { Track } from '../types';
 
 /** Columns that carry one value per row (not per module or joint). */
@@ -140,28 +141,35 @@ function concatRows(parts: Track[], header: Track): Track {
   return out as unknown as Track;
 }
 
-/** The overview with a detail window spliced in: the overview's rows before detail.from_ns,
- * every detail row, the overview's rows after detail.to_ns. The result covers the overview's
- * span and is `decimated` if either part is. Without a detail, the overview itself. */
-export function mergeTrack(overview: Track, detail: Track | undefined): Track {
-  if (!detail || rowCount(detail) === 0) return overview;
-  const before = lowerBound(overview.t_ns, detail.from_ns);
-  const after = indexAtOrBefore(overview.t_ns, detail.to_ns) + 1;
-  const merged = concatRows(
-    [sliceRows(overview, 0, before), detail, sliceRows(overview, Math.max(after, before), rowCount(overview))],
-    overview,
-  );
-  merged.decimated = overview.decimated || detail.decimated;
-  merged.from_ns = overview.from_ns;
-  merged.to_ns = overview.to_ns;
+/** The overview with detail windows spliced in, each over what came before it (a later one
+ * wins where two overlap): the rows before detail.from_ns, every detail row, the rows after
+ * detail.to_ns. The result covers the overview's span and is `decimated` if any part is.
+ * Without a detail, the overview itself. */
+export function mergeTrack(overview: Track, ...details: (Track | undefined)[]): Track {
+  return details.reduce<Track>((base, detail) => spliceDetail(base, detail), overview);
+}
+
+function spliceDetail(base: Track, detail: Track | undefined): Track {
+  if (!detail || rowCount(detail) === 0) return base;
+  const before = lowerBound(base.t_ns, detail.from_ns);
+  const after = indexAtOrBefore(base.t_ns, detail.to_ns) + 1;
+  const merged = concatRows([sliceRows(base, 0, before), detail, sliceRows(base, Math.max(after, before), rowCount(base))], base);
+  merged.decimated = base.decimated || detail.decimated;
+  merged.from_ns = base.from_ns;
+  merged.to_ns = base.to_ns;
   return merged;
+}
+
+/** Whether a detail holds every state of [fromNs, toNs]. */
+function covers(detail: Track | undefined, fromNs: number, toNs: number): boolean {
+  return !!detail && !detail.decimated && detail.from_ns <= fromNs && detail.to_ns >= toNs;
 }
 
 /** Whether time tNs of the merged view falls at full resolution: the overview is not
  * decimated, or tNs is inside a detail window that is not. */
-export function fullResolutionAt(overview: Track, detail: Track | undefined, tNs: number): boolean {
+export function fullResolutionAt(overview: Track, details: readonly (Track | undefined)[], tNs: number): boolean {
   if (!overview.decimated) return true;
-  return !!detail && !detail.decimated && tNs >= detail.from_ns && tNs <= detail.to_ns;
+  return details.some((d) => covers(d, tNs, tNs));
 }
 
 export interface Run<T> {
@@ -222,10 +230,9 @@ export function detailMaxPoints(fromNs: number, toNs: number, rateHz: number, pl
 
 /** Whether a window needs a fetch: not when the overview is already at full resolution, nor
  * when a loaded full-resolution detail covers the window. */
-export function needsDetail(overview: Track, detail: Track | undefined, fromNs: number, toNs: number): boolean {
+export function needsDetail(overview: Track, details: readonly (Track | undefined)[], fromNs: number, toNs: number): boolean {
   if (!overview.decimated) return false;
-  if (detail && !detail.decimated && detail.from_ns <= fromNs && detail.to_ns >= toNs) return false;
-  return true;
+  return !details.some((d) => covers(d, fromNs, toNs));
 }
 
 // --- playback: full resolution ahead of the playhead -----------------------------------------
@@ -239,12 +246,12 @@ export const PLAYBACK_AHEAD_WALL_S = 10;
 const PLAYBACK_BEHIND_S = 1;
 
 /** The window to fetch at full resolution while playing at `speed` from time tNs, or
- * undefined when the loaded detail already covers what is played next (or the overview is
+ * undefined when a loaded detail already covers what is played next (or the overview is
  * every state). Sized in wall-clock play, within what one answer holds at full resolution
  * (`rateHz` the state rate, 0 when unknown). */
 export function playbackWindow(
   overview: Track,
-  detail: Track | undefined,
+  details: readonly (Track | undefined)[],
   tNs: number,
   speed: number,
   rateHz: number,
@@ -257,8 +264,44 @@ export function playbackWindow(
   const windowS = Math.min(fitS, PLAYBACK_WINDOW_WALL_S * speed);
   const aheadS = Math.min(windowS / 2, PLAYBACK_AHEAD_WALL_S * speed);
   const needTo = Math.min(endNs, tNs + aheadS * 1e9);
-  if (detail && !detail.decimated && detail.from_ns <= tNs && detail.to_ns >= needTo) return undefined;
+  if (details.some((d) => covers(d, tNs, needTo))) return undefined;
   const from = Math.max(overview.start_ns, Math.floor(tNs - PLAYBACK_BEHIND_S * 1e9));
   const to = Math.min(endNs, Math.ceil(from + windowS * 1e9));
   return to > from ? { from_ns: from, to_ns: to } : undefined;
+}
+
+// --- a session still recording: what was written since the overview was read ----------------
+
+/** The tail starts this long after the overview's last row: times are ns since the epoch, past
+ * what a double holds to the nanosecond, and states come at most every 0.5 ms. */
+const TAIL_GAP_NS = 1000;
+
+/** The query that reads what a recording session wrote after the overview: from just after its
+ * last row to the end (`spanNs` about how long that is), every state while the overview holds
+ * every state, else in buckets as wide as the overview's. Undefined when the overview has no
+ * rows or outgrew twice its budget: then it is read whole again, in buckets fit to its length. */
+export function tailQuery(overview: Track, spanNs: number): { from_ns: number; max_points: number } | undefined {
+  const n = rowCount(overview);
+  if (n < 2 || n > 2 * DEFAULT_MAX_POINTS) return undefined;
+  const first = overview.t_ns[0];
+  const last = overview.t_ns[n - 1];
+  const from_ns = last + TAIL_GAP_NS;
+  if (!overview.decimated) return { from_ns, max_points: MAX_POINTS_CEILING };
+  // Two rows a bucket.
+  const bucketNs = (last - first) / (n / 2);
+  const wanted = 2 * Math.max(1, Math.ceil(Math.max(0, spanNs) / bucketNs));
+  return { from_ns, max_points: Math.min(MAX_POINTS_CEILING, wanted) };
+}
+
+/** The overview with the rows of a later window (a tail) after its last row appended: the
+ * session's extent and the window's end are the tail's. */
+export function appendTrack(overview: Track, tail: Track): Track {
+  const n = rowCount(overview);
+  const last = n ? overview.t_ns[n - 1] : -Infinity;
+  const fresh = sliceRows(tail, indexAtOrBefore(tail.t_ns, last) + 1, rowCount(tail));
+  const out = concatRows([overview, fresh], overview);
+  out.decimated = overview.decimated || (rowCount(fresh) > 0 && tail.decimated);
+  out.end_ns = tail.end_ns ?? overview.end_ns;
+  out.to_ns = Math.max(overview.to_ns, tail.to_ns);
+  return out;
 }

@@ -3,7 +3,7 @@
 // summary (fetched for the sessions shown, a few at a time; the server caches them): robot,
 // mission and part, start, duration, distance driven, the rear module's cross-track error,
 // e-stops, faults, marks, size, recording or finished. The list is read again every 5 s, and
-// the summary of a session still recording with it.
+// the summary of a session still recording with it; the rows are updated in place.
 import type { Api } from '../api';
 import { ApiError } from '../api';
 import type { SessionInfo, SessionStats } from '../types';
@@ -25,9 +25,28 @@ function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: 
   return e;
 }
 
+/** The table's columns, and the cells that hold an element (a link, a pill) or a tooltip. */
+const COLUMNS = ['Robot', 'Mission', 'Start', 'Duration', 'Distance', 'Rear x-track max', 'mean', 'E-stops', 'Faults', 'Marks', 'Size', ''];
+const MISSION = 1;
+const START = 2;
+const STATE = 11;
+
+/** Rewriting equal text would still replace the text node; equal text is left alone. */
+function setText(node: Element, text: string): void {
+  if (node.textContent !== text) node.textContent = text;
+}
+
+function setTitle(node: HTMLElement, title: string | undefined): void {
+  if (title) node.title = title;
+  else node.removeAttribute('title');
+}
+
 export class SessionList {
   private list: SessionInfo[] = [];
   private readonly summaries = new Map<string, { s?: SessionStats; at: number; failed?: string }>();
+  /** The rows made, by session id: a refresh updates them in place, so that the focus (a link
+   * tabbed to) and the scroll stay where the operator left them. */
+  private readonly rows = new Map<string, HTMLTableRowElement>();
   private inFlight = new Set<string>();
   private summaryMissing = false;
   private filter: SessionFilter = { robot: '', date: '', mission: '' };
@@ -77,8 +96,7 @@ export class SessionList {
     const table = el('table', 'session-table');
     const head = el('thead');
     const hr = el('tr');
-    for (const h of ['Robot', 'Mission', 'Start', 'Duration', 'Distance', 'Rear x-track max', 'mean', 'E-stops', 'Faults', 'Marks', 'Size', ''])
-      hr.append(el('th', '', h));
+    for (const h of COLUMNS) hr.append(el('th', '', h));
     head.append(hr);
     this.body = el('tbody');
     this.body.id = 'session-rows';
@@ -126,41 +144,74 @@ export class SessionList {
   private render(): void {
     const shown = filterSessions(this.list, this.filter).slice(0, MAX_ROWS);
     this.count.textContent = `${shown.length} of ${this.list.length} session${this.list.length === 1 ? '' : 's'}`;
+    const listed = new Set(this.list.map((s) => s.id));
+    for (const id of this.rows.keys()) if (!listed.has(id)) this.rows.delete(id);
     if (!shown.length) {
       const tr = el('tr');
       const td = el('td', 'hint', this.list.length ? 'No session matches the filter.' : 'No session recorded yet.');
-      td.colSpan = 12;
+      td.colSpan = COLUMNS.length;
       tr.append(td);
       this.body.replaceChildren(tr);
-    } else this.body.replaceChildren(...shown.map((s) => this.row(s)));
+    } else this.placeRows(shown.map((s) => this.rowOf(s)));
     this.fetchSummaries(shown);
   }
 
-  private row(s: SessionInfo): HTMLTableRowElement {
-    const sum = this.summaries.get(s.id)?.s;
-    const failed = this.summaries.get(s.id)?.failed;
-    // Not "…" forever: a summary the server could not give says so (the reason in the tooltip).
-    const pending = failed && !sum ? 'failed' : '…';
+  /** The session's row, made once and filled with its figures as they are now. */
+  private rowOf(s: SessionInfo): HTMLTableRowElement {
+    let tr = this.rows.get(s.id);
+    if (!tr) {
+      tr = this.newRow(s);
+      this.rows.set(s.id, tr);
+    }
+    this.fillRow(tr, s);
+    return tr;
+  }
+
+  /** Puts these rows in the table in this order and takes the others out, moving only the
+   * rows out of place: a row taken out of the document, even to go back, loses the focus. */
+  private placeRows(rows: HTMLTableRowElement[]): void {
+    const wanted = new Set<Element>(rows);
+    for (const child of [...this.body.children]) if (!wanted.has(child)) child.remove();
+    rows.forEach((tr, i) => {
+      const at = this.body.children[i];
+      if (at !== tr) this.body.insertBefore(tr, at ?? null);
+    });
+  }
+
+  /** A session's row: empty cells, its link, and what a click on it does. */
+  private newRow(s: SessionInfo): HTMLTableRowElement {
     const tr = el('tr', 'session-row');
     tr.dataset.session = s.id;
-    const recording = sum ? sum.recording : s.end_ns === null;
-    const a = el('a', '', new Date(s.start_ns / 1e6).toLocaleString());
+    for (let i = 0; i < COLUMNS.length; i++) tr.append(el('td'));
+    const a = el('a');
     a.href = `/sessions/${encodeURIComponent(s.id)}`;
     a.addEventListener('click', (e) => {
       if (e.button !== 0 || e.ctrlKey || e.metaKey || e.shiftKey) return;
       e.preventDefault();
       this.open(s.id);
     });
-    const startTd = el('td');
-    startTd.append(a);
+    tr.cells[START].append(a);
+    tr.cells[STATE].append(el('span'));
+    tr.addEventListener('click', (e) => {
+      if ((e.target as HTMLElement).closest('a')) return;
+      this.open(s.id);
+    });
+    return tr;
+  }
+
+  /** Writes the session's figures into its row, touching only what changed. */
+  private fillRow(tr: HTMLTableRowElement, s: SessionInfo): void {
+    const sum = this.summaries.get(s.id)?.s;
+    const failed = this.summaries.get(s.id)?.failed;
+    // Not "…" forever: a summary the server could not give says so (the reason in the tooltip).
+    const pending = failed && !sum ? 'failed' : this.summaryMissing ? '—' : '…';
+    const recording = sum ? sum.recording : s.end_ns === null;
     const dur = sum?.duration_s ?? (s.end_ns !== null ? (s.end_ns - s.start_ns) / 1e9 : (Date.now() * 1e6 - s.start_ns) / 1e9);
     const count = (n: number | undefined) => (sum ? String(n ?? 0) : pending);
-    const mission = el('td', s.mission ? 'mission-cell' : 'mission-cell none', missionLabel(s));
-    if (s.previous) mission.title = `continues ${s.previous}`;
-    const cells: (string | HTMLElement)[] = [
+    const texts = [
       s.robot,
-      mission,
-      startTd,
+      missionLabel(s),
+      new Date(s.start_ns / 1e6).toLocaleString(),
       formatDuration(dur),
       sum ? formatMetres(sum.front_distance_m) : pending,
       sum ? formatMetres(sum.rear_xtrack_max_m, 3) : pending,
@@ -169,24 +220,17 @@ export class SessionList {
       count(sum?.faults),
       count(sum?.marks),
       formatBytes(s.bytes),
+      stateLabel(s, recording),
     ];
-    for (const c of cells) {
-      if (typeof c === 'string') tr.append(el('td', '', this.summaryMissing && c === '…' ? '—' : c));
-      else tr.append(c);
-    }
-    const state = el('td');
-    state.append(el('span', recording ? 'pill recording' : 'pill finished', recording ? 'recording' : 'finished'));
-    tr.append(state);
-    if (failed) {
-      tr.title = failed;
-      tr.classList.add('summary-failed');
-    }
-    if (sum && sum.estops > 0) tr.classList.add('had-estop');
-    tr.addEventListener('click', (e) => {
-      if ((e.target as HTMLElement).closest('a')) return;
-      this.open(s.id);
-    });
-    return tr;
+    // The start and the state are written into the link and the pill the cells hold.
+    texts.forEach((text, i) => setText(i === START || i === STATE ? tr.cells[i].firstElementChild! : tr.cells[i], text));
+    const mission = tr.cells[MISSION];
+    mission.className = s.mission ? 'mission-cell' : 'mission-cell none';
+    setTitle(mission, s.previous ? `continues ${s.previous}` : undefined);
+    tr.cells[STATE].firstElementChild!.className = `pill ${stateLabel(s, recording)}`;
+    setTitle(tr, failed);
+    tr.classList.toggle('summary-failed', !!failed);
+    tr.classList.toggle('had-estop', !!sum && sum.estops > 0);
   }
 
   private fetchSummaries(shown: SessionInfo[]): void {
@@ -228,7 +272,14 @@ export class SessionList {
   }
 
   private updateRow(s: SessionInfo): void {
-    const old = this.body.querySelector<HTMLTableRowElement>(`tr[data-session="${CSS.escape(s.id)}"]`);
-    if (old) old.replaceWith(this.row(s));
+    const tr = this.rows.get(s.id);
+    if (tr) this.fillRow(tr, s);
   }
+}
+
+/** The state a row's pill shows (and its class): a file cut off by a crash is "recovering"
+ * while the server rewrites it. */
+export function stateLabel(s: SessionInfo, recording: boolean): 'recording' | 'recovering' | 'finished' {
+  if (recording) return 'recording';
+  return s.recovering ? 'recovering' : 'finished';
 }

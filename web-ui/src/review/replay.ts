@@ -6,10 +6,11 @@
 import { Ring } from '../ring';
 import { RobotModel } from '../robot';
 import type { JointState, ModuleState, Mode, RobotState, Track } from '../types';
-import { indexAtOrBefore, posesAt, rowCount, wheelRight } from './columns';
+import { DEFAULT_MAX_POINTS, indexAtOrBefore, MAX_POINTS_CEILING, posesAt, rowCount, wheelRight } from './columns';
 
-/** Trace rows per module: an overview (2000) plus the largest detail window (20,000). */
-export const REPLAY_TRACE_CAPACITY = 24_000;
+/** Trace rows per module: an overview (up to twice its 2000 rows while a recording grows) plus
+ * the two largest detail windows (20,000 each: the zoom's and the cursor's). */
+export const REPLAY_TRACE_CAPACITY = 2 * DEFAULT_MAX_POINTS + 2 * MAX_POINTS_CEILING;
 
 const num = (v: number | null | undefined): number => (typeof v === 'number' && Number.isFinite(v) ? v : 0);
 

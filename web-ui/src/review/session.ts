@@ -5,7 +5,9 @@
 // and the next part, the downloads (the .mcap and a Foxglove layout) and how to open them in
 // Foxglove. The overview is the decimated whole session (max_points=2000); a window selected
 // on a plot, a step in a decimated stretch, and the stretch about to be played while playing
-// fetch that window at full resolution. A session still recording is read again every 5 s.
+// fetch that window at full resolution (the zoom's window in a slot of its own, so a step or
+// playback does not replace it). A session still recording is read again every 5 s: what it
+// wrote since, read only when the server's list says it wrote something.
 import type { Api } from '../api';
 import { ApiError } from '../api';
 import { DEFAULT_GEOMETRY, type MarkAnswer, type SessionEvent, type SessionInfo, type SessionStats, type Track } from '../types';
@@ -13,6 +15,7 @@ import type { Banners } from '../view/banners';
 import { PathView } from '../view/path';
 import { PlaybackClock, SPEEDS } from './clock';
 import {
+  appendTrack,
   DEFAULT_MAX_POINTS,
   detailMaxPoints,
   fullResolutionAt,
@@ -22,6 +25,7 @@ import {
   playbackWindow,
   rowCount,
   stepIndex,
+  tailQuery,
 } from './columns';
 import { ReviewPlots } from './plots';
 import { ReplayModel, trackBox } from './replay';
@@ -36,6 +40,16 @@ const DETAIL_DEBOUNCE_MS = 200;
 const RECORDING_REFRESH_MS = 5000;
 /** After a failed fetch ahead of the playhead, the next waits this long, ms. */
 const PREFETCH_RETRY_MS = 5000;
+
+/** A window of the track fetched at full resolution for one of its two users: the plots' zoom,
+ * or the cursor (a step, the stretch about to be played). Each has its own, so that a step or
+ * playback never replaces the window the plots are zoomed into. */
+interface DetailSlot {
+  track: Track | undefined;
+  /** Counts the fetches asked for: an answer that is not the newest one's is dropped. */
+  seq: number;
+  busy: boolean;
+}
 
 function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: string): HTMLElementTagNameMap[K] {
   const e = document.createElement(tag);
@@ -58,6 +72,15 @@ export function foxgloveHint(robot: string): string {
 
 const noEndpoint = (e: unknown) => e instanceof ApiError && e.missing && /no endpoint/i.test(e.message);
 
+/** A promise's outcome, as Promise.allSettled gives it. */
+const settle = <T>(p: Promise<T>): Promise<PromiseSettledResult<T>> => Promise.allSettled([p]).then(([r]) => r);
+
+/** Whether the server flushed anything into the session's file between two reads of its list. */
+const wroteSince = (a: SessionInfo, b: SessionInfo) => a.messages !== b.messages || a.bytes !== b.bytes || a.end_ns !== b.end_ns;
+
+/** The events the figures count (every kind). */
+const eventCount = (s: SessionStats) => Object.values(s.events ?? {}).reduce((n, k) => n + k, 0);
+
 export class SessionView {
   readonly root: HTMLElement;
   private readonly canvas: HTMLCanvasElement;
@@ -66,7 +89,10 @@ export class SessionView {
   private readonly model: ReplayModel;
   private clock = new PlaybackClock(0);
   private overview: Track | undefined;
-  private detail: Track | undefined;
+  private readonly zoomDetail: DetailSlot = { track: undefined, seq: 0, busy: false };
+  private readonly cursorDetail: DetailSlot = { track: undefined, seq: 0, busy: false };
+  /** The window the plots are zoomed into, s (undefined: the whole session). */
+  private zoomRange: { min: number; max: number } | undefined;
   private merged: Track | undefined;
   private events: SessionEvent[] = [];
   private summary: SessionStats | undefined;
@@ -86,9 +112,7 @@ export class SessionView {
   private raf = 0;
   /** The steps asked for, run one after another. */
   private steps: Promise<void> = Promise.resolve();
-  private detailSeq = 0;
   private detailTimer: ReturnType<typeof setTimeout> | undefined;
-  private detailBusy = false;
   private destroyed = false;
   /** Times a detail window was fetched (tests and figures), and of them ahead of the playhead. */
   detailFetches = 0;
@@ -207,6 +231,7 @@ export class SessionView {
     const res = el('span', 'hint');
     res.id = 'resolution';
     const win = el('span', 'hint');
+    win.id = 'zoom-window';
     const around = button('±30 s', 'subtle', 'zoom the plots to a minute around the cursor, at full resolution');
     around.id = 'zoom-around';
     const reset = button('Whole session', 'subtle hidden', 'zoom the plots out (or double-click a plot)');
@@ -313,6 +338,12 @@ export class SessionView {
   }
 
   private async read(refresh: boolean): Promise<void> {
+    if (refresh && this.overview) await this.readChanges();
+    else await this.readAll(refresh);
+  }
+
+  /** Everything at once: the figures, the overview, the events and the list entry. */
+  private async readAll(refresh: boolean): Promise<void> {
     const id = this.id;
     if (!refresh) this.setStatus('Loading the session…');
     const [sum, track, events, list] = await Promise.allSettled([
@@ -322,22 +353,9 @@ export class SessionView {
       this.api.sessions(),
     ]);
     if (this.destroyed) return;
-    // The list only adds the mission and the parts: without it they are not shown.
-    if (list.status === 'fulfilled' && Array.isArray(list.value)) {
-      this.info = list.value.find((s) => s.id === id);
-      this.links = chainLinks(list.value, id);
-    }
-    if (sum.status === 'fulfilled') {
-      this.summary = sum.value;
-      this.banners.clear('summary');
-    } else this.reportMissing('summary', sum.reason, 'the figures');
-    let eventsChanged = !refresh;
-    if (events.status === 'fulfilled') {
-      const got = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
-      eventsChanged ||= got.length !== this.events.length || got.at(-1)?.t_ns !== this.events.at(-1)?.t_ns;
-      this.events = got;
-      this.banners.clear('events');
-    } else this.reportMissing('events', events.reason, 'the event list and marks');
+    this.applyList(list);
+    this.applySummary(sum);
+    const eventsChanged = this.applyEvents(events) || !refresh;
     this.renderMission();
     if (track.status === 'rejected') {
       this.reportMissing('track', track.reason, 'the replay and the plots');
@@ -352,14 +370,92 @@ export class SessionView {
       this.renderEvents();
       return;
     }
+    this.applyTrack(track.value, refresh);
+    this.show(refresh, eventsChanged);
+  }
+
+  /** A refresh of a session still recording: what it wrote since, each part read only when
+   * the figure that tells of it moved, since the server reads a recording file from its start
+   * for each of the summary, the track and the events. First the list (the server keeps it in
+   * memory; it also tells when a next part opened): no new message, nothing more. Then the
+   * figures; then the states after the overview's last row if there are more states, and the
+   * events if there are more events. */
+  private async readChanges(): Promise<void> {
+    const id = this.id;
+    const before = { info: this.info, summary: this.summary };
+    const list = await settle(this.api.sessions());
+    if (this.destroyed) return;
+    this.applyList(list);
+    this.renderMission();
+    if (before.info && this.info && !wroteSince(before.info, this.info)) return;
+    const sum = await settle(this.api.sessionSummary(id));
+    if (this.destroyed) return;
+    this.applySummary(sum);
+    const now = sum.status === 'fulfilled' ? sum.value : undefined;
+    const was = before.summary;
+    // Without figures to compare, both are read.
+    const statesAdded = !now || !was || now.states !== was.states || now.recording !== was.recording;
+    const eventsAdded = !now || !was || eventCount(now) !== eventCount(was);
+    const trackRead = statesAdded ? settle(this.readTrack()) : undefined;
+    const eventsRead = eventsAdded ? settle(this.api.sessionEvents(id)) : undefined;
+    const [track, events] = [await trackRead, await eventsRead];
+    if (this.destroyed) return;
+    const eventsChanged = !!events && this.applyEvents(events);
+    if (track?.status === 'rejected') this.reportMissing('track', track.reason, 'the replay and the plots');
+    else if (track) this.applyTrack(track.value, true);
+    this.show(true, eventsChanged);
+  }
+
+  /** The states a recording session wrote since the overview was read, appended to it; the
+   * whole session again once it stopped recording (as it opens from now on) or when the
+   * overview outgrew its budget. */
+  private async readTrack(): Promise<Track> {
+    const ov = this.overview!;
+    const s = this.summary;
+    const spanNs = s ? s.start_ns + s.duration_s * 1e9 - (ov.t_ns.at(-1) ?? ov.start_ns) : 0;
+    const q = s?.recording ? tailQuery(ov, spanNs) : undefined;
+    if (!q) return this.api.sessionTrack(this.id, { max_points: DEFAULT_MAX_POINTS });
+    return appendTrack(ov, await this.api.sessionTrack(this.id, q));
+  }
+
+  /** Its entry in the list (mission, parts); without the list they are not shown. */
+  private applyList(list: PromiseSettledResult<SessionInfo[]>): void {
+    if (list.status !== 'fulfilled' || !Array.isArray(list.value)) return;
+    this.info = list.value.find((s) => s.id === this.id);
+    this.links = chainLinks(list.value, this.id);
+  }
+
+  private applySummary(sum: PromiseSettledResult<SessionStats>): void {
+    if (sum.status === 'fulfilled') {
+      this.summary = sum.value;
+      this.banners.clear('summary');
+    } else this.reportMissing('summary', sum.reason, 'the figures');
+  }
+
+  /** Takes the events read; whether they differ from those shown. */
+  private applyEvents(events: PromiseSettledResult<SessionEvent[]>): boolean {
+    if (events.status === 'rejected') {
+      this.reportMissing('events', events.reason, 'the event list and marks');
+      return false;
+    }
+    const got = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
+    const changed = got.length !== this.events.length || got.at(-1)?.t_ns !== this.events.at(-1)?.t_ns;
+    this.events = got;
+    this.banners.clear('events');
+    return changed;
+  }
+
+  /** A new overview (a refresh keeps the detail windows, spliced into it) and the session's
+   * length; the cursor stays (one resting at the end follows the end). */
+  private applyTrack(track: Track, refresh: boolean): void {
     this.banners.clear('track');
-    this.overview = track.value;
-    if (!refresh) this.detail = undefined;
-    this.merged = mergeTrack(this.overview, this.detail);
-    this.originNs = this.overview.start_ns;
-    const n = rowCount(this.overview);
-    const lastNs = n ? this.overview.t_ns[n - 1] : this.originNs;
-    const endNs = Math.max(this.overview.end_ns ?? 0, this.overview.to_ns ?? 0, lastNs);
+    this.overview = track;
+    if (!refresh) this.zoomDetail.track = this.cursorDetail.track = undefined;
+    this.merged = mergeTrack(track, ...this.details);
+    this.originNs = track.start_ns;
+    const n = rowCount(track);
+    const lastNs = n ? track.t_ns[n - 1] : this.originNs;
+    const endNs = Math.max(track.end_ns ?? 0, track.to_ns ?? 0, lastNs);
     const now = performance.now();
     const oldEnd = this.endS;
     this.endS = Math.max(0, (endNs - this.originNs) / 1e9, this.summary?.duration_s ?? 0);
@@ -371,6 +467,12 @@ export class SessionView {
     this.el.slider.max = String(this.endS);
     this.el.reload.classList.toggle('hidden', !this.recording);
     this.setStatus(n ? '' : 'This session holds no robot state.');
+  }
+
+  /** Draws what was read: the plots, the path (its camera fitted at the first read), the
+   * marks, the figures, the events when they changed. */
+  private show(refresh: boolean, eventsChanged: boolean): void {
+    if (!this.overview || !this.merged) return;
     this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
     if (!refresh) {
       this.path?.setModel(this.model, DEFAULT_GEOMETRY);
@@ -379,6 +481,7 @@ export class SessionView {
     this.path?.setMarks(this.marks());
     this.renderFigures();
     if (eventsChanged) this.renderEvents();
+    this.renderWindow();
     this.dirty = true;
     if (!refresh) void this.loadGeometry(this.overview.robot);
   }
@@ -452,6 +555,9 @@ export class SessionView {
     if (this.el.play.textContent !== playText) this.el.play.textContent = playText;
     if (document.activeElement !== this.el.slider || playing) this.el.slider.value = String(s);
     this.el.time.textContent = `${formatClock(s)} / ${formatClock(this.endS)}`;
+    // Read out as the clock, not as the slider's raw seconds.
+    const spoken = `${formatClock(s)} of ${formatClock(this.endS)}`;
+    if (this.el.slider.getAttribute('aria-valuetext') !== spoken) this.el.slider.setAttribute('aria-valuetext', spoken);
     const m = this.merged;
     if (!m || rowCount(m) === 0) return;
     const tNs = this.originNs + s * 1e9;
@@ -460,7 +566,7 @@ export class SessionView {
     const mode = m.mode?.[row] ?? '—';
     this.el.mode.textContent = String(mode).toUpperCase();
     this.el.mode.className = `pill mode-${mode}`;
-    const full = this.overview ? fullResolutionAt(this.overview, this.detail, tNs) : false;
+    const full = this.overview ? fullResolutionAt(this.overview, this.details, tNs) : false;
     this.el.res.textContent = full ? 'full resolution here' : 'overview here (min/max per bucket)';
     this.plots?.setCursor(s);
     this.markEvent(tNs);
@@ -470,9 +576,9 @@ export class SessionView {
   /** While playing: the stretch about to be played, at full resolution, before it is played. */
   private prefetch(tNs: number): void {
     const ov = this.overview;
-    if (!ov || this.detailBusy || performance.now() < this.prefetchAfter) return;
-    const w = playbackWindow(ov, this.detail, tNs, this.clock.speed, this.rateHz, this.originNs + this.endS * 1e9);
-    if (w) void this.fetchDetail(w.from_ns, w.to_ns, true);
+    if (!ov || this.cursorDetail.busy || performance.now() < this.prefetchAfter) return;
+    const w = playbackWindow(ov, this.details, tNs, this.clock.speed, this.rateHz, this.originNs + this.endS * 1e9);
+    if (w) void this.fetchDetail(this.cursorDetail, w.from_ns, w.to_ns, true);
   }
 
   /** The session's state rate, Hz (50 until the figures say). */
@@ -499,9 +605,9 @@ export class SessionView {
     // The state stepped to must be a real one too: at the edge of a full-resolution window
     // the next row of the merged view is the overview's, seconds away.
     const i = target();
-    const landsInDetail = i < 0 || !this.merged || fullResolutionAt(ov, this.detail, this.merged.t_ns[i]);
-    if (!fullResolutionAt(ov, this.detail, tNs) || !landsInDetail)
-      await this.fetchDetail(tNs - STEP_WINDOW_S * 1e9, tNs + STEP_WINDOW_S * 1e9);
+    const landsInDetail = i < 0 || !this.merged || fullResolutionAt(ov, this.details, this.merged.t_ns[i]);
+    if (!fullResolutionAt(ov, this.details, tNs) || !landsInDetail)
+      await this.fetchDetail(this.cursorDetail, tNs - STEP_WINDOW_S * 1e9, tNs + STEP_WINDOW_S * 1e9);
     const m = this.merged;
     const j = target();
     if (m && j >= 0) this.seek((m.t_ns[j] - this.originNs) / 1e9);
@@ -525,48 +631,77 @@ export class SessionView {
   private zoom(range: { min: number; max: number } | null): void {
     this.plots?.setRange(range ?? undefined);
     this.el.reset.classList.toggle('hidden', !range);
-    this.el.win.textContent = range ? `window ${formatClock(range.min)}–${formatClock(range.max)}` : '';
+    this.zoomRange = range ?? undefined;
     if (this.detailTimer) clearTimeout(this.detailTimer);
-    if (!range) return;
-    this.detailTimer = setTimeout(() => {
-      void this.fetchDetail(this.originNs + range.min * 1e9, this.originNs + range.max * 1e9);
-    }, DETAIL_DEBOUNCE_MS);
+    this.detailTimer = undefined;
+    // Zoomed out, the zoom's window stays loaded: zooming back into it needs no fetch.
+    if (range)
+      this.detailTimer = setTimeout(() => {
+        this.detailTimer = undefined;
+        void this.fetchDetail(this.zoomDetail, this.originNs + range.min * 1e9, this.originNs + range.max * 1e9);
+      }, DETAIL_DEBOUNCE_MS);
+    this.renderWindow();
   }
 
-  /** Fetches [fromNs, toNs] at full resolution (when its states fit one answer) and splices
-   * it into the overview; `ahead` marks a fetch ahead of the playhead. */
-  private async fetchDetail(fromNs: number, toNs: number, ahead = false): Promise<void> {
+  /** The detail windows loaded, spliced in this order (the cursor's, always at full
+   * resolution, over a zoom's that may be decimated). */
+  private get details(): (Track | undefined)[] {
+    return [this.zoomDetail.track, this.cursorDetail.track];
+  }
+
+  /** The zoomed window, and whether the plots show it at full resolution: only once a window
+   * of the zoom's own holds it (the cursor's is replaced at the next step). */
+  private renderWindow(): void {
+    const r = this.zoomRange;
+    if (!r) {
+      this.el.win.textContent = '';
+      return;
+    }
+    const ov = this.overview;
+    const full = !!ov && !needsDetail(ov, [this.zoomDetail.track], this.originNs + r.min * 1e9, this.originNs + r.max * 1e9);
+    const pending = this.detailTimer !== undefined || this.zoomDetail.busy;
+    const how = full ? 'full resolution' : pending ? 'fetching…' : 'min/max per bucket';
+    this.el.win.textContent = `window ${formatClock(r.min)}–${formatClock(r.max)} · ${how}`;
+  }
+
+  /** Fetches [fromNs, toNs] at full resolution (when its states fit one answer) into a slot
+   * and splices it into the overview; `ahead` marks a fetch ahead of the playhead. */
+  private async fetchDetail(slot: DetailSlot, fromNs: number, toNs: number, ahead = false): Promise<void> {
     const ov = this.overview;
     if (!ov) return;
     const from = Math.max(ov.start_ns, Math.floor(fromNs));
     const to = Math.ceil(toNs);
-    if (!(to > from) || !needsDetail(ov, this.detail, from, to)) return;
-    const seq = ++this.detailSeq;
+    // The cursor may use the zoom's window, which stays; the zoom not the cursor's, which goes.
+    const loaded = slot === this.zoomDetail ? [slot.track] : this.details;
+    if (!(to > from) || !needsDetail(ov, loaded, from, to)) return;
+    const seq = ++slot.seq;
     const { maxPoints } = detailMaxPoints(from, to, this.rateHz, this.plots?.plotWidth ?? 800);
     this.lastDetailQuery = { from_ns: from, to_ns: to, max_points: maxPoints };
-    this.detailBusy = true;
+    slot.busy = true;
     this.el.res.textContent = 'fetching the window…';
+    this.renderWindow();
     try {
       const d = await this.api.sessionTrack(this.id, { from_ns: from, to_ns: to, max_points: maxPoints });
       // Spliced into the overview as it is now (a recording session's is read again).
-      if (seq !== this.detailSeq || this.destroyed || !this.overview) return;
+      if (seq !== slot.seq || this.destroyed || !this.overview) return;
       this.detailFetches++;
       if (ahead) this.aheadFetches++;
-      this.detail = d;
-      this.merged = mergeTrack(this.overview, d);
+      slot.track = d;
+      this.merged = mergeTrack(this.overview, ...this.details);
       this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
       this.banners.clear('detail');
     } catch (e) {
       if (ahead) this.prefetchAfter = performance.now() + PREFETCH_RETRY_MS;
-      if (seq === this.detailSeq) this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
+      if (seq === slot.seq) this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
     } finally {
-      if (seq === this.detailSeq) this.detailBusy = false;
+      if (seq === slot.seq) slot.busy = false;
+      this.renderWindow();
       this.dirty = true;
     }
   }
 
   get busy(): boolean {
-    return this.detailBusy;
+    return this.zoomDetail.busy || this.cursorDetail.busy;
   }
 
   // --- figures, events, download -----------------------------------------------------------
@@ -696,6 +831,7 @@ export class SessionView {
       document.body.append(a);
       a.click();
       a.remove();
+      this.banners.clear('download');
     } catch (e) {
       this.banners.set('download', 'error', `Download refused: ${(e as Error).message}`);
     }
@@ -707,7 +843,8 @@ export class SessionView {
       time: () => this.time,
       cursorNs: () => this.cursorNs,
       overview: () => this.overview,
-      detail: () => this.detail,
+      zoomDetail: () => this.zoomDetail.track,
+      cursorDetail: () => this.cursorDetail.track,
       merged: () => this.merged,
       events: () => this.events,
       summary: () => this.summary,
