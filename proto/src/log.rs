@@ -546,8 +546,30 @@ pub fn read_session_file(path: &Path) -> Result<SessionFileInfo, ReadError> {
         source,
     };
     let mut file = File::open(path).map_err(io)?;
-    // A file without a footer (never finished) makes the summary reader fail: read it through.
-    if let Ok(Some(summary)) = read_summary(&mut file) {
+    if let Some(info) = read_finished(&mut file, path)? {
+        return Ok(info);
+    }
+    file.seek(SeekFrom::Start(0)).map_err(io)?;
+    read_through(&mut file).map_err(|source| ReadError::Mcap {
+        path: shown(),
+        source,
+    })
+}
+
+/// What [`read_session_file`] says of a finished file, from its summary; `None`, without
+/// reading it through, for a file that has none (still recording, or cut off).
+pub fn read_finished_session_file(path: &Path) -> Result<Option<SessionFileInfo>, ReadError> {
+    let mut file = File::open(path).map_err(|source| ReadError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    read_finished(&mut file, path)
+}
+
+fn read_finished(file: &mut File, path: &Path) -> Result<Option<SessionFileInfo>, ReadError> {
+    let shown = || path.display().to_string();
+    // A file without a footer (never finished) makes the summary reader fail.
+    if let Ok(Some(summary)) = read_summary(file) {
         let mut info = SessionFileInfo {
             finished: true,
             ..SessionFileInfo::default()
@@ -562,7 +584,7 @@ pub fn read_session_file(path: &Path) -> Result<SessionFileInfo, ReadError> {
                 continue;
             }
             let metadata =
-                read_metadata_at(&mut file, index.offset, index.length).map_err(|source| {
+                read_metadata_at(file, index.offset, index.length).map_err(|source| {
                     ReadError::Mcap {
                         path: shown(),
                         source,
@@ -570,13 +592,9 @@ pub fn read_session_file(path: &Path) -> Result<SessionFileInfo, ReadError> {
                 })?;
             info.keep_metadata(metadata);
         }
-        return Ok(info);
+        return Ok(Some(info));
     }
-    file.seek(SeekFrom::Start(0)).map_err(io)?;
-    read_through(&mut file).map_err(|source| ReadError::Mcap {
-        path: shown(),
-        source,
-    })
+    Ok(None)
 }
 
 impl SessionFileInfo {
@@ -696,8 +714,20 @@ pub fn visit_records(
             .with_skip_end_magic(true)
             .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
-    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
-    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
+    let (mut schemas, mut channels) = (BTreeMap::new(), BTreeMap::new());
+    read_events(&mut reader, input, &mut schemas, &mut channels, &mut visit)
+}
+
+/// The loop of [`visit_records`] and [`visit_records_from`]: feeds `reader` from `input` and
+/// visits each message (named through `schemas` and `channels`, which it fills) and metadata
+/// record.
+fn read_events(
+    reader: &mut LinearReader,
+    input: &mut impl Read,
+    schemas: &mut BTreeMap<u16, String>,
+    channels: &mut BTreeMap<u16, (String, u16)>,
+    visit: &mut impl FnMut(FileRecord<'_>),
+) -> mcap::McapResult<ReadEnd> {
     let mut records = 0u64;
     while let Some(event) = reader.next_event() {
         let event = match event {
@@ -742,6 +772,64 @@ pub fn visit_records(
         }
     }
     Ok(ReadEnd::Complete)
+}
+
+/// Where a read of a file still being recorded stopped, to go on from there later: the byte
+/// after the last record read, and the schemas and channels met so far (later records name
+/// them by id only).
+#[derive(Debug, Clone, Default)]
+pub struct ReadPoint {
+    offset: u64,
+    schemas: BTreeMap<u16, String>,
+    channels: BTreeMap<u16, (String, u16)>,
+}
+
+impl ReadPoint {
+    /// Bytes read so far.
+    pub fn offset(&self) -> u64 {
+        self.offset
+    }
+}
+
+/// [`visit_records`] from `point` on, up to byte `end`, which must be a record boundary (where
+/// a recording's last flush left the file): what a file still being recorded added since the
+/// last read, so that reading it again costs what it grew, not what it holds. On
+/// [`ReadEnd::Complete`] the point moves to `end`; on a cut-off it stays, and the records
+/// visited before the cut must not be counted twice (start again from a clean point).
+pub fn visit_records_from(
+    input: &mut (impl Read + Seek),
+    point: &mut ReadPoint,
+    end: u64,
+    mut visit: impl FnMut(FileRecord<'_>),
+) -> mcap::McapResult<ReadEnd> {
+    if end <= point.offset {
+        return Ok(ReadEnd::Complete);
+    }
+    input.seek(SeekFrom::Start(point.offset))?;
+    let mut input = input.take(end - point.offset);
+    let mut reader = LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(point.offset > 0)
+            .with_skip_end_magic(true)
+            .with_record_length_limit(RECORD_LIMIT_BYTES),
+    );
+    let mut schemas = point.schemas.clone();
+    let mut channels = point.channels.clone();
+    let read = read_events(
+        &mut reader,
+        &mut input,
+        &mut schemas,
+        &mut channels,
+        &mut visit,
+    )?;
+    if read == ReadEnd::Complete {
+        *point = ReadPoint {
+            offset: end,
+            schemas,
+            channels,
+        };
+    }
+    Ok(read)
 }
 
 /// Which messages [`visit_indexed`] reads: topics, a log-time window (both ends inclusive) and

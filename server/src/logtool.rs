@@ -179,8 +179,47 @@ enum Paths {
 /// Least distance between two points drawn in `path.svg`, m.
 const SVG_STEP_M: f64 = 0.005;
 
+/// The summary of a file still being recorded, read on from where its last read stopped: a
+/// review page refreshing a long recording every few seconds costs what the file grew, not
+/// the whole file each time (every state decoded: about a second an hour here).
+#[derive(Debug, Clone, Default)]
+pub struct GrowingSummary {
+    digest: Digest,
+    point: log::ReadPoint,
+}
+
+impl GrowingSummary {
+    /// Reads `file` on up to byte `end` (a record boundary: the recording's last flush) and
+    /// summarizes all of it up to there. On an error `self` is left unusable: start again
+    /// from a new one.
+    pub fn read_on(&mut self, file: &Path, end: u64) -> Result<Summary, LogToolError> {
+        let mut input = File::open(file).map_err(io_at(file))?;
+        let digest = &mut self.digest;
+        let read = log::visit_records_from(&mut input, &mut self.point, end, |record| {
+            digest.add(record)
+        })
+        .map_err(|e| LogToolError::Mcap {
+            path: file.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        if read == ReadEnd::CutOff {
+            return Err(LogToolError::Mcap {
+                path: file.display().to_string(),
+                reason: format!("a damaged record before byte {end}"),
+            });
+        }
+        digest.end = Some(read);
+        Ok(digest.summary())
+    }
+
+    /// Bytes read so far.
+    pub fn bytes_read(&self) -> u64 {
+        self.point.offset()
+    }
+}
+
 /// One pass over a file: what `info`, `summary` and `report` need.
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default)]
 struct Digest {
     finished: bool,
     end: Option<ReadEnd>,
@@ -282,9 +321,8 @@ pub struct Summary {
 impl Digest {
     fn read(file: &Path, paths: Paths) -> Result<Self, LogToolError> {
         let mut digest = Digest {
-            finished: log::read_session_file(file)
-                .map(|info| info.finished)
-                .unwrap_or(false),
+            // From the summary alone: an unfinished file is read through once, below.
+            finished: log::read_finished_session_file(file).is_ok_and(|info| info.is_some()),
             paths,
             ..Digest::default()
         };
@@ -720,6 +758,72 @@ mod tests {
             serde_json::json!({"api": 1, "teleop": 1})
         );
         assert_eq!(summary["events"], serde_json::json!({"lease": 1}));
+    }
+
+    #[test]
+    fn a_growing_summary_read_on_flush_by_flush_equals_a_summary_read_whole() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("r1-growing.mcap");
+        let robot = RobotId::new("r1").expect("id");
+        let file = File::create(&path).expect("create");
+        let mut log =
+            SessionWriter::new(BufWriter::new(file), &robot, &BTreeMap::new()).expect("header");
+        log.enable_foxglove(proto::foxglove::ModuleShape::default())
+            .expect("foxglove");
+        log.flush().expect("flush");
+        let mut growing = GrowingSummary::default();
+        for seq in 0..200u64 {
+            let state = RobotState {
+                robot: robot.clone(),
+                seq,
+                stamp_ns: T0_NS + seq * PERIOD_NS,
+                mode: if seq % 70 < 35 {
+                    Mode::Teleop
+                } else {
+                    Mode::Api
+                },
+                modules: vec![ModuleState {
+                    x: seq as f64 * 0.01,
+                    v: 0.5,
+                    ..ModuleState::default()
+                }],
+                joints: vec![],
+                cmd: CmdInForce { v: 0.5, omega: 0.0 },
+                last_cmd: None,
+            };
+            log.write_state(&state, state.stamp_ns + 1, state.stamp_ns)
+                .expect("state");
+            if seq % 50 == 7 {
+                let event = Event {
+                    pose: None,
+                    robot: robot.clone(),
+                    stamp_ns: state.stamp_ns,
+                    kind: EventKind::Mark,
+                    detail: format!("mark {seq}"),
+                };
+                log.write_event(&event, state.stamp_ns + 2, state.stamp_ns)
+                    .expect("event");
+            }
+            // Flushed at uneven steps, as the recorder's 500 ms fall between states.
+            if seq % 23 == 22 || seq == 199 {
+                log.flush().expect("flush");
+                let end = std::fs::metadata(&path).expect("size").len();
+                let read_on = growing.read_on(&path, end).expect("read on");
+                assert_eq!(growing.bytes_read(), end);
+                let prefix = dir.path().join("prefix.mcap");
+                let bytes = std::fs::read(&path).expect("read");
+                std::fs::write(&prefix, &bytes[..usize::try_from(end).expect("fits")])
+                    .expect("write");
+                let whole = summarize(&prefix).expect("summary");
+                assert_eq!(
+                    serde_json::to_value(&read_on).expect("json"),
+                    serde_json::to_value(&whole).expect("json"),
+                    "after state {seq}"
+                );
+            }
+        }
+        assert_eq!(growing.digest.states, 200);
+        std::mem::forget(log);
     }
 
     #[test]

@@ -406,16 +406,21 @@ pub fn track(
     };
     let max_points = max_points.clamp(2, MAX_POINTS);
     let window = (from_ns.unwrap_or(0), to_ns.unwrap_or(u64::MAX));
-    let info = log::read_session_file(file).map_err(|e| error(e.to_string()))?;
-    let robot = info.session.get(log::METADATA_ROBOT).cloned();
-    let indexed = if info.finished {
-        indexed_track(file, robot.as_deref(), window, max_points).map_err(error)?
-    } else {
-        None
+    // A finished file is read by its index; one still recording (or cut off) through, twice.
+    let finished = log::read_finished_session_file(file).map_err(|e| error(e.to_string()))?;
+    let robot = finished
+        .as_ref()
+        .and_then(|info| info.session.get(log::METADATA_ROBOT).cloned());
+    let indexed = match finished {
+        Some(_) => indexed_track(file, robot.as_deref(), window, max_points).map_err(error)?,
+        None => None,
     };
-    let (mut track, (start_ns, end_ns)) = match indexed {
-        Some(read) => read,
-        None => linear_track(file, &info, window, max_points)?,
+    let (mut track, (start_ns, end_ns), robot) = match indexed {
+        Some((track, extent)) => (track, extent, robot),
+        None => {
+            let (track, extent, named) = linear_track(file, window, max_points)?;
+            (track, extent, robot.or(named))
+        }
     };
     track.robot = robot;
     track.start_ns = start_ns;
@@ -505,13 +510,14 @@ fn indexed_track(
 }
 
 /// The reads of [`track`] for a file without an index (still recording, or cut off), from the
-/// start, with the log times of its first and last state.
+/// start: with the log times of its first and last state, and the robot its metadata names.
+/// The first pass finds the window's first and last state, for the grid; the second folds the
+/// rows into it.
 fn linear_track(
     file: &Path,
-    info: &log::SessionFileInfo,
     (from, mut to): (u64, u64),
     max_points: usize,
-) -> Result<(Track, Extent), ReviewError> {
+) -> Result<(Track, Extent, Option<String>), ReviewError> {
     let is_state = |record: &FileRecord<'_>| match record {
         FileRecord::Message {
             schema_name,
@@ -520,21 +526,19 @@ fn linear_track(
         } => (*schema_name == RobotState::SCHEMA_NAME).then_some(*log_time_ns),
         FileRecord::Metadata(_) => None,
     };
-    let window_ends = if info.messages > max_points as u64 {
-        // The window may outgrow the budget: find its first and last state for the grid.
-        let mut ends: Extent = (None, None);
-        read(file, |record| {
-            if let Some(t) = is_state(&record).filter(|t| (from..=to).contains(t)) {
-                ends.0.get_or_insert(t);
-                ends.1 = Some(t);
-            }
-        })?;
-        ends
-    } else {
-        // It cannot: any grid will do.
-        info.log_time_range_ns
-            .map_or((None, None), |(a, b)| (Some(a.max(from)), Some(b.min(to))))
-    };
+    let mut window_ends: Extent = (None, None);
+    let mut robot = None;
+    read(file, |record| {
+        if let FileRecord::Metadata(m) = &record
+            && m.name == log::SESSION_METADATA_NAME
+        {
+            robot = m.metadata.get(log::METADATA_ROBOT).cloned();
+        }
+        if let Some(t) = is_state(&record).filter(|t| (from..=to).contains(t)) {
+            window_ends.0.get_or_insert(t);
+            window_ends.1 = Some(t);
+        }
+    })?;
     // A recording grows while it is read: what came after the look above is left out, so the
     // rows never outgrow the grid made for them.
     if let Some(last) = window_ends.1 {
@@ -549,7 +553,7 @@ fn linear_track(
         }
         builder.record(&record);
     })?;
-    Ok((builder.finish(), extent))
+    Ok((builder.finish(), extent, robot))
 }
 
 /// One event of a session, on the track's time axis.

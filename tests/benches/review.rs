@@ -205,5 +205,57 @@ async fn main() -> Result<()> {
             usize::try_from(std::fs::metadata(dir.path().join("fixed.mcap"))?.len()).context("size")
         },
     )?;
+    growing_summary(dir.path(), states)
+}
+
+/// The summary of a session still recording, as a review page refreshing it every 5 s asks:
+/// read whole each time, against read on from where the last read stopped.
+fn growing_summary(dir: &Path, states: u64) -> Result<()> {
+    use server::logtool::{GrowingSummary, summarize};
+    const FLUSH_EVERY: u64 = 25; // the recorder's 500 ms at 50 Hz
+    const FIVE_SECONDS: u64 = 250;
+    let path = dir.join("growing.mcap");
+    let robot = RobotId::new("bench-d")?;
+    let template: RobotState = serde_json::from_str(TEMPLATE)?;
+    let metadata = BTreeMap::from([("start_ns".to_owned(), START_NS.to_string())]);
+    let mut writer = SessionWriter::new(
+        BufWriter::new(std::fs::File::create(&path)?),
+        &robot,
+        &metadata,
+    )?;
+    let mut write = |from: u64, to: u64| -> Result<u64> {
+        for k in from..to {
+            let s = state(&robot, k, &template);
+            writer.write_state(&s, s.stamp_ns, s.stamp_ns)?;
+            if k % FLUSH_EVERY == FLUSH_EVERY - 1 {
+                writer.flush()?;
+            }
+        }
+        writer.flush()?;
+        Ok(std::fs::metadata(&path)?.len())
+    };
+    let end = write(0, states)?;
+    let mut growing = GrowingSummary::default();
+    // Each answer must count every state; the figure printed is the file's size.
+    let counted = |summary: server::logtool::Summary, n: u64, bytes: u64| {
+        ensure!(summary.states == n, "{} of {n} states", summary.states);
+        usize::try_from(bytes).context("size")
+    };
+    timed(&format!("{states}-state recording: summary whole"), || {
+        counted(summarize(&path)?, states, end)
+    })?;
+    timed("the same, read on from nothing", || {
+        counted(growing.read_on(&path, end)?, states, end)
+    })?;
+    let later = write(states, states + FIVE_SECONDS)?;
+    let n = states + FIVE_SECONDS;
+    timed("5 s later: summary whole", || {
+        counted(summarize(&path)?, n, later)
+    })?;
+    timed("5 s later: read on", || {
+        counted(growing.read_on(&path, later)?, n, later)
+    })?;
+    // Dropping the writer would finish the file; it stays a recording.
+    std::mem::forget(writer);
     Ok(())
 }

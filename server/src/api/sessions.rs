@@ -367,8 +367,24 @@ pub(super) async fn session_summary(
         return Ok(axum::Json(cached));
     }
     let path = info.path.clone();
-    let summary =
-        off_runtime(move || crate::logtool::summarize(&path).map_err(|e| e.to_string())).await?;
+    let summary = if recording {
+        // Read on from where the last summary of this recording stopped, up to its last flush.
+        let mut growing = state.growing.get(&info.id);
+        let end = info.bytes;
+        let (summary, growing) = off_runtime(move || {
+            growing
+                .read_on(&path, end)
+                .map(|summary| (summary, growing))
+                .map_err(|e| e.to_string())
+        })
+        .await
+        .inspect_err(|_| state.growing.forget(&info.id))?;
+        state.growing.keep(&info.id, growing);
+        summary
+    } else {
+        state.growing.forget(&info.id);
+        off_runtime(move || crate::logtool::summarize(&path).map_err(|e| e.to_string())).await?
+    };
     let review = SessionReview {
         id: info.id.clone(),
         recording,
@@ -535,6 +551,59 @@ impl<T: Clone> ReviewCache<T> {
 
 /// Summaries of finished sessions.
 pub type SummaryCache = ReviewCache<SessionReview>;
+
+/// Summaries of sessions still recording, each as far as it was read, so that the next one
+/// reads only what the file grew by ([`crate::logtool::GrowingSummary`]); at most
+/// `capacity` (beyond it, it starts over), each forgotten once its session is read finished.
+#[derive(Debug, Clone)]
+pub struct GrowingSummaries {
+    entries: std::sync::Arc<
+        std::sync::Mutex<std::collections::HashMap<String, crate::logtool::GrowingSummary>>,
+    >,
+    capacity: usize,
+}
+
+impl GrowingSummaries {
+    /// A cache of at most `capacity` recording sessions' summaries.
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            entries: Default::default(),
+            capacity,
+        }
+    }
+
+    fn lock(
+        &self,
+    ) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, crate::logtool::GrowingSummary>>
+    {
+        self.entries.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The summary of `id` as far as it was read (a copy: two readers at once each go on from
+    /// it), or a new one.
+    fn get(&self, id: &str) -> crate::logtool::GrowingSummary {
+        self.lock().get(id).cloned().unwrap_or_default()
+    }
+
+    /// Keeps `growing` for the next read, unless another read got further meanwhile.
+    fn keep(&self, id: &str, growing: crate::logtool::GrowingSummary) {
+        let mut entries = self.lock();
+        if entries
+            .get(id)
+            .is_some_and(|kept| kept.bytes_read() > growing.bytes_read())
+        {
+            return;
+        }
+        if entries.len() >= self.capacity && !entries.contains_key(id) {
+            entries.clear();
+        }
+        entries.insert(id.to_owned(), growing);
+    }
+
+    fn forget(&self, id: &str) {
+        self.lock().remove(id);
+    }
+}
 /// Overview tracks (whole session, default size) of finished sessions, shared as they are.
 pub type OverviewCache = ReviewCache<std::sync::Arc<crate::review::Track>>;
 
