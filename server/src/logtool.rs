@@ -663,16 +663,22 @@ mod tests {
     const T0_NS: u64 = 1_765_700_000_000_000_000;
     const PERIOD_NS: u64 = 20_000_000;
 
-    /// 51 states of a 2-module robot driving 1 m along +x in 1 s (teleop for the first half,
-    /// then api), a command of each source and a lease event; finished when `finish`.
-    fn session(dir: &Path, finish: bool) -> PathBuf {
-        let path = dir.join("r1-test.mcap");
+    /// A session writer of robot `r1` into `path`, with the Foxglove topics.
+    fn writer(path: &Path) -> (RobotId, SessionWriter<BufWriter<File>>) {
         let robot = RobotId::new("r1").expect("id");
-        let file = File::create(&path).expect("create");
+        let file = File::create(path).expect("create");
         let mut log =
             SessionWriter::new(BufWriter::new(file), &robot, &BTreeMap::new()).expect("header");
         log.enable_foxglove(proto::foxglove::ModuleShape::default())
             .expect("foxglove");
+        (robot, log)
+    }
+
+    /// 51 states of a 2-module robot driving 1 m along +x in 1 s (teleop for the first half,
+    /// then api), a command of each source and a lease event; finished when `finish`.
+    fn session(dir: &Path, finish: bool) -> PathBuf {
+        let path = dir.join("r1-test.mcap");
+        let (robot, mut log) = writer(&path);
         for seq in 0..=50u64 {
             let x = seq as f64 * 0.02;
             let state = RobotState {
@@ -764,12 +770,7 @@ mod tests {
     fn a_growing_summary_read_on_flush_by_flush_equals_a_summary_read_whole() {
         let dir = tempfile::tempdir().expect("dir");
         let path = dir.path().join("r1-growing.mcap");
-        let robot = RobotId::new("r1").expect("id");
-        let file = File::create(&path).expect("create");
-        let mut log =
-            SessionWriter::new(BufWriter::new(file), &robot, &BTreeMap::new()).expect("header");
-        log.enable_foxglove(proto::foxglove::ModuleShape::default())
-            .expect("foxglove");
+        let (robot, mut log) = writer(&path);
         log.flush().expect("flush");
         let mut growing = GrowingSummary::default();
         for seq in 0..200u64 {
