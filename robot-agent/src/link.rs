@@ -299,7 +299,12 @@ pub async fn serve(
             sample = gains_sub.recv() => {
                 let Some(sample) = sample else { break };
                 match proto::parse_json::<proto::Gains>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
-                    Ok(g) => { control.send(Input::Gains(crate::params::Gains { kp: g.kp, ki: g.ki, kd: g.kd })); }
+                    Ok(g) => {
+                        // Applied gains come back as a `gains` event; refused ones must say so.
+                        if !control.send(Input::Gains(crate::params::Gains { kp: g.kp, ki: g.ki, kd: g.kd })) {
+                            events.send(&bad_input("gains", "not applied: the control loop's input queue is full (a flood of commands?); put them again".into()));
+                        }
+                    }
                     Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("gains", e.to_string())); }
                 }
             }

@@ -239,8 +239,15 @@ fn a_failing_drive_halts_the_chain_until_it_steps_again_and_a_fresh_command_come
         b.tick([cmd]);
     }
     assert_eq!(b.mode(), Mode::Teleop);
+    assert!(!b.wheels_zero());
     fail.store(true, Ordering::Relaxed);
-    for seq in 10..30 {
+    // The tick whose step fails, still driving: its wheel commands never went out, and the
+    // state reports the zeros a refusing drive stops with.
+    let cmd = b.command(0.1, 10);
+    b.tick([cmd]);
+    assert_eq!(b.mode(), Mode::Teleop);
+    assert!(b.wheels_zero());
+    for seq in 11..30 {
         let cmd = b.command(0.1, seq);
         b.tick([cmd]);
     }

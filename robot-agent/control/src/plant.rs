@@ -115,7 +115,9 @@ pub trait Drive: Send {
 
     /// Applies `setpoints` (wheel speeds, rad/s, one pair per module), held until the next
     /// call, and advances by `dt_s`: a simulated plant integrates `dt_s` of simulated time; the
-    /// hardware driver sends the setpoints and collects the newest telemetry.
+    /// hardware driver sends the setpoints and collects the newest telemetry. On an error the
+    /// setpoints were not applied, and the drive stops the wheels if it can (the hardware
+    /// driver sends zeros): the caller must count them as commanded to zero.
     fn step(&mut self, setpoints: &[WheelPair], dt_s: f64) -> Result<(), DriveError>;
 
     /// The newest sensor reading.

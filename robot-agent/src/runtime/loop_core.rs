@@ -226,7 +226,10 @@ impl<C: Clock> LoopCore<C> {
             });
         }
         self.drive_failed = failed;
-        self.fill_snapshot(now, &wheels);
+        // Speeds the drive refused never went out: a refusing drive stops the wheels (see
+        // `Drive::step`), and the state says so rather than report what was not sent.
+        let sent = if failed { self.zero } else { wheels };
+        self.fill_snapshot(now, &sent);
     }
 
     /// A fault in the newest reading, if any.
