@@ -573,9 +573,10 @@ pub struct EventRow {
     pub pose: Option<proto::EventPose>,
 }
 
-/// Every event and mark of `file`, in file order.
-pub fn events(file: &Path) -> Result<Vec<EventRow>, ReviewError> {
-    let mut rows = Vec::new();
+/// Every event and mark of the session, in file order, each handed to `visit` as it is read
+/// (a session's events are not held: a fault flapping at the control rate for a day makes
+/// millions).
+pub fn visit_events(file: &Path, mut visit: impl FnMut(EventRow)) -> Result<(), ReviewError> {
     read(file, |record| {
         if let FileRecord::Message {
             schema_name: Event::SCHEMA_NAME,
@@ -585,7 +586,7 @@ pub fn events(file: &Path) -> Result<Vec<EventRow>, ReviewError> {
         } = record
             && let Ok(event) = Event::from_json(data)
         {
-            rows.push(EventRow {
+            visit(EventRow {
                 t_ns: log_time_ns,
                 stamp_ns: event.stamp_ns,
                 kind: event.kind.to_string(),
@@ -593,8 +594,7 @@ pub fn events(file: &Path) -> Result<Vec<EventRow>, ReviewError> {
                 pose: event.pose,
             });
         }
-    })?;
-    Ok(rows)
+    })
 }
 
 /// The rear module's cross-track error against the path its front module traced: the distance

@@ -12,8 +12,9 @@
 use anyhow::{Context, Result, ensure};
 use msmr_tests::bench::{ProcUsage, VIEWER, env_count};
 use msmr_tests::{ChildGuard, binary, free_port};
+use proto::event::EventKind;
 use proto::log::SessionWriter;
-use proto::{RobotId, RobotState};
+use proto::{Event, RobotId, RobotState};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::Path;
@@ -78,15 +79,43 @@ fn write_session(path: &Path, robot: &RobotId, states: u64, finish: bool) -> Res
     Ok(())
 }
 
+/// Writes a finished session of `count` fault and mode events only, 10 ms apart.
+fn write_events(path: &Path, count: u64) -> Result<()> {
+    let robot = RobotId::new("bench-e")?;
+    let metadata = BTreeMap::from([("start_ns".to_owned(), START_NS.to_string())]);
+    let mut writer = SessionWriter::new(
+        BufWriter::new(std::fs::File::create(path)?),
+        &robot,
+        &metadata,
+    )?;
+    for k in 0..count {
+        let t = START_NS + k * 10_000_000;
+        let (kind, detail) = if k % 2 == 0 {
+            (EventKind::Fault, "joint_implausible")
+        } else {
+            (EventKind::Mode, "fault -> idle")
+        };
+        let event = Event::new(robot.clone(), t, kind, detail.to_owned());
+        writer.write_event(&event, t, t)?;
+    }
+    writer.finish()?;
+    Ok(())
+}
+
 fn timed(what: &str, f: impl FnOnce() -> Result<usize>) -> Result<()> {
     let started = Instant::now();
     let size = f()?;
+    report(what, started, size);
+    Ok(())
+}
+
+/// Prints a line of the table: what, the time since `started`, the answer's size.
+fn report(what: &str, started: Instant, size: usize) {
     println!(
         "{what:<44} {:>8.1} ms  {:>9} bytes",
         started.elapsed().as_secs_f64() * 1e3,
         size
     );
-    Ok(())
 }
 
 #[tokio::main]
@@ -107,6 +136,9 @@ async fn main() -> Result<()> {
         "two sessions of {states} states written in {:.1} s",
         written.elapsed().as_secs_f64()
     );
+    let flapping = "bench-e-20261216T000000Z";
+    let events = env_count("MSMR_BENCH_EVENTS", 300_000);
+    write_events(&dir.path().join(format!("{flapping}.mcap")), events)?;
     let port = free_port()?;
     let base = format!("http://127.0.0.1:{port}");
     let _server = ChildGuard(
@@ -147,22 +179,12 @@ async fn main() -> Result<()> {
         for label in ["cold", "cached"] {
             let started = Instant::now();
             let size = get(format!("/api/sessions/{id}/summary")).await?;
-            println!(
-                "{:<44} {:>8.1} ms  {:>9} bytes",
-                format!("{id} summary ({label})"),
-                started.elapsed().as_secs_f64() * 1e3,
-                size
-            );
+            report(&format!("{id} summary ({label})"), started, size);
         }
         for _ in 0..2 {
             let started = Instant::now();
             let size = get(format!("/api/sessions/{id}/track?max_points=2000")).await?;
-            println!(
-                "{:<44} {:>8.1} ms  {:>9} bytes",
-                format!("{id} track, 2000 points"),
-                started.elapsed().as_secs_f64() * 1e3,
-                size
-            );
+            report(&format!("{id} track, 2000 points"), started, size);
         }
         let from = START_NS + 1_800 * 1_000_000_000;
         let to = from + 60 * 1_000_000_000;
@@ -171,14 +193,15 @@ async fn main() -> Result<()> {
             "/api/sessions/{id}/track?from_ns={from}&to_ns={to}&max_points=20000"
         ))
         .await?;
-        println!(
-            "{:<44} {:>8.1} ms  {:>9} bytes",
-            format!("{id} track, one minute whole"),
-            started.elapsed().as_secs_f64() * 1e3,
-            size
-        );
+        report(&format!("{id} track, one minute whole"), started, size);
         peak(&format!("after {id}'s reads"))?;
     }
+
+    // A fault flapping at 100 Hz for 50 minutes: every change an event.
+    let started = Instant::now();
+    let size = get(format!("/api/sessions/{flapping}/events")).await?;
+    report(&format!("{events} events"), started, size);
+    peak(&format!("after {flapping}'s events"))?;
 
     // Recovery of a large unfinished file.
     let megabytes = env_count("MSMR_BENCH_RECOVER_MB", 100);

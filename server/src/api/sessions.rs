@@ -474,13 +474,123 @@ pub(super) async fn session_events(
     caller: Caller,
     State(state): State<crate::api::AppState>,
     Path(session_id): Path<String>,
-) -> Result<axum::Json<Vec<crate::review::EventRow>>, ApiError> {
+) -> Result<Response, ApiError> {
     caller.require(Role::Viewer)?;
     let info = session_file(&state.sessions, &session_id).await?;
     let path = info.path.clone();
-    let events =
-        off_runtime(move || crate::review::events(&path).map_err(|e| e.to_string())).await?;
-    Ok(axum::Json(events))
+    let body = json_array_streamed(move |emit| {
+        crate::review::visit_events(&path, |row| emit(&row)).map_err(|e| e.to_string())
+    })
+    .await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+/// Bytes of JSON gathered before a piece of a streamed answer goes out.
+const PIECE_BYTES: usize = 64 * 1024;
+/// Pieces that may wait for the client; then the read waits.
+const PIECES_WAITING: usize = 4;
+/// How long a streamed read waits for a client that takes nothing, before it gives up (and
+/// frees its turn among the review reads).
+const CLIENT_PATIENCE: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A piece of a streamed answer; the last one says so, so that an answer cut short (a read
+/// error midway, a client too slow) ends the body with an error, never as a shorter valid
+/// array.
+enum Piece {
+    More(axum::body::Bytes),
+    Last(axum::body::Bytes),
+    Failed(String),
+}
+
+/// The reading side of a streamed answer: hands pieces to the client's side, waiting at most
+/// [`CLIENT_PATIENCE`] for room.
+struct PieceSender {
+    pieces: tokio::sync::mpsc::Sender<Piece>,
+    runtime: tokio::runtime::Handle,
+    /// The client went away or stopped taking pieces: read no further.
+    gone: bool,
+}
+
+impl PieceSender {
+    fn send(&mut self, piece: Piece) {
+        let sent = self.runtime.block_on(tokio::time::timeout(
+            CLIENT_PATIENCE,
+            self.pieces.send(piece),
+        ));
+        self.gone = !matches!(sent, Ok(Ok(())));
+    }
+}
+
+/// Runs `read` off the runtime with a review read's turn (as [`off_runtime`]) and answers what
+/// it emits as one JSON array, sent in pieces as it is read: neither the rows nor the answer
+/// are ever held whole. An error before the first piece is the answer (503); a later one, or
+/// a client that takes nothing for [`CLIENT_PATIENCE`], cuts the body off with an error.
+async fn json_array_streamed<T: Serialize>(
+    read: impl FnOnce(&mut dyn FnMut(&T)) -> Result<(), String> + Send + 'static,
+) -> Result<Body, ApiError> {
+    let turn = READING
+        .acquire()
+        .await
+        .map_err(|e| ApiError::Unavailable(format!("the session reader is closed: {e}")))?;
+    let (pieces, mut received) = tokio::sync::mpsc::channel(PIECES_WAITING);
+    let mut sender = PieceSender {
+        pieces,
+        runtime: tokio::runtime::Handle::current(),
+        gone: false,
+    };
+    tokio::task::spawn_blocking(move || {
+        let _turn = turn;
+        let mut piece = Vec::with_capacity(PIECE_BYTES + 1024);
+        piece.push(b'[');
+        let mut rows = 0u64;
+        let read = read(&mut |row: &T| {
+            if sender.gone {
+                return;
+            }
+            if rows > 0 {
+                piece.push(b',');
+            }
+            rows += 1;
+            // Our own rows: to a `Vec`, serde_json fails only on maps with non-string keys.
+            if let Err(e) = serde_json::to_writer(&mut piece, row) {
+                sender.send(Piece::Failed(e.to_string()));
+                sender.gone = true;
+            } else if piece.len() >= PIECE_BYTES {
+                let full = std::mem::replace(&mut piece, Vec::with_capacity(PIECE_BYTES + 1024));
+                sender.send(Piece::More(full.into()));
+            }
+        });
+        if !sender.gone {
+            match read {
+                Ok(()) => {
+                    piece.push(b']');
+                    sender.send(Piece::Last(piece.into()));
+                }
+                Err(e) => sender.send(Piece::Failed(e)),
+            }
+        }
+    });
+    let first = match received.recv().await {
+        Some(Piece::Failed(e)) => return Err(ApiError::Unavailable(e)),
+        Some(piece) => piece,
+        None => return Err(ApiError::Unavailable("the session reader failed".into())),
+    };
+    let stream = futures_util::stream::unfold(Some((Some(first), received)), |state| async {
+        let (next, mut received) = state?;
+        let piece = match next {
+            Some(piece) => piece,
+            None => received
+                .recv()
+                .await
+                .unwrap_or_else(|| Piece::Failed("the session reader stopped early".into())),
+        };
+        Some(match piece {
+            Piece::More(bytes) => (Ok(bytes), Some((None, received))),
+            Piece::Last(bytes) => (Ok(bytes), None),
+            Piece::Failed(e) => (Err(std::io::Error::other(e)), None),
+        })
+    });
+    Ok(Body::from_stream(stream))
 }
 
 /// The Foxglove layout for the session's robot (`docs/foxglove/msmr-layout.json` renamed for
@@ -658,6 +768,65 @@ mod tests {
     use super::*;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Condvar, Mutex};
+
+    #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+    struct Row {
+        n: u64,
+        text: String,
+    }
+
+    fn rows(count: u64) -> impl Iterator<Item = Row> {
+        (0..count).map(|n| Row {
+            n,
+            text: format!("row {n}, \"quoted\""),
+        })
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_streamed_array_comes_in_pieces_and_reads_back_whole() {
+        // About 40 bytes a row: 40,000 rows are some 25 pieces.
+        let body = json_array_streamed(|emit| {
+            rows(40_000).for_each(|r| emit(&r));
+            Ok(())
+        })
+        .await
+        .expect("answered");
+        let mut pieces = 0;
+        let mut all = Vec::new();
+        let mut stream = body.into_data_stream();
+        while let Some(piece) = futures_util::StreamExt::next(&mut stream).await {
+            let piece = piece.expect("no error");
+            assert!(piece.len() < PIECE_BYTES + 1024, "{} bytes", piece.len());
+            all.extend_from_slice(&piece);
+            pieces += 1;
+        }
+        assert!(pieces > 10, "{pieces} pieces");
+        let read: Vec<Row> = serde_json::from_slice(&all).expect("one JSON array");
+        assert_eq!(read, rows(40_000).collect::<Vec<_>>());
+        let empty = json_array_streamed(|_: &mut dyn FnMut(&Row)| Ok(()))
+            .await
+            .expect("answered");
+        let bytes = axum::body::to_bytes(empty, 1024).await.expect("whole");
+        assert_eq!(&bytes[..], b"[]");
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn a_read_that_fails_is_a_503_before_the_first_piece_and_a_broken_body_after() {
+        let early = json_array_streamed(|emit| {
+            rows(10).for_each(|r| emit(&r));
+            Err("damaged".into())
+        })
+        .await;
+        assert!(matches!(early, Err(ApiError::Unavailable(e)) if e == "damaged"));
+        let late = json_array_streamed(|emit| {
+            rows(40_000).for_each(|r| emit(&r));
+            Err("damaged".into())
+        })
+        .await
+        .expect("the first pieces went out");
+        // Never a shorter array that parses: the body ends in an error.
+        assert!(axum::body::to_bytes(late, usize::MAX).await.is_err());
+    }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn review_reads_beyond_their_share_wait_for_a_turn() {
