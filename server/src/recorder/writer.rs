@@ -124,6 +124,10 @@ pub(super) struct Writer {
     closed_ns: BTreeMap<RobotId, u64>,
     /// Robots whose file failed, and when to try again.
     retry_ns: BTreeMap<RobotId, u64>,
+    /// The place in its chain of the next file of a robot whose file was cut while it stayed
+    /// online (a split, a write error) and whose next file has not opened yet: outside a
+    /// mission the chain would otherwise start again at part 1.
+    continues: BTreeMap<RobotId, Lineage>,
 }
 
 impl Writer {
@@ -137,6 +141,7 @@ impl Writer {
             open: BTreeMap::new(),
             closed_ns: BTreeMap::new(),
             retry_ns: BTreeMap::new(),
+            continues: BTreeMap::new(),
         }
     }
 
@@ -171,6 +176,8 @@ impl Writer {
                 self.session_for(&robot, at_ns);
             }
             Record::Offline { robot, at_ns } => {
+                // Back online later, it starts a chain of its own.
+                self.continues.remove(&robot);
                 if self.open.contains_key(&robot) {
                     self.close(&robot, at_ns, "offline");
                     self.closed_ns.insert(robot, at_ns);
@@ -274,6 +281,10 @@ impl Writer {
                     session = %session,
                     "recorder: writing the session of {robot} failed, closing it: {e}"
                 );
+                if let Some(open) = self.open.get(robot) {
+                    let next = open.lineage.after(&open.id);
+                    self.continues.insert(robot.clone(), next);
+                }
                 self.close(robot, at_ns, "write error");
                 self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
             }
@@ -290,17 +301,18 @@ impl Writer {
             if self.retry_ns.get(robot).is_some_and(|&t| at_ns < t) {
                 return None;
             }
+            let continued = self.continues.remove(robot);
             let lineage = match self.missions.get(robot) {
                 Some(mission) => Lineage {
                     mission: Some(mission.name.clone()),
                     part: mission.part.saturating_add(1),
                     previous: mission.last.clone(),
                 },
-                None => Lineage {
+                None => continued.unwrap_or(Lineage {
                     mission: None,
                     part: 1,
                     previous: None,
-                },
+                }),
             };
             self.start(robot, at_ns, lineage)?;
         }
@@ -310,6 +322,8 @@ impl Writer {
     /// Opens the robot's next file (none may be open), counting and remembering a failure;
     /// after one, says in the new file what was missed.
     fn start(&mut self, robot: &RobotId, at_ns: u64, lineage: Lineage) -> Option<()> {
+        // Tried again after a failure, the file keeps its place in the chain.
+        let place = lineage.clone();
         match self.open_session(robot, at_ns, lineage) {
             Ok(mut open) => {
                 self.retry_ns.remove(robot);
@@ -342,6 +356,7 @@ impl Writer {
                 self.stats().fail(robot, at_ns, &e.to_string());
                 tracing::error!(robot = %robot, "recorder: cannot start a session of {robot}: {e}");
                 self.retry_ns.insert(robot.clone(), at_ns + RETRY_AFTER_NS);
+                self.continues.insert(robot.clone(), place);
                 None
             }
         }
@@ -356,6 +371,8 @@ impl Writer {
             at_ns,
             reply,
         } = request;
+        // A mission's start or end begins a chain of its own.
+        self.continues.remove(&robot);
         let answer = match change {
             MissionChange::Start { name } => self.start_mission(&robot, name, &by, at_ns),
             MissionChange::End => self.end_mission(&robot, &by, at_ns),
@@ -1108,6 +1125,41 @@ mod tests {
             end.session_end.expect("end")[log::METADATA_END_REASON],
             "split: duration"
         );
+    }
+
+    #[test]
+    fn a_split_whose_next_file_cannot_start_keeps_its_place_in_the_chain() {
+        let root = tempfile::tempdir().expect("temp dir");
+        let data = root.path().join("data");
+        std::fs::create_dir(&data).expect("data dir");
+        let sessions = Sessions::default();
+        let settings = RecorderSettings {
+            split_bytes: None,
+            split_duration_s: Some(10),
+        };
+        let mut writer = Writer::new(data.clone(), sessions.clone(), settings);
+        let at = |s: u64| T0_NS + s * 1_000 * MS;
+        for s in 0..10u64 {
+            writer.handle(Record::Flush { at_ns: at(s) });
+            writer.handle(sample(Topic::State, state_json(s, at(s)), at(s)));
+        }
+        // The directory goes away (a disk unmounted): the split finishes the open file, and
+        // its next part cannot be created.
+        let aside = root.path().join("aside");
+        std::fs::rename(&data, &aside).expect("move aside");
+        writer.handle(Record::Flush { at_ns: at(10) });
+        writer.handle(sample(Topic::State, state_json(10, at(10)), at(10)));
+        std::fs::rename(&aside, &data).expect("move back");
+        // After the retry wait, the next part opens, linked to the first.
+        let later = at(10) + RETRY_AFTER_NS + MS;
+        writer.handle(sample(Topic::State, state_json(20, later), later));
+        writer.handle(Record::Shutdown { at_ns: later + MS });
+        let all = sessions.list();
+        let parts: Vec<(u32, Option<&str>)> = all
+            .iter()
+            .map(|s| (s.part, s.previous.as_deref()))
+            .collect();
+        assert_eq!(parts, [(1, None), (2, Some(all[0].id.as_str()))], "{all:?}");
     }
 
     #[test]
