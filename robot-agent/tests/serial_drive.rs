@@ -5,6 +5,8 @@
 //! each runs an emulator at 1 kHz and measures real-time behaviour, which a dozen of them
 //! fighting over two cores would distort.
 
+#[cfg(debug_assertions)]
+use assert_no_alloc::{AllocDisabler, assert_no_alloc};
 use robot_agent::control::kinematics::WheelPair;
 use robot_agent::driver::emulator::{Emulator, EmulatorConfig};
 use robot_agent::driver::protocol::StatusFlags;
@@ -16,6 +18,11 @@ use std::time::{Duration, Instant};
 
 /// The agent's control period.
 const PERIOD: Duration = Duration::from_millis(10);
+
+// Allocation is refused inside `assert_no_alloc` (in builds with debug assertions only).
+#[cfg(debug_assertions)]
+#[global_allocator]
+static ALLOCATOR: AllocDisabler = AllocDisabler;
 
 /// Held by each test while it runs, so that they run one at a time.
 fn exclusive() -> MutexGuard<'static, ()> {
@@ -478,6 +485,63 @@ fn the_mcu_watchdog_trips_when_the_host_stalls() {
         |r, _| r.is_ok(),
     );
     eprintln!("MCU watchdog tripped {tripped_after:?} after the host stalled");
+}
+
+/// Steps `ticks` times at the control period, each step checked not to allocate and to fail.
+#[cfg(debug_assertions)]
+fn faulted_ticks_do_not_allocate(drive: &mut SerialDrive, setpoints: &[WheelPair], ticks: usize) {
+    for _ in 0..ticks {
+        let result = assert_no_alloc(|| drive.step(setpoints, PERIOD.as_secs_f64()));
+        assert!(result.is_err(), "the fault went away");
+        std::thread::sleep(PERIOD);
+    }
+}
+
+#[cfg(debug_assertions)]
+#[test]
+fn the_ticks_of_a_lasting_fault_allocate_nothing() {
+    let _turn = exclusive();
+    let mcu = emulator(2);
+    let mut drive = open(&mcu, 2);
+    let wanted = pairs(2, 0.5, 0.5);
+    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    // Each fault is put in words once, when it begins (this step may allocate)...
+    mcu.set_status(StatusFlags::MOTOR_FAULT);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "MOTOR_FAULT",
+        |r, _| r.is_err(),
+    );
+    // ...and not again while it lasts.
+    faulted_ticks_do_not_allocate(&mut drive, &wanted, 20);
+    mcu.set_status(StatusFlags::empty());
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "the fault to clear",
+        |r, _| r.is_ok(),
+    );
+    mcu.set_silent(true);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(2),
+        "the silence",
+        |r, _| matches!(r, Err(DriveError::Link(why)) if why.contains("no valid telemetry")),
+    );
+    faulted_ticks_do_not_allocate(&mut drive, &wanted, 20);
+    assert_eq!(mcu.stop(), None);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "the port's failure",
+        |r, _| matches!(r, Err(DriveError::Link(why)) if !why.contains("no valid telemetry")),
+    );
+    faulted_ticks_do_not_allocate(&mut drive, &wanted, 20);
 }
 
 #[test]

@@ -83,8 +83,9 @@ impl Truth {
     }
 }
 
-/// A failure of the drive: the hardware link, or a setpoint the drive cannot take.
-#[derive(Debug, thiserror::Error)]
+/// A failure of the drive: the hardware link, or a setpoint the drive cannot take. Cheap to
+/// clone (a fault that lasts is put in words once and handed out at every tick).
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum DriveError {
     /// The number of setpoints does not match the number of modules.
     #[error("expected {expected} wheel setpoint pairs, got {got}")]
@@ -102,7 +103,7 @@ pub enum DriveError {
     },
     /// The link to the motor controller failed or went silent.
     #[error("drive link: {0}")]
-    Link(String),
+    Link(std::sync::Arc<str>),
     /// A simulated plant could not take the step (a bad `dt_s`, a failed numerical solve).
     #[error("plant step: {0}")]
     Step(String),

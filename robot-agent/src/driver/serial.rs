@@ -331,6 +331,9 @@ pub struct SerialDrive {
     setpoints_seq: u16,
     /// Encoding buffer, reused so that a step does not allocate.
     scratch: Vec<u8>,
+    /// Why the drive is unfit to drive now, and the error that says so, made when the fault
+    /// began: a lasting fault's ticks allocate nothing.
+    unfit: Option<(Unfit, DriveError)>,
     reading: Reading,
     /// Until when a `WATCHDOG_TRIPPED` flag is still the MCU's state from before this session's
     /// setpoints; `None` until the first setpoints are handed over.
@@ -463,6 +466,7 @@ impl SerialDrive {
             setpoints: mailbox,
             setpoints_seq: 0,
             scratch: Vec::with_capacity(MAX_ENCODED_FRAME_BYTES + 2),
+            unfit: None,
             reading: Reading::zeroed(modules),
             watchdog_grace_until: None,
             receiver: Some(receiver),
@@ -527,7 +531,9 @@ impl SerialDrive {
                 .setpoints_dropped
                 .fetch_add(1, Ordering::Relaxed);
         }
-        if self.transmitter.as_ref().is_none_or(|t| t.is_finished()) {
+        if !self.shared.failed.load(Ordering::Acquire)
+            && self.transmitter.as_ref().is_none_or(|t| t.is_finished())
+        {
             self.shared.fail("the transmit thread ended".into());
         }
         if self.watchdog_grace_until.is_none() {
@@ -551,14 +557,27 @@ impl SerialDrive {
         }
     }
 
-    /// Whether the link and the MCU are fit to drive.
+    /// Whether the link and the MCU are fit to drive; the error of a fault that goes on is
+    /// the one made when it began.
     fn health(&mut self) -> Result<(), DriveError> {
+        let Some(unfit) = self.unfit_now() else {
+            self.unfit = None;
+            return Ok(());
+        };
+        if let Some((known, error)) = &self.unfit
+            && *known == unfit
+        {
+            return Err(error.clone());
+        }
+        let error = DriveError::Link(self.describe(unfit).into());
+        self.unfit = Some((unfit, error.clone()));
+        Err(error)
+    }
+
+    /// Why the link or the MCU is unfit to drive now, if it is.
+    fn unfit_now(&mut self) -> Option<Unfit> {
         if self.shared.failed.load(Ordering::Acquire) {
-            return Err(DriveError::Link(format!(
-                "{}: {}",
-                self.path.display(),
-                self.shared.failure()
-            )));
+            return Some(Unfit::LinkFailed);
         }
         let restarts = self.shared.mcu_restarts.load(Ordering::Acquire);
         if restarts != self.seen_restarts {
@@ -567,32 +586,15 @@ impl SerialDrive {
             self.watchdog_grace_until = None;
             self.heartbeat = None;
             self.heartbeat_since = Instant::now();
-            return Err(DriveError::Link(format!(
-                "{}: the MCU restarted (Hello mid-session)",
-                self.path.display()
-            )));
+            return Some(Unfit::McuRestarted { restarts });
         }
-        let age = self.telemetry_age();
-        if age > self.config.telemetry_timeout {
-            return Err(DriveError::Link(format!(
-                "{}: no valid telemetry for {:.1} ms (timeout {} ms)",
-                self.path.display(),
-                age.as_secs_f64() * 1e3,
-                self.config.telemetry_timeout.as_millis()
-            )));
+        if self.telemetry_age() > self.config.telemetry_timeout {
+            return Some(Unfit::Silent);
         }
         // Telemetry is fresh (above), so the MCU's control loop must be ticking: each frame
         // comes at most once a tick (protocol section 5.3).
-        let still = self.heartbeat_since.elapsed();
-        if still > self.config.telemetry_timeout {
-            return Err(DriveError::Link(format!(
-                "{}: the MCU's control loop is stuck: heartbeat {} unchanged for {:.1} ms while \
-                 telemetry arrives",
-                self.path.display(),
-                self.heartbeat
-                    .map_or_else(|| "none".to_owned(), |h| h.to_string()),
-                still.as_secs_f64() * 1e3
-            )));
+        if self.heartbeat_since.elapsed() > self.config.telemetry_timeout {
+            return Some(Unfit::Stuck);
         }
         let mut faults = self.status & StatusFlags::FAULTS;
         let in_grace = self
@@ -601,14 +603,47 @@ impl SerialDrive {
         if in_grace {
             faults.remove(StatusFlags::WATCHDOG_TRIPPED);
         }
-        if !faults.is_empty() {
-            return Err(DriveError::Link(format!(
-                "{}: the MCU reports {faults:?}",
-                self.path.display()
-            )));
-        }
-        Ok(())
+        (!faults.is_empty()).then_some(Unfit::Faults(faults))
     }
+
+    /// `unfit` in words, as it stands when it begins.
+    fn describe(&self, unfit: Unfit) -> String {
+        let path = self.path.display();
+        match unfit {
+            Unfit::LinkFailed => format!("{path}: {}", self.shared.failure()),
+            Unfit::McuRestarted { .. } => {
+                format!("{path}: the MCU restarted (Hello mid-session)")
+            }
+            Unfit::Silent => format!(
+                "{path}: no valid telemetry for {:.1} ms (timeout {} ms)",
+                self.telemetry_age().as_secs_f64() * 1e3,
+                self.config.telemetry_timeout.as_millis()
+            ),
+            Unfit::Stuck => format!(
+                "{path}: the MCU's control loop is stuck: heartbeat {} unchanged for {:.1} ms \
+                 while telemetry arrives",
+                self.heartbeat
+                    .map_or_else(|| "none".to_owned(), |h| h.to_string()),
+                self.heartbeat_since.elapsed().as_secs_f64() * 1e3
+            ),
+            Unfit::Faults(faults) => format!("{path}: the MCU reports {faults:?}"),
+        }
+    }
+}
+
+/// Why the link or the MCU is unfit to drive, without the figures that change at every tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Unfit {
+    /// An I/O thread ended on a failure (for good).
+    LinkFailed,
+    /// The MCU said Hello again mid-session (the `restarts`-th time): one tick's fault.
+    McuRestarted { restarts: u64 },
+    /// No valid telemetry within the timeout.
+    Silent,
+    /// Telemetry arrives, but its heartbeat stands still.
+    Stuck,
+    /// The MCU's status flags report these faults.
+    Faults(StatusFlags),
 }
 
 impl Drive for SerialDrive {
