@@ -59,6 +59,26 @@ fn pairs(modules: usize, right: f64, left: f64) -> Vec<WheelPair> {
     vec![WheelPair { right, left }; modules]
 }
 
+/// This test's turn, a fresh emulator of 2 modules and a drive on it that was asked for
+/// `(right, left)` rad/s for `warm_up`, every step succeeding (bound in this order, they are
+/// dropped drive first, the turn last).
+fn rig(
+    (right, left): (f64, f64),
+    warm_up: Duration,
+) -> (
+    MutexGuard<'static, ()>,
+    Emulator,
+    SerialDrive,
+    Vec<WheelPair>,
+) {
+    let turn = exclusive();
+    let mcu = emulator(2);
+    let mut drive = open(&mcu, 2);
+    let wanted = pairs(2, right, left);
+    step_ok_for(&mut drive, &wanted, warm_up);
+    (turn, mcu, drive, wanted)
+}
+
 /// Steps at the control period until `done` holds of a step's result and the drive; panics
 /// with `what` after `timeout`. Returns the time it took.
 fn step_until(
@@ -177,11 +197,7 @@ fn setpoints_reach_the_plant_and_encoder_speeds_come_back() {
 
 #[test]
 fn corrupt_frames_are_counted_and_dropped() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 1.0, 1.0);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((1.0, 1.0), Duration::from_millis(200));
     let before = drive.stats();
     mcu.corrupt_every(5);
     // One second of every fifth telemetry frame corrupt: the drive never fails, since four
@@ -220,11 +236,7 @@ fn corrupt_frames_are_counted_and_dropped() {
 
 #[test]
 fn a_cut_link_fails_the_step_within_the_timeout() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.5, 0.5);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(300));
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(300));
     let timeout = drive.config().telemetry_timeout;
     mcu.set_silent(true);
     let cut = Instant::now();
@@ -347,11 +359,7 @@ fn a_silent_mcu_at_open_is_a_typed_error() {
 
 #[test]
 fn fault_flags_fail_the_step_until_they_clear() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.5, 0.5);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(200));
     mcu.set_status(StatusFlags::MOTOR_FAULT);
     let took = step_until(
         &mut drive,
@@ -389,11 +397,7 @@ fn fault_flags_fail_the_step_until_they_clear() {
 
 #[test]
 fn setpoints_that_cannot_go_out_fail_the_step_and_zeros_go_instead() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.5, 0.5);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(200));
     // Past the wire's range (32.767 rad/s), and not finite: the MCU must not keep 0.5 rad/s.
     let zero = pairs(2, 0.0, 0.0);
     for bad in [pairs(2, 40.0, 0.5), pairs(2, f64::NAN, 0.5)] {
@@ -415,11 +419,7 @@ fn setpoints_that_cannot_go_out_fail_the_step_and_zeros_go_instead() {
 
 #[test]
 fn a_stuck_mcu_control_loop_fails_the_step_until_its_heartbeat_moves_again() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.5, -0.5);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, -0.5), Duration::from_millis(200));
     // Telemetry keeps coming, but the control loop behind it no longer ticks.
     mcu.set_stuck(true);
     let telemetry = drive.stats().telemetry_frames;
@@ -500,11 +500,7 @@ fn faulted_ticks_do_not_allocate(drive: &mut SerialDrive, setpoints: &[WheelPair
 #[cfg(debug_assertions)]
 #[test]
 fn the_ticks_of_a_lasting_fault_allocate_nothing() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.5, 0.5);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(200));
     // Each fault is put in words once, when it begins (this step may allocate)...
     mcu.set_status(StatusFlags::MOTOR_FAULT);
     step_until(
@@ -546,11 +542,7 @@ fn the_ticks_of_a_lasting_fault_allocate_nothing() {
 
 #[test]
 fn a_closed_emulator_fails_the_port() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 0.0, 0.0);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(100));
+    let (_turn, mcu, mut drive, wanted) = rig((0.0, 0.0), Duration::from_millis(100));
     let stopped = Instant::now();
     assert_eq!(mcu.stop(), None);
     let took = step_until(
@@ -602,11 +594,7 @@ fn bad_setpoints_are_refused_before_the_port() {
 
 #[test]
 fn an_mcu_restart_fails_the_step_once_and_the_drive_recovers() {
-    let _turn = exclusive();
-    let mcu = emulator(2);
-    let mut drive = open(&mcu, 2);
-    let wanted = pairs(2, 1.0, -1.0);
-    step_ok_for(&mut drive, &wanted, Duration::from_millis(200));
+    let (_turn, mcu, mut drive, wanted) = rig((1.0, -1.0), Duration::from_millis(200));
     assert_eq!(mcu.status().applied_rad_s, wanted);
     let hellos = mcu.status().hellos_sent;
 
