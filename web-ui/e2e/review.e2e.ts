@@ -3,7 +3,8 @@
 // a mark and an e-stop) is listed; the slider moves the chain; a click on an event seeks to it;
 // the plots show the joint error; the mark appears at its place. Then an hour-long session
 // (180,000 states, served by the test through request routing, decimated as the server does)
-// is drawn from the overview, and a zoomed window fetched at full resolution.
+// is drawn from the overview, and a zoomed window fetched at full resolution; and the same
+// hour with a fault flapping at the control rate for 50 minutes (300,000 events).
 import { afterAll, beforeAll, describe, expect, it } from 'vitest';
 import type { Browser, BrowserContext, Page, Route } from 'playwright-core';
 import { api, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
@@ -439,44 +440,44 @@ describe('review page, switching sessions', () => {
   });
 });
 
+/** A page on a synthetic session, its answers served by the test; `asked` logs the paths
+ * and queries asked, `bytes` the JSON served. */
+async function openSynthetic(syn: Synthetic, openTimeoutMs = 20_000) {
+  const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
+  const asked: string[] = [];
+  const served = { bytes: 0 };
+  const serve = async (route: Route) => {
+    const u = new URL(route.request().url());
+    const p = u.pathname;
+    asked.push(p + u.search);
+    const q = (k: string) => (u.searchParams.has(k) ? Number(u.searchParams.get(k)) : undefined);
+    let body: unknown;
+    if (p.endsWith('/summary')) body = syn.summary;
+    else if (p.endsWith('/events')) body = syn.events;
+    else if (p.endsWith('/track')) body = syn.track(q('from_ns'), q('to_ns'), q('max_points'));
+    else return route.continue();
+    const text = JSON.stringify(body);
+    served.bytes += text.length;
+    await route.fulfill({ status: 200, contentType: 'application/json', body: text });
+  };
+  await c.route(`**/api/sessions/${syn.id}/**`, serve);
+  const p = await c.newPage();
+  p.on('pageerror', (e) => console.error('page error:', e.message));
+  await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
+  const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
+  await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), openTimeoutMs);
+  return { c, p, rv, asked, served };
+}
+
 describe('review page, an hour-long session', () => {
   let syn: Synthetic;
   beforeAll(() => {
     syn = syntheticSession(3600, 50);
   });
 
-  /** A page on the synthetic session, its answers served by the test; `asked` logs the paths
-   * and queries asked, `bytes` the JSON served. */
-  async function openHourLong() {
-    const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
-    const asked: string[] = [];
-    const served = { bytes: 0 };
-    const serve = async (route: Route) => {
-      const u = new URL(route.request().url());
-      const p = u.pathname;
-      asked.push(p + u.search);
-      const q = (k: string) => (u.searchParams.has(k) ? Number(u.searchParams.get(k)) : undefined);
-      let body: unknown;
-      if (p.endsWith('/summary')) body = syn.summary;
-      else if (p.endsWith('/events')) body = syn.events;
-      else if (p.endsWith('/track')) body = syn.track(q('from_ns'), q('to_ns'), q('max_points'));
-      else return route.continue();
-      const text = JSON.stringify(body);
-      served.bytes += text.length;
-      await route.fulfill({ status: 200, contentType: 'application/json', body: text });
-    };
-    await c.route(`**/api/sessions/${syn.id}/**`, serve);
-    const p = await c.newPage();
-    p.on('pageerror', (e) => console.error('page error:', e.message));
-    await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
-    const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
-    await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), 20_000);
-    return { c, p, rv, asked, served };
-  }
-
   it('draws from the decimated overview and fetches a zoomed window at full resolution', async () => {
     const t0 = Date.now();
-    const { c, p, rv, asked, served } = await openHourLong();
+    const { c, p, rv, asked, served } = await openSynthetic(syn);
     try {
       const shownMs = Date.now() - t0;
       const rows = await rv<number>('v.overview().t_ns.length');
@@ -564,7 +565,7 @@ describe('review page, an hour-long session', () => {
   });
 
   it('a zoomed window stays at full resolution through a step and playback elsewhere', async () => {
-    const { c, p, rv } = await openHourLong();
+    const { c, p, rv } = await openSynthetic(syn);
     /** Rows of the merged view between two session times, s. */
     const rowsIn = (a: number, b: number) =>
       rv<number>(`v.merged().t_ns.filter((t) => t >= v.origin() + ${a}e9 && t <= v.origin() + ${b}e9).length`);
@@ -600,4 +601,86 @@ describe('review page, an hour-long session', () => {
       await c.close();
     }
   });
+});
+
+describe('review page, a flood of events', () => {
+  let syn: Synthetic;
+  beforeAll(() => {
+    // A fault flapping at 50 Hz for 50 minutes: a fault and a mode event every state, 300,000
+    // events, with both marks (10:00, 40:00) and the e-stop (30:00) among them.
+    syn = syntheticSession(3600, 50, 3, { fromS: 300, toS: 3300 });
+  });
+
+  /** How long each of the next `n` animation frames took, ms (requestAnimationFrame's times). */
+  const frameIntervals = (p: Page, n: number) =>
+    p.evaluate(
+      (count) =>
+        new Promise<number[]>((done) => {
+          const out: number[] = [];
+          let last = -1;
+          const tick = (now: number) => {
+            if (last >= 0) out.push(now - last);
+            last = now;
+            if (out.length < count) requestAnimationFrame(tick);
+            else done(out);
+          };
+          requestAnimationFrame(tick);
+        }),
+      n,
+    );
+  const quantile = (xs: number[], q: number) => [...xs].sort((a, b) => a - b)[Math.min(xs.length - 1, Math.floor(xs.length * q))];
+
+  it('opens; the list stays short with the marks in it, a click on one seeks to it; the plots and playback stay fast', async () => {
+    const t0 = Date.now();
+    const { c, p, rv, served } = await openSynthetic(syn, 60_000);
+    try {
+      await waitFor('the events read', () => rv<boolean>(`v.events().length === ${syn.events.length}`), 60_000);
+      const openMs = Date.now() - t0;
+      const rows = () => p.locator('#events li.event').count();
+      const listed = await rows();
+      // The work of a frame at a cursor moved (the replay, the plots' cursor, the event shown).
+      const seekMs = await rv<number>('(() => { const t0 = performance.now(); for (let k = 0; k < 20; k++) v.seek(1000 + k * 7.3); return (performance.now() - t0) / 20; })()');
+      // Playing at 64x fetches the stretch ahead of the playhead, which draws the plots again.
+      await rv('v.seek(1000)');
+      await p.selectOption('#speed', '64');
+      await p.locator('#play').click();
+      const frames = await frameIntervals(p, 120);
+      await p.locator('#play').click();
+      const lines = await rv<number | undefined>('v.plots().eventLinesDrawn');
+      console.log(
+        `flood of ${syn.events.length} events (${(served.bytes / 1e6).toFixed(1)} MB of JSON served): shown in ${openMs} ms; ${listed} event rows in the DOM; ` +
+          `a seek's frame ${seekMs.toFixed(2)} ms; 64x playback frames p50 ${quantile(frames, 0.5).toFixed(1)} ms, p90 ${quantile(frames, 0.9).toFixed(1)} ms, max ${Math.max(...frames).toFixed(1)} ms; ` +
+          `${lines} event lines in a plot's last draw`,
+      );
+      expect(openMs).toBeLessThan(30_000);
+      expect(listed).toBeGreaterThan(0);
+      expect(listed).toBeLessThanOrEqual(200);
+      expect(lines).toBeLessThanOrEqual(4000);
+      expect(seekMs).toBeLessThan(50);
+      // Loose: a frame is 17 ms; the window fetched ahead makes one of a few hundred.
+      expect(quantile(frames, 0.9)).toBeLessThan(200);
+      // The flood is counted, and where the rest is said.
+      expect(await p.locator('#events-hidden').textContent()).toMatch(/150,001 mode and 150,000 fault events not listed.*\.mcap/);
+      // Both marks and the e-stop are listed; a click on the mark at 40:00 seeks to it.
+      expect(await p.locator('#events li[data-kind="mark"]').count()).toBe(2);
+      expect(await p.locator('#events li[data-kind="estop"]').count()).toBe(1);
+      const mark = syn.events.findIndex((e) => e.kind === 'mark' && e.detail === 'pitting');
+      const row = p.locator(`#events li[data-index="${mark}"]`);
+      await row.locator('button').click();
+      const want = (syn.events[mark].t_ns - syn.startNs) / 1e9;
+      expect(Math.abs((await rv<number>('v.time()')) - want)).toBeLessThan(1e-6);
+      expect(await row.getAttribute('class')).toMatch(/current/);
+      await p.screenshot({ path: screenshotPath('2x-09-event-flood'), fullPage: true });
+      // Every fault is reachable: listed, the rows stay few; scrolled to the end, the last one.
+      await p.locator('#event-kinds button[data-kind="fault"]').click();
+      await waitFor('the faults listed', async () => (await p.locator('#events li[data-kind="fault"]').count()) > 0, 10_000);
+      await p.locator('#events-scroll').evaluate((box) => (box.scrollTop = box.scrollHeight));
+      const lastFault = syn.events.map((e) => e.kind).lastIndexOf('fault');
+      await p.locator(`#events li[data-index="${lastFault}"]`).waitFor({ timeout: 5000 });
+      expect(await rows()).toBeLessThanOrEqual(200);
+      await p.screenshot({ path: screenshotPath('2x-10-event-flood-faults') });
+    } finally {
+      await c.close();
+    }
+  }, 120_000);
 });

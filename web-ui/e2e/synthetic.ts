@@ -3,7 +3,9 @@
 // states) and the same answers the server gives for /summary, /track (min/max buckets as the
 // server decimates: each bucket's first and last sample's time and pose, every other numeric
 // column its minimum then its maximum) and /events. It stands in for the server only in the
-// test of a long session's speed; the other tests use the real server.
+// tests of a long session's speed; the other tests use the real server. A flood of events can
+// be added: a fault flapping at the control rate (a sensor glitch), a `fault` and a `mode`
+// event every state over a stretch, the marks and the e-stop among them.
 import type { SessionEvent, SessionStats, Track } from '../src/types';
 
 export interface Synthetic {
@@ -18,7 +20,28 @@ export interface Synthetic {
 
 const SPACING = 0.26;
 
-export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3): Synthetic {
+/** A fault flapping every state from `fromS` to `toS` (session seconds). */
+export interface Flood {
+  fromS: number;
+  toS: number;
+}
+
+/** A `fault` and a `mode` event at every state of the flood's stretch, in time order. */
+function floodEvents(t: Float64Array, rateHz: number, flood: Flood): SessionEvent[] {
+  const out: SessionEvent[] = [];
+  const last = Math.min(t.length - 1, Math.round(flood.toS * rateHz));
+  for (let i = Math.round(flood.fromS * rateHz); i < last; i++) {
+    const into = i % 2 === 0;
+    out.push({ t_ns: t[i], stamp_ns: t[i], kind: 'fault', detail: into ? 'joint 1 encoder: no reading' : 'joint 1 encoder: reading again' });
+    out.push({ t_ns: t[i], stamp_ns: t[i], kind: 'mode', detail: into ? 'teleop -> fault' : 'fault -> teleop' });
+  }
+  return out;
+}
+
+/** Events of a kind, for the summary's counts. */
+const countOf = (events: SessionEvent[], kind: string) => events.filter((e) => e.kind === kind).length;
+
+export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3, flood?: Flood): Synthetic {
   const robot = 'syn-1';
   const id = `${robot}-20260101T000000Z`;
   const startNs = 1_767_225_600_000_000_000; // 2026-01-01T00:00:00Z
@@ -137,12 +160,15 @@ export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3): Sy
     const i = Math.round(s * rateHz);
     return { t_ns: t[i], stamp_ns: t[i], kind: 'mark', detail: note, pose: { x: xs[0][i], y: ys[0][i], theta: th[0][i] } };
   };
-  const events: SessionEvent[] = [
+  const base: SessionEvent[] = [
     { t_ns: t[0], stamp_ns: t[0], kind: 'mode', detail: 'idle -> teleop' },
     markAt(600, 'weld seam A'),
     { t_ns: t[Math.round(1800 * rateHz)], kind: 'estop', detail: 'by operator' },
     markAt(2400, 'pitting'),
   ];
+  // In time order, as the server sends them (a sort is stable: an event of the flood at a
+  // mark's time comes after the mark).
+  const events = flood ? base.concat(floodEvents(t, rateHz, flood)).sort((a, b) => a.t_ns - b.t_ns) : base;
   const summary: SessionStats = {
     id,
     robot,
@@ -164,7 +190,7 @@ export function syntheticSession(durationS = 3600, rateHz = 50, modules = 3): Sy
     rear_xtrack_max_m: 0.02,
     rear_xtrack_mean_m: 0.005,
     commands: { teleop: 1000, api: 1000 },
-    events: { estop: 1, fault: 0, mark: 2, lease: 0 },
+    events: { estop: 1, fault: countOf(events, 'fault'), mark: 2, mode: countOf(events, 'mode'), lease: 0 },
     estops: 1,
     faults: 0,
     watchdog_stops: 0,

@@ -4,7 +4,9 @@
 // speeds against their commands. The hover cursor is synced across plots; a drag selects a
 // time window (all plots zoom, the page fetches it at full resolution), a double click zooms
 // out, a click seeks. The shared cursor time is a line over every plot (a DOM element, so a
-// playing cursor costs no redraw); events are thin lines on every plot. `destroy()` must be
+// playing cursor costs no redraw); events are thin lines on every plot, those of the kinds not
+// listed short ticks along the top, at most one of each kind per pixel column however many
+// events there are (300,000 when a fault flaps every tick). `destroy()` must be
 // called when the plots go: uPlot keeps every plot, with its data, in its global cursor-sync
 // group until the plot is destroyed.
 import uPlot from 'uplot';
@@ -12,9 +14,12 @@ import 'uplot/dist/uPlot.min.css';
 import type { SessionEvent, Track } from '../types';
 import { axisStyle, yRange } from '../view/joints';
 import { runs, wheelRight } from './columns';
+import { markerTimes, timesByKind, type KindTimes } from './events';
 
 const DEG = 180 / Math.PI;
 const HEIGHT = 180;
+/** An event of a kind not listed: a tick this long (CSS px) down from the plot's top. */
+const TICK_PX = 8;
 /** The plots' cursor-sync group (uPlot keeps every plot in it until the plot is destroyed). */
 const SYNC_KEY = 'msmr-review';
 export const SOURCE_COLOURS: Record<string, string> = { teleop: 'rgba(31, 191, 74, 0.22)', api: 'rgba(43, 140, 255, 0.26)' };
@@ -62,7 +67,13 @@ export class ReviewPlots {
   private plots: Plot[] = [];
   private xs: number[] = [];
   private bands: { from: number; to: number; colour: string }[] = [];
-  private events: { s: number; colour: string }[] = [];
+  private events: KindTimes[] = [];
+  /** What `events` was made from (setData is called again at every window fetched). */
+  private eventSource: { events: readonly SessionEvent[]; originNs: number } | undefined;
+  /** The kinds drawn in full (undefined: all). */
+  private shownKinds: ReadonlySet<string> | undefined;
+  /** Event lines and ticks in the last plot drawn (tests: bounded however many events). */
+  eventLinesDrawn = 0;
   private range: { min: number; max: number } | undefined;
   private cursorS = 0;
   private shape = '';
@@ -100,7 +111,10 @@ export class ReviewPlots {
     this.bands = srcRuns
       .filter((r) => SOURCE_COLOURS[r.value])
       .map((r) => ({ from: this.xs[r.from], to: this.xs[Math.min(r.to + 1, n - 1)], colour: SOURCE_COLOURS[r.value] }));
-    this.events = events.map((e) => ({ s: (e.t_ns - originNs) / 1e9, colour: EVENT_COLOURS[e.kind] ?? '#8b98a8' }));
+    if (this.eventSource?.events !== events || this.eventSource.originNs !== originNs) {
+      this.events = timesByKind(events, originNs);
+      this.eventSource = { events, originNs };
+    }
     const joints = track.joint_angle?.length ?? 0;
     const modules = track.x?.length ?? 0;
     const shape = `${joints}|${modules}`;
@@ -133,6 +147,12 @@ export class ReviewPlots {
     this.range = range;
     for (const p of this.plots) this.applyRange(p.u);
     this.placeCursors();
+  }
+
+  /** The kinds drawn as lines over the plot; the others are ticks along its top. */
+  setShownKinds(kinds: ReadonlySet<string>): void {
+    this.shownKinds = kinds;
+    for (const p of this.plots) p.u.redraw(false, false);
   }
 
   setCursor(s: number): void {
@@ -278,19 +298,28 @@ export class ReviewPlots {
     ctx.restore();
   }
 
+  /** Each kind's events in the window shown, one line (a tick for a kind not listed) per
+   * pixel column at most, a path per kind; the key kinds last, over the others. */
   private drawEvents(u: uPlot): void {
-    if (!this.events.length) return;
+    this.eventLinesDrawn = 0;
+    const { min, max } = u.scales.x;
+    if (!this.events.length || min === undefined || max === undefined) return;
     const { left, top, width, height } = u.bbox;
     const ctx = u.ctx;
     ctx.save();
     ctx.lineWidth = Math.max(1, devicePixelRatio);
-    for (const e of this.events) {
-      const x = u.valToPos(e.s, 'x', true);
-      if (x < left || x > left + width) continue;
-      ctx.strokeStyle = e.colour;
+    for (const { kind, s } of this.events) {
+      const full = !this.shownKinds || this.shownKinds.has(kind);
+      const bottom = top + (full ? height : TICK_PX * devicePixelRatio);
+      ctx.strokeStyle = EVENT_COLOURS[kind] ?? '#8b98a8';
       ctx.beginPath();
-      ctx.moveTo(Math.round(x) + 0.5, top);
-      ctx.lineTo(Math.round(x) + 0.5, top + height);
+      for (const t of markerTimes(s, min, max, (max - min) / width)) {
+        const x = Math.round(u.valToPos(t, 'x', true)) + 0.5;
+        if (x < left || x > left + width) continue;
+        ctx.moveTo(x, top);
+        ctx.lineTo(x, bottom);
+        this.eventLinesDrawn++;
+      }
       ctx.stroke();
     }
     ctx.restore();

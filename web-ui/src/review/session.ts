@@ -1,9 +1,9 @@
 // One session (`/sessions/{id}`): the live page's path view replaying the chain at the cursor
 // (traces up to it: front solid blue, followers dashed red; marks at their place), a time
 // slider, play/pause, speed 1x-64x, step to the previous/next state, the synced plots, the
-// event list (a click seeks), the summary's figures, its mission with links to the previous
-// and the next part, the downloads (the .mcap and a Foxglove layout) and how to open them in
-// Foxglove. The overview is the decimated whole session (max_points=2000); a window selected
+// event list (a click seeks; windowed, a toggle per kind: eventlist.ts), the summary's
+// figures, its mission with links to the previous and the next part, the downloads (the .mcap
+// and a Foxglove layout) and how to open them in Foxglove. The overview is the decimated whole session (max_points=2000); a window selected
 // on a plot, a step in a decimated stretch, and the stretch about to be played while playing
 // fetch that window at full resolution (the zoom's window in a slot of its own, so a step or
 // playback does not replace it). A session still recording is read again every 5 s: what it
@@ -19,7 +19,6 @@ import {
   DEFAULT_MAX_POINTS,
   detailMaxPoints,
   fullResolutionAt,
-  indexAtOrBefore,
   mergeTrack,
   needsDetail,
   playbackWindow,
@@ -27,6 +26,7 @@ import {
   stepIndex,
   tailQuery,
 } from './columns';
+import { EventList } from './eventlist';
 import { ReviewPlots } from './plots';
 import { ReplayModel, trackBox } from './replay';
 import { chainLinks, formatClock, formatDuration, formatMetres, robotOfId, type ChainLinks } from './sessions';
@@ -131,8 +131,6 @@ export class SessionView {
     res: HTMLElement;
     win: HTMLElement;
     reset: HTMLButtonElement;
-    events: HTMLUListElement;
-    eventsHead: HTMLElement;
     plots: HTMLElement;
     status: HTMLElement;
     follow: HTMLButtonElement;
@@ -143,9 +141,7 @@ export class SessionView {
   private readonly onKeyUp = (e: KeyboardEvent) => {
     if (e.code === 'Space' && (e.target as HTMLElement | null)?.tagName === 'BUTTON') e.preventDefault();
   };
-  private eventItems: HTMLElement[] = [];
-  private eventTimes: number[] = [];
-  private shownEvent = -2;
+  private readonly eventList: EventList;
 
   constructor(
     private readonly api: Api,
@@ -198,12 +194,8 @@ export class SessionView {
     legend.append(el('span', 'lg-front', 'front'), el('span', 'lg-follow', 'followers'), el('span', 'lg-mark', 'marks'));
     const status = el('div', 'review-status');
     pv.append(this.canvas, tools, legend, status);
-    const evPanel = el('aside', 'events-panel');
-    const eventsHead = el('h2', '', 'Events');
-    const events = el('ul', 'event-list');
-    events.id = 'events';
-    evPanel.append(eventsHead, events);
-    main.append(pv, evPanel);
+    this.eventList = new EventList((s) => this.seek(s), (shown) => this.plots?.setShownKinds(shown));
+    main.append(pv, this.eventList.root);
 
     const transport = el('div', 'transport');
     const play = button('▶ Play', 'play', 'play / pause (Space)');
@@ -241,7 +233,7 @@ export class SessionView {
     plots.id = 'review-plots';
     const hint = el('p', 'hint', 'Plots: drag across a plot to zoom into a time window (fetched at full resolution), double-click to zoom out, click to move the cursor there.');
     this.root.append(head, main, transport, hint, plots);
-    this.el = { fox, title, mission, figures, slider, play, speed, time, mode, res, win, reset, events, eventsHead, plots, status, follow, reload };
+    this.el = { fox, title, mission, figures, slider, play, speed, time, mode, res, win, reset, plots, status, follow, reload };
 
     play.addEventListener('click', () => {
       this.clock.toggle(performance.now());
@@ -294,6 +286,7 @@ export class SessionView {
     this.destroyed = true;
     cancelAnimationFrame(this.raf);
     this.path?.destroy();
+    this.eventList.destroy();
     // uPlot holds every plot in its cursor-sync group until it is destroyed.
     this.plots?.destroy();
     this.plots = undefined;
@@ -569,7 +562,7 @@ export class SessionView {
     const full = this.overview ? fullResolutionAt(this.overview, this.details, tNs) : false;
     this.el.res.textContent = full ? 'full resolution here' : 'overview here (min/max per bucket)';
     this.plots?.setCursor(s);
-    this.markEvent(tNs);
+    this.eventList.markAt(tNs);
     if (playing) this.prefetch(tNs);
   }
 
@@ -743,33 +736,7 @@ export class SessionView {
   }
 
   private renderEvents(): void {
-    const ul = this.el.events;
-    this.el.eventsHead.textContent = `Events (${this.events.length})`;
-    this.eventTimes = this.events.map((e) => e.t_ns);
-    this.eventItems = this.events.map((e, i) => {
-      const li = el('li', `event kind-${e.kind}`);
-      li.dataset.index = String(i);
-      li.dataset.kind = e.kind;
-      const b = button('', 'event-button');
-      const s = (e.t_ns - this.originNs) / 1e9;
-      b.append(el('span', 'event-time', formatClock(s)), el('span', `pill ev-${e.kind}`, e.kind), el('span', 'event-detail', e.detail ?? ''));
-      if (e.pose) b.title = `at x ${e.pose.x.toFixed(3)} m, y ${e.pose.y.toFixed(3)} m`;
-      b.addEventListener('click', () => this.seek(s));
-      li.append(b);
-      return li;
-    });
-    if (!this.events.length) ul.replaceChildren(el('li', 'hint', 'No events.'));
-    else ul.replaceChildren(...this.eventItems);
-    this.shownEvent = -2;
-  }
-
-  /** Highlights the newest event at or before the cursor. */
-  private markEvent(tNs: number): void {
-    const i = indexAtOrBefore(this.eventTimes, tNs + 1);
-    if (i === this.shownEvent) return;
-    this.eventItems[this.shownEvent]?.classList.remove('current');
-    this.eventItems[i]?.classList.add('current');
-    this.shownEvent = i;
+    this.eventList.set(this.events, this.originNs);
   }
 
   /** The mission line: its name and part, links to the previous and the next part. */

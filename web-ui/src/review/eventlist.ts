@@ -1,0 +1,181 @@
+// The session page's event list: a toggle per kind with its count (what is listed, and drawn
+// in full on the plots), a line on what is not listed, and the events of the kinds shown, a
+// click on one seeking to it. The list is windowed (events.ts): however many events there are,
+// the DOM holds the rows in view and a few either side, of one fixed height, the rest being
+// the list's padding, in a box of its own that scrolls (a flex item cannot shrink below its
+// padding: the list itself would grow as tall as all its rows). A kind flooding the session (a fault flapping every tick, its
+// mode changes) is hidden at first; marks and e-stops are always listed at first.
+import type { SessionEvent } from '../types';
+import { indexAtOrBefore } from './columns';
+import { hiddenLine, kindCounts, rowWindow, shownAtFirst, shownIndices } from './events';
+import { formatClock } from './sessions';
+
+/** A row's height, px (with the gap under it): rows not in the DOM are this much padding. */
+export const EVENT_ROW_PX = 34;
+
+function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: string): HTMLElementTagNameMap[K] {
+  const e = document.createElement(tag);
+  if (cls) e.className = cls;
+  if (text !== undefined) e.textContent = text;
+  return e;
+}
+
+export class EventList {
+  readonly root: HTMLElement;
+  private readonly head: HTMLElement;
+  private readonly kinds: HTMLElement;
+  private readonly note: HTMLElement;
+  private readonly scroller: HTMLElement;
+  private readonly list: HTMLUListElement;
+  private readonly resizer: ResizeObserver;
+  private events: readonly SessionEvent[] = [];
+  private originNs = 0;
+  private counts = new Map<string, number>();
+  /** The kinds the operator turned on or off (kept when a recording session adds events). */
+  private readonly choices = new Map<string, boolean>();
+  private shown = new Set<string>();
+  /** The positions in `events` of those listed, and their times (ns), in order. */
+  private listed: Int32Array = new Int32Array(0);
+  private listedTimes = new Float64Array(0);
+  /** The rows in the DOM, by their place in the list. */
+  private rows = new Map<number, HTMLLIElement>();
+  /** The place in the list of the event highlighted (-1: none), and the cursor it is for, ns. */
+  private current = -1;
+  private cursorNs = -Infinity;
+
+  constructor(
+    private readonly seek: (s: number) => void,
+    /** The kinds listed changed (the plots draw those in full, the others as ticks). */
+    private readonly onKinds: (shown: ReadonlySet<string>) => void,
+  ) {
+    this.root = el('aside', 'events-panel');
+    this.head = el('h2', '', 'Events');
+    this.kinds = el('div', 'event-kinds');
+    this.kinds.id = 'event-kinds';
+    this.note = el('p', 'hint events-hidden hidden');
+    this.note.id = 'events-hidden';
+    this.scroller = el('div', 'event-scroll');
+    this.scroller.id = 'events-scroll';
+    this.list = el('ul', 'event-list');
+    this.list.id = 'events';
+    this.scroller.append(this.list);
+    this.scroller.addEventListener('scroll', () => this.drawRows());
+    this.resizer = new ResizeObserver(() => this.drawRows());
+    this.resizer.observe(this.scroller);
+    this.root.append(this.head, this.kinds, this.note, this.scroller);
+  }
+
+  destroy(): void {
+    this.resizer.disconnect();
+  }
+
+  /** The kinds listed. */
+  get shownKinds(): ReadonlySet<string> {
+    return this.shown;
+  }
+
+  /** Lists these events (sorted by time), times shown from `originNs`. */
+  set(events: readonly SessionEvent[], originNs: number): void {
+    this.events = events;
+    this.originNs = originNs;
+    this.counts = kindCounts(events);
+    this.relist(false);
+  }
+
+  /** Highlights the newest event listed at or before tNs (a binary search: every frame). */
+  markAt(tNs: number): void {
+    this.cursorNs = tNs;
+    const i = this.newestListedAt(tNs);
+    if (i === this.current) return;
+    this.rows.get(this.current)?.classList.remove('current');
+    this.rows.get(i)?.classList.add('current');
+    this.current = i;
+  }
+
+  private newestListedAt(tNs: number): number {
+    return indexAtOrBefore(this.listedTimes, tNs + 1);
+  }
+
+  /** The kinds shown and the events listed (from the top when the kinds changed; events
+   * added to a recording session keep the scroll). */
+  private relist(fromTop: boolean): void {
+    this.shown = new Set([...this.counts].filter(([k, n]) => this.choices.get(k) ?? shownAtFirst(k, n)).map(([k]) => k));
+    this.listed = shownIndices(this.events, this.shown);
+    this.listedTimes = Float64Array.from(this.listed, (i) => this.events[i].t_ns);
+    this.head.textContent = `Events (${this.events.length.toLocaleString('en-US')})`;
+    this.drawKinds();
+    const note = hiddenLine(this.counts, this.shown);
+    this.note.textContent = note;
+    this.note.classList.toggle('hidden', !note);
+    this.rows = new Map();
+    this.current = this.newestListedAt(this.cursorNs);
+    if (fromTop) this.scroller.scrollTop = 0;
+    this.drawRows();
+    this.onKinds(this.shown);
+  }
+
+  private drawKinds(): void {
+    const toggles = [...this.counts].map(([kind, n]) => {
+      const on = this.shown.has(kind);
+      const b = el('button', `toggle kind-toggle${on ? ' on' : ''}`);
+      b.type = 'button';
+      b.dataset.kind = kind;
+      b.setAttribute('aria-pressed', String(on));
+      b.title = `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
+      b.append(el('span', `pill ev-${kind}`, kind), document.createTextNode(` ${n.toLocaleString('en-US')}`));
+      b.addEventListener('click', () => {
+        this.choices.set(kind, !on);
+        this.relist(true);
+      });
+      return b;
+    });
+    this.kinds.replaceChildren(...toggles);
+    this.kinds.classList.toggle('hidden', !toggles.length);
+  }
+
+  /** The rows in view and a few either side; the others are the list's padding. */
+  private drawRows(): void {
+    const count = this.listed.length;
+    if (!count) {
+      this.list.style.padding = '0';
+      this.list.replaceChildren(el('li', 'hint', this.events.length ? 'No event of the kinds shown.' : 'No events.'));
+      return;
+    }
+    const { from, to } = rowWindow(count, this.scroller.scrollTop, this.scroller.clientHeight, EVENT_ROW_PX);
+    const rows = new Map<number, HTMLLIElement>();
+    for (let k = from; k < to; k++) rows.set(k, this.rows.get(k) ?? this.row(k));
+    this.rows = rows;
+    this.list.style.paddingTop = `${from * EVENT_ROW_PX}px`;
+    this.list.style.paddingBottom = `${(count - to) * EVENT_ROW_PX}px`;
+    placeChildren(this.list, [...rows.values()]);
+  }
+
+  /** The row of the k-th event listed. */
+  private row(k: number): HTMLLIElement {
+    const i = this.listed[k];
+    const e = this.events[i];
+    const li = el('li', `event kind-${e.kind}${k === this.current ? ' current' : ''}`);
+    li.dataset.index = String(i);
+    li.dataset.kind = e.kind;
+    li.style.height = `${EVENT_ROW_PX}px`;
+    const b = el('button', 'event-button');
+    b.type = 'button';
+    const s = (e.t_ns - this.originNs) / 1e9;
+    b.append(el('span', 'event-time', formatClock(s)), el('span', `pill ev-${e.kind}`, e.kind), el('span', 'event-detail', e.detail ?? ''));
+    if (e.pose) b.title = `at x ${e.pose.x.toFixed(3)} m, y ${e.pose.y.toFixed(3)} m`;
+    b.addEventListener('click', () => this.seek(s));
+    li.append(b);
+    return li;
+  }
+}
+
+/** Puts these children in `parent` in this order and takes the others out, moving only those
+ * out of place: a row taken out of the document, even to go back, loses the focus. */
+function placeChildren(parent: HTMLElement, children: HTMLElement[]): void {
+  const wanted = new Set<Element>(children);
+  for (const c of [...parent.children]) if (!wanted.has(c)) c.remove();
+  children.forEach((c, i) => {
+    const at = parent.children[i];
+    if (at !== c) parent.insertBefore(c, at ?? null);
+  });
+}

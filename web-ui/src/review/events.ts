@@ -1,0 +1,90 @@
+// A session's events as the review page lists and draws them, for a handful as for 300,000 (a
+// fault flapping at the control rate makes a `fault` and a `mode` event every tick). The list
+// is windowed: only the rows in view (and a few either side) are in the DOM, over the events of
+// the kinds shown; a kind with more events than a list can usefully show is hidden at first,
+// except marks and e-stops, which are what a review looks for. The plots draw at most one line
+// per kind and pixel column. Pure (no DOM).
+import { lowerBound } from './columns';
+import type { SessionEvent } from '../types';
+
+/** The kinds always shown at first, however many: what a review looks for. */
+export const KEY_KINDS: readonly string[] = ['mark', 'estop'];
+/** A kind with more events than this is hidden from the list at first (a flood). */
+export const FLOOD_EVENTS = 1000;
+/** Up to this many rows the list holds them all; beyond, the rows in view. */
+export const ALL_ROWS = 200;
+/** Rows drawn either side of those in view, so that a scroll shows no gap before it is drawn. */
+export const OVERSCAN_ROWS = 10;
+
+/** Events per kind, in the order the kinds first occur. */
+export function kindCounts(events: readonly SessionEvent[]): Map<string, number> {
+  const counts = new Map<string, number>();
+  for (const e of events) counts.set(e.kind, (counts.get(e.kind) ?? 0) + 1);
+  return counts;
+}
+
+/** Whether a kind is listed until the operator says otherwise. */
+export function shownAtFirst(kind: string, count: number): boolean {
+  return KEY_KINDS.includes(kind) || count <= FLOOD_EVENTS;
+}
+
+/** The positions in `events` of those of the kinds shown, in order. */
+export function shownIndices(events: readonly SessionEvent[], shown: ReadonlySet<string>): Int32Array {
+  const out = new Int32Array(events.length);
+  let n = 0;
+  for (let i = 0; i < events.length; i++) if (shown.has(events[i].kind)) out[n++] = i;
+  return out.slice(0, n);
+}
+
+/** The rows [from, to) of a list of `count` rows of `rowPx` each to put in the DOM, scrolled
+ * `scrollTop` px into a view `viewPx` high: all of them up to ALL_ROWS, else those in view and
+ * OVERSCAN_ROWS either side (a view not laid out yet, 0 px high, counts as ALL_ROWS rows). */
+export function rowWindow(count: number, scrollTop: number, viewPx: number, rowPx: number): { from: number; to: number } {
+  if (count <= ALL_ROWS) return { from: 0, to: count };
+  const inView = viewPx > 0 ? Math.ceil(viewPx / rowPx) + 1 : ALL_ROWS;
+  const first = Math.min(Math.max(0, Math.floor(scrollTop / rowPx)), Math.max(0, count - inView));
+  return { from: Math.max(0, first - OVERSCAN_ROWS), to: Math.min(count, first + inView + OVERSCAN_ROWS) };
+}
+
+/** One kind's event times, s since the session's start, sorted. */
+export interface KindTimes {
+  kind: string;
+  s: Float64Array;
+}
+
+/** Each kind's event times, s since `originNs`: the key kinds last (drawn over the others). */
+export function timesByKind(events: readonly SessionEvent[], originNs: number): KindTimes[] {
+  const groups = new Map<string, number[]>();
+  for (const e of events) {
+    let g = groups.get(e.kind);
+    if (!g) groups.set(e.kind, (g = []));
+    g.push((e.t_ns - originNs) / 1e9);
+  }
+  const key = (k: string) => (KEY_KINDS.includes(k) ? 1 : 0);
+  return [...groups]
+    .map(([kind, s]) => ({ kind, s: Float64Array.from(s).sort() }))
+    .sort((a, b) => key(a.kind) - key(b.kind));
+}
+
+/** The times among `times` (sorted) in [min, max] to draw, one per slot `slot` wide from
+ * `min` (a pixel column): the first in each slot, so at most (max - min) / slot + 1 of them
+ * however many there are, each found by a binary search. */
+export function markerTimes(times: ArrayLike<number>, min: number, max: number, slot: number): number[] {
+  const out: number[] = [];
+  if (!(max >= min) || !(slot > 0)) return out;
+  let i = lowerBound(times, min);
+  while (i < times.length && times[i] <= max) {
+    out.push(times[i]);
+    // (At least one on: rounding may put the next slot's start at this very time.)
+    i = Math.max(i + 1, lowerBound(times, min + (Math.floor((times[i] - min) / slot) + 1) * slot));
+  }
+  return out;
+}
+
+/** "fault 150,000 and mode 150,000" for the kinds hidden, in the order given. */
+export function hiddenLine(counts: ReadonlyMap<string, number>, shown: ReadonlySet<string>): string {
+  const hidden = [...counts].filter(([k]) => !shown.has(k)).map(([k, n]) => `${n.toLocaleString('en-US')} ${k}`);
+  if (!hidden.length) return '';
+  const list = hidden.length === 1 ? hidden[0] : `${hidden.slice(0, -1).join(', ')} and ${hidden.at(-1)}`;
+  return `${list} events not listed (ticks along the top of the plots); every event is in the downloaded .mcap.`;
+}
