@@ -335,6 +335,33 @@ async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Resu
             .as_str()
             .is_some_and(|d| d.contains("anode"))
     );
+    // The events after those a reader holds.
+    let all = events.as_array().context("events")?;
+    ensure!(all.len() >= 2, "{events}");
+    let (status, rest) = server
+        .get(&format!("/api/sessions/{id}/events?offset=1"), Some(VIEWER))
+        .await?;
+    ensure!(
+        status == 200 && rest.as_array().map(Vec::as_slice) == Some(&all[1..]),
+        "{status} {rest}"
+    );
+    let (status, none) = server
+        .get(
+            &format!("/api/sessions/{id}/events?offset={}", all.len()),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200 && none == serde_json::json!([]),
+        "{status} {none}"
+    );
+    let (status, bad) = server
+        .get(
+            &format!("/api/sessions/{id}/events?offset=-1"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 400 && bad["error"].is_string(), "{status} {bad}");
 
     // Byte ranges, for readers that seek by the file's index.
     let url = format!("{}/api/sessions/{id}/mcap", server.base);

@@ -402,16 +402,31 @@ describe('review page, a session still recording', () => {
       for (const t of tracks) expect(t).toMatch(/\/track\?from_ns=\d+&max_points=\d+$/);
       // The events only when the figures count more (another test's lease running out may add
       // one): never at every refresh, as before.
-      expect(since().filter((a) => a.endsWith('/events')).length).toBeLessThan(lists());
+      const eventsAsked = () => since().filter((a) => /\/events(\?|$)/.test(a));
+      expect(eventsAsked().length).toBeLessThan(lists());
       expect(await rv<number>('v.end()')).toBeGreaterThan(end0);
       const t = await rv<number[]>('v.overview().t_ns');
       for (let i = 1; i < t.length; i++) expect(t[i]).toBeGreaterThan(t[i - 1]);
-      // A mark is an event: the events are read again.
-      const note = 'refresh e2e';
-      const eventReads = since().filter((a) => a.endsWith('/events')).length;
-      expect((await op().call('POST', `/api/robots/${ROBOT}/mark`, { note })).status).toBe(200);
-      await waitFor('the mark listed', () => rv<boolean>(`v.events().some((e) => e.kind === 'mark' && (e.detail ?? '').includes(${JSON.stringify(note)}))`), 20_000);
-      expect(since().filter((a) => a.endsWith('/events')).length).toBeGreaterThan(eventReads);
+      // A mark is an event: the events are read again; once the page holds some, only those
+      // after them.
+      const mark = async (note: string) => {
+        expect((await op().call('POST', `/api/robots/${ROBOT}/mark`, { note })).status).toBe(200);
+        await waitFor(`the mark "${note}" listed`, () => rv<boolean>(`v.events().some((e) => e.kind === 'mark' && (e.detail ?? '').includes(${JSON.stringify(note)}))`), 20_000);
+      };
+      await mark('refresh e2e, first');
+      const held = await rv<number>('v.events().length');
+      expect(held).toBeGreaterThan(0);
+      const eventReads = eventsAsked().length;
+      await mark('refresh e2e, second');
+      const reads = eventsAsked().slice(eventReads);
+      console.log(`events read after the second mark: ${reads.join(', ')}`);
+      expect(reads.length).toBeGreaterThan(0);
+      for (const r of reads) expect(r).toMatch(/\/events\?offset=[1-9]\d*$/);
+      // Each event once, in order: the page's list is the start of the server's.
+      const mine = await rv<{ t_ns: number; kind: string }[]>('v.events().map((e) => ({ t_ns: e.t_ns, kind: e.kind }))');
+      const all = (await op().call<{ t_ns: number; kind: string }[]>('GET', `/api/sessions/${session.id}/events`)).json;
+      expect(mine.length).toBeGreaterThan(held);
+      expect(all.slice(0, mine.length).map((e) => ({ t_ns: e.t_ns, kind: e.kind }))).toEqual(mine);
     } finally {
       await fresh.context.close();
     }

@@ -462,9 +462,13 @@ pub(super) async fn session_track(
     path = "/api/sessions/{id}/events",
     tag = "sessions",
     security(("bearer" = [])),
-    params(("id" = String, Path, description = "session id, from GET /api/sessions")),
+    params(
+        ("id" = String, Path, description = "session id, from GET /api/sessions"),
+        ("offset" = Option<u64>, Query, description = "events to leave out from the start (default 0): a page that holds a recording session's first N events asks for the rest with offset=N"),
+    ),
     responses(
         (status = 200, description = "the events, in order", body = [crate::review::EventRow]),
+        (status = 400, description = "a malformed query parameter", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
         (status = 503, description = "the file cannot be read", body = ErrorBody),
@@ -474,15 +478,31 @@ pub(super) async fn session_events(
     caller: Caller,
     State(state): State<crate::api::AppState>,
     Path(session_id): Path<String>,
+    Query(query): Query<EventsQuery>,
 ) -> Result<Response, ApiError> {
     caller.require(Role::Viewer)?;
     let info = session_file(&state.sessions, &session_id).await?;
     let path = info.path.clone();
+    let mut skip = query.offset.unwrap_or(0);
     let body = json_array_streamed(move |emit| {
-        crate::review::visit_events(&path, |row| emit(&row)).map_err(|e| e.to_string())
+        crate::review::visit_events(&path, |row| {
+            // A file only grows, in log-time order: the first N are the N a reader holds.
+            if skip == 0 {
+                emit(&row);
+            } else {
+                skip -= 1;
+            }
+        })
+        .map_err(|e| e.to_string())
     })
     .await?;
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
+}
+
+/// An events read's query.
+#[derive(Debug, serde::Deserialize)]
+pub(super) struct EventsQuery {
+    offset: Option<u64>,
 }
 
 /// Bytes of JSON gathered before a piece of a streamed answer goes out.

@@ -390,7 +390,7 @@ export class SessionView {
     const statesAdded = !now || !was || now.states !== was.states || now.recording !== was.recording;
     const eventsAdded = !now || !was || eventCount(now) !== eventCount(was);
     const trackRead = statesAdded ? settle(this.readTrack()) : undefined;
-    const eventsRead = eventsAdded ? settle(this.api.sessionEvents(id)) : undefined;
+    const eventsRead = eventsAdded ? settle(this.readEvents(now?.recording === true)) : undefined;
     const [track, events] = [await trackRead, await eventsRead];
     if (this.destroyed) return;
     const eventsChanged = !!events && this.applyEvents(events);
@@ -409,6 +409,15 @@ export class SessionView {
     const q = s?.recording ? tailQuery(ov, spanNs) : undefined;
     if (!q) return this.api.sessionTrack(this.id, { max_points: DEFAULT_MAX_POINTS });
     return appendTrack(ov, await this.api.sessionTrack(this.id, q));
+  }
+
+  /** The events of the session: those a recording session added since the last read,
+   * after those held (its file only grows, its events in order), else all of them again. */
+  private async readEvents(recording: boolean): Promise<SessionEvent[]> {
+    const held = this.events;
+    if (!recording || held.length === 0) return this.api.sessionEvents(this.id);
+    const added = await this.api.sessionEvents(this.id, held.length);
+    return [...held, ...added];
   }
 
   /** Its entry in the list (mission, parts); without the list they are not shown. */
