@@ -72,6 +72,9 @@ export function foxgloveHint(robot: string): string {
 
 const noEndpoint = (e: unknown) => e instanceof ApiError && e.missing && /no endpoint/i.test(e.message);
 
+/** A count as people read it: 150,000. */
+const count = (n: number) => n.toLocaleString('en-US');
+
 /** A promise's outcome, as Promise.allSettled gives it. */
 const settle = <T>(p: Promise<T>): Promise<PromiseSettledResult<T>> => Promise.allSettled([p]).then(([r]) => r);
 
@@ -724,9 +727,9 @@ export class SessionView {
         ['Rear x-track max / mean', `${formatMetres(s.rear_xtrack_max_m, 3)} / ${formatMetres(s.rear_xtrack_mean_m, 3)}`],
         ['Joint error RMS', `${(s.joint_error_rms_rad * DEG).toFixed(2)}°`],
         ['Joint max', `${(s.joint_max_rad * DEG).toFixed(1)}°`],
-        ['States', `${s.states} at ${s.state_rate_hz.toFixed(1)} Hz`],
-        ['Commands', Object.entries(s.commands ?? {}).map(([k, v]) => `${k} ${v}`).join(' · ') || '0'],
-        ['Events', Object.entries(s.events ?? {}).filter(([, v]) => v > 0).map(([k, v]) => `${k} ${v}`).join(' · ') || 'none'],
+        ['States', `${count(s.states)} at ${s.state_rate_hz.toFixed(1)} Hz`],
+        ['Commands', Object.entries(s.commands ?? {}).map(([k, v]) => `${k} ${count(v)}`).join(' · ') || '0'],
+        ['Events', Object.entries(s.events ?? {}).filter(([, v]) => v > 0).map(([k, v]) => `${k} ${count(v)}`).join(' · ') || 'none'],
         ['Modes', Object.entries(s.mode_s ?? {}).filter(([, v]) => v > 0).map(([k, v]) => `${k} ${formatDuration(v)}`).join(' · ') || '—'],
       );
       s.joints?.forEach((j, i) =>
