@@ -417,7 +417,10 @@ describe('review page, a session still recording', () => {
       const held = await rv<number>('v.events().length');
       expect(held).toBeGreaterThan(0);
       const eventReads = eventsAsked().length;
+      // The operator is on the marks' toggle while events come in: it keeps the focus.
+      await p.locator('#event-kinds button[data-kind="mark"]').focus();
       await mark('refresh e2e, second');
+      expect(await p.evaluate(() => (document.activeElement as HTMLElement | null)?.dataset.kind ?? document.activeElement?.tagName)).toBe('mark');
       const reads = eventsAsked().slice(eventReads);
       console.log(`events read after the second mark: ${reads.join(', ')}`);
       expect(reads.length).toBeGreaterThan(0);

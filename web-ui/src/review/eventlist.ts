@@ -39,6 +39,8 @@ export class EventList {
   private listedTimes = new Float64Array(0);
   /** The rows in the DOM, by their place in the list. */
   private rows = new Map<number, HTMLLIElement>();
+  /** The kinds' toggles, kept across refreshes (a toggle rebuilt loses the focus). */
+  private readonly toggles = new Map<string, HTMLButtonElement>();
   /** The place in the list of the event highlighted (-1: none), and the cursor it is for, ns. */
   private current = -1;
   private cursorNs = -Infinity;
@@ -107,30 +109,43 @@ export class EventList {
     const note = hiddenLine(this.counts, this.shown);
     this.note.textContent = note;
     this.note.classList.toggle('hidden', !note);
-    this.rows = new Map();
+    // Events added to a recording session come after those listed: rows still in their
+    // place are kept (a row rebuilt loses the focus).
+    const kept = fromTop ? [] : [...this.rows].filter(([k, li]) => li.dataset.index === String(this.listed[k]));
+    this.rows = new Map(kept);
     this.current = this.newestListedAt(this.cursorNs);
+    for (const [k, li] of this.rows) li.classList.toggle('current', k === this.current);
     if (fromTop) this.scroller.scrollTop = 0;
     this.drawRows();
     this.onKinds(this.shown);
   }
 
+  /** A toggle per kind with its count, each updated in place. */
   private drawKinds(): void {
     const toggles = [...this.counts].map(([kind, n]) => {
+      const b = this.toggles.get(kind) ?? this.toggle(kind);
       const on = this.shown.has(kind);
-      const b = el('button', `toggle kind-toggle${on ? ' on' : ''}`);
-      b.type = 'button';
-      b.dataset.kind = kind;
+      b.className = `toggle kind-toggle${on ? ' on' : ''}`;
       b.setAttribute('aria-pressed', String(on));
       b.title = `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
-      b.append(el('span', `pill ev-${kind}`, kind), document.createTextNode(` ${n.toLocaleString('en-US')}`));
-      b.addEventListener('click', () => {
-        this.choices.set(kind, !on);
-        this.relist(true);
-      });
+      b.lastChild!.textContent = ` ${n.toLocaleString('en-US')}`;
       return b;
     });
-    this.kinds.replaceChildren(...toggles);
+    placeChildren(this.kinds, toggles);
     this.kinds.classList.toggle('hidden', !toggles.length);
+  }
+
+  private toggle(kind: string): HTMLButtonElement {
+    const b = el('button');
+    b.type = 'button';
+    b.dataset.kind = kind;
+    b.append(el('span', `pill ev-${kind}`, kind), document.createTextNode(''));
+    b.addEventListener('click', () => {
+      this.choices.set(kind, !this.shown.has(kind));
+      this.relist(true);
+    });
+    this.toggles.set(kind, b);
+    return b;
   }
 
   /** The rows in view and a few either side; the others are the list's padding. */
