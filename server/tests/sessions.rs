@@ -362,6 +362,39 @@ async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Resu
         )
         .await?;
     ensure!(status == 400 && bad["error"].is_string(), "{status} {bad}");
+    // Some kinds only, and the offset among them.
+    let kept: Vec<&Value> = all
+        .iter()
+        .filter(|e| e["kind"] == "mark" || e["kind"] == "estop")
+        .collect();
+    ensure!(!kept.is_empty() && kept.len() < all.len(), "{events}");
+    let (status, only) = server
+        .get(
+            &format!("/api/sessions/{id}/events?kinds=mark,estop"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200
+            && only.as_array().map(|o| o.iter().collect::<Vec<_>>()) == Some(kept.clone()),
+        "{status} {only}"
+    );
+    let (status, rest) = server
+        .get(
+            &format!("/api/sessions/{id}/events?kinds=mark,estop&offset=1"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200
+            && rest.as_array().map(|o| o.iter().collect::<Vec<_>>()) == Some(kept[1..].to_vec()),
+        "{status} {rest}"
+    );
+    // A list that names no kind is every kind.
+    let (status, every) = server
+        .get(&format!("/api/sessions/{id}/events?kinds=,"), Some(VIEWER))
+        .await?;
+    ensure!(status == 200 && every == events, "{status} {every}");
 
     // Byte ranges, for readers that seek by the file's index.
     let url = format!("{}/api/sessions/{id}/mcap", server.base);

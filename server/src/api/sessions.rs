@@ -464,7 +464,8 @@ pub(super) async fn session_track(
     security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "session id, from GET /api/sessions"),
-        ("offset" = Option<u64>, Query, description = "events to leave out from the start (default 0): a page that holds a recording session's first N events asks for the rest with offset=N"),
+        ("offset" = Option<u64>, Query, description = "events to leave out from the start (default 0), of those `kinds` selects: a page that holds a recording session's first N events asks for the rest with offset=N"),
+        ("kinds" = Option<String>, Query, description = "only these kinds, comma-separated (e.g. `mark,estop`; default, or naming none, every kind)"),
     ),
     responses(
         (status = 200, description = "the events, in order", body = [crate::review::EventRow]),
@@ -483,9 +484,13 @@ pub(super) async fn session_events(
     caller.require(Role::Viewer)?;
     let info = session_file(&state.sessions, &session_id).await?;
     let path = info.path.clone();
+    let kinds = query.kinds();
     let mut skip = query.offset.unwrap_or(0);
     let body = json_array_streamed(move |emit| {
         crate::review::visit_events(&path, |row| {
+            if kinds.as_ref().is_some_and(|k| !k.contains(&row.kind)) {
+                return;
+            }
             // A file only grows, in log-time order: the first N are the N a reader holds.
             if skip == 0 {
                 emit(&row);
@@ -503,6 +508,23 @@ pub(super) async fn session_events(
 #[derive(Debug, serde::Deserialize)]
 pub(super) struct EventsQuery {
     offset: Option<u64>,
+    kinds: Option<String>,
+}
+
+impl EventsQuery {
+    /// The kinds asked for (`None`: every kind, also for a list with no name in it). The URI
+    /// limit bounds the list.
+    fn kinds(&self) -> Option<std::collections::BTreeSet<String>> {
+        let kinds: std::collections::BTreeSet<String> = self
+            .kinds
+            .as_deref()?
+            .split(',')
+            .map(str::trim)
+            .filter(|k| !k.is_empty())
+            .map(str::to_owned)
+            .collect();
+        (!kinds.is_empty()).then_some(kinds)
+    }
 }
 
 /// Bytes of JSON gathered before a piece of a streamed answer goes out.
