@@ -15,14 +15,19 @@
 //!
 //! Run: `cargo build --release --bins && cargo bench -p msmr-tests --bench http_api`
 //! (20 s per run; `MSMR_BENCH_SECONDS=5` shortens it, `MSMR_BENCH_CONNECTIONS=64` runs only
-//! the loads with 64 connections). Needs `wrk` on PATH
+//! the loads with 64 connections). `MSMR_BENCH_ROUNDS=N` (N > 1) runs the server and the fair
+//! baseline in turns instead, N rounds of each per load (the first of the two alternating), so
+//! that both meet the machine in the same state; it prints each round's ratio and the median
+//! with its range, and the trivial handler once per load. Needs `wrk` on PATH
 //! (`apt-get install -y wrk`); without it the benchmark says so and fails.
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
 use axum::http::{HeaderMap, StatusCode};
 use axum::routing::post;
 use axum::{Json, Router};
-use msmr_tests::bench::{OPERATOR, ProcUsage, ServerProc, env_count, load_average, spawn_agent};
+use msmr_tests::bench::{
+    OPERATOR, ProcUsage, ServerProc, env_count, load_average, median_range, spawn_agent,
+};
 use msmr_tests::{ChildGuard, free_port};
 use proto::keys::KeySpace;
 use proto::{DriveCommand, Message, RobotId};
@@ -86,6 +91,13 @@ struct Load {
     sample: Option<String>,
     target_cpu_pct: f64,
     robot_cpu_pct: f64,
+}
+
+impl Load {
+    /// The target's CPU time per request answered, microseconds.
+    fn cpu_us_per_request(&self) -> f64 {
+        self.target_cpu_pct / 100.0 * 1e6 / self.rps
+    }
 }
 
 fn run_wrk(
@@ -346,27 +358,71 @@ async fn main() -> Result<()> {
     let loads = LOADS
         .into_iter()
         .filter(|(_, c)| only.as_deref().is_none_or(|o| o.trim() == c.to_string()));
+    let rounds = env_count("MSMR_BENCH_ROUNDS", 1);
     for load in loads {
-        for (name, url, pid, robot) in &targets {
-            let r = run_wrk(&script, url, load, seconds, (*pid, *robot))?;
-            println!(
-                "{name:<24} {:>7} {:>10.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>10} {:>7} {:>6.0} {:>6.0}",
-                format!("{}x{}", load.0, load.1),
-                r.rps,
-                r.p50_us,
-                r.p90_us,
-                r.p99_us,
-                r.max_us,
-                r.ok,
-                r.other + r.socket_errors,
-                r.target_cpu_pct,
-                r.robot_cpu_pct
-            );
-            if let Some(sample) = r.sample {
-                println!("  first non-200 answer: {sample}");
+        if rounds <= 1 {
+            for (name, url, pid, robot) in &targets {
+                let r = run_wrk(&script, url, load, seconds, (*pid, *robot))?;
+                print_row(name, load, &r);
             }
+            continue;
         }
+        let [server, fair, trivial] = &targets;
+        let (mut ratios, mut server_us, mut fair_us) = (Vec::new(), Vec::new(), Vec::new());
+        for round in 0..rounds {
+            let order = if round % 2 == 0 {
+                [server, fair]
+            } else {
+                [fair, server]
+            };
+            let mut rps = HashMap::new();
+            for (name, url, pid, robot) in order {
+                let r = run_wrk(&script, url, load, seconds, (*pid, *robot))?;
+                print_row(name, load, &r);
+                rps.insert(*name, (r.rps, r.cpu_us_per_request()));
+            }
+            let ((s_rps, s_us), (f_rps, f_us)) = (rps[server.0], rps[fair.0]);
+            println!(
+                "  round {}: server / fair baseline {:.2}x; CPU per request {s_us:.1} us / {f_us:.1} us",
+                round + 1,
+                s_rps / f_rps
+            );
+            ratios.push(s_rps / f_rps);
+            server_us.push(s_us);
+            fair_us.push(f_us);
+        }
+        let (ratio, lo, hi) = median_range(&mut ratios);
+        let (s_us, s_lo, s_hi) = median_range(&mut server_us);
+        let (f_us, f_lo, f_hi) = median_range(&mut fair_us);
+        println!(
+            "{}x{}: server / fair baseline, median of {rounds} rounds {ratio:.2}x ({lo:.2}-{hi:.2}x); \
+             CPU per request: server {s_us:.1} us ({s_lo:.1}-{s_hi:.1}), fair baseline {f_us:.1} us \
+             ({f_lo:.1}-{f_hi:.1})",
+            load.0, load.1
+        );
+        let r = run_wrk(&script, &trivial.1, load, seconds, (trivial.2, trivial.3))?;
+        print_row(trivial.0, load, &r);
     }
     println!("load average at the end: {}", load_average());
     Ok(())
+}
+
+/// One run's row of the table.
+fn print_row(name: &str, load: (u32, u32), r: &Load) {
+    println!(
+        "{name:<24} {:>7} {:>10.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>10} {:>7} {:>6.0} {:>6.0}",
+        format!("{}x{}", load.0, load.1),
+        r.rps,
+        r.p50_us,
+        r.p90_us,
+        r.p99_us,
+        r.max_us,
+        r.ok,
+        r.other + r.socket_errors,
+        r.target_cpu_pct,
+        r.robot_cpu_pct
+    );
+    if let Some(sample) = &r.sample {
+        println!("  first non-200 answer: {sample}");
+    }
 }

@@ -13,7 +13,7 @@
 //! tests/requirements.txt`).
 
 use anyhow::{Context, Result, ensure};
-use msmr_tests::bench::env_count;
+use msmr_tests::bench::{env_count, median_range};
 use msmr_tests::fuzz::golden;
 use msmr_tests::workspace_root;
 use proto::log::SessionWriter;
@@ -91,18 +91,6 @@ fn python_write(input: &Path, schema: &Path, file: &Path) -> Result<f64> {
         .find_map(|w| w.strip_prefix("python_mcap_seconds="))
         .context("the script's time")?
         .parse()?)
-}
-
-/// The median of `xs` (sorted in place), with the least and the greatest.
-fn median_range(xs: &mut [f64]) -> (f64, f64, f64) {
-    xs.sort_by(f64::total_cmp);
-    let n = xs.len();
-    let median = if n % 2 == 1 {
-        xs[n / 2]
-    } else {
-        (xs[n / 2 - 1] + xs[n / 2]) / 2.0
-    };
-    (median, xs[0], xs[n - 1])
 }
 
 fn main() -> Result<()> {

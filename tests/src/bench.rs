@@ -40,6 +40,21 @@ pub fn load_average() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
+/// The median of `xs` (sorted in place), with the least and the greatest; NaN for none.
+pub fn median_range(xs: &mut [f64]) -> (f64, f64, f64) {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    let median = if n % 2 == 1 {
+        xs[n / 2]
+    } else {
+        (xs[n / 2 - 1] + xs[n / 2]) / 2.0
+    };
+    (median, xs[0], xs[n - 1])
+}
+
 /// Percentiles of a set of durations in nanoseconds, shown in microseconds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Summary {
