@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
+use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Metadata, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, SummaryReadEvent, SummaryReader};
@@ -776,12 +777,13 @@ fn read_events(
 
 /// Where a read of a file still being recorded stopped, to go on from there later: the byte
 /// after the last record read, and the schemas and channels met so far (later records name
-/// them by id only).
+/// them by id only). Points of one file share their schemas and channels while those are the
+/// same, so many can be kept (a recording's read points, to read its track on from).
 #[derive(Debug, Clone, Default)]
 pub struct ReadPoint {
     offset: u64,
-    schemas: BTreeMap<u16, String>,
-    channels: BTreeMap<u16, (String, u16)>,
+    schemas: Arc<BTreeMap<u16, String>>,
+    channels: Arc<BTreeMap<u16, (String, u16)>>,
 }
 
 impl ReadPoint {
@@ -813,8 +815,8 @@ pub fn visit_records_from(
             .with_skip_end_magic(true)
             .with_record_length_limit(RECORD_LIMIT_BYTES),
     );
-    let mut schemas = point.schemas.clone();
-    let mut channels = point.channels.clone();
+    let mut schemas = (*point.schemas).clone();
+    let mut channels = (*point.channels).clone();
     let read = read_events(
         &mut reader,
         &mut input,
@@ -823,11 +825,13 @@ pub fn visit_records_from(
         &mut visit,
     )?;
     if read == ReadEnd::Complete {
-        *point = ReadPoint {
-            offset: end,
-            schemas,
-            channels,
-        };
+        point.offset = end;
+        if schemas != *point.schemas {
+            point.schemas = Arc::new(schemas);
+        }
+        if channels != *point.channels {
+            point.channels = Arc::new(channels);
+        }
     }
     Ok(read)
 }

@@ -305,7 +305,7 @@ pub async fn start(
         link_key: api::LinkKey::generate()?,
         summaries: api::SummaryCache::new(4096),
         overviews: api::OverviewCache::new(64),
-        growing: api::GrowingSummaries::new(64),
+        growing: api::GrowingReads::new(64),
         server_events: events.clone(),
         sessions: sessions.clone(),
         missions,

@@ -190,12 +190,18 @@ pub struct GrowingSummary {
 
 impl GrowingSummary {
     /// Reads `file` on up to byte `end` (a record boundary: the recording's last flush) and
-    /// summarizes all of it up to there. On an error `self` is left unusable: start again
-    /// from a new one.
-    pub fn read_on(&mut self, file: &Path, end: u64) -> Result<Summary, LogToolError> {
+    /// summarizes all of it up to there; each record read is also shown to `also`. On an error
+    /// `self` is left unusable: start again from a new one.
+    pub fn read_on(
+        &mut self,
+        file: &Path,
+        end: u64,
+        mut also: impl FnMut(&FileRecord<'_>),
+    ) -> Result<Summary, LogToolError> {
         let mut input = File::open(file).map_err(io_at(file))?;
         let digest = &mut self.digest;
         let read = log::visit_records_from(&mut input, &mut self.point, end, |record| {
+            also(&record);
             digest.add(record)
         })
         .map_err(|e| LogToolError::Mcap {
@@ -215,6 +221,11 @@ impl GrowingSummary {
     /// Bytes read so far.
     pub fn bytes_read(&self) -> u64 {
         self.point.offset()
+    }
+
+    /// Where the reads so far stopped.
+    pub fn point(&self) -> &log::ReadPoint {
+        &self.point
     }
 }
 
@@ -809,7 +820,7 @@ mod tests {
             if seq % 23 == 22 || seq == 199 {
                 log.flush().expect("flush");
                 let end = std::fs::metadata(&path).expect("size").len();
-                let read_on = growing.read_on(&path, end).expect("read on");
+                let read_on = growing.read_on(&path, end, |_| {}).expect("read on");
                 assert_eq!(growing.bytes_read(), end);
                 let prefix = dir.path().join("prefix.mcap");
                 let bytes = std::fs::read(&path).expect("read");

@@ -370,6 +370,11 @@ impl TrackBuilder {
         }
     }
 
+    /// Whether the rows went past `max_points` and are being folded into the grid.
+    fn folding(&self) -> bool {
+        self.folded.is_some()
+    }
+
     fn finish(self) -> Track {
         match (self.rows, self.folded) {
             (None, _) => Track::default(),
@@ -418,7 +423,7 @@ pub fn track(
     let (mut track, (start_ns, end_ns), robot) = match indexed {
         Some((track, extent)) => (track, extent, robot),
         None => {
-            let (track, extent, named) = linear_track(file, window, max_points)?;
+            let (track, extent, named) = linear_track(file, &Resume::Start, window, max_points)?;
             (track, extent, robot.or(named))
         }
     };
@@ -428,6 +433,146 @@ pub fn track(
     track.from_ns = from_ns.or(start_ns).unwrap_or(0);
     track.to_ns = to_ns.or(end_ns).unwrap_or(0);
     Ok(track)
+}
+
+/// The track of a file still being recorded over `[from_ns, to_ns]`, as [`track`] answers it,
+/// read on from `mark` (made by a read of the same file up to a point before the window) up
+/// to byte `end` (a record boundary: the recording's last flush): a review page refreshing
+/// the tail of a long recording costs what it asks for, not the whole file each time. A window
+/// that begins before the mark's last message is read from the start instead.
+pub fn track_on(
+    file: &Path,
+    mark: &TrackMark,
+    end: u64,
+    from_ns: u64,
+    to_ns: Option<u64>,
+    max_points: usize,
+) -> Result<Track, ReviewError> {
+    if from_ns <= mark.last_log_ns {
+        return track(file, Some(from_ns), to_ns, max_points);
+    }
+    let max_points = max_points.clamp(2, MAX_POINTS);
+    let window = (from_ns, to_ns.unwrap_or(u64::MAX));
+    let (mut track, (start_ns, end_ns), robot) =
+        linear_track(file, &Resume::At(mark, end), window, max_points)?;
+    track.robot = robot;
+    track.start_ns = start_ns;
+    track.end_ns = end_ns;
+    track.from_ns = from_ns;
+    track.to_ns = to_ns.or(end_ns).unwrap_or(0);
+    Ok(track)
+}
+
+/// A place to read a recording's track on from ([`track_on`]): where a read of it stopped,
+/// and what the track needs of what came before.
+#[derive(Debug, Clone)]
+pub struct TrackMark {
+    point: log::ReadPoint,
+    seen: TrackFollower,
+    /// The newest log time of a message before the point: those after it are no older (the
+    /// recorder keeps log times in order within a file).
+    last_log_ns: u64,
+}
+
+impl TrackMark {
+    /// The newest log time of a message before the mark, ns.
+    pub fn last_log_ns(&self) -> u64 {
+        self.last_log_ns
+    }
+
+    /// Bytes before the mark.
+    pub fn offset(&self) -> u64 {
+        self.point.offset()
+    }
+}
+
+/// What a track needs to know of a recording's records read so far, to read on from where
+/// they stopped ([`TrackMark`]): the robot, the first and last state, the newest command.
+#[derive(Debug, Clone, Default)]
+pub struct TrackFollower {
+    robot: Option<String>,
+    extent: Extent,
+    asked: Option<(f64, f64)>,
+    last_log_ns: u64,
+}
+
+impl TrackFollower {
+    /// Takes in the next record of the file.
+    pub fn see(&mut self, record: &FileRecord<'_>) {
+        match record {
+            FileRecord::Metadata(m) if m.name == log::SESSION_METADATA_NAME => {
+                self.robot = m.metadata.get(log::METADATA_ROBOT).cloned();
+            }
+            FileRecord::Metadata(_) => {}
+            FileRecord::Message {
+                schema_name,
+                log_time_ns,
+                data,
+                ..
+            } => {
+                self.last_log_ns = self.last_log_ns.max(*log_time_ns);
+                match *schema_name {
+                    RobotState::SCHEMA_NAME => {
+                        self.extent.0.get_or_insert(*log_time_ns);
+                        self.extent.1 = Some(*log_time_ns);
+                    }
+                    DriveCommand::SCHEMA_NAME => {
+                        if let Ok(cmd) = DriveCommand::from_json(data) {
+                            self.asked = Some((cmd.v, cmd.omega));
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// The mark of the records seen so far, which end at `point`.
+    pub fn mark(&self, point: &log::ReadPoint) -> TrackMark {
+        TrackMark {
+            point: point.clone(),
+            seen: self.clone(),
+            last_log_ns: self.last_log_ns,
+        }
+    }
+}
+
+/// Where [`linear_track`] reads from.
+enum Resume<'a> {
+    /// The file's start, to its last complete record.
+    Start,
+    /// A mark, to a byte (a record boundary).
+    At(&'a TrackMark, u64),
+}
+
+impl Resume<'_> {
+    /// Reads the file from here, each record to `visit`.
+    fn read(&self, file: &Path, mut visit: impl FnMut(FileRecord<'_>)) -> Result<(), ReviewError> {
+        let (mark, end) = match self {
+            Resume::Start => return read(file, visit),
+            Resume::At(mark, end) => (mark, *end),
+        };
+        let error = |reason: String| ReviewError::Read {
+            path: file.display().to_string(),
+            reason,
+        };
+        let mut input = BufReader::new(File::open(file).map_err(|e| error(e.to_string()))?);
+        let mut point = mark.point.clone();
+        let read = log::visit_records_from(&mut input, &mut point, end, &mut visit)
+            .map_err(|e| error(e.to_string()))?;
+        if read == log::ReadEnd::CutOff {
+            return Err(error(format!("a damaged record before byte {end}")));
+        }
+        Ok(())
+    }
+
+    /// What came before: the robot, the first and last state, the newest command.
+    fn before(&self) -> TrackFollower {
+        match self {
+            Resume::Start => TrackFollower::default(),
+            Resume::At(mark, _) => mark.seen.clone(),
+        }
+    }
 }
 
 /// Log times of a session's first and last state, ns.
@@ -509,13 +654,14 @@ fn indexed_track(
     Ok(Some((builder.finish(), extent)))
 }
 
-/// The reads of [`track`] for a file without an index (still recording, or cut off), from the
-/// start: with the log times of its first and last state, and the robot its metadata names.
-/// The first pass finds the window's first and last state, for the grid; the second folds the
-/// rows into it.
+/// The reads of [`track`] for a file without an index (still recording, or cut off), from
+/// `from` on: with the log times of its first and last state, and the robot its metadata
+/// names. One pass, if the window's rows fit in `max_points`; else a first pass finds the
+/// window's first and last state, for the grid, and a second folds the rows into it.
 fn linear_track(
     file: &Path,
-    (from, mut to): (u64, u64),
+    from: &Resume<'_>,
+    (start, mut to): (u64, u64),
     max_points: usize,
 ) -> Result<(Track, Extent, Option<String>), ReviewError> {
     let is_state = |record: &FileRecord<'_>| match record {
@@ -526,34 +672,48 @@ fn linear_track(
         } => (*schema_name == RobotState::SCHEMA_NAME).then_some(*log_time_ns),
         FileRecord::Metadata(_) => None,
     };
+    let before = from.before();
+    let mut seen = before.clone();
     let mut window_ends: Extent = (None, None);
-    let mut robot = None;
-    read(file, |record| {
-        if let FileRecord::Metadata(m) = &record
-            && m.name == log::SESSION_METADATA_NAME
-        {
-            robot = m.metadata.get(log::METADATA_ROBOT).cloned();
-        }
-        if let Some(t) = is_state(&record).filter(|t| (from..=to).contains(t)) {
+    // The rows kept whole while they fit (no grid needed); dropped once they do not.
+    let mut whole = Some(TrackBuilder::new(
+        start,
+        to,
+        grid_of((None, None), max_points),
+        max_points,
+    ));
+    if let Some(builder) = &mut whole {
+        builder.asked = before.asked;
+    }
+    from.read(file, |record| {
+        seen.see(&record);
+        if let Some(t) = is_state(&record).filter(|t| (start..=to).contains(t)) {
             window_ends.0.get_or_insert(t);
             window_ends.1 = Some(t);
         }
+        if let Some(builder) = &mut whole {
+            builder.record(&record);
+            if builder.folding() {
+                whole = None;
+            }
+        }
     })?;
+    if let Some(builder) = whole {
+        return Ok((builder.finish(), seen.extent, seen.robot));
+    }
     // A recording grows while it is read: what came after the look above is left out, so the
     // rows never outgrow the grid made for them.
     if let Some(last) = window_ends.1 {
         to = to.min(last);
     }
-    let mut builder = TrackBuilder::new(from, to, grid_of(window_ends, max_points), max_points);
-    let mut extent: Extent = (None, None);
-    read(file, |record| {
-        if let Some(t) = is_state(&record) {
-            extent.0.get_or_insert(t);
-            extent.1 = Some(t);
-        }
+    let mut builder = TrackBuilder::new(start, to, grid_of(window_ends, max_points), max_points);
+    builder.asked = before.asked;
+    let mut seen = before;
+    from.read(file, |record| {
+        seen.see(&record);
         builder.record(&record);
     })?;
-    Ok((builder.finish(), extent, robot))
+    Ok((builder.finish(), seen.extent, seen.robot))
 }
 
 /// One event of a session, on the track's time axis.
@@ -727,12 +887,19 @@ mod tests {
     /// A 10-minute session at 50 Hz with a command every 5 s (many chunks), finished or left
     /// as a recording leaves it.
     fn long_session(path: &Path, finish: bool) {
+        recorded(path, finish, u64::MAX);
+    }
+
+    /// [`long_session`], flushed after every `flush_every` states as well: the file's length
+    /// after each flush (its record boundaries, where a recording's reads stop).
+    fn recorded(path: &Path, finish: bool, flush_every: u64) -> Vec<u64> {
         use proto::log::SessionWriter;
         use proto::{CmdInForce, JointState, Mode, ModuleState, RobotId, Source};
         const T0_NS: u64 = 1_765_700_000_000_000_000;
         const PERIOD_NS: u64 = 20_000_000;
         let robot = RobotId::new("r1").expect("id");
         let file = File::create(path).expect("create");
+        let mut flushed = Vec::new();
         let mut log = SessionWriter::new(
             std::io::BufWriter::new(file),
             &robot,
@@ -772,6 +939,10 @@ mod tests {
                 last_cmd: None,
             };
             log.write_state(&state, t + 1, t).expect("state");
+            if seq % flush_every == flush_every - 1 {
+                log.flush().expect("flush");
+                flushed.push(std::fs::metadata(path).expect("size").len());
+            }
         }
         if finish {
             log.finish().expect("finish");
@@ -780,6 +951,53 @@ mod tests {
             // Dropping would finish the file: keep it as a recording would leave it.
             std::mem::forget(log);
         }
+        flushed
+    }
+
+    #[test]
+    fn a_recording_read_on_from_a_mark_has_the_track_of_a_read_from_the_start() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("r.mcap");
+        // Flushed every 8 s (after the states at 7.98 s, 15.98 s, ...): 75 record boundaries,
+        // each between two commands (every 5 s).
+        let flushed = recorded(&path, false, 400);
+        let end = *flushed.last().expect("flushes");
+        // Marks where reads of the recording stopped, one at each flush.
+        let (mut point, mut follower) = (log::ReadPoint::default(), TrackFollower::default());
+        let marks: Vec<TrackMark> = flushed
+            .iter()
+            .map(|&at| {
+                let mut file = File::open(&path).expect("open");
+                let read = log::visit_records_from(&mut file, &mut point, at, |r| follower.see(&r));
+                assert_eq!(read.expect("read"), log::ReadEnd::Complete);
+                follower.mark(&point)
+            })
+            .collect();
+        let t0 = 1_765_700_000_000_000_000u64;
+        let s = 1_000_000_000u64;
+        for (from, to, points, mark) in [
+            // The last 5 s of the recording, from the mark before them (591.98 s).
+            (t0 + 595 * s, None, 2000, 73),
+            // A window in the middle, from a mark far before it; decimated.
+            (t0 + 300 * s, Some(t0 + 400 * s), 100, 3),
+            // At full resolution, the command at 200 s read on after the mark.
+            (t0 + 200 * s + 2, Some(t0 + 260 * s), 5000, 23),
+            // Just after the mark, before the next command: the one the mark saw is asked.
+            (t0 + 8 * s, Some(t0 + 9 * s), 2000, 0),
+            // A window before its mark: read from the start.
+            (t0 + 100 * s, Some(t0 + 110 * s), 2000, 30),
+        ] {
+            let whole = track(&path, Some(from), to, points).expect("whole");
+            let on = track_on(&path, &marks[mark], end, from, to, points).expect("on");
+            assert!(!whole.t_ns.is_empty());
+            assert_eq!(on, whole, "window {from}..{to:?} from mark {mark}");
+        }
+        let after_mark = track_on(&path, &marks[0], end, t0 + 8 * s, Some(t0 + 9 * s), 2000)
+            .expect("after the mark");
+        assert_eq!(after_mark.asked_v.first().copied().flatten(), Some(0.01));
+        assert_eq!(after_mark.start_ns, Some(t0 + 1));
+        assert_eq!(after_mark.end_ns, Some(t0 + 29_999 * 20_000_000 + 1));
+        assert_eq!(after_mark.t_ns.len(), 50);
     }
 
     #[test]

@@ -645,3 +645,99 @@ async fn every_command_is_recorded_once_whoever_sends_it() -> Result<()> {
     );
     Ok(())
 }
+
+/// The tail of a session still recording, asked for after a summary of it (as the review page
+/// refreshes it), is read on from where that summary's read stopped; it must be what the
+/// finished file answers for the same window, the command asked for before the mark included.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_recording_s_tail_after_its_summary_is_what_the_finished_file_answers() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut config = config(1)?;
+    config.data_dir = dir.path().to_path_buf();
+    let server = start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    // One command, then none: the tail's rows ask for it although it came before the mark.
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            serde_json::json!({"v": 0.04, "omega": 0.1}),
+        )
+        .await?;
+    ensure!(status == 200, "{body}");
+    let listed = server
+        .get_until("/api/sessions", "the command recorded", |s, b| {
+            s == 200 && recording(b).is_some_and(|r| r["messages"].as_u64() > Some(60))
+        })
+        .await?;
+    let session = recording(&listed).context("recording")?.clone();
+    let id = session["id"].as_str().context("id")?.to_owned();
+    let (status, summary) = server
+        .get(&format!("/api/sessions/{id}/summary"), Some(VIEWER))
+        .await?;
+    ensure!(status == 200 && summary["recording"] == true, "{summary}");
+    ensure!(summary["commands"]["api"] == 1, "{summary}");
+    // The page's track, then its refresh: the states after its last row.
+    let (status, first) = server
+        .get(&format!("/api/sessions/{id}/track"), Some(VIEWER))
+        .await?;
+    ensure!(status == 200, "{first}");
+    let last = first["t_ns"]
+        .as_array()
+        .and_then(|t| t.last())
+        .and_then(Value::as_u64)
+        .context("a row")?;
+    let messages = session["messages"].as_u64().context("messages")?;
+    server
+        .get_until("/api/sessions", "more recorded", |s, b| {
+            s == 200 && recording(b).is_some_and(|r| r["messages"].as_u64() > Some(messages + 100))
+        })
+        .await?;
+    let from = last + 1;
+    let (status, tail) = server
+        .get(
+            &format!("/api/sessions/{id}/track?from_ns={from}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200, "{tail}");
+    let rows = tail["t_ns"].as_array().context("t_ns")?.len();
+    ensure!(rows > 10, "{rows} rows in the tail");
+    let to = tail["t_ns"][rows - 1].as_u64().context("t")?;
+    ensure!(tail["asked_v"][0] == 0.04, "{}", tail["asked_v"][0]);
+
+    let _kept = server.stop_keeping_data().await?;
+    let mut again = config_for(dir.path())?;
+    again.sim_robots = 0;
+    let server = start_with(again).await?;
+    let (status, finished) = server
+        .get(
+            &format!("/api/sessions/{id}/track?from_ns={from}&to_ns={to}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200, "{finished}");
+    for column in [
+        "t_ns",
+        "mode",
+        "source",
+        "x",
+        "y",
+        "theta",
+        "joint_angle",
+        "cmd_v",
+        "asked_v",
+        "asked_omega",
+        "wheel_right",
+        "wheel_cmd_left",
+    ] {
+        ensure!(
+            tail[column] == finished[column],
+            "{column}: recording {} against finished {}",
+            tail[column],
+            finished[column]
+        );
+    }
+    ensure!(tail["start_ns"] == finished["start_ns"] && tail["robot"] == finished["robot"]);
+    Ok(())
+}

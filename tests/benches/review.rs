@@ -267,17 +267,43 @@ fn growing_summary(dir: &Path, states: u64) -> Result<()> {
     timed(&format!("{states}-state recording: summary whole"), || {
         counted(summarize(&path)?, states, end)
     })?;
+    let mut follower = server::review::TrackFollower::default();
     timed("the same, read on from nothing", || {
-        counted(growing.read_on(&path, end)?, states, end)
+        counted(
+            growing.read_on(&path, end, |r| follower.see(r))?,
+            states,
+            end,
+        )
     })?;
+    let mark = follower.mark(growing.point());
     let later = write(states, states + FIVE_SECONDS)?;
     let n = states + FIVE_SECONDS;
     timed("5 s later: summary whole", || {
         counted(summarize(&path)?, n, later)
     })?;
     timed("5 s later: read on", || {
-        counted(growing.read_on(&path, later)?, n, later)
+        counted(growing.read_on(&path, later, |_| {})?, n, later)
     })?;
+    // The page's refresh then asks for the states after its last row: the last 5 s, read
+    // through from the start, or on from where the summary's first read stopped.
+    let tail_from = state(&robot, states, &template).stamp_ns;
+    let mut tails = Vec::new();
+    timed("5 s later: the track's tail, read whole", || {
+        tails.push(server::review::track(&path, Some(tail_from), None, 2000)?);
+        Ok(tails[0].t_ns.len())
+    })?;
+    timed("5 s later: the track's tail, read on", || {
+        tails.push(server::review::track_on(
+            &path, &mark, later, tail_from, None, 2000,
+        )?);
+        Ok(tails[1].t_ns.len())
+    })?;
+    ensure!(
+        tails[0].t_ns.len() as u64 == FIVE_SECONDS && tails[0] == tails[1],
+        "the tails differ: {} and {} rows",
+        tails[0].t_ns.len(),
+        tails[1].t_ns.len()
+    );
     // Dropping the writer would finish the file; it stays a recording.
     std::mem::forget(writer);
     Ok(())

@@ -27,8 +27,8 @@ pub use command::{
 };
 pub use robots::{EstopView, LeaseView, RecorderView, RobotSummary, Whoami};
 pub use sessions::{
-    DownloadLink, GrowingSummaries, LinkKey, OverviewCache, ReviewCache, SessionReview,
-    SessionSummary, SummaryCache,
+    DownloadLink, GrowingReads, LinkKey, OverviewCache, ReviewCache, SessionReview, SessionSummary,
+    SummaryCache,
 };
 
 use crate::auth::TokenTable;
@@ -97,7 +97,7 @@ pub struct Shared {
     /// Overview tracks of finished sessions, once read.
     pub overviews: sessions::OverviewCache,
     /// Summaries of sessions still recording, as far as each was read.
-    pub growing: sessions::GrowingSummaries,
+    pub growing: sessions::GrowingReads,
     /// Events the server itself makes (lease changes), for the session logs.
     pub server_events: tokio::sync::broadcast::Sender<proto::Event>,
     /// The session logs' index.

@@ -444,8 +444,20 @@ pub(super) async fn session_track(
         return Ok(axum::Json((*track).clone()));
     }
     let path = info.path.clone();
+    // The tail of a recording is read on from where an earlier read of it stopped.
+    let mark = window
+        .from_ns
+        .filter(|_| info.recording())
+        .and_then(|from| Some((from, state.growing.mark_before(&info.id, from)?)));
+    let end = info.bytes;
     let track = off_runtime(move || {
-        crate::review::track(&path, window.from_ns, window.to_ns, points).map_err(|e| e.to_string())
+        match &mark {
+            Some((from, mark)) if mark.offset() <= end => {
+                crate::review::track_on(&path, mark, end, *from, window.to_ns, points)
+            }
+            _ => crate::review::track(&path, window.from_ns, window.to_ns, points),
+        }
+        .map_err(|e| e.to_string())
     })
     .await?;
     if overview {
@@ -704,19 +716,49 @@ impl<T: Clone> ReviewCache<T> {
 /// Summaries of finished sessions.
 pub type SummaryCache = ReviewCache<SessionReview>;
 
-/// Summaries of sessions still recording, each as far as it was read, so that the next one
-/// reads only what the file grew by ([`crate::logtool::GrowingSummary`]); at most
-/// `capacity` (beyond it, it starts over), each forgotten once its session is read finished.
+/// What is kept of each session still recording between its reads, so that the next read
+/// costs what the file grew by: its summary as far as it was read
+/// ([`crate::logtool::GrowingSummary`]), and the marks where those reads stopped, to read its
+/// track on from ([`crate::review::track_on`]). At most `capacity` sessions (beyond it, it
+/// starts over), each forgotten once it is read finished.
 #[derive(Debug, Clone)]
-pub struct GrowingSummaries {
-    entries: std::sync::Arc<
-        std::sync::Mutex<std::collections::HashMap<String, crate::logtool::GrowingSummary>>,
-    >,
+pub struct GrowingReads {
+    entries: std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, Growing>>>,
     capacity: usize,
 }
 
-impl GrowingSummaries {
-    /// A cache of at most `capacity` recording sessions' summaries.
+/// Marks kept per recording; beyond, every other older one goes (the newest stay, since a
+/// review page asks for the states after those it holds).
+const TRACK_MARKS: usize = 64;
+
+/// A recording's reads so far: the summary, and what its track needs of the records read.
+#[derive(Debug, Clone, Default)]
+struct GrowingRead {
+    summary: crate::logtool::GrowingSummary,
+    track: crate::review::TrackFollower,
+}
+
+impl GrowingRead {
+    /// Reads `file` on up to byte `end` (a record boundary); the summary up to there.
+    fn read_on(
+        &mut self,
+        file: &std::path::Path,
+        end: u64,
+    ) -> Result<crate::logtool::Summary, crate::logtool::LogToolError> {
+        let track = &mut self.track;
+        self.summary.read_on(file, end, |record| track.see(record))
+    }
+}
+
+#[derive(Debug, Default)]
+struct Growing {
+    read: GrowingRead,
+    /// Oldest first, each further into the file than the one before.
+    marks: Vec<crate::review::TrackMark>,
+}
+
+impl GrowingReads {
+    /// A cache of at most `capacity` recording sessions' reads.
     pub fn new(capacity: usize) -> Self {
         Self {
             entries: Default::default(),
@@ -724,38 +766,65 @@ impl GrowingSummaries {
         }
     }
 
-    fn lock(
-        &self,
-    ) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, crate::logtool::GrowingSummary>>
-    {
+    fn lock(&self) -> std::sync::MutexGuard<'_, std::collections::HashMap<String, Growing>> {
         self.entries.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The summary of `id` as far as it was read (a copy: two readers at once each go on from
-    /// it), or a new one.
-    fn get(&self, id: &str) -> crate::logtool::GrowingSummary {
-        self.lock().get(id).cloned().unwrap_or_default()
+    /// The reads of `id` so far (a copy: two readers at once each go on from them), or none.
+    fn get(&self, id: &str) -> GrowingRead {
+        self.lock()
+            .get(id)
+            .map(|g| g.read.clone())
+            .unwrap_or_default()
     }
 
-    /// Keeps `growing` for the next read, unless another read got further meanwhile.
-    fn keep(&self, id: &str, growing: crate::logtool::GrowingSummary) {
+    /// Keeps `read` for the next read, and the mark where it stopped, unless another read got
+    /// further meanwhile.
+    fn keep(&self, id: &str, read: GrowingRead) {
         let mut entries = self.lock();
         if entries
             .get(id)
-            .is_some_and(|kept| kept.bytes_read() > growing.bytes_read())
+            .is_some_and(|kept| kept.read.summary.bytes_read() > read.summary.bytes_read())
         {
             return;
         }
         if entries.len() >= self.capacity && !entries.contains_key(id) {
             entries.clear();
         }
-        entries.insert(id.to_owned(), growing);
+        let growing = entries.entry(id.to_owned()).or_default();
+        let mark = read.track.mark(read.summary.point());
+        if growing
+            .marks
+            .last()
+            .is_none_or(|last| last.offset() < mark.offset())
+        {
+            growing.marks.push(mark);
+        }
+        if growing.marks.len() > TRACK_MARKS {
+            let newest = growing.marks.len() - 1;
+            let mut i = 0;
+            growing.marks.retain(|_| {
+                i += 1;
+                i % 2 == 0 || i - 1 == newest
+            });
+        }
+        growing.read = read;
+    }
+
+    /// The newest mark of `id` before log time `from_ns` (every message after it is from
+    /// `from_ns` on or later), to read its track on from.
+    fn mark_before(&self, id: &str, from_ns: u64) -> Option<crate::review::TrackMark> {
+        let entries = self.lock();
+        let marks = &entries.get(id)?.marks;
+        let before = marks.partition_point(|m| m.last_log_ns() < from_ns);
+        before.checked_sub(1).map(|i| marks[i].clone())
     }
 
     fn forget(&self, id: &str) {
         self.lock().remove(id);
     }
 }
+
 /// Overview tracks (whole session, default size) of finished sessions, shared as they are.
 pub type OverviewCache = ReviewCache<std::sync::Arc<crate::review::Track>>;
 
