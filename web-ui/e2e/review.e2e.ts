@@ -4,11 +4,12 @@
 // the plots show the joint error; the mark appears at its place. Then an hour-long session
 // (180,000 states, served by the test through request routing, decimated as the server does)
 // is drawn from the overview, and a zoomed window fetched at full resolution; and the same
-// hour with a fault flapping at the control rate for 50 minutes (300,000 events).
+// hour with a fault flapping at the control rate for 50 minutes (300,000 events), read by kind:
+// the flood only once its toggle is switched on.
 import { afterAll, beforeAll, describe, expect, it } from 'vitest';
 import type { Browser, BrowserContext, Page, Route } from 'playwright-core';
 import { api, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
-import { syntheticSession, type Synthetic } from './synthetic';
+import { eventsAnswer, syntheticSession, type Synthetic } from './synthetic';
 import { formatClock } from '../src/review/sessions';
 import type { SessionEvent, SessionInfo, Track } from '../src/types';
 
@@ -166,6 +167,13 @@ describe('review page, real server', () => {
     // The traces grew with the cursor.
     const lens = await review<number[]>('v.traceLengths()');
     expect(lens[0]).toBeGreaterThan(10);
+    // The events were read by kind, those the summary counts (none flooding this session).
+    await waitFor('the events read', () => review<boolean>('v.eventQueries().length > 0'), 10_000);
+    const reads = await review<string[]>('v.eventQueries()');
+    const counted = (await op().json<{ events: Record<string, number> }>(`/api/sessions/${session.id}/summary`)).events;
+    console.log(`events read at open: ${reads.join(' ')}; the summary counts ${JSON.stringify(counted)}`);
+    expect(reads[0]).toMatch(/^[a-z_]+(,[a-z_]+)*@0$/);
+    expect(reads[0].split('@')[0].split(',')).toEqual(expect.arrayContaining(['mark', 'estop']));
     await page.screenshot({ path: screenshotPath('2x-03-session-end') });
   });
 
@@ -341,6 +349,35 @@ describe('review page, a summary the server cannot give', () => {
       await fresh.context.close();
     }
   });
+
+  it('a session opens without its summary: the banner says so, and every event is read, as before the kinds', async () => {
+    const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
+    const asked: string[] = [];
+    await c.route('**/api/sessions/*/summary', (r) =>
+      r.fulfill({ status: 503, contentType: 'application/json', body: JSON.stringify({ error: 'cannot read the session file' }) }),
+    );
+    try {
+      const p = await c.newPage();
+      p.on('request', (r) => {
+        const u = new URL(r.url());
+        if (u.pathname.endsWith('/events')) asked.push(u.pathname + u.search);
+      });
+      await p.goto(`${host.base}/sessions/${session.id}#token=${TOKENS.viewer}`);
+      const banner = p.locator('[data-banner="summary"]');
+      await banner.waitFor({ timeout: 10_000 });
+      expect(await banner.textContent()).toMatch(/cannot read the session file/);
+      await waitFor('the mark listed', async () => (await p.locator('#events li[data-kind="mark"]').count()) > 0, 15_000);
+      expect(asked[0]).toBe(`/api/sessions/${session.id}/events`);
+      const mine = (await p.evaluate('window.msmrReview.view().events().length')) as number;
+      const all = (await op().call<unknown[]>('GET', `/api/sessions/${session.id}/events`)).json;
+      // (A recording session: the server's may have one more by now.)
+      expect(mine).toBeGreaterThan(0);
+      expect(mine).toBeLessThanOrEqual(all.length);
+      expect(await p.locator('#events-hidden').textContent()).toBe('');
+    } finally {
+      await c.close();
+    }
+  });
 });
 
 describe("review page, the list's refresh", () => {
@@ -407,8 +444,8 @@ describe('review page, a session still recording', () => {
       expect(await rv<number>('v.end()')).toBeGreaterThan(end0);
       const t = await rv<number[]>('v.overview().t_ns');
       for (let i = 1; i < t.length; i++) expect(t[i]).toBeGreaterThan(t[i - 1]);
-      // A mark is an event: the events are read again; once the page holds some, only those
-      // after them.
+      // A mark is an event: the events are read again, by kind; once the page holds some of a
+      // kind, only those after them.
       const mark = async (note: string) => {
         expect((await op().call('POST', `/api/robots/${ROBOT}/mark`, { note })).status).toBe(200);
         await waitFor(`the mark "${note}" listed`, () => rv<boolean>(`v.events().some((e) => e.kind === 'mark' && (e.detail ?? '').includes(${JSON.stringify(note)}))`), 20_000);
@@ -423,13 +460,36 @@ describe('review page, a session still recording', () => {
       expect(await p.evaluate(() => (document.activeElement as HTMLElement | null)?.dataset.kind ?? document.activeElement?.tagName)).toBe('mark');
       const reads = eventsAsked().slice(eventReads);
       console.log(`events read after the second mark: ${reads.join(', ')}`);
+      // One kind a read, after those of it the page holds (a kind new to the session from its
+      // start: no offset).
       expect(reads.length).toBeGreaterThan(0);
-      for (const r of reads) expect(r).toMatch(/\/events\?offset=[1-9]\d*$/);
-      // Each event once, in order: the page's list is the start of the server's.
-      const mine = await rv<{ t_ns: number; kind: string }[]>('v.events().map((e) => ({ t_ns: e.t_ns, kind: e.kind }))');
-      const all = (await op().call<{ t_ns: number; kind: string }[]>('GET', `/api/sessions/${session.id}/events`)).json;
+      for (const r of reads) expect(r).toMatch(/\/events\?kinds=[a-z_]+(&offset=[1-9]\d*)?$/);
+      expect(reads.some((r) => /\/events\?kinds=mark&offset=[1-9]\d*$/.test(r))).toBe(true);
+      // Each event once: of each kind, the page holds the start of the server's, in order.
+      type Ev = { t_ns: number; kind: string; detail: string };
+      const mine = await rv<Ev[]>('v.events().map((e) => ({ t_ns: e.t_ns, kind: e.kind, detail: e.detail }))');
+      const all = (await op().call<Ev[]>('GET', `/api/sessions/${session.id}/events`)).json;
       expect(mine.length).toBeGreaterThan(held);
-      expect(all.slice(0, mine.length).map((e) => ({ t_ns: e.t_ns, kind: e.kind }))).toEqual(mine);
+      for (let i = 1; i < mine.length; i++) expect(mine[i].t_ns).toBeGreaterThanOrEqual(mine[i - 1].t_ns);
+      const ofKind = (evs: Ev[], kind: string) => evs.filter((e) => e.kind === kind).map((e) => [e.t_ns, e.detail]);
+      for (const kind of new Set(mine.map((e) => e.kind))) {
+        const got = ofKind(mine, kind);
+        expect(ofKind(all, kind).slice(0, got.length)).toEqual(got);
+      }
+      // And as many of each kind as the summary counts (the page catches up at its next
+      // refresh with what the session wrote since).
+      const heldCounts = () => rv<Record<string, number>>('(() => { const m = {}; for (const e of v.events()) m[e.kind] = (m[e.kind] ?? 0) + 1; return m; })()');
+      const counted = async () => {
+        const s = await op().json<{ events: Record<string, number> }>(`/api/sessions/${session.id}/summary`);
+        return Object.fromEntries(Object.entries(s.events).filter(([, n]) => n > 0));
+      };
+      let last = '';
+      await waitFor('the events held per kind as the summary counts them', async () => {
+        const [h, c] = [await heldCounts(), await counted()];
+        last = `held ${JSON.stringify(h)}, summary ${JSON.stringify(c)}`;
+        return JSON.stringify(Object.entries(h).sort()) === JSON.stringify(Object.entries(c).sort());
+      }, 20_000, 250);
+      console.log(`events per kind: ${last}`);
     } finally {
       await fresh.context.close();
     }
@@ -458,24 +518,49 @@ describe('review page, switching sessions', () => {
   });
 });
 
+/** A read of the synthetic session's events: its query (kinds as named, offset), and what
+ * it was answered (events, bytes; status 200 unless the test made it fail). */
+interface EventsAsk {
+  query: string;
+  kinds: string[];
+  offset: number;
+  events: number;
+  bytes: number;
+  status: number;
+}
+
 /** A page on a synthetic session, its answers served by the test; `asked` logs the paths
- * and queries asked, `bytes` the JSON served. */
+ * and queries asked, `bytes` the JSON served, `eventAsks` each read of the events. A test may
+ * set `control.intercept`: called before an answer, it may hold it (until its promise ends)
+ * or fail it (a status). */
 async function openSynthetic(syn: Synthetic, openTimeoutMs = 20_000) {
   const c = await browser.newContext({ viewport: { width: 1600, height: 1000 }, deviceScaleFactor: 1 });
   const asked: string[] = [];
   const served = { bytes: 0 };
+  const eventAsks: EventsAsk[] = [];
+  const control: { intercept?: (u: URL) => Promise<number | undefined> } = {};
   const serve = async (route: Route) => {
     const u = new URL(route.request().url());
     const p = u.pathname;
     asked.push(p + u.search);
     const q = (k: string) => (u.searchParams.has(k) ? Number(u.searchParams.get(k)) : undefined);
+    const fail = await control.intercept?.(u);
+    const ask: EventsAsk | undefined = p.endsWith('/events')
+      ? { query: u.search, kinds: (u.searchParams.get('kinds') ?? '').split(',').filter((k) => k), offset: q('offset') ?? 0, events: 0, bytes: 0, status: fail ?? 200 }
+      : undefined;
+    if (ask) eventAsks.push(ask);
+    if (fail) return route.fulfill({ status: fail, contentType: 'application/json', body: JSON.stringify({ error: 'cannot read the session file' }) });
     let body: unknown;
     if (p.endsWith('/summary')) body = syn.summary;
-    else if (p.endsWith('/events')) body = syn.events;
+    else if (p.endsWith('/events')) body = eventsAnswer(syn.events, u.searchParams);
     else if (p.endsWith('/track')) body = syn.track(q('from_ns'), q('to_ns'), q('max_points'));
     else return route.continue();
     const text = JSON.stringify(body);
     served.bytes += text.length;
+    if (ask) {
+      ask.events = (body as unknown[]).length;
+      ask.bytes = text.length;
+    }
     await route.fulfill({ status: 200, contentType: 'application/json', body: text });
   };
   await c.route(`**/api/sessions/${syn.id}/**`, serve);
@@ -484,7 +569,7 @@ async function openSynthetic(syn: Synthetic, openTimeoutMs = 20_000) {
   await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
   const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
   await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), openTimeoutMs);
-  return { c, p, rv, asked, served };
+  return { c, p, rv, asked, served, eventAsks, control };
 }
 
 describe('review page, an hour-long session', () => {
@@ -648,15 +733,116 @@ describe('review page, a flood of events', () => {
     );
   const quantile = (xs: number[], q: number) => [...xs].sort((a, b) => a - b)[Math.min(xs.length - 1, Math.floor(xs.length * q))];
 
-  it('opens; the list stays short with the marks in it, a click on one seeks to it; the plots and playback stay fast', async () => {
+  it('opens without reading the flood: the marks and the e-stop listed, the flood counted; a kind switched on is read and listed; the plots and playback stay fast', async () => {
     const t0 = Date.now();
-    const { c, p, rv, served } = await openSynthetic(syn, 60_000);
+    const { c, p, rv, served, eventAsks, control } = await openSynthetic(syn, 60_000);
     try {
-      await waitFor('the events read', () => rv<boolean>(`v.events().length === ${syn.events.length}`), 60_000);
+      const counts = syn.summary.events;
+      const n = (kind: string) => counts[kind].toLocaleString('en-US');
+      const keyEvents = syn.events.filter((e) => e.kind === 'mark' || e.kind === 'estop');
+      await waitFor('the marks and the e-stop listed', async () => (await p.locator('#events li.event').count()) === keyEvents.length, 60_000);
       const openMs = Date.now() - t0;
       const rows = () => p.locator('#events li.event').count();
-      const listed = await rows();
-      // The work of a frame at a cursor moved (the replay, the plots' cursor, the event shown).
+      // At open the events of the kinds listed at first were read, never the flood.
+      const atOpen = [...eventAsks];
+      const openEventBytes = atOpen.reduce((a, r) => a + r.bytes, 0);
+      const floodBytes = JSON.stringify(syn.events).length;
+      console.log(
+        `flood of ${syn.events.length} events: opened in ${openMs} ms, ${(served.bytes / 1e6).toFixed(2)} MB of JSON served ` +
+          `(events: ${atOpen.map((r) => `${r.query} -> ${r.events} events, ${r.bytes} B`).join('; ')}; all of them would be ${(floodBytes / 1e6).toFixed(1)} MB)`,
+      );
+      expect(atOpen.length).toBeGreaterThan(0);
+      for (const r of atOpen) {
+        expect(r.kinds.length).toBeGreaterThan(0);
+        expect(r.kinds).not.toContain('fault');
+        expect(r.kinds).not.toContain('mode');
+      }
+      expect(atOpen.flatMap((r) => r.kinds)).toEqual(expect.arrayContaining(['mark', 'estop']));
+      expect(await rv<number>('v.events().length')).toBe(keyEvents.length);
+      expect(openEventBytes).toBeLessThan(floodBytes / 1000);
+      expect(served.bytes).toBeLessThan(floodBytes / 10);
+      expect(openMs).toBeLessThan(30_000);
+      // The flood is counted (from the summary), said not loaded, and draws no tick.
+      expect(await p.locator('#events-hidden').textContent()).toBe(
+        `${n('fault')} fault and ${n('mode')} mode events not loaded (switch a kind on to fetch it); every event is in the downloaded .mcap.`,
+      );
+      const fault = p.locator('#event-kinds button[data-kind="fault"]');
+      const mode = p.locator('#event-kinds button[data-kind="mode"]');
+      expect(await fault.textContent()).toBe(`fault ${n('fault')}`);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(await fault.getAttribute('class')).toMatch(/not-loaded/);
+      expect(await rv<number>('v.plots().eventLinesDrawn')).toBeLessThanOrEqual(keyEvents.length);
+      // Both marks and the e-stop are listed; a click on the mark at 40:00 seeks to it.
+      expect(await p.locator('#events li[data-kind="mark"]').count()).toBe(2);
+      expect(await p.locator('#events li[data-kind="estop"]').count()).toBe(1);
+      const mark = await rv<number>(`v.events().findIndex((e) => e.kind === 'mark' && e.detail === 'pitting')`);
+      const row = p.locator(`#events li[data-index="${mark}"]`);
+      await row.locator('button').click();
+      const want = (syn.events.find((e) => e.detail === 'pitting')!.t_ns - syn.startNs) / 1e9;
+      expect(Math.abs((await rv<number>('v.time()')) - want)).toBeLessThan(1e-6);
+      expect(await row.getAttribute('class')).toMatch(/current/);
+      await p.screenshot({ path: screenshotPath('2x-09-event-flood'), fullPage: true });
+
+      // The faults switched on, their read failing: the banner, the toggle off again.
+      const banner = p.locator('[data-banner="events"]');
+      control.intercept = async (u) => (u.pathname.endsWith('/events') ? 503 : undefined);
+      await fault.click();
+      await banner.waitFor({ timeout: 10_000 });
+      expect(await banner.textContent()).toMatch(/Cannot load the session's events: .*cannot read the session file/);
+      await waitFor('the toggle no longer loading', async () => (await fault.getAttribute('aria-busy')) === 'false', 5000);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(await p.locator('#events li[data-kind="fault"]').count()).toBe(0);
+
+      // Switched on again: read (kinds=fault only), the toggle says it is loading meanwhile.
+      let release = () => {};
+      const held = new Promise<void>((r) => (release = r));
+      control.intercept = async (u) => {
+        if (u.pathname.endsWith('/events')) await held;
+        return undefined;
+      };
+      const before = eventAsks.length;
+      const l0 = Date.now();
+      await fault.click();
+      await waitFor('the toggle says it is loading', async () => ((await fault.textContent()) ?? '').includes('loading'), 5000);
+      expect(await fault.getAttribute('aria-busy')).toBe('true');
+      await p.screenshot({ path: screenshotPath('2x-09b-event-flood-loading') });
+      release();
+      await waitFor('the faults listed', async () => (await p.locator('#events li[data-kind="fault"]').count()) > 0, 30_000);
+      const loadMs = Date.now() - l0;
+      const reads = eventAsks.slice(before);
+      console.log(`fault switched on: ${reads.map((r) => `${r.query} -> ${r.events} events, ${(r.bytes / 1e6).toFixed(1)} MB`).join('; ')}, listed in ${loadMs} ms`);
+      expect(reads.map((r) => r.query)).toEqual(['?kinds=fault']);
+      expect(reads[0].events).toBe(counts.fault);
+      expect(await fault.getAttribute('aria-pressed')).toBe('true');
+      expect(await banner.count()).toBe(0);
+      expect(await p.locator('#events-hidden').textContent()).toMatch(new RegExp(`^${n('mode')} mode events not loaded .*\\.mcap\\.$`));
+      // Every fault is reachable: listed, the rows stay few; scrolled to the end, the last one.
+      await p.locator('#events-scroll').evaluate((box) => (box.scrollTop = box.scrollHeight));
+      const lastFault = await rv<number>(`v.events().map((e) => e.kind).lastIndexOf('fault')`);
+      const last = await rv<SessionEvent>(`v.events()[${lastFault}]`);
+      const synLast = syn.events.filter((e) => e.kind === 'fault').at(-1)!;
+      expect([last.t_ns, last.detail]).toEqual([synLast.t_ns, synLast.detail]);
+      await p.locator(`#events li[data-index="${lastFault}"]`).waitFor({ timeout: 5000 });
+      expect(await rows()).toBeLessThanOrEqual(200);
+      await p.screenshot({ path: screenshotPath('2x-10-event-flood-faults') });
+      // Off and on again: nothing read again.
+      await fault.click();
+      await waitFor('the faults hidden', async () => (await fault.getAttribute('aria-pressed')) === 'false', 5000);
+      await fault.click();
+      await waitFor('the faults listed again', async () => (await fault.getAttribute('aria-pressed')) === 'true', 5000);
+      expect(eventAsks.length).toBe(before + 1);
+
+      // The mode changes too: then the page holds every event, each kind as the server sends it.
+      await mode.click();
+      await waitFor('every event read', () => rv<boolean>(`v.events().length === ${syn.events.length}`), 60_000);
+      const mine = await rv<SessionEvent[]>('v.events()');
+      for (const kind of Object.keys(counts))
+        expect(mine.filter((e) => e.kind === kind).map((e) => [e.t_ns, e.detail])).toEqual(syn.events.filter((e) => e.kind === kind).map((e) => [e.t_ns, e.detail]));
+      for (let i = 1; i < mine.length; i++) expect(mine[i].t_ns).toBeGreaterThanOrEqual(mine[i - 1].t_ns);
+      expect(await p.locator('#events-hidden').textContent()).toBe('');
+
+      // With all 300,000: the work of a frame at a cursor moved (the replay, the plots' cursor,
+      // the event shown).
       const seekMs = await rv<number>('(() => { const t0 = performance.now(); for (let k = 0; k < 20; k++) v.seek(1000 + k * 7.3); return (performance.now() - t0) / 20; })()');
       // Playing at 64x fetches the stretch ahead of the playhead, which draws the plots again.
       await rv('v.seek(1000)');
@@ -666,37 +852,15 @@ describe('review page, a flood of events', () => {
       await p.locator('#play').click();
       const lines = await rv<number | undefined>('v.plots().eventLinesDrawn');
       console.log(
-        `flood of ${syn.events.length} events (${(served.bytes / 1e6).toFixed(1)} MB of JSON served): shown in ${openMs} ms; ${listed} event rows in the DOM; ` +
+        `every event read (${(served.bytes / 1e6).toFixed(1)} MB of JSON served in all): ${await rows()} event rows in the DOM; ` +
           `a seek's frame ${seekMs.toFixed(2)} ms; 64x playback frames p50 ${quantile(frames, 0.5).toFixed(1)} ms, p90 ${quantile(frames, 0.9).toFixed(1)} ms, max ${Math.max(...frames).toFixed(1)} ms; ` +
           `${lines} event lines in a plot's last draw`,
       );
-      expect(openMs).toBeLessThan(30_000);
-      expect(listed).toBeGreaterThan(0);
-      expect(listed).toBeLessThanOrEqual(200);
+      expect(await rows()).toBeLessThanOrEqual(200);
       expect(lines).toBeLessThanOrEqual(4000);
       expect(seekMs).toBeLessThan(50);
       // Loose: a frame is 17 ms; the window fetched ahead makes one of a few hundred.
       expect(quantile(frames, 0.9)).toBeLessThan(200);
-      // The flood is counted, and where the rest is said.
-      expect(await p.locator('#events-hidden').textContent()).toMatch(/150,001 mode and 150,000 fault events not listed.*\.mcap/);
-      // Both marks and the e-stop are listed; a click on the mark at 40:00 seeks to it.
-      expect(await p.locator('#events li[data-kind="mark"]').count()).toBe(2);
-      expect(await p.locator('#events li[data-kind="estop"]').count()).toBe(1);
-      const mark = syn.events.findIndex((e) => e.kind === 'mark' && e.detail === 'pitting');
-      const row = p.locator(`#events li[data-index="${mark}"]`);
-      await row.locator('button').click();
-      const want = (syn.events[mark].t_ns - syn.startNs) / 1e9;
-      expect(Math.abs((await rv<number>('v.time()')) - want)).toBeLessThan(1e-6);
-      expect(await row.getAttribute('class')).toMatch(/current/);
-      await p.screenshot({ path: screenshotPath('2x-09-event-flood'), fullPage: true });
-      // Every fault is reachable: listed, the rows stay few; scrolled to the end, the last one.
-      await p.locator('#event-kinds button[data-kind="fault"]').click();
-      await waitFor('the faults listed', async () => (await p.locator('#events li[data-kind="fault"]').count()) > 0, 10_000);
-      await p.locator('#events-scroll').evaluate((box) => (box.scrollTop = box.scrollHeight));
-      const lastFault = syn.events.map((e) => e.kind).lastIndexOf('fault');
-      await p.locator(`#events li[data-index="${lastFault}"]`).waitFor({ timeout: 5000 });
-      expect(await rows()).toBeLessThanOrEqual(200);
-      await p.screenshot({ path: screenshotPath('2x-10-event-flood-faults') });
     } finally {
       await c.close();
     }

@@ -5,7 +5,8 @@
 // column its minimum then its maximum) and /events. It stands in for the server only in the
 // tests of a long session's speed; the other tests use the real server. A flood of events can
 // be added: a fault flapping at the control rate (a sensor glitch), a `fault` and a `mode`
-// event every state over a stretch, the marks and the e-stop among them.
+// event every state over a stretch, the marks and the e-stop among them. /events honours
+// `kinds` and `offset` as the server does (eventsAnswer).
 import type { SessionEvent, SessionStats, Track } from '../src/types';
 
 export interface Synthetic {
@@ -36,6 +37,21 @@ function floodEvents(t: Float64Array, rateHz: number, flood: Flood): SessionEven
     out.push({ t_ns: t[i], stamp_ns: t[i], kind: 'mode', detail: into ? 'teleop -> fault' : 'fault -> teleop' });
   }
   return out;
+}
+
+/** GET /api/sessions/{id}/events as docs/interface.md says it answers: `kinds`
+ * (comma-separated; absent, or naming none, every kind) keeps only the events of those kinds,
+ * `offset` (default 0) leaves out the first of those; in the file's order. */
+export function eventsAnswer(events: readonly SessionEvent[], params: URLSearchParams): SessionEvent[] {
+  const named = (params.get('kinds') ?? '')
+    .split(',')
+    .map((k) => k.trim())
+    .filter((k) => k);
+  const kinds = named.length ? new Set(named) : undefined;
+  const offset = params.has('offset') ? Number(params.get('offset')) : 0;
+  if (!Number.isInteger(offset) || offset < 0) throw new Error(`a malformed offset: ${params.get('offset')}`);
+  const of = kinds ? events.filter((e) => kinds.has(e.kind)) : events;
+  return of.slice(offset);
 }
 
 /** Events of a kind, for the summary's counts. */

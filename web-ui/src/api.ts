@@ -109,9 +109,15 @@ export class Api {
   /** Columns over [from_ns, to_ns] (default: the whole session), at most `max_points` rows. */
   sessionTrack = (id: string, q: { from_ns?: number; to_ns?: number; max_points?: number } = {}) =>
     this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000);
-  /** Every event of the session, in order, after the first `offset` (those a reader holds). */
-  sessionEvents = (id: string, offset = 0) =>
-    this.request<SessionEvent[]>('GET', `/api/sessions/${enc(id)}/events${query({ offset: offset || undefined })}`, undefined, 30_000);
+  /** The session's events of `kinds` (none or empty: every kind), in order, after the first
+   * `offset` of those (the ones a reader holds). */
+  sessionEvents = (id: string, offset = 0, kinds?: readonly string[]) =>
+    this.request<SessionEvent[]>(
+      'GET',
+      `/api/sessions/${enc(id)}/events${query({ kinds: kinds?.length ? kinds.join(',') : undefined, offset: offset || undefined })}`,
+      undefined,
+      30_000,
+    );
   sessionLink = (id: string) => this.request<DownloadLink>('POST', `/api/sessions/${enc(id)}/link`);
   /** The Foxglove layout for the session's robot (JSON, saved by the page as a file). */
   sessionLayout = (id: string) => this.request<unknown>('GET', `/api/sessions/${enc(id)}/foxglove-layout`, undefined, 30_000);

@@ -63,6 +63,25 @@ describe('the events listed', () => {
     expect(hiddenLine(new Map([...counts, ['lease', 3]]), new Set(['mark']))).toMatch(/^150,001 mode, 150,000 fault and 3 lease events/);
     expect(hiddenLine(counts, new Set(['mode', 'mark', 'fault']))).toBe('');
   });
+
+  it('says which kinds are not loaded (no ticks drawn), apart from those hidden', () => {
+    const counts = new Map([
+      ['mark', 2],
+      ['lease', 3],
+      ['fault', 150_000],
+      ['mode', 150_001],
+    ]);
+    const loaded = new Set(['mark', 'lease']);
+    expect(hiddenLine(counts, new Set(['mark', 'lease']), loaded)).toBe(
+      '150,000 fault and 150,001 mode events not loaded (switch a kind on to fetch it); every event is in the downloaded .mcap.',
+    );
+    expect(hiddenLine(counts, new Set(['mark']), new Set(['mark', 'lease', 'fault']))).toBe(
+      '3 lease and 150,000 fault events not listed (ticks along the top of the plots); 150,001 mode events not loaded (switch a kind on to fetch it); every event is in the downloaded .mcap.',
+    );
+    // Every kind loaded (undefined: all of them) reads as before.
+    expect(hiddenLine(counts, new Set(['mark', 'lease']), undefined)).toMatch(/^150,000 fault and 150,001 mode events not listed \(ticks/);
+    expect(hiddenLine(counts, new Set(counts.keys()), loaded)).toBe('');
+  });
 });
 
 describe('the rows in the DOM', () => {

@@ -4,10 +4,21 @@
 // the DOM holds the rows in view and a few either side, of one fixed height, the rest being
 // the list's padding, in a box of its own that scrolls (a flex item cannot shrink below its
 // padding: the list itself would grow as tall as all its rows). A kind flooding the session (a fault flapping every tick, its
-// mode changes) is hidden at first; marks and e-stops are always listed at first.
+// mode changes) is hidden at first; marks and e-stops are always listed at first. A kind may be
+// counted (by the summary) but not read yet: its toggle says how many there are, and switching
+// it on asks the session to read it ("loading…" until then; off again if the read failed).
 import type { SessionEvent } from '../types';
 import { indexAtOrBefore } from './columns';
+import { kindTotals } from './eventload';
 import { hiddenLine, kindCounts, rowWindow, shownAtFirst, shownIndices } from './events';
+
+/** The kinds of a session as the session knows them: how many of each there are, which are
+ * read (undefined: every kind) and which are being read. */
+export interface KindsKnown {
+  totals: ReadonlyMap<string, number>;
+  loaded?: ReadonlySet<string>;
+  loading?: ReadonlySet<string>;
+}
 import { formatClock } from './sessions';
 
 /** A row's height, px (with the gap under it): rows not in the DOM are this much padding. */
@@ -30,15 +41,23 @@ export class EventList {
   private readonly resizer: ResizeObserver;
   private events: readonly SessionEvent[] = [];
   private originNs = 0;
+  /** Events of each kind the session has (read or not), in the order of the toggles. */
   private counts = new Map<string, number>();
+  /** The kinds read (undefined: all of them), and those being read. */
+  private loaded: ReadonlySet<string> | undefined;
+  private loading: ReadonlySet<string> = new Set();
+  /** The kinds switched on before they were read: listed from the top once read, switched
+   * off again if their read fails. */
+  private readonly requested = new Set<string>();
   /** The kinds the operator turned on or off (kept when a recording session adds events). */
   private readonly choices = new Map<string, boolean>();
   private shown = new Set<string>();
   /** The positions in `events` of those listed, and their times (ns), in order. */
   private listed: Int32Array = new Int32Array(0);
   private listedTimes = new Float64Array(0);
-  /** The rows in the DOM, by their place in the list. */
+  /** The rows in the DOM, by their place in the list, and the event each shows. */
   private rows = new Map<number, HTMLLIElement>();
+  private readonly rowEvents = new WeakMap<HTMLLIElement, SessionEvent>();
   /** The kinds' toggles, kept across refreshes (a toggle rebuilt loses the focus). */
   private readonly toggles = new Map<string, HTMLButtonElement>();
   /** The place in the list of the event highlighted (-1: none), and the cursor it is for, ns. */
@@ -49,6 +68,8 @@ export class EventList {
     private readonly seek: (s: number) => void,
     /** The kinds listed changed (the plots draw those in full, the others as ticks). */
     private readonly onKinds: (shown: ReadonlySet<string>) => void,
+    /** A kind not read yet was switched on: read it (the session then calls `set` again). */
+    private readonly load: (kind: string) => void = () => {},
   ) {
     this.root = el('aside', 'events-panel');
     this.head = el('h2', '', 'Events');
@@ -76,12 +97,28 @@ export class EventList {
     return this.shown;
   }
 
-  /** Lists these events (sorted by time), times shown from `originNs`. */
-  set(events: readonly SessionEvent[], originNs: number): void {
+  /** Lists these events (sorted by time), times shown from `originNs`, of the kinds `known`
+   * (default: those of the events, all read). */
+  set(events: readonly SessionEvent[], originNs: number, known?: KindsKnown): void {
     this.events = events;
     this.originNs = originNs;
-    this.counts = kindCounts(events);
-    this.relist(false);
+    // The toggles keep their order: kinds new to the list go after them.
+    this.counts = kindTotals(undefined, known?.totals ?? kindCounts(events), [...this.counts.keys()]);
+    this.loaded = known?.loaded;
+    this.loading = known?.loading ?? new Set();
+    // A kind switched on and now read is listed from the top; one whose read failed is off.
+    let fromTop = false;
+    for (const kind of this.requested) {
+      if (this.isLoaded(kind)) fromTop = true;
+      else if (this.loading.has(kind)) continue;
+      else this.choices.delete(kind);
+      this.requested.delete(kind);
+    }
+    this.relist(fromTop);
+  }
+
+  private isLoaded(kind: string): boolean {
+    return !this.loaded || this.loaded.has(kind);
   }
 
   /** Highlights the newest event listed at or before tNs (a binary search: every frame). */
@@ -101,17 +138,21 @@ export class EventList {
   /** The kinds shown and the events listed (from the top when the kinds changed; events
    * added to a recording session keep the scroll). */
   private relist(fromTop: boolean): void {
-    this.shown = new Set([...this.counts].filter(([k, n]) => this.choices.get(k) ?? shownAtFirst(k, n)).map(([k]) => k));
+    this.shown = new Set(
+      [...this.counts].filter(([k, n]) => this.isLoaded(k) && (this.choices.get(k) ?? shownAtFirst(k, n))).map(([k]) => k),
+    );
     this.listed = shownIndices(this.events, this.shown);
     this.listedTimes = Float64Array.from(this.listed, (i) => this.events[i].t_ns);
-    this.head.textContent = `Events (${this.events.length.toLocaleString('en-US')})`;
+    const total = [...this.counts.values()].reduce((a, n) => a + n, 0);
+    this.head.textContent = `Events (${total.toLocaleString('en-US')})`;
     this.drawKinds();
-    const note = hiddenLine(this.counts, this.shown);
+    const note = hiddenLine(this.counts, this.shown, this.loaded);
     this.note.textContent = note;
     this.note.classList.toggle('hidden', !note);
-    // Events added to a recording session come after those listed: rows still in their
-    // place are kept (a row rebuilt loses the focus).
-    const kept = fromTop ? [] : [...this.rows].filter(([k, li]) => li.dataset.index === String(this.listed[k]));
+    // Rows still showing the event at their place are kept (a row rebuilt loses the focus):
+    // events read later may come before them, so a row's place is checked by its event.
+    const kept = fromTop ? [] : [...this.rows].filter(([k, li]) => k < this.listed.length && this.rowEvents.get(li) === this.events[this.listed[k]]);
+    for (const [k, li] of kept) li.dataset.index = String(this.listed[k]);
     this.rows = new Map(kept);
     this.current = this.newestListedAt(this.cursorNs);
     for (const [k, li] of this.rows) li.classList.toggle('current', k === this.current);
@@ -120,15 +161,25 @@ export class EventList {
     this.onKinds(this.shown);
   }
 
-  /** A toggle per kind with its count, each updated in place. */
+  /** A toggle per kind with its count, each updated in place: on, off, not read yet (off),
+   * or being read (it says so and takes no click; still focusable, as a disabled button is not). */
   private drawKinds(): void {
     const toggles = [...this.counts].map(([kind, n]) => {
       const b = this.toggles.get(kind) ?? this.toggle(kind);
       const on = this.shown.has(kind);
-      b.className = `toggle kind-toggle${on ? ' on' : ''}`;
+      const loading = this.loading.has(kind);
+      const unread = !this.isLoaded(kind);
+      const count = n.toLocaleString('en-US');
+      b.className = `toggle kind-toggle${on ? ' on' : ''}${unread ? ' not-loaded' : ''}${loading ? ' loading' : ''}`;
       b.setAttribute('aria-pressed', String(on));
-      b.title = `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
-      b.lastChild!.textContent = ` ${n.toLocaleString('en-US')}`;
+      b.setAttribute('aria-disabled', String(loading));
+      b.setAttribute('aria-busy', String(loading));
+      b.title = loading
+        ? `fetching the ${count} ${kind} events…`
+        : unread
+          ? `fetch and list the ${count} ${kind} events (not loaded yet)`
+          : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
+      b.lastChild!.textContent = ` ${count}${loading ? ' · loading…' : ''}`;
       return b;
     });
     placeChildren(this.kinds, toggles);
@@ -141,6 +192,14 @@ export class EventList {
     b.dataset.kind = kind;
     b.append(el('span', `pill ev-${kind}`, kind), document.createTextNode(''));
     b.addEventListener('click', () => {
+      if (this.loading.has(kind)) return;
+      if (!this.isLoaded(kind)) {
+        // Listed once read (the session calls `set` again, first to say it is being read).
+        this.choices.set(kind, true);
+        this.requested.add(kind);
+        this.load(kind);
+        return;
+      }
       this.choices.set(kind, !this.shown.has(kind));
       this.relist(true);
     });
@@ -153,7 +212,7 @@ export class EventList {
     const count = this.listed.length;
     if (!count) {
       this.list.style.padding = '0';
-      this.list.replaceChildren(el('li', 'hint', this.events.length ? 'No event of the kinds shown.' : 'No events.'));
+      this.list.replaceChildren(el('li', 'hint', this.counts.size ? 'No event of the kinds shown.' : 'No events.'));
       return;
     }
     const { from, to } = rowWindow(count, this.scroller.scrollTop, this.scroller.clientHeight, EVENT_ROW_PX);
@@ -172,6 +231,7 @@ export class EventList {
     const li = el('li', `event kind-${e.kind}${k === this.current ? ' current' : ''}`);
     li.dataset.index = String(i);
     li.dataset.kind = e.kind;
+    this.rowEvents.set(li, e);
     li.style.height = `${EVENT_ROW_PX}px`;
     const b = el('button', 'event-button');
     b.type = 'button';

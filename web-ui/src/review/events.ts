@@ -1,9 +1,10 @@
 // A session's events as the review page lists and draws them, for a handful as for 300,000 (a
 // fault flapping at the control rate makes a `fault` and a `mode` event every tick). The list
 // is windowed: only the rows in view (and a few either side) are in the DOM, over the events of
-// the kinds shown; a kind with more events than a list can usefully show is hidden at first,
-// except marks and e-stops, which are what a review looks for. The plots draw at most one line
-// per kind and pixel column. Pure (no DOM).
+// the kinds shown; a kind with more events than a list can usefully show is hidden at first
+// (and not even read until it is switched on: eventload.ts), except marks and e-stops, which
+// are what a review looks for. The plots draw at most one line per kind and pixel column.
+// Pure (no DOM).
 import { lowerBound } from './columns';
 import type { SessionEvent } from '../types';
 
@@ -81,10 +82,22 @@ export function markerTimes(times: ArrayLike<number>, min: number, max: number, 
   return out;
 }
 
-/** "fault 150,000 and mode 150,000" for the kinds hidden, in the order given. */
-export function hiddenLine(counts: ReadonlyMap<string, number>, shown: ReadonlySet<string>): string {
-  const hidden = [...counts].filter(([k]) => !shown.has(k)).map(([k, n]) => `${n.toLocaleString('en-US')} ${k}`);
-  if (!hidden.length) return '';
-  const list = hidden.length === 1 ? hidden[0] : `${hidden.slice(0, -1).join(', ')} and ${hidden.at(-1)}`;
-  return `${list} events not listed (ticks along the top of the plots); every event is in the downloaded .mcap.`;
+/** "150,000 fault and 150,001 mode" (the kinds in the order given), '' for none. */
+function kindList(counts: [string, number][]): string {
+  const items = counts.map(([k, n]) => `${n.toLocaleString('en-US')} ${k}`);
+  return items.length <= 1 ? (items[0] ?? '') : `${items.slice(0, -1).join(', ')} and ${items.at(-1)}`;
+}
+
+/** What is not listed, in the order given: the kinds read but hidden (drawn as ticks on the
+ * plots) and those not read (`loaded`: the kinds read, undefined for all; those not read draw
+ * nothing, their toggle reads them), and where every event is. '' when all are listed. */
+export function hiddenLine(counts: ReadonlyMap<string, number>, shown: ReadonlySet<string>, loaded?: ReadonlySet<string>): string {
+  const hidden = [...counts].filter(([k]) => !shown.has(k));
+  const isLoaded = (k: string) => !loaded || loaded.has(k);
+  const parts: string[] = [];
+  const ticked = kindList(hidden.filter(([k]) => isLoaded(k)));
+  if (ticked) parts.push(`${ticked} events not listed (ticks along the top of the plots)`);
+  const unread = kindList(hidden.filter(([k]) => !isLoaded(k)));
+  if (unread) parts.push(`${unread} events not loaded (switch a kind on to fetch it)`);
+  return parts.length ? `${parts.join('; ')}; every event is in the downloaded .mcap.` : '';
 }

@@ -102,7 +102,7 @@ export class ReviewPlots {
 
   /** The plots' data: every column of `track`, x in s since `originNs`; `span` is the whole
    * session (s), shown when no window is selected. */
-  setData(track: Track, originNs: number, span: { min: number; max: number }, events: SessionEvent[]): void {
+  setData(track: Track, originNs: number, span: { min: number; max: number }, events: readonly SessionEvent[]): void {
     if (this.destroyed) return;
     const n = track.t_ns.length;
     this.span = span;

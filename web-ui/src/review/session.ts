@@ -6,8 +6,10 @@
 // and a Foxglove layout) and how to open them in Foxglove. The overview is the decimated whole session (max_points=2000); a window selected
 // on a plot, a step in a decimated stretch, and the stretch about to be played while playing
 // fetch that window at full resolution (the zoom's window in a slot of its own, so a step or
-// playback does not replace it). A session still recording is read again every 5 s: what it
-// wrote since, read only when the server's list says it wrote something.
+// playback does not replace it). The events are read by kind (eventload.ts): at open those
+// listed at first, a kind flooding the session only once its toggle is switched on. A session
+// still recording is read again every 5 s: what it wrote since, read only when the server's
+// list says it wrote something.
 import type { Api } from '../api';
 import { ApiError } from '../api';
 import { DEFAULT_GEOMETRY, type MarkAnswer, type SessionEvent, type SessionInfo, type SessionStats, type Track } from '../types';
@@ -26,7 +28,9 @@ import {
   stepIndex,
   tailQuery,
 } from './columns';
+import { kindRead, kindTotals, mergeEvents, openReads, refreshReads, type EventRead } from './eventload';
 import { EventList } from './eventlist';
+import { kindCounts } from './events';
 import { ReviewPlots } from './plots';
 import { ReplayModel, trackBox } from './replay';
 import { chainLinks, formatClock, formatDuration, formatMetres, robotOfId, type ChainLinks } from './sessions';
@@ -81,8 +85,9 @@ const settle = <T>(p: Promise<T>): Promise<PromiseSettledResult<T>> => Promise.a
 /** Whether the server flushed anything into the session's file between two reads of its list. */
 const wroteSince = (a: SessionInfo, b: SessionInfo) => a.messages !== b.messages || a.bytes !== b.bytes || a.end_ns !== b.end_ns;
 
-/** The events the figures count (every kind). */
-const eventCount = (s: SessionStats) => Object.values(s.events ?? {}).reduce((n, k) => n + k, 0);
+/** Reads of events a view remembers for the tests (a recording open for a day refreshes
+ * some 17,000 times). */
+const QUERIES_NOTED = 200;
 
 export class SessionView {
   readonly root: HTMLElement;
@@ -97,7 +102,20 @@ export class SessionView {
   /** The window the plots are zoomed into, s (undefined: the whole session). */
   private zoomRange: { min: number; max: number } | undefined;
   private merged: Track | undefined;
-  private events: SessionEvent[] = [];
+  private events: readonly SessionEvent[] = [];
+  /** The kinds whose events are read (all those of the session up to the last read). */
+  private loaded = new Set<string>();
+  /** The kinds being read after their toggle was switched on. */
+  private kindsLoading = new Set<string>();
+  /** Whether the events were read once (at open), and whether that read was of every kind
+   * (without figures to say which kinds there are). */
+  private eventsOpened = false;
+  private allKinds = false;
+  /** The reads of events, one after another (each starts after those held by the last). */
+  private eventReads: Promise<unknown> = Promise.resolve();
+  /** The last reads of events asked for (tests): their kinds and offset, 'all' for every
+   * kind; at most QUERIES_NOTED of them. */
+  readonly eventQueries: string[] = [];
   private summary: SessionStats | undefined;
   /** Its entry in GET /api/sessions (mission, part, previous), and its neighbours. */
   private info: SessionInfo | undefined;
@@ -197,7 +215,11 @@ export class SessionView {
     legend.append(el('span', 'lg-front', 'front'), el('span', 'lg-follow', 'followers'), el('span', 'lg-mark', 'marks'));
     const status = el('div', 'review-status');
     pv.append(this.canvas, tools, legend, status);
-    this.eventList = new EventList((s) => this.seek(s), (shown) => this.plots?.setShownKinds(shown));
+    this.eventList = new EventList(
+      (s) => this.seek(s),
+      (shown) => this.plots?.setShownKinds(shown),
+      (kind) => void this.loadKind(kind),
+    );
     main.append(pv, this.eventList.root);
 
     const transport = el('div', 'transport');
@@ -304,7 +326,7 @@ export class SessionView {
   /** Reads the session: its figures, overview, events and list entry (mission, parts). A
    * refresh (a session still recording, every 5 s) keeps the view as it is: the cursor (one
    * resting at the end follows the end), the window at full resolution, the camera, and the
-   * event list unless events were added. */
+   * event list's scroll, kinds switched on and rows (events read are merged in). */
   async load(refresh = false): Promise<void> {
     if (this.loading) return;
     this.loading = true;
@@ -342,16 +364,18 @@ export class SessionView {
   private async readAll(refresh: boolean): Promise<void> {
     const id = this.id;
     if (!refresh) this.setStatus('Loading the session…');
-    const [sum, track, events, list] = await Promise.allSettled([
-      this.api.sessionSummary(id),
-      this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS }),
-      this.api.sessionEvents(id),
-      this.api.sessions(),
+    // The events once the figures say which kinds there are (and how many of each).
+    const sumRead = settle(this.api.sessionSummary(id));
+    const eventsRead = sumRead.then((sum) => this.syncEvents(sum.status === 'fulfilled' ? sum.value : undefined));
+    const [sum, track, list] = await Promise.all([
+      sumRead,
+      settle(this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS })),
+      settle(this.api.sessions()),
     ]);
+    await eventsRead;
     if (this.destroyed) return;
     this.applyList(list);
     this.applySummary(sum);
-    const eventsChanged = this.applyEvents(events) || !refresh;
     this.renderMission();
     if (track.status === 'rejected') {
       this.reportMissing('track', track.reason, 'the replay and the plots');
@@ -367,15 +391,15 @@ export class SessionView {
       return;
     }
     this.applyTrack(track.value, refresh);
-    this.show(refresh, eventsChanged);
+    this.show(refresh);
   }
 
   /** A refresh of a session still recording: what it wrote since, each part read only when
    * the figure that tells of it moved, since the server reads a recording file from its start
    * for each of the summary, the track and the events. First the list (the server keeps it in
    * memory; it also tells when a next part opened): no new message, nothing more. Then the
-   * figures; then the states after the overview's last row if there are more states, and the
-   * events if there are more events. */
+   * figures; then the states after the overview's last row if there are more states, and, of
+   * each kind read that the figures count more of, the events after those held. */
   private async readChanges(): Promise<void> {
     const id = this.id;
     const before = { info: this.info, summary: this.summary };
@@ -389,17 +413,16 @@ export class SessionView {
     this.applySummary(sum);
     const now = sum.status === 'fulfilled' ? sum.value : undefined;
     const was = before.summary;
-    // Without figures to compare, both are read.
+    // Without figures to compare, the track is read; the events of each kind the figures
+    // count more of are read (eventload.ts).
     const statesAdded = !now || !was || now.states !== was.states || now.recording !== was.recording;
-    const eventsAdded = !now || !was || eventCount(now) !== eventCount(was);
     const trackRead = statesAdded ? settle(this.readTrack()) : undefined;
-    const eventsRead = eventsAdded ? settle(this.readEvents(now?.recording === true)) : undefined;
-    const [track, events] = [await trackRead, await eventsRead];
+    const eventsRead = this.syncEvents(now);
+    const [track] = [await trackRead, await eventsRead];
     if (this.destroyed) return;
-    const eventsChanged = !!events && this.applyEvents(events);
     if (track?.status === 'rejected') this.reportMissing('track', track.reason, 'the replay and the plots');
     else if (track) this.applyTrack(track.value, true);
-    this.show(true, eventsChanged);
+    this.show(true);
   }
 
   /** The states a recording session wrote since the overview was read, appended to it; the
@@ -414,13 +437,86 @@ export class SessionView {
     return appendTrack(ov, await this.api.sessionTrack(this.id, q));
   }
 
-  /** The events of the session: those a recording session added since the last read,
-   * after those held (its file only grows, its events in order), else all of them again. */
-  private async readEvents(recording: boolean): Promise<SessionEvent[]> {
-    const held = this.events;
-    if (!recording || held.length === 0) return this.api.sessionEvents(this.id);
-    const added = await this.api.sessionEvents(this.id, held.length);
-    return [...held, ...added];
+  /** Runs reads of events one after another, after those asked for before: each read's
+   * offset is what is held when it starts. */
+  private queueEvents<T>(task: () => Promise<T>): Promise<T> {
+    const run = this.eventReads.then(task, task);
+    this.eventReads = run.catch(() => undefined);
+    return run;
+  }
+
+  /** Brings the events up to the figures `now` (undefined: they could not be read): at open
+   * the kinds listed at first (every kind without figures), then each kind read, or new and
+   * listed at first, that the figures count more of, after those held (without figures:
+   * each kind read after those held, or all again if the page never had figures). A read
+   * that fails is said in a banner; those before it are kept. */
+  private syncEvents(now: SessionStats | undefined): Promise<void> {
+    return this.queueEvents(async () => {
+      const counts = now?.events;
+      if (!counts && (!this.eventsOpened || this.allKinds)) return this.readAllKinds();
+      const reads = counts && !this.eventsOpened ? openReads(counts) : refreshReads(counts, kindCounts(this.events), this.loaded);
+      await this.readEventsBy(reads);
+      this.eventsOpened = true;
+      this.allKinds = false;
+    });
+  }
+
+  private noteQuery(query: string): void {
+    this.eventQueries.push(query);
+    if (this.eventQueries.length > QUERIES_NOTED) this.eventQueries.shift();
+  }
+
+  /** Every event of the session (without figures to say which kinds there are). */
+  private async readAllKinds(): Promise<void> {
+    this.noteQuery('all');
+    try {
+      const got = await this.api.sessionEvents(this.id);
+      if (this.destroyed) return;
+      this.events = mergeEvents([], Array.isArray(got) ? got : []);
+      this.loaded = new Set(kindCounts(this.events).keys());
+      this.eventsOpened = this.allKinds = true;
+      this.banners.clear('events');
+    } catch (e) {
+      this.reportMissing('events', e, 'the event list and marks');
+    }
+  }
+
+  /** These reads, one after another, each merged into the events held and its kinds then
+   * read; stops at the first that fails (a banner says so). */
+  private async readEventsBy(reads: EventRead[]): Promise<void> {
+    for (const r of reads) {
+      this.noteQuery(`${r.kinds.join(',')}@${r.offset}`);
+      try {
+        const got = await this.api.sessionEvents(this.id, r.offset, r.kinds);
+        if (this.destroyed) return;
+        this.events = mergeEvents(this.events, Array.isArray(got) ? got : []);
+        for (const k of r.kinds) this.loaded.add(k);
+      } catch (e) {
+        this.reportMissing('events', e, 'the event list and marks');
+        return;
+      }
+    }
+    if (reads.length) this.banners.clear('events');
+  }
+
+  /** Reads a kind switched on in the list (a flood, not read at open), then lists it and
+   * draws it; its toggle says it is loading meanwhile, and is off again if the read fails. */
+  private async loadKind(kind: string): Promise<void> {
+    if (this.loaded.has(kind) || this.kindsLoading.has(kind)) return;
+    this.kindsLoading.add(kind);
+    this.renderEvents();
+    try {
+      await this.queueEvents(async () => {
+        if (!this.loaded.has(kind)) await this.readEventsBy([kindRead(kind, kindCounts(this.events))]);
+      });
+    } finally {
+      this.kindsLoading.delete(kind);
+    }
+    if (this.destroyed) return;
+    if (this.merged) this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
+    this.path?.setMarks(this.marks());
+    this.renderEvents();
+    this.dirty = true;
   }
 
   /** Its entry in the list (mission, parts); without the list they are not shown. */
@@ -435,19 +531,6 @@ export class SessionView {
       this.summary = sum.value;
       this.banners.clear('summary');
     } else this.reportMissing('summary', sum.reason, 'the figures');
-  }
-
-  /** Takes the events read; whether they differ from those shown. */
-  private applyEvents(events: PromiseSettledResult<SessionEvent[]>): boolean {
-    if (events.status === 'rejected') {
-      this.reportMissing('events', events.reason, 'the event list and marks');
-      return false;
-    }
-    const got = Array.isArray(events.value) ? [...events.value].sort((a, b) => a.t_ns - b.t_ns) : [];
-    const changed = got.length !== this.events.length || got.at(-1)?.t_ns !== this.events.at(-1)?.t_ns;
-    this.events = got;
-    this.banners.clear('events');
-    return changed;
   }
 
   /** A new overview (a refresh keeps the detail windows, spliced into it) and the session's
@@ -475,8 +558,8 @@ export class SessionView {
   }
 
   /** Draws what was read: the plots, the path (its camera fitted at the first read), the
-   * marks, the figures, the events when they changed. */
-  private show(refresh: boolean, eventsChanged: boolean): void {
+   * marks, the figures, the event list (its counts too may have grown). */
+  private show(refresh: boolean): void {
     if (!this.overview || !this.merged) return;
     this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
     if (!refresh) {
@@ -485,7 +568,7 @@ export class SessionView {
     }
     this.path?.setMarks(this.marks());
     this.renderFigures();
-    if (eventsChanged) this.renderEvents();
+    this.renderEvents();
     this.renderWindow();
     this.dirty = true;
     if (!refresh) void this.loadGeometry(this.overview.robot);
@@ -747,8 +830,15 @@ export class SessionView {
     );
   }
 
+  /** The event list: the events read, and how many of each kind the session has (the
+   * figures count those not read). */
   private renderEvents(): void {
-    this.eventList.set(this.events, this.originNs);
+    const held = kindCounts(this.events);
+    this.eventList.set(this.events, this.originNs, {
+      totals: kindTotals(this.summary?.events, held),
+      loaded: this.loaded,
+      loading: this.kindsLoading,
+    });
   }
 
   /** The mission line: its name and part, links to the previous and the next part. */
@@ -826,6 +916,8 @@ export class SessionView {
       cursorDetail: () => this.cursorDetail.track,
       merged: () => this.merged,
       events: () => this.events,
+      eventQueries: () => this.eventQueries,
+      loadedKinds: () => [...this.loaded],
       summary: () => this.summary,
       origin: () => this.originNs,
       end: () => this.endS,
