@@ -58,9 +58,14 @@ impl Fanout {
         }
     }
 
-    /// A new viewer of `robot`, starting with the next state.
+    /// A new viewer of `robot`, starting with the next state. The queues of robots nobody
+    /// watches any more are dropped when another robot's is made (states for a robot without
+    /// one go nowhere, as they would to a queue without viewers).
     pub fn watch(&self, robot: &RobotId) -> Viewer {
         let mut robots = self.robots.write().unwrap_or_else(|e| e.into_inner());
+        if !robots.contains_key(robot) {
+            robots.retain(|_, tx| tx.receiver_count() > 0);
+        }
         let rx = robots
             .entry(robot.clone())
             .or_insert_with(|| broadcast::channel(VIEWER_QUEUE).0)
@@ -168,6 +173,23 @@ mod tests {
         assert_eq!(stats.delivered, total + 1);
         drop(slow);
         assert_eq!(hub.stats().viewers, 1);
+    }
+
+    #[tokio::test]
+    async fn the_queues_of_robots_nobody_watches_any_more_go() {
+        let hub = Fanout::default();
+        let mut kept = hub.watch(&robot());
+        for k in 0..1000 {
+            drop(hub.watch(&RobotId::new(&format!("gone-{k}")).expect("id")));
+        }
+        let queues = || hub.robots.read().expect("robots").len();
+        // The one watched, and the last one asked for.
+        assert_eq!(queues(), 2);
+        hub.publish(&robot(), Frame::from("still"));
+        assert_eq!(kept.next().await.as_deref(), Some("still"));
+        drop(kept);
+        drop(hub.watch(&RobotId::new("next").expect("id")));
+        assert_eq!(queues(), 1);
     }
 
     #[tokio::test]

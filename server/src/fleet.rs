@@ -266,8 +266,14 @@ impl Fleet {
     /// re-assertion (check the latch, then put an engage) each hold it throughout, so a
     /// re-assertion decided before a release can never reach the robot after it and latch it
     /// again behind the operator's back.
+    /// A gate nobody holds or waits for is dropped when another robot's is made, so that ids
+    /// asked for once (a robot long gone, a release of an id never seen) are not kept.
     pub fn estop_gate(&self, robot: &RobotId) -> Arc<tokio::sync::Mutex<()>> {
         let mut gates = self.estop_gates.lock().unwrap_or_else(|e| e.into_inner());
+        if !gates.contains_key(robot) {
+            // Only this map holds it: no release or re-assertion has it now.
+            gates.retain(|_, gate| Arc::strong_count(gate) > 1);
+        }
         gates.entry(robot.clone()).or_default().clone()
     }
 
@@ -592,6 +598,23 @@ pub async fn track(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn e_stop_gates_are_kept_while_held_and_forgotten_once_free() {
+        let fleet = Fleet::default();
+        let held_id = RobotId::new("held").expect("id");
+        let held = fleet.estop_gate(&held_id);
+        for k in 0..1000 {
+            drop(fleet.estop_gate(&RobotId::new(&format!("gone-{k}")).expect("id")));
+        }
+        let gates = || fleet.estop_gates.lock().expect("gates").len();
+        // The held one, and the last one asked for.
+        assert_eq!(gates(), 2);
+        assert!(Arc::ptr_eq(&held, &fleet.estop_gate(&held_id)));
+        drop(held);
+        drop(fleet.estop_gate(&RobotId::new("next").expect("id")));
+        assert_eq!(gates(), 1);
+    }
 
     #[test]
     fn online_and_state_are_kept_per_robot() {
