@@ -786,7 +786,8 @@ describe('review page, a flood of events', () => {
       // The faults switched on, their read failing: the banner, the toggle off again.
       const banner = p.locator('[data-banner="events"]');
       control.intercept = async (u) => (u.pathname.endsWith('/events') ? 503 : undefined);
-      await fault.click();
+      // (Forced: a toggle that says it is disabled is one Playwright will not click.)
+      await fault.click({ force: true });
       await banner.waitFor({ timeout: 10_000 });
       expect(await banner.textContent()).toMatch(/Cannot load the session's events: .*cannot read the session file/);
       await waitFor('the toggle no longer loading', async () => (await fault.getAttribute('aria-busy')) === 'false', 5000);
@@ -802,7 +803,8 @@ describe('review page, a flood of events', () => {
       };
       const before = eventAsks.length;
       const l0 = Date.now();
-      await fault.click();
+      // (Forced: a toggle that says it is disabled is one Playwright will not click.)
+      await fault.click({ force: true });
       await waitFor('the toggle says it is loading', async () => ((await fault.textContent()) ?? '').includes('loading'), 5000);
       expect(await fault.getAttribute('aria-busy')).toBe('true');
       await p.screenshot({ path: screenshotPath('2x-09b-event-flood-loading') });
@@ -826,9 +828,11 @@ describe('review page, a flood of events', () => {
       expect(await rows()).toBeLessThanOrEqual(200);
       await p.screenshot({ path: screenshotPath('2x-10-event-flood-faults') });
       // Off and on again: nothing read again.
-      await fault.click();
+      // (Forced: a toggle that says it is disabled is one Playwright will not click.)
+      await fault.click({ force: true });
       await waitFor('the faults hidden', async () => (await fault.getAttribute('aria-pressed')) === 'false', 5000);
-      await fault.click();
+      // (Forced: a toggle that says it is disabled is one Playwright will not click.)
+      await fault.click({ force: true });
       await waitFor('the faults listed again', async () => (await fault.getAttribute('aria-pressed')) === 'true', 5000);
       expect(eventAsks.length).toBe(before + 1);
 
@@ -861,6 +865,32 @@ describe('review page, a flood of events', () => {
       expect(seekMs).toBeLessThan(50);
       // Loose: a frame is 17 ms; the window fetched ahead makes one of a few hundred.
       expect(quantile(frames, 0.9)).toBeLessThan(200);
+    } finally {
+      await c.close();
+    }
+  }, 120_000);
+
+  it('a kind of more events than a browser should hold is never read: its toggle says so and asks for nothing', async () => {
+    // The summary of a day-long flood (the events served stay the hour's: only the figures count).
+    const day: Synthetic = { ...syn, summary: { ...syn.summary, events: { ...syn.summary.events, fault: 4_320_000 } } };
+    const { c, p, rv, eventAsks } = await openSynthetic(day, 60_000);
+    try {
+      await waitFor('the marks listed', async () => (await p.locator('#events li[data-kind="mark"]').count()) === 2, 30_000);
+      const fault = p.locator('#event-kinds button[data-kind="fault"]');
+      expect(await fault.getAttribute('aria-disabled')).toBe('true');
+      expect(await fault.getAttribute('class')).toMatch(/too-many/);
+      expect(await fault.getAttribute('title')).toMatch(/4,320,000 fault events: too many to load in the browser/);
+      expect(await p.locator('#events-hidden').textContent()).toMatch(/4,320,000 fault events too many to load here \(open the \.mcap in Foxglove/);
+      const before = eventAsks.length;
+      // (Forced: a toggle that says it is disabled is one Playwright will not click.)
+      await fault.click({ force: true });
+      // The mode toggle (150,001: readable) still reads its kind: after it, nothing was asked for the faults.
+      await p.locator('#event-kinds button[data-kind="mode"]').click();
+      await waitFor('the modes read', () => rv<boolean>(`v.loadedKinds().includes('mode')`), 30_000);
+      const asked = eventAsks.slice(before).flatMap((r) => r.kinds);
+      expect(asked).toEqual(['mode']);
+      expect(await rv<string[]>('v.loadedKinds()')).not.toContain('fault');
+      await p.screenshot({ path: screenshotPath('2x-11-event-flood-too-many') });
     } finally {
       await c.close();
     }

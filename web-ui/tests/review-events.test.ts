@@ -3,6 +3,8 @@ import {
   ALL_ROWS,
   FLOOD_EVENTS,
   hiddenLine,
+  MAX_READ_EVENTS,
+  readable,
   kindCounts,
   markerTimes,
   OVERSCAN_ROWS,
@@ -81,6 +83,21 @@ describe('the events listed', () => {
     // Every kind loaded (undefined: all of them) reads as before.
     expect(hiddenLine(counts, new Set(['mark', 'lease']), undefined)).toMatch(/^150,000 fault and 150,001 mode events not listed \(ticks/);
     expect(hiddenLine(counts, new Set(counts.keys()), loaded)).toBe('');
+  });
+
+  it('says which kinds are too many to load at all', () => {
+    const counts = new Map([
+      ['mark', 2],
+      ['fault', MAX_READ_EVENTS + 1],
+      ['mode', MAX_READ_EVENTS],
+    ]);
+    expect(readable(MAX_READ_EVENTS)).toBe(true);
+    expect(readable(MAX_READ_EVENTS + 1)).toBe(false);
+    expect(hiddenLine(counts, new Set(['mark']), new Set(['mark']))).toBe(
+      '500,000 mode events not loaded (switch a kind on to fetch it); 500,001 fault events too many to load here (open the .mcap in Foxglove for them); every event is in the downloaded .mcap.',
+    );
+    // Read anyway (a session read whole, without figures): listed or ticked as any other.
+    expect(hiddenLine(counts, new Set(['mark']), undefined)).toMatch(/^500,001 fault and 500,000 mode events not listed \(ticks/);
   });
 });
 

@@ -10,7 +10,7 @@
 import type { SessionEvent } from '../types';
 import { indexAtOrBefore } from './columns';
 import { kindTotals } from './eventload';
-import { hiddenLine, kindCounts, rowWindow, shownAtFirst, shownIndices } from './events';
+import { hiddenLine, kindCounts, readable, rowWindow, shownAtFirst, shownIndices } from './events';
 
 /** The kinds of a session as the session knows them: how many of each there are, which are
  * read (undefined: every kind) and which are being read. */
@@ -169,16 +169,19 @@ export class EventList {
       const on = this.shown.has(kind);
       const loading = this.loading.has(kind);
       const unread = !this.isLoaded(kind);
+      const tooMany = unread && !readable(n);
       const count = n.toLocaleString('en-US');
-      b.className = `toggle kind-toggle${on ? ' on' : ''}${unread ? ' not-loaded' : ''}${loading ? ' loading' : ''}`;
+      b.className = `toggle kind-toggle${on ? ' on' : ''}${unread ? ' not-loaded' : ''}${loading ? ' loading' : ''}${tooMany ? ' too-many' : ''}`;
       b.setAttribute('aria-pressed', String(on));
-      b.setAttribute('aria-disabled', String(loading));
+      b.setAttribute('aria-disabled', String(loading || tooMany));
       b.setAttribute('aria-busy', String(loading));
       b.title = loading
         ? `fetching the ${count} ${kind} events…`
-        : unread
-          ? `fetch and list the ${count} ${kind} events (not loaded yet)`
-          : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
+        : tooMany
+          ? `${count} ${kind} events: too many to load in the browser; open the downloaded .mcap in Foxglove`
+          : unread
+            ? `fetch and list the ${count} ${kind} events (not loaded yet)`
+            : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
       b.lastChild!.textContent = ` ${count}${loading ? ' · loading…' : ''}`;
       return b;
     });
@@ -194,6 +197,7 @@ export class EventList {
     b.addEventListener('click', () => {
       if (this.loading.has(kind)) return;
       if (!this.isLoaded(kind)) {
+        if (!readable(this.counts.get(kind) ?? 0)) return;
         // Listed once read (the session calls `set` again, first to say it is being read).
         this.choices.set(kind, true);
         this.requested.add(kind);

@@ -12,6 +12,16 @@ import type { SessionEvent } from '../types';
 export const KEY_KINDS: readonly string[] = ['mark', 'estop'];
 /** A kind with more events than this is hidden from the list at first (a flood). */
 export const FLOOD_EVENTS = 1000;
+/** A kind with more events than this is never read by the page (a fault flapping at the
+ * control rate all day: millions of events, hundreds of MB of JSON, more than a browser tab
+ * should parse and hold); the .mcap in Foxglove has them. 150,000 take 1.6-2.7 s to read. */
+export const MAX_READ_EVENTS = 500_000;
+
+/** Whether the page may read a kind of `count` events. */
+export function readable(count: number): boolean {
+  return count <= MAX_READ_EVENTS;
+}
+
 /** Up to this many rows the list holds them all; beyond, the rows in view. */
 export const ALL_ROWS = 200;
 /** Rows drawn either side of those in view, so that a scroll shows no gap before it is drawn. */
@@ -97,7 +107,9 @@ export function hiddenLine(counts: ReadonlyMap<string, number>, shown: ReadonlyS
   const parts: string[] = [];
   const ticked = kindList(hidden.filter(([k]) => isLoaded(k)));
   if (ticked) parts.push(`${ticked} events not listed (ticks along the top of the plots)`);
-  const unread = kindList(hidden.filter(([k]) => !isLoaded(k)));
+  const unread = kindList(hidden.filter(([k, n]) => !isLoaded(k) && readable(n)));
   if (unread) parts.push(`${unread} events not loaded (switch a kind on to fetch it)`);
+  const tooMany = kindList(hidden.filter(([k, n]) => !isLoaded(k) && !readable(n)));
+  if (tooMany) parts.push(`${tooMany} events too many to load here (open the .mcap in Foxglove for them)`);
   return parts.length ? `${parts.join('; ')}; every event is in the downloaded .mcap.` : '';
 }
