@@ -67,7 +67,8 @@ fn endpoints() -> Result<Vec<Endpoint>> {
             method: reqwest::Method::POST,
             path: "mark",
             valid: json!({"note": "weld seam 14"}),
-            proto_accepts: |b| MarkRequest::from_json(b).is_ok(),
+            // The contract: a mark's body may be left out altogether, a bare mark.
+            proto_accepts: |b| b.is_empty() || MarkRequest::from_json(b).is_ok(),
         },
         Endpoint {
             method: reqwest::Method::POST,
@@ -244,7 +245,9 @@ async fn damaged_bodies_ids_and_frames_get_clear_refusals_and_change_nothing() -
         )
         .await?;
         ensure!(status < 300, "{path}: the valid body got {status}");
-        for body in draws(damaged(endpoint.valid.clone()), n)? {
+        // No body at all, every time (the draws make one only now and then).
+        let bodies = std::iter::once(Vec::new()).chain(draws(damaged(endpoint.valid.clone()), n)?);
+        for body in bodies {
             let what = format!("{} {path} {}", endpoint.method, shown(&body));
             let proto_ok = (endpoint.proto_accepts)(&body);
             let answer = server.send(endpoint.method.clone(), &path, body).await?;
