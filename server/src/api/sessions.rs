@@ -811,8 +811,8 @@ impl GrowingReads {
         growing.read = read;
     }
 
-    /// The newest mark of `id` before log time `from_ns` (every message after it is from
-    /// `from_ns` on or later), to read its track on from.
+    /// The newest mark of `id` whose messages all came before log time `from_ns`, to read
+    /// its track on from.
     fn mark_before(&self, id: &str, from_ns: u64) -> Option<crate::review::TrackMark> {
         let entries = self.lock();
         let marks = &entries.get(id)?.marks;
