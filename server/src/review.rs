@@ -733,17 +733,24 @@ pub struct EventRow {
     pub pose: Option<proto::EventPose>,
 }
 
-/// Every event and mark of the session, in file order, each handed to `visit` as it is read
-/// (a session's events are not held: a fault flapping at the control rate for a day makes
-/// millions).
-pub fn visit_events(file: &Path, mut visit: impl FnMut(EventRow)) -> Result<(), ReviewError> {
-    read(file, |record| {
+/// Every event and mark of the session whose log time is in `[from_ns, to_ns]` (inclusive),
+/// in order, each handed to `visit` as it is read (a session's events are not held: a fault
+/// flapping at the control rate for a day makes millions). A window of a finished file is
+/// read through its index (only the chunks that overlap it); a whole session, or a file still
+/// recording, from its start.
+pub fn visit_events(
+    file: &Path,
+    (from_ns, to_ns): (u64, u64),
+    mut visit: impl FnMut(EventRow),
+) -> Result<(), ReviewError> {
+    let mut take = |record: FileRecord<'_>| {
         if let FileRecord::Message {
             schema_name: Event::SCHEMA_NAME,
             log_time_ns,
             data,
             ..
         } = record
+            && (from_ns..=to_ns).contains(&log_time_ns)
             && let Ok(event) = Event::from_json(data)
         {
             visit(EventRow {
@@ -754,7 +761,36 @@ pub fn visit_events(file: &Path, mut visit: impl FnMut(EventRow)) -> Result<(), 
                 pose: event.pose,
             });
         }
-    })
+    };
+    let error = |reason: String| ReviewError::Read {
+        path: file.display().to_string(),
+        reason,
+    };
+    if from_ns > to_ns {
+        return Ok(());
+    }
+    if (from_ns, to_ns) != (0, u64::MAX)
+        && log::read_finished_session_file(file)
+            .map_err(|e| error(e.to_string()))?
+            .is_some()
+    {
+        let mut input = File::open(file).map_err(|e| error(e.to_string()))?;
+        let query = log::IndexedQuery {
+            topics: Vec::new(),
+            from_ns: Some(from_ns),
+            to_ns: Some(to_ns),
+            newest_first: false,
+        };
+        let indexed = log::visit_indexed(&mut input, &query, |record| {
+            take(record);
+            log::Visit::More
+        })
+        .map_err(|e| error(e.to_string()))?;
+        if indexed {
+            return Ok(());
+        }
+    }
+    read(file, take)
 }
 
 /// The rear module's cross-track error against the path its front module traced: the distance
@@ -939,6 +975,15 @@ mod tests {
                 last_cmd: None,
             };
             log.write_state(&state, t + 1, t).expect("state");
+            if seq % 1000 == 500 {
+                let fault = Event::new(
+                    robot.clone(),
+                    t,
+                    proto::EventKind::Fault,
+                    format!("at {seq}"),
+                );
+                log.write_event(&fault, t + 2, t).expect("event");
+            }
             if seq % flush_every == flush_every - 1 {
                 log.flush().expect("flush");
                 flushed.push(std::fs::metadata(path).expect("size").len());
@@ -998,6 +1043,46 @@ mod tests {
         assert_eq!(after_mark.start_ns, Some(t0 + 1));
         assert_eq!(after_mark.end_ns, Some(t0 + 29_999 * 20_000_000 + 1));
         assert_eq!(after_mark.t_ns.len(), 50);
+    }
+
+    #[test]
+    fn the_events_of_a_window_are_those_of_the_whole_session_in_it_indexed_or_not() {
+        let dir = tempfile::tempdir().expect("dir");
+        let (finished, recording) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        long_session(&finished, true);
+        long_session(&recording, false);
+        let events = |file: &Path, window| {
+            let mut rows = Vec::new();
+            visit_events(file, window, |row| rows.push(row)).expect("events");
+            rows
+        };
+        let all = events(&finished, (0, u64::MAX));
+        // A fault every 20 s, from 10 s on.
+        assert_eq!(all.len(), 30);
+        assert_eq!(events(&recording, (0, u64::MAX)), all);
+        for (from, to) in [
+            (all[3].t_ns, all[7].t_ns),
+            (all[3].t_ns + 1, all[7].t_ns - 1),
+            (0, all[0].t_ns),
+            (all[29].t_ns, u64::MAX),
+            (0, all[0].t_ns - 1),
+        ] {
+            let within: Vec<EventRow> = all
+                .iter()
+                .filter(|e| (from..=to).contains(&e.t_ns))
+                .cloned()
+                .collect();
+            assert_eq!(
+                events(&finished, (from, to)),
+                within,
+                "{from}..={to}, indexed"
+            );
+            assert_eq!(
+                events(&recording, (from, to)),
+                within,
+                "{from}..={to}, read through"
+            );
+        }
     }
 
     #[test]

@@ -395,6 +395,60 @@ async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Resu
         .get(&format!("/api/sessions/{id}/events?kinds=,"), Some(VIEWER))
         .await?;
     ensure!(status == 200 && every == events, "{status} {every}");
+    // A window of log time (both ends in it), read through the finished file's index; with
+    // the kinds and the offset among them.
+    let times: Vec<u64> = all.iter().filter_map(|e| e["t_ns"].as_u64()).collect();
+    let (from, to) = (times[1], times[times.len() - 1]);
+    let within: Vec<&Value> = all[1..].iter().collect();
+    let (status, window) = server
+        .get(
+            &format!("/api/sessions/{id}/events?from_ns={from}&to_ns={to}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200 && window.as_array().map(|o| o.iter().collect::<Vec<_>>()) == Some(within),
+        "{status} {window}"
+    );
+    let marks_after: Vec<&Value> = all
+        .iter()
+        .filter(|e| e["kind"] == "mark" && e["t_ns"].as_u64() >= Some(from))
+        .collect();
+    let (status, marks) = server
+        .get(
+            &format!("/api/sessions/{id}/events?kinds=mark&from_ns={from}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200
+            && marks.as_array().map(|o| o.iter().collect::<Vec<_>>()) == Some(marks_after),
+        "{status} {marks}"
+    );
+    let (status, none) = server
+        .get(
+            &format!("/api/sessions/{id}/events?to_ns={}", times[0] - 1),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200 && none == serde_json::json!([]),
+        "{status} {none}"
+    );
+    // A window that ends before it begins holds nothing, as a track's does.
+    let (status, none) = server
+        .get(
+            &format!(
+                "/api/sessions/{id}/events?from_ns={}&to_ns={from}",
+                from + 1
+            ),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200 && none == serde_json::json!([]),
+        "{status} {none}"
+    );
 
     // Byte ranges, for readers that seek by the file's index.
     let url = format!("{}/api/sessions/{id}/mcap", server.base);

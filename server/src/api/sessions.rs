@@ -476,8 +476,10 @@ pub(super) async fn session_track(
     security(("bearer" = [])),
     params(
         ("id" = String, Path, description = "session id, from GET /api/sessions"),
-        ("offset" = Option<u64>, Query, description = "events to leave out from the start (default 0), of those `kinds` selects: a page that holds a recording session's first N events asks for the rest with offset=N"),
+        ("offset" = Option<u64>, Query, description = "events to leave out from the start (default 0), of those `kinds` and the window select: a page that holds a recording session's first N events asks for the rest with offset=N"),
         ("kinds" = Option<String>, Query, description = "only these kinds, comma-separated (e.g. `mark,estop`; default, or naming none, every kind)"),
+        ("from_ns" = Option<u64>, Query, description = "only events at or after this log time, ns (default: the session's start)"),
+        ("to_ns" = Option<u64>, Query, description = "only events at or before this log time, ns (default: its end; before from_ns, none)"),
     ),
     responses(
         (status = 200, description = "the events, in order", body = [crate::review::EventRow]),
@@ -498,8 +500,10 @@ pub(super) async fn session_events(
     let path = info.path.clone();
     let kinds = query.kinds();
     let mut skip = query.offset.unwrap_or(0);
+    // A window that ends before it begins holds nothing, as a track's does.
+    let window = (query.from_ns.unwrap_or(0), query.to_ns.unwrap_or(u64::MAX));
     let body = json_array_streamed(move |emit| {
-        crate::review::visit_events(&path, |row| {
+        crate::review::visit_events(&path, window, |row| {
             if kinds.as_ref().is_some_and(|k| !k.contains(&row.kind)) {
                 return;
             }
@@ -521,6 +525,8 @@ pub(super) async fn session_events(
 pub(super) struct EventsQuery {
     offset: Option<u64>,
     kinds: Option<String>,
+    from_ns: Option<u64>,
+    to_ns: Option<u64>,
 }
 
 impl EventsQuery {
