@@ -202,6 +202,19 @@ async fn main() -> Result<()> {
     let size = get(format!("/api/sessions/{flapping}/events")).await?;
     report(&format!("{events} events"), started, size);
     peak(&format!("after {flapping}'s events"))?;
+    // The faults of one minute of it, through the file's index.
+    let from = START_NS + 1_500 * 1_000_000_000;
+    let to = from + 60 * 1_000_000_000;
+    let started = Instant::now();
+    let size = get(format!(
+        "/api/sessions/{flapping}/events?kinds=fault&from_ns={from}&to_ns={to}"
+    ))
+    .await?;
+    report(
+        &format!("{events} events: the faults of one minute"),
+        started,
+        size,
+    );
 
     // Recovery of a large unfinished file.
     let megabytes = env_count("MSMR_BENCH_RECOVER_MB", 100);
