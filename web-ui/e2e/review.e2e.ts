@@ -11,6 +11,7 @@ import type { Browser, BrowserContext, Page, Route } from 'playwright-core';
 import { api, launchBrowser, pageHost, screenshotPath, startServer, TOKENS, waitFor, type PageHost, type Server } from './harness';
 import { eventsAnswer, syntheticSession, type Synthetic } from './synthetic';
 import { formatClock } from '../src/review/sessions';
+import { EVENT_ROW_PX } from '../src/review/eventlist';
 import type { SessionEvent, SessionInfo, Track } from '../src/types';
 
 const ROBOT = 'sim-1';
@@ -891,6 +892,145 @@ describe('review page, a flood of events', () => {
       expect(asked).toEqual(['mode']);
       expect(await rv<string[]>('v.loadedKinds()')).not.toContain('fault');
       await p.screenshot({ path: screenshotPath('2x-11-event-flood-too-many') });
+    } finally {
+      await c.close();
+    }
+  }, 120_000);
+
+  it('a kind too many to read whole is read within a zoomed window of at most 10 min: another window reads it again, zoomed out it is dropped', async () => {
+    // The same day-long summary: 4,320,000 faults counted, the hour's 150,000 served.
+    const day: Synthetic = { ...syn, summary: { ...syn.summary, events: { ...syn.summary.events, fault: 4_320_000 } } };
+    const { c, p, rv, asked, eventAsks, control } = await openSynthetic(day, 60_000);
+    try {
+      await waitFor('the marks listed', async () => (await p.locator('#events li[data-kind="mark"]').count()) === 2, 30_000);
+      expect(await rv<boolean>('v.recording()')).toBe(false);
+      const fault = p.locator('#event-kinds button[data-kind="fault"]');
+      const line = () => p.locator('#events-hidden').textContent();
+      const total = day.summary.events.fault.toLocaleString('en-US');
+      const origin = await rv<number>('v.origin()');
+      const keyCount = day.events.filter((e) => e.kind === 'mark' || e.kind === 'estop').length;
+      /** A zoom's window in log time, rounded outward, and the synthetic session's faults in it. */
+      const windowOf = (a: number, b: number) => ({ a, b, from: Math.floor(origin + a * 1e9), to: Math.ceil(origin + b * 1e9) });
+      type W = ReturnType<typeof windowOf>;
+      const faultsIn = (w: W) => day.events.filter((e) => e.kind === 'fault' && e.t_ns >= w.from && e.t_ns <= w.to);
+      const queryOf = (w: W) => `?kinds=fault&from_ns=${BigInt(w.from)}&to_ns=${BigInt(w.to)}`;
+      const heldFaults = () => rv<[number, string][]>(`v.events().filter((e) => e.kind === 'fault').map((e) => [e.t_ns, e.detail])`);
+      /** The events listed: the rows in the DOM and those the list's padding stands for. */
+      const listed = () =>
+        p.evaluate((rowPx) => {
+          const ul = document.getElementById('events')!;
+          const pad = (parseFloat(ul.style.paddingTop) || 0) + (parseFloat(ul.style.paddingBottom) || 0);
+          return Math.round(pad / rowPx) + ul.querySelectorAll('li.event').length;
+        }, EVENT_ROW_PX);
+      /** The faults of `w` held, listed and counted on the toggle and the line. */
+      const expectWindowShown = async (w: W) => {
+        const want = faultsIn(w);
+        await waitFor(`the faults of ${w.a}-${w.b} s held`, async () => (await heldFaults()).length === want.length && (await fault.getAttribute('aria-busy')) === 'false', 30_000);
+        expect(await heldFaults()).toEqual(want.map((e) => [e.t_ns, e.detail]));
+        expect(await listed()).toBe(want.length + keyCount);
+        const n = want.length.toLocaleString('en-US');
+        expect(await fault.textContent()).toBe(`fault ${total} · ${n} in view`);
+        expect(await fault.getAttribute('aria-pressed')).toBe('true');
+        expect(await fault.getAttribute('class')).toMatch(/windowed/);
+        expect(await line()).toContain(`fault: the ${n} events of ${formatClock(w.a)}–${formatClock(w.b)} listed (of ${total})`);
+        // The fault rows in the DOM are of the window.
+        const rows = await p.locator('#events li[data-kind="fault"]').evaluateAll((lis) => lis.map((li) => Number((li as HTMLElement).dataset.index)));
+        expect(rows.length).toBeGreaterThan(0);
+        const times = await rv<number[]>(`[${rows.join(',')}].map((i) => v.events()[i].t_ns)`);
+        for (const t of times) expect(t >= w.from && t <= w.to).toBe(true);
+        return want.length;
+      };
+
+      // Zoomed into half an hour: still too many.
+      await rv('v.zoom({ min: 0, max: 1800 })');
+      expect(await fault.getAttribute('aria-disabled')).toBe('true');
+      expect(await fault.getAttribute('class')).toMatch(/too-many/);
+
+      // Into a minute (10:00-11:00): the toggle reads the window's.
+      const a = windowOf(600, 660);
+      await rv(`v.zoom({ min: ${a.a}, max: ${a.b} })`);
+      await waitFor('the toggle clickable', async () => (await fault.getAttribute('aria-disabled')) === 'false', 5000);
+      expect(await fault.getAttribute('class')).not.toMatch(/too-many/);
+      expect(await fault.getAttribute('title')).toMatch(/fetch and list the fault events of the window shown, 10:00\.0–11:00\.0/);
+      expect(await line()).toMatch(/4,320,000 fault events too many to load here \(switch one on for those of 10:00\.0–11:00\.0/);
+      const before = eventAsks.length;
+      const t0 = Date.now();
+      await fault.click();
+      const nA = await expectWindowShown(a);
+      const readMs = Date.now() - t0;
+      expect(eventAsks.slice(before).map((r) => r.query)).toEqual([queryOf(a)]);
+      // 3,000 faults in a minute would paint the plots over: they are ticks, and only the
+      // mark at 10:00 is a line over the plot.
+      await waitFor('the plots drawn with the faults', async () => (await rv<number>('v.plots().eventLinesDrawn')) > 100, 5000);
+      expect(await rv<number>('v.plots().eventLinesFull')).toBeLessThanOrEqual(1);
+      await p.screenshot({ path: screenshotPath('2x-12-event-flood-window'), fullPage: true });
+
+      // Two zooms in a row, the first window's read held until the second was asked for:
+      // the old faults dropped at once, the first answer dropped, the last window's kept.
+      const b = windowOf(1200, 1500);
+      const last = windowOf(2000, 2100);
+      let release = () => {};
+      const held = new Promise<void>((r) => (release = r));
+      control.intercept = async (u) => {
+        if (u.pathname.endsWith('/events')) await held;
+        return undefined;
+      };
+      const before2 = eventAsks.length;
+      await rv(`v.zoom({ min: ${b.a}, max: ${b.b} })`);
+      expect(await heldFaults()).toEqual([]);
+      await waitFor('the toggle says it is loading', async () => ((await fault.textContent()) ?? '').includes('loading'), 5000);
+      // (Logged as asked before its answer is held; eventAsks once it is answered.)
+      await waitFor('the first window asked for', async () => asked.some((q) => q.endsWith(`/events${queryOf(b)}`)), 5000);
+      await rv(`v.zoom({ min: ${last.a}, max: ${last.b} })`);
+      expect(await heldFaults()).toEqual([]);
+      release();
+      control.intercept = undefined;
+      const nLast = await expectWindowShown(last);
+      expect(eventAsks.slice(before2).map((r) => r.query)).toEqual([queryOf(b), queryOf(last)]);
+      // (The first answer came in full, and none of it is held.)
+      expect(eventAsks[before2].events).toBe(faultsIn(b).length);
+      await p.screenshot({ path: screenshotPath('2x-13-event-flood-window-moved') });
+
+      // Zoomed out: the faults dropped, the toggle disabled again, the line as before.
+      const before3 = eventAsks.length;
+      await rv('v.zoom(null)');
+      expect(await heldFaults()).toEqual([]);
+      await waitFor('the toggle disabled', async () => (await fault.getAttribute('aria-disabled')) === 'true', 5000);
+      expect(await fault.getAttribute('class')).toMatch(/too-many/);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(await fault.textContent()).toBe(`fault ${total}`);
+      expect(await line()).toMatch(/4,320,000 fault events too many to load here \(open the \.mcap in Foxglove/);
+      expect(await listed()).toBe(keyCount);
+      // Zoomed in again, the kind stays off until switched on: nothing is read.
+      await rv(`v.zoom({ min: ${a.a}, max: ${a.b} })`);
+      await waitFor('the toggle clickable again', async () => (await fault.getAttribute('aria-disabled')) === 'false', 5000);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(eventAsks.length).toBe(before3);
+
+      // A window's read failing: the banner, the toggle off again, nothing held.
+      const banner = p.locator('[data-banner="events"]');
+      control.intercept = async (u) => (u.pathname.endsWith('/events') ? 503 : undefined);
+      await fault.click();
+      await banner.waitFor({ timeout: 10_000 });
+      expect(await banner.textContent()).toMatch(/Cannot load the session's events: .*cannot read the session file/);
+      await waitFor('the toggle no longer loading', async () => (await fault.getAttribute('aria-busy')) === 'false', 5000);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(await heldFaults()).toEqual([]);
+      expect(eventAsks.slice(before3).map((r) => [r.query, r.status])).toEqual([[queryOf(a), 503]]);
+      // Switched on again, it reads; switched off, the faults are dropped.
+      control.intercept = undefined;
+      await fault.click();
+      await expectWindowShown(a);
+      expect(await banner.count()).toBe(0);
+      await fault.click();
+      await waitFor('the faults dropped', async () => (await heldFaults()).length === 0, 5000);
+      expect(await fault.getAttribute('aria-pressed')).toBe('false');
+      expect(await fault.getAttribute('aria-disabled')).toBe('false');
+      expect(await rv<string[]>('v.loadedKinds()')).not.toContain('fault');
+      console.log(
+        `fault within a window: ${queryOf(a)} -> ${nA} faults listed in ${readMs} ms; two zooms in a row asked ${[b, last].map(queryOf).join(' then ')}, ` +
+          `${nLast} faults of ${formatClock(last.a)}–${formatClock(last.b)} kept; event reads in all: ${eventAsks.map((r) => `${r.query || '(all)'} ${r.status}`).join('; ')}`,
+      );
     } finally {
       await c.close();
     }

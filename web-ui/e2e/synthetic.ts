@@ -6,7 +6,7 @@
 // tests of a long session's speed; the other tests use the real server. A flood of events can
 // be added: a fault flapping at the control rate (a sensor glitch), a `fault` and a `mode`
 // event every state over a stretch, the marks and the e-stop among them. /events honours
-// `kinds` and `offset` as the server does (eventsAnswer).
+// `kinds`, `from_ns`/`to_ns` and `offset` as the server does (eventsAnswer).
 import type { SessionEvent, SessionStats, Track } from '../src/types';
 
 export interface Synthetic {
@@ -41,7 +41,9 @@ function floodEvents(t: Float64Array, rateHz: number, flood: Flood): SessionEven
 
 /** GET /api/sessions/{id}/events as docs/interface.md says it answers: `kinds`
  * (comma-separated; absent, or naming none, every kind) keeps only the events of those kinds,
- * `offset` (default 0) leaves out the first of those; in the file's order. */
+ * `from_ns` and `to_ns` (log time, ns, both ends included; default the whole session) only
+ * those in that window, `offset` (default 0) leaves out the first of those; in the file's
+ * order. The window's ends are compared as integers (BigInt: a log time is past 2^53). */
 export function eventsAnswer(events: readonly SessionEvent[], params: URLSearchParams): SessionEvent[] {
   const named = (params.get('kinds') ?? '')
     .split(',')
@@ -50,7 +52,20 @@ export function eventsAnswer(events: readonly SessionEvent[], params: URLSearchP
   const kinds = named.length ? new Set(named) : undefined;
   const offset = params.has('offset') ? Number(params.get('offset')) : 0;
   if (!Number.isInteger(offset) || offset < 0) throw new Error(`a malformed offset: ${params.get('offset')}`);
-  const of = kinds ? events.filter((e) => kinds.has(e.kind)) : events;
+  const end = (k: string): bigint | undefined => {
+    const v = params.get(k);
+    if (v === null) return undefined;
+    if (!/^-?\d+$/.test(v)) throw new Error(`a malformed ${k}: ${v}`);
+    return BigInt(v);
+  };
+  const from = end('from_ns');
+  const to = end('to_ns');
+  const inWindow = (e: SessionEvent) => {
+    if (from === undefined && to === undefined) return true;
+    const t = BigInt(e.t_ns);
+    return (from === undefined || t >= from) && (to === undefined || t <= to);
+  };
+  const of = events.filter((e) => (!kinds || kinds.has(e.kind)) && inWindow(e));
   return of.slice(offset);
 }
 

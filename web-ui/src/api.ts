@@ -110,11 +110,17 @@ export class Api {
   sessionTrack = (id: string, q: { from_ns?: number; to_ns?: number; max_points?: number } = {}) =>
     this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000);
   /** The session's events of `kinds` (none or empty: every kind), in order, after the first
-   * `offset` of those (the ones a reader holds). */
-  sessionEvents = (id: string, offset = 0, kinds?: readonly string[]) =>
+   * `offset` of those (the ones a reader holds); with `window`, only those in it (log time, ns,
+   * both ends included), `offset` counting among those. */
+  sessionEvents = (id: string, offset = 0, kinds?: readonly string[], window?: { from_ns: number; to_ns: number }) =>
     this.request<SessionEvent[]>(
       'GET',
-      `/api/sessions/${enc(id)}/events${query({ kinds: kinds?.length ? kinds.join(',') : undefined, offset: offset || undefined })}`,
+      `/api/sessions/${enc(id)}/events${query({
+        kinds: kinds?.length ? kinds.join(',') : undefined,
+        from_ns: window?.from_ns,
+        to_ns: window?.to_ns,
+        offset: offset || undefined,
+      })}`,
       undefined,
       30_000,
     );

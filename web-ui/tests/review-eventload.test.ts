@@ -3,16 +3,31 @@
 // docs/interface.md says it answers.
 import { describe, expect, it } from 'vitest';
 import { Api } from '../src/api';
-import { kindRead, kindTotals, mergeEvents, openKinds, openReads, refreshReads, type EventRead } from '../src/review/eventload';
-import { FLOOD_EVENTS, kindCounts } from '../src/review/events';
+import {
+  kindRead,
+  kindTotals,
+  mergeEvents,
+  openKinds,
+  openReads,
+  refreshReads,
+  sameWindow,
+  windowRead,
+  windowShortEnough,
+  WINDOW_READ_S,
+  withoutKind,
+  zoomWindow,
+  type EventRead,
+} from '../src/review/eventload';
+import { FLOOD_EVENTS, kindCounts, MAX_READ_EVENTS, readable } from '../src/review/events';
 import type { SessionEvent } from '../src/types';
 
 const ev = (s: number, kind: string, detail = ''): SessionEvent => ({ t_ns: 1e12 + s * 1e9, kind, detail });
 
-/** The server's answer: the events of the kinds named (every kind for none), in order, after
- * the first `offset` of those. */
+/** The server's answer: the events of the kinds named (every kind for none), in the window
+ * if one is given (both ends included), in order, after the first `offset` of those. */
 function serve(file: readonly SessionEvent[], r: EventRead): SessionEvent[] {
-  const of = r.kinds.length ? file.filter((e) => r.kinds.includes(e.kind)) : file;
+  const w = r.window;
+  const of = file.filter((e) => (!r.kinds.length || r.kinds.includes(e.kind)) && (!w || (e.t_ns >= w.from_ns && e.t_ns <= w.to_ns)));
   return of.slice(r.offset);
 }
 
@@ -199,12 +214,83 @@ describe('the events API', () => {
     await api.sessionEvents('s 1', 0, ['mark', 'estop']);
     await api.sessionEvents('s 1', 1500, ['fault']);
     await api.sessionEvents('s 1', 0, []);
+    await api.sessionEvents('s 1', 0, ['fault'], { from_ns: 1_767_226_200_000_000_000, to_ns: 1_767_226_260_000_000_000 });
+    await api.sessionEvents('s 1', 7, ['fault'], { from_ns: 5, to_ns: 9 });
     expect(urls).toEqual([
       '/api/sessions/s%201/events',
       '/api/sessions/s%201/events?offset=40',
       '/api/sessions/s%201/events?kinds=mark%2Cestop',
       '/api/sessions/s%201/events?kinds=fault&offset=1500',
       '/api/sessions/s%201/events',
+      '/api/sessions/s%201/events?kinds=fault&from_ns=1767226200000000000&to_ns=1767226260000000000',
+      '/api/sessions/s%201/events?kinds=fault&from_ns=5&to_ns=9&offset=7',
     ]);
+  });
+});
+
+describe('a kind too many to read whole, within a zoomed window', () => {
+  it('is read only within a window of at most WINDOW_READ_S', () => {
+    expect(WINDOW_READ_S).toBe(600);
+    expect(windowShortEnough(undefined)).toBe(false);
+    expect(windowShortEnough({ min: 600, max: 660 })).toBe(true);
+    expect(windowShortEnough({ min: 0, max: 600 })).toBe(true);
+    expect(windowShortEnough({ min: 0, max: 600.001 })).toBe(false);
+    expect(windowShortEnough({ min: 0, max: 1800 })).toBe(false);
+    expect(windowShortEnough({ min: 10, max: 5 })).toBe(false);
+    expect(windowShortEnough({ min: NaN, max: 5 })).toBe(false);
+  });
+
+  it("reads the zoom's window in log time, whole ns rounded outward", () => {
+    // 1e12 ns holds halves of a ns exactly: the start is floored, the end ceiled.
+    expect(zoomWindow({ min: 10.0000000005, max: 20.0000000005 }, 1e12)).toEqual({ from_ns: 1_010_000_000_000, to_ns: 1_020_000_000_001 });
+    const origin = 1_767_225_600_000_000_000;
+    const w = zoomWindow({ min: 600, max: 660 }, origin)!;
+    expect(w).toEqual({ from_ns: origin + 600e9, to_ns: origin + 660e9 });
+    expect(Number.isInteger(w.from_ns) && Number.isInteger(w.to_ns)).toBe(true);
+    expect(zoomWindow({ min: 0, max: 601 }, origin)).toBeUndefined();
+    expect(zoomWindow(undefined, origin)).toBeUndefined();
+    expect(windowRead('fault', { min: 600, max: 660 }, origin)).toEqual({ kinds: ['fault'], offset: 0, window: w });
+    expect(windowRead('fault', { min: 0, max: 3600 }, origin)).toBeUndefined();
+  });
+
+  it('tells windows apart, and drops a kind from the events held', () => {
+    expect(sameWindow({ from_ns: 1, to_ns: 2 }, { from_ns: 1, to_ns: 2 })).toBe(true);
+    expect(sameWindow({ from_ns: 1, to_ns: 2 }, { from_ns: 1, to_ns: 3 })).toBe(false);
+    expect(sameWindow(undefined, { from_ns: 1, to_ns: 2 })).toBe(false);
+    expect(sameWindow({ from_ns: NaN, to_ns: NaN }, { from_ns: NaN, to_ns: NaN })).toBe(false);
+    const held = [ev(1, 'mark'), ev(2, 'fault'), ev(3, 'mode'), ev(4, 'fault')];
+    expect(withoutKind(held, 'fault')).toEqual([held[0], held[2]]);
+    expect(withoutKind(held, 'lease')).toBe(held);
+  });
+
+  it("holds the window's events only: another window's replace them, and a refresh never asks the kind over the whole session", () => {
+    // A fault and a mode event every 20 ms for 20 min, marks; the figures count a day of faults.
+    const file = mergeEvents(flood(0, 1200), [ev(600, 'mark', 'a'), ev(630, 'mark', 'b'), ev(1000, 'mark', 'c')]);
+    const counts = { ...countsOf(file), fault: MAX_READ_EVENTS * 8 };
+    expect(readable(counts.fault)).toBe(false);
+    const r = new Reader();
+    r.run(file, openReads(counts));
+    expect(r.asked.flatMap((a) => a.kinds)).toEqual(['mark']);
+    const inWindow = (a: number, b: number) => file.filter((e) => e.kind === 'fault' && e.t_ns >= 1e12 + a * 1e9 && e.t_ns <= 1e12 + b * 1e9);
+    // Zoomed into 10:00-11:00: the faults of that minute, both ends included.
+    const read = (zoom: { min: number; max: number }) => {
+      const w = windowRead('fault', zoom, 1e12)!;
+      r.events = mergeEvents(withoutKind(r.events, 'fault'), serve(file, w));
+    };
+    read({ min: 600, max: 660 });
+    expect(r.of('fault')).toEqual(inWindow(600, 660));
+    expect(r.of('fault').length).toBe(60 * 50 + 1);
+    expect(r.of('mark').length).toBe(3);
+    // Another window: those of the first are gone.
+    read({ min: 900.5, max: 1000 });
+    expect(r.of('fault')).toEqual(inWindow(900.5, 1000));
+    expect(r.of('fault').some((e) => e.t_ns < 1e12 + 900e9)).toBe(false);
+    for (let i = 1; i < r.events.length; i++) expect(r.events[i].t_ns).toBeGreaterThanOrEqual(r.events[i - 1].t_ns);
+    // A refresh (the figures grew) reads the marks after those held, never the faults held
+    // within a window, even were they counted read.
+    const grown = { ...counts, mark: 5, fault: counts.fault + 100 };
+    const reads = refreshReads(grown, kindCounts(r.events), new Set([...r.loaded, 'fault']), new Set(['fault']));
+    expect(reads).toEqual([{ kinds: ['mark'], offset: 3 }]);
+    expect(refreshReads(undefined, kindCounts(r.events), new Set(['mark', 'fault']), new Set(['fault']))).toEqual([{ kinds: ['mark'], offset: 3 }]);
   });
 });

@@ -12,6 +12,8 @@ import {
   shownAtFirst,
   shownIndices,
   timesByKind,
+  windowCount,
+  windowLabel,
 } from '../src/review/events';
 import type { SessionEvent } from '../src/types';
 
@@ -98,6 +100,48 @@ describe('the events listed', () => {
     );
     // Read anyway (a session read whole, without figures): listed or ticked as any other.
     expect(hiddenLine(counts, new Set(['mark']), undefined)).toMatch(/^500,001 fault and 500,000 mode events not listed \(ticks/);
+  });
+});
+
+describe('a kind too many to read whole, within a zoomed window', () => {
+  const counts = new Map([
+    ['mark', 2],
+    ['fault', 4_320_000],
+    ['mode', 150_001],
+  ]);
+  const loaded = new Set(['mark']);
+  const window = { fromS: 600, toS: 660 };
+
+  it('is counted on its toggle with those in view, its window as the clock says it', () => {
+    expect(windowLabel(window)).toBe('10:00.0–11:00.0');
+    expect(windowLabel({ fromS: 3599.96, toS: 4200 })).toBe('1:00:00.0–1:10:00.0');
+    expect(windowCount(4_320_000, 36_000)).toBe('4,320,000 · 36,000 in view');
+  });
+
+  it("says which window's events are listed, of how many", () => {
+    const windowed = new Map([['fault', { ...window, held: 3001 }]]);
+    expect(hiddenLine(counts, new Set(['mark', 'fault']), loaded, { window, windowed })).toBe(
+      '150,001 mode events not loaded (switch a kind on to fetch it); fault: the 3,001 events of 10:00.0–11:00.0 listed (of 4,320,000); every event is in the downloaded .mcap.',
+    );
+    // Never also said too many, nor not loaded.
+    expect(hiddenLine(counts, new Set(['mark', 'fault']), loaded, { windowed })).not.toMatch(/too many/);
+  });
+
+  it('says that a window short enough lets it be read, and while it is read', () => {
+    expect(hiddenLine(counts, new Set(['mark']), loaded, { window })).toBe(
+      '150,001 mode events not loaded (switch a kind on to fetch it); 4,320,000 fault events too many to load here (switch one on for those of 10:00.0–11:00.0, or open the .mcap in Foxglove); every event is in the downloaded .mcap.',
+    );
+    expect(hiddenLine(counts, new Set(['mark']), loaded, { window, loading: new Set(['fault']) })).toBe(
+      '150,001 mode events not loaded (switch a kind on to fetch it); fault: fetching the events of 10:00.0–11:00.0…; every event is in the downloaded .mcap.',
+    );
+  });
+
+  it('reads as before zoomed out', () => {
+    const before = hiddenLine(counts, new Set(['mark']), loaded);
+    expect(before).toBe(
+      '150,001 mode events not loaded (switch a kind on to fetch it); 4,320,000 fault events too many to load here (open the .mcap in Foxglove for them); every event is in the downloaded .mcap.',
+    );
+    expect(hiddenLine(counts, new Set(['mark']), loaded, { loading: new Set(['fault']) })).toBe(before);
   });
 });
 

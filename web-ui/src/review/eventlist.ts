@@ -7,19 +7,37 @@
 // mode changes) is hidden at first; marks and e-stops are always listed at first. A kind may be
 // counted (by the summary) but not read yet: its toggle says how many there are, and switching
 // it on asks the session to read it ("loading…" until then; off again if the read failed).
+// A kind too many to read whole takes no click, but while the plots are zoomed into a window
+// short enough (eventload.ts WINDOW_READ_S) its toggle reads the kind's events of that window
+// ("· N in view"); switched off, they are dropped.
 import type { SessionEvent } from '../types';
 import { indexAtOrBefore } from './columns';
 import { kindTotals } from './eventload';
-import { hiddenLine, kindCounts, readable, rowWindow, shownAtFirst, shownIndices } from './events';
+import {
+  hiddenLine,
+  kindCounts,
+  readable,
+  rowWindow,
+  shownAtFirst,
+  shownIndices,
+  windowCount,
+  windowLabel,
+  WINDOW_READ_S,
+  type SWindow,
+  type WindowHeld,
+} from './events';
+import { formatClock } from './sessions';
 
 /** The kinds of a session as the session knows them: how many of each there are, which are
- * read (undefined: every kind) and which are being read. */
+ * read (undefined: every kind) and which are being read; the zoomed window when it is short
+ * enough to read a kind too many to read whole within, and those held only within a window. */
 export interface KindsKnown {
   totals: ReadonlyMap<string, number>;
   loaded?: ReadonlySet<string>;
   loading?: ReadonlySet<string>;
+  window?: SWindow;
+  windowed?: ReadonlyMap<string, WindowHeld>;
 }
-import { formatClock } from './sessions';
 
 /** A row's height, px (with the gap under it): rows not in the DOM are this much padding. */
 export const EVENT_ROW_PX = 34;
@@ -46,6 +64,10 @@ export class EventList {
   /** The kinds read (undefined: all of them), and those being read. */
   private loaded: ReadonlySet<string> | undefined;
   private loading: ReadonlySet<string> = new Set();
+  /** The zoomed window a too-many kind may be read within (undefined: none), and the kinds
+   * held only within a window. */
+  private window: SWindow | undefined;
+  private windowed: ReadonlyMap<string, WindowHeld> = new Map();
   /** The kinds switched on before they were read: listed from the top once read, switched
    * off again if their read fails. */
   private readonly requested = new Set<string>();
@@ -70,6 +92,8 @@ export class EventList {
     private readonly onKinds: (shown: ReadonlySet<string>) => void,
     /** A kind not read yet was switched on: read it (the session then calls `set` again). */
     private readonly load: (kind: string) => void = () => {},
+    /** A kind held only within a window was switched off: drop its events. */
+    private readonly drop: (kind: string) => void = () => {},
   ) {
     this.root = el('aside', 'events-panel');
     this.head = el('h2', '', 'Events');
@@ -106,6 +130,8 @@ export class EventList {
     this.counts = kindTotals(undefined, known?.totals ?? kindCounts(events), [...this.counts.keys()]);
     this.loaded = known?.loaded;
     this.loading = known?.loading ?? new Set();
+    this.window = known?.window;
+    this.windowed = known?.windowed ?? new Map();
     // A kind switched on and now read is listed from the top; one whose read failed is off.
     let fromTop = false;
     for (const kind of this.requested) {
@@ -117,8 +143,14 @@ export class EventList {
     this.relist(fromTop);
   }
 
+  /** Whether a kind's events are held, all of them or those of a window. */
   private isLoaded(kind: string): boolean {
-    return !this.loaded || this.loaded.has(kind);
+    return !this.loaded || this.loaded.has(kind) || this.windowed.has(kind);
+  }
+
+  /** The window a kind is held within, if it is held only within one. */
+  private windowOf(kind: string): WindowHeld | undefined {
+    return this.loaded && !this.loaded.has(kind) ? this.windowed.get(kind) : undefined;
   }
 
   /** Highlights the newest event listed at or before tNs (a binary search: every frame). */
@@ -146,7 +178,7 @@ export class EventList {
     const total = [...this.counts.values()].reduce((a, n) => a + n, 0);
     this.head.textContent = `Events (${total.toLocaleString('en-US')})`;
     this.drawKinds();
-    const note = hiddenLine(this.counts, this.shown, this.loaded);
+    const note = hiddenLine(this.counts, this.shown, this.loaded, { window: this.window, windowed: this.windowed, loading: this.loading });
     this.note.textContent = note;
     this.note.classList.toggle('hidden', !note);
     // Rows still showing the event at their place are kept (a row rebuilt loses the focus):
@@ -162,27 +194,41 @@ export class EventList {
   }
 
   /** A toggle per kind with its count, each updated in place: on, off, not read yet (off),
-   * or being read (it says so and takes no click; still focusable, as a disabled button is not). */
+   * or being read (it says so and takes no click; still focusable, as a disabled button is not).
+   * A kind too many to read whole takes no click either, unless the zoomed window is short
+   * enough to read it within (`in-window`); held only within a window (`windowed`), it says
+   * how many of its events are in view. */
   private drawKinds(): void {
     const toggles = [...this.counts].map(([kind, n]) => {
       const b = this.toggles.get(kind) ?? this.toggle(kind);
       const on = this.shown.has(kind);
       const loading = this.loading.has(kind);
       const unread = !this.isLoaded(kind);
-      const tooMany = unread && !readable(n);
+      const held = this.windowOf(kind);
+      const big = unread && !readable(n);
+      const inWindow = big && !!this.window;
+      const tooMany = big && !this.window;
       const count = n.toLocaleString('en-US');
-      b.className = `toggle kind-toggle${on ? ' on' : ''}${unread ? ' not-loaded' : ''}${loading ? ' loading' : ''}${tooMany ? ' too-many' : ''}`;
+      b.className =
+        `toggle kind-toggle${on ? ' on' : ''}${unread ? ' not-loaded' : ''}${loading ? ' loading' : ''}` +
+        `${tooMany ? ' too-many' : ''}${inWindow ? ' in-window' : ''}${held ? ' windowed' : ''}`;
       b.setAttribute('aria-pressed', String(on));
       b.setAttribute('aria-disabled', String(loading || tooMany));
       b.setAttribute('aria-busy', String(loading));
       b.title = loading
-        ? `fetching the ${count} ${kind} events…`
+        ? inWindow
+          ? `fetching the ${kind} events of ${windowLabel(this.window!)}…`
+          : `fetching the ${count} ${kind} events…`
         : tooMany
-          ? `${count} ${kind} events: too many to load in the browser; open the downloaded .mcap in Foxglove`
-          : unread
-            ? `fetch and list the ${count} ${kind} events (not loaded yet)`
-            : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
-      b.lastChild!.textContent = ` ${count}${loading ? ' · loading…' : ''}`;
+          ? `${count} ${kind} events: too many to load in the browser; open the downloaded .mcap in Foxglove, or zoom the plots into ${WINDOW_READ_S / 60} min or less to list those of that window`
+          : inWindow
+            ? `fetch and list the ${kind} events of the window shown, ${windowLabel(this.window!)} (${count} in all: too many to load whole)`
+            : held
+              ? `hide the ${kind} events of ${windowLabel(held)} (${held.held.toLocaleString('en-US')} of ${count}: only the window shown is loaded)`
+              : unread
+                ? `fetch and list the ${count} ${kind} events (not loaded yet)`
+                : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
+      b.lastChild!.textContent = ` ${held ? windowCount(n, held.held) : count}${loading ? ' · loading…' : ''}`;
       return b;
     });
     placeChildren(this.kinds, toggles);
@@ -196,8 +242,14 @@ export class EventList {
     b.append(el('span', `pill ev-${kind}`, kind), document.createTextNode(''));
     b.addEventListener('click', () => {
       if (this.loading.has(kind)) return;
+      if (this.windowOf(kind)) {
+        // Held only within a window: off drops them (another window reads them again).
+        this.choices.delete(kind);
+        this.drop(kind);
+        return;
+      }
       if (!this.isLoaded(kind)) {
-        if (!readable(this.counts.get(kind) ?? 0)) return;
+        if (!readable(this.counts.get(kind) ?? 0) && !this.window) return;
         // Listed once read (the session calls `set` again, first to say it is being read).
         this.choices.set(kind, true);
         this.requested.add(kind);

@@ -4,15 +4,59 @@
 // the kinds listed at first (marks, e-stops and every kind that does not flood the session, as
 // the summary counts them); a flooding kind only when the operator switches it on; for a
 // session still recording, what each kind held added since, after those held. The events read
-// are merged by time. Pure (no DOM, no I/O): session.ts does the reads.
+// are merged by time. A kind too many to read whole (events.ts `readable`) is read, once
+// switched on, within the window the plots are zoomed into when it is short enough
+// (WINDOW_READ_S; `?kinds=fault&from_ns=&to_ns=`), and held only for that window: another
+// window reads it again, zoomed out it is dropped. Pure (no DOM, no I/O): session.ts does the
+// reads.
 import type { SessionEvent } from '../types';
-import { KEY_KINDS, shownAtFirst } from './events';
+import { KEY_KINDS, shownAtFirst, WINDOW_READ_S } from './events';
+
+export { WINDOW_READ_S };
+
+/** A window of log time, ns, both ends included (the events API's `from_ns` and `to_ns`). */
+export interface NsWindow {
+  from_ns: number;
+  to_ns: number;
+}
 
 /** One read of the events: only those of `kinds` (never empty: an empty list asks for every
- * kind), leaving out the first `offset` of them. */
+ * kind), leaving out the first `offset` of them (of those in `window` when it is given). */
 export interface EventRead {
   kinds: string[];
   offset: number;
+  window?: NsWindow;
+}
+
+/** A zoom's window, s since the session's origin (undefined: not zoomed). */
+export interface Zoom {
+  min: number;
+  max: number;
+}
+
+/** Whether a too-many kind may be read within this zoom: zoomed into a window of at most
+ * WINDOW_READ_S (not zoomed, or longer, it may not). */
+export function windowShortEnough(zoom: Zoom | undefined): zoom is Zoom {
+  return !!zoom && Number.isFinite(zoom.min) && Number.isFinite(zoom.max) && zoom.max >= zoom.min && zoom.max - zoom.min <= WINDOW_READ_S;
+}
+
+/** The log-time window, ns, of a zoom (s since `originNs`), rounded outward to whole ns;
+ * undefined when it is too long to read a too-many kind in (windowShortEnough). */
+export function zoomWindow(zoom: Zoom | undefined, originNs: number): NsWindow | undefined {
+  if (!windowShortEnough(zoom)) return undefined;
+  return { from_ns: Math.floor(originNs + zoom.min * 1e9), to_ns: Math.ceil(originNs + zoom.max * 1e9) };
+}
+
+/** The read of a too-many kind within the zoomed window (every event of it there), or
+ * undefined when the window is too long or there is none. */
+export function windowRead(kind: string, zoom: Zoom | undefined, originNs: number): EventRead | undefined {
+  const window = zoomWindow(zoom, originNs);
+  return window && { kinds: [kind], offset: 0, window };
+}
+
+/** Whether two windows are the same (undefined is no window). */
+export function sameWindow(a: NsWindow | undefined, b: NsWindow | undefined): boolean {
+  return !!a && !!b && a.from_ns === b.from_ns && a.to_ns === b.to_ns;
 }
 
 /** The kinds read at open, from the summary's counts: the key kinds and every kind not
@@ -35,18 +79,22 @@ export function openReads(counts: Readonly<Record<string, number>>): EventRead[]
  * than the page holds, if the page read it (it stays read when it grows into a flood) or it
  * is listed at first (a kind new to a session still recording, or one whose read failed).
  * Without figures (`counts` undefined), each kind read, after those held. The key kinds
- * first, so that a mark or an e-stop shows before a flood is read. */
+ * first, so that a mark or an e-stop shows before a flood is read. A kind held only within a
+ * window (`windowed`) is never among them: the events held are not the first of the session. */
 export function refreshReads(
   counts: Readonly<Record<string, number>> | undefined,
   held: ReadonlyMap<string, number>,
   loaded: ReadonlySet<string>,
+  windowed: ReadonlySet<string> = new Set(),
 ): EventRead[] {
   const heldOf = (kind: string) => held.get(kind) ?? 0;
-  const kinds = counts
-    ? Object.entries(counts)
-        .filter(([kind, n]) => n > heldOf(kind) && (loaded.has(kind) || shownAtFirst(kind, n)))
-        .map(([kind]) => kind)
-    : [...loaded];
+  const kinds = (
+    counts
+      ? Object.entries(counts)
+          .filter(([kind, n]) => n > heldOf(kind) && (loaded.has(kind) || shownAtFirst(kind, n)))
+          .map(([kind]) => kind)
+      : [...loaded]
+  ).filter((kind) => !windowed.has(kind));
   const key = (k: string) => (KEY_KINDS.includes(k) ? 0 : 1);
   return kinds.sort((a, b) => key(a) - key(b)).map((kind) => ({ kinds: [kind], offset: heldOf(kind) }));
 }
@@ -54,6 +102,11 @@ export function refreshReads(
 /** The read of one kind the operator switched on: all of it, after any held. */
 export function kindRead(kind: string, held: ReadonlyMap<string, number>): EventRead {
   return { kinds: [kind], offset: held.get(kind) ?? 0 };
+}
+
+/** The events held but those of `kind` (`events` itself when it holds none). */
+export function withoutKind(events: readonly SessionEvent[], kind: string): readonly SessionEvent[] {
+  return events.some((e) => e.kind === kind) ? events.filter((e) => e.kind !== kind) : events;
 }
 
 /** `added` merged into `held` (sorted by time) by time: stable, so events at the same time

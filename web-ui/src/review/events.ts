@@ -6,6 +6,7 @@
 // are what a review looks for. The plots draw at most one line per kind and pixel column.
 // Pure (no DOM).
 import { lowerBound } from './columns';
+import { formatClock } from './sessions';
 import type { SessionEvent } from '../types';
 
 /** The kinds always shown at first, however many: what a review looks for. */
@@ -16,6 +17,12 @@ export const FLOOD_EVENTS = 1000;
  * control rate all day: millions of events, hundreds of MB of JSON, more than a browser tab
  * should parse and hold); the .mcap in Foxglove has them. 150,000 take 1.6-2.7 s to read. */
 export const MAX_READ_EVENTS = 500_000;
+
+/** The longest zoomed window, s, within which the page reads a kind too many to read whole
+ * (once switched on; eventload.ts): 10 min of a fault flapping at 200 Hz is 120,000 events,
+ * which the page reads in about 2 s (a finished session's server reads the window through its
+ * index, without the rest of the flood). */
+export const WINDOW_READ_S = 600;
 
 /** Whether the page may read a kind of `count` events. */
 export function readable(count: number): boolean {
@@ -98,18 +105,72 @@ function kindList(counts: [string, number][]): string {
   return items.length <= 1 ? (items[0] ?? '') : `${items.slice(0, -1).join(', ')} and ${items.at(-1)}`;
 }
 
+/** A window of the session, s since its origin (the plots' zoom). */
+export interface SWindow {
+  fromS: number;
+  toS: number;
+}
+
+/** A kind too many to read whole, held only within a window: that window and how many of the
+ * kind's events it holds. */
+export interface WindowHeld extends SWindow {
+  held: number;
+}
+
+/** "10:00.0–10:10.0". */
+export function windowLabel(w: SWindow): string {
+  return `${formatClock(w.fromS)}–${formatClock(w.toS)}`;
+}
+
+/** A windowed kind's count on its toggle: "4,320,000 · 36,000 in view". */
+export function windowCount(total: number, held: number): string {
+  return `${total.toLocaleString('en-US')} · ${held.toLocaleString('en-US')} in view`;
+}
+
+/** What the kinds too many to read whole can be read within (hiddenLine): `window` the
+ * zoomed window when it is short enough to read them in (eventload.ts `windowShortEnough`),
+ * `windowed` the kinds held only within a window, `loading` the kinds being read. */
+export interface WindowKinds {
+  window?: SWindow;
+  windowed?: ReadonlyMap<string, WindowHeld>;
+  loading?: ReadonlySet<string>;
+}
+
 /** What is not listed, in the order given: the kinds read but hidden (drawn as ticks on the
  * plots) and those not read (`loaded`: the kinds read, undefined for all; those not read draw
- * nothing, their toggle reads them), and where every event is. '' when all are listed. */
-export function hiddenLine(counts: ReadonlyMap<string, number>, shown: ReadonlySet<string>, loaded?: ReadonlySet<string>): string {
-  const hidden = [...counts].filter(([k]) => !shown.has(k));
+ * nothing, their toggle reads them), of those too many to read whole, what is held of them
+ * (`windows`: those of a zoomed window) or how to see them, and where every event is. '' when
+ * all are listed. */
+export function hiddenLine(
+  counts: ReadonlyMap<string, number>,
+  shown: ReadonlySet<string>,
+  loaded?: ReadonlySet<string>,
+  windows: WindowKinds = {},
+): string {
+  const windowed = windows.windowed ?? new Map<string, WindowHeld>();
   const isLoaded = (k: string) => !loaded || loaded.has(k);
+  const all = [...counts].filter(([k]) => !windowed.has(k) || isLoaded(k));
+  const hidden = all.filter(([k]) => !shown.has(k));
   const parts: string[] = [];
   const ticked = kindList(hidden.filter(([k]) => isLoaded(k)));
   if (ticked) parts.push(`${ticked} events not listed (ticks along the top of the plots)`);
   const unread = kindList(hidden.filter(([k, n]) => !isLoaded(k) && readable(n)));
   if (unread) parts.push(`${unread} events not loaded (switch a kind on to fetch it)`);
-  const tooMany = kindList(hidden.filter(([k, n]) => !isLoaded(k) && !readable(n)));
-  if (tooMany) parts.push(`${tooMany} events too many to load here (open the .mcap in Foxglove for them)`);
+  const w = windows.window;
+  const tooManyOf = hidden.filter(([k, n]) => !isLoaded(k) && !readable(n));
+  const fetching = w ? tooManyOf.filter(([k]) => windows.loading?.has(k)) : [];
+  for (const [k] of fetching) parts.push(`${k}: fetching the events of ${windowLabel(w!)}…`);
+  const tooMany = kindList(tooManyOf.filter((e) => !fetching.includes(e)));
+  if (tooMany)
+    parts.push(
+      w
+        ? `${tooMany} events too many to load here (switch one on for those of ${windowLabel(w)}, or open the .mcap in Foxglove)`
+        : `${tooMany} events too many to load here (open the .mcap in Foxglove for them)`,
+    );
+  for (const [k, n] of counts) {
+    const h = windowed.get(k);
+    if (h && !isLoaded(k))
+      parts.push(`${k}: the ${h.held.toLocaleString('en-US')} events of ${windowLabel(h)} ${shown.has(k) ? 'listed' : 'held'} (of ${n.toLocaleString('en-US')})`);
+  }
   return parts.length ? `${parts.join('; ')}; every event is in the downloaded .mcap.` : '';
 }

@@ -14,12 +14,16 @@ import 'uplot/dist/uPlot.min.css';
 import type { SessionEvent, Track } from '../types';
 import { axisStyle, yRange } from '../view/joints';
 import { runs, wheelRight } from './columns';
-import { markerTimes, timesByKind, type KindTimes } from './events';
+import { KEY_KINDS, markerTimes, timesByKind, type KindTimes } from './events';
 
 const DEG = 180 / Math.PI;
 const HEIGHT = 180;
 /** An event of a kind not listed: a tick this long (CSS px) down from the plot's top. */
 const TICK_PX = 8;
+/** A listed kind (not a mark or an e-stop) with more events in view than one per this many
+ * pixel columns is drawn as ticks twice as long, not lines: a fault flapping at the control
+ * rate would paint the whole plot over, hiding the data it is about. */
+const DENSE_EVERY_PX = 8;
 /** The plots' cursor-sync group (uPlot keeps every plot in it until the plot is destroyed). */
 const SYNC_KEY = 'msmr-review';
 export const SOURCE_COLOURS: Record<string, string> = { teleop: 'rgba(31, 191, 74, 0.22)', api: 'rgba(43, 140, 255, 0.26)' };
@@ -74,6 +78,8 @@ export class ReviewPlots {
   private shownKinds: ReadonlySet<string> | undefined;
   /** Event lines and ticks in the last plot drawn (tests: bounded however many events). */
   eventLinesDrawn = 0;
+  /** Of those, the lines drawn over the plot's full height (tests). */
+  eventLinesFull = 0;
   private range: { min: number; max: number } | undefined;
   private cursorS = 0;
   private shape = '';
@@ -302,6 +308,7 @@ export class ReviewPlots {
    * pixel column at most, a path per kind; the key kinds last, over the others. */
   private drawEvents(u: uPlot): void {
     this.eventLinesDrawn = 0;
+    this.eventLinesFull = 0;
     const { min, max } = u.scales.x;
     if (!this.events.length || min === undefined || max === undefined) return;
     const { left, top, width, height } = u.bbox;
@@ -309,16 +316,20 @@ export class ReviewPlots {
     ctx.save();
     ctx.lineWidth = Math.max(1, devicePixelRatio);
     for (const { kind, s } of this.events) {
-      const full = !this.shownKinds || this.shownKinds.has(kind);
-      const bottom = top + (full ? height : TICK_PX * devicePixelRatio);
+      const listed = !this.shownKinds || this.shownKinds.has(kind);
+      const times = markerTimes(s, min, max, (max - min) / width);
+      const dense = listed && !KEY_KINDS.includes(kind) && times.length * DENSE_EVERY_PX * devicePixelRatio > width;
+      const full = listed && !dense;
+      const bottom = top + (full ? height : TICK_PX * devicePixelRatio * (dense ? 2 : 1));
       ctx.strokeStyle = EVENT_COLOURS[kind] ?? '#8b98a8';
       ctx.beginPath();
-      for (const t of markerTimes(s, min, max, (max - min) / width)) {
+      for (const t of times) {
         const x = Math.round(u.valToPos(t, 'x', true)) + 0.5;
         if (x < left || x > left + width) continue;
         ctx.moveTo(x, top);
         ctx.lineTo(x, bottom);
         this.eventLinesDrawn++;
+        if (full) this.eventLinesFull++;
       }
       ctx.stroke();
     }

@@ -7,7 +7,8 @@
 // on a plot, a step in a decimated stretch, and the stretch about to be played while playing
 // fetch that window at full resolution (the zoom's window in a slot of its own, so a step or
 // playback does not replace it). The events are read by kind (eventload.ts): at open those
-// listed at first, a kind flooding the session only once its toggle is switched on. A session
+// listed at first, a kind flooding the session only once its toggle is switched on, a kind too
+// many to read whole only within a zoomed window short enough, once switched on. A session
 // still recording is read again every 5 s: what it wrote since, read only when the server's
 // list says it wrote something.
 import type { Api } from '../api';
@@ -28,9 +29,21 @@ import {
   stepIndex,
   tailQuery,
 } from './columns';
-import { kindRead, kindTotals, mergeEvents, openReads, refreshReads, type EventRead } from './eventload';
+import {
+  kindRead,
+  kindTotals,
+  mergeEvents,
+  openReads,
+  refreshReads,
+  sameWindow,
+  windowRead,
+  withoutKind,
+  zoomWindow,
+  type EventRead,
+  type NsWindow,
+} from './eventload';
 import { EventList } from './eventlist';
-import { kindCounts } from './events';
+import { kindCounts, readable, type WindowHeld } from './events';
 import { ReviewPlots } from './plots';
 import { ReplayModel, trackBox } from './replay';
 import { chainLinks, formatClock, formatDuration, formatMetres, robotOfId, type ChainLinks } from './sessions';
@@ -105,8 +118,15 @@ export class SessionView {
   private events: readonly SessionEvent[] = [];
   /** The kinds whose events are read (all those of the session up to the last read). */
   private loaded = new Set<string>();
-  /** The kinds being read after their toggle was switched on. */
+  /** The kinds being read after their toggle was switched on (or, held within a window,
+   * being read for a new one). */
   private kindsLoading = new Set<string>();
+  /** The kinds too many to read whole switched on (eventload.ts windowRead): held only within
+   * the zoomed window while it is short enough, never in `loaded`. Each with its newest read
+   * asked for (the window, ns and s, and a number: an answer of an older one is dropped) and
+   * whether its events held are that window's. */
+  private readonly windowKinds = new Map<string, { seq: number; window: NsWindow; fromS: number; toS: number; held: boolean }>();
+  private windowSeq = 0;
   /** Whether the events were read once (at open), and whether that read was of every kind
    * (without figures to say which kinds there are). */
   private eventsOpened = false;
@@ -219,6 +239,7 @@ export class SessionView {
       (s) => this.seek(s),
       (shown) => this.plots?.setShownKinds(shown),
       (kind) => void this.loadKind(kind),
+      (kind) => this.dropWindow(kind),
     );
     main.append(pv, this.eventList.root);
 
@@ -454,7 +475,10 @@ export class SessionView {
     return this.queueEvents(async () => {
       const counts = now?.events;
       if (!counts && (!this.eventsOpened || this.allKinds)) return this.readAllKinds();
-      const reads = counts && !this.eventsOpened ? openReads(counts) : refreshReads(counts, kindCounts(this.events), this.loaded);
+      const reads =
+        counts && !this.eventsOpened
+          ? openReads(counts)
+          : refreshReads(counts, kindCounts(this.events), this.loaded, new Set(this.windowKinds.keys()));
       await this.readEventsBy(reads);
       this.eventsOpened = true;
       this.allKinds = false;
@@ -503,6 +527,7 @@ export class SessionView {
    * draws it; its toggle says it is loading meanwhile, and is off again if the read fails. */
   private async loadKind(kind: string): Promise<void> {
     if (this.loaded.has(kind) || this.kindsLoading.has(kind)) return;
+    if (!readable(kindTotals(this.summary?.events, kindCounts(this.events)).get(kind) ?? 0)) return this.loadWindow(kind);
     this.kindsLoading.add(kind);
     this.renderEvents();
     try {
@@ -512,11 +537,87 @@ export class SessionView {
     } finally {
       this.kindsLoading.delete(kind);
     }
+    this.eventsChanged();
+  }
+
+  /** Draws the events held again: the plots' lines, the marks, the list. */
+  private eventsChanged(): void {
     if (this.destroyed) return;
     if (this.merged) this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
     this.path?.setMarks(this.marks());
     this.renderEvents();
     this.dirty = true;
+  }
+
+  /** A kind too many to read whole switched on: its events of the zoomed window (if it is
+   * short enough: the toggle takes no click otherwise). */
+  private loadWindow(kind: string): void {
+    if (this.windowKinds.has(kind) || !zoomWindow(this.zoomRange, this.originNs)) return;
+    this.windowKinds.set(kind, { seq: 0, window: { from_ns: NaN, to_ns: NaN }, fromS: NaN, toS: NaN, held: false });
+    if (!this.syncWindows()) this.renderEvents();
+  }
+
+  /** Brings each kind held within a window to the zoom: one of another window short enough
+   * drops its events and reads those of the new window (reads run one after another, and one
+   * asked for before a newer window is dropped, so the last window's is the one kept); zoomed
+   * out (or too long a window), the kind is dropped and off. Whether anything changed (the
+   * events were drawn again). */
+  private syncWindows(): boolean {
+    let changed = false;
+    for (const [kind, held] of [...this.windowKinds]) {
+      const r = windowRead(kind, this.zoomRange, this.originNs);
+      // Held, or being read, for this very window.
+      if (r && sameWindow(held.window, r.window)) continue;
+      changed = true;
+      this.events = withoutKind(this.events, kind);
+      if (!r || !this.zoomRange) {
+        this.windowKinds.delete(kind);
+        this.kindsLoading.delete(kind);
+        continue;
+      }
+      const seq = ++this.windowSeq;
+      this.windowKinds.set(kind, { seq, window: r.window!, fromS: this.zoomRange.min, toS: this.zoomRange.max, held: false });
+      this.kindsLoading.add(kind);
+      void this.queueEvents(() => this.readWindow(kind, r, seq));
+    }
+    if (changed) this.eventsChanged();
+    return changed;
+  }
+
+  /** One read of a kind within a window (windowRead), unless a newer one was asked for
+   * before it began or before its answer came (then nothing of it is kept). A read that fails
+   * is said in a banner and the kind is off again. */
+  private async readWindow(kind: string, r: EventRead, seq: number): Promise<void> {
+    const current = () => !this.destroyed && this.windowKinds.get(kind)?.seq === seq;
+    if (!current()) return;
+    const w = r.window!;
+    this.noteQuery(`${r.kinds.join(',')}@${r.offset} [${w.from_ns},${w.to_ns}]`);
+    let got: SessionEvent[];
+    try {
+      got = await this.api.sessionEvents(this.id, r.offset, r.kinds, w);
+    } catch (e) {
+      if (!current()) return;
+      this.reportMissing('events', e, 'the event list and marks');
+      this.windowKinds.delete(kind);
+      this.kindsLoading.delete(kind);
+      this.eventsChanged();
+      return;
+    }
+    if (!current()) return;
+    const mine = (Array.isArray(got) ? got : []).filter((e) => e.kind === kind);
+    this.events = mergeEvents(withoutKind(this.events, kind), mine);
+    this.windowKinds.get(kind)!.held = true;
+    this.kindsLoading.delete(kind);
+    this.banners.clear('events');
+    this.eventsChanged();
+  }
+
+  /** A kind held within a window switched off: its events dropped. */
+  private dropWindow(kind: string): void {
+    if (!this.windowKinds.delete(kind)) return;
+    this.kindsLoading.delete(kind);
+    this.events = withoutKind(this.events, kind);
+    this.eventsChanged();
   }
 
   /** Its entry in the list (mission, parts); without the list they are not shown. */
@@ -720,6 +821,8 @@ export class SessionView {
     this.plots?.setRange(range ?? undefined);
     this.el.reset.classList.toggle('hidden', !range);
     this.zoomRange = range ?? undefined;
+    // The kinds held within a window follow it; the toggles say whether one may be read.
+    if (!this.syncWindows()) this.renderEvents();
     if (this.detailTimer) clearTimeout(this.detailTimer);
     this.detailTimer = undefined;
     // Zoomed out, the zoom's window stays loaded: zooming back into it needs no fetch.
@@ -834,10 +937,15 @@ export class SessionView {
    * figures count those not read). */
   private renderEvents(): void {
     const held = kindCounts(this.events);
+    const z = this.zoomRange;
+    const windowed = new Map<string, WindowHeld>();
+    for (const [kind, w] of this.windowKinds) if (w.held) windowed.set(kind, { fromS: w.fromS, toS: w.toS, held: held.get(kind) ?? 0 });
     this.eventList.set(this.events, this.originNs, {
       totals: kindTotals(this.summary?.events, held),
       loaded: this.loaded,
       loading: this.kindsLoading,
+      window: z && zoomWindow(z, this.originNs) ? { fromS: z.min, toS: z.max } : undefined,
+      windowed,
     });
   }
 
@@ -918,6 +1026,7 @@ export class SessionView {
       events: () => this.events,
       eventQueries: () => this.eventQueries,
       loadedKinds: () => [...this.loaded],
+      windowedKinds: () => [...this.windowKinds].map(([kind, w]) => ({ kind, ...w.window, held: w.held })),
       summary: () => this.summary,
       origin: () => this.originNs,
       end: () => this.endS,
