@@ -361,6 +361,33 @@ async fn a_file_cut_off_by_a_write_error_is_listed_up_to_its_last_complete_recor
         proto::log::complete_prefix(&mut std::io::Cursor::new(&download))? == complete,
         "the download ends inside a record"
     );
+    // After the retry wait the robot's recording goes on in a next file that continues its
+    // chain (part 2, after the torn one), as after a split.
+    let until = Instant::now() + PATIENCE;
+    let next = loop {
+        let sessions: Value = http
+            .get(format!("{base}/api/sessions"))
+            .bearer_auth(VIEWER)
+            .send()
+            .await?
+            .json()
+            .await?;
+        if let Some(s) = sessions.as_array().and_then(|l| {
+            l.iter()
+                .find(|s| s["id"] != id && s["messages"].as_u64() > Some(0))
+        }) {
+            break s.clone();
+        }
+        ensure!(
+            Instant::now() < until,
+            "no file after the write error: {sessions}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    ensure!(
+        next["part"] == 2 && next["previous"] == id && ended["part"] == 1,
+        "the file after the write error does not continue the chain: {next} after {ended}"
+    );
     Ok(())
 }
 
