@@ -862,7 +862,8 @@ pub enum Visit {
 /// Reads the messages of a finished file that `query` asks for, through its summary and chunk
 /// indexes: a window of an hour-long session reads only the chunks that overlap it, and a
 /// "newest before" question only the last chunk that has the topic. `Ok(false)` if the file
-/// has no summary (still recording, or cut off): read it through with [`visit_records`].
+/// has no summary (still recording, or cut off) or no chunk index (not chunked): read it
+/// through with [`visit_records`].
 pub fn visit_indexed(
     file: &mut File,
     query: &IndexedQuery,
@@ -874,6 +875,11 @@ pub fn visit_indexed(
     let Some(summary) = read_summary(file)? else {
         return Ok(false);
     };
+    // A summary without chunk indexes (an unchunked file of another tool) cannot locate
+    // messages: read it through.
+    if summary.chunk_indexes.is_empty() {
+        return Ok(false);
+    }
     let mut options = IndexedReaderOptions::new()
         .with_order(if query.newest_first {
             ReadOrder::ReverseLogTime
@@ -1285,6 +1291,42 @@ mod tests {
             assert_eq!(recovered.messages, 21, "opcode {opcode:#x}");
             assert!(recovered.cut_off);
         }
+        Ok(())
+    }
+
+    #[test]
+    fn a_finished_file_without_chunks_is_read_through_not_by_its_index() -> TestResult {
+        // Another tool's unchunked file: a summary, but no chunk index to find messages by.
+        let file = tempfile::NamedTempFile::new()?;
+        let mut mcap = WriteOptions::new()
+            .use_chunks(false)
+            .create(std::io::BufWriter::new(File::create(file.path())?))?;
+        let channel = mcap.add_channel(0, "/robot/r1/event", MESSAGE_ENCODING, &BTreeMap::new())?;
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time: 5,
+            publish_time: 5,
+        };
+        mcap.write_to_known_channel(&header, b"{}")?;
+        mcap.finish()?;
+        drop(mcap);
+        let query = IndexedQuery {
+            from_ns: Some(0),
+            to_ns: Some(10),
+            ..IndexedQuery::default()
+        };
+        let mut seen = 0;
+        let indexed = visit_indexed(&mut File::open(file.path())?, &query, |_| {
+            seen += 1;
+            Visit::More
+        })?;
+        assert!(!indexed, "indexed, {seen} messages seen");
+        let mut read = 0;
+        visit_records(&mut File::open(file.path())?, |r| {
+            read += u32::from(matches!(r, FileRecord::Message { .. }))
+        })?;
+        assert_eq!(read, 1);
         Ok(())
     }
 
