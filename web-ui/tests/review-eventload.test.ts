@@ -4,6 +4,7 @@
 import { describe, expect, it } from 'vitest';
 import { Api } from '../src/api';
 import {
+  outgrown,
   kindRead,
   kindTotals,
   mergeEvents,
@@ -129,6 +130,26 @@ describe('a refresh of a session still recording', () => {
       { kinds: ['fault'], offset: 7 },
     ]);
     expect(refreshReads(undefined, held, new Set())).toEqual([]);
+  });
+});
+
+describe('a kind read whole that grows too many', () => {
+  it('is read no more, and said outgrown, whether read at open or switched on', () => {
+    const loaded = new Set(['mark', 'fault']);
+    const held = new Map([
+      ['mark', 2],
+      ['fault', 900],
+    ]);
+    const counts = { mark: 3, fault: MAX_READ_EVENTS + 1, mode: 10 };
+    expect(outgrown(counts, loaded)).toEqual(['fault']);
+    expect(outgrown({ mark: 3, fault: MAX_READ_EVENTS }, loaded)).toEqual([]);
+    expect(outgrown(undefined, loaded)).toEqual([]);
+    expect(refreshReads(counts, held, loaded)).toEqual([
+      { kinds: ['mark'], offset: 2 },
+      { kinds: ['mode'], offset: 0 },
+    ]);
+    // Nor read at open, were it a key kind.
+    expect(openKinds({ mark: MAX_READ_EVENTS + 1, estop: 1 })).toEqual(['estop']);
   });
 });
 

@@ -227,7 +227,7 @@ export class EventList {
               ? `hide the ${kind} events of ${windowLabel(held)} (${held.held.toLocaleString('en-US')} of ${count}: only the window shown is loaded)`
               : unread
                 ? `fetch and list the ${count} ${kind} events (not loaded yet)`
-                : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines'} on the plots)`;
+                : `${on ? 'hide' : 'list'} the ${kind} events (${on ? 'ticks' : 'lines, or ticks where too dense for lines,'} on the plots)`;
       b.lastChild!.textContent = ` ${held ? windowCount(n, held.held) : count}${loading ? ' · loading…' : ''}`;
       return b;
     });

@@ -10,7 +10,7 @@
 // window reads it again, zoomed out it is dropped. Pure (no DOM, no I/O): session.ts does the
 // reads.
 import type { SessionEvent } from '../types';
-import { KEY_KINDS, shownAtFirst, WINDOW_READ_S } from './events';
+import { KEY_KINDS, readable, shownAtFirst, WINDOW_READ_S } from './events';
 
 export { WINDOW_READ_S };
 
@@ -64,8 +64,15 @@ export function sameWindow(a: NsWindow | undefined, b: NsWindow | undefined): bo
  * none of are not asked for. */
 export function openKinds(counts: Readonly<Record<string, number>>): string[] {
   return Object.entries(counts)
-    .filter(([kind, n]) => n > 0 && shownAtFirst(kind, n))
+    .filter(([kind, n]) => n > 0 && shownAtFirst(kind, n) && readable(n))
     .map(([kind]) => kind);
+}
+
+/** The kinds read whole that the figures now count too many of (a recording's fault that
+ * began flapping after it was read): they are read no more, and their events held go (the
+ * kind can then be read within a window, as one too many from the start). */
+export function outgrown(counts: Readonly<Record<string, number>> | undefined, loaded: ReadonlySet<string>): string[] {
+  return counts ? [...loaded].filter((kind) => !readable(counts[kind] ?? 0)) : [];
 }
 
 /** The reads at open: one for every kind listed at first, or none when there is none (a read
@@ -91,7 +98,7 @@ export function refreshReads(
   const kinds = (
     counts
       ? Object.entries(counts)
-          .filter(([kind, n]) => n > heldOf(kind) && (loaded.has(kind) || shownAtFirst(kind, n)))
+          .filter(([kind, n]) => n > heldOf(kind) && readable(n) && (loaded.has(kind) || shownAtFirst(kind, n)))
           .map(([kind]) => kind)
       : [...loaded]
   ).filter((kind) => !windowed.has(kind));

@@ -34,6 +34,7 @@ import {
   kindTotals,
   mergeEvents,
   openReads,
+  outgrown,
   refreshReads,
   sameWindow,
   windowRead,
@@ -475,6 +476,12 @@ export class SessionView {
     return this.queueEvents(async () => {
       const counts = now?.events;
       if (!counts && (!this.eventsOpened || this.allKinds)) return this.readAllKinds();
+      const gone = outgrown(counts, this.loaded);
+      for (const kind of gone) {
+        this.loaded.delete(kind);
+        this.events = withoutKind(this.events, kind);
+      }
+      if (gone.length) this.eventsChanged();
       const reads =
         counts && !this.eventsOpened
           ? openReads(counts)
@@ -526,7 +533,8 @@ export class SessionView {
   /** Reads a kind switched on in the list (a flood, not read at open), then lists it and
    * draws it; its toggle says it is loading meanwhile, and is off again if the read fails. */
   private async loadKind(kind: string): Promise<void> {
-    if (this.loaded.has(kind) || this.kindsLoading.has(kind)) return;
+    // (Each early return draws the list again: the toggle's choice is undone, visibly.)
+    if (this.loaded.has(kind) || this.kindsLoading.has(kind)) return this.renderEvents();
     if (!readable(kindTotals(this.summary?.events, kindCounts(this.events)).get(kind) ?? 0)) return this.loadWindow(kind);
     this.kindsLoading.add(kind);
     this.renderEvents();
@@ -552,7 +560,7 @@ export class SessionView {
   /** A kind too many to read whole switched on: its events of the zoomed window (if it is
    * short enough: the toggle takes no click otherwise). */
   private loadWindow(kind: string): void {
-    if (this.windowKinds.has(kind) || !zoomWindow(this.zoomRange, this.originNs)) return;
+    if (this.windowKinds.has(kind) || !zoomWindow(this.zoomRange, this.originNs)) return this.renderEvents();
     this.windowKinds.set(kind, { seq: 0, window: { from_ns: NaN, to_ns: NaN }, fromS: NaN, toS: NaN, held: false });
     if (!this.syncWindows()) this.renderEvents();
   }
