@@ -375,6 +375,15 @@ describe('review page, a summary the server cannot give', () => {
       expect(mine).toBeGreaterThan(0);
       expect(mine).toBeLessThanOrEqual(all.length);
       expect(await p.locator('#events-hidden').textContent()).toBe('');
+      // Still recording, its refresh (still without figures) reads on after the events held,
+      // not every event again, and holds none twice.
+      const listed = (await op().call<{ id: string; end_ns: number | null }[]>('GET', '/api/sessions')).json;
+      if (listed.find((s) => s.id === session.id)?.end_ns === null) {
+        await waitFor('a refresh', async () => asked.length > 1, 15_000);
+        expect(asked[1]).toMatch(new RegExp(`/events\\?offset=${mine}$`));
+        const now = (await op().call<unknown[]>('GET', `/api/sessions/${session.id}/events`)).json;
+        expect((await p.evaluate('window.msmrReview.view().events().length')) as number).toBeLessThanOrEqual(now.length);
+      }
     } finally {
       await c.close();
     }

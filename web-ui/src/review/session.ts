@@ -499,11 +499,15 @@ export class SessionView {
 
   /** Every event of the session (without figures to say which kinds there are). */
   private async readAllKinds(): Promise<void> {
-    this.noteQuery('all');
+    // Once every event was read (a prefix of the session's list: a file only grows, its events
+    // in order), a refresh still without figures reads on after those held.
+    const on = this.allKinds && this.eventsOpened && this.windowKinds.size === 0;
+    const offset = on ? this.events.length : 0;
+    this.noteQuery(`all@${offset}`);
     try {
-      const got = await this.api.sessionEvents(this.id);
+      const got = await this.api.sessionEvents(this.id, offset);
       if (this.destroyed) return;
-      this.events = mergeEvents([], Array.isArray(got) ? got : []);
+      this.events = mergeEvents(on ? this.events : [], Array.isArray(got) ? got : []);
       this.loaded = new Set(kindCounts(this.events).keys());
       this.eventsOpened = this.allKinds = true;
       this.banners.clear('events');
