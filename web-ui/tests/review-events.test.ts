@@ -87,6 +87,17 @@ describe('the events listed', () => {
     expect(hiddenLine(counts, new Set(counts.keys()), loaded)).toBe('');
   });
 
+  it('says a kind being fetched is being fetched, not that it is not loaded', () => {
+    const counts = new Map([
+      ['mark', 2],
+      ['fault', 150_000],
+      ['mode', 150_001],
+    ]);
+    expect(hiddenLine(counts, new Set(['mark']), new Set(['mark']), { loading: new Set(['fault']) })).toBe(
+      '150,001 mode events not loaded (switch a kind on to fetch it); fault: fetching its 150,000 events…; every event is in the downloaded .mcap.',
+    );
+  });
+
   it('says which kinds are too many to load at all', () => {
     const counts = new Map([
       ['mark', 2],

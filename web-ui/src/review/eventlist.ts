@@ -101,6 +101,7 @@ export class EventList {
     this.kinds.id = 'event-kinds';
     this.note = el('p', 'hint events-hidden hidden');
     this.note.id = 'events-hidden';
+    this.note.setAttribute('aria-live', 'polite');
     this.scroller = el('div', 'event-scroll');
     this.scroller.id = 'events-scroll';
     this.list = el('ul', 'event-list');
@@ -179,7 +180,9 @@ export class EventList {
     this.head.textContent = `Events (${total.toLocaleString('en-US')})`;
     this.drawKinds();
     const note = hiddenLine(this.counts, this.shown, this.loaded, { window: this.window, windowed: this.windowed, loading: this.loading });
-    this.note.textContent = note;
+    // Set only when it changes: the line is a live region (what is being fetched, what is
+    // not loaded), and a refresh must not have it read out again.
+    if (this.note.textContent !== note) this.note.textContent = note;
     this.note.classList.toggle('hidden', !note);
     // Rows still showing the event at their place are kept (a row rebuilt loses the focus):
     // events read later may come before them, so a row's place is checked by its event.

@@ -154,8 +154,10 @@ export function hiddenLine(
   const parts: string[] = [];
   const ticked = kindList(hidden.filter(([k]) => isLoaded(k)));
   if (ticked) parts.push(`${ticked} events not listed (ticks along the top of the plots)`);
-  const unread = kindList(hidden.filter(([k, n]) => !isLoaded(k) && readable(n)));
+  const unreadAll = hidden.filter(([k, n]) => !isLoaded(k) && readable(n));
+  const unread = kindList(unreadAll.filter(([k]) => !windows.loading?.has(k)));
   if (unread) parts.push(`${unread} events not loaded (switch a kind on to fetch it)`);
+  for (const [k, n] of unreadAll.filter(([k]) => windows.loading?.has(k))) parts.push(`${k}: fetching its ${n.toLocaleString('en-US')} events…`);
   const w = windows.window;
   const tooManyOf = hidden.filter(([k, n]) => !isLoaded(k) && !readable(n));
   const fetching = w ? tooManyOf.filter(([k]) => windows.loading?.has(k)) : [];
