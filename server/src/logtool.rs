@@ -227,6 +227,11 @@ impl GrowingSummary {
     pub fn point(&self) -> &log::ReadPoint {
         &self.point
     }
+
+    /// The events read so far, by kind (the summary's `events`).
+    pub fn events(&self) -> &BTreeMap<String, u64> {
+        &self.digest.events
+    }
 }
 
 /// One pass over a file: what `info`, `summary` and `report` need.

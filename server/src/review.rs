@@ -11,7 +11,7 @@ pub mod layout;
 use proto::log::{self, FileRecord};
 use proto::{DriveCommand, Event, Message, RobotState};
 use serde::Serialize;
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fs::File;
 use std::io::BufReader;
 use std::ops::Range;
@@ -442,7 +442,7 @@ pub fn track(
 /// that begins before the mark's last message is read from the start instead.
 pub fn track_on(
     file: &Path,
-    mark: &TrackMark,
+    mark: &ReadMark,
     end: u64,
     from_ns: u64,
     to_ns: Option<u64>,
@@ -463,18 +463,21 @@ pub fn track_on(
     Ok(track)
 }
 
-/// A place to read a recording's track on from ([`track_on`]): where a read of it stopped,
-/// and what the track needs of what came before.
+/// A place to read a recording on from ([`track_on`], [`visit_events_on`]): where a read of
+/// it stopped, what the track needs of what came before, and how many events of each kind
+/// came before.
 #[derive(Debug, Clone)]
-pub struct TrackMark {
+pub struct ReadMark {
     point: log::ReadPoint,
     seen: TrackFollower,
     /// The newest log time of a message before the point: those after it are no older (the
     /// recorder keeps log times in order within a file).
     last_log_ns: u64,
+    /// The events before the point, by kind (as [`EventRow::kind`] names them).
+    events: std::sync::Arc<BTreeMap<String, u64>>,
 }
 
-impl TrackMark {
+impl ReadMark {
     /// The newest log time of a message before the mark, ns.
     pub fn last_log_ns(&self) -> u64 {
         self.last_log_ns
@@ -484,10 +487,38 @@ impl TrackMark {
     pub fn offset(&self) -> u64 {
         self.point.offset()
     }
+
+    /// How many of the events after the mark an events read (those of `kinds`, `None` for
+    /// every kind, in the log-time window `[from_ns, _]`, leaving out the first `offset`)
+    /// leaves out when read on from the mark: `offset` less those of its events that came
+    /// before the mark. `None` when that cannot be told from the mark (a window that begins
+    /// before the mark's last message, other than at the session's start), or when the read
+    /// leaves out fewer than the mark has before it. (A window that ends before the mark needs
+    /// no rule of its own: the read leaves out at least every event of it before the mark, and
+    /// none after the mark is in it, so it answers nothing, as it should.)
+    pub fn events_left_out(
+        &self,
+        (from_ns, _): (u64, u64),
+        kinds: Option<&BTreeSet<String>>,
+        offset: u64,
+    ) -> Option<u64> {
+        let before = if from_ns > self.last_log_ns {
+            0
+        } else if from_ns == 0 {
+            self.events
+                .iter()
+                .filter(|(kind, _)| kinds.is_none_or(|k| k.contains(*kind)))
+                .map(|(_, n)| n)
+                .sum()
+        } else {
+            return None;
+        };
+        offset.checked_sub(before)
+    }
 }
 
 /// What a track needs to know of a recording's records read so far, to read on from where
-/// they stopped ([`TrackMark`]): the robot, the first and last state, the newest command.
+/// they stopped ([`ReadMark`]): the robot, the first and last state, the newest command.
 #[derive(Debug, Clone, Default)]
 pub struct TrackFollower {
     robot: Option<String>,
@@ -527,12 +558,14 @@ impl TrackFollower {
         }
     }
 
-    /// The mark of the records seen so far, which end at `point`.
-    pub fn mark(&self, point: &log::ReadPoint) -> TrackMark {
-        TrackMark {
+    /// The mark of the records seen so far, which end at `point` and hold `events` by kind
+    /// (the summary's count of the same records).
+    pub fn mark(&self, point: &log::ReadPoint, events: &BTreeMap<String, u64>) -> ReadMark {
+        ReadMark {
             point: point.clone(),
             seen: self.clone(),
             last_log_ns: self.last_log_ns,
+            events: std::sync::Arc::new(events.clone()),
         }
     }
 }
@@ -542,7 +575,7 @@ enum Resume<'a> {
     /// The file's start, to its last complete record.
     Start,
     /// A mark, to a byte (a record boundary).
-    At(&'a TrackMark, u64),
+    At(&'a ReadMark, u64),
 }
 
 impl Resume<'_> {
@@ -744,22 +777,8 @@ pub fn visit_events(
     mut visit: impl FnMut(EventRow),
 ) -> Result<(), ReviewError> {
     let mut take = |record: FileRecord<'_>| {
-        if let FileRecord::Message {
-            schema_name: Event::SCHEMA_NAME,
-            log_time_ns,
-            data,
-            ..
-        } = record
-            && (from_ns..=to_ns).contains(&log_time_ns)
-            && let Ok(event) = Event::from_json(data)
-        {
-            visit(EventRow {
-                t_ns: log_time_ns,
-                stamp_ns: event.stamp_ns,
-                kind: event.kind.to_string(),
-                detail: event.detail,
-                pose: event.pose,
-            });
+        if let Some(row) = event_row(record, (from_ns, to_ns)) {
+            visit(row);
         }
     };
     let error = |reason: String| ReviewError::Read {
@@ -791,6 +810,53 @@ pub fn visit_events(
         }
     }
     read(file, take)
+}
+
+/// The events of a file still being recorded in `[from_ns, to_ns]`, as [`visit_events`]
+/// hands them over, but only those after `mark` (made by a read of the same file), read on
+/// from it up to byte `end` (a record boundary: the recording's last flush). A review page
+/// refreshing a long recording's events then reads what the file grew by, not all of it
+/// ([`ReadMark::events_left_out`] says how many of these a read with an `offset` leaves out).
+pub fn visit_events_on(
+    file: &Path,
+    mark: &ReadMark,
+    end: u64,
+    window: (u64, u64),
+    mut visit: impl FnMut(EventRow),
+) -> Result<(), ReviewError> {
+    if window.0 > window.1 {
+        return Ok(());
+    }
+    Resume::At(mark, end).read(file, |record| {
+        if let Some(row) = event_row(record, window) {
+            visit(row);
+        }
+    })
+}
+
+/// The event `record` holds, if it is one whose log time is in `[from_ns, to_ns]` (an event
+/// that does not parse is left out, as the summary leaves it uncounted).
+fn event_row(record: FileRecord<'_>, (from_ns, to_ns): (u64, u64)) -> Option<EventRow> {
+    let FileRecord::Message {
+        schema_name: Event::SCHEMA_NAME,
+        log_time_ns,
+        data,
+        ..
+    } = record
+    else {
+        return None;
+    };
+    if !(from_ns..=to_ns).contains(&log_time_ns) {
+        return None;
+    }
+    let event = Event::from_json(data).ok()?;
+    Some(EventRow {
+        t_ns: log_time_ns,
+        stamp_ns: event.stamp_ns,
+        kind: event.kind.to_string(),
+        detail: event.detail,
+        pose: event.pose,
+    })
 }
 
 /// The rear module's cross-track error against the path its front module traced: the distance
@@ -999,6 +1065,92 @@ mod tests {
         flushed
     }
 
+    /// Marks where summaries of the recording at `path` stopped, one at each of `flushed`
+    /// (as the server's reads leave them).
+    fn marks_at(path: &Path, flushed: &[u64]) -> Vec<ReadMark> {
+        let mut summary = crate::logtool::GrowingSummary::default();
+        let mut follower = TrackFollower::default();
+        flushed
+            .iter()
+            .map(|&at| {
+                summary
+                    .read_on(path, at, |r| follower.see(r))
+                    .expect("read");
+                assert_eq!(summary.bytes_read(), at);
+                follower.mark(summary.point(), summary.events())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_recording_s_events_read_on_from_a_mark_are_those_of_a_read_from_the_start() {
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("r.mcap");
+        // Flushed every 8 s; a fault every 20 s from 10 s on (30 in all).
+        let flushed = recorded(&path, false, 400);
+        let end = *flushed.last().expect("flushes");
+        let marks = marks_at(&path, &flushed);
+        let mut all = Vec::new();
+        visit_events(&path, (0, u64::MAX), |row| all.push(row)).expect("events");
+        assert_eq!(all.len(), 30);
+        let t0 = 1_765_700_000_000_000_000u64;
+        let s = 1_000_000_000u64;
+        let faults = BTreeSet::from(["fault".to_owned()]);
+        let modes = BTreeSet::from(["mode".to_owned()]);
+        // (window, kinds, offset, how many marks can be read on from)
+        for (window, kinds, offset, usable) in [
+            // The page's refreshes: every event of a kind after those it holds.
+            ((0, u64::MAX), Some(&faults), 0, 1),
+            ((0, u64::MAX), Some(&faults), 10, 26),
+            ((0, u64::MAX), Some(&faults), 30, 75),
+            ((0, u64::MAX), Some(&faults), 31, 75),
+            ((0, u64::MAX), None, 17, 43),
+            // A kind the session has none of: any mark.
+            ((0, u64::MAX), Some(&modes), 0, 75),
+            // Windows after a mark: those before it.
+            ((t0 + 300 * s, u64::MAX), Some(&faults), 2, 37),
+            ((t0 + 300 * s, t0 + 400 * s), None, 0, 37),
+            // From the start to a time: the marks with no more before them than the offset.
+            ((0, t0 + 100 * s), Some(&faults), 3, 8),
+            ((0, t0 + 100 * s), Some(&faults), 20, 51),
+            // Empty: from before it.
+            ((t0 + 400 * s, t0 + 300 * s), None, 0, 50),
+        ] {
+            let wanted: Vec<&EventRow> = all
+                .iter()
+                .filter(|e| (window.0..=window.1).contains(&e.t_ns))
+                .filter(|e| kinds.is_none_or(|k| k.contains(&e.kind)))
+                .skip(usize::try_from(offset).expect("small"))
+                .collect();
+            let mut read_on = 0;
+            for (i, mark) in marks.iter().enumerate() {
+                let Some(left_out) = mark.events_left_out(window, kinds, offset) else {
+                    continue;
+                };
+                read_on += 1;
+                let mut rows = Vec::new();
+                visit_events_on(&path, mark, end, window, |row| rows.push(row)).expect("on");
+                let rows: Vec<EventRow> = rows
+                    .into_iter()
+                    .filter(|e| kinds.is_none_or(|k| k.contains(&e.kind)))
+                    .skip(usize::try_from(left_out).expect("small"))
+                    .collect();
+                assert_eq!(
+                    rows.iter().collect::<Vec<_>>(),
+                    wanted,
+                    "{window:?} {kinds:?} offset {offset} from mark {i}"
+                );
+            }
+            assert_eq!(read_on, usable, "{window:?} {kinds:?} offset {offset}");
+        }
+        // A window that begins before a mark's last message (and after the session's start)
+        // cannot be counted from it.
+        assert_eq!(
+            marks[40].events_left_out((t0 + 100 * s, u64::MAX), None, 100),
+            None
+        );
+    }
+
     #[test]
     fn a_recording_read_on_from_a_mark_has_the_track_of_a_read_from_the_start() {
         let dir = tempfile::tempdir().expect("dir");
@@ -1007,17 +1159,7 @@ mod tests {
         // each between two commands (every 5 s).
         let flushed = recorded(&path, false, 400);
         let end = *flushed.last().expect("flushes");
-        // Marks where reads of the recording stopped, one at each flush.
-        let (mut point, mut follower) = (log::ReadPoint::default(), TrackFollower::default());
-        let marks: Vec<TrackMark> = flushed
-            .iter()
-            .map(|&at| {
-                let mut file = File::open(&path).expect("open");
-                let read = log::visit_records_from(&mut file, &mut point, at, |r| follower.see(&r));
-                assert_eq!(read.expect("read"), log::ReadEnd::Complete);
-                follower.mark(&point)
-            })
-            .collect();
+        let marks = marks_at(&path, &flushed);
         let t0 = 1_765_700_000_000_000_000u64;
         let s = 1_000_000_000u64;
         for (from, to, points, mark) in [

@@ -16,6 +16,19 @@ fn recording(body: &serde_json::Value) -> Option<&serde_json::Value> {
     })
 }
 
+/// The id of sim-1's session being recorded, once it is listed.
+async fn recording_id(server: &common::TestServer) -> Result<String> {
+    let listed = server
+        .get_until("/api/sessions", "a recording session of sim-1", |s, b| {
+            s == 200 && recording(b).is_some()
+        })
+        .await?;
+    Ok(recording(&listed).context("recording")?["id"]
+        .as_str()
+        .context("id")?
+        .to_owned())
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_session_is_recorded_listed_downloaded_finished_and_indexed_again() -> Result<()> {
     let dir = tempfile::tempdir()?;
@@ -505,15 +518,7 @@ async fn the_foxglove_layout_of_a_session_reads_only_what_its_file_has() -> Resu
     let mut c = config(1)?;
     c.data_dir = dir.path().to_path_buf();
     let server = start_with(c).await?;
-    let listed = server
-        .get_until("/api/sessions", "a recording session of sim-1", |s, b| {
-            s == 200 && recording(b).is_some()
-        })
-        .await?;
-    let id = recording(&listed).context("recording")?["id"]
-        .as_str()
-        .context("id")?
-        .to_owned();
+    let id = recording_id(&server).await?;
     let response = server
         .http
         .get(format!("{}/api/sessions/{id}/foxglove-layout", server.base))
@@ -793,5 +798,105 @@ async fn a_recording_s_tail_after_its_summary_is_what_the_finished_file_answers(
         );
     }
     ensure!(tail["start_ns"] == finished["start_ns"] && tail["robot"] == finished["robot"]);
+    Ok(())
+}
+
+/// A recording's events after those a reader holds (`offset`), asked after a summary of it, are
+/// read on from where that summary's read stopped; they must be the events a read from the
+/// start gives, and what the finished file answers for the same offset.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_recording_s_new_events_after_its_summary_are_what_the_finished_file_answers()
+-> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut config = config(1)?;
+    config.data_dir = dir.path().to_path_buf();
+    let server = start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mark = |note: &str| {
+        server.post(
+            "/api/robots/sim-1/mark",
+            OPERATOR,
+            serde_json::json!({ "note": note }),
+        )
+    };
+    for note in ["a", "b", "c"] {
+        let (status, body) = mark(note).await?;
+        ensure!(status == 200, "{body}");
+    }
+    let id = recording_id(&server).await?;
+    // The page's summary, as it opens: it counts the three marks (and leaves a mark of where
+    // its read stopped).
+    let summary = server
+        .get_until(
+            &format!("/api/sessions/{id}/summary"),
+            "the marks summed up",
+            |s, b| s == 200 && b["events"]["mark"] == 3,
+        )
+        .await?;
+    let held = summary["events"]
+        .as_object()
+        .context("events")?
+        .values()
+        .filter_map(Value::as_u64)
+        .sum::<u64>();
+    for note in ["d", "e"] {
+        let (status, body) = mark(note).await?;
+        ensure!(status == 200, "{body}");
+    }
+    // The refresh: the marks after the three held, then every event after those held.
+    let new_marks = server
+        .get_until(
+            &format!("/api/sessions/{id}/events?kinds=mark&offset=3"),
+            "the new marks",
+            |s, b| s == 200 && b.as_array().is_some_and(|a| a.len() >= 2),
+        )
+        .await?;
+    let notes: Vec<&str> = new_marks
+        .as_array()
+        .context("array")?
+        .iter()
+        .filter_map(|e| e["detail"].as_str()?.split(' ').next())
+        .collect();
+    ensure!(notes == ["d", "e"], "{new_marks}");
+    let (status, after) = server
+        .get(
+            &format!("/api/sessions/{id}/events?offset={held}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200, "{after}");
+    let after = after.as_array().context("array")?.clone();
+    ensure!(
+        after.iter().filter(|e| e["kind"] == "mark").count() == 2,
+        "{after:?}"
+    );
+
+    let _kept = server.stop_keeping_data().await?;
+    let mut again = config_for(dir.path())?;
+    again.sim_robots = 0;
+    let server = start_with(again).await?;
+    let (status, finished) = server
+        .get(
+            &format!("/api/sessions/{id}/events?kinds=mark&offset=3"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(
+        status == 200 && finished == new_marks,
+        "{finished} against {new_marks}"
+    );
+    let (status, finished) = server
+        .get(
+            &format!("/api/sessions/{id}/events?offset={held}"),
+            Some(VIEWER),
+        )
+        .await?;
+    ensure!(status == 200, "{finished}");
+    // The finished file has the events recorded after the read too (its end among them).
+    let finished = finished.as_array().context("array")?;
+    ensure!(
+        finished.len() >= after.len() && finished[..after.len()] == after[..],
+        "{finished:?} against {after:?}"
+    );
     Ok(())
 }

@@ -263,6 +263,10 @@ fn growing_summary(dir: &Path, states: u64) -> Result<()> {
         for k in from..to {
             let s = state(&robot, k, &template);
             writer.write_state(&s, s.stamp_ns, s.stamp_ns)?;
+            if k % FIVE_SECONDS == 0 {
+                let mode = Event::new(robot.clone(), s.stamp_ns, EventKind::Mode, k.to_string());
+                writer.write_event(&mode, s.stamp_ns, s.stamp_ns)?;
+            }
             if k % FLUSH_EVERY == FLUSH_EVERY - 1 {
                 writer.flush()?;
             }
@@ -288,7 +292,8 @@ fn growing_summary(dir: &Path, states: u64) -> Result<()> {
             end,
         )
     })?;
-    let mark = follower.mark(growing.point());
+    let mark = follower.mark(growing.point(), growing.events());
+    let held = growing.events().get("mode").copied().unwrap_or(0);
     let later = write(states, states + FIVE_SECONDS)?;
     let n = states + FIVE_SECONDS;
     timed("5 s later: summary whole", || {
@@ -316,6 +321,42 @@ fn growing_summary(dir: &Path, states: u64) -> Result<()> {
         "the tails differ: {} and {} rows",
         tails[0].t_ns.len(),
         tails[1].t_ns.len()
+    );
+    // And the events of a kind after those the page holds (`?kinds=mode&offset=N`), read
+    // through from the start or on from the same mark.
+    let kinds = std::collections::BTreeSet::from(["mode".to_owned()]);
+    let everything = (0, u64::MAX);
+    let mut added: Vec<Vec<server::review::EventRow>> = Vec::new();
+    timed("5 s later: a kind's new events, read whole", || {
+        let mut rows = Vec::new();
+        server::review::visit_events(&path, everything, |row| {
+            if kinds.contains(&row.kind) {
+                rows.push(row);
+            }
+        })?;
+        let rows: Vec<_> = rows.into_iter().skip(usize::try_from(held)?).collect();
+        added.push(rows);
+        Ok(added[0].len())
+    })?;
+    timed("5 s later: a kind's new events, read on", || {
+        let left_out = mark
+            .events_left_out(everything, Some(&kinds), held)
+            .context("the mark counts the events before it")?;
+        let mut rows = Vec::new();
+        server::review::visit_events_on(&path, &mark, later, everything, |row| {
+            if kinds.contains(&row.kind) {
+                rows.push(row);
+            }
+        })?;
+        let rows: Vec<_> = rows.into_iter().skip(usize::try_from(left_out)?).collect();
+        added.push(rows);
+        Ok(added[1].len())
+    })?;
+    ensure!(
+        added[0].len() == 1 && added[0] == added[1],
+        "the new events differ: {} and {}",
+        added[0].len(),
+        added[1].len()
     );
     // Dropping the writer would finish the file; it stays a recording.
     std::mem::forget(writer);

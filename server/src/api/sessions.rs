@@ -499,11 +499,24 @@ pub(super) async fn session_events(
     let info = session_file(&state.sessions, &session_id).await?;
     let path = info.path.clone();
     let kinds = query.kinds();
-    let mut skip = query.offset.unwrap_or(0);
+    let offset = query.offset.unwrap_or(0);
     // A window that ends before it begins holds nothing, as a track's does.
     let window = (query.from_ns.unwrap_or(0), query.to_ns.unwrap_or(u64::MAX));
+    // A recording's events after those a reader holds are read on from where an earlier read
+    // of it stopped, up to its last flush.
+    let end = info.bytes;
+    let mark = info
+        .recording()
+        .then(|| {
+            state
+                .growing
+                .events_mark(&info.id, window, kinds.as_ref(), offset)
+        })
+        .flatten()
+        .filter(|(mark, _)| mark.offset() <= end);
     let body = json_array_streamed(move |emit| {
-        crate::review::visit_events(&path, window, |row| {
+        let mut skip = mark.as_ref().map_or(offset, |(_, left_out)| *left_out);
+        let mut take = |row: crate::review::EventRow| {
             if kinds.as_ref().is_some_and(|k| !k.contains(&row.kind)) {
                 return;
             }
@@ -513,7 +526,11 @@ pub(super) async fn session_events(
             } else {
                 skip -= 1;
             }
-        })
+        };
+        match &mark {
+            Some((mark, _)) => crate::review::visit_events_on(&path, mark, end, window, &mut take),
+            None => crate::review::visit_events(&path, window, &mut take),
+        }
         .map_err(|e| e.to_string())
     })
     .await?;
@@ -725,7 +742,8 @@ pub type SummaryCache = ReviewCache<SessionReview>;
 /// What is kept of each session still recording between its reads, so that the next read
 /// costs what the file grew by: its summary as far as it was read
 /// ([`crate::logtool::GrowingSummary`]), and the marks where those reads stopped, to read its
-/// track on from ([`crate::review::track_on`]). At most `capacity` sessions (beyond it, it
+/// track and its events on from ([`crate::review::track_on`],
+/// [`crate::review::visit_events_on`]). At most `capacity` sessions (beyond it, it
 /// starts over), each forgotten once it is read finished.
 #[derive(Debug, Clone)]
 pub struct GrowingReads {
@@ -760,7 +778,7 @@ impl GrowingRead {
 struct Growing {
     read: GrowingRead,
     /// Oldest first, each further into the file than the one before.
-    marks: Vec<crate::review::TrackMark>,
+    marks: Vec<crate::review::ReadMark>,
 }
 
 impl GrowingReads {
@@ -798,7 +816,7 @@ impl GrowingReads {
             entries.clear();
         }
         let growing = entries.entry(id.to_owned()).or_default();
-        let mark = read.track.mark(read.summary.point());
+        let mark = read.track.mark(read.summary.point(), read.summary.events());
         if growing
             .marks
             .last()
@@ -819,11 +837,28 @@ impl GrowingReads {
 
     /// The newest mark of `id` whose messages all came before log time `from_ns`, to read
     /// its track on from.
-    fn mark_before(&self, id: &str, from_ns: u64) -> Option<crate::review::TrackMark> {
+    fn mark_before(&self, id: &str, from_ns: u64) -> Option<crate::review::ReadMark> {
         let entries = self.lock();
         let marks = &entries.get(id)?.marks;
         let before = marks.partition_point(|m| m.last_log_ns() < from_ns);
         before.checked_sub(1).map(|i| marks[i].clone())
+    }
+
+    /// The newest mark of `id` that an events read (`kinds` in `window`, leaving out the
+    /// first `offset`) can read on from, and how many of the events after it that read leaves
+    /// out ([`crate::review::ReadMark::events_left_out`]).
+    fn events_mark(
+        &self,
+        id: &str,
+        window: (u64, u64),
+        kinds: Option<&std::collections::BTreeSet<String>>,
+        offset: u64,
+    ) -> Option<(crate::review::ReadMark, u64)> {
+        let entries = self.lock();
+        entries.get(id)?.marks.iter().rev().find_map(|mark| {
+            let left_out = mark.events_left_out(window, kinds, offset)?;
+            Some((mark.clone(), left_out))
+        })
     }
 
     fn forget(&self, id: &str) {
