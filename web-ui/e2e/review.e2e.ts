@@ -571,15 +571,22 @@ async function openSynthetic(syn: Synthetic, openTimeoutMs = 20_000) {
       ask.events = (body as unknown[]).length;
       ask.bytes = text.length;
     }
-    await route.fulfill({ status: 200, contentType: 'application/json', body: text });
+    // (The page may have given the request up meanwhile.)
+    await route.fulfill({ status: 200, contentType: 'application/json', body: text }).catch(() => undefined);
   };
   await c.route(`**/api/sessions/${syn.id}/**`, serve);
   const p = await c.newPage();
   p.on('pageerror', (e) => console.error('page error:', e.message));
+  /** The requests that failed in the browser (path and query, and why): those the page gave up. */
+  const failed: string[] = [];
+  p.on('requestfailed', (r) => {
+    const u = new URL(r.url());
+    failed.push(`${u.pathname}${u.search} ${r.failure()?.errorText ?? ''}`);
+  });
   await p.goto(`${host.base}/sessions/${syn.id}#token=${TOKENS.viewer}`);
   const rv = <T>(fn: string) => p.evaluate(`(() => { const v = window.msmrReview.view(); return ${fn}; })()`) as Promise<T>;
   await waitFor('the overview drawn', () => rv<boolean>('!!v && !!v.overview() && !!v.state() && v.path().firstChainAt !== undefined'), openTimeoutMs);
-  return { c, p, rv, asked, served, eventAsks, control };
+  return { c, p, rv, asked, served, eventAsks, control, failed };
 }
 
 describe('review page, an hour-long session', () => {
@@ -909,7 +916,7 @@ describe('review page, a flood of events', () => {
   it('a kind too many to read whole is read within a zoomed window of at most 10 min: another window reads it again, zoomed out it is dropped', async () => {
     // The same day-long summary: 4,320,000 faults counted, the hour's 150,000 served.
     const day: Synthetic = { ...syn, summary: { ...syn.summary, events: { ...syn.summary.events, fault: 4_320_000 } } };
-    const { c, p, rv, asked, eventAsks, control } = await openSynthetic(day, 60_000);
+    const { c, p, rv, asked, eventAsks, control, failed } = await openSynthetic(day, 60_000);
     try {
       await waitFor('the marks listed', async () => (await p.locator('#events li[data-kind="mark"]').count()) === 2, 30_000);
       expect(await rv<boolean>('v.recording()')).toBe(false);
@@ -975,7 +982,8 @@ describe('review page, a flood of events', () => {
       await p.screenshot({ path: screenshotPath('2x-12-event-flood-window'), fullPage: true });
 
       // Two zooms in a row, the first window's read held until the second was asked for:
-      // the old faults dropped at once, the first answer dropped, the last window's kept.
+      // the old faults dropped at once, the first read given up (its download stopped), the
+      // last window's kept.
       const b = windowOf(1200, 1500);
       const last = windowOf(2000, 2100);
       let release = () => {};
@@ -992,12 +1000,14 @@ describe('review page, a flood of events', () => {
       await waitFor('the first window asked for', async () => asked.some((q) => q.endsWith(`/events${queryOf(b)}`)), 5000);
       await rv(`v.zoom({ min: ${last.a}, max: ${last.b} })`);
       expect(await heldFaults()).toEqual([]);
+      await waitFor('the first window given up', async () => failed.some((f) => f.startsWith(`/api/sessions/${day.id}/events${queryOf(b)} `)), 5000);
+      expect(failed.find((f) => f.includes(queryOf(b)))).toMatch(/ERR_ABORTED/);
       release();
       control.intercept = undefined;
       const nLast = await expectWindowShown(last);
       expect(eventAsks.slice(before2).map((r) => r.query)).toEqual([queryOf(b), queryOf(last)]);
-      // (The first answer came in full, and none of it is held.)
-      expect(eventAsks[before2].events).toBe(faultsIn(b).length);
+      // Only the first read was given up.
+      expect(failed.filter((f) => f.includes('/events'))).toHaveLength(1);
       await p.screenshot({ path: screenshotPath('2x-13-event-flood-window-moved') });
 
       // Zoomed out: the faults dropped, the toggle disabled again, the line as before.
@@ -1044,4 +1054,29 @@ describe('review page, a flood of events', () => {
       await c.close();
     }
   }, 120_000);
+
+  it('a read under way when its session is left is given up: its download stops, no banner', async () => {
+    const { c, p, asked, control, failed } = await openSynthetic(syn, 60_000);
+    try {
+      await waitFor('the marks listed', async () => (await p.locator('#events li[data-kind="mark"]').count()) > 0, 30_000);
+      let release = () => {};
+      const held = new Promise<void>((r) => (release = r));
+      control.intercept = async (u) => {
+        if (u.pathname.endsWith('/events')) await held;
+        return undefined;
+      };
+      await p.locator('#event-kinds button[data-kind="fault"]').click();
+      await waitFor('the faults asked for', async () => asked.some((q) => q.includes('/events?kinds=fault')), 5000);
+      expect(failed).toEqual([]);
+      await p.evaluate(() => (window as unknown as { msmrReview: { go(r: unknown): void } }).msmrReview.go({ page: 'sessions' }));
+      await waitFor('the read given up', async () => failed.some((f) => f.includes('/events?kinds=fault') && f.includes('ERR_ABORTED')), 5000);
+      release();
+      await p.locator('section.sessions table.session-table').waitFor({ timeout: 10_000 });
+      expect(await p.locator('[data-banner="events"]').count()).toBe(0);
+      expect(failed).toHaveLength(1);
+    } finally {
+      control.intercept = undefined;
+      await c.close();
+    }
+  }, 60_000);
 });

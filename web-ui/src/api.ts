@@ -29,7 +29,13 @@ export class ApiError extends Error {
   get missing(): boolean {
     return this.status === 404 || this.status === 405;
   }
+  /** The caller gave the request up (its `signal`): no answer is wanted, nothing to report. */
+  get cancelled(): boolean {
+    return this.status === 0 && this.message === CANCELLED;
+  }
 }
+
+const CANCELLED = 'cancelled';
 
 export type Fetch = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -45,11 +51,19 @@ export class Api {
     this.token = t;
   }
 
-  /** One call; no answer within `timeoutMs` is an ApiError with status 0. */
-  async request<T>(method: string, path: string, body?: unknown, timeoutMs = 10_000): Promise<T> {
+  /** One call; no answer within `timeoutMs` is an ApiError with status 0. `signal` gives it
+   * up (the download stops; an ApiError that is `cancelled`). */
+  async request<T>(method: string, path: string, body?: unknown, timeoutMs = 10_000, signal?: AbortSignal): Promise<T> {
+    if (signal?.aborted) throw new ApiError(0, CANCELLED, path);
     const headers: Record<string, string> = { Authorization: `Bearer ${this.token}`, Accept: 'application/json' };
     const abort = new AbortController();
-    const timer = setTimeout(() => abort.abort(), timeoutMs);
+    let timedOut = false;
+    const timer = setTimeout(() => {
+      timedOut = true;
+      abort.abort();
+    }, timeoutMs);
+    const giveUp = () => abort.abort();
+    signal?.addEventListener('abort', giveUp, { once: true });
     const init: RequestInit = { method, headers, cache: 'no-store', signal: abort.signal };
     if (body !== undefined) {
       headers['Content-Type'] = 'application/json';
@@ -61,10 +75,12 @@ export class Api {
       res = await this.fetchFn(path, init);
       text = await res.text();
     } catch (e) {
-      const why = abort.signal.aborted ? `no answer in ${timeoutMs / 1000} s` : `server unreachable (${e instanceof Error ? e.message : String(e)})`;
+      if (!timedOut && signal?.aborted) throw new ApiError(0, CANCELLED, path);
+      const why = timedOut ? `no answer in ${timeoutMs / 1000} s` : `server unreachable (${e instanceof Error ? e.message : String(e)})`;
       throw new ApiError(0, why, path);
     } finally {
       clearTimeout(timer);
+      signal?.removeEventListener('abort', giveUp);
     }
     let json: unknown = undefined;
     try {
@@ -104,15 +120,23 @@ export class Api {
     this.request<unknown>('POST', `/api/robots/${enc(id)}/preview`, cmd);
 
   // Sessions (the review page).
-  sessions = () => this.request<SessionInfo[]>('GET', '/api/sessions');
-  sessionSummary = (id: string) => this.request<SessionStats>('GET', `/api/sessions/${enc(id)}/summary`, undefined, 30_000);
+  // (Each read takes a `signal`: the review page gives up what it no longer shows.)
+  sessions = (signal?: AbortSignal) => this.request<SessionInfo[]>('GET', '/api/sessions', undefined, undefined, signal);
+  sessionSummary = (id: string, signal?: AbortSignal) =>
+    this.request<SessionStats>('GET', `/api/sessions/${enc(id)}/summary`, undefined, 30_000, signal);
   /** Columns over [from_ns, to_ns] (default: the whole session), at most `max_points` rows. */
-  sessionTrack = (id: string, q: { from_ns?: number; to_ns?: number; max_points?: number } = {}) =>
-    this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000);
+  sessionTrack = (id: string, q: { from_ns?: number; to_ns?: number; max_points?: number } = {}, signal?: AbortSignal) =>
+    this.request<Track>('GET', `/api/sessions/${enc(id)}/track${query(q)}`, undefined, 60_000, signal);
   /** The session's events of `kinds` (none or empty: every kind), in order, after the first
    * `offset` of those (the ones a reader holds); with `window`, only those in it (log time, ns,
    * both ends included), `offset` counting among those. */
-  sessionEvents = (id: string, offset = 0, kinds?: readonly string[], window?: { from_ns: number; to_ns: number }) =>
+  sessionEvents = (
+    id: string,
+    offset = 0,
+    kinds?: readonly string[],
+    window?: { from_ns: number; to_ns: number },
+    signal?: AbortSignal,
+  ) =>
     this.request<SessionEvent[]>(
       'GET',
       `/api/sessions/${enc(id)}/events${query({
@@ -123,6 +147,7 @@ export class Api {
       })}`,
       undefined,
       30_000,
+      signal,
     );
   sessionLink = (id: string) => this.request<DownloadLink>('POST', `/api/sessions/${enc(id)}/link`);
   /** The Foxglove layout for the session's robot (JSON, saved by the page as a file). */

@@ -79,6 +79,34 @@ describe('Api', () => {
     expect(Date.now() - t0).toBeLessThan(1000);
   });
 
+  it('a request given up by its signal stops its fetch and is cancelled, not a failure', async () => {
+    const signals: AbortSignal[] = [];
+    const never = (_url: string, init?: RequestInit) =>
+      new Promise<Response>((_res, rej) => {
+        signals.push(init!.signal!);
+        init?.signal?.addEventListener('abort', () => rej(new Error('aborted')));
+      });
+    const api = new Api('t', never);
+    const give = new AbortController();
+    const asked = api.sessionEvents('s', 0, ['fault'], { from_ns: 1, to_ns: 2 }, give.signal).catch((x) => x);
+    await Promise.resolve();
+    expect(signals).toHaveLength(1);
+    expect(signals[0].aborted).toBe(false);
+    give.abort();
+    const e = (await asked) as ApiError;
+    expect(e).toBeInstanceOf(ApiError);
+    expect(e.cancelled).toBe(true);
+    expect(signals[0].aborted).toBe(true);
+    // Given up before it began: no fetch at all.
+    const late = (await api.sessionTrack('s', {}, give.signal).catch((x) => x)) as ApiError;
+    expect(late.cancelled).toBe(true);
+    expect(signals).toHaveLength(1);
+    // A timeout is still a failure, not a cancel.
+    const slow = (await api.request('GET', '/x', undefined, 20, new AbortController().signal).catch((x) => x)) as ApiError;
+    expect(slow.cancelled).toBe(false);
+    expect(slow.message).toMatch(/no answer/);
+  });
+
   it('builds socket URLs with the token as the query', () => {
     expect(socketUrl({ protocol: 'http:', host: '127.0.0.1:8080' }, '/api/robots/sim-1/telemetry', 'a b')).toBe(
       'ws://127.0.0.1:8080/api/robots/sim-1/telemetry?token=a%20b',

@@ -67,6 +67,16 @@ interface DetailSlot {
   /** Counts the fetches asked for: an answer that is not the newest one's is dropped. */
   seq: number;
   busy: boolean;
+  /** Gives up the fetch under way (a newer one replaces it). */
+  abort?: AbortController;
+}
+
+/** A controller for one read that the page's own `reads` also ends (the page gone). */
+function readAbort(reads: AbortController): AbortController {
+  const one = new AbortController();
+  if (reads.signal.aborted) one.abort();
+  else reads.signal.addEventListener('abort', () => one.abort(), { once: true, signal: one.signal });
+  return one;
 }
 
 function el<K extends keyof HTMLElementTagNameMap>(tag: K, cls?: string, text?: string): HTMLElementTagNameMap[K] {
@@ -126,7 +136,10 @@ export class SessionView {
    * the zoomed window while it is short enough, never in `loaded`. Each with its newest read
    * asked for (the window, ns and s, and a number: an answer of an older one is dropped) and
    * whether its events held are that window's. */
-  private readonly windowKinds = new Map<string, { seq: number; window: NsWindow; fromS: number; toS: number; held: boolean }>();
+  private readonly windowKinds = new Map<
+    string,
+    { seq: number; window: NsWindow; fromS: number; toS: number; held: boolean; abort?: AbortController }
+  >();
   private windowSeq = 0;
   /** Whether the events were read once (at open), and whether that read was of every kind
    * (without figures to say which kinds there are). */
@@ -156,6 +169,8 @@ export class SessionView {
   private steps: Promise<void> = Promise.resolve();
   private detailTimer: ReturnType<typeof setTimeout> | undefined;
   private destroyed = false;
+  /** Ends every read of the page once it is left (a read of 150,000 events stops downloading). */
+  private readonly reads = new AbortController();
   /** Times a detail window was fetched (tests and figures), and of them ahead of the playhead. */
   detailFetches = 0;
   aheadFetches = 0;
@@ -331,6 +346,7 @@ export class SessionView {
 
   destroy(): void {
     this.destroyed = true;
+    this.reads.abort();
     cancelAnimationFrame(this.raf);
     this.path?.destroy();
     this.eventList.destroy();
@@ -387,12 +403,13 @@ export class SessionView {
     const id = this.id;
     if (!refresh) this.setStatus('Loading the session…');
     // The events once the figures say which kinds there are (and how many of each).
-    const sumRead = settle(this.api.sessionSummary(id));
+    const signal = this.reads.signal;
+    const sumRead = settle(this.api.sessionSummary(id, signal));
     const eventsRead = sumRead.then((sum) => this.syncEvents(sum.status === 'fulfilled' ? sum.value : undefined));
     const [sum, track, list] = await Promise.all([
       sumRead,
-      settle(this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS })),
-      settle(this.api.sessions()),
+      settle(this.api.sessionTrack(id, { max_points: DEFAULT_MAX_POINTS }, signal)),
+      settle(this.api.sessions(signal)),
     ]);
     await eventsRead;
     if (this.destroyed) return;
@@ -425,12 +442,12 @@ export class SessionView {
   private async readChanges(): Promise<void> {
     const id = this.id;
     const before = { info: this.info, summary: this.summary };
-    const list = await settle(this.api.sessions());
+    const list = await settle(this.api.sessions(this.reads.signal));
     if (this.destroyed) return;
     this.applyList(list);
     this.renderMission();
     if (before.info && this.info && !wroteSince(before.info, this.info)) return;
-    const sum = await settle(this.api.sessionSummary(id));
+    const sum = await settle(this.api.sessionSummary(id, this.reads.signal));
     if (this.destroyed) return;
     this.applySummary(sum);
     const now = sum.status === 'fulfilled' ? sum.value : undefined;
@@ -455,8 +472,8 @@ export class SessionView {
     const s = this.summary;
     const spanNs = s ? s.start_ns + s.duration_s * 1e9 - (ov.t_ns.at(-1) ?? ov.start_ns) : 0;
     const q = s?.recording ? tailQuery(ov, spanNs) : undefined;
-    if (!q) return this.api.sessionTrack(this.id, { max_points: DEFAULT_MAX_POINTS });
-    return appendTrack(ov, await this.api.sessionTrack(this.id, q));
+    if (!q) return this.api.sessionTrack(this.id, { max_points: DEFAULT_MAX_POINTS }, this.reads.signal);
+    return appendTrack(ov, await this.api.sessionTrack(this.id, q, this.reads.signal));
   }
 
   /** Runs reads of events one after another, after those asked for before: each read's
@@ -505,7 +522,7 @@ export class SessionView {
     const offset = on ? this.events.length : 0;
     this.noteQuery(`all@${offset}`);
     try {
-      const got = await this.api.sessionEvents(this.id, offset);
+      const got = await this.api.sessionEvents(this.id, offset, undefined, undefined, this.reads.signal);
       if (this.destroyed) return;
       this.events = mergeEvents(on ? this.events : [], Array.isArray(got) ? got : []);
       this.loaded = new Set(kindCounts(this.events).keys());
@@ -522,7 +539,7 @@ export class SessionView {
     for (const r of reads) {
       this.noteQuery(`${r.kinds.join(',')}@${r.offset}`);
       try {
-        const got = await this.api.sessionEvents(this.id, r.offset, r.kinds);
+        const got = await this.api.sessionEvents(this.id, r.offset, r.kinds, undefined, this.reads.signal);
         if (this.destroyed) return;
         this.events = mergeEvents(this.events, Array.isArray(got) ? got : []);
         for (const k of r.kinds) this.loaded.add(k);
@@ -581,6 +598,8 @@ export class SessionView {
       // Held, or being read, for this very window.
       if (r && sameWindow(held.window, r.window)) continue;
       changed = true;
+      // The read of the window left (if under way) is given up: its answer would be dropped.
+      held.abort?.abort();
       this.events = withoutKind(this.events, kind);
       if (!r || !this.zoomRange) {
         this.windowKinds.delete(kind);
@@ -588,7 +607,14 @@ export class SessionView {
         continue;
       }
       const seq = ++this.windowSeq;
-      this.windowKinds.set(kind, { seq, window: r.window!, fromS: this.zoomRange.min, toS: this.zoomRange.max, held: false });
+      this.windowKinds.set(kind, {
+        seq,
+        window: r.window!,
+        fromS: this.zoomRange.min,
+        toS: this.zoomRange.max,
+        held: false,
+        abort: readAbort(this.reads),
+      });
       this.kindsLoading.add(kind);
       void this.queueEvents(() => this.readWindow(kind, r, seq));
     }
@@ -605,8 +631,9 @@ export class SessionView {
     const w = r.window!;
     this.noteQuery(`${r.kinds.join(',')}@${r.offset} [${w.from_ns},${w.to_ns}]`);
     let got: SessionEvent[];
+    const abort = this.windowKinds.get(kind)?.abort;
     try {
-      got = await this.api.sessionEvents(this.id, r.offset, r.kinds, w);
+      got = await this.api.sessionEvents(this.id, r.offset, r.kinds, w, abort?.signal);
     } catch (e) {
       if (!current()) return;
       this.reportMissing('events', e, 'the event list and marks');
@@ -615,6 +642,8 @@ export class SessionView {
       this.eventsChanged();
       return;
     }
+    // (Done: its controller lets go of the page's.)
+    abort?.abort();
     if (!current()) return;
     const mine = (Array.isArray(got) ? got : []).filter((e) => e.kind === kind);
     this.events = mergeEvents(withoutKind(this.events, kind), mine);
@@ -626,6 +655,7 @@ export class SessionView {
 
   /** A kind held within a window switched off: its events dropped. */
   private dropWindow(kind: string): void {
+    this.windowKinds.get(kind)?.abort?.abort();
     if (!this.windowKinds.delete(kind)) return;
     this.kindsLoading.delete(kind);
     this.events = withoutKind(this.events, kind);
@@ -699,6 +729,8 @@ export class SessionView {
   }
 
   private reportMissing(what: string, e: unknown, needs: string): void {
+    // A read the page gave up (it was left) is not missing.
+    if (this.destroyed || (e instanceof ApiError && e.cancelled)) return;
     if (noEndpoint(e)) this.banners.set(what, 'warn', `This server has no GET /api/sessions/{id}/${what} yet: ${needs} need a newer msmr-server.`);
     else this.banners.set(what, 'error', `Cannot load the session's ${what}: ${(e as Error).message}`);
   }
@@ -878,13 +910,16 @@ export class SessionView {
     const loaded = slot === this.zoomDetail ? [slot.track] : this.details;
     if (!(to > from) || !needsDetail(ov, loaded, from, to)) return;
     const seq = ++slot.seq;
+    // The slot's fetch under way is given up: its answer would be dropped.
+    slot.abort?.abort();
+    const abort = (slot.abort = readAbort(this.reads));
     const { maxPoints } = detailMaxPoints(from, to, this.rateHz, this.plots?.plotWidth ?? 800);
     this.lastDetailQuery = { from_ns: from, to_ns: to, max_points: maxPoints };
     slot.busy = true;
     this.el.res.textContent = 'fetching the window…';
     this.renderWindow();
     try {
-      const d = await this.api.sessionTrack(this.id, { from_ns: from, to_ns: to, max_points: maxPoints });
+      const d = await this.api.sessionTrack(this.id, { from_ns: from, to_ns: to, max_points: maxPoints }, abort.signal);
       // Spliced into the overview as it is now (a recording session's is read again).
       if (seq !== slot.seq || this.destroyed || !this.overview) return;
       this.detailFetches++;
@@ -894,9 +929,14 @@ export class SessionView {
       this.plots?.setData(this.merged, this.originNs, { min: 0, max: this.endS }, this.events);
       this.banners.clear('detail');
     } catch (e) {
-      if (ahead) this.prefetchAfter = performance.now() + PREFETCH_RETRY_MS;
-      if (seq === slot.seq) this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
+      // A fetch given up for a newer one (or the page left) is no failure.
+      if (seq === slot.seq && !this.destroyed) {
+        if (ahead) this.prefetchAfter = performance.now() + PREFETCH_RETRY_MS;
+        this.banners.set('detail', 'error', `Cannot fetch the window at full resolution: ${(e as Error).message}`);
+      }
     } finally {
+      // (Done: its controller lets go of the page's.)
+      abort.abort();
       if (seq === slot.seq) slot.busy = false;
       this.renderWindow();
       this.dirty = true;
