@@ -37,6 +37,30 @@ export class ApiError extends Error {
 
 const CANCELLED = 'cancelled';
 
+/** The body of `res` as text, `progress` told of each piece as it arrives; `signal` ends the
+ * read with an error (whatever the fetch does with it). */
+async function bodyText(res: Response, progress: () => void, signal: AbortSignal): Promise<string> {
+  if (!res.body) return res.text();
+  const reader = res.body.getReader();
+  const stop = () => void reader.cancel().catch(() => {});
+  signal.addEventListener('abort', stop, { once: true });
+  const decoder = new TextDecoder();
+  const parts: string[] = [];
+  try {
+    for (;;) {
+      const { done, value } = await reader.read();
+      if (signal.aborted) throw new Error('aborted');
+      if (done) break;
+      progress();
+      parts.push(decoder.decode(value, { stream: true }));
+    }
+  } finally {
+    signal.removeEventListener('abort', stop);
+  }
+  parts.push(decoder.decode());
+  return parts.join('');
+}
+
 export type Fetch = (input: string, init?: RequestInit) => Promise<Response>;
 
 export class Api {
@@ -51,17 +75,23 @@ export class Api {
     this.token = t;
   }
 
-  /** One call; no answer within `timeoutMs` is an ApiError with status 0. `signal` gives it
-   * up (the download stops; an ApiError that is `cancelled`). */
+  /** One call; no answer, or a pause of its body, of `timeoutMs` is an ApiError with status 0
+   * (a long answer streamed at a slow link's pace is waited for as long as it keeps coming).
+   * `signal` gives it up (the download stops; an ApiError that is `cancelled`). */
   async request<T>(method: string, path: string, body?: unknown, timeoutMs = 10_000, signal?: AbortSignal): Promise<T> {
     if (signal?.aborted) throw new ApiError(0, CANCELLED, path);
     const headers: Record<string, string> = { Authorization: `Bearer ${this.token}`, Accept: 'application/json' };
     const abort = new AbortController();
     let timedOut = false;
-    const timer = setTimeout(() => {
-      timedOut = true;
-      abort.abort();
-    }, timeoutMs);
+    let timer: ReturnType<typeof setTimeout> | undefined;
+    const wait = () => {
+      clearTimeout(timer);
+      timer = setTimeout(() => {
+        timedOut = true;
+        abort.abort();
+      }, timeoutMs);
+    };
+    wait();
     const giveUp = () => abort.abort();
     signal?.addEventListener('abort', giveUp, { once: true });
     const init: RequestInit = { method, headers, cache: 'no-store', signal: abort.signal };
@@ -73,7 +103,7 @@ export class Api {
     let text: string;
     try {
       res = await this.fetchFn(path, init);
-      text = await res.text();
+      text = await bodyText(res, wait, abort.signal);
     } catch (e) {
       if (!timedOut && signal?.aborted) throw new ApiError(0, CANCELLED, path);
       const why = timedOut ? `no answer in ${timeoutMs / 1000} s` : `server unreachable (${e instanceof Error ? e.message : String(e)})`;

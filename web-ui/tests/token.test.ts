@@ -107,6 +107,36 @@ describe('Api', () => {
     expect(slow.message).toMatch(/no answer/);
   });
 
+  it('an answer that keeps coming is waited for past the timeout; one that stops is not', async () => {
+    // 6 pieces 30 ms apart: 150 ms in all, against a timeout of 80 ms.
+    // (As a browser's fetch does, an abort errors the body.)
+    const trickle = (pieces: string[], stallAfter = Infinity) => async (_url: string, init?: RequestInit) => {
+      let i = 0;
+      const body = new ReadableStream<Uint8Array>({
+        start(c) {
+          init?.signal?.addEventListener('abort', () => c.error(new Error('aborted')));
+        },
+        async pull(c) {
+          if (i >= pieces.length) return c.close();
+          const pause = i >= stallAfter ? 10_000 : 30;
+          await new Promise((r) => setTimeout(r, pause));
+          c.enqueue(new TextEncoder().encode(pieces[i++]));
+        },
+      });
+      return new Response(body, { status: 200 });
+    };
+    const pieces = ['[1,', '2,', '3,', '4,', '5,', '6]'];
+    const slow = new Api('t', trickle(pieces));
+    const t0 = Date.now();
+    expect(await slow.request('GET', '/api/sessions/s/events', undefined, 80)).toEqual([1, 2, 3, 4, 5, 6]);
+    expect(Date.now() - t0).toBeGreaterThanOrEqual(150);
+    // The same answer pausing after its third piece: a timeout.
+    const stalled = new Api('t', trickle(pieces, 3));
+    const e = (await stalled.request('GET', '/api/sessions/s/events', undefined, 80).catch((x) => x)) as ApiError;
+    expect(e).toBeInstanceOf(ApiError);
+    expect(e.message).toMatch(/no answer/);
+  });
+
   it('builds socket URLs with the token as the query', () => {
     expect(socketUrl({ protocol: 'http:', host: '127.0.0.1:8080' }, '/api/robots/sim-1/telemetry', 'a b')).toBe(
       'ws://127.0.0.1:8080/api/robots/sim-1/telemetry?token=a%20b',
