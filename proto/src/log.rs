@@ -698,15 +698,18 @@ pub enum ReadEnd {
     /// The file broke off inside a record, or a record was damaged; everything before it was
     /// visited.
     CutOff,
+    /// The visitor needed no more ([`Visit::Done`]); the rest was not read.
+    Stopped,
 }
 
 /// Reads a session file (or any MCAP stream) from the start, finished or not, calling `visit`
 /// for each message and metadata record in file order, in constant memory (one chunk at a
-/// time). Stops quietly at a cut-off or damaged record; a stream with no readable record at
-/// all is an error.
-pub fn visit_records(
+/// time). Stops quietly at a cut-off or damaged record, or when `visit` answers
+/// [`Visit::Done`] (a visitor that answers nothing reads on); a stream with no readable record
+/// at all is an error.
+pub fn visit_records<V: Into<Visit>>(
     input: &mut impl Read,
-    mut visit: impl FnMut(FileRecord<'_>),
+    mut visit: impl FnMut(FileRecord<'_>) -> V,
 ) -> mcap::McapResult<ReadEnd> {
     // End magic not expected: a recording's download ends at a record boundary without one,
     // and a finished file stops being read at its footer.
@@ -722,12 +725,12 @@ pub fn visit_records(
 /// The loop of [`visit_records`] and [`visit_records_from`]: feeds `reader` from `input` and
 /// visits each message (named through `schemas` and `channels`, which it fills) and metadata
 /// record.
-fn read_events(
+fn read_events<V: Into<Visit>>(
     reader: &mut LinearReader,
     input: &mut impl Read,
     schemas: &mut BTreeMap<u16, String>,
     channels: &mut BTreeMap<u16, (String, u16)>,
-    visit: &mut impl FnMut(FileRecord<'_>),
+    visit: &mut impl FnMut(FileRecord<'_>) -> V,
 ) -> mcap::McapResult<ReadEnd> {
     let mut records = 0u64;
     while let Some(event) = reader.next_event() {
@@ -748,12 +751,14 @@ fn read_events(
         let Ok(record) = mcap::parse_record(opcode, data) else {
             return Ok(ReadEnd::CutOff);
         };
-        match record {
+        let visited = match record {
             Record::Schema { header, .. } => {
                 schemas.insert(header.id, header.name);
+                Visit::More
             }
             Record::Channel(channel) => {
                 channels.insert(channel.id, (channel.topic, channel.schema_id));
+                Visit::More
             }
             Record::Message { header, data } => {
                 let (topic, schema_id) = channels
@@ -766,10 +771,14 @@ fn read_events(
                     log_time_ns: header.log_time,
                     publish_time_ns: header.publish_time,
                     data: data.as_ref(),
-                });
+                })
+                .into()
             }
-            Record::Metadata(metadata) => visit(FileRecord::Metadata(metadata)),
-            _ => {}
+            Record::Metadata(metadata) => visit(FileRecord::Metadata(metadata)).into(),
+            _ => Visit::More,
+        };
+        if visited == Visit::Done {
+            return Ok(ReadEnd::Stopped);
         }
     }
     Ok(ReadEnd::Complete)
@@ -797,12 +806,13 @@ impl ReadPoint {
 /// a recording's last flush left the file): what a file still being recorded added since the
 /// last read, so that reading it again costs what it grew, not what it holds. On
 /// [`ReadEnd::Complete`] the point moves to `end`; on a cut-off it stays, and the records
-/// visited before the cut must not be counted twice (start again from a clean point).
-pub fn visit_records_from(
+/// visited before the cut must not be counted twice (start again from a clean point); when the
+/// visitor stopped it, it stays too.
+pub fn visit_records_from<V: Into<Visit>>(
     input: &mut (impl Read + Seek),
     point: &mut ReadPoint,
     end: u64,
-    mut visit: impl FnMut(FileRecord<'_>),
+    mut visit: impl FnMut(FileRecord<'_>) -> V,
 ) -> mcap::McapResult<ReadEnd> {
     if end <= point.offset {
         return Ok(ReadEnd::Complete);
@@ -850,13 +860,20 @@ pub struct IndexedQuery {
     pub newest_first: bool,
 }
 
-/// Whether [`visit_indexed`] should go on after a message.
+/// Whether a read ([`visit_records`], [`visit_indexed`]) should go on after a record.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Visit {
     /// Read the next message.
     More,
     /// Stop reading (nothing more is needed).
     Done,
+}
+
+/// A visitor that answers nothing reads on.
+impl From<()> for Visit {
+    fn from((): ()) -> Self {
+        Visit::More
+    }
 }
 
 /// Reads the messages of a finished file that `query` asks for, through its summary and chunk
@@ -1259,6 +1276,46 @@ mod tests {
         assert_eq!(finished.session, unfinished.session);
         let end = finished.session_end.ok_or("no session_end")?;
         assert_eq!(end[METADATA_END_REASON], "shutdown");
+        Ok(())
+    }
+
+    #[test]
+    fn a_visitor_that_needs_no_more_stops_the_read_and_its_point() -> TestResult {
+        let file = tempfile::NamedTempFile::new()?;
+        let writer = recording(&file, 10)?;
+        let end = std::fs::metadata(file.path())?.len();
+        // The third message read is the last one visited.
+        let visits = |stop_at: usize| {
+            let mut seen = 0;
+            move |r: FileRecord<'_>| {
+                if matches!(r, FileRecord::Message { .. }) {
+                    seen += 1;
+                }
+                if seen == stop_at {
+                    Visit::Done
+                } else {
+                    Visit::More
+                }
+            }
+        };
+        let mut visited = 0;
+        let mut counted = visits(3);
+        let read = visit_records(&mut File::open(file.path())?, |r| {
+            visited += usize::from(matches!(r, FileRecord::Message { .. }));
+            counted(r)
+        })?;
+        assert_eq!((read, visited), (ReadEnd::Stopped, 3));
+        // From a point: stopped, the point stays where it was (nothing counted as read).
+        let mut point = ReadPoint::default();
+        let read = visit_records_from(&mut File::open(file.path())?, &mut point, end, visits(3))?;
+        assert_eq!((read, point.offset()), (ReadEnd::Stopped, 0));
+        // A visitor that answers nothing reads everything.
+        let mut all = 0;
+        let read = visit_records(&mut File::open(file.path())?, |r| {
+            all += usize::from(matches!(r, FileRecord::Message { .. }));
+        })?;
+        assert_eq!((read, all), (ReadEnd::Complete, 21));
+        std::mem::forget(writer);
         Ok(())
     }
 

@@ -35,7 +35,10 @@ pub enum ReviewError {
     },
 }
 
-fn read(file: &Path, visit: impl FnMut(FileRecord<'_>)) -> Result<(), ReviewError> {
+fn read<V: Into<log::Visit>>(
+    file: &Path,
+    visit: impl FnMut(FileRecord<'_>) -> V,
+) -> Result<(), ReviewError> {
     let error = |reason: String| ReviewError::Read {
         path: file.display().to_string(),
         reason,
@@ -579,8 +582,12 @@ enum Resume<'a> {
 }
 
 impl Resume<'_> {
-    /// Reads the file from here, each record to `visit`.
-    fn read(&self, file: &Path, mut visit: impl FnMut(FileRecord<'_>)) -> Result<(), ReviewError> {
+    /// Reads the file from here, each record to `visit` (until it answers [`log::Visit::Done`]).
+    fn read<V: Into<log::Visit>>(
+        &self,
+        file: &Path,
+        mut visit: impl FnMut(FileRecord<'_>) -> V,
+    ) -> Result<(), ReviewError> {
         let (mark, end) = match self {
             Resume::Start => return read(file, visit),
             Resume::At(mark, end) => (mark, *end),
@@ -768,18 +775,18 @@ pub struct EventRow {
 
 /// Every event and mark of the session whose log time is in `[from_ns, to_ns]` (inclusive),
 /// in order, each handed to `visit` as it is read (a session's events are not held: a fault
-/// flapping at the control rate for a day makes millions). A window of a finished file is
+/// flapping at the control rate for a day makes millions), until it answers
+/// [`log::Visit::Done`] (a client gone: the rest is not read). A window of a finished file is
 /// read through its index (only the chunks that overlap it); a whole session, or a file still
 /// recording, from its start.
-pub fn visit_events(
+pub fn visit_events<V: Into<log::Visit>>(
     file: &Path,
     (from_ns, to_ns): (u64, u64),
-    mut visit: impl FnMut(EventRow),
+    mut visit: impl FnMut(EventRow) -> V,
 ) -> Result<(), ReviewError> {
-    let mut take = |record: FileRecord<'_>| {
-        if let Some(row) = event_row(record, (from_ns, to_ns)) {
-            visit(row);
-        }
+    let mut take = |record: FileRecord<'_>| match event_row(record, (from_ns, to_ns)) {
+        Some(row) => visit(row).into(),
+        None => log::Visit::More,
     };
     let error = |reason: String| ReviewError::Read {
         path: file.display().to_string(),
@@ -800,11 +807,8 @@ pub fn visit_events(
             to_ns: Some(to_ns),
             newest_first: false,
         };
-        let indexed = log::visit_indexed(&mut input, &query, |record| {
-            take(record);
-            log::Visit::More
-        })
-        .map_err(|e| error(e.to_string()))?;
+        let indexed =
+            log::visit_indexed(&mut input, &query, &mut take).map_err(|e| error(e.to_string()))?;
         if indexed {
             return Ok(());
         }
@@ -817,20 +821,19 @@ pub fn visit_events(
 /// from it up to byte `end` (a record boundary: the recording's last flush). A review page
 /// refreshing a long recording's events then reads what the file grew by, not all of it
 /// ([`ReadMark::events_left_out`] says how many of these a read with an `offset` leaves out).
-pub fn visit_events_on(
+pub fn visit_events_on<V: Into<log::Visit>>(
     file: &Path,
     mark: &ReadMark,
     end: u64,
     window: (u64, u64),
-    mut visit: impl FnMut(EventRow),
+    mut visit: impl FnMut(EventRow) -> V,
 ) -> Result<(), ReviewError> {
     if window.0 > window.1 {
         return Ok(());
     }
-    Resume::At(mark, end).read(file, |record| {
-        if let Some(row) = event_row(record, window) {
-            visit(row);
-        }
+    Resume::At(mark, end).read(file, |record| match event_row(record, window) {
+        Some(row) => visit(row).into(),
+        None => log::Visit::More,
     })
 }
 

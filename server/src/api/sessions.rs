@@ -14,6 +14,7 @@ use axum::body::Body;
 use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
+use proto::log::Visit;
 use serde::Serialize;
 use tokio::io::{AsyncReadExt, AsyncSeekExt};
 
@@ -518,13 +519,14 @@ pub(super) async fn session_events(
         let mut skip = mark.as_ref().map_or(offset, |(_, left_out)| *left_out);
         let mut take = |row: crate::review::EventRow| {
             if kinds.as_ref().is_some_and(|k| !k.contains(&row.kind)) {
-                return;
+                return Visit::More;
             }
             // A file only grows, in log-time order: the first N are the N a reader holds.
             if skip == 0 {
-                emit(&row);
+                emit(&row)
             } else {
                 skip -= 1;
+                Visit::More
             }
         };
         match &mark {
@@ -601,9 +603,11 @@ impl PieceSender {
 /// Runs `read` off the runtime with a review read's turn (as [`off_runtime`]) and answers what
 /// it emits as one JSON array, sent in pieces as it is read: neither the rows nor the answer
 /// are ever held whole. An error before the first piece is the answer (503); a later one, or
-/// a client that takes nothing for [`CLIENT_PATIENCE`], cuts the body off with an error.
+/// a client that takes nothing for [`CLIENT_PATIENCE`], cuts the body off with an error. Once
+/// the client is gone (or the body is cut off), `emit` answers [`Visit::Done`]: `read` must
+/// then stop, so that the turn is free for others.
 async fn json_array_streamed<T: Serialize>(
-    read: impl FnOnce(&mut dyn FnMut(&T)) -> Result<(), String> + Send + 'static,
+    read: impl FnOnce(&mut dyn FnMut(&T) -> Visit) -> Result<(), String> + Send + 'static,
 ) -> Result<Body, ApiError> {
     let turn = READING
         .acquire()
@@ -622,7 +626,7 @@ async fn json_array_streamed<T: Serialize>(
         let mut rows = 0u64;
         let read = read(&mut |row: &T| {
             if sender.gone {
-                return;
+                return Visit::Done;
             }
             if rows > 0 {
                 piece.push(b',');
@@ -635,6 +639,11 @@ async fn json_array_streamed<T: Serialize>(
             } else if piece.len() >= PIECE_BYTES {
                 let full = std::mem::replace(&mut piece, Vec::with_capacity(PIECE_BYTES + 1024));
                 sender.send(Piece::More(full.into()));
+            }
+            if sender.gone {
+                Visit::Done
+            } else {
+                Visit::More
             }
         });
         if !sender.gone {
@@ -938,7 +947,9 @@ mod tests {
     async fn a_streamed_array_comes_in_pieces_and_reads_back_whole() {
         // About 40 bytes a row: 40,000 rows are some 25 pieces.
         let body = json_array_streamed(|emit| {
-            rows(40_000).for_each(|r| emit(&r));
+            rows(40_000).for_each(|r| {
+                emit(&r);
+            });
             Ok(())
         })
         .await
@@ -955,7 +966,7 @@ mod tests {
         assert!(pieces > 10, "{pieces} pieces");
         let read: Vec<Row> = serde_json::from_slice(&all).expect("one JSON array");
         assert_eq!(read, rows(40_000).collect::<Vec<_>>());
-        let empty = json_array_streamed(|_: &mut dyn FnMut(&Row)| Ok(()))
+        let empty = json_array_streamed(|_: &mut dyn FnMut(&Row) -> Visit| Ok(()))
             .await
             .expect("answered");
         let bytes = axum::body::to_bytes(empty, 1024).await.expect("whole");
@@ -963,15 +974,54 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread")]
+    async fn a_read_is_told_to_stop_once_its_client_is_gone() {
+        // Some 40 MB of rows, of which the client takes the first piece and goes.
+        const ROWS: u64 = 1_000_000;
+        let (ended, end) = std::sync::mpsc::channel();
+        let body = json_array_streamed(move |emit| {
+            let mut visited = 0u64;
+            for r in rows(ROWS) {
+                visited += 1;
+                if emit(&r) == Visit::Done {
+                    break;
+                }
+            }
+            let _ = ended.send(visited);
+            Ok(())
+        })
+        .await
+        .expect("answered");
+        let mut stream = body.into_data_stream();
+        let first = futures_util::StreamExt::next(&mut stream).await;
+        assert!(first.is_some_and(|piece| piece.is_ok()));
+        drop(stream);
+        let visited = tokio::task::spawn_blocking(move || {
+            end.recv_timeout(std::time::Duration::from_secs(60))
+        })
+        .await
+        .expect("joined")
+        .expect("the read ended");
+        // What was read before the client went: the pieces that could wait, and one more.
+        assert!(
+            visited < ROWS / 10,
+            "{visited} of {ROWS} rows read for a client gone"
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
     async fn a_read_that_fails_is_a_503_before_the_first_piece_and_a_broken_body_after() {
         let early = json_array_streamed(|emit| {
-            rows(10).for_each(|r| emit(&r));
+            rows(10).for_each(|r| {
+                emit(&r);
+            });
             Err("damaged".into())
         })
         .await;
         assert!(matches!(early, Err(ApiError::Unavailable(e)) if e == "damaged"));
         let late = json_array_streamed(|emit| {
-            rows(40_000).for_each(|r| emit(&r));
+            rows(40_000).for_each(|r| {
+                emit(&r);
+            });
             Err("damaged".into())
         })
         .await
