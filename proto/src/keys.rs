@@ -384,6 +384,11 @@ impl KeySpace {
         self.all(Topic::Event)
     }
 
+    /// `{prefix}/robot/*/estop`: every robot's e-stop requests, whoever puts them.
+    pub fn all_estop(&self) -> String {
+        self.all(Topic::Estop)
+    }
+
     /// Splits a concrete key `{prefix}/robot/{id}/{topic}` into its robot id and topic.
     pub fn parse(&self, key: &str) -> Result<(RobotId, Topic), KeyError> {
         let malformed = || KeyError::Malformed {

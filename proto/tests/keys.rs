@@ -53,6 +53,7 @@ fn wildcards_cover_every_robot() {
     assert_eq!(keys.all_state(), "msmr/robot/*/state");
     assert_eq!(keys.all_alive(), "msmr/robot/*/alive");
     assert_eq!(keys.all_event(), "msmr/robot/*/event");
+    assert_eq!(keys.all_estop(), "msmr/robot/*/estop");
     assert_eq!(keys.all(Topic::Info), "msmr/robot/*/info");
 }
 

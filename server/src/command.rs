@@ -222,6 +222,10 @@ impl Commander {
     /// [`Self::drive`], then holds the command for `duration`: re-sent within the robot's
     /// watchdog time until then, and the robot stopped at the end (see [`crate::hold`]).
     /// Returns the command as sent and when the hold ends, ns since the Unix epoch.
+    ///
+    /// The hold is armed for the robot's e-stop epoch as it begins, as a teleop socket is:
+    /// an e-stop this server learns of in any way (engaged here, or reported by the robot,
+    /// however short) refuses its next re-send and ends it, released or not.
     pub async fn drive_for(
         &self,
         who: &Claimant,
@@ -229,12 +233,13 @@ impl Commander {
         cmd: &DriveCommand,
         duration: std::time::Duration,
     ) -> Result<(DriveCommand, u64), CommandError> {
+        let arming = Arming::Epoch(self.epoch_of(robot)?);
         let Sent {
             sent,
             id,
             info,
             takeover,
-        } = self.send(who, robot, cmd, Arming::PerCommand, true).await?;
+        } = self.send(who, robot, cmd, arming, true).await?;
         let until_ns =
             now_ns().saturating_add(u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX));
         // Something newer (a stop, another command, an e-stop) was relayed while this one was
@@ -254,7 +259,7 @@ impl Commander {
                     () = tokio::time::sleep_until(deadline) => {
                         let stop = DriveCommand { v: 0.0, omega: 0.0, sent_ns: Some(now_ns()), ..sent };
                         if this.still_holding(&id, &who)
-                            && let Err(e) = this.send(&who, &robot, &stop, Arming::PerCommand, false).await
+                            && let Err(e) = this.send(&who, &robot, &stop, arming, false).await
                         {
                             tracing::warn!(
                                 "command: the end of a held command could not stop {robot} ({e}); \
@@ -268,7 +273,7 @@ impl Commander {
                         // The lease gone, an e-stop, the robot offline: the hold just ends
                         // (the robot's watchdog stops it if nothing else drives it).
                         if !this.still_holding(&id, &who)
-                            || this.send(&who, &robot, &again, Arming::PerCommand, false).await.is_err()
+                            || this.send(&who, &robot, &again, arming, false).await.is_err()
                         {
                             break;
                         }
@@ -278,6 +283,25 @@ impl Commander {
             this.holds.finished(&id, hold.id);
         });
         Ok((sent, until_ns))
+    }
+
+    /// The e-stop epoch of `robot` now (whatever its state; the checks come with the command).
+    fn epoch_of(&self, robot: &str) -> Result<u64, CommandError> {
+        let unknown = || CommandError::UnknownRobot(robot.to_owned());
+        let id = RobotId::new(robot).map_err(|_| unknown())?;
+        Ok(self
+            .fleet
+            .command_view(&id)
+            .ok_or_else(unknown)?
+            .estop_epoch)
+    }
+
+    /// An e-stop of `robot` that this server learned of otherwise than through
+    /// [`Self::estop`] (the robot reported it: a pendant, another client on its `estop` key):
+    /// as for one engaged here, its held command ends and every lease on it.
+    pub fn estop_seen(&self, robot: &RobotId) {
+        self.holds.end(robot);
+        self.leases.end_for_estop(robot);
     }
 
     /// Whether `who` still holds `robot`'s lease (a hold does not take it back once gone).

@@ -30,6 +30,8 @@ const REASSERT_PERIOD: Duration = Duration::from_millis(200);
 const STATE_INBOX: usize = 4096;
 /// Liveliness changes queued for the fleet task.
 const ALIVE_INBOX: usize = 4096;
+/// E-stop requests seen on the wire that may wait for the tracker.
+const ESTOP_INBOX: usize = 1024;
 /// E-stop notices a slow listener may fall behind by.
 const NOTICE_QUEUE: usize = 256;
 
@@ -262,6 +264,29 @@ impl Fleet {
         epoch
     }
 
+    /// An engage put on the robot's `estop` key by someone other than this server (a pendant,
+    /// another service): an e-stop, however short, even before (or without) the robot
+    /// reporting it. Advances the epoch and announces it, unless this server holds the
+    /// robot's latch already (then nothing new can have been armed). A robot never seen
+    /// changes nothing. Returns whether it was announced.
+    pub fn estop_put_seen(&self, robot: &RobotId, by: &str) -> bool {
+        let epoch = self.write(|m| {
+            let entry = m.get_mut(robot).filter(|e| e.latch.is_none())?;
+            entry.estop_epoch += 1;
+            Some(entry.estop_epoch)
+        });
+        let Some(epoch) = epoch else {
+            return false;
+        };
+        // No listener is fine: nobody drives it now.
+        let _ = self.notices.send(EstopNotice {
+            robot: robot.clone(),
+            epoch,
+            by: by.into(),
+        });
+        true
+    }
+
     /// The robot's e-stop gate: a release (clear the latch, then put the release) and a
     /// re-assertion (check the latch, then put an engage) each hold it throughout, so a
     /// re-assertion decided before a release can never reach the robot after it and latch it
@@ -481,6 +506,31 @@ pub enum FleetError {
     BadState(String),
 }
 
+/// An e-stop request seen on the wire: an engage is an e-stop ([`Fleet::estop_put_seen`]); a
+/// release changes nothing here (the robot's states tell whether it left its e-stop).
+fn on_estop_put(fleet: &Fleet, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+    let (robot, topic) = keys
+        .parse(sample.key_expr().as_str())
+        .map_err(|e| FleetError::BadKey(e.to_string()))?;
+    if topic != Topic::Estop {
+        return Err(FleetError::BadKey(sample.key_expr().to_string()));
+    }
+    let request = proto::parse_json::<proto::EstopRequest>(
+        &sample.payload().to_bytes(),
+        proto::MAX_PAYLOAD_BYTES,
+    )
+    .map_err(|e| FleetError::BadState(format!("e-stop request: {e}")))?;
+    if request.engage {
+        let by = if request.source.is_empty() {
+            "robot".to_owned()
+        } else {
+            request.source.chars().take(64).collect()
+        };
+        fleet.estop_put_seen(&robot, &by);
+    }
+    Ok(())
+}
+
 /// Follows liveliness and state on the relay's session into `fleet` until `shutdown` fires,
 /// offers each state to the viewers on `fanout`, and asks each robot that comes online for its
 /// `info`. Bad samples are reported on stderr and change nothing.
@@ -505,6 +555,13 @@ pub async fn track(
     let mut states = session
         .declare_subscriber(keys.all_state())
         .with(drop_oldest(STATE_INBOX))
+        .await
+        .map_err(zerr)?;
+    // E-stops put around the server: known at once, however short (a robot reports its state
+    // at some tens of hertz; a tap on a pendant can be over between two states).
+    let mut estops = session
+        .declare_subscriber(keys.all_estop())
+        .with(drop_oldest(ESTOP_INBOX))
         .await
         .map_err(zerr)?;
     // Info queries run beside the loop, so a silent robot delays nobody; they end with it.
@@ -587,6 +644,12 @@ pub async fn track(
                         }
                     }
                     Err(e) => tracing::warn!("fleet: ignoring state sample: {e}"),
+                }
+            }
+            sample = estops.recv() => {
+                let Some(sample) = sample else { break };
+                if let Err(e) = on_estop_put(&fleet, &keys, &sample) {
+                    tracing::warn!("fleet: ignoring e-stop sample: {e}");
                 }
             }
             Some(_) = queries.join_next(), if !queries.is_empty() => {}
@@ -694,6 +757,27 @@ mod tests {
             "the oldest ghost went first"
         );
         assert!(fleet.get(&format!("ghost-{}", MAX_GHOSTS + 9)).is_some());
+    }
+
+    #[test]
+    fn an_engage_put_around_the_server_is_an_e_stop_unless_latched_here() {
+        let fleet = Fleet::default();
+        let r = RobotId::new("r").expect("id");
+        let mut notices = fleet.estop_notices();
+        // A robot never seen: nothing to disarm, nothing kept.
+        assert!(!fleet.estop_put_seen(&r, "pendant"));
+        assert!(fleet.get("r").is_none());
+        fleet.set_online(r.clone(), true);
+        assert!(fleet.estop_put_seen(&r, "pendant"));
+        assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(1));
+        let notice = notices.try_recv().expect("announced");
+        assert_eq!((notice.epoch, &*notice.by), (1, "pendant"));
+        // Latched here (its own put, or anyone's while latched): already known.
+        fleet.engage_estop(r.clone(), "op".into());
+        let _ = notices.try_recv();
+        assert!(!fleet.estop_put_seen(&r, "pendant"));
+        assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(2));
+        assert!(notices.try_recv().is_err());
     }
 
     #[test]

@@ -343,6 +343,8 @@ async fn lease_keeper(
 ) -> Result<(), ServerError> {
     let _logged = logged.drop_guard();
     let mut changes = commander.leases.subscribe();
+    // Every e-stop, the robot's own ones too, ends the robot's leases and its held command.
+    let mut estops = commander.fleet.estop_notices();
     let mut sweep = tokio::time::interval(LEASE_SWEEP);
     sweep.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     // No listener is fine: nothing records right now.
@@ -358,6 +360,14 @@ async fn lease_keeper(
                 return Ok(());
             }
             _ = sweep.tick() => commander.leases.sweep(),
+            notice = estops.recv() => match notice {
+                Ok(notice) => commander.estop_seen(&notice.robot),
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    // (Each hold's own re-send is refused after an e-stop all the same.)
+                    tracing::warn!("server: {n} e-stop notices were missed by the lease keeper");
+                }
+                Err(broadcast::error::RecvError::Closed) => return Ok(()),
+            },
             change = changes.recv() => match change {
                 Ok(change) => forward(change),
                 Err(broadcast::error::RecvError::Lagged(n)) => {

@@ -180,3 +180,52 @@ async fn a_newer_command_or_a_stop_ends_a_hold_at_once() -> Result<()> {
     ensure!(!moving(&s), "{s}");
     server.stop().await
 }
+
+/// An e-stop put on the robot's `estop` key by something other than this server (a pendant),
+/// and released there at once (a tap, over before the robot's next state may tell of it). It
+/// must end the hold and the lease as an e-stop engaged here does: after the release nothing
+/// moves until a fresh command.
+#[tokio::test(flavor = "multi_thread")]
+async fn an_e_stop_put_around_the_server_ends_a_hold_and_the_lease() -> Result<()> {
+    let mut config = common::config(1)?;
+    // A lease that cannot lapse within the test: only the e-stop may end it.
+    config.lease_ms = 120_000;
+    let server = common::start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0, "duration_ms": 10_000}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    state_until(&server, "moving", moving).await?;
+
+    let keys = proto::keys::KeySpace::new(proto::keys::DEFAULT_PREFIX)?;
+    let estop = keys.estop(&proto::RobotId::new("sim-1")?);
+    let pendant = |engage: bool| {
+        let payload = json!({"engage": engage, "source": "pendant"}).to_string();
+        server.session.put(estop.clone(), payload)
+    };
+    pendant(true).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    pendant(false).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The e-stop ended the operator's lease (the hold's re-sends would have kept it).
+    server
+        .get_until("/api/robots", "the lease ended by the e-stop", |s, b| {
+            s == 200 && b[0]["lease"].is_null()
+        })
+        .await?;
+    // The robot took the tap: its release forgot the command it had.
+    state_until(&server, "stopped by the tap", |s| s["mode"] == "idle").await?;
+    // And the hold: a re-send after the release would drive again within its period (a
+    // third of the watchdog time). The robot stays still for three watchdog times.
+    let watchdog = watchdog(&server).await?;
+    let until = Instant::now() + 3 * watchdog;
+    while Instant::now() < until {
+        let s = state(&server).await?;
+        ensure!(!moving(&s), "moving again after the release: {s}");
+        tokio::time::sleep(watchdog / 10).await;
+    }
+    server.stop().await
+}
