@@ -187,6 +187,52 @@ fn instance_id() -> [u8; 8] {
     id
 }
 
+/// When a command came, stamped in Zenoh's callback: the system clock's ns since the Unix
+/// epoch, and the monotonic clock's (the watchdog's).
+#[derive(Debug, Clone, Copy)]
+struct Arrival {
+    received_ns: u64,
+    received_monotonic_ns: u64,
+}
+
+impl Arrival {
+    fn now() -> Self {
+        Self {
+            received_ns: now_ns(),
+            received_monotonic_ns: proto::clock::monotonic_ns(),
+        }
+    }
+}
+
+/// Answers `info` queries with the newest description until `stop` fires. Each reply goes out
+/// on the blocking pool: it waits out congestion on its way back (as a query asks by default),
+/// and a runtime worker must not wait with it.
+async fn answer_info(
+    mut queries: zenoh::query::Queryable<bus::inbox::Inbox<zenoh::query::Query>>,
+    info: tokio::sync::watch::Receiver<Vec<u8>>,
+    stop: CancellationToken,
+) {
+    loop {
+        let query = tokio::select! {
+            () = stop.cancelled() => break,
+            query = queries.recv() => match query {
+                Some(query) => query,
+                None => break,
+            },
+        };
+        let json = info.borrow().clone();
+        let replied = tokio::task::spawn_blocking(move || {
+            use zenoh::Wait;
+            query.reply(query.key_expr().clone(), json).wait()
+        });
+        match replied.await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!("cannot answer info query: {e}"),
+            Err(e) => tracing::warn!("the info reply failed: {e}"),
+        }
+    }
+}
+
 /// Serves one robot on `session` until `shutdown` fires: the loop's state at `state_hz`, its
 /// events, the liveliness token, the `info` queryable, and the three input keys.
 pub async fn serve(
@@ -209,15 +255,17 @@ pub async fn serve(
     // them nor crowd out an e-stop (see [`bus::inbox`]).
     // Commands and e-stops are numbered as they arrive, in Zenoh's callbacks: read from two
     // inboxes below in either order, they still reach the loop in the order they came (a
-    // command that came before a release must not drive after it).
-    let (cmd_in, mut cmd_sub) = drop_oldest::<(u64, zenoh::sample::Sample)>(CMD_INBOX);
+    // command that came before a release must not drive after it). Commands are also stamped
+    // there: the watchdog counts from when a command came, not from when this task got to it
+    // (after a stall of this task, what waited in the inbox is that much older).
+    let (cmd_in, mut cmd_sub) = drop_oldest::<(u64, Arrival, zenoh::sample::Sample)>(CMD_INBOX);
     let (estop_in, mut estop_sub) = drop_oldest::<(u64, zenoh::sample::Sample)>(ESTOP_INBOX);
     let arrivals = control.arrivals();
     let _cmd_subscriber = session
         .declare_subscriber(keys.cmd(robot))
         .callback({
             let arrivals = arrivals.clone();
-            move |sample| cmd_in.call((arrivals.next(), sample))
+            move |sample| cmd_in.call((arrivals.next(), Arrival::now(), sample))
         })
         .await
         .map_err(zerr)?;
@@ -231,7 +279,7 @@ pub async fn serve(
         .with(drop_oldest(GAINS_INBOX))
         .await
         .map_err(zerr)?;
-    let mut info_q = session
+    let info_q = session
         .declare_queryable(keys.info(robot))
         .with(drop_oldest(INFO_INBOX))
         .await
@@ -241,7 +289,13 @@ pub async fn serve(
         .declare_token(keys.alive(robot))
         .await
         .map_err(zerr)?;
-    let mut info_json = info.to_json().map_err(zerr)?;
+    // `info` is answered apart from this loop: a reply waits out congestion on its way back,
+    // and must not hold up commands and e-stops meanwhile.
+    let (info_now, info_seen) = tokio::sync::watch::channel(info.to_json().map_err(zerr)?);
+    // (It ends with this function, however it ends: the queryable goes with it.)
+    let info_stop = shutdown.child_token();
+    let _info_stop = info_stop.clone().drop_guard();
+    tokio::spawn(answer_info(info_q, info_seen, info_stop));
     tracing::info!(
         key = %keys.state(robot),
         state_hz,
@@ -262,22 +316,10 @@ pub async fn serve(
     };
     loop {
         tokio::select! {
+            // E-stops first: of two inputs waiting, the e-stop (which came first, or at once)
+            // is handed over first.
+            biased;
             () = shutdown.cancelled() => break,
-            sample = cmd_sub.recv() => {
-                let Some((order, sample)) = sample else { break };
-                let (received_ns, received_monotonic_ns) = (now_ns(), proto::clock::monotonic_ns());
-                match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
-                    Ok(cmd) => {
-                        let source = cmd.source;
-                        let input = Input::Command {
-                            cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
-                            source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns, received_monotonic_ns,
-                        };
-                        if control.send_at(order, input) { stats.commands += 1; }
-                    }
-                    Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("cmd", e.to_string())); }
-                }
-            }
             sample = estop_sub.recv() => {
                 let Some((order, sample)) = sample else { break };
                 match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
@@ -296,6 +338,21 @@ pub async fn serve(
                     Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("estop", e.to_string())); }
                 }
             }
+            sample = cmd_sub.recv() => {
+                let Some((order, arrival, sample)) = sample else { break };
+                let Arrival { received_ns, received_monotonic_ns } = arrival;
+                match proto::parse_json::<DriveCommand>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
+                    Ok(cmd) => {
+                        let source = cmd.source;
+                        let input = Input::Command {
+                            cmd: crate::control::kinematics::Twist::new(cmd.v, cmd.omega),
+                            source, seq: cmd.seq, sent_ns: cmd.sent_ns, received_ns, received_monotonic_ns,
+                        };
+                        if control.send_at(order, input) { stats.commands += 1; }
+                    }
+                    Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("cmd", e.to_string())); }
+                }
+            }
             sample = gains_sub.recv() => {
                 let Some(sample) = sample else { break };
                 match proto::parse_json::<proto::Gains>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
@@ -306,12 +363,6 @@ pub async fn serve(
                         }
                     }
                     Err(e) => { stats.bad_inputs += 1; events.send(&bad_input("gains", e.to_string())); }
-                }
-            }
-            query = info_q.recv() => {
-                let Some(query) = query else { break };
-                if let Err(e) = query.reply(query.key_expr().clone(), info_json.clone()).await {
-                    tracing::warn!("cannot answer info query: {e}");
                 }
             }
             _ = timer.tick() => {
@@ -338,7 +389,7 @@ pub async fn serve(
                     if let LoopEvent::Gains { gains, .. } = e {
                         // The info queryable reports the gains in force.
                         info.gains = proto::Gains { kp: gains.kp, ki: gains.ki, kd: gains.kd };
-                        info_json = info.to_json().map_err(zerr)?;
+                        info_now.send_replace(info.to_json().map_err(zerr)?);
                     }
                     events.send(&loop_event(robot, e));
                 }
