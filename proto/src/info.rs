@@ -47,7 +47,8 @@ pub struct Limits {
 pub struct RobotInfo {
     /// Which robot.
     pub robot: RobotId,
-    /// Number of modules in the chain (joints: one fewer).
+    /// Number of modules in the chain (joints: one fewer), 1 to [`MAX_MODULES`].
+    #[schemars(range(min = 1, max = 256))]
     pub modules: usize,
     /// Geometry of every module and joint.
     pub geometry: Geometry,
@@ -63,13 +64,25 @@ pub struct RobotInfo {
     pub version: String,
 }
 
+/// Most modules a robot may describe itself with: far beyond any chain on a hull (the agent
+/// runs at most 8), and what a state of 64 KiB can hold. A description past it would make
+/// every computation over the chain (the server's clamp of each command) as long as it says.
+pub const MAX_MODULES: usize = 256;
+
 impl RobotInfo {
-    /// Checks: at least one module; positive, finite geometry, limits and rates; valid gains.
+    /// Checks: 1 to [`MAX_MODULES`] modules; positive, finite geometry, limits and rates;
+    /// valid gains.
     pub fn validate(&self) -> Result<(), ProtoError> {
         if self.modules == 0 {
             return Err(ProtoError::Invalid {
                 field: "modules".to_owned(),
                 reason: "must be >= 1",
+            });
+        }
+        if self.modules > MAX_MODULES {
+            return Err(ProtoError::Invalid {
+                field: "modules".to_owned(),
+                reason: "must be at most 256",
             });
         }
         let g = &self.geometry;

@@ -317,6 +317,26 @@ fn robot_info_with_invalid_values_is_refused() -> TestResult {
     value["geometry"]["r_w"] = 0.0.into();
     let err = RobotInfo::from_json(value.to_string().as_bytes());
     assert!(matches!(err, Err(ProtoError::Invalid { ref field, .. }) if field == "geometry.r_w"));
+
+    // A chain of a billion modules (every computation over the chain as long): refused; the
+    // most a description may say is taken.
+    for (modules, ok) in [
+        (1_000_000_000u64, false),
+        (257, false),
+        (256, true),
+        (0, false),
+    ] {
+        let mut value: Value = serde_json::from_str(golden("robot-info"))?;
+        value["modules"] = modules.into();
+        let read = RobotInfo::from_json(value.to_string().as_bytes());
+        assert_eq!(read.is_ok(), ok, "{modules} modules: {read:?}");
+        if !ok {
+            assert!(
+                matches!(read, Err(ProtoError::Invalid { ref field, .. }) if field == "modules")
+            );
+        }
+    }
+    assert_eq!(proto::info::MAX_MODULES, 256);
     Ok(())
 }
 
