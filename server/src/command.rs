@@ -233,7 +233,8 @@ impl Commander {
         cmd: &DriveCommand,
         duration: std::time::Duration,
     ) -> Result<(DriveCommand, u64), CommandError> {
-        let arming = Arming::Epoch(self.epoch_of(robot)?);
+        let epoch = self.epoch_of(robot)?;
+        let arming = Arming::Epoch(epoch);
         let Sent {
             sent,
             id,
@@ -257,25 +258,24 @@ impl Commander {
                 tokio::select! {
                     () = hold.ended.cancelled() => break,
                     () = tokio::time::sleep_until(deadline) => {
-                        let stop = DriveCommand { v: 0.0, omega: 0.0, sent_ns: Some(now_ns()), ..sent };
-                        if this.still_holding(&id, &who)
-                            && let Err(e) = this.send(&who, &robot, &stop, arming, false).await
-                        {
-                            tracing::warn!(
-                                "command: the end of a held command could not stop {robot} ({e}); \
-                                 its watchdog stops it within its watchdog time"
-                            );
-                        }
+                        this.end_hold(&id, &who, epoch, &sent, "its duration is up").await;
                         break;
                     }
                     _ = resend.tick() => {
                         let again = DriveCommand { sent_ns: Some(now_ns()), ..sent };
-                        // The lease gone, an e-stop, the robot offline: the hold just ends
-                        // (the robot's watchdog stops it if nothing else drives it).
-                        if !this.still_holding(&id, &who)
-                            || this.send(&who, &robot, &again, arming, false).await.is_err()
-                        {
+                        // The lease gone, an e-stop: the hold just ends (someone else drives, or
+                        // the robot is stopped). Any other refusal (two agents claiming the
+                        // robot, the robot gone offline, the network): it ends with its stop.
+                        if !this.still_holding(&id, &who) {
                             break;
+                        }
+                        match this.send(&who, &robot, &again, arming, false).await {
+                            Ok(_) => {}
+                            Err(CommandError::Estopped(_) | CommandError::Disarmed(_)) => break,
+                            Err(_) => {
+                                this.end_hold(&id, &who, epoch, &sent, "a re-send was refused").await;
+                                break;
+                            }
                         }
                     }
                 }
@@ -283,6 +283,35 @@ impl Commander {
             this.holds.finished(&id, hold.id);
         });
         Ok((sent, until_ns))
+    }
+
+    /// The end of `who`'s hold of `robot` that did not end by something newer: one zero command
+    /// that waits out congestion (as a teleop socket's stop), whatever else the robot's view
+    /// says (two agents claiming it, say: a zero is safe to both), unless the lease went or an
+    /// e-stop came since `epoch` (someone else drives it, or it is stopped).
+    async fn end_hold(
+        &self,
+        robot: &RobotId,
+        who: &Claimant,
+        epoch: u64,
+        held: &DriveCommand,
+        why: &str,
+    ) {
+        let zero = DriveCommand {
+            v: 0.0,
+            omega: 0.0,
+            sent_ns: Some(now_ns()),
+            ..*held
+        };
+        if self.still_holding(robot, who)
+            && self.epoch_of(robot.as_str()).ok() == Some(epoch)
+            && let Err(e) = self.relay.stop(robot, &zero).await
+        {
+            tracing::warn!(
+                "command: a held command ended ({why}) but could not stop {robot} ({e}); its \
+                 watchdog stops it within its watchdog time"
+            );
+        }
     }
 
     /// The e-stop epoch of `robot` now (whatever its state; the checks come with the command).

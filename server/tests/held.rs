@@ -39,6 +39,19 @@ async fn state_until(
         .await
 }
 
+/// Holds 5 cm/s for `ms` (as the operator); the answer.
+async fn hold_for(server: &TestServer, ms: u64) -> Result<Value> {
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0, "duration_ms": ms}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    Ok(body)
+}
+
 fn moving(s: &Value) -> bool {
     s["mode"] == "api" && s["cmd"]["v"].as_f64() > Some(0.0)
 }
@@ -70,14 +83,7 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
     let hold = Duration::from_millis(1500);
     let asked = Instant::now();
     let sent_ns = server::command::now_ns();
-    let (status, body) = server
-        .post(
-            "/api/robots/sim-1/cmd",
-            OPERATOR,
-            json!({"v": 0.05, "omega": 0.0, "duration_ms": 1500}),
-        )
-        .await?;
-    ensure!(status == 200, "{status} {body}");
+    let body = hold_for(&server, 1500).await?;
     let until_ns = body["until_ns"].as_u64().context("until_ns")?;
     ensure!(
         until_ns >= sent_ns + 1_400_000_000 && until_ns <= sent_ns + 2_500_000_000,
@@ -192,14 +198,7 @@ async fn an_e_stop_put_around_the_server_ends_a_hold_and_the_lease() -> Result<(
     config.lease_ms = 120_000;
     let server = common::start_with(config).await?;
     server.wait_online(&["sim-1"]).await?;
-    let (status, body) = server
-        .post(
-            "/api/robots/sim-1/cmd",
-            OPERATOR,
-            json!({"v": 0.05, "omega": 0.0, "duration_ms": 10_000}),
-        )
-        .await?;
-    ensure!(status == 200, "{status} {body}");
+    hold_for(&server, 10_000).await?;
     state_until(&server, "moving", moving).await?;
 
     let keys = proto::keys::KeySpace::new(proto::keys::DEFAULT_PREFIX)?;
@@ -227,5 +226,58 @@ async fn an_e_stop_put_around_the_server_ends_a_hold_and_the_lease() -> Result<(
         ensure!(!moving(&s), "moving again after the release: {s}");
         tokio::time::sleep(watchdog / 10).await;
     }
+    server.stop().await
+}
+
+/// A second agent claiming the robot mid-hold: the server refuses to drive it, so the hold's
+/// next re-send is refused and the hold ends. It must end with its zero command (which waits
+/// out congestion and reaches both agents), not leave the robot on its last command until its
+/// watchdog stops it.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_hold_refused_midway_ends_with_its_zero_command() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    hold_for(&server, 10_000).await?;
+    let moving_state = state_until(&server, "moving", moving).await?;
+
+    // Another agent process publishes states as sim-1 (its own instance id).
+    let impostor = {
+        let session = server.session.clone();
+        let state = moving_state.to_string();
+        tokio::spawn(async move {
+            loop {
+                let _ = session
+                    .put("msmr/robot/sim-1/state", state.clone())
+                    .attachment(b"impostor".to_vec())
+                    .await;
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+    };
+    server
+        .get_until("/api/robots", "two agents claiming sim-1", |s, b| {
+            s == 200 && b[0]["publishers"].as_u64() >= Some(2)
+        })
+        .await?;
+    // The hold's end: a zero command on the wire.
+    let until = Instant::now() + common::PATIENCE;
+    let zero = loop {
+        let left = until.saturating_duration_since(Instant::now());
+        let sample = tokio::time::timeout(left, commands.recv_async())
+            .await
+            .context("no zero command: the hold ended without stopping the robot")?
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
+            break cmd;
+        }
+    };
+    ensure!(zero["source"] == "api", "{zero}");
+    impostor.abort();
     server.stop().await
 }
