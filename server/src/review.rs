@@ -476,9 +476,16 @@ pub struct ReadMark {
     /// The newest log time of a message before the point: those after it are no older (the
     /// recorder keeps log times in order within a file).
     last_log_ns: u64,
-    /// The events before the point, by kind (as [`EventRow::kind`] names them).
-    events: std::sync::Arc<BTreeMap<String, u64>>,
+    /// The events before the point, by kind (as [`EventRow::kind`] names them); `None` when
+    /// there are too many kinds to keep with every mark ([`MARK_KINDS`]).
+    events: Option<std::sync::Arc<BTreeMap<String, u64>>>,
 }
+
+/// Most event kinds, and bytes of their names, a mark keeps its counts of: a session has a
+/// dozen kinds; a robot that makes up a kind for every event (any name is a kind) would
+/// otherwise have its map copied into every mark. Beyond, events reads of that recording are
+/// read from its start.
+pub const MARK_KINDS: (usize, usize) = (64, 4096);
 
 impl ReadMark {
     /// The newest log time of a message before the mark, ns.
@@ -509,6 +516,7 @@ impl ReadMark {
             0
         } else if from_ns == 0 {
             self.events
+                .as_ref()?
                 .iter()
                 .filter(|(kind, _)| kinds.is_none_or(|k| k.contains(*kind)))
                 .map(|(_, n)| n)
@@ -564,11 +572,13 @@ impl TrackFollower {
     /// The mark of the records seen so far, which end at `point` and hold `events` by kind
     /// (the summary's count of the same records).
     pub fn mark(&self, point: &log::ReadPoint, events: &BTreeMap<String, u64>) -> ReadMark {
+        let (kinds, bytes) = MARK_KINDS;
+        let kept = events.len() <= kinds && events.keys().map(String::len).sum::<usize>() <= bytes;
         ReadMark {
             point: point.clone(),
             seen: self.clone(),
             last_log_ns: self.last_log_ns,
-            events: std::sync::Arc::new(events.clone()),
+            events: kept.then(|| std::sync::Arc::new(events.clone())),
         }
     }
 }
@@ -1152,6 +1162,16 @@ mod tests {
             marks[40].events_left_out((t0 + 100 * s, u64::MAX), None, 100),
             None
         );
+        // A mark of too many kinds keeps no counts: only windows after it are read on from it.
+        let many: BTreeMap<String, u64> =
+            (0..=MARK_KINDS.0).map(|k| (format!("k{k}"), 1)).collect();
+        let long = BTreeMap::from([("x".repeat(MARK_KINDS.1 + 1), 1)]);
+        for counts in [many, long] {
+            let mark = TrackFollower::default().mark(&log::ReadPoint::default(), &counts);
+            assert!(mark.events.is_none());
+            assert_eq!(mark.events_left_out((0, u64::MAX), None, 5), None);
+            assert_eq!(mark.events_left_out((1, u64::MAX), None, 5), Some(5));
+        }
     }
 
     #[test]

@@ -446,14 +446,14 @@ pub(super) async fn session_track(
     }
     let path = info.path.clone();
     // The tail of a recording is read on from where an earlier read of it stopped.
+    let end = info.bytes;
     let mark = window
         .from_ns
         .filter(|_| info.recording())
-        .and_then(|from| Some((from, state.growing.mark_before(&info.id, from)?)));
-    let end = info.bytes;
+        .and_then(|from| Some((from, state.growing.mark_before(&info.id, end, from)?)));
     let track = off_runtime(move || {
         match &mark {
-            Some((from, mark)) if mark.offset() <= end => {
+            Some((from, mark)) => {
                 crate::review::track_on(&path, mark, end, *from, window.to_ns, points)
             }
             _ => crate::review::track(&path, window.from_ns, window.to_ns, points),
@@ -511,10 +511,9 @@ pub(super) async fn session_events(
         .then(|| {
             state
                 .growing
-                .events_mark(&info.id, window, kinds.as_ref(), offset)
+                .events_mark(&info.id, end, window, kinds.as_ref(), offset)
         })
-        .flatten()
-        .filter(|(mark, _)| mark.offset() <= end);
+        .flatten();
     let body = json_array_streamed(move |emit| {
         let mut skip = mark.as_ref().map_or(offset, |(_, left_out)| *left_out);
         let mut take = |row: crate::review::EventRow| {
@@ -844,30 +843,39 @@ impl GrowingReads {
         growing.read = read;
     }
 
-    /// The newest mark of `id` whose messages all came before log time `from_ns`, to read
-    /// its track on from.
-    fn mark_before(&self, id: &str, from_ns: u64) -> Option<crate::review::ReadMark> {
+    /// The newest mark of `id` within its first `end` bytes (see [`Self::events_mark`]) whose
+    /// messages all came before log time `from_ns`, to read its track on from.
+    fn mark_before(&self, id: &str, end: u64, from_ns: u64) -> Option<crate::review::ReadMark> {
         let entries = self.lock();
         let marks = &entries.get(id)?.marks;
-        let before = marks.partition_point(|m| m.last_log_ns() < from_ns);
+        // Marks are kept in file order, so their last log times are in order too.
+        let before = marks.partition_point(|m| m.last_log_ns() < from_ns && m.offset() <= end);
         before.checked_sub(1).map(|i| marks[i].clone())
     }
 
-    /// The newest mark of `id` that an events read (`kinds` in `window`, leaving out the
-    /// first `offset`) can read on from, and how many of the events after it that read leaves
-    /// out ([`crate::review::ReadMark::events_left_out`]).
+    /// The newest mark of `id` within its first `end` bytes (a read stops there: another
+    /// read may have got further meanwhile) that an events read (`kinds` in `window`, leaving
+    /// out the first `offset`) can read on from, and how many of the events after it that read
+    /// leaves out ([`crate::review::ReadMark::events_left_out`]).
     fn events_mark(
         &self,
         id: &str,
+        end: u64,
         window: (u64, u64),
         kinds: Option<&std::collections::BTreeSet<String>>,
         offset: u64,
     ) -> Option<(crate::review::ReadMark, u64)> {
         let entries = self.lock();
-        entries.get(id)?.marks.iter().rev().find_map(|mark| {
-            let left_out = mark.events_left_out(window, kinds, offset)?;
-            Some((mark.clone(), left_out))
-        })
+        entries
+            .get(id)?
+            .marks
+            .iter()
+            .rev()
+            .filter(|mark| mark.offset() <= end)
+            .find_map(|mark| {
+                let left_out = mark.events_left_out(window, kinds, offset)?;
+                Some((mark.clone(), left_out))
+            })
     }
 
     fn forget(&self, id: &str) {
@@ -941,6 +949,60 @@ mod tests {
             n,
             text: format!("row {n}, \"quoted\""),
         })
+    }
+
+    #[test]
+    fn a_mark_past_what_a_read_may_take_is_passed_over_for_an_older_one() {
+        use proto::log::SessionWriter;
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("r.mcap");
+        let robot = proto::RobotId::new("r").expect("id");
+        let mut log = SessionWriter::new(
+            std::io::BufWriter::new(std::fs::File::create(&path).expect("create")),
+            &robot,
+            &std::collections::BTreeMap::new(),
+        )
+        .expect("header");
+        // Two flushes, an event before each; a summary read at each leaves a mark there.
+        let (t1, t2) = (1_000_000_000, 2_000_000_000);
+        let mut flushed = Vec::new();
+        for t in [t1, t2] {
+            let event =
+                proto::Event::new(robot.clone(), t, proto::EventKind::Fault, "f".to_owned());
+            log.write_event(&event, t, t).expect("event");
+            log.flush().expect("flush");
+            flushed.push(std::fs::metadata(&path).expect("size").len());
+        }
+        let reads = GrowingReads::new(4);
+        for &end in &flushed {
+            let mut read = reads.get("s");
+            read.read_on(&path, end).expect("summary");
+            reads.keep("s", read);
+        }
+        let everything = (0, u64::MAX);
+        // A read that may go up to the second flush: the newest mark that serves it.
+        let (mark, left_out) = reads
+            .events_mark("s", flushed[1], everything, None, 2)
+            .expect("a mark");
+        assert_eq!((mark.offset(), left_out), (flushed[1], 0));
+        // One that may go only up to the first (another read got further since it began): the
+        // older mark, not none.
+        let (mark, left_out) = reads
+            .events_mark("s", flushed[0], everything, None, 2)
+            .expect("the older mark");
+        assert_eq!((mark.offset(), left_out), (flushed[0], 1));
+        // The same for the track's marks.
+        let mark = reads
+            .mark_before("s", flushed[0], u64::MAX)
+            .expect("a mark");
+        assert_eq!(mark.offset(), flushed[0]);
+        let mark = reads
+            .mark_before("s", flushed[1], u64::MAX)
+            .expect("a mark");
+        assert_eq!(mark.offset(), flushed[1]);
+        assert!(reads.mark_before("s", flushed[1], t1).is_none());
+        // Dropping the writer would finish the file: it stays a recording.
+        std::mem::forget(log);
     }
 
     #[tokio::test(flavor = "multi_thread")]
