@@ -425,6 +425,9 @@ impl Writer {
         };
         let detail = format!("{by} ended mission '{}'", mission.name);
         let closed = self.cut(robot, at_ns, &detail, "mission end");
+        // A mission's end begins a chain of its own, even if the cut's write failed (which
+        // leaves a continuation of the mission's chain for the next file).
+        self.continues.remove(robot);
         // A robot that is offline gets its next file when it is back.
         let session = match closed {
             Some(_) => Some(self.reopen(robot, at_ns, &detail)?),
