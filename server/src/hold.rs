@@ -18,8 +18,9 @@ use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 /// Shortest and longest time between two re-sends: a third of the robot's watchdog time,
-/// within these bounds.
-const RESEND_MIN: Duration = Duration::from_millis(20);
+/// within these bounds (the shortest keeps three re-sends per watchdog time down to a 15 ms
+/// watchdog; a robot set shorter than that stops now and then between two).
+const RESEND_MIN: Duration = Duration::from_millis(5);
 /// See [`RESEND_MIN`].
 const RESEND_MAX: Duration = Duration::from_millis(100);
 
@@ -171,7 +172,8 @@ mod tests {
     #[test]
     fn re_sends_come_three_times_per_watchdog_period_within_bounds() {
         assert_eq!(resend_period(250), Duration::from_nanos(83_333_333));
-        assert_eq!(resend_period(30), RESEND_MIN);
+        assert_eq!(resend_period(30), Duration::from_millis(10));
+        assert_eq!(resend_period(9), RESEND_MIN);
         assert_eq!(resend_period(5_000), RESEND_MAX);
     }
 }
