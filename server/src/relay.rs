@@ -186,12 +186,13 @@ impl Relay {
             robot: robot.clone(),
             why,
         };
-        let replies = self
-            .session
-            .get(self.keys.info(robot))
-            .timeout(INFO_TIMEOUT)
-            .await
-            .map_err(zerr)?;
+        // The query goes out as a put would, waiting out congestion: on the blocking pool.
+        let (session, key) = (self.session.clone(), self.keys.info(robot));
+        let replies =
+            tokio::task::spawn_blocking(move || session.get(key).timeout(INFO_TIMEOUT).wait())
+                .await
+                .map_err(|e| RelayError::Zenoh(format!("the query's thread failed: {e}")))?
+                .map_err(zerr)?;
         let reply = replies
             .recv_async()
             .await
