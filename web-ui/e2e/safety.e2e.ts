@@ -174,6 +174,74 @@ describe('keys and dialogs', () => {
   });
 });
 
+describe('e-stops, arming and the lease across robots', () => {
+  it('a robot released but not armed again stays disarmed through picking another robot and back', async () => {
+    await pick(page, A);
+    await armIfShown();
+    await ready();
+    await page.locator('#estop').click();
+    await waitFor('sim-1 e-stopped', () => estopped(A), 3000);
+    expect((await op().call('POST', `/api/robots/${A}/estop/release`)).status).toBe(200);
+    await waitFor('sim-1 released', async () => !(await estopped(A)), 3000);
+    await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
+    // Not armed: away and back.
+    await pick(page, B);
+    await pick(page, A);
+    await waitFor('the teleop socket open again', () => hook<boolean>('m.teleopOpen()'), 10_000);
+    expect(await page.locator('#arm').isVisible()).toBe(true);
+    expect(await hook<boolean>('m.drive.blocked')).toBe(true);
+    await page.keyboard.down('ArrowUp');
+    await holdsFor('sim-1 still while ArrowUp is held', async () => Math.abs(await speed(A)) < 0.002, 800);
+    await page.keyboard.up('ArrowUp');
+    await page.locator('#arm').click();
+    await ready();
+  });
+
+  it('Retry E-STOP stops the robot whose e-stop failed, whichever robot is picked by then', async () => {
+    await pick(page, A);
+    await armIfShown();
+    const route = `**/api/robots/${A}/estop`;
+    await page.route(route, (r) => r.abort());
+    await page.locator('#estop').click();
+    const banner = page.locator(`[data-banner="estop:${A}"]`);
+    await banner.waitFor({ timeout: 5000 });
+    expect(await banner.textContent()).toMatch(/E-STOP of sim-1 FAILED/);
+    await page.unroute(route);
+    expect(await estopped(A)).toBe(false);
+    // Another robot picked, and its e-stop news, leave the failure on show.
+    await pick(page, B);
+    await banner.getByRole('button', { name: /Retry E-STOP/ }).click();
+    await waitFor('sim-1 e-stopped by the retry', () => estopped(A), 3000);
+    expect(await estopped(B)).toBe(false);
+    await waitFor('the failure cleared by the retry', async () => (await banner.count()) === 0, 3000);
+    await releaseAndArm(A);
+    await pick(page, A);
+    await releaseAndArm(A);
+  });
+
+  it('a lease an admin takes stops the page from driving, and nothing starts again when it is given back', async () => {
+    await pick(page, A);
+    await armIfShown();
+    await ready();
+    await page.keyboard.down('ArrowUp');
+    await waitFor('sim-1 driven by the page', async () => (await speed(A)) > 0.005, 5000);
+    const admin = api(server, TOKENS.admin);
+    expect((await admin.call('POST', `/api/robots/${A}/cmd`, { v: 0, omega: 0 })).status).toBe(200);
+    await waitFor('the page no longer driving', async () => /^NOT DRIVING: admin-1 holds the lease/.test(await text(page, '#drive-state')), 3000);
+    expect(await hook<boolean>('m.drive.blocked')).toBe(true);
+    await waitFor('sim-1 stopped', async () => Math.abs(await speed(A)) < 0.002, 5000);
+    expect((await admin.call('DELETE', `/api/robots/${A}/lease`)).status).toBe(200);
+    await waitFor('the lease given back', async () => {
+      const robots = await op().json<{ id: string; lease: unknown }[]>('/api/robots');
+      return robots.find((r) => r.id === A)?.lease === null;
+    }, 3000);
+    // ArrowUp still held: it was dropped when the lease went, and does not drive now.
+    await holdsFor('sim-1 still, ArrowUp still held', async () => Math.abs(await speed(A)) < 0.002, 1000);
+    await page.keyboard.up('ArrowUp');
+    await ready();
+  });
+});
+
 describe('the fleet poll and the robot picked', () => {
   it('a hung robot list is asked one request at a time (the E-STOP POST needs a free connection)', async () => {
     const held: Route[] = [];

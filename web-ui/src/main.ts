@@ -63,8 +63,10 @@ class App {
   private problemShown: string | undefined;
   private teleop: TeleopLink | undefined;
   private lease: { lease: LeaseView | null; you: boolean } | undefined;
-  /** This page's own arm latch: off after any e-stop it sees, on only by the Arm button. */
-  private localArmed = true;
+  /** This page's own arm latch, per robot: the robots it saw e-stopped (or e-stopped itself)
+   * and the operator has not armed again since. Each stays disarmed here until ARM, whichever
+   * robot is picked meanwhile. */
+  private readonly disarmed = new Set<string>();
   private readonly latency = new LatencyTracker();
   private readonly keyboard = new KeyboardState();
   private readonly gamepad = new GamepadDriver();
@@ -79,6 +81,8 @@ class App {
   private speed = 0.5;
   private readonly previewer: Previewer;
   private infoMissing = false;
+  /** The pending retry of each robot's RobotInfo read. */
+  private readonly infoRetry = new Map<string, ReturnType<typeof setTimeout>>();
   /** The session list as last read (undefined until then): each robot's mission. */
   private sessions: SessionInfo[] | undefined;
   /** The newest recorder reading asked; older answers are dropped. */
@@ -121,8 +125,9 @@ class App {
     window.addEventListener('blur', () => this.drive.stopAndForget('the window lost focus'));
     document.addEventListener('visibilitychange', () => {
       if (document.visibilityState !== 'visible') this.drive.stopAndForget('the page was hidden');
-      // The recorder is not polled while hidden: read it again at once when shown.
-      else void this.pollRecorder();
+      // The recorder is not polled while hidden: read it again at once when shown (unless a
+      // reading is under way: requests must not queue up ahead of an E-STOP).
+      else if (!this.recorderInFlight) void this.pollRecorder();
     });
     window.addEventListener('gamepaddisconnected', () => this.drive.stopAndForget('the gamepad was disconnected'));
     window.addEventListener('pagehide', () => this.drive.stopAndForget('the page closed'));
@@ -240,7 +245,7 @@ class App {
 
   /** The robot is e-stopped: stop, and stay disarmed until the operator arms again. */
   private sawEstop(): void {
-    this.localArmed = false;
+    if (this.selected) this.disarmed.add(this.selected);
     this.drive.setBlocker('estop', true, 'the robot is e-stopped');
   }
 
@@ -255,8 +260,8 @@ class App {
     this.latency.reset();
     this.previewer.clear();
     this.selected = id;
-    this.localArmed = true;
     this.drive.setBlocker('estop', false);
+    this.drive.setBlocker('lease', false);
     this.infoMissing = false;
     this.banners.clear('info');
     this.banners.clear('teleop');
@@ -282,8 +287,8 @@ class App {
     try {
       const info = await this.api.info(id);
       m.info = info;
-      this.banners.clear('info');
       if (id !== this.selected) return;
+      this.banners.clear('info');
       this.path.setModel(m, info.geometry);
       this.joints.setLimits(info.limits.joint_max, this.turnLimitAngles(m));
       this.showGains(id, info.gains);
@@ -294,9 +299,15 @@ class App {
         this.banners.set('info', 'warn', `No RobotInfo for ${id} (${e.message}): drawing with the default geometry (Table 1), ±45° stops; gains in force unknown.`);
       } else {
         this.banners.set('info', 'warn', `RobotInfo of ${id} not available yet: ${(e as Error).message}. Retrying.`);
-        setTimeout(() => {
-          if (this.selected === id && !m.info) void this.loadInfo(id);
-        }, 3000);
+        // One retry at a time per robot, however often it is picked again meanwhile.
+        clearTimeout(this.infoRetry.get(id));
+        this.infoRetry.set(
+          id,
+          setTimeout(() => {
+            this.infoRetry.delete(id);
+            if (this.selected === id && !m.info) void this.loadInfo(id);
+          }, 3000),
+        );
       }
     }
   }
@@ -394,6 +405,13 @@ class App {
     this.teleop = new TeleopLink(id, this.token, {
       lease: (lease, you) => {
         this.lease = { lease, you };
+        // Held by someone this socket cannot take it from (another person's teleop socket, or
+        // an admin's override): stop, and drop what is held, so that nothing starts by itself
+        // when the lease frees. An autonomy client's (api) lease is taken by driving.
+        const admin = this.who?.role === 'admin';
+        const locked = !!lease && !you && (lease.source === 'teleop' || (!!lease.until_released && !admin));
+        if (id === this.selected)
+          this.drive.setBlocker('lease', locked, lease ? `${lease.holder} holds the lease` : 'another holder has the lease');
         // The fleet list shows the news at once rather than at the next poll.
         const m = this.models.get(id);
         if (m?.summary) m.summary = { ...m.summary, lease };
@@ -444,7 +462,7 @@ class App {
     const serverDisarmed = !!t && t.serverHasArm && !t.serverArmed;
     this.drive.setBlocker(
       'disarmed',
-      !this.localArmed || serverDisarmed,
+      !this.localArmed() || serverDisarmed,
       `disarmed${serverDisarmed && t?.armWhy ? ` (${t.armWhy})` : ' after an e-stop'}: press ARM`,
     );
     const m = sel ? this.models.get(sel) : undefined;
@@ -466,9 +484,10 @@ class App {
 
   // --- commands ---------------------------------------------------------------------------
 
-  private async estop(): Promise<void> {
+  /** E-stops `target` (a retry's robot), else the robot picked. */
+  private async estop(target?: string): Promise<void> {
     this.drive.stopAndForget('E-STOP pressed');
-    const id = this.selected;
+    const id = target ?? this.selected;
     if (!id) {
       this.banners.set('estop', 'estop', 'E-STOP: no robot is picked. Pick one in the fleet list.');
       return;
@@ -477,14 +496,18 @@ class App {
       this.banners.set('estop', 'error', 'E-STOP needs an operator token: this one may only watch.');
       return;
     }
-    this.localArmed = false;
+    this.disarmed.add(id);
+    // Each robot's e-stop has a banner of its own: another robot's news never hides it.
+    const banner = `estop:${id}`;
     try {
       await this.api.estop(id);
+      this.banners.clear(banner);
       this.banners.clear('estop');
     } catch (e) {
-      this.banners.set('estop', 'estop', `E-STOP of ${id} FAILED: ${(e as Error).message}. Stop the robot another way!`, {
-        label: 'Retry E-STOP',
-        run: () => void this.estop(),
+      this.banners.set(banner, 'estop', `E-STOP of ${id} FAILED: ${(e as Error).message}. Stop the robot another way!`, {
+        label: `Retry E-STOP of ${id}`,
+        // The robot that failed to stop, whichever is picked by then.
+        run: () => void this.estop(id),
       });
     }
   }
@@ -493,20 +516,28 @@ class App {
   private async release(id: string): Promise<void> {
     try {
       const answer = await this.api.release(id);
+      const banner = `estop:${id}`;
       if (answer.confirmed === false) {
-        this.banners.set('estop', 'warn', `E-stop of ${id} released, but the robot has not confirmed it yet: it stays stopped until it does.`);
+        this.banners.set(banner, 'warn', `E-stop of ${id} released, but the robot has not confirmed it yet: it stays stopped until it does.`);
       } else {
-        this.banners.set('estop', 'info', `E-stop of ${id} released. The robot stays still until you press ARM and drive.`);
+        this.banners.set(banner, 'info', `E-stop of ${id} released. The robot stays still until you press ARM and drive.`);
       }
     } catch (e) {
-      this.banners.set('estop', 'error', `Release refused: ${(e as Error).message}`);
+      this.banners.set(`estop:${id}`, 'error', `Release of ${id} refused: ${(e as Error).message}`);
     }
+  }
+
+  /** Whether the robot picked is armed as far as this page is concerned. */
+  private localArmed(): boolean {
+    return !this.selected || !this.disarmed.has(this.selected);
   }
 
   private arm(): void {
     const m = this.selected ? this.models.get(this.selected) : undefined;
     if (m?.state?.mode === 'estop' || m?.summary?.estop?.latched) return;
-    this.localArmed = true;
+    if (this.selected) this.disarmed.delete(this.selected);
+    // The refusals said before the e-stop are old news.
+    this.banners.clear('teleop');
     if (this.teleop?.serverHasArm) this.teleop.arm();
     this.drive.setBlocker('estop', false);
     this.tick();
@@ -787,7 +818,7 @@ class App {
       driving: this.drive.scheduler.driving,
       blocked: this.drive.blockReasons().filter((r) => r !== 'the robot is e-stopped'),
       stoppedWhy: this.drive.stoppedWhy,
-      needArm: !this.localArmed || (!!t && t.serverHasArm && !t.serverArmed),
+      needArm: !this.localArmed() || (!!t && t.serverHasArm && !t.serverArmed),
       latched,
       asked: this.drive.asked,
       clamped: s?.cmd,

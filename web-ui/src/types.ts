@@ -88,6 +88,8 @@ export interface LeaseView {
   holder: string;
   source: string;
   expires_ns: number;
+  /** An admin's override: it does not lapse (newer servers say so). */
+  until_released?: boolean;
 }
 
 export interface RobotSummary {

@@ -60,9 +60,16 @@ describe('keyboard wiring', () => {
     expect(r.calls.estop).toBe(0);
   });
 
-  it('Space e-stops from a select, a checkbox or a button, and with any modifier', () => {
+  it('Space e-stops from a select, a checkbox, a button or a gain field, and with any modifier', () => {
     const r = rig();
-    const targets = [{ tagName: 'SELECT' }, { tagName: 'INPUT', type: 'checkbox' }, { tagName: 'BUTTON' }, { tagName: 'INPUT', type: 'range' }];
+    const targets = [
+      { tagName: 'SELECT' },
+      { tagName: 'INPUT', type: 'checkbox' },
+      { tagName: 'BUTTON' },
+      { tagName: 'INPUT', type: 'range' },
+      // A number field takes no space: focus left in Kp after Enter must not eat the e-stop.
+      { tagName: 'INPUT', type: 'number' },
+    ];
     for (const target of targets) {
       const e = key('keydown', 'Space');
       Object.defineProperty(e, 'target', { value: target });
@@ -78,7 +85,6 @@ describe('keyboard wiring', () => {
     const r = rig();
     const fields = [
       { tagName: 'INPUT', type: 'text' },
-      { tagName: 'INPUT', type: 'number' },
       { tagName: 'INPUT', type: 'search' },
       { tagName: 'INPUT', type: 'password' },
       { tagName: 'TEXTAREA' },

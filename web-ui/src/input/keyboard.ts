@@ -70,8 +70,9 @@ export function isTyping(target: EventTarget | null): boolean {
   return false;
 }
 
-/** Input types in which Space types a character. */
-const TEXT_INPUTS = new Set(['text', 'number', 'search', 'password', 'email', 'tel', 'url']);
+/** Input types in which Space types a character (not `number`: a gain field takes no space, so
+ * there Space is the e-stop, as while driving with the gain just applied still focused). */
+const TEXT_INPUTS = new Set(['text', 'search', 'password', 'email', 'tel', 'url']);
 
 /** Whether Space types in this element (a text-entry field); everywhere else it is the e-stop. */
 export function isTextEntry(target: EventTarget | null): boolean {
