@@ -53,13 +53,16 @@ pub enum CommandError {
     /// The robot could not be reached.
     #[error(transparent)]
     Relay(#[from] RelayError),
+    /// The server is shutting down: it starts nothing more (it stops what it drove).
+    #[error("the server is stopping: no command is taken any more")]
+    Stopping,
 }
 
 impl From<CommandError> for ApiError {
     fn from(e: CommandError) -> Self {
         match e {
             CommandError::UnknownRobot(id) => ApiError::UnknownRobot(id),
-            CommandError::Offline(_) | CommandError::Relay(_) => {
+            CommandError::Offline(_) | CommandError::Relay(_) | CommandError::Stopping => {
                 ApiError::Unavailable(e.to_string())
             }
             CommandError::Estopped(_)
@@ -164,6 +167,10 @@ pub struct Commander {
     pub v_cap: f64,
     /// Commands held for a duration.
     pub holds: crate::hold::Holds,
+    /// Fires when the server begins to shut down: from then on no command is taken (one that
+    /// came in before, still being answered, would otherwise reach a robot after its last
+    /// zero).
+    pub stopping: tokio_util::sync::CancellationToken,
 }
 
 impl Commander {
@@ -174,6 +181,9 @@ impl Commander {
         robot: &str,
         arming: Arming,
     ) -> Result<(RobotId, Option<Arc<RobotInfo>>), CommandError> {
+        if self.stopping.is_cancelled() {
+            return Err(CommandError::Stopping);
+        }
         let unknown = || CommandError::UnknownRobot(robot.to_owned());
         let id = RobotId::new(robot).map_err(|_| unknown())?;
         let view = self.fleet.command_view(&id).ok_or_else(unknown)?;

@@ -230,6 +230,7 @@ pub async fn start(
         leases: lease::Leases::new(config.lease_ms.saturating_mul(1_000_000)),
         v_cap: config.limits.v_max_m_s.unwrap_or(f64::INFINITY),
         holds: hold::Holds::default(),
+        stopping: stop.clone(),
     };
     let (events, _) = broadcast::channel(EVENT_QUEUE);
     let (missions, mission_inbox) = recorder::Missions::new();

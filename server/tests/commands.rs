@@ -1159,3 +1159,79 @@ async fn a_preview_shows_where_the_chain_goes_and_moves_nothing() -> Result<()> 
     }
     server.stop().await
 }
+
+/// A command whose request was under way as the server began to stop (its body still coming)
+/// must not reach the robot after the stop the server sent it: it is refused with a 503, and
+/// the last command on the wire is the zero.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_command_still_coming_in_as_the_server_stops_is_refused() -> Result<()> {
+    use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    // Leased over HTTP, so that the shutdown stops the robot with a zero.
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.05, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {body}");
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The head of a command, its body held back; the server's 100 Continue says the handler
+    // has the request and waits for the body.
+    let late = r#"{"v": 0.1, "omega": 0.0}"#;
+    let tcp = tokio::net::TcpStream::connect(server.addr).await?;
+    let mut tcp = tokio::io::BufReader::new(tcp);
+    tcp.get_mut()
+        .write_all(
+            format!(
+                "POST /api/robots/sim-1/cmd HTTP/1.1\r\nHost: {}\r\nAuthorization: Bearer \
+                 {OPERATOR}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\
+                 Expect: 100-continue\r\n\r\n",
+                server.addr,
+                late.len()
+            )
+            .as_bytes(),
+        )
+        .await?;
+    let mut line = String::new();
+    tokio::time::timeout(PATIENCE, tcp.read_line(&mut line)).await??;
+    ensure!(line.starts_with("HTTP/1.1 100"), "{line}");
+    let mut blank = String::new();
+    tcp.read_line(&mut blank).await?;
+
+    let stopped = tokio::spawn(server.stop());
+    // The shutdown's zero on the wire: the robot is stopped, the server still answering.
+    loop {
+        let sample = tokio::time::timeout(PATIENCE, commands.recv_async())
+            .await
+            .context("no zero from the shutdown")?
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+        if cmd["v"] == 0.0 {
+            break;
+        }
+    }
+    tcp.get_mut().write_all(late.as_bytes()).await?;
+    let mut status_line = String::new();
+    tokio::time::timeout(PATIENCE, tcp.read_line(&mut status_line)).await??;
+    ensure!(
+        status_line.starts_with("HTTP/1.1 503"),
+        "the late command was answered {status_line:?}"
+    );
+    // Whatever was put is delivered by now (the put comes before the answer): only zeros.
+    while let Ok(Some(sample)) = commands.try_recv() {
+        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+        ensure!(
+            cmd["v"] == 0.0,
+            "a command after the shutdown's zero: {cmd}"
+        );
+    }
+    stopped.await??;
+    Ok(())
+}
