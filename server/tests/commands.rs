@@ -553,25 +553,17 @@ async fn malformed_frames_get_error_frames_and_the_socket_keeps_working() -> Res
     server.stop().await
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn a_flood_of_malformed_frames_over_the_rate_is_dropped_not_answered() -> Result<()> {
-    let server = start(1).await?;
-    server.wait_online(&["sim-1"]).await?;
-    let mut socket = server.teleop("sim-1", OPERATOR).await?;
-    next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
-    const FLOOD: u64 = 300;
+/// Sends `FLOOD` copies of `frame` at once; how many were answered one by one, once every one
+/// is accounted for (answered, or dropped and counted in the notices that come once a second
+/// while frames are dropped).
+async fn flood_answers(socket: &mut Socket, frame: Message) -> Result<u64> {
     for _ in 0..FLOOD {
-        socket.feed(Message::text("not json")).await?;
+        socket.feed(frame.clone()).await?;
     }
     socket.flush().await?;
-    // Each frame is answered (within the rate) or dropped and counted in the notices that
-    // come once a second while frames are dropped.
     let (mut answered, mut dropped) = (0u64, 0u64);
     while answered + dropped < FLOOD {
-        let frame = next_json(&mut socket, "an answer or a notice", |f| {
-            f["type"] == "error"
-        })
-        .await?;
+        let frame = next_json(socket, "an answer or a notice", |f| f["type"] == "error").await?;
         let error = frame["error"].as_str().unwrap_or_default();
         match error.strip_prefix("rate limit: ") {
             Some(rest) => {
@@ -589,16 +581,32 @@ async fn a_flood_of_malformed_frames_over_the_rate_is_dropped_not_answered() -> 
         answered + dropped == FLOOD,
         "{answered} answered and {dropped} dropped of {FLOOD}"
     );
+    Ok(answered)
+}
+
+/// Frames of a malformed flood.
+const FLOOD: u64 = 300;
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_flood_of_malformed_frames_over_the_rate_is_dropped_not_answered() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut socket = server.teleop("sim-1", OPERATOR).await?;
+    next_json(&mut socket, "hello", |f| f["type"] == "lease").await?;
+    // Text that is no command, then binary frames: each kind over the rate is dropped.
+    for frame in [Message::text("not json"), Message::binary(vec![0u8; 16])] {
+        let answered = flood_answers(&mut socket, frame.clone()).await?;
+        ensure!(
+            answered < FLOOD / 2,
+            "{answered} of {FLOOD} malformed frames ({frame:?}) over the rate were answered one by one"
+        );
+    }
     // Over the rate or not, an arm frame is answered.
     send_json(&mut socket, &json!({"type": "arm"})).await?;
     next_json(&mut socket, "the arm answer", |f| {
         f["type"] == "arm" && f["why"] == "armed by the operator"
     })
     .await?;
-    ensure!(
-        answered < FLOOD / 2,
-        "{answered} of {FLOOD} malformed frames over the rate were answered one by one"
-    );
     server.stop().await
 }
 
@@ -1234,4 +1242,48 @@ async fn a_command_still_coming_in_as_the_server_stops_is_refused() -> Result<()
     }
     stopped.await??;
     Ok(())
+}
+
+/// A state of the largest size a robot may publish (64 KiB, its frame a few bytes more) reaches
+/// a viewer like any other: it does not overflow the socket's write buffer and drop the viewer.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_state_of_the_largest_size_reaches_a_viewer() -> Result<()> {
+    use futures_util::StreamExt;
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut viewer = server
+        .ws("/api/robots/sim-1/telemetry", VIEWER)
+        .await
+        .map_err(|s| anyhow::anyhow!("telemetry refused: {s}"))?;
+    let (status, mut state) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
+    ensure!(status == 200, "{status} {state}");
+    // Padded with a field of its own to a few bytes under the payload limit.
+    state["pad"] = "".into();
+    let room = proto::MAX_PAYLOAD_BYTES - 2 - state.to_string().len();
+    state["pad"] = "x".repeat(room).into();
+    let big = state.to_string();
+    ensure!(
+        big.len() == proto::MAX_PAYLOAD_BYTES - 2,
+        "{} bytes",
+        big.len()
+    );
+    server
+        .session
+        .put("msmr/robot/sim-1/state", big.clone())
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let until = Instant::now() + PATIENCE;
+    loop {
+        let left = until.saturating_duration_since(Instant::now());
+        let frame = tokio::time::timeout(left, viewer.next())
+            .await
+            .context("the big state never came")?
+            .context("the viewer's socket closed")??;
+        match frame {
+            Message::Text(text) if text.len() == big.len() => break,
+            Message::Close(why) => anyhow::bail!("the viewer was dropped: {why:?}"),
+            _ => {}
+        }
+    }
+    server.stop().await
 }

@@ -32,9 +32,10 @@ impl<S: Send + Sync> FromRequestParts<S> for Upgrade {
 /// A socket's read buffer, bytes (tungstenite's default is 128 KiB; client frames are small).
 const READ_BUFFER: usize = 4 * 1024;
 /// A socket's write buffer, bytes, and the most it may hold before sends wait: eight
-/// telemetry states with room to spare.
+/// telemetry states with room to spare, and at the most one state of the largest size a robot
+/// may publish with its frame header (a frame that does not fit is an error, not a wait).
 const WRITE_BUFFER: usize = 16 * 1024;
-const MAX_WRITE_BUFFER: usize = 64 * 1024;
+const MAX_WRITE_BUFFER: usize = proto::MAX_PAYLOAD_BYTES + WRITE_BUFFER;
 
 /// What a socket is for: the cap keeps the last [`teleop_reserve`] sockets for teleop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -246,6 +246,14 @@ impl Teleop {
                         }
                     }
                     Some(Ok(Message::Binary(_))) => {
+                        // Counted against the rate as any frame: over it, dropped unanswered.
+                        if self.pending.is_some() || self.limiter.check().is_err() {
+                            self.not_relayed += 1;
+                            if notice_at.is_none() {
+                                notice_at = Some(self.notice_due());
+                            }
+                            continue;
+                        }
                         let frame = ServerFrame::Error {
                             error: "send DriveCommand JSON as text frames".into(),
                             seq: None,
