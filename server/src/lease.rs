@@ -367,7 +367,13 @@ impl Leases {
     fn with<T>(&self, f: impl FnOnce(&mut LeaseBook, u64) -> (T, Vec<LeaseChange>)) -> T {
         // A poisoned lock only means a panic mid-update of plain data; keep serving.
         let mut book = self.book.lock().unwrap_or_else(|e| e.into_inner());
-        let (out, changes) = f(&mut book, self.clock.now_ns());
+        let now = self.clock.now_ns();
+        // Leases that lapsed since the last sweep are announced first, whatever comes next (a
+        // claim that finds the robot free, an e-stop): the holder hears `expired`, never
+        // nothing.
+        let mut changes = book.sweep(now);
+        let (out, more) = f(&mut book, now);
+        changes.extend(more);
         for change in changes {
             // No listener is fine: nobody is watching leases right now.
             let _ = self.changes.send(change);
@@ -577,6 +583,41 @@ mod tests {
         );
         assert!(kinds.windows(2).all(|w| w[0].stamp_ns <= w[1].stamp_ns));
         assert!(leases.current(&robot()).is_none());
+    }
+
+    #[test]
+    fn a_lease_that_lapsed_before_the_sweep_is_announced_expired_before_anything_else() {
+        // 5 ms leases; no sweep runs here.
+        let leases = Leases::new(5_000_000);
+        let mut changes = leases.subscribe();
+        let (one, two) = (
+            who("operator-1", Role::Operator, Source::Teleop),
+            who("operator-2", Role::Operator, Source::Teleop),
+        );
+        let lapse = || {
+            let lapsed = std::time::Instant::now() + std::time::Duration::from_millis(10);
+            while std::time::Instant::now() < lapsed {
+                std::thread::yield_now();
+            }
+        };
+        leases.claim(&robot(), &one).expect("free");
+        lapse();
+        leases.claim(&robot(), &two).expect("lapsed, so free");
+        // An e-stop after the lease lapsed: it expired (no lease was ended by the e-stop).
+        lapse();
+        leases.end_for_estop(&robot());
+        let kinds: Vec<_> = std::iter::from_fn(|| changes.try_recv().ok())
+            .map(|c| (c.kind, c.previous.map(|p| p.name.to_string())))
+            .collect();
+        assert_eq!(
+            kinds,
+            [
+                (ChangeKind::Granted, None),
+                (ChangeKind::Expired, Some("operator-1".to_owned())),
+                (ChangeKind::Granted, None),
+                (ChangeKind::Expired, Some("operator-2".to_owned())),
+            ]
+        );
     }
 
     #[test]
