@@ -409,21 +409,33 @@ async fn drain(
     {
         tracing::warn!("server: some WebSockets did not close in time");
     }
-    for robot in commander.fleet.list().into_iter().map(|(id, _)| id) {
-        if let Some(lease) = commander.leases.current(&robot) {
-            match commander.zero(&robot, lease.holder.source).await {
-                Ok(()) => note(&|r| {
-                    r.robots_stopped
-                        .push((robot.to_string(), lease.holder.name.to_string()));
-                }),
-                Err(e) => tracing::warn!(
-                    "server: cannot send {robot} its stop ({e}); its watchdog stops it within its \
-                     watchdog time"
-                ),
-            }
+    // Every robot's stop at once: one on a stalled link must not hold up the others'.
+    let leased: Vec<_> = commander
+        .fleet
+        .list()
+        .into_iter()
+        .filter_map(|(robot, _)| Some((commander.leases.current(&robot)?, robot)))
+        .collect();
+    let stops = leased.into_iter().map(|(lease, robot)| {
+        let commander = commander.clone();
+        async move {
+            let sent = commander.zero(&robot, lease.holder.source).await;
             commander
                 .leases
                 .release(&robot, |holder| holder.is(&lease.holder));
+            (robot, lease, sent)
+        }
+    });
+    for (robot, lease, sent) in futures_util::future::join_all(stops).await {
+        match sent {
+            Ok(()) => note(&|r| {
+                r.robots_stopped
+                    .push((robot.to_string(), lease.holder.name.to_string()));
+            }),
+            Err(e) => tracing::warn!(
+                "server: cannot send {robot} its stop ({e}); its watchdog stops it within its \
+                 watchdog time"
+            ),
         }
     }
     Ok(())

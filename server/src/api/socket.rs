@@ -108,6 +108,12 @@ pub(super) async fn close_for(socket: &mut WebSocket, error: axum::Error) {
             code: close_code::SIZE,
             reason: "frame too large".into(),
         };
-        let _ = socket.send(Message::Close(Some(frame))).await;
+        // A client that takes nothing must not hold the socket's task (and its robot's stop)
+        // with the close frame.
+        let _ =
+            tokio::time::timeout(CLOSE_PATIENCE, socket.send(Message::Close(Some(frame)))).await;
     }
 }
+
+/// How long a close frame may wait for a client that takes nothing.
+pub(super) const CLOSE_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);

@@ -64,8 +64,12 @@ async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToke
     loop {
         tokio::select! {
             () = stop.cancelled() => {
-                // Best effort: the viewer may be gone already.
-                let _ = socket.send(Message::Close(None)).await;
+                // Best effort: the viewer may be gone already, or take nothing.
+                let _ = tokio::time::timeout(
+                    super::socket::CLOSE_PATIENCE,
+                    socket.send(Message::Close(None)),
+                )
+                .await;
                 break;
             }
             frame = viewer.next() => {
