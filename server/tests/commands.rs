@@ -1287,3 +1287,48 @@ async fn a_state_of_the_largest_size_reaches_a_viewer() -> Result<()> {
     }
     server.stop().await
 }
+
+/// An admin's teleop socket whose client vanished (it reads nothing, so answers no ping): its
+/// lease, which does not lapse, would lock every operator out for good. The server pings every
+/// socket and closes one whose client said nothing for 15 s; the lease goes with it.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_teleop_socket_whose_client_vanished_is_closed_and_lets_go_of_its_lease() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let mut admin = server.teleop("sim-1", ADMIN).await?;
+    next_json(&mut admin, "hello", |f| f["type"] == "lease").await?;
+    send_json(&mut admin, &json!({"v": 0.02, "omega": 0.0})).await?;
+    next_json(&mut admin, "the admin's lease", |f| {
+        f["type"] == "lease" && f["you"] == true && f["lease"]["until_released"] == true
+    })
+    .await?;
+    // From now on the admin's client reads nothing: its socket is left as it is, unpolled.
+    let (status, body) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.0, "omega": 0.0}),
+        )
+        .await?;
+    ensure!(status == 409, "the admin holds the lease: {status} {body}");
+    let until = Instant::now() + Duration::from_secs(45);
+    loop {
+        let (status, body) = server
+            .post(
+                "/api/robots/sim-1/cmd",
+                OPERATOR,
+                json!({"v": 0.0, "omega": 0.0}),
+            )
+            .await?;
+        if status == 200 {
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "the vanished admin still holds the lease: {status} {body}"
+        );
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    drop(admin);
+    server.stop().await
+}

@@ -115,5 +115,40 @@ pub(super) async fn close_for(socket: &mut WebSocket, error: axum::Error) {
     }
 }
 
+/// How often the server pings a socket's client, and how long it may stay without a word (a
+/// pong, any frame) before it is taken for gone and its socket closed: a client that vanished
+/// (a laptop shut, a cable pulled) is noticed in seconds, not when TCP gives up minutes later,
+/// and its socket lets go of what it held (a slot, a lease, an admin's above all).
+pub(super) const PING_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+/// See [`PING_EVERY`].
+pub(super) const SILENT_CLIENT: std::time::Duration = std::time::Duration::from_secs(15);
+
+/// When a socket's client was last heard from, and when to ping it next.
+pub(super) struct Liveness {
+    heard: tokio::time::Instant,
+    ping: tokio::time::Interval,
+}
+
+impl Liveness {
+    pub(super) fn new() -> Self {
+        let now = tokio::time::Instant::now();
+        let mut ping = tokio::time::interval_at(now + PING_EVERY, PING_EVERY);
+        ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        Self { heard: now, ping }
+    }
+
+    /// The client said something (any message, a pong included).
+    pub(super) fn heard(&mut self) {
+        self.heard = tokio::time::Instant::now();
+    }
+
+    /// Waits for the next ping: the ping to send, or `None` when the client has been silent
+    /// for [`SILENT_CLIENT`] (close its socket).
+    pub(super) async fn tick(&mut self) -> Option<Message> {
+        self.ping.tick().await;
+        (self.heard.elapsed() < SILENT_CLIENT).then(|| Message::Ping(axum::body::Bytes::new()))
+    }
+}
+
 /// How long a close frame may wait for a client that takes nothing.
 pub(super) const CLOSE_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);

@@ -61,8 +61,16 @@ pub(super) async fn telemetry(
 
 /// Forwards frames until the viewer leaves or the server stops.
 async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToken) {
+    let mut live = super::socket::Liveness::new();
     loop {
         tokio::select! {
+            ping = live.tick() => {
+                // A viewer gone silent frees its slot (its robot may send nothing meanwhile).
+                let Some(ping) = ping else { break };
+                if !matches!(tokio::time::timeout(STUCK_VIEWER, socket.send(ping)).await, Ok(Ok(()))) {
+                    break;
+                }
+            }
             () = stop.cancelled() => {
                 // Best effort: the viewer may be gone already, or take nothing.
                 let _ = tokio::time::timeout(
@@ -85,7 +93,7 @@ async fn watch(mut socket: WebSocket, mut viewer: Viewer, stop: CancellationToke
                     }
                 }
             }
-            incoming = socket.recv() => match incoming {
+            incoming = socket.recv() => match incoming.inspect(|m| if m.is_ok() { live.heard() }) {
                 None | Some(Ok(Message::Close(_))) => break,
                 Some(Err(e)) => {
                     close_for(&mut socket, e).await;

@@ -215,13 +215,23 @@ impl Teleop {
         let mut pending_at: Option<Instant> = None;
         // When to say how many frames were not relayed, while some were dropped.
         let mut notice_at: Option<Instant> = None;
+        let mut live = super::socket::Liveness::new();
         loop {
             tokio::select! {
                 () = stop.cancelled() => {
                     let _ = tokio::time::timeout(STUCK_CLIENT, socket.send(Message::Close(None))).await;
                     break;
                 }
-                incoming = socket.recv() => match incoming {
+                ping = live.tick() => {
+                    let Some(ping) = ping else {
+                        tracing::info!(robot = %self.robot, "teleop: the client of {} said nothing for {:?}: closing its socket", self.robot, super::socket::SILENT_CLIENT);
+                        break;
+                    };
+                    if !matches!(tokio::time::timeout(STUCK_CLIENT, socket.send(ping)).await, Ok(Ok(()))) {
+                        break;
+                    }
+                }
+                incoming = socket.recv() => match incoming.inspect(|m| if m.is_ok() { live.heard() }) {
                     None | Some(Ok(Message::Close(_))) => break,
                     Some(Err(e)) => {
                         close_for(&mut socket, e).await;
