@@ -508,7 +508,7 @@ describe('operator page', () => {
     await page.locator('#release-confirm').click();
     const direct = await op().call<{ error: string }>('POST', `/api/robots/${ROBOT}/estop/release`);
     if (direct.status === 403) {
-      await waitFor('the refusal on the page', async () => /Release refused/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
+      await waitFor('the refusal on the page', async () => /Release of [a-z0-9-]+ refused/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
       expect((await state()).mode).toBe('estop');
       await page.screenshot({ path: screenshotPath('07b-release-refused') });
     }
