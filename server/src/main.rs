@@ -85,6 +85,7 @@ async fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    ensure_file_limit(&config.http);
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
     tokio::spawn(async move {
@@ -97,5 +98,28 @@ async fn main() -> ExitCode {
             eprintln!("msmr-server: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Open files the server may need beside its connection caps: Zenoh's sockets, the session
+/// files, the data directory, the page's assets.
+const FILE_HEADROOM: u64 = 256;
+
+/// Raises the soft limit on open files (up to the hard limit) to what the connection caps need:
+/// below it, `accept` fails under a connection flood before the e-stop reserve is reached, and
+/// a common soft limit (1024) is below the defaults. Says so when the hard limit is lower.
+fn ensure_file_limit(http: &server::config::HttpSettings) {
+    let caps = http.max_connections + http.reserve_connections + http.max_websockets;
+    let needed = u64::try_from(caps)
+        .unwrap_or(u64::MAX)
+        .saturating_add(FILE_HEADROOM);
+    match rlimit::increase_nofile_limit(needed) {
+        Ok(allowed) if allowed >= needed => {}
+        Ok(allowed) => eprintln!(
+            "msmr-server: warning: at most {allowed} open files (the hard limit), and the \
+             connection caps need {needed}: under a connection flood the e-stop reserve may not \
+             be reached. Raise the hard limit (`ulimit -Hn`) or lower http.max_connections"
+        ),
+        Err(e) => eprintln!("msmr-server: warning: cannot raise the open-files limit: {e}"),
     }
 }

@@ -197,7 +197,7 @@ describe('e-stops, arming and the lease across robots', () => {
     await ready();
   });
 
-  it('Retry E-STOP stops the robot whose e-stop failed, whichever robot is picked by then', async () => {
+  it('a failed E-STOP is sent again by itself to the robot it was for, whichever robot is picked by then', async () => {
     await pick(page, A);
     await armIfShown();
     const route = `**/api/robots/${A}/estop`;
@@ -205,15 +205,15 @@ describe('e-stops, arming and the lease across robots', () => {
     await page.locator('#estop').click();
     const banner = page.locator(`[data-banner="estop:${A}"]`);
     await banner.waitFor({ timeout: 5000 });
-    expect(await banner.textContent()).toMatch(/E-STOP of sim-1 FAILED/);
-    await page.unroute(route);
-    expect(await estopped(A)).toBe(false);
-    // Another robot picked, and its e-stop news, leave the failure on show.
+    expect(await banner.textContent()).toMatch(/E-STOP of sim-1 FAILED: .*Sending it again every second/);
+    expect(await banner.getByRole('button', { name: /Retry E-STOP of sim-1/ }).count()).toBe(1);
+    // Another robot picked meanwhile; then the network comes back.
     await pick(page, B);
-    await banner.getByRole('button', { name: /Retry E-STOP/ }).click();
-    await waitFor('sim-1 e-stopped by the retry', () => estopped(A), 3000);
+    expect(await estopped(A)).toBe(false);
+    await page.unroute(route);
+    await waitFor('sim-1 e-stopped by the page sending it again', () => estopped(A), 5000);
     expect(await estopped(B)).toBe(false);
-    await waitFor('the failure cleared by the retry', async () => (await banner.count()) === 0, 3000);
+    await waitFor('the failure cleared once it went through', async () => (await banner.count()) === 0, 3000);
     await releaseAndArm(A);
     await pick(page, A);
     await releaseAndArm(A);

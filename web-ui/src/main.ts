@@ -34,6 +34,9 @@ import { askForToken } from './view/tokenprompt';
 
 /** How often the drive loop runs (the frame scheduler keeps 20-50 Hz on top of it). */
 const TICK_MS = 10;
+/** A failed E-STOP POST is sent again by itself this many times, ESTOP_RETRY_MS apart. */
+const ESTOP_RETRIES = 10;
+const ESTOP_RETRY_MS = 1000;
 const ROBOTS_POLL_MS = 1000;
 /** Teleop handshakes failed in a row before the page says so in a banner. */
 const TELEOP_REFUSALS_SHOWN = 2;
@@ -81,6 +84,8 @@ class App {
   private speed = 0.5;
   private readonly previewer: Previewer;
   private infoMissing = false;
+  /** Each robot's E-STOP presses so far (its automatic resends belong to the newest). */
+  private readonly estopPresses = new Map<string, number>();
   /** The pending retry of each robot's RobotInfo read. */
   private readonly infoRetry = new Map<string, ReturnType<typeof setTimeout>>();
   /** The session list as last read (undefined until then): each robot's mission. */
@@ -484,8 +489,11 @@ class App {
 
   // --- commands ---------------------------------------------------------------------------
 
-  /** E-stops `target` (a retry's robot), else the robot picked. */
-  private async estop(target?: string): Promise<void> {
+  /** E-stops `target` (a retry's robot), else the robot picked. A POST that does not get
+   * through (the server unreachable, or a 5xx) is sent again by itself, every second for
+   * ESTOP_RETRIES seconds, as long as no newer press of this robot's E-STOP took over; the
+   * banner says so, and keeps its Retry. */
+  private async estop(target?: string, attempt = 0): Promise<void> {
     this.drive.stopAndForget('E-STOP pressed');
     const id = target ?? this.selected;
     if (!id) {
@@ -499,16 +507,31 @@ class App {
     this.disarmed.add(id);
     // Each robot's e-stop has a banner of its own: another robot's news never hides it.
     const banner = `estop:${id}`;
+    const press = attempt === 0 ? (this.estopPresses.get(id) ?? 0) + 1 : (this.estopPresses.get(id) ?? 0);
+    this.estopPresses.set(id, press);
     try {
       await this.api.estop(id);
       this.banners.clear(banner);
       this.banners.clear('estop');
     } catch (e) {
-      this.banners.set(banner, 'estop', `E-STOP of ${id} FAILED: ${(e as Error).message}. Stop the robot another way!`, {
+      const status = e instanceof ApiError ? e.status : 0;
+      // 503: latched in the server, the network has not taken it yet (it keeps sending).
+      const latched = status === 503;
+      const again = (status === 0 || status >= 500) && attempt < ESTOP_RETRIES;
+      const what = latched
+        ? `E-STOP of ${id} is latched in the server, but the network has not taken it yet: ${(e as Error).message}.`
+        : `E-STOP of ${id} FAILED: ${(e as Error).message}.`;
+      const next = again ? ' Sending it again every second.' : '';
+      this.banners.set(banner, 'estop', `${what}${next} Stop the robot another way if it moves!`, {
         label: `Retry E-STOP of ${id}`,
         // The robot that failed to stop, whichever is picked by then.
         run: () => void this.estop(id),
       });
+      if (again)
+        setTimeout(() => {
+          // A newer press (or its Retry) runs its own attempts.
+          if (this.estopPresses.get(id) === press) void this.estop(id, attempt + 1);
+        }, ESTOP_RETRY_MS);
     }
   }
 
