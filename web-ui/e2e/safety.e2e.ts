@@ -432,6 +432,11 @@ describe('the fleet list', () => {
       pass = false;
       await waitFor('NO TELEMETRY on sim-2', async () => (await word(B)) === 'NO TELEMETRY', 3000);
       expect(await pill(B).getAttribute('class')).toMatch(/\bmode-stale\b/);
+      // Nor does its card, or the drive panel when it is picked, show its last speed as now.
+      const meta = () => fresh.page.locator(`.fleet-item[data-robot="${B}"] .fmeta`).textContent();
+      await waitFor('no speed on the stale card', async () => /speed —/.test((await meta()) ?? ''), 3000);
+      await pick(fresh.page, B);
+      await waitFor('no clamped command shown for the stale robot', async () => (await text(fresh.page, '#cmd-v')) === '—', 3000);
       // The other robot's states still come: it shows its mode.
       expect(['', '—', 'NO TELEMETRY']).not.toContain(await word(A));
       await fresh.page.screenshot({ path: screenshotPath('s-02-fleet-stale') });

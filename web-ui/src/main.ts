@@ -844,7 +844,8 @@ class App {
       needArm: !this.localArmed() || (!!t && t.serverHasArm && !t.serverArmed),
       latched,
       asked: this.drive.asked,
-      clamped: s?.cmd,
+      // The robot's clamped command only while its states come: a stale one is no reading.
+      clamped: stale || !online ? undefined : s?.cmd,
       gamepad: this.gamepadWhy,
       hasRobot: !!id,
       estopBy: m?.summary?.estop?.by,

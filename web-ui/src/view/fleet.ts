@@ -48,7 +48,8 @@ export class FleetList {
       setClass(it.problem, problem ? 'pill fleet-problem' : 'pill fleet-problem hidden');
       if (it.problem.title !== (problem ?? '')) it.problem.title = problem ?? '';
       const age = Number.isFinite(m.stateAtMs) ? (nowMs - m.stateAtMs) / 1000 : NaN;
-      const v = m.state?.modules[0]?.v;
+      // The last speed only while the states come: a stale one is no reading.
+      const v = stale || !online ? undefined : m.state?.modules[0]?.v;
       const lease = m.summary?.lease;
       const meta = [
         lease ? `lease: ${lease.holder} (${lease.source})` : 'lease: free',
