@@ -302,18 +302,20 @@ impl Fleet {
         gates.entry(robot.clone()).or_default().clone()
     }
 
-    /// [`Self::release_estop`] for a release decided at e-stop `epoch`: if another e-stop came
-    /// since (its epoch advanced), nothing is cleared and `Err` says who engaged it.
-    pub fn release_estop_at(&self, robot: &RobotId, epoch: u64) -> Result<bool, Arc<str>> {
+    /// [`Self::release_estop`] for a release decided at e-stop `epoch`: if the robot's epoch is
+    /// another (an e-stop came since), nothing is cleared and `Err` says who engaged the newest
+    /// and its epoch.
+    pub fn release_estop_at(&self, robot: &RobotId, epoch: u64) -> Result<bool, (Arc<str>, u64)> {
         self.write(|m| {
             let Some(e) = m.get_mut(robot) else {
                 return Ok(false);
             };
             if e.estop_epoch != epoch {
-                return Err(e
+                let by = e
                     .latch
                     .as_ref()
-                    .map_or_else(|| "robot".into(), |l| l.by.clone()));
+                    .map_or_else(|| "robot".into(), |l| l.by.clone());
+                return Err((by, e.estop_epoch));
             }
             e.reported_estop = None;
             Ok(e.latch.take().is_some())
@@ -876,8 +878,8 @@ mod tests {
         assert_eq!(
             fleet
                 .release_estop_at(&a, first)
-                .map_err(|by| by.to_string()),
-            Err("operator-2".to_owned())
+                .map_err(|(by, newest)| (by.to_string(), newest)),
+            Err(("operator-2".to_owned(), first + 1))
         );
         assert!(fleet.get("a").is_some_and(|e| e.estop_latched()));
         // Decided at the newest epoch, it releases.

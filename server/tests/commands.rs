@@ -969,6 +969,94 @@ async fn an_unseen_robot_can_be_estopped_and_is_stopped_when_it_appears() -> Res
     server.stop().await
 }
 
+/// The robot's e-stop as `GET /api/robots` lists it.
+async fn estop_view(server: &TestServer, robot: &str) -> Result<Value> {
+    let (_, robots) = server.get("/api/robots", Some(VIEWER)).await?;
+    robots
+        .as_array()
+        .and_then(|l| l.iter().find(|r| r["id"] == robot))
+        .map(|r| r["estop"].clone())
+        .with_context(|| format!("{robot} not listed: {robots}"))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_release_naming_the_estop_it_saw_leaves_a_newer_one_standing() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let before = estop_view(&server, "sim-1").await?["epoch"]
+        .as_u64()
+        .context("epoch listed")?;
+    let (status, _) = server
+        .post("/api/robots/sim-1/estop", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 200, "{status}");
+    let seen = estop_view(&server, "sim-1").await?;
+    let first = seen["epoch"].as_u64().context("epoch listed")?;
+    ensure!(first > before, "the e-stop advanced the epoch: {seen}");
+    state_until(&server, "sim-1", "e-stopped", |s| s["mode"] == "estop").await?;
+    // The operator looks at this e-stop and decides to release it; before the release goes
+    // out, someone else e-stops the robot again (it is stopped already, and stays so).
+    let (status, _) = server
+        .post("/api/robots/sim-1/estop", OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 200, "{status}");
+    let newest = estop_view(&server, "sim-1").await?["epoch"]
+        .as_u64()
+        .context("epoch listed")?;
+    ensure!(newest > first, "the second e-stop advanced it too");
+    let release = |epoch: &str| format!("/api/robots/sim-1/estop/release?epoch={epoch}");
+    let (status, answer) = server
+        .post(&release(&first.to_string()), OPERATOR, json!({}))
+        .await?;
+    ensure!(
+        status == 409
+            && answer["error"]
+                .as_str()
+                .is_some_and(|e| e.contains(&format!("epoch {newest}"))),
+        "a release of the older e-stop is refused: {status} {answer}"
+    );
+    // An epoch the robot has not reached, and one that is no number: refused too.
+    let (status, answer) = server
+        .post(&release(&(newest + 1).to_string()), OPERATOR, json!({}))
+        .await?;
+    ensure!(status == 409, "{status} {answer}");
+    let (status, answer) = server.post(&release("soon"), OPERATOR, json!({})).await?;
+    ensure!(
+        status == 400 && answer["error"].is_string(),
+        "{status} {answer}"
+    );
+    let (status, answer) = server
+        .post(
+            &format!("/api/robots/sim-1/estop/release?epoc={newest}"),
+            OPERATOR,
+            json!({}),
+        )
+        .await?;
+    ensure!(
+        status == 400,
+        "a misspelt epoch is no release of the newest: {status} {answer}"
+    );
+    // None of them released anything.
+    let view = estop_view(&server, "sim-1").await?;
+    ensure!(view["latched"] == true, "still latched: {view}");
+    let (_, s) = server.get("/api/robots/sim-1/state", Some(VIEWER)).await?;
+    ensure!(s["mode"] == "estop", "still e-stopped: {s}");
+    // Naming the newest, it releases.
+    let (status, answer) = server
+        .post(&release(&newest.to_string()), OPERATOR, json!({}))
+        .await?;
+    ensure!(
+        status == 200 && answer["estop"] == false,
+        "{status} {answer}"
+    );
+    let view = estop_view(&server, "sim-1").await?;
+    ensure!(
+        view["latched"] == false && view["epoch"] == newest,
+        "released, the epoch kept: {view}"
+    );
+    server.stop().await
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_release_that_goes_around_the_server_is_undone() -> Result<()> {
     let server = start(1).await?;

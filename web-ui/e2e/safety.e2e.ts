@@ -151,6 +151,49 @@ describe('keys and dialogs', () => {
     await armIfShown();
   });
 
+  it('the release dialog releases only the e-stop it was opened for: a newer one closes it, or is refused', async () => {
+    const epoch = async () => (await op().json<{ id: string; estop: { epoch: number } }[]>('/api/robots')).find((r) => r.id === A)!.estop.epoch;
+    const pageEpoch = () => hook<number | undefined>(`m.models.get('${A}')?.summary?.estop?.epoch`);
+    const openDialog = async () => {
+      await waitFor('the page to know the e-stop', async () => (await pageEpoch()) === (await epoch()), 3000);
+      await page.locator('#release').click();
+      await waitFor('the release dialog', () => page.locator('#release-dialog').isVisible(), 2000);
+    };
+    await pick(page, A);
+    expect((await op().call('POST', `/api/robots/${A}/estop`)).status).toBe(200);
+    await waitFor('the release button', () => page.locator('#release').isVisible(), 3000);
+    // Someone else e-stops it again while the operator reads the dialog: the dialog closes.
+    await openDialog();
+    expect((await op().call('POST', `/api/robots/${A}/estop`)).status).toBe(200);
+    await waitFor('the dialog to close on the newer e-stop', async () => !(await page.locator('#release-dialog').isVisible()), 3000);
+    expect(await text(page, `[data-banner="estop:${A}"]`)).toContain('e-stopped again');
+    await holdsFor('sim-1 still e-stopped', () => estopped(A), 500);
+    // The newer e-stop comes just before the confirmation, faster than the page hears of it
+    // (its robot list held back): the server refuses the release, and the e-stop stands.
+    await openDialog();
+    const held: Route[] = [];
+    await page.route('**/api/robots', (r) => {
+      held.push(r);
+    });
+    try {
+      expect((await op().call('POST', `/api/robots/${A}/estop`)).status).toBe(200);
+      await page.locator('#release-confirm').click();
+      await waitFor('the refusal', async () => (await text(page, `[data-banner="estop:${A}"]`)).includes('refused'), 3000);
+    } finally {
+      await page.unroute('**/api/robots');
+      for (const r of held) await r.continue().catch(() => {});
+    }
+    expect(await text(page, `[data-banner="estop:${A}"]`)).toContain('newer e-stop');
+    await holdsFor('sim-1 still e-stopped', () => estopped(A), 500);
+    const robots = await op().json<{ id: string; estop: { latched: boolean } }[]>('/api/robots');
+    expect(robots.find((r) => r.id === A)!.estop.latched).toBe(true);
+    // Opened on the newest e-stop, it releases it.
+    await openDialog();
+    await page.locator('#release-confirm').click();
+    await waitFor('sim-1 released', async () => !(await estopped(A)), 3000);
+    await armIfShown();
+  });
+
   it('the mark dialog: picking another robot closes it, and no mark goes to that robot', async () => {
     const marks: string[] = [];
     const seen = (r: Request) => {

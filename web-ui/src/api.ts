@@ -135,9 +135,14 @@ export class Api {
   info = (id: string) => this.request<RobotInfo>('GET', `/api/robots/${enc(id)}/info`);
   /** E-stop: a short timeout, so that a stuck request is reported (and retried) at once. */
   estop = (id: string) => this.request<{ robot: string; estop: boolean }>('POST', `/api/robots/${enc(id)}/estop`, undefined, 2000);
-  /** Answers once the robot has left its e-stop (`confirmed`), or after 1 s without that. */
-  release = (id: string) =>
-    this.request<{ robot: string; estop: boolean; confirmed?: boolean }>('POST', `/api/robots/${enc(id)}/estop/release`);
+  /** Answers once the robot has left its e-stop (`confirmed`), or after 1 s without that. With
+   * `epoch` (the robot's `estop.epoch` the operator saw), only that e-stop is released: a newer
+   * one stands (409). */
+  release = (id: string, epoch?: number) =>
+    this.request<{ robot: string; estop: boolean; confirmed?: boolean }>(
+      'POST',
+      `/api/robots/${enc(id)}/estop/release${epoch === undefined ? '' : `?epoch=${epoch}`}`,
+    );
   gains = (id: string, g: Gains) => this.request<{ accepted: boolean; gains: Gains }>('PUT', `/api/robots/${enc(id)}/gains`, g);
   mark = (id: string, note: string) => this.request<MarkAnswer>('POST', `/api/robots/${enc(id)}/mark`, { note });
   /** Starts a mission (a running one ends first): the robot's recording goes on in a new file

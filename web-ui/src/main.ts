@@ -58,6 +58,9 @@ class App {
   private robotsInFlight = false;
   /** The robot each open dialog was opened for (and names): the one it acts on. */
   private releaseFor: string | undefined;
+  /** The e-stop epoch of `releaseFor` when the release dialog opened: the e-stop the operator
+   * looked at, the only one its confirmation releases (undefined from an older server). */
+  private releaseEpoch: number | undefined;
   private markFor: string | undefined;
   /** The robot whose gains the gain inputs hold (read from its RobotInfo, or typed since it
    * was picked); Apply sends them to no other. */
@@ -219,6 +222,23 @@ class App {
     const sel = this.selected && this.models.get(this.selected);
     if (sel && sel.summary?.estop?.latched) this.sawEstop();
     this.showProblem();
+    this.checkReleaseDialog();
+  }
+
+  /** Closes the release dialog if its robot was e-stopped again since it opened: confirming
+   * would release an e-stop the operator never looked at (the server refuses that too). */
+  private checkReleaseDialog(): void {
+    const d = $<HTMLDialogElement>('release-dialog');
+    const id = this.releaseFor;
+    if (!d.open || !id) return;
+    const now = this.models.get(id)?.summary?.estop?.epoch;
+    if (now === undefined || now === this.releaseEpoch) return;
+    d.close('cancel');
+    this.banners.set(
+      `estop:${id}`,
+      'warn',
+      `${id} was e-stopped again while the release dialog was open: nothing was released. Find out why, then release again.`,
+    );
   }
 
   /** The server's word on what is wrong with the robot picked (two agents claiming its id: it
@@ -536,9 +556,9 @@ class App {
   }
 
   /** Releases the e-stop of `id`: the robot the dialog named, whatever is picked now. */
-  private async release(id: string): Promise<void> {
+  private async release(id: string, epoch: number | undefined): Promise<void> {
     try {
-      const answer = await this.api.release(id);
+      const answer = await this.api.release(id, epoch);
       const banner = `estop:${id}`;
       if (answer.confirmed === false) {
         this.banners.set(banner, 'warn', `E-stop of ${id} released, but the robot has not confirmed it yet: it stays stopped until it does.`);
@@ -571,6 +591,7 @@ class App {
     if (!id) return;
     const d = $<HTMLDialogElement>('release-dialog');
     this.releaseFor = id;
+    this.releaseEpoch = this.models.get(id)?.summary?.estop?.epoch;
     $('release-robot').textContent = id;
     d.returnValue = '';
     this.forgetKeys();
@@ -740,9 +761,9 @@ class App {
     $('arm').addEventListener('click', () => this.arm());
     $('release').addEventListener('click', () => this.openRelease());
     $<HTMLDialogElement>('release-dialog').addEventListener('close', () => {
-      const id = this.releaseFor;
-      this.releaseFor = undefined;
-      if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm' && id) void this.release(id);
+      const [id, epoch] = [this.releaseFor, this.releaseEpoch];
+      this.releaseFor = this.releaseEpoch = undefined;
+      if ($<HTMLDialogElement>('release-dialog').returnValue === 'confirm' && id) void this.release(id, epoch);
     });
     $('release-cancel').addEventListener('click', () => $<HTMLDialogElement>('release-dialog').close('cancel'));
     $('mark-cancel').addEventListener('click', () => $<HTMLDialogElement>('mark-dialog').close('cancel'));

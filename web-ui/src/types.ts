@@ -97,7 +97,9 @@ export interface RobotSummary {
   online: boolean;
   mode: Mode | null;
   lease: LeaseView | null;
-  estop?: { latched: boolean; by: string | null };
+  /** `epoch` advances with every e-stop of the robot the server learns of (absent from older
+   * servers): a release naming it ends only that e-stop. */
+  estop?: { latched: boolean; by: string | null; epoch?: number };
   /** Agent processes heard publishing its states in the last 2 s (0 for agents that attach no
    * instance id); more than one: two agents claim this id. Absent from older servers. */
   publishers?: number;

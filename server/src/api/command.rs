@@ -9,11 +9,11 @@ use crate::command::{Arming, CommandError};
 use crate::error::{ApiError, ErrorBody};
 use crate::lease::Claimant;
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use proto::{
     CmdRequest, DriveCommand, Event, EventKind, EventPose, Gains, MarkRequest, RobotId, Source,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The command in force after clamping.
 #[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
@@ -181,6 +181,16 @@ pub(super) async fn post_estop(
     }))
 }
 
+/// The query of an e-stop release.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub(super) struct ReleaseQuery {
+    /// The robot's e-stop epoch the caller saw (`estop.epoch` of `GET /api/robots`): the
+    /// release ends only that e-stop, and is refused (409) if the robot's epoch is another.
+    epoch: Option<u64>,
+}
+
 /// Releases the e-stop latch; only who engaged it (the same token) or an admin may. The robot
 /// stays still until a client re-arms: a new HTTP command, or a teleop socket's arm frame. It
 /// answers once the robot reports that it left the e-stop (`confirmed`), or after
@@ -191,13 +201,14 @@ pub(super) async fn post_estop(
     path = "/api/robots/{id}/estop/release",
     tag = "command",
     security(("bearer" = [])),
-    params(("id" = String, Path, description = "robot id")),
+    params(("id" = String, Path, description = "robot id"), ReleaseQuery),
     responses(
         (status = 200, description = "released; `confirmed` says whether the robot reported it within 1 s", body = EstopAnswer),
+        (status = 400, description = "a query that is not `epoch` as a whole number", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low, or engaged by another token (only it or an admin may release)", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
-        (status = 409, description = "a newer e-stop came while the release waited; it stands", body = ErrorBody),
+        (status = 409, description = "a newer e-stop came while the release waited, or since the `epoch` the caller saw; it stands", body = ErrorBody),
         (status = 503, description = "robot offline (the latch holds, and is re-asserted when it comes back)", body = ErrorBody),
     )
 )]
@@ -205,6 +216,7 @@ pub(super) async fn post_estop_release(
     caller: Caller,
     State(state): State<AppState>,
     Path(robot): Path<String>,
+    Query(query): Query<ReleaseQuery>,
 ) -> Result<Json<EstopAnswer>, ApiError> {
     caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
@@ -213,7 +225,10 @@ pub(super) async fn post_estop_release(
     if !entry.as_ref().is_some_and(|e| e.online) {
         return Err(CommandError::Offline(id).into());
     }
-    let epoch = entry.as_ref().map_or(0, |e| e.estop_epoch);
+    // The e-stop this release is for: the one its caller saw, or else the robot's newest now.
+    let epoch = query
+        .epoch
+        .unwrap_or_else(|| entry.as_ref().map_or(0, |e| e.estop_epoch));
     if let Some(latch) = entry.and_then(|e| e.latch)
         && caller.role < Role::Admin
         && latch.by != caller.name
@@ -229,11 +244,21 @@ pub(super) async fn post_estop_release(
     // while this release waited for the gate is newer than it, and stands.
     let gate = state.commander.fleet.estop_gate(&id);
     let held = gate.lock().await;
-    if let Err(by) = state.commander.fleet.release_estop_at(&id, epoch) {
-        return Err(ApiError::Conflict(format!(
-            "a newer e-stop of `{robot}` (by {by}) came while this release waited; it stands: \
-             release again to end it"
-        )));
+    if let Err((by, newest)) = state.commander.fleet.release_estop_at(&id, epoch) {
+        return Err(ApiError::Conflict(match query.epoch {
+            Some(seen) if seen > newest => format!(
+                "`{robot}` has had no e-stop epoch {seen}: its newest is {newest} (by {by}); \
+                 nothing was released"
+            ),
+            Some(seen) => format!(
+                "a newer e-stop of `{robot}` (epoch {newest}, by {by}) came after epoch {seen}, \
+                 the one this release names; it stands: look, then release again to end it"
+            ),
+            None => format!(
+                "a newer e-stop of `{robot}` (by {by}) came while this release waited; it \
+                 stands: release again to end it"
+            ),
+        }));
     }
     state
         .commander

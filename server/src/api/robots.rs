@@ -40,6 +40,10 @@ pub struct EstopView {
     pub latched: bool,
     /// Who engaged it (a token name), when latched.
     pub by: Option<String>,
+    /// Advances with every e-stop of the robot the server learns of (engaged through it, put
+    /// on the robot's `estop` key, or reported in its state); 0 before the first. Passed to
+    /// `estop/release?epoch=`, a release ends only the e-stop its caller saw.
+    pub epoch: u64,
 }
 
 /// One robot in `GET /api/robots`.
@@ -106,6 +110,7 @@ pub(super) async fn list_robots(
             estop: EstopView {
                 latched: entry.latch.is_some(),
                 by: entry.latch.as_ref().map(|l| l.by.to_string()),
+                epoch: entry.estop_epoch,
             },
             problem: (entry.publishers() > 1).then(|| {
                 format!(
