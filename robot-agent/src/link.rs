@@ -160,6 +160,9 @@ fn loop_event(robot: &RobotId, e: LoopEvent) -> Event {
             )
         }
         LoopEvent::Fault { reason, stamp_ns } => ("fault", stamp_ns, reason.describe().to_string()),
+        LoopEvent::EstopInput { change, stamp_ns } => {
+            ("estop", stamp_ns, change.describe().to_string())
+        }
         LoopEvent::Gains { gains, stamp_ns } => (
             "gains",
             stamp_ns,

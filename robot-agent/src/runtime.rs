@@ -222,6 +222,13 @@ pub enum LoopEvent {
         /// When, ns.
         stamp_ns: u64,
     },
+    /// The robot's own e-stop input changed, or held a release off.
+    EstopInput {
+        /// What happened.
+        change: EstopInputChange,
+        /// When, ns.
+        stamp_ns: u64,
+    },
     /// Gains were applied.
     Gains {
         /// The new gains.
@@ -229,6 +236,32 @@ pub enum LoopEvent {
         /// When, ns.
         stamp_ns: u64,
     },
+}
+
+/// What the robot's own e-stop input (see [`crate::plant::Reading::estop_input`]) did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EstopInputChange {
+    /// It was asserted: the loop latched an e-stop.
+    Asserted,
+    /// It is clear again; the latched e-stop holds until a release.
+    Cleared,
+    /// A release came while it was still asserted: the e-stop holds.
+    ReleaseRefused,
+}
+
+impl EstopInputChange {
+    /// A sentence for the event's detail.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::Asserted => "engaged by the robot's own e-stop input",
+            Self::Cleared => {
+                "the robot's own e-stop input is clear again: the e-stop holds until released"
+            }
+            Self::ReleaseRefused => {
+                "release refused: the robot's own e-stop input is still asserted"
+            }
+        }
+    }
 }
 
 /// Why the loop faulted.

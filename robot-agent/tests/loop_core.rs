@@ -8,7 +8,8 @@ use robot_agent::params::Params;
 use robot_agent::plant::{self, Drive, DriveError, PlantKind, Reading};
 use robot_agent::runtime::supervisor::SETTLE_NS;
 use robot_agent::runtime::{
-    Clock, FaultReason, Input, LoopCore, LoopEvent, ManualClock, Mode, Now, Source,
+    Clock, EstopInputChange, FaultReason, Input, LoopCore, LoopEvent, ManualClock, Mode, Now,
+    Source,
 };
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -181,6 +182,7 @@ struct FaultyDrive {
     reading: Reading,
     fail: Arc<AtomicBool>,
     bad_joint: Arc<AtomicBool>,
+    button: Arc<AtomicBool>,
 }
 
 impl Drive for FaultyDrive {
@@ -189,11 +191,15 @@ impl Drive for FaultyDrive {
     }
 
     fn step(&mut self, setpoints: &[WheelPair], dt_s: f64) -> Result<(), DriveError> {
+        // The robot's e-stop button is in the reading even when the step fails (the hardware
+        // driver's telemetry reports it while the MCU's fault flag fails the step).
+        self.reading.estop_input = self.button.load(Ordering::Relaxed);
         if self.fail.load(Ordering::Relaxed) {
             return Err(DriveError::Link("the link is down".into()));
         }
         self.inner.step(setpoints, dt_s)?;
         self.reading.clone_from(self.inner.reading());
+        self.reading.estop_input = self.button.load(Ordering::Relaxed);
         if self.bad_joint.load(Ordering::Relaxed) {
             self.reading.joint_rad[0] = f64::NAN;
         }
@@ -205,20 +211,29 @@ impl Drive for FaultyDrive {
     }
 }
 
-fn faulty() -> (Bench, Arc<AtomicBool>, Arc<AtomicBool>) {
-    let (fail, bad_joint) = (
-        Arc::new(AtomicBool::new(false)),
-        Arc::new(AtomicBool::new(false)),
-    );
+/// The switches of a [`FaultyDrive`].
+#[derive(Default)]
+struct Switches {
+    /// Its steps fail.
+    fail: Arc<AtomicBool>,
+    /// Its first joint reads NaN.
+    bad_joint: Arc<AtomicBool>,
+    /// The robot's own e-stop button is pressed.
+    button: Arc<AtomicBool>,
+}
+
+fn faulty() -> (Bench, Switches) {
+    let switches = Switches::default();
     let inner = plant::build(PlantKind::Kinematic, &Params::default(), 0.0);
     let reading = inner.reading().clone();
     let drive = FaultyDrive {
         inner,
         reading,
-        fail: fail.clone(),
-        bad_joint: bad_joint.clone(),
+        fail: switches.fail.clone(),
+        bad_joint: switches.bad_joint.clone(),
+        button: switches.button.clone(),
     };
-    (Bench::new(Box::new(drive)), fail, bad_joint)
+    (Bench::new(Box::new(drive)), switches)
 }
 
 fn faults(b: &Bench) -> Vec<FaultReason> {
@@ -233,7 +248,7 @@ fn faults(b: &Bench) -> Vec<FaultReason> {
 
 #[test]
 fn a_failing_drive_halts_the_chain_until_it_steps_again_and_a_fresh_command_comes() {
-    let (mut b, fail, _) = faulty();
+    let (mut b, Switches { fail, .. }) = faulty();
     for seq in 0..10 {
         let cmd = b.command(0.1, seq);
         b.tick([cmd]);
@@ -272,7 +287,7 @@ fn a_failing_drive_halts_the_chain_until_it_steps_again_and_a_fresh_command_come
 
 #[test]
 fn an_impossible_joint_reading_halts_the_chain() {
-    let (mut b, _, bad_joint) = faulty();
+    let (mut b, Switches { bad_joint, .. }) = faulty();
     let cmd = b.command(0.1, 0);
     b.tick([cmd]);
     assert_eq!(b.mode(), Mode::Teleop);
@@ -284,6 +299,88 @@ fn an_impossible_joint_reading_halts_the_chain() {
     assert_eq!(b.mode(), Mode::Fault);
     assert!(b.wheels_zero());
     assert_eq!(faults(&b), [FaultReason::JointImplausible]);
+}
+
+/// The e-stop events of the robot's own input, in order.
+fn estop_inputs(b: &Bench) -> Vec<EstopInputChange> {
+    b.events
+        .iter()
+        .filter_map(|e| match *e {
+            LoopEvent::EstopInput { change, .. } => Some(change),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_robots_own_estop_button_latches_an_estop_that_only_a_release_ends() {
+    let (mut b, switches) = faulty();
+    let press = |pressed: bool| {
+        // As the MCU reports it: the input in the telemetry, and a fault flag that fails the
+        // step while it lasts.
+        switches.button.store(pressed, Ordering::Relaxed);
+        switches.fail.store(pressed, Ordering::Relaxed);
+    };
+    let mut seq = 0;
+    let mut drive = |b: &mut Bench, ticks: usize, release: bool| {
+        for k in 0..ticks {
+            seq += 1;
+            let cmd = b.command(0.1, seq);
+            if release && k == 0 {
+                b.tick([Input::Estop(false), cmd]);
+            } else {
+                b.tick([cmd]);
+            }
+        }
+    };
+    drive(&mut b, 10, false);
+    assert_eq!(b.mode(), Mode::Teleop);
+    press(true);
+    drive(&mut b, 3, false);
+    assert_eq!(b.mode(), Mode::Estop);
+    assert!(b.wheels_zero());
+    // The button is twisted out while commands keep coming: the e-stop holds.
+    press(false);
+    drive(&mut b, 100, false);
+    assert_eq!(b.mode(), Mode::Estop, "the e-stop outlasts the button");
+    assert!(b.wheels_zero());
+    // A release while the button is pressed again is undone.
+    press(true);
+    drive(&mut b, 3, false);
+    drive(&mut b, 20, true);
+    assert_eq!(
+        b.mode(),
+        Mode::Estop,
+        "no release while the button is pressed"
+    );
+    assert!(b.wheels_zero());
+    assert!(
+        !b.events.iter().any(|e| matches!(
+            e,
+            LoopEvent::Mode {
+                from: Mode::Estop,
+                ..
+            }
+        )),
+        "never out of the e-stop, not for one tick: {:?}",
+        b.events
+    );
+    // Button out, then a release, then a fresh command: it drives again.
+    press(false);
+    drive(&mut b, 3, false);
+    assert_eq!(b.mode(), Mode::Estop);
+    drive(&mut b, 1, true);
+    assert_eq!(b.mode(), Mode::Teleop, "the release and a fresh command");
+    assert_eq!(
+        estop_inputs(&b),
+        [
+            EstopInputChange::Asserted,
+            EstopInputChange::Cleared,
+            EstopInputChange::Asserted,
+            EstopInputChange::ReleaseRefused,
+            EstopInputChange::Cleared,
+        ]
+    );
 }
 
 #[test]

@@ -396,6 +396,28 @@ fn fault_flags_fail_the_step_until_they_clear() {
 }
 
 #[test]
+fn the_robots_estop_input_is_in_the_reading_and_fails_the_step_while_asserted() {
+    let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(200));
+    assert!(!drive.reading().estop_input);
+    mcu.set_status(StatusFlags::ESTOP_INPUT);
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "the e-stop input in the reading",
+        |r, d| r.is_err() && d.reading().estop_input,
+    );
+    mcu.set_status(StatusFlags::empty());
+    step_until(
+        &mut drive,
+        &wanted,
+        Duration::from_secs(1),
+        "the e-stop input clear",
+        |r, d| r.is_ok() && !d.reading().estop_input,
+    );
+}
+
+#[test]
 fn setpoints_that_cannot_go_out_fail_the_step_and_zeros_go_instead() {
     let (_turn, mcu, mut drive, wanted) = rig((0.5, 0.5), Duration::from_millis(200));
     // Past the wire's range (32.767 rad/s), and not finite: the MCU must not keep 0.5 rad/s.

@@ -37,6 +37,10 @@ pub struct Reading {
     pub motor_current_a: Vec<WheelPair>,
     /// Supply voltage, V.
     pub supply_v: f64,
+    /// The robot's own emergency-stop input (a button on the robot, a safety relay) is
+    /// asserted: its motors are off, and the loop latches an e-stop that only a release ends.
+    /// Only a hardware drive sets it.
+    pub estop_input: bool,
 }
 
 impl Reading {
@@ -48,6 +52,7 @@ impl Reading {
             yaw_rate_rad_s: vec![0.0; modules],
             motor_current_a: vec![WheelPair::default(); modules],
             supply_v: 0.0,
+            estop_input: false,
         }
     }
 }

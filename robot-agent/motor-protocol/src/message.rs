@@ -247,6 +247,7 @@ impl Telemetry {
         reading.joint_rad.clear();
         reading.joint_rad.extend_from_slice(&self.joint_rad);
         reading.supply_v = self.supply_v;
+        reading.estop_input = self.status.contains(StatusFlags::ESTOP_INPUT);
     }
 }
 

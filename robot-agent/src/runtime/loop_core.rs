@@ -6,7 +6,7 @@
 
 use super::clock::{Clock, Now};
 use super::supervisor::{self, Mode, Supervisor};
-use super::{AppliedCmd, FaultReason, Input, JointSnapshot, LoopEvent, Snapshot};
+use super::{AppliedCmd, EstopInputChange, FaultReason, Input, JointSnapshot, LoopEvent, Snapshot};
 use crate::control::controller::Controller;
 use crate::control::kinematics::{Twist, WheelPair, twist_from_wheels};
 use crate::params::{MAX_MODULES, Params};
@@ -40,6 +40,8 @@ pub struct LoopCore<C: Clock> {
     zero: [WheelPair; MAX_MODULES],
     sensor_fault: Option<FaultReason>,
     drive_failed: bool,
+    /// Whether the robot's own e-stop input was asserted in the reading of the previous tick.
+    estop_input: bool,
     /// The previous tick's time on the loop's monotonic clock.
     last_tick_ns: Option<u64>,
 }
@@ -63,6 +65,7 @@ impl<C: Clock> LoopCore<C> {
             zero: [WheelPair::default(); MAX_MODULES],
             sensor_fault: None,
             drive_failed: false,
+            estop_input: false,
             last_tick_ns: None,
         }
     }
@@ -136,6 +139,7 @@ impl<C: Clock> LoopCore<C> {
             monotonic_ns,
             wall_ns: now,
         } = self.clock.now();
+        let estopped_before = self.supervisor.estop_engaged();
         for input in inputs {
             match input {
                 Input::Command {
@@ -165,6 +169,7 @@ impl<C: Clock> LoopCore<C> {
                 }
             }
         }
+        self.apply_estop_input(estopped_before, now, &mut emit);
         let sensor_fault = self.check_sensors();
         if let Some(reason) = sensor_fault
             && self.sensor_fault != Some(reason)
@@ -230,6 +235,36 @@ impl<C: Clock> LoopCore<C> {
         // `Drive::step`), and the state says so rather than report what was not sent.
         let sent = if failed { self.zero } else { wheels };
         self.fill_snapshot(now, &sent);
+    }
+
+    /// The robot's own e-stop input latches an e-stop while it is asserted, as an engage on the
+    /// `estop` key does: it outlasts the input, and a release while the input is asserted (the
+    /// inputs of this tick, after `estopped_before`) is undone.
+    fn apply_estop_input(
+        &mut self,
+        estopped_before: bool,
+        now: u64,
+        emit: &mut impl FnMut(LoopEvent),
+    ) {
+        let asserted = self.drive.reading().estop_input;
+        let change = match (self.estop_input, asserted) {
+            (false, true) => Some(EstopInputChange::Asserted),
+            (true, false) => Some(EstopInputChange::Cleared),
+            (true, true) if estopped_before && !self.supervisor.estop_engaged() => {
+                Some(EstopInputChange::ReleaseRefused)
+            }
+            _ => None,
+        };
+        if asserted {
+            self.supervisor.estop(true);
+        }
+        self.estop_input = asserted;
+        if let Some(change) = change {
+            emit(LoopEvent::EstopInput {
+                change,
+                stamp_ns: now,
+            });
+        }
     }
 
     /// A fault in the newest reading, if any.
