@@ -58,6 +58,8 @@ pub struct LinkStats {
     pub bad_inputs: u64,
     /// Events not published because the outbox's queue was full (a flood of bad input).
     pub events_dropped: u64,
+    /// E-stop requests lost to a full inbox (each loss engages the e-stop: it fails safe).
+    pub estops_lost: u64,
 }
 
 /// The contract's `ModuleState` for a module's pose, twist, measured and commanded wheels.
@@ -141,6 +143,19 @@ pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
 
 fn mode_name(mode: Mode) -> &'static str {
     mode.as_str()
+}
+
+/// Hands an e-stop request to the loop: it must never be lost to a full channel, so this
+/// retries until it is taken (or the loop has stopped). (`&mut`: a shared borrow held across
+/// the wait would need the handle to be `Sync`.)
+async fn hand_estop(control: &mut LoopHandle, order: u64, engage: bool) -> Result<(), LinkError> {
+    while !control.offer_at(order, Input::Estop(engage)) {
+        if !control.is_running() {
+            return Err(LinkError::LoopStopped);
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    Ok(())
 }
 
 /// The `Event` for a loop event.
@@ -310,6 +325,8 @@ pub async fn serve(
     let mut buf = Vec::with_capacity(4096);
     // The control tick of the newest published state: a tick is published at most once.
     let mut published_tick = 0;
+    // E-stop requests lost since the last one handed over.
+    let mut lost_estops = 0;
     let bad_input = |key: &str, reason: String| Event {
         pose: None,
         robot: robot.clone(),
@@ -323,17 +340,27 @@ pub async fn serve(
             // is handed over first.
             biased;
             () = shutdown.cancelled() => break,
-            sample = estop_sub.recv() => {
-                let Some((order, sample)) = sample else { break };
+            sample = estop_sub.recv_or_lost() => {
+                let (order, sample) = match sample {
+                    None => break,
+                    Some(Ok(next)) => next,
+                    Some(Err(lost)) => {
+                        // Requests lost while this task was held up may have held an engage:
+                        // fail safe, engage before the ones that remain (newer than the lost).
+                        stats.estops_lost += lost;
+                        lost_estops += lost;
+                        continue;
+                    }
+                };
+                if lost_estops > 0 {
+                    hand_estop(&mut control, order, true).await?;
+                    events.send(&Event { pose: None, robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
+                        detail: format!("engaged: {lost_estops} e-stop requests were lost while the link was held up (fail-safe)") });
+                    lost_estops = 0;
+                }
                 match proto::parse_json::<EstopRequest>(&sample.payload().to_bytes(), proto::MAX_PAYLOAD_BYTES) {
                     Ok(req) => {
-                        // An e-stop must never be lost to a full channel: retry until taken.
-                        while !control.offer_at(order, Input::Estop(req.engage)) {
-                            if !control.is_running() {
-                                return Err(LinkError::LoopStopped);
-                            }
-                            tokio::time::sleep(Duration::from_millis(1)).await;
-                        }
+                        hand_estop(&mut control, order, req.engage).await?;
                         let verb = if req.engage { "engaged" } else { "released" };
                         events.send(&Event { pose: None, robot: robot.clone(), stamp_ns: now_ns(), kind: proto::event::EventKind::Estop,
                             detail: format!("{verb} by {}", if req.source.is_empty() { "unknown" } else { &req.source }) });

@@ -51,6 +51,20 @@ impl<T: Clone> Inbox<T> {
         }
     }
 
+    /// [`Self::recv`], but the items lost since the last call are told as `Err(n)` before the
+    /// next item (which then follows at once): for a reader that must act on a loss (an e-stop
+    /// inbox, which fails safe).
+    pub async fn recv_or_lost(&mut self) -> Option<Result<T, u64>> {
+        match self.rx.recv().await {
+            Ok(item) => Some(Ok(item)),
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                self.dropped.fetch_add(n, Ordering::Relaxed);
+                Some(Err(n))
+            }
+            Err(broadcast::error::RecvError::Closed) => None,
+        }
+    }
+
     /// How many items were dropped because the reader fell behind.
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
@@ -65,6 +79,21 @@ impl<T: Clone> Inbox<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[tokio::test]
+    async fn a_loss_is_told_before_the_items_that_remain() {
+        let (callback, mut inbox) = drop_oldest::<u32>(4);
+        for n in 0..10 {
+            callback.call(n);
+        }
+        drop(callback);
+        let mut got = Vec::new();
+        while let Some(next) = inbox.recv_or_lost().await {
+            got.push(next);
+        }
+        assert_eq!(got, [Err(6), Ok(6), Ok(7), Ok(8), Ok(9)]);
+        assert_eq!(inbox.dropped(), 6);
+    }
 
     #[tokio::test]
     async fn a_full_inbox_drops_the_oldest_and_never_blocks_the_sender() {
