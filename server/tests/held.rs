@@ -80,6 +80,11 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
         "a refused command moved the robot"
     );
 
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let hold = Duration::from_millis(1500);
     let asked = Instant::now();
     let sent_ns = server::command::now_ns();
@@ -112,10 +117,31 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
         checked_late,
         "the hold was not observed past three watchdog times"
     );
-    // At its end the server stops the robot (a zero command), and sends nothing more: the
-    // robot's watchdog then sees silence.
+    // At its end the server stops the robot: a zero command on the wire, sent at the end (a
+    // watchdog stop would zero the state's `cmd` too, so the wire is what tells them apart)...
+    let until = Instant::now() + common::PATIENCE;
+    let zero = loop {
+        let left = until.saturating_duration_since(Instant::now());
+        let sample = tokio::time::timeout(left, commands.recv_async())
+            .await
+            .context("no zero command: the hold ended without stopping the robot")?
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
+            break cmd;
+        }
+    };
+    ensure!(zero["source"] == "api", "{zero}");
+    let zero_at = zero["sent_ns"].as_u64().context("the zero's sent_ns")?;
+    ensure!(
+        zero_at + 100_000_000 >= until_ns,
+        "the zero came {} ms before the hold's end",
+        (until_ns - zero_at) / 1_000_000
+    );
+    // ...and the robot stops by it, before its watchdog could have: then the server sends
+    // nothing more, and the robot's watchdog sees silence.
     state_until(&server, "stopped by the hold's end", |s| {
-        s["cmd"]["v"] == 0.0
+        s["cmd"]["v"] == 0.0 && s["last_cmd"]["sent_ns"] == zero_at && s["mode"] == "api"
     })
     .await?;
     state_until(&server, "silence after the hold", |s| {
