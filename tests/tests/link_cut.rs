@@ -12,6 +12,7 @@ use msmr_tests::{ChildGuard, binary, free_port, spawn_sim_agent, zenoh_client_co
 use proto::{Message, Mode, RobotState};
 use serde_json::json;
 use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::net::{TcpListener, TcpStream};
@@ -49,9 +50,16 @@ fn newest(heard: &Newest) -> Result<Option<RobotState>> {
         .clone())
 }
 
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
 /// Opens a teleop socket and drives at 0.1 m/s until the agent has applied one of its
-/// commands; returns how long that took.
-async fn drive_until_applied(port: u16, heard: &Newest, first_seq: u64) -> Result<Duration> {
+/// commands; returns how long that took, the socket (still open) and the last `seq` sent.
+async fn drive_until_applied(
+    port: u16,
+    heard: &Newest,
+    first_seq: u64,
+) -> Result<(Duration, Socket, u64)> {
     let started = Instant::now();
     let url = format!("ws://127.0.0.1:{port}/api/robots/{ROBOT}/teleop?token={OPERATOR}");
     let mut seq = first_seq;
@@ -79,9 +87,54 @@ async fn drive_until_applied(port: u16, heard: &Newest, first_seq: u64) -> Resul
                         .is_some_and(|applied| applied > first_seq)
             });
             if applied {
-                return Ok(started.elapsed());
+                return Ok((started.elapsed(), socket, seq));
             }
         }
+    }
+}
+
+/// Keeps `socket` sending frames every 20 ms from `seq` on, through a cut; the task answers
+/// how many it sent (it stops at the first that fails, or when aborted).
+fn keep_driving(mut socket: Socket, mut seq: u64) -> (JoinHandle<()>, Arc<AtomicU64>) {
+    let sent = Arc::new(AtomicU64::new(0));
+    let count = sent.clone();
+    let task = tokio::spawn(async move {
+        loop {
+            seq += 1;
+            let frame = json!({"v": 0.1, "omega": 0.0, "seq": seq}).to_string();
+            if socket.send(Frame::text(frame)).await.is_err() {
+                return;
+            }
+            count.fetch_add(1, Ordering::Relaxed);
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    });
+    (task, sent)
+}
+
+/// Waits until the server lists the robot with `online` as given.
+async fn until_listed(http: &reqwest::Client, port: u16, online: bool) -> Result<()> {
+    let started = Instant::now();
+    loop {
+        let robots: serde_json::Value = http
+            .get(format!("http://127.0.0.1:{port}/api/robots"))
+            .bearer_auth(OPERATOR)
+            .send()
+            .await?
+            .json()
+            .await?;
+        let listed = robots
+            .as_array()
+            .and_then(|l| l.iter().find(|r| r["id"] == ROBOT))
+            .is_some_and(|r| r["online"] == online);
+        if listed {
+            return Ok(());
+        }
+        ensure!(
+            started.elapsed() < PATIENCE,
+            "the server never listed {ROBOT} online={online}: {robots}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
@@ -132,14 +185,24 @@ async fn a_cut_link_stops_the_robot_and_both_sides_reconnect_by_themselves() -> 
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
 
-    let first = drive_until_applied(http_port, &heard, 0).await?;
+    let http = reqwest::Client::new();
+    let (first, mut socket, mut seq) = drive_until_applied(http_port, &heard, 0).await?;
     println!("first drive after start-up: {first:?}");
-    let mut seq = 1_000;
     for cut in 1..=CUTS {
-        // Cut while driving: the robot must stop by itself.
+        // Cut while driving, the operator's commands still coming: the robot must stop by
+        // itself.
+        let (driver, sent) = keep_driving(socket, seq);
+        let fresh = newest(&heard)?.is_some_and(|s| {
+            s.mode == Mode::Teleop && s.last_cmd.and_then(|c| c.seq) > Some(seq.saturating_sub(10))
+        });
+        ensure!(
+            fresh,
+            "cut {cut}: not driving by fresh commands before the cut"
+        );
         link.abort();
         let _ = (&mut link).await;
         let cut_at = Instant::now();
+        let sent_at_cut = sent.load(Ordering::Relaxed);
         loop {
             let stopped = newest(&heard)?.is_some_and(|s| {
                 s.mode == Mode::Watchdog
@@ -156,6 +219,15 @@ async fn a_cut_link_stops_the_robot_and_both_sides_reconnect_by_themselves() -> 
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
         let stopped_after = cut_at.elapsed();
+        ensure!(
+            !driver.is_finished() && sent.load(Ordering::Relaxed) > sent_at_cut,
+            "cut {cut}: the operator's socket stopped sending, so the stop proves nothing"
+        );
+        // The server lost the robot: the cut is real.
+        until_listed(&http, http_port, false)
+            .await
+            .with_context(|| format!("cut {cut}"))?;
+        driver.abort();
         if let Some(status) = server.0.try_wait()? {
             bail!("cut {cut}: the server exited: {status}");
         }
@@ -163,12 +235,13 @@ async fn a_cut_link_stops_the_robot_and_both_sides_reconnect_by_themselves() -> 
         link = relay(relay_port, agent_port)
             .await
             .with_context(|| format!("cut {cut}: relay port back"))?;
-        let back = drive_until_applied(http_port, &heard, seq).await?;
-        println!(
-            "cut {cut}: robot stopped by its watchdog {stopped_after:?} after the cut; teleop \
-             drove it again {back:?} after the link was back"
-        );
         seq += 1_000;
+        let back;
+        (back, socket, seq) = drive_until_applied(http_port, &heard, seq).await?;
+        println!(
+            "cut {cut}: robot stopped by its watchdog {stopped_after:?} after the cut, the \
+             operator still sending; teleop drove it again {back:?} after the link was back"
+        );
     }
     Ok(())
 }
