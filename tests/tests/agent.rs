@@ -68,6 +68,28 @@ async fn state_until(
     }
 }
 
+/// Reads every state stamped before `until_ns` (the test and the agent share the system
+/// clock), and then one after it: `each` must hold for every one of them.
+async fn states_through(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    until_ns: u64,
+    what: &str,
+    each: impl Fn(&RobotState) -> bool,
+) -> Result<usize> {
+    let mut seen = 0;
+    loop {
+        let s: RobotState = next(sub).await?;
+        seen += 1;
+        ensure!(each(&s), "{what}: {s:?}");
+        if s.stamp_ns > until_ns {
+            return Ok(seen);
+        }
+    }
+}
+
+/// Two state periods (50 Hz), ns: what a state may lag behind what caused it.
+const TWO_STATES_NS: u64 = 40_000_000;
+
 /// Asks the agent's `info` queryable.
 async fn query_info(session: &Session, id: &str) -> Result<RobotInfo> {
     let replies = session
@@ -201,7 +223,20 @@ async fn agent_over_zenoh() -> Result<()> {
         "watchdog tripped {after_ms} ms after the last command"
     );
 
-    // Bad payloads change nothing and are reported.
+    // Bad payloads change nothing and are reported: every state from the first bad put to
+    // two periods after the last is stopped, by the last good command.
+    let stopped_by_19 = |st: &RobotState| {
+        matches!(
+            st.mode,
+            proto::state::Mode::Watchdog | proto::state::Mode::Idle
+        ) && st.last_cmd.is_some_and(|c| c.seq == Some(19))
+            && st
+                .modules
+                .iter()
+                .all(|m| m.wheel_cmd.is_some_and(|w| w.right == 0.0 && w.left == 0.0))
+    };
+    // (States queued before the watchdog state read above are from before the bad puts.)
+    while let Ok(Some(_)) = state_sub.try_recv() {}
     for bad in [
         r#"{"v": NaN, "omega": 0}"#,
         "not json",
@@ -224,11 +259,13 @@ async fn agent_over_zenoh() -> Result<()> {
         bad_events == 6,
         "{bad_events} bad_input events for 6 bad payloads"
     );
-    let st: RobotState = next(&state_sub).await?;
-    ensure!(
-        st.mode == proto::state::Mode::Watchdog && st.last_cmd.is_some_and(|c| c.seq == Some(19)),
-        "{st:?}"
-    );
+    states_through(
+        &state_sub,
+        proto::clock::now_ns() + TWO_STATES_NS,
+        "a bad payload changed the robot",
+        stopped_by_19,
+    )
+    .await?;
 
     // E-stop latches over commands until released.
     put(
@@ -246,15 +283,28 @@ async fn agent_over_zenoh() -> Result<()> {
         .await?;
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let st = state_until(&state_sub, "estop", |st| {
+    let last_put_ns = proto::clock::now_ns();
+    state_until(&state_sub, "estop", |st| {
         st.mode == proto::state::Mode::Estop
     })
     .await?;
-    ensure!(
-        st.modules
-            .iter()
-            .all(|m| m.wheel_cmd.is_some_and(|w| w.right == 0.0))
-    );
+    // From the e-stop on, through every command put after it and two periods more: stopped,
+    // and none of those commands ever applied.
+    let seen = states_through(
+        &state_sub,
+        last_put_ns + TWO_STATES_NS,
+        "a command moved the e-stopped robot",
+        |st| {
+            st.mode == proto::state::Mode::Estop
+                && st.last_cmd.is_none_or(|c| c.seq < Some(100))
+                && st
+                    .modules
+                    .iter()
+                    .all(|m| m.wheel_cmd.is_some_and(|w| w.right == 0.0 && w.left == 0.0))
+        },
+    )
+    .await?;
+    ensure!(seen >= 2, "only {seen} states seen after the e-stop");
     put(
         s,
         &format!("msmr/robot/{id}/estop"),
@@ -266,13 +316,26 @@ async fn agent_over_zenoh() -> Result<()> {
     })
     .await?;
 
-    // Gains change live (and invalid gains are refused).
-    put(
+    // Gains change live, and invalid gains are refused (said in an event) and change nothing.
+    put_every_one(
         s,
         &format!("msmr/robot/{id}/gains"),
         r#"{"kp": -1, "ki": 0, "kd": 0}"#,
     )
     .await?;
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        let e: Event = next(&event_sub).await?;
+        if e.kind.as_str() == "bad_input" && e.detail.starts_with("gains") {
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "no bad_input event for the invalid gains"
+        );
+    }
+    let info = query_info(s, id).await?;
+    ensure!(info.gains.kp == 1.0, "invalid gains were applied: {info:?}");
     put(
         s,
         &format!("msmr/robot/{id}/gains"),
