@@ -24,7 +24,8 @@ const PERIOD: Duration = Duration::from_millis(10);
 #[global_allocator]
 static ALLOCATOR: AllocDisabler = AllocDisabler;
 
-/// Held by each test while it runs, so that they run one at a time.
+/// Held by each test while it runs, so that they run one at a time under `cargo test` (under
+/// nextest, `.config/nextest.toml` puts this file's tests in a group of one thread).
 fn exclusive() -> MutexGuard<'static, ()> {
     static TURN: Mutex<()> = Mutex::new(());
     // A test that failed while holding it leaves it poisoned; the next one may still run.

@@ -44,6 +44,10 @@ pub fn free_port() -> anyhow::Result<u16> {
         .port())
 }
 
+/// How long a child may take to exit after SIGTERM (its shutdown stops robots and closes files:
+/// well under a second when all is well).
+pub const EXIT_PATIENCE: std::time::Duration = std::time::Duration::from_secs(20);
+
 /// A child process that is killed when dropped, so a failing test leaves nothing behind.
 pub struct ChildGuard(pub Child);
 
@@ -58,11 +62,22 @@ impl ChildGuard {
         ))
     }
 
-    /// Sends SIGTERM and waits for the exit status.
+    /// Sends SIGTERM and waits for the exit status, at most [`EXIT_PATIENCE`]: a child that
+    /// ignores it is an error (and is killed when the guard drops), not a hung test.
     pub fn terminate(&mut self) -> anyhow::Result<std::process::ExitStatus> {
         let pid = self.0.id().to_string();
         Command::new("kill").args(["-TERM", &pid]).status()?;
-        Ok(self.0.wait()?)
+        let until = std::time::Instant::now() + EXIT_PATIENCE;
+        loop {
+            if let Some(status) = self.0.try_wait()? {
+                return Ok(status);
+            }
+            anyhow::ensure!(
+                std::time::Instant::now() < until,
+                "pid {pid} did not exit within {EXIT_PATIENCE:?} of SIGTERM"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
     }
 }
 
