@@ -502,6 +502,43 @@ async fn a_session_is_reviewed_by_summary_track_events_and_byte_ranges() -> Resu
         .send()
         .await?;
     ensure!(beyond.status().as_u16() == 416);
+    ensure!(beyond.headers()["accept-ranges"] == "bytes");
+    // A suffix longer than the file is the whole file (RFC 9110), and several ranges, even
+    // overlapping ones, are answered whole.
+    let longer = server
+        .http
+        .get(&url)
+        .bearer_auth(VIEWER)
+        .header("range", format!("bytes=-{}", bytes.len() + 1000))
+        .send()
+        .await?;
+    ensure!(longer.status().as_u16() == 206, "{}", longer.status());
+    ensure!(
+        longer.headers()["content-range"]
+            == format!("bytes 0-{}/{}", bytes.len() - 1, bytes.len()).as_str(),
+        "{:?}",
+        longer.headers()
+    );
+    ensure!(longer.bytes().await? == bytes);
+    for several in [
+        "bytes=0-9,20-29",
+        "bytes=0-99,50-149",
+        "bytes=0-9,999999999-",
+    ] {
+        let whole = server
+            .http
+            .get(&url)
+            .bearer_auth(VIEWER)
+            .header("range", several)
+            .send()
+            .await?;
+        ensure!(
+            whole.status().as_u16() == 200,
+            "{several}: {}",
+            whole.status()
+        );
+        ensure!(whole.bytes().await? == bytes, "{several}: the whole file");
+    }
     server.stop().await
 }
 

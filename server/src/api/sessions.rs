@@ -236,6 +236,7 @@ pub(super) async fn session_mcap(
                 [
                     (header::CONTENT_RANGE, format!("bytes */{bytes}")),
                     (header::CONTENT_TYPE, "application/json".to_owned()),
+                    (header::ACCEPT_RANGES, "bytes".to_owned()),
                 ],
                 format!(r#"{{"error": "range not satisfiable: the file has {bytes} bytes now"}}"#),
             )
@@ -280,15 +281,23 @@ pub(super) async fn session_mcap(
 
 /// The one byte range a `Range` header asks of a file of `len` bytes: `Ok(None)` to answer
 /// whole (several ranges, or a header that is not a byte range), `Err` when unsatisfiable.
+/// A suffix longer than the file is the whole file (RFC 9110, 14.1.2).
 fn byte_range(header: &str, len: u64) -> Result<Option<std::ops::RangeInclusive<u64>>, ()> {
-    let Ok(parsed) = http_range_header::parse_range_header(header) else {
+    use http_range_header::StartPosition;
+    let Ok(mut parsed) = http_range_header::parse_range_header(header) else {
         return Ok(None);
     };
+    let [one] = parsed.ranges.as_mut_slice() else {
+        return Ok(None);
+    };
+    if let StartPosition::FromLast(n) = one.start
+        && n > len
+        && len > 0
+    {
+        one.start = StartPosition::Index(0);
+    }
     let ranges = parsed.validate(len).map_err(|_| ())?;
-    Ok(match ranges.as_slice() {
-        [one] => Some(one.clone()),
-        _ => None,
-    })
+    Ok(ranges.first().cloned())
 }
 
 /// The session's file, if the id is indexed (404 otherwise).
