@@ -113,7 +113,16 @@ impl RobotEntry {
     /// Agents heard publishing this robot's states within [`DUPLICATE_WINDOW`] (0 if its
     /// agent attaches no instance id): more than one means two agents claim its id.
     pub fn publishers(&self) -> usize {
-        self.instances.len()
+        self.publishers_at(Instant::now())
+    }
+
+    /// [`Self::publishers`] at `now`: the agents heard in the window before it (one that has
+    /// gone quiet counts no more, even while no other state comes to prune it).
+    fn publishers_at(&self, now: Instant) -> usize {
+        self.instances
+            .iter()
+            .filter(|(_, at)| now.duration_since(*at) < DUPLICATE_WINDOW)
+            .count()
     }
 
     /// Notes a state from agent `instance` at `now`; whether that makes the robot claimed by
@@ -910,6 +919,20 @@ mod tests {
                 .1
         );
         assert_eq!(fleet.get("a").map(|e| e.publishers()), Some(1));
+    }
+
+    #[test]
+    fn two_claimants_that_both_went_quiet_count_no_more() {
+        let fleet = Fleet::default();
+        let a = RobotId::new("a").expect("id");
+        fleet.set_online(a.clone(), true);
+        fleet.set_state_from(state("a", Mode::Idle), Some(b"agent-1"));
+        fleet.set_state_from(state("a", Mode::Idle), Some(b"agent-2"));
+        let entry = fleet.get("a").expect("listed");
+        let now = Instant::now();
+        assert_eq!(entry.publishers_at(now), 2);
+        // No state since (the token still there): after the window, nobody claims it twice.
+        assert_eq!(entry.publishers_at(now + DUPLICATE_WINDOW), 0);
     }
 
     #[tokio::test]
