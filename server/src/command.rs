@@ -114,13 +114,13 @@ struct Sent {
 pub const ESTOP_SEND_PATIENCE: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// A robot's control parameters as its description gives them (the rest at the agent's
-/// defaults), for computing what the robot will do (a preview).
-pub fn params_of(info: &RobotInfo) -> control::params::Params {
-    let defaults = control::params::Params::default();
+/// defaults), for computing what the robot will do (a preview); `Err` says why a description
+/// is outside what the control core models (then no preview stands for the robot).
+pub fn params_of(info: &RobotInfo) -> Result<control::params::Params, String> {
     let mut p = control::params::Params {
         modules: info.modules,
         control_hz: info.control_hz,
-        ..defaults.clone()
+        ..control::params::Params::default()
     };
     p.geometry.d1_m = info.geometry.d1;
     p.geometry.d2_m = info.geometry.d2;
@@ -136,13 +136,19 @@ pub fn params_of(info: &RobotInfo) -> control::params::Params {
     if let Some(w) = info.limits.wheel_speed_max {
         p.limits.wheel_speed_max_rad_s = w;
     }
-    // A description out of range (from a newer or broken agent) falls back to the defaults;
-    // so does a control rate no live agent runs at (a preview takes one step per tick of its
-    // horizon: a billion a second would hold a runtime worker for minutes).
-    if p.validate().is_err() || !control::params::LIVE_CONTROL_HZ.contains(&p.control_hz) {
-        return defaults;
+    // A description out of range (from a newer or broken agent) is refused; so is a control
+    // rate no live agent runs at (a preview takes one step per tick of its horizon: a billion
+    // a second would hold a runtime worker for minutes).
+    p.validate().map_err(|e| e.to_string())?;
+    if !control::params::LIVE_CONTROL_HZ.contains(&p.control_hz) {
+        return Err(format!(
+            "a control rate of {} Hz, outside the {}-{} Hz agents run at",
+            p.control_hz,
+            control::params::LIVE_CONTROL_HZ.start(),
+            control::params::LIVE_CONTROL_HZ.end()
+        ));
     }
-    p
+    Ok(p)
 }
 
 /// The agent's default control strategy (the core's default law and desired-angle model,
@@ -433,20 +439,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_control_rate_no_agent_runs_at_previews_at_the_default() {
+    fn a_description_the_core_does_not_model_has_no_params() {
         let agent = robot_agent::config::AgentConfig::default();
         let info = robot_agent::agent::robot_info(&agent, &RobotId::new("r1").expect("id"));
-        assert_eq!(params_of(&info).control_hz, info.control_hz);
+        assert_eq!(params_of(&info).map(|p| p.control_hz), Ok(info.control_hz));
         for rate in [1e9, 5.0] {
             let odd = RobotInfo {
                 control_hz: rate,
                 ..info.clone()
             };
-            assert_eq!(
-                params_of(&odd).control_hz,
-                control::params::Params::default().control_hz
-            );
+            let refused = params_of(&odd).expect_err("a rate no agent runs at");
+            assert!(refused.contains("control rate"), "{refused}");
         }
+        // Proto allows up to 256 modules; the core models fewer, and no defaults stand in.
+        let long = RobotInfo {
+            modules: 40,
+            ..info.clone()
+        };
+        assert!(params_of(&long).is_err());
     }
 
     #[test]

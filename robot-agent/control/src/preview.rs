@@ -66,7 +66,7 @@ pub fn preview(
     sample_s: f64,
 ) -> Result<Vec<Vec<(f64, f64)>>, PreviewError> {
     let n = params.modules;
-    if start.len() < n || n < 2 {
+    if start.len() != n || n < 2 {
         return Err(PreviewError::Modules {
             expected: n,
             got: start.len(),
@@ -177,6 +177,9 @@ mod tests {
         let go = Twist::new(0.05, 0.0);
         let s = Strategy::default();
         assert!(preview(&params, s, &start[..1], 0.0, go, 3.0, 0.1).is_err());
+        // A state of more modules than the description: another chain, no preview of its front.
+        let longer = [start.as_slice(), &start[..1]].concat();
+        assert!(preview(&params, s, &longer, 0.0, go, 3.0, 0.1).is_err());
         assert!(preview(&params, s, &start, 0.0, go, f64::NAN, 0.1).is_err());
         assert!(preview(&params, s, &start, 0.0, go, 3.0, 0.0).is_err());
         assert!(

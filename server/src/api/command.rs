@@ -545,8 +545,13 @@ pub(super) async fn post_preview(
         })
         .collect();
     let v_now = robot_state.modules.first().map_or(0.0, |m| m.v);
+    let params = crate::command::params_of(&info).map_err(|why| {
+        ApiError::Unprocessable(format!(
+            "cannot preview `{robot}`: its description is outside what the preview models: {why}"
+        ))
+    })?;
     let paths = control::preview::preview(
-        &crate::command::params_of(&info),
+        &params,
         crate::command::default_strategy(),
         &start,
         v_now,
