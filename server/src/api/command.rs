@@ -293,6 +293,7 @@ pub(super) async fn post_estop_release(
     responses(
         (status = 200, description = "sent", body = GainsAccepted),
         (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 413, description = "body over 16 KiB", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),
@@ -409,6 +410,7 @@ pub(super) async fn post_stop(
     responses(
         (status = 200, description = "marked", body = MarkMade),
         (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 413, description = "body over 16 KiB", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot, or no state yet (no pose to mark)", body = ErrorBody),
@@ -498,6 +500,7 @@ const PREVIEW_SAMPLE_S: f64 = 0.1;
     responses(
         (status = 200, description = "the paths", body = Preview),
         (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 413, description = "body over 16 KiB", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot, or no state yet", body = ErrorBody),

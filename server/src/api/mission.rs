@@ -50,6 +50,7 @@ fn online_robot(state: &AppState, robot: &str) -> Result<proto::RobotId, ApiErro
     responses(
         (status = 200, description = "the mission runs; the file that records it", body = MissionAnswer),
         (status = 400, description = "not a JSON object", body = ErrorBody),
+        (status = 413, description = "body over 16 KiB", body = ErrorBody),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 403, description = "role too low", body = ErrorBody),
         (status = 404, description = "unknown robot", body = ErrorBody),

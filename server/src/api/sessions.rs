@@ -181,6 +181,7 @@ pub(super) async fn list_sessions(
         (status = 400, description = "a malformed query parameter", body = ErrorBody),
         (status = 401, description = "no or bad token, or a bad or expired signed link", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
+        (status = 503, description = "the file cannot be read", body = ErrorBody),
     )
 )]
 pub(super) async fn session_mcap(
@@ -700,6 +701,7 @@ async fn json_array_streamed<T: Serialize>(
         (status = 200, description = "a Foxglove layout (JSON), as a download", content_type = "application/json"),
         (status = 401, description = "no or bad token", body = ErrorBody),
         (status = 404, description = "unknown session", body = ErrorBody),
+        (status = 503, description = "the file cannot be read", body = ErrorBody),
     )
 )]
 pub(super) async fn session_foxglove_layout(
