@@ -127,6 +127,8 @@ impl SimLog {
         .collect();
         let out = BufWriter::with_capacity(FILE_BUFFER_BYTES, file);
         let mut log = SessionWriter::new(out, &robot, &metadata)?;
+        // The same topics as a session log: Foxglove's 3D chain and log panel too.
+        log.enable_foxglove(proto::foxglove::ModuleShape::default())?;
         let start = Self::event_at(&robot, start_ns, 0.0, "mode", "api: scenario started");
         log.write_event(&start, start.stamp_ns, start.stamp_ns)?;
         Ok(Self {
@@ -179,7 +181,8 @@ impl SimLog {
         }
         if i.is_multiple_of(self.every) {
             let stamp = to_ns(self.start_ns, sample.t_s);
-            let seq = (i / self.every) as u64;
+            // From 1, as an agent counts its states.
+            let seq = (i / self.every) as u64 + 1;
             let state = robot_state(&self.robot, seq, stamp, sample, self.last_cmd);
             self.log.write_state(&state, stamp, stamp)?;
         }

@@ -110,6 +110,10 @@ fn sim_writes_every_output_file() -> Result<()> {
         ("/robot/sim/state", "msmr.RobotState"),
         ("/robot/sim/cmd", "msmr.DriveCommand"),
         ("/robot/sim/event", "msmr.Event"),
+        // As in a session log, for Foxglove.
+        ("/robot/sim/tf", "foxglove.FrameTransforms"),
+        ("/robot/sim/scene", "foxglove.SceneUpdate"),
+        ("/robot/sim/log", "foxglove.Log"),
     ] {
         let ch = &s["channels"][topic];
         ensure!(
@@ -131,6 +135,11 @@ fn sim_writes_every_output_file() -> Result<()> {
     // The last state decodes into the contract's type and is on the circle.
     let last: proto::RobotState = serde_json::from_value(s["last_state"].clone())?;
     ensure!(last.modules.len() == 2 && last.joints.len() == 1);
+    ensure!(
+        last.seq as f64 == states,
+        "states count from 1: the last of {states} is {}",
+        last.seq
+    );
     // The turn starts after 1 m along +x, so the circle's centre is (1, 1); the shaped turn-rate
     // ramp (0.2 s at 1 rad/s^2) shifts it by a few millimetres.
     let r = ((last.modules[0].x - 1.0).powi(2) + (last.modules[0].y - 1.0).powi(2)).sqrt();
