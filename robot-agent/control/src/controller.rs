@@ -391,10 +391,28 @@ impl Controller {
     }
 }
 
+/// Wheel speeds within `±max` that keep the turn rate asked for and give up forward speed
+/// instead (both wheels shifted alike): the turn is what keeps the joints off their stops
+/// (the guard's rate may exceed the wheel budget the turn limit leaves). Clipping each wheel
+/// on its own would cut the turn and the speed both. A turn beyond the budget altogether is
+/// the fastest spin in place, in its direction.
 fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
+    let over = w.right.abs().max(w.left.abs()) > max;
+    if !over {
+        return w;
+    }
+    let half_difference = 0.5 * (w.right - w.left);
+    if half_difference.abs() >= max {
+        let spin = max.copysign(half_difference);
+        return WheelPair {
+            right: spin,
+            left: -spin,
+        };
+    }
+    let mean = (max - half_difference.abs()).copysign(w.right + w.left);
     WheelPair {
-        right: w.right.clamp(-max, max),
-        left: w.left.clamp(-max, max),
+        right: mean + half_difference,
+        left: mean - half_difference,
     }
 }
 
@@ -402,6 +420,64 @@ fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
 mod tests {
     use super::*;
     use crate::plant::{self, PlantKind};
+
+    #[test]
+    fn saturated_wheels_keep_the_turn_and_give_up_speed() {
+        let max = 5.5;
+        let turn = |w: WheelPair| w.right - w.left;
+        // Within the budget: untouched.
+        let within = WheelPair {
+            right: 5.0,
+            left: -2.0,
+        };
+        assert_eq!(clamp_wheels(within, max), within);
+        // The review's case: 0.2 m/s and a guard turn of 0.9 rad/s on the Table 1 robot ask
+        // 6.32 and 1.98 rad/s; clipping the right wheel alone cut the turn by a fifth.
+        for asked in [
+            WheelPair {
+                right: 6.32,
+                left: 1.98,
+            },
+            WheelPair {
+                right: -1.98,
+                left: -6.32,
+            },
+            WheelPair {
+                right: 7.0,
+                left: 5.0,
+            },
+        ] {
+            let got = clamp_wheels(asked, max);
+            assert!(got.right.abs() <= max && got.left.abs() <= max, "{got:?}");
+            assert!(
+                (turn(got) - turn(asked)).abs() < 1e-12,
+                "{asked:?} -> {got:?}"
+            );
+            assert!(
+                (got.right.abs().max(got.left.abs()) - max).abs() < 1e-12,
+                "as much speed as the budget leaves: {got:?}"
+            );
+            assert!(
+                (got.right + got.left) * (asked.right + asked.left) >= 0.0,
+                "never reversed: {asked:?} -> {got:?}"
+            );
+        }
+        // A turn beyond the budget: the fastest spin, its way.
+        let spin = clamp_wheels(
+            WheelPair {
+                right: -4.0,
+                left: 9.0,
+            },
+            max,
+        );
+        assert_eq!(
+            spin,
+            WheelPair {
+                right: -max,
+                left: max
+            }
+        );
+    }
 
     #[test]
     fn after_standing_while_the_heading_drifts_the_path_law_does_not_kick() {
