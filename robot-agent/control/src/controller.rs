@@ -238,7 +238,17 @@ impl Controller {
 
     /// Updates the odometry from a reading without commanding anything (while halted).
     pub fn observe(&mut self, reading: &Reading, dt_s: f64) {
+        let dt_s = self.usable_dt(dt_s);
         self.update_odometry(reading, dt_s);
+    }
+
+    /// `dt_s`, or the nominal control period if it is no positive, finite number.
+    fn usable_dt(&self, dt_s: f64) -> f64 {
+        if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
+        } else {
+            self.params.control_period_s()
+        }
     }
 
     fn update_odometry(&mut self, reading: &Reading, dt_s: f64) {
@@ -252,8 +262,10 @@ impl Controller {
     }
 
     /// One control step: `raw` is the operator's (validated) request for the front module,
-    /// `reading` the newest sensor reading, `dt_s` the control period.
+    /// `reading` the newest sensor reading, `dt_s` the control period (a `dt_s` that is not a
+    /// positive number is taken as the nominal period: rates divide by it).
     pub fn step(&mut self, raw: Twist, reading: &Reading, dt_s: f64) -> &ControlOutput {
+        let dt_s = self.usable_dt(dt_s);
         self.update_odometry(reading, dt_s);
         let cmd = if self.strategy.shaping {
             self.shaper = shaping::step(self.shaper, raw, dt_s, &self.limits);
@@ -420,6 +432,32 @@ fn clamp_wheels(w: WheelPair, max: f64) -> WheelPair {
 mod tests {
     use super::*;
     use crate::plant::{self, PlantKind};
+
+    #[test]
+    fn a_step_of_no_time_is_a_step_of_the_nominal_period() {
+        let params = Params::default();
+        let robot = plant::build(PlantKind::Kinematic, &params, 0.0);
+        for law in [Law::Paper, Law::Feedforward, Law::Path] {
+            for dt in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+                let strategy = Strategy {
+                    law,
+                    ..Strategy::default()
+                };
+                let mut c = Controller::new(&params, strategy, Isometry2::identity(), 0.0)
+                    .expect("valid parameters");
+                for _ in 0..3 {
+                    let out = c.step(Twist::new(0.1, 0.2), robot.reading(), dt);
+                    assert!(
+                        out.wheels()
+                            .iter()
+                            .all(|w| w.right.is_finite() && w.left.is_finite()),
+                        "{law:?}, dt {dt}: {:?}",
+                        out.wheels()
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn saturated_wheels_keep_the_turn_and_give_up_speed() {

@@ -11,6 +11,10 @@ use std::path::Path;
 /// preallocated storage; raise it if a longer crawler is ever built.
 pub const MAX_MODULES: usize = 8;
 
+/// The smallest yaw-joint range a chain may have, rad: the joint guard keeps a margin off the
+/// stop, and a range within it would turn the guard around.
+pub const JOINT_MAX_MIN_RAD: f64 = 0.1;
+
 /// The longest command silence the watchdog may be set to wait, ms.
 pub const WATCHDOG_MS_MAX: u64 = 5_000;
 
@@ -418,6 +422,13 @@ impl Params {
                 reason: "must be below pi/2",
             });
         }
+        if l.joint_max_rad < JOINT_MAX_MIN_RAD {
+            return Err(ParamsError::Invalid {
+                field: "limits.joint_max_rad",
+                reason: "must be at least 0.1 rad (the joint guard keeps 0.03 rad off the stop: \
+                         below that it would push the joint toward it)",
+            });
+        }
         positive("limits.turn_limit_share", l.turn_limit_share)?;
         if l.turn_limit_share > 1.0 {
             return Err(ParamsError::Invalid {
@@ -500,6 +511,25 @@ mod tests {
             p.validate(),
             Err(ParamsError::Invalid { field: "kp", .. })
         ));
+    }
+
+    #[test]
+    fn a_joint_range_within_the_guard_margin_is_refused() {
+        let with = |joint_max_rad| Params {
+            limits: Limits {
+                joint_max_rad,
+                ..Limits::default()
+            },
+            ..Params::default()
+        };
+        assert!(matches!(
+            with(0.02).validate(),
+            Err(ParamsError::Invalid {
+                field: "limits.joint_max_rad",
+                ..
+            })
+        ));
+        assert!(with(JOINT_MAX_MIN_RAD).validate().is_ok());
     }
 
     #[test]
