@@ -60,7 +60,12 @@ impl LivePlant {
         dt_s: f64,
     ) -> Result<(), DriveError> {
         let n = self.plant.modules();
-        check_setpoints(setpoints, n)?;
+        if let Err(refused) = check_setpoints(setpoints, n) {
+            // A drive that refuses stops the wheels (see `Drive::step`): a gap that follows is
+            // lived at zero, not at the setpoints before the refusal.
+            self.held = [WheelPair::default(); MAX_MODULES];
+            return Err(refused);
+        }
         if !(dt_s.is_finite() && dt_s >= 0.0) {
             return Err(DriveError::Step(format!(
                 "dt_s must be finite and >= 0, got {dt_s}"
@@ -193,5 +198,28 @@ mod tests {
         assert!(p.step_at(later, &forward(), f64::NAN).is_err());
         assert!((time_s(&p) - DT_S).abs() < 1e-9);
         assert_eq!(p.caught_up_s(), 0.0);
+        // The refused ticks counted as commanded zero: the next step lives their time at rest.
+        p.step_at(later + Duration::from_millis(10), &forward(), DT_S)
+            .expect("step");
+        let mut reference = build(PlantKind::Kinematic, &Params::default(), 0.0);
+        reference.step(&forward(), DT_S).expect("step");
+        reference
+            .step(&[WheelPair::default(); 2], 0.05)
+            .expect("step");
+        reference.step(&forward(), DT_S).expect("step");
+        let (got, want) = (p.truth().expect("truth"), reference.truth().expect("truth"));
+        assert!(
+            (got.time_s - want.time_s).abs() < 1e-9,
+            "{} {}",
+            got.time_s,
+            want.time_s
+        );
+        let (g, w) = (got.poses[0].translation, want.poses[0].translation);
+        assert!(
+            (g.x - w.x).abs() < 1e-9,
+            "front at {} instead of {}",
+            g.x,
+            w.x
+        );
     }
 }
