@@ -384,6 +384,21 @@ fn the_robots_own_estop_button_latches_an_estop_that_only_a_release_ends() {
 }
 
 #[test]
+fn state_stamps_increase_strictly_when_the_wall_clock_steps_back() {
+    let mut b = Bench::kinematic();
+    b.tick([]);
+    let before = b.core.snapshot().stamp_ns;
+    b.core.clock_mut().step_wall_back_ns(5_000_000_000);
+    let mut last = before;
+    for _ in 0..10 {
+        b.tick([]);
+        let stamp = b.core.snapshot().stamp_ns;
+        assert!(stamp > last, "{stamp} after {last}");
+        last = stamp;
+    }
+}
+
+#[test]
 fn ten_minutes_of_driving_run_on_simulated_time() {
     // 60,000 ticks at 100 Hz, as fast as the machine runs them (the time is printed).
     let mut b = Bench::kinematic();

@@ -49,6 +49,11 @@ impl ManualClock {
         self.now.monotonic_ns = self.now.monotonic_ns.saturating_add(ns);
         self.now.wall_ns = self.now.wall_ns.saturating_add(ns);
     }
+
+    /// Steps the wall clock alone back by `ns`, as NTP may step a system clock.
+    pub fn step_wall_back_ns(&mut self, ns: u64) {
+        self.now.wall_ns = self.now.wall_ns.saturating_sub(ns);
+    }
 }
 
 impl Clock for ManualClock {
