@@ -432,12 +432,9 @@ describe('operator page', () => {
     await page.locator('#arm').click();
   });
 
-  it('a gains edit shows in RobotInfo', async (t) => {
+  it('a gains edit shows in RobotInfo', async () => {
     const info = await op().get<{ gains: { kp: number; ki: number; kd: number } }>(`/api/robots/${ROBOT}/info`);
-    if (info.status === 404) {
-      console.warn('skipped: this server has no GET /api/robots/{id}/info yet');
-      t.skip();
-    }
+    expect(info.status).toBe(200);
     const want = { kp: 1.25, ki: 0.5, kd: 0.125 };
     await page.fill('#kp', String(want.kp));
     await page.fill('#ki', String(want.ki));
@@ -451,19 +448,13 @@ describe('operator page', () => {
     expect(await page.locator('#gains-now').textContent()).toBe('Kp 1.25 · Ki 0.5 · Kd 0.125');
   });
 
-  it('a mark lands in the session file', async (t) => {
+  it('a mark lands in the session file', async () => {
     const note = `weld crack e2e ${Date.now()}`;
     await page.locator('#pathview').click({ position: { x: 400, y: 300 } });
     await page.keyboard.press('KeyM');
     await waitFor('the mark dialog', () => page.locator('#mark-dialog').isVisible(), 2000);
     await page.fill('#mark-note', note);
     await page.keyboard.press('Enter');
-    const probe = await op().call('POST', `/api/robots/${ROBOT}/mark`, { note: 'probe' });
-    if (probe.status === 404 || probe.status === 405) {
-      await waitFor('the page to say marks are not available', async () => /cannot record marks/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
-      console.warn('skipped: this server has no POST /api/robots/{id}/mark yet (the page said so)');
-      t.skip();
-    }
     await waitFor('the page to confirm the mark', async () => /Marked/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
     const found = await waitFor('the mark event in the session file', () => {
       const files = readdirSync(server.dataDir).filter((f) => f.startsWith(ROBOT) && f.endsWith('.mcap'));
@@ -506,12 +497,11 @@ describe('operator page', () => {
     await waitFor('the release button', () => page.locator('#release').isVisible(), 3000);
     await page.locator('#release').click();
     await page.locator('#release-confirm').click();
+    await waitFor('the refusal on the page', async () => /Release of [a-z0-9-]+ refused/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
+    expect((await state()).mode).toBe('estop');
     const direct = await op().call<{ error: string }>('POST', `/api/robots/${ROBOT}/estop/release`);
-    if (direct.status === 403) {
-      await waitFor('the refusal on the page', async () => /Release of [a-z0-9-]+ refused/.test((await page.locator('#banners').textContent()) ?? ''), 3000);
-      expect((await state()).mode).toBe('estop');
-      await page.screenshot({ path: screenshotPath('07b-release-refused') });
-    }
+    expect(direct.status).toBe(403);
+    await page.screenshot({ path: screenshotPath('07b-release-refused') });
     expect((await op2.call('POST', `/api/robots/${ROBOT}/estop/release`)).status).toBe(200);
     await waitFor('released', async () => (await state()).mode !== 'estop', 3000);
     await waitFor('the ARM button', () => page.locator('#arm').isVisible(), 3000);
@@ -527,12 +517,11 @@ describe('operator page', () => {
     try {
       await waitFor('the viewer page to show the robot', async () => /IDLE|WATCHDOG|TELEOP/.test((await vp.locator('#mode-word').textContent()) ?? ''), 10_000);
       const who = await api(server, TOKENS.viewer).get('/api/whoami');
-      if (who.status === 200) {
-        await waitFor('read-only state', async () => /READ-ONLY/.test((await vp.locator('#drive-state').textContent()) ?? ''), 5000);
-        expect(await vp.locator('#pad').isVisible()).toBe(false);
-        expect(await vp.locator('#mark').isVisible()).toBe(false);
-        expect(await vp.locator('#estop').isDisabled()).toBe(true);
-      }
+      expect(who.status).toBe(200);
+      await waitFor('read-only state', async () => /READ-ONLY/.test((await vp.locator('#drive-state').textContent()) ?? ''), 5000);
+      expect(await vp.locator('#pad').isVisible()).toBe(false);
+      expect(await vp.locator('#mark').isVisible()).toBe(false);
+      expect(await vp.locator('#estop').isDisabled()).toBe(true);
       await vp.keyboard.down('ArrowUp');
       await holdsFor('the robot staying still for the viewer', notDriven, 1500);
       await vp.keyboard.up('ArrowUp');

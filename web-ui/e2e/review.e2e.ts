@@ -51,6 +51,11 @@ async function setSlider(p: Page, s: number): Promise<void> {
   }, s);
 }
 
+/** Resolves after the page's next animation frame has been drawn. */
+async function nextFrame(p: Page): Promise<void> {
+  await p.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r(null)))));
+}
+
 /** A cheap fingerprint of the path view's pixels. */
 async function canvasHash(p: Page): Promise<number> {
   return p.evaluate(() => {
@@ -95,10 +100,14 @@ beforeAll(async () => {
   expect((await op().call('POST', `/api/robots/${ROBOT}/estop`)).status).toBe(200);
   await sleep(300);
   expect((await op().call('POST', `/api/robots/${ROBOT}/estop/release`)).status).toBe(200);
-  // The recorder flushes at least every second.
-  await sleep(1500);
-  const list = await op().json<SessionInfo[]>('/api/sessions');
-  session = list.filter((s) => s.robot === ROBOT).at(-1)!;
+  // The recorder flushes every 500 ms: wait until the file has the release.
+  session = await waitFor('the release in the recording', async () => {
+    const list = await op().json<SessionInfo[]>('/api/sessions');
+    const s = list.filter((x) => x.robot === ROBOT).at(-1);
+    if (!s) return undefined;
+    const events = await op().get<SessionEvent[]>(`/api/sessions/${s.id}/events?kinds=estop`);
+    return events.status === 200 && events.json.some((e) => /released/.test(e.detail)) ? s : undefined;
+  }, 10_000, 100);
   expect(session).toBeTruthy();
   hasEndpoints = (await op().get(`/api/sessions/${session.id}/summary`)).status === 200;
   if (!hasEndpoints) console.warn('this server has no /api/sessions/{id}/summary: the tests of the session page fail until it does');
@@ -154,14 +163,18 @@ describe('review page, real server', () => {
     const end = await review<number>('v.end()');
     expect(end).toBeGreaterThan(4);
     await setSlider(page, 0);
-    await sleep(200);
+    await waitFor('the cursor at the start', async () => Math.abs(await review<number>('v.time()')) < 1e-6, 3000);
+    await nextFrame(page);
     const at0 = await review<{ x: number; y: number }>('v.state().modules[0]');
     const h0 = await canvasHash(page);
     await page.screenshot({ path: screenshotPath('2x-02-session-start') });
     await setSlider(page, end);
-    await sleep(200);
+    await waitFor('the cursor at the end', async () => Math.abs((await review<number>('v.time()')) - end) < 1e-6, 3000);
+    const h1 = await waitFor('the path drawn at the end', async () => {
+      const h = await canvasHash(page);
+      return h !== h0 ? h : undefined;
+    }, 3000);
     const atEnd = await review<{ x: number; y: number }>('v.state().modules[0]');
-    const h1 = await canvasHash(page);
     console.log(`front at 0 s: (${at0.x.toFixed(3)}, ${at0.y.toFixed(3)}); at ${end.toFixed(1)} s: (${atEnd.x.toFixed(3)}, ${atEnd.y.toFixed(3)})`);
     expect(Math.hypot(atEnd.x - at0.x, atEnd.y - at0.y)).toBeGreaterThan(0.2);
     expect(h1).not.toBe(h0);
@@ -231,9 +244,8 @@ describe('review page, real server', () => {
     expect(mark!.pose!.x).toBeCloseTo(markAnswer.x, 6);
     expect(mark!.pose!.y).toBeCloseTo(markAnswer.y, 6);
     await page.evaluate(() => window.scrollTo(0, 0));
-    await sleep(200);
     // The flag's pixels (#b00070) just above the mark's place on the canvas.
-    const px = await page.evaluate(`(() => {
+    const flagPixels = () => page.evaluate(`(() => {
       const v = window.msmrReview.view();
       const path = v.path();
       const [sx, sy] = path.viewport.toScreen(${mark!.pose!.x}, ${mark!.pose!.y});
@@ -242,15 +254,20 @@ describe('review page, real server', () => {
       let flag = 0;
       for (let i = 0; i < d.length; i += 4) if (d[i] > 140 && d[i] < 210 && d[i + 1] < 40 && d[i + 2] > 80 && d[i + 2] < 150) flag++;
       return { sx, sy, flag, w: c.clientWidth, h: c.clientHeight };
-    })()`) as { sx: number; sy: number; flag: number; w: number; h: number };
+    })()`) as Promise<{ sx: number; sy: number; flag: number; w: number; h: number }>;
+    const px = await waitFor('the mark\'s flag drawn', async () => {
+      const seen = await flagPixels();
+      return seen.flag > 20 ? seen : undefined;
+    }, 3000).catch(() => flagPixels());
     console.log(`mark at screen (${px.sx.toFixed(0)}, ${px.sy.toFixed(0)}) of ${px.w}x${px.h}: ${px.flag} flag pixels`);
     expect(px.sx).toBeGreaterThan(0);
     expect(px.sx).toBeLessThan(px.w);
     expect(px.flag).toBeGreaterThan(20);
     // Clicking the mark's event seeks to it: the chain's front is where the mark was made.
     const k = events.indexOf(mark!);
+    const cursor = await review<number>('v.time()');
     await page.locator(`#events li[data-index="${k}"] button`).click();
-    await sleep(100);
+    await waitFor('the cursor to move to the mark', async () => (await review<number>('v.time()')) !== cursor, 3000);
     const front = await review<{ x: number; y: number }>('v.state().modules[0]');
     const off = Math.hypot(front.x - markAnswer.x, front.y - markAnswer.y);
     console.log(`front at the mark's time is ${(off * 1000).toFixed(1)} mm from the mark`);
@@ -269,8 +286,10 @@ describe('review page, real server', () => {
     expect(t).toBeGreaterThan(1.2);
     const before = await review<number>('v.time()');
     await page.locator('#step-next').click();
-    await sleep(100);
-    const after = await review<number>('v.time()');
+    const after = await waitFor('the step', async () => {
+      const t = await review<number>('v.time()');
+      return t > before ? t : undefined;
+    }, 3000);
     const track = await review<Track>('v.merged()');
     const origin = await review<number>('v.origin()');
     const next = track.t_ns.map((x) => (x - origin) / 1e9).find((x) => x > before + 1e-9)!;
@@ -651,8 +670,7 @@ describe('review page, an hour-long session', () => {
       // Never the whole session at full resolution.
       expect(asked.filter((a) => a.includes('/track') && !a.includes('from_ns') && !a.includes('max_points=2000'))).toHaveLength(0);
       await rv('v.seek(630)');
-      await sleep(200);
-      expect(await p.locator('#resolution').textContent()).toMatch(/full resolution/);
+      await waitFor('the zoomed window at full resolution', async () => /full resolution/.test((await p.locator('#resolution').textContent()) ?? ''), 5000);
       await p.locator('#review-plots').scrollIntoViewIfNeeded();
       await p.screenshot({ path: screenshotPath('2x-07-hour-zoomed'), fullPage: true });
       // A step from the window's last state goes to the next real state (1/50 s on), not to

@@ -63,8 +63,9 @@ async function releaseAndArm(id: string): Promise<void> {
   await page.locator('#arm').click();
 }
 
+/** Arms the page if it shows ARM; waits until it shows ARM or drives unblocked. */
 async function armIfShown(): Promise<void> {
-  await sleep(300);
+  await waitFor('ARM shown or the page unblocked', async () => (await page.locator('#arm').isVisible()) || !(await hook<boolean>('m.drive.blocked')), 5000);
   if (await page.locator('#arm').isVisible()) await page.locator('#arm').click();
 }
 
@@ -341,8 +342,7 @@ describe('the fleet poll and the robot picked', () => {
       await waitFor('sim-1\'s joint stops', async () => (await stop0()) === '−34° stop', 5000);
       await pick(p, B);
       await waitFor('the page to say sim-2 has no RobotInfo', async () => /No RobotInfo for sim-2/.test(await text(p, '#banners')), 3000);
-      await sleep(300);
-      expect(await text(p, '#gains-now')).toBe('—');
+      await waitFor('no gains shown for sim-2', async () => (await text(p, '#gains-now')) === '—', 3000);
       for (const k of ['#kp', '#ki', '#kd']) expect(await p.locator(k).inputValue()).toBe('');
       expect(await stop0()).toBe('−45° stop');
       await p.locator('#gains-apply').click();
