@@ -1159,8 +1159,24 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
     ensure!(status == 422);
     let (status, _) = mark(OPERATOR, json!({"note": "x"})).await?;
     ensure!(status == 200);
+    // The robot moves on before the next mark, so that each mark's pose is its own.
+    let (status, _) = server
+        .post(
+            "/api/robots/sim-1/cmd",
+            OPERATOR,
+            json!({"v": 0.1, "omega": 0.0, "duration_ms": 600}),
+        )
+        .await?;
+    ensure!(status == 200);
+    let start_x = made["x"].as_f64().context("x")?;
+    state_until(&server, "sim-1", "moved 3 cm", |s| {
+        s["modules"][0]["x"]
+            .as_f64()
+            .is_some_and(|x| x > start_x + 0.03)
+    })
+    .await?;
     // A bare mark needs no body at all; a body of another type is still refused.
-    let (status, made) = server
+    let (status, bare) = server
         .send(
             reqwest::Method::POST,
             "/api/robots/sim-1/mark",
@@ -1168,7 +1184,11 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
             None,
         )
         .await?;
-    ensure!(status == 200 && made["note"] == "", "{status} {made}");
+    ensure!(status == 200 && bare["note"] == "", "{status} {bare}");
+    ensure!(
+        bare["x"] != made["x"],
+        "the bare mark is elsewhere: {bare} vs {made}"
+    );
     let refused = reqwest::Client::new()
         .post(format!("{}/api/robots/sim-1/mark", server.base))
         .bearer_auth(OPERATOR)
@@ -1195,9 +1215,15 @@ async fn a_mark_lands_in_the_session_log_with_the_front_pose() -> Result<()> {
             .is_some_and(|d| d.contains("weld crack here") && d.contains("operator-1")),
         "{first}"
     );
+    // The first mark's event has the pose its answer gave, and so has the bare one's.
     ensure!(
         first["pose"]["x"] == made["x"] && first["pose"]["theta"] == made["theta"],
         "{first} vs {made}"
+    );
+    let last = &marks[2];
+    ensure!(
+        last["pose"]["x"] == bare["x"] && last["pose"]["theta"] == bare["theta"],
+        "{last} vs {bare}"
     );
     Ok(())
 }
