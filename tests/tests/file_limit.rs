@@ -65,15 +65,17 @@ fn open_files(pid: u32) -> Result<(u64, u64)> {
 #[tokio::test(flavor = "multi_thread")]
 async fn the_server_raises_a_low_soft_limit_on_open_files_to_what_its_caps_need() -> Result<()> {
     let hard = rlimit_hard()?;
-    if hard < NEEDED {
-        // This machine's hard limit is below the caps: the warning case below covers it.
-        println!("hard limit {hard} below {NEEDED}: nothing to raise to");
-        return Ok(());
-    }
-    let (server, port, _data) = server_under("ulimit -Sn 512")?;
+    // As far as the hard limit lets it (on a machine whose hard limit is below the caps, up
+    // to that limit: the warning case below covers the shortfall).
+    let expected = hard.min(NEEDED);
+    let low = (hard / 2).min(512);
+    let (server, port, _data) = server_under(&format!("ulimit -Sn {low}"))?;
     serving(port).await?;
     let (soft, _) = open_files(server.0.id())?;
-    ensure!(soft >= NEEDED, "soft limit {soft}, the caps need {NEEDED}");
+    ensure!(
+        soft >= expected,
+        "soft limit {soft} (started at {low}), the caps need {NEEDED}, the hard limit is {hard}"
+    );
     Ok(())
 }
 
