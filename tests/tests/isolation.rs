@@ -6,8 +6,11 @@
 use anyhow::{Context, Result, ensure};
 use msmr_tests::bench::{OPERATOR, PATIENCE, ServerProc, VIEWER, spawn_agent};
 use msmr_tests::{ChildGuard, binary, free_port};
+use proto::Message as _;
 use serde_json::{Value, json};
+use std::collections::HashMap;
 use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// A demo server as the README starts it, on its own HTTP port and data directory, with every
@@ -52,6 +55,30 @@ async fn until(
         }
         ensure!(Instant::now() < deadline, "{base}{path}: never {what}");
         tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// The newest mode each agent process reported, by its instance id.
+type Modes = Arc<Mutex<HashMap<Vec<u8>, proto::Mode>>>;
+
+/// Waits until two agent processes have reported, and the newest mode of each passes `done`.
+async fn both_agents(modes: &Modes, what: &str, done: impl Fn(proto::Mode) -> bool) -> Result<()> {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let now: Vec<proto::Mode> = modes
+            .lock()
+            .map_err(|_| anyhow::anyhow!("poisoned"))?
+            .values()
+            .copied()
+            .collect();
+        if now.len() == 2 && now.iter().all(|m| done(*m)) {
+            return Ok(());
+        }
+        ensure!(
+            Instant::now() < deadline,
+            "never both agents {what}: {now:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
@@ -193,7 +220,37 @@ async fn two_agents_claiming_one_id_are_reported_and_not_driven_until_one_goes()
         },
     )
     .await?;
-    // E-stop and release still work: they reach both agents.
+    // E-stop and release still work: they reach both agents, each seen in its own states
+    // (told apart by their instance id attachment).
+    // A client of the server's peer (which routes for its clients): the agents listen on
+    // nothing, so a peer would hear only the server itself.
+    let settings = bus::ZenohSettings {
+        mode: Some("client".into()),
+        connect: vec![server.zenoh.clone()],
+        multicast_scouting: Some(false),
+        ..bus::ZenohSettings::default()
+    };
+    let zenoh = zenoh::open(bus::zenoh_config(&settings)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let modes: Modes = Arc::default();
+    let sink = modes.clone();
+    let _states = zenoh
+        .declare_subscriber("msmr/robot/crawler-1/state")
+        .callback(move |sample| {
+            let (Some(instance), Ok(state)) = (
+                sample.attachment().map(|a| a.to_bytes().to_vec()),
+                proto::RobotState::from_json(&sample.payload().to_bytes()),
+            ) else {
+                return;
+            };
+            if let Ok(mut modes) = sink.lock() {
+                modes.insert(instance, state.mode);
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    both_agents(&modes, "in their own mode", |_| true).await?;
     let estop = http
         .post(format!("{base}/api/robots/crawler-1/estop"))
         .bearer_auth(OPERATOR)
@@ -201,6 +258,7 @@ async fn two_agents_claiming_one_id_are_reported_and_not_driven_until_one_goes()
         .send()
         .await?;
     ensure!(estop.status() == 200, "{}", estop.status());
+    both_agents(&modes, "e-stopped", |m| m == proto::Mode::Estop).await?;
     let release = http
         .post(format!("{base}/api/robots/crawler-1/estop/release"))
         .bearer_auth(OPERATOR)
@@ -208,6 +266,7 @@ async fn two_agents_claiming_one_id_are_reported_and_not_driven_until_one_goes()
         .send()
         .await?;
     ensure!(release.status() == 200, "{}", release.status());
+    both_agents(&modes, "out of the e-stop", |m| m != proto::Mode::Estop).await?;
 
     // The second one goes: within the window the robot is one again and drives.
     second.0.kill()?;
