@@ -56,6 +56,13 @@ pub enum CommandError {
     /// The server is shutting down: it starts nothing more (it stops what it drove).
     #[error("the server is stopping: no command is taken any more")]
     Stopping,
+    /// A held command's re-send found its lease gone (given up, lapsed or taken): a hold
+    /// keeps the lease, and never takes it back.
+    #[error("the lease on `{0}` is no longer the held command's")]
+    LeaseGone(RobotId),
+    /// A held command's re-send found its hold ended by something newer.
+    #[error("the held command of `{0}` was ended by something newer")]
+    Superseded(RobotId),
 }
 
 impl From<CommandError> for ApiError {
@@ -68,7 +75,9 @@ impl From<CommandError> for ApiError {
             CommandError::Estopped(_)
             | CommandError::Disarmed(_)
             | CommandError::Claimed(_)
-            | CommandError::Lease(_) => ApiError::Conflict(e.to_string()),
+            | CommandError::Lease(_)
+            | CommandError::LeaseGone(_)
+            | CommandError::Superseded(_) => ApiError::Conflict(e.to_string()),
         }
     }
 }
@@ -232,7 +241,7 @@ impl Commander {
         cmd: &DriveCommand,
         arming: Arming,
     ) -> Result<DriveCommand, CommandError> {
-        Ok(self.send(who, robot, cmd, arming, true).await?.sent)
+        Ok(self.send(who, robot, cmd, arming, None).await?.sent)
     }
 
     /// [`Self::drive`], then holds the command for `duration`: re-sent within the robot's
@@ -256,7 +265,7 @@ impl Commander {
             id,
             info,
             takeover,
-        } = self.send(who, robot, cmd, arming, true).await?;
+        } = self.send(who, robot, cmd, arming, None).await?;
         let until_ns =
             now_ns().saturating_add(u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX));
         // Something newer (a stop, another command, an e-stop) was relayed while this one was
@@ -264,7 +273,9 @@ impl Commander {
         let Some(hold) = takeover.and_then(|after| self.holds.begin(&id, after)) else {
             return Ok((sent, until_ns));
         };
-        let period = crate::hold::resend_period(info.limits.watchdog_ms);
+        // Often enough for the robot's watchdog, and for the lease (a short `lease_ms` would
+        // lapse between re-sends).
+        let period = crate::hold::resend_period(info.limits.watchdog_ms, self.leases.duration());
         let (this, who, robot) = (self.clone(), who.clone(), robot.to_owned());
         tokio::spawn(async move {
             let deadline = tokio::time::Instant::now() + duration;
@@ -279,15 +290,17 @@ impl Commander {
                     }
                     _ = resend.tick() => {
                         let again = DriveCommand { sent_ns: Some(now_ns()), ..sent };
-                        // The lease gone, an e-stop: the hold just ends (someone else drives, or
-                        // the robot is stopped). Any other refusal (two agents claiming the
-                        // robot, the robot gone offline, the network): it ends with its stop.
-                        if !this.still_holding(&id, &who) {
-                            break;
-                        }
-                        match this.send(&who, &robot, &again, arming, false).await {
+                        // An e-stop, or something newer: the hold just ends (the robot is
+                        // stopped, or the newer thing drives it). Any other refusal (its lease
+                        // gone, two agents claiming the robot, the robot gone offline, the
+                        // network): it ends with its stop, unless another holds the lease.
+                        match this.send(&who, &robot, &again, arming, Some(&hold.ended)).await {
                             Ok(_) => {}
-                            Err(CommandError::Estopped(_) | CommandError::Disarmed(_)) => break,
+                            Err(
+                                CommandError::Estopped(_)
+                                | CommandError::Disarmed(_)
+                                | CommandError::Superseded(_),
+                            ) => break,
                             Err(_) => {
                                 this.end_hold(&id, &who, epoch, &sent, "a re-send was refused").await;
                                 break;
@@ -303,8 +316,9 @@ impl Commander {
 
     /// The end of `who`'s hold of `robot` that did not end by something newer: one zero command
     /// that waits out congestion (as a teleop socket's stop), whatever else the robot's view
-    /// says (two agents claiming it, say: a zero is safe to both), unless the lease went or an
-    /// e-stop came since `epoch` (someone else drives it, or it is stopped).
+    /// says (two agents claiming it, say: a zero is safe to both), unless another holds the
+    /// lease now or an e-stop came since `epoch` (someone else drives it, or it is stopped). A
+    /// lease given up or lapsed still gets the zero: nobody drives the robot then.
     async fn end_hold(
         &self,
         robot: &RobotId,
@@ -319,7 +333,7 @@ impl Commander {
             sent_ns: Some(now_ns()),
             ..*held
         };
-        if self.still_holding(robot, who)
+        if !self.leased_to_another(robot, who)
             && self.epoch_of(robot.as_str()).ok() == Some(epoch)
             && let Err(e) = self.relay.stop(robot, &zero).await
         {
@@ -349,22 +363,41 @@ impl Commander {
         self.leases.end_for_estop(robot);
     }
 
-    /// Whether `who` still holds `robot`'s lease (a hold does not take it back once gone).
-    fn still_holding(&self, robot: &RobotId, who: &Claimant) -> bool {
+    /// Whether someone other than `who` holds `robot`'s lease now.
+    fn leased_to_another(&self, robot: &RobotId, who: &Claimant) -> bool {
         self.leases
             .current(robot)
-            .is_some_and(|lease| lease.holder.is(who))
+            .is_some_and(|lease| !lease.holder.is(who))
     }
 
-    /// The checks, clamping and relaying of [`Self::drive`]; `ends_hold` for commands that
-    /// take over from a held one (every one but the hold's own re-sends).
+    /// `DELETE /lease`: gives up the lease of the caller named `name`, and ends a held command
+    /// of theirs with its zero (whoever gives up the control stops what it left running);
+    /// whether they held it.
+    pub async fn give_up_lease(&self, robot: &RobotId, name: &str) -> bool {
+        let released = self.leases.release(robot, |holder| &*holder.name == name);
+        if released && self.holds.is_held(robot) {
+            self.holds.end(robot);
+            if let Err(e) = self.zero(robot, Source::Api).await {
+                tracing::warn!(
+                    "command: the lease on {robot} was given up during a held command, which \
+                     could not be stopped ({e}); its watchdog stops it"
+                );
+            }
+        }
+        released
+    }
+
+    /// The checks, clamping and relaying of [`Self::drive`]. `resend_of` is `None` for
+    /// commands that take over from a held one (every one but the hold's own re-sends); for a
+    /// re-send, the token that ends its hold: a re-send renews the lease it has (never takes
+    /// one), and is not relayed once its hold has ended.
     async fn send(
         &self,
         who: &Claimant,
         robot: &str,
         cmd: &DriveCommand,
         arming: Arming,
-        ends_hold: bool,
+        resend_of: Option<&tokio_util::sync::CancellationToken>,
     ) -> Result<Sent, CommandError> {
         let (id, info) = self.commandable(robot, arming)?;
         let info = match info {
@@ -375,7 +408,11 @@ impl Commander {
                 Arc::new(info)
             }
         };
-        self.leases.claim(&id, who)?;
+        match resend_of {
+            None => self.leases.claim(&id, who)?,
+            Some(_) if !self.leases.renew(&id, who) => return Err(CommandError::LeaseGone(id)),
+            Some(_) => {}
+        }
         let sent = DriveCommand {
             source: who.source,
             ..clamp(cmd, &info, self.v_cap)
@@ -391,7 +428,10 @@ impl Commander {
             }
             return Err(refused);
         }
-        let takeover = ends_hold.then(|| self.holds.take_over(&id));
+        if resend_of.is_some_and(|ended| ended.is_cancelled()) {
+            return Err(CommandError::Superseded(id));
+        }
+        let takeover = resend_of.is_none().then(|| self.holds.take_over(&id));
         self.relay.command(&id, &sent).await?;
         Ok(Sent {
             sent,

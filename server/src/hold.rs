@@ -25,9 +25,12 @@ const RESEND_MIN: Duration = Duration::from_millis(5);
 const RESEND_MAX: Duration = Duration::from_millis(100);
 
 /// How often to re-send a held command to a robot whose watchdog stops it after
-/// `watchdog_ms`: three times per watchdog period, so one lost re-send does not stop it.
-pub fn resend_period(watchdog_ms: u64) -> Duration {
-    (Duration::from_millis(watchdog_ms) / 3).clamp(RESEND_MIN, RESEND_MAX)
+/// `watchdog_ms`, under leases that last `lease` after each command: three times per watchdog
+/// period (and per lease time), so one lost re-send does not stop it.
+pub fn resend_period(watchdog_ms: u64, lease: Duration) -> Duration {
+    (Duration::from_millis(watchdog_ms) / 3)
+        .min(lease / 3)
+        .clamp(RESEND_MIN, RESEND_MAX)
 }
 
 /// The holds running now, one per robot; clones share them.
@@ -171,9 +174,16 @@ mod tests {
 
     #[test]
     fn re_sends_come_three_times_per_watchdog_period_within_bounds() {
-        assert_eq!(resend_period(250), Duration::from_nanos(83_333_333));
-        assert_eq!(resend_period(30), Duration::from_millis(10));
-        assert_eq!(resend_period(9), RESEND_MIN);
-        assert_eq!(resend_period(5_000), RESEND_MAX);
+        let lease = Duration::from_secs(2);
+        assert_eq!(resend_period(250, lease), Duration::from_nanos(83_333_333));
+        assert_eq!(resend_period(30, lease), Duration::from_millis(10));
+        assert_eq!(resend_period(9, lease), RESEND_MIN);
+        assert_eq!(resend_period(5_000, lease), RESEND_MAX);
+        // A lease shorter than the watchdog time: three re-sends per lease time, so that the
+        // hold keeps it.
+        assert_eq!(
+            resend_period(250, Duration::from_millis(60)),
+            Duration::from_millis(20)
+        );
     }
 }

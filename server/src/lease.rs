@@ -177,6 +177,25 @@ pub struct LeaseBook {
 }
 
 impl LeaseBook {
+    /// How long a lease lasts after each command, ns.
+    pub fn duration_ns(&self) -> u64 {
+        self.duration_ns
+    }
+
+    /// Extends `claimant`'s lease on `robot` as a command of it would, but never takes a
+    /// lease it does not hold now (one given up, lapsed or taken): a held command's re-send
+    /// keeps the lease, and does not take it back. Whether it was renewed.
+    pub fn renew(&mut self, robot: &RobotId, claimant: &Claimant, now_ns: u64) -> bool {
+        let expires_ns = now_ns.saturating_add(self.duration_ns);
+        let held = self
+            .current(robot, now_ns)
+            .is_some_and(|l| l.holder.is(claimant) && l.holder.source == claimant.source);
+        if held && let Some(lease) = self.leases.get_mut(robot) {
+            lease.expires_ns = lease.expires_ns.max(expires_ns);
+        }
+        held
+    }
+
     /// A book whose leases last `duration_ns` after each command.
     pub fn new(duration_ns: u64) -> Self {
         Self {
@@ -392,6 +411,16 @@ impl Leases {
             Ok(change) => (Ok(()), change.into_iter().collect()),
             Err(conflict) => (Err(conflict), Vec::new()),
         })
+    }
+
+    /// [`LeaseBook::renew`].
+    pub fn renew(&self, robot: &RobotId, claimant: &Claimant) -> bool {
+        self.with(|b, now| (b.renew(robot, claimant, now), Vec::new()))
+    }
+
+    /// How long a lease lasts after each command.
+    pub fn duration(&self) -> std::time::Duration {
+        self.with(|b, _| (std::time::Duration::from_nanos(b.duration_ns()), Vec::new()))
     }
 
     /// [`LeaseBook::release`], announcing the change; whether the lease was released.

@@ -61,6 +61,12 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
     let watchdog = watchdog(&server).await?;
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let before = state(&server).await?["seq"].as_u64().context("seq")?;
 
     for bad in [json!(0), json!(10_001), json!("2s"), json!(-5), json!(1.5)] {
         let (status, body) = server
@@ -75,16 +81,19 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
             "{bad}: {status} {body}"
         );
     }
+    // Ten states on, nothing was sent and nothing moves.
+    let later = state_until(&server, "ten states later", |s| {
+        s["seq"].as_u64().is_some_and(|seq| seq >= before + 10)
+    })
+    .await?;
     ensure!(
-        !moving(&state(&server).await?),
-        "a refused command moved the robot"
+        !moving(&later),
+        "a refused command moved the robot: {later}"
     );
-
-    let commands = server
-        .session
-        .declare_subscriber("msmr/robot/sim-1/cmd")
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    ensure!(
+        commands.try_recv().ok().flatten().is_none(),
+        "a refused command was put on the robot's key"
+    );
     let hold = Duration::from_millis(1500);
     let asked = Instant::now();
     let sent_ns = server::command::now_ns();
@@ -305,5 +314,94 @@ async fn a_hold_refused_midway_ends_with_its_zero_command() -> Result<()> {
     };
     ensure!(zero["source"] == "api", "{zero}");
     impostor.abort();
+    server.stop().await
+}
+
+/// The next command put on the robot's key, within [`common::PATIENCE`].
+async fn next_command(
+    commands: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+) -> Result<Value> {
+    let sample = tokio::time::timeout(common::PATIENCE, commands.recv_async())
+        .await
+        .context("no command in time")?
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(serde_json::from_slice(&sample.payload().to_bytes())?)
+}
+
+/// The holder gives the lease up mid-hold (`DELETE /lease`): the hold ends at once with its
+/// zero, and re-sends nothing after it (a re-send must not take the lease back).
+#[tokio::test(flavor = "multi_thread")]
+async fn giving_up_the_lease_ends_a_hold_with_its_zero() -> Result<()> {
+    let server = start(1).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let watchdog = watchdog(&server).await?;
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    hold_for(&server, 10_000).await?;
+    state_until(&server, "moving", moving).await?;
+    let (status, body) = server
+        .send(
+            reqwest::Method::DELETE,
+            "/api/robots/sim-1/lease",
+            Some(OPERATOR),
+            None,
+        )
+        .await?;
+    ensure!(status == 200 && body["released"] == true, "{status} {body}");
+    let given_up = Instant::now();
+    // The zero comes before the robot's watchdog would have stopped it.
+    loop {
+        let cmd = next_command(&commands).await?;
+        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
+            break;
+        }
+        ensure!(
+            given_up.elapsed() < watchdog,
+            "no zero within the watchdog time of giving up the lease: {cmd}"
+        );
+    }
+    // Nothing after it for three watchdog times (nine re-send periods), and the lease stays
+    // free.
+    let quiet = tokio::time::timeout(3 * watchdog, commands.recv_async()).await;
+    ensure!(quiet.is_err(), "a command after the zero: {quiet:?}");
+    let (_, robots) = server.get("/api/robots", Some(OPERATOR)).await?;
+    ensure!(robots[0]["lease"].is_null(), "{robots}");
+    server.stop().await
+}
+
+/// A lease shorter than the re-send period a watchdog alone would give: the hold re-sends
+/// often enough to keep it, drives for its whole duration, and stops with its zero.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_hold_keeps_a_lease_shorter_than_the_watchdog() -> Result<()> {
+    let mut config = common::config(1)?;
+    config.lease_ms = 60;
+    let server = common::start_with(config).await?;
+    server.wait_online(&["sim-1"]).await?;
+    let watchdog = watchdog(&server).await?;
+    let asked = Instant::now();
+    let body = hold_for(&server, 1500).await?;
+    let until_ns = body["until_ns"].as_u64().context("until_ns")?;
+    state_until(&server, "moving", moving).await?;
+    while asked.elapsed() < Duration::from_millis(1200) {
+        let s = state(&server).await?;
+        if asked.elapsed() > 2 * watchdog {
+            ensure!(
+                moving(&s),
+                "the hold stopped {:?} into 1.5 s: {s}",
+                asked.elapsed()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    state_until(&server, "stopped by the hold's zero", |s| {
+        s["mode"] == "api" && s["cmd"]["v"] == 0.0
+    })
+    .await?;
+    ensure!(server::command::now_ns() + 200_000_000 >= until_ns);
     server.stop().await
 }

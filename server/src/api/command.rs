@@ -604,10 +604,8 @@ pub(super) async fn delete_lease(
 ) -> Result<Json<LeaseReleased>, ApiError> {
     caller.require(Role::Operator)?;
     let id = known_robot(&state, &robot)?;
-    // Any claim of the caller's token: HTTP commands, or a teleop socket opened with it.
-    let released = state
-        .commander
-        .leases
-        .release(&id, |holder| holder.name == caller.name);
+    // Any claim of the caller's token: HTTP commands, or a teleop socket opened with it. A
+    // held command of theirs ends with its zero.
+    let released = state.commander.give_up_lease(&id, &caller.name).await;
     Ok(Json(LeaseReleased { released }))
 }
