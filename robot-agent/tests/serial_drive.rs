@@ -301,6 +301,30 @@ fn a_module_count_mismatch_at_hello_is_a_typed_error() {
 }
 
 #[test]
+fn a_control_rate_too_slow_for_the_mcu_watchdog_is_refused() {
+    let _turn = exclusive();
+    let mcu = emulator(2);
+    let slow = Params {
+        control_hz: 10.0,
+        ..params(2)
+    };
+    let refused = SerialDrive::open(mcu.device_path(), &slow, SerialConfig::default())
+        .err()
+        .expect("10 Hz is refused");
+    assert!(
+        matches!(refused, SerialError::ControlRateTooLow { hz } if hz == 10.0),
+        "{refused}"
+    );
+    assert!(refused.to_string().contains("20 Hz"), "{refused}");
+    // At the slowest rate it takes, it opens.
+    let ok = Params {
+        control_hz: robot_agent::driver::serial::MIN_CONTROL_HZ,
+        ..params(2)
+    };
+    SerialDrive::open(mcu.device_path(), &ok, SerialConfig::default()).expect("20 Hz opens");
+}
+
+#[test]
 fn a_second_drive_on_the_same_port_is_refused() {
     let _turn = exclusive();
     let mcu = emulator(2);

@@ -61,6 +61,13 @@ pub const DEFAULT_BAUD: u32 = 921_600;
 /// Default telemetry timeout: ten control periods at 100 Hz, the MCU's own watchdog time.
 pub const DEFAULT_TELEMETRY_TIMEOUT: Duration = Duration::from_millis(100);
 
+/// The MCU stops the motors after this long without valid setpoints (`docs/serial-protocol.md`).
+pub const MCU_WATCHDOG: Duration = Duration::from_millis(100);
+
+/// The slowest control rate the serial drive runs at: setpoints at least twice per
+/// [`MCU_WATCHDOG`], so that one late tick does not stop the motors.
+pub const MIN_CONTROL_HZ: f64 = 20.0;
+
 /// Default time to wait for the MCU's Hello at open (twenty HelloRequests).
 pub const DEFAULT_HELLO_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -156,6 +163,18 @@ pub enum SerialError {
     BadModuleCount {
         /// The configured count.
         modules: usize,
+    },
+    /// The control rate would send setpoints too seldom for the MCU's watchdog.
+    #[error(
+        "a control rate of {hz} Hz sends setpoints every {:.0} ms: the MCU's watchdog stops \
+         the motors after {} ms without them, so the serial drive needs at least {} Hz",
+        1e3 / hz,
+        MCU_WATCHDOG.as_millis(),
+        MIN_CONTROL_HZ
+    )]
+    ControlRateTooLow {
+        /// The configured rate, Hz.
+        hz: f64,
     },
     /// The device could not be opened.
     #[error("cannot open serial device {}", path.display())]
@@ -359,6 +378,11 @@ impl SerialDrive {
         let modules = params.modules;
         if !crate::params::module_count_ok(modules) {
             return Err(SerialError::BadModuleCount { modules });
+        }
+        if params.control_hz.is_nan() || params.control_hz < MIN_CONTROL_HZ {
+            return Err(SerialError::ControlRateTooLow {
+                hz: params.control_hz,
+            });
         }
         let path = path.to_path_buf();
         let port = rustix::fs::open(
