@@ -1233,6 +1233,11 @@ async fn a_preview_shows_where_the_chain_goes_and_moves_nothing() -> Result<()> 
     let server = start(1).await?;
     server.wait_online(&["sim-1"]).await?;
     let before = state_until(&server, "sim-1", "a state", |_| true).await?;
+    let commands = server
+        .session
+        .declare_subscriber("msmr/robot/sim-1/cmd")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let (status, preview) = server
         .post(
             "/api/robots/sim-1/preview",
@@ -1260,11 +1265,18 @@ async fn a_preview_shows_where_the_chain_goes_and_moves_nothing() -> Result<()> 
         end["y"].as_f64().context("y")? - y0,
     );
     ensure!(dx > 0.1 && dy > 0.005, "forward and left: {dx} {dy}");
-    let still = state_until(&server, "sim-1", "a later state", |s| {
-        s["seq"].as_u64() > before["seq"].as_u64()
+    // Ten states on (200 ms: a command would have come and been applied long before), the
+    // robot is idle and no command was put on its key.
+    let before_seq = before["seq"].as_u64().context("seq")?;
+    let still = state_until(&server, "sim-1", "ten states later", |s| {
+        s["seq"].as_u64().is_some_and(|seq| seq >= before_seq + 10)
     })
     .await?;
     ensure!(still["mode"] == "idle", "a preview drives nothing: {still}");
+    ensure!(
+        commands.try_recv().ok().flatten().is_none(),
+        "a preview put a command on the robot's key"
+    );
     for (token, body, want) in [
         (VIEWER, json!({"v": 0.05, "omega": 0.0}), 403),
         (

@@ -188,12 +188,13 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
             "command" => {
                 seq += 1;
                 let holder = lease(&server).await?;
-                // The silence rule (500 ms) may release a quiet socket's lease around now.
-                let holder_quiet = people.iter().any(|p| {
-                    holder.as_ref().is_some_and(|(h, _)| h == p.name)
-                        && p.last_applied
-                            .is_none_or(|t| t.elapsed() > Duration::from_millis(300))
-                });
+                // The silence rule (500 ms) may release a quiet socket's lease around now: the
+                // holder's last applied command, judged once this command is answered (a slow
+                // step makes the holder quieter).
+                let holder_last_applied: Option<Option<Instant>> = people
+                    .iter()
+                    .find(|p| holder.as_ref().is_some_and(|(h, _)| h == p.name))
+                    .map(|p| p.last_applied);
                 let (name, source) = if actor < 2 {
                     (people[actor].name, "teleop")
                 } else {
@@ -220,6 +221,9 @@ async fn two_operators_and_an_autonomy_client_fight_and_the_rules_hold() -> Resu
                     );
                     status == 200
                 };
+                let holder_quiet = holder_last_applied.is_some_and(|last| {
+                    last.is_none_or(|t| t.elapsed() > Duration::from_millis(300))
+                });
                 if !holder_quiet {
                     ensure!(
                         got == expected,

@@ -217,9 +217,13 @@ async fn agent_over_zenoh() -> Result<()> {
         }
         ensure!(Instant::now() < until, "no watchdog event");
     };
+    // Never before the watchdog time; after it by at most a control period on an idle
+    // machine (tested to the tick on simulated time in `robot-agent/tests/loop_core.rs`), here
+    // with room for a busy one. The figure is printed.
     let after_ms = (tripped - last.received_ns) as f64 / 1e6;
+    println!("the watchdog tripped {after_ms:.1} ms after the last command");
     ensure!(
-        (250.0..=260.0 + 20.0).contains(&after_ms),
+        (250.0..=400.0).contains(&after_ms),
         "watchdog tripped {after_ms} ms after the last command"
     );
 

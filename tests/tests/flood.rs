@@ -2,8 +2,8 @@
 //! included): 10,000 teleop frames a second on one socket, against a real server process, with
 //! its robot in-process (the demo, where the server's and the agent's tasks share one runtime)
 //! and as a separate `robot-agent` process. In the middle of the flood an admin e-stops the
-//! robot: the answer comes within a second and the robot latches; another client is answered
-//! throughout; afterwards SIGTERM ends the server. Each case runs twice.
+//! robot: the answer comes (within 5 s to pass; the times are printed) and the robot latches;
+//! another client is answered throughout; afterwards SIGTERM ends the server. Each case runs twice.
 //!
 //! `MSMR_FLOOD_SECONDS` sets the flood's length (default 4 s).
 
@@ -19,8 +19,10 @@ use tokio_tungstenite::tungstenite::Message;
 const FLOOD_RATE: u64 = 10_000;
 /// The flood sends in bursts this often.
 const BURST_PERIOD: Duration = Duration::from_millis(10);
-/// What "answered at once" means here, for the e-stop and the bystander.
-const PROMPT: Duration = Duration::from_secs(1);
+/// The longest a bystander or the e-stop may wait during the flood for this test to pass: far
+/// above what they take (printed; the flood benchmark measures them), since the bug this
+/// catches was a lock-up, and a busy 2-core machine must not fail it.
+const PROMPT: Duration = Duration::from_secs(5);
 /// How long SIGTERM may take to end the server.
 const EXIT_PATIENCE: Duration = Duration::from_secs(15);
 
@@ -91,10 +93,12 @@ async fn flood(mut server: ServerProc, robot: &str) -> Result<()> {
     // A bystander is answered while the flood runs.
     let started = Instant::now();
     let half = Duration::from_secs(seconds) / 2;
+    let mut longest = Duration::ZERO;
     while started.elapsed() < half {
         let asked = Instant::now();
         let (status, body) = server.get("/api/robots", VIEWER).await?;
         ensure!(status == 200, "bystander: {status} {body}");
+        longest = longest.max(asked.elapsed());
         ensure!(
             asked.elapsed() < PROMPT,
             "a bystander waited {:?} during the flood",
@@ -102,6 +106,7 @@ async fn flood(mut server: ServerProc, robot: &str) -> Result<()> {
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+    println!("the bystander's longest wait during the flood: {longest:?}");
     ensure!(
         sent.load(Ordering::Relaxed) > FLOOD_RATE / 10,
         "the flood did not get going: {} frames sent",
@@ -119,6 +124,7 @@ async fn flood(mut server: ServerProc, robot: &str) -> Result<()> {
         .await?;
     let took = asked.elapsed();
     ensure!(status == 200, "e-stop during the flood: {status} {body}");
+    println!("the e-stop during the flood was answered in {took:?}");
     ensure!(took < PROMPT, "the e-stop took {took:?} to be answered");
     let until = Instant::now() + msmr_tests::bench::PATIENCE;
     loop {

@@ -280,9 +280,11 @@ async fn serial_agent_drives_the_emulated_robot_like_the_simulator() -> Result<(
             );
             break;
         }
+        // The drive's telemetry timeout is 100 ms (its exact detection is tested against the
+        // emulator in `robot-agent/tests/serial_drive.rs`); a loose bound here, the time printed.
         ensure!(
-            killed.elapsed() < Duration::from_millis(500),
-            "no fault within 500 ms of the emulator's death: {s:?}"
+            killed.elapsed() < Duration::from_secs(2),
+            "no fault within 2 s of the emulator's death: {s:?}"
         );
     }
     let to_fault = killed.elapsed();
