@@ -351,6 +351,27 @@ describe('operator page', () => {
       (window as unknown as { __pad: { pressed: boolean[] } }).__pad.pressed[4] = true;
     });
     await waitFor('the robot to move again with the deadman', async () => (await speed()) > 0.01, 5000);
+    // The window loses the focus with no blur reaching the page (browsers that keep updating
+    // pads there): the pad stops driving, held or pressed again, until the page has it back.
+    await page.evaluate(() => {
+      (document as unknown as { hasFocus: () => boolean }).hasFocus = () => false;
+    });
+    await waitStill('the robot to stop when the page is not focused');
+    const setDeadman = (down: boolean) =>
+      page.evaluate((d) => {
+        (window as unknown as { __pad: { pressed: boolean[] } }).__pad.pressed[4] = d;
+      }, down);
+    await setDeadman(false);
+    await setDeadman(true);
+    await holdsFor('the robot staying still for an unfocused page', notDriven, 1000);
+    await page.evaluate(() => {
+      delete (document as unknown as { hasFocus?: unknown }).hasFocus;
+    });
+    await holdsFor('the robot staying still until the deadman is pressed again', notDriven, 500);
+    await setDeadman(false);
+    await waitFor('the page to see the deadman let go', async () => /deadman/.test((await page.locator('#gamepad').textContent()) ?? ''), 3000);
+    await setDeadman(true);
+    await waitFor('the robot to move with the focus back', async () => (await speed()) > 0.01, 5000);
     await page.evaluate(() => {
       (window as unknown as { __pad: { connected: boolean } }).__pad.connected = false;
     });

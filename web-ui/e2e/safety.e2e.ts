@@ -63,10 +63,14 @@ async function releaseAndArm(id: string): Promise<void> {
   await page.locator('#arm').click();
 }
 
-/** Arms the page if it shows ARM; waits until it shows ARM or drives unblocked. */
+/** Arms the page for the robot picked if it needs it: presses ARM until the page says it is
+ * armed (the button on screen may still be the previous robot's for one render). */
 async function armIfShown(): Promise<void> {
-  await waitFor('ARM shown or the page unblocked', async () => (await page.locator('#arm').isVisible()) || !(await hook<boolean>('m.drive.blocked')), 5000);
-  if (await page.locator('#arm').isVisible()) await page.locator('#arm').click();
+  await waitFor('the page armed', async () => {
+    if (!(await hook<boolean>('m.needsArm()'))) return true;
+    await page.locator('#arm').click({ timeout: 500 }).catch(() => undefined);
+    return false;
+  }, 5000);
 }
 
 async function ready(): Promise<void> {

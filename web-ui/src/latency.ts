@@ -40,7 +40,8 @@ export class LatencyTracker {
       if (Number.isFinite(apply) && apply >= 0) this.agentApply.add(nowMs, apply);
     }
     const seq = lc.seq;
-    if (seq === undefined || seq === null) return undefined;
+    // Only a teleop frame's echo is this page's: an API client's command numbers its own.
+    if (seq === undefined || seq === null || lc.source !== 'teleop') return undefined;
     const t = this.pending.get(seq);
     // Frames up to this seq will never echo now (the robot has moved on): forget them.
     for (const s of this.pending.keys()) if (s <= seq) this.pending.delete(s);

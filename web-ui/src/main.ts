@@ -470,8 +470,20 @@ class App {
     const pad = this.gamepad.read(pollGamepads());
     if (pad.disconnected) this.drive.stopAndForget('the gamepad was disconnected');
     if (pad.estop) void this.estop();
-    this.gamepadAxes = pad.live ? pad.axes : NEUTRAL;
-    this.gamepadWhy = this.gamepad.connected ? (pad.live ? `driving (${this.gamepad.id.slice(0, 30)})` : pad.why) : 'none';
+    // A pad drives only the page that has the focus: some browsers keep updating pads in a
+    // window that lost it (no blur reaches the page then), where the operator's keys, E-STOP
+    // on Space included, go elsewhere. Once the focus is back, the deadman must be let go and
+    // pressed again. (B still e-stops from an unfocused page.)
+    const focused = document.hasFocus();
+    if (!focused) this.gamepad.forget();
+    this.gamepadAxes = pad.live && focused ? pad.axes : NEUTRAL;
+    this.gamepadWhy = !this.gamepad.connected
+      ? 'none'
+      : !focused
+        ? 'the page is not focused: click it, then press LB again'
+        : pad.live
+          ? `driving (${this.gamepad.id.slice(0, 30)})`
+          : pad.why;
 
     const sel = this.selected;
     const link = sel ? this.telemetry.get(sel) : undefined;
@@ -568,6 +580,13 @@ class App {
     } catch (e) {
       this.banners.set(`estop:${id}`, 'error', `Release of ${id} refused: ${(e as Error).message}`);
     }
+  }
+
+  /** Whether the operator must press ARM before driving the robot picked (this page's latch,
+   * or the teleop socket's after an e-stop). */
+  private needsArm(): boolean {
+    const t = this.teleop;
+    return !this.localArmed() || (!!t && t.serverHasArm && !t.serverArmed);
   }
 
   /** Whether the robot picked is armed as far as this page is concerned. */
@@ -856,13 +875,12 @@ class App {
       },
       now,
     );
-    const t = this.teleop;
     renderDrivePanel({
       canOperate: this.canOperate,
       driving: this.drive.scheduler.driving,
       blocked: this.drive.blockReasons().filter((r) => r !== 'the robot is e-stopped'),
       stoppedWhy: this.drive.stoppedWhy,
-      needArm: !this.localArmed() || (!!t && t.serverHasArm && !t.serverArmed),
+      needArm: this.needsArm(),
       latched,
       asked: this.drive.asked,
       // The robot's clamped command only while its states come: a stale one is no reading.
@@ -914,6 +932,7 @@ class App {
       models: this.models,
       path: this.path,
       selected: () => this.selected,
+      needsArm: () => this.needsArm(),
       teleopOpen: () => !!this.teleop?.open,
       lastSent: () => this.teleop?.lastSent,
       framesSent: () => this.teleop?.framesSent ?? 0,

@@ -65,6 +65,16 @@ describe('LatencyTracker', () => {
     expect(l.state(st(1), 40)).toBeUndefined();
   });
 
+  it("ignores another source's command of the same seq", () => {
+    const l = new LatencyTracker();
+    l.sent(5, 0);
+    l.sent(6, 10);
+    const api = { last_cmd: { seq: 6, source: 'api', received_ns: 1e9, applied_ns: 1e9 + 1e6 } };
+    expect(l.state(api, 20)).toBeUndefined();
+    expect(l.pendingCount).toBe(2);
+    expect(l.state(st(5), 30)).toBe(30);
+  });
+
   it('keeps the last 10 s only', () => {
     const l = new LatencyTracker();
     l.sent(1, 0);
