@@ -128,18 +128,7 @@ async fn a_held_command_outlives_the_watchdog_and_stops_at_its_end() -> Result<(
     );
     // At its end the server stops the robot: a zero command on the wire, sent at the end (a
     // watchdog stop would zero the state's `cmd` too, so the wire is what tells them apart)...
-    let until = Instant::now() + common::PATIENCE;
-    let zero = loop {
-        let left = until.saturating_duration_since(Instant::now());
-        let sample = tokio::time::timeout(left, commands.recv_async())
-            .await
-            .context("no zero command: the hold ended without stopping the robot")?
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
-        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
-            break cmd;
-        }
-    };
+    let zero = next_zero(&commands).await?;
     ensure!(zero["source"] == "api", "{zero}");
     let zero_at = zero["sent_ns"].as_u64().context("the zero's sent_ns")?;
     ensure!(
@@ -300,34 +289,32 @@ async fn a_hold_refused_midway_ends_with_its_zero_command() -> Result<()> {
         })
         .await?;
     // The hold's end: a zero command on the wire.
-    let until = Instant::now() + common::PATIENCE;
-    let zero = loop {
-        let left = until.saturating_duration_since(Instant::now());
-        let sample = tokio::time::timeout(left, commands.recv_async())
-            .await
-            .context("no zero command: the hold ended without stopping the robot")?
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let cmd: Value = serde_json::from_slice(&sample.payload().to_bytes())?;
-        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
-            break cmd;
-        }
-    };
+    let zero = next_zero(&commands).await?;
     ensure!(zero["source"] == "api", "{zero}");
     impostor.abort();
     server.stop().await
 }
 
+type Commands =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
 /// The next command put on the robot's key, within [`common::PATIENCE`].
-async fn next_command(
-    commands: &zenoh::pubsub::Subscriber<
-        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-    >,
-) -> Result<Value> {
+async fn next_command(commands: &Commands) -> Result<Value> {
     let sample = tokio::time::timeout(common::PATIENCE, commands.recv_async())
         .await
-        .context("no command in time")?
+        .context("no command in time: the hold ended without stopping the robot?")?
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(serde_json::from_slice(&sample.payload().to_bytes())?)
+}
+
+/// The next zero command put on the robot's key (the commands before it skipped).
+async fn next_zero(commands: &Commands) -> Result<Value> {
+    loop {
+        let cmd = next_command(commands).await?;
+        if cmd["v"] == 0.0 && cmd["omega"] == 0.0 {
+            return Ok(cmd);
+        }
+    }
 }
 
 /// The holder gives the lease up mid-hold (`DELETE /lease`): the hold ends at once with its
