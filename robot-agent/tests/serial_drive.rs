@@ -308,9 +308,9 @@ fn a_control_rate_too_slow_for_the_mcu_watchdog_is_refused() {
         control_hz: 10.0,
         ..params(2)
     };
-    let refused = SerialDrive::open(mcu.device_path(), &slow, SerialConfig::default())
-        .err()
-        .expect("10 Hz is refused");
+    let Err(refused) = SerialDrive::open(mcu.device_path(), &slow, SerialConfig::default()) else {
+        panic!("10 Hz is refused");
+    };
     assert!(
         matches!(refused, SerialError::ControlRateTooLow { hz } if hz == 10.0),
         "{refused}"
