@@ -260,15 +260,18 @@ async fn robots_take_commands_over_mutual_tls_from_the_server_only() -> Result<(
     let seen: Value = serde_json::from_slice(&seen.payload().to_bytes())?;
     ensure!(seen["robot"] == "crawler-1", "{seen}");
     // ...but not release the e-stop or drive.
-    let put = |key: &'static str, body: Value| {
-        let intruder = intruder.clone();
+    // (Puts that wait out congestion: each one surely leaves this session.)
+    let put_from = |session: &zenoh::Session, key: &'static str, body: Value| {
+        let session = session.clone();
         async move {
-            intruder
+            session
                 .put(key, body.to_string())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
                 .map_err(|e| anyhow!("{e}"))
         }
     };
+    let put = |key: &'static str, body: Value| put_from(&intruder, key, body);
     put(
         "msmr/robot/crawler-1/estop",
         json!({"engage": false, "source": "intruder"}),
@@ -298,6 +301,46 @@ async fn robots_take_commands_over_mutual_tls_from_the_server_only() -> Result<(
             "the intruder's put took effect: {state}"
         );
     }
+    // Released through the server, the robot would take a command: the intruder's is still
+    // refused, and the same put from the server's identity drives (the refusal is the access
+    // control's, not the e-stop's or the network's).
+    let (status, _) = http
+        .call(
+            reqwest::Method::POST,
+            "/api/robots/crawler-1/estop/release",
+            None,
+        )
+        .await?;
+    ensure!(status == 200);
+    http.state_until("released", |s| s["mode"] == "idle")
+        .await?;
+    put(
+        "msmr/robot/crawler-1/cmd",
+        json!({"v": 0.1, "omega": 0.0, "seq": 4244}),
+    )
+    .await?;
+    let watch_until = Instant::now() + WATCH;
+    while Instant::now() < watch_until {
+        let state = http.state_until("a state", |_| true).await?;
+        ensure!(
+            state["last_cmd"]["seq"] != 4244 && state["mode"] != "api",
+            "the intruder's command drove the robot: {state}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let allowed = zenoh::open(client_config(tls, &endpoint, Some("server"))?)
+        .await
+        .map_err(|e| anyhow!("a session with the server's certificate: {e}"))?;
+    put_from(
+        &allowed,
+        "msmr/robot/crawler-1/cmd",
+        json!({"v": 0.1, "omega": 0.0, "seq": 4245}),
+    )
+    .await?;
+    http.state_until("the same put from the server's identity applied", |s| {
+        s["last_cmd"]["seq"] == 4245
+    })
+    .await?;
 
     // Without a certificate there is no link at all.
     let stranger = zenoh::open(client_config(tls, &endpoint, None)?).await;
