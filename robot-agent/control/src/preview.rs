@@ -53,6 +53,20 @@ impl From<crate::params::ParamsError> for PreviewError {
     }
 }
 
+/// Control ticks between two samples of a [`preview`] asked for `sample_s` over `horizon_s`:
+/// the nearest whole number of ticks (at least one), and few enough for [`MAX_SAMPLES`].
+fn sample_ticks(params: &Params, horizon_s: f64, sample_s: f64) -> usize {
+    let dt = params.control_period_s();
+    let sample_s = sample_s.max(horizon_s.min(MAX_HORIZON_S) / MAX_SAMPLES as f64);
+    ((sample_s / dt).round() as usize).max(1)
+}
+
+/// The time between two samples a [`preview`] asked for `sample_s` over `horizon_s` gives,
+/// s: a whole number of control periods (at 15 Hz, 0.1 s asked is 0.133 s).
+pub fn sample_period_s(params: &Params, horizon_s: f64, sample_s: f64) -> f64 {
+    sample_ticks(params, horizon_s, sample_s) as f64 * params.control_period_s()
+}
+
 /// Every module's centre every `sample_s` over `horizon_s` (at most [`MAX_HORIZON_S`] and
 /// [`MAX_SAMPLES`] samples), starting at `start` with the front moving at `v_m_s`, while
 /// `cmd` is held: one list of `(x, y)` per module, front first, the start included.
@@ -89,7 +103,6 @@ pub fn preview(
         return Err(PreviewError::NotFinite("the poses"));
     }
     let horizon_s = horizon_s.min(MAX_HORIZON_S);
-    let sample_s = sample_s.max(horizon_s / MAX_SAMPLES as f64);
     let headings: Vec<f64> = start[..n].iter().map(|m| m.theta).collect();
     let mut plant = kinematic::boxed_at(
         params,
@@ -109,7 +122,7 @@ pub fn preview(
     let dt = params.control_period_s();
     let mut paths: Vec<Vec<(f64, f64)>> = start[..n].iter().map(|m| vec![(m.x, m.y)]).collect();
     let steps = (horizon_s / dt).round() as usize;
-    let every = ((sample_s / dt).round() as usize).max(1);
+    let every = sample_ticks(params, horizon_s, sample_s);
     for step in 1..=steps {
         let output = controller.step(cmd, plant.reading(), dt);
         let wheels = output.wheels;
@@ -168,6 +181,31 @@ mod tests {
         assert!(front_end.1 > 0.005, "the front turns left: {front_end:?}");
         let rear_end = paths[1].last().copied().expect("rear");
         assert!(rear_end.1 > 0.0, "the rear follows left: {rear_end:?}");
+    }
+
+    #[test]
+    fn the_sample_period_is_a_whole_number_of_control_periods() {
+        let at = |control_hz| Params {
+            control_hz,
+            ..Params::default()
+        };
+        assert!((sample_period_s(&at(100.0), 3.0, 0.1) - 0.1).abs() < 1e-12);
+        assert!((sample_period_s(&at(15.0), 3.0, 0.1) - 2.0 / 15.0).abs() < 1e-12);
+        // And what the preview gives: a point per sample period, the start included.
+        let params = at(15.0);
+        let start = straight(&params);
+        let paths = preview(
+            &params,
+            Strategy::default(),
+            &start,
+            0.0,
+            Twist::new(0.05, 0.0),
+            3.0,
+            0.1,
+        )
+        .expect("a preview");
+        let period = sample_period_s(&params, 3.0, 0.1);
+        assert_eq!(paths[0].len(), 1 + (3.0 / period).floor() as usize);
     }
 
     #[test]

@@ -570,7 +570,7 @@ pub(super) async fn post_preview(
             omega: cmd.omega,
         },
         horizon_s,
-        sample_s: PREVIEW_SAMPLE_S,
+        sample_s: control::preview::sample_period_s(&params, horizon_s, PREVIEW_SAMPLE_S),
         modules: paths
             .into_iter()
             .map(|path| {
