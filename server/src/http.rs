@@ -6,7 +6,9 @@
 //!   are closed, not kept forever); a body must arrive within `http.body_timeout_ms`.
 //! - At most `http.max_connections` connections in all and `http.max_connections_per_ip`
 //!   from one address are served in full. Beyond that, `http.reserve_connections` more are
-//!   accepted and served only the e-stop and the health check ([`crate::api::reserve_app`]);
+//!   accepted and served only the e-stop and the health check ([`crate::api::reserve_app`]),
+//!   at most [`RESERVE_PER_IP`] of them from one address, each for one request whose head
+//!   must come within [`RESERVE_HEAD_TIMEOUT`] (a flooder cannot sit on the reserve);
 //!   beyond those, a connection gets a JSON 503 and is closed at once.
 //! - The accept loop never spins: when the process is out of file descriptors it waits a
 //!   moment and tries again.
@@ -42,6 +44,12 @@ const CONNECTION_DRAIN: Duration = Duration::from_secs(5);
 const HEAD_BUFFER: usize = 64 * 1024;
 /// Most header lines hyper parses (the API refuses more than its own, smaller, limit).
 const HEADER_LINES: usize = 200;
+/// Reserve connections one address may hold at once: one flooding address cannot take the
+/// reserve from an operator's e-stop coming from another.
+pub const RESERVE_PER_IP: usize = 2;
+/// How long a reserve connection waits for its one request's head (at most; the configured
+/// header timeout if shorter).
+pub const RESERVE_HEAD_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// Which service a connection gets.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -59,6 +67,8 @@ struct Counts {
     full: usize,
     reserve: usize,
     per_ip: HashMap<IpAddr, usize>,
+    /// Of those, the reserve connections per address.
+    reserve_per_ip: HashMap<IpAddr, usize>,
 }
 
 /// Keeps a connection counted while it lives.
@@ -73,7 +83,15 @@ impl Drop for Slot {
         let mut c = self.counts.lock().unwrap_or_else(|e| e.into_inner());
         match self.class {
             Class::Full => c.full = c.full.saturating_sub(1),
-            Class::Reserve => c.reserve = c.reserve.saturating_sub(1),
+            Class::Reserve => {
+                c.reserve = c.reserve.saturating_sub(1);
+                if let Some(n) = c.reserve_per_ip.get_mut(&self.ip) {
+                    *n = n.saturating_sub(1);
+                    if *n == 0 {
+                        c.reserve_per_ip.remove(&self.ip);
+                    }
+                }
+            }
         }
         if let Some(n) = c.per_ip.get_mut(&self.ip) {
             *n = n.saturating_sub(1);
@@ -91,8 +109,11 @@ fn admit(counts: &Arc<Mutex<Counts>>, ip: IpAddr, limits: &HttpSettings) -> Opti
     let class = if c.full < limits.max_connections && from_ip < limits.max_connections_per_ip {
         c.full += 1;
         Class::Full
-    } else if c.reserve < limits.reserve_connections {
+    } else if c.reserve < limits.reserve_connections
+        && c.reserve_per_ip.get(&ip).copied().unwrap_or(0) < RESERVE_PER_IP
+    {
         c.reserve += 1;
+        *c.reserve_per_ip.entry(ip).or_insert(0) += 1;
         Class::Reserve
     } else {
         return None;
@@ -166,15 +187,22 @@ async fn connection(
     slot: Slot,
     stop: CancellationToken,
 ) {
+    let reserve = slot.class == Class::Reserve;
     let _slot = slot;
     let _ = stream.set_nodelay(true);
     let hyper_service = hyper::service::service_fn(move |request: hyper::Request<Incoming>| {
         service.clone().oneshot(request.map(axum::body::Body::new))
     });
     let mut builder = hyper::server::conn::http1::Builder::new();
+    let header_timeout = Duration::from_millis(limits.header_timeout_ms);
     builder
         .timer(TokioTimer::new())
-        .header_read_timeout(Duration::from_millis(limits.header_timeout_ms))
+        .header_read_timeout(if reserve {
+            header_timeout.min(RESERVE_HEAD_TIMEOUT)
+        } else {
+            header_timeout
+        })
+        .keep_alive(!reserve)
         .max_buf_size(HEAD_BUFFER)
         .max_headers(HEADER_LINES);
     let conn = builder
@@ -254,5 +282,34 @@ mod tests {
         drop((a2, b1, b2));
         let c = counts.lock().expect("lock");
         assert_eq!((c.full, c.reserve, c.per_ip.len()), (0, 0, 0));
+    }
+
+    #[test]
+    fn one_address_holds_at_most_its_share_of_the_reserve() {
+        let limits = HttpSettings {
+            max_connections: 1,
+            max_connections_per_ip: 1,
+            reserve_connections: 8,
+            ..HttpSettings::default()
+        };
+        let counts = Arc::new(Mutex::new(Counts::default()));
+        let flooder: IpAddr = "10.0.0.1".parse().expect("ip");
+        let operator: IpAddr = "10.0.0.2".parse().expect("ip");
+        let class = |slot: &Option<Slot>| slot.as_ref().map(|s| s.class);
+        let held: Vec<Option<Slot>> = (0..20).map(|_| admit(&counts, flooder, &limits)).collect();
+        let reserve = held
+            .iter()
+            .filter(|s| class(s) == Some(Class::Reserve))
+            .count();
+        assert_eq!(reserve, RESERVE_PER_IP, "the flooder's share");
+        // The operator's e-stop from another address still finds a reserve slot.
+        let estop = admit(&counts, operator, &limits);
+        assert_eq!(class(&estop), Some(Class::Reserve));
+        drop((held, estop));
+        let c = counts.lock().expect("lock");
+        assert_eq!(
+            (c.full, c.reserve, c.per_ip.len(), c.reserve_per_ip.len()),
+            (0, 0, 0, 0)
+        );
     }
 }
