@@ -23,6 +23,18 @@ pub const DEFAULT_PREFIX: &str = "msmr";
 /// of mixing their states into one robot. Longer attachments are ignored.
 pub const INSTANCE_ID_MAX_BYTES: usize = 32;
 
+/// A random id of this process, 8 bytes: what an agent attaches to its states, and a server to
+/// its e-stop puts (so that it tells them from everyone else's). Without randomness from the
+/// system, the start time and process id, which differ between two processes just as well.
+pub fn instance_id() -> [u8; 8] {
+    let mut id = [0u8; 8];
+    if getrandom::fill(&mut id).is_err() {
+        let mixed = crate::clock::now_ns() ^ (u64::from(std::process::id()) << 40);
+        id = mixed.to_le_bytes();
+    }
+    id
+}
+
 /// Why a string is not a robot id.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum RobotIdError {

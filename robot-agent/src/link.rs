@@ -193,18 +193,6 @@ fn loop_event(robot: &RobotId, e: LoopEvent) -> Event {
     }
 }
 
-/// A random id of this agent process, 8 bytes (`proto::keys::INSTANCE_ID_MAX_BYTES`); without
-/// randomness from the system, the start time and process id, which differ between two agents
-/// just as well.
-fn instance_id() -> [u8; 8] {
-    let mut id = [0u8; 8];
-    if getrandom::fill(&mut id).is_err() {
-        let mixed = crate::runtime::now_ns() ^ (u64::from(std::process::id()) << 40);
-        id = mixed.to_le_bytes();
-    }
-    id
-}
-
 /// When a command came, stamped in Zenoh's callback: the system clock's ns since the Unix
 /// epoch, and the monotonic clock's (the watchdog's).
 #[derive(Debug, Clone, Copy)]
@@ -267,7 +255,7 @@ pub async fn serve(
         .await
         .map_err(zerr)?;
     // Attached to every state, so that a second agent claiming this robot's id is noticed.
-    let instance = instance_id();
+    let instance = proto::keys::instance_id();
     let mut events = EventOut::declare(session, keys.event(robot)).await?;
     // Each input key has its own inbox: a flood of commands can neither block whoever puts
     // them nor crowd out an e-stop (see [`bus::inbox`]).

@@ -68,6 +68,9 @@ pub struct RobotEntry {
     reported_estop: Option<Vec<u8>>,
     /// The agent instances heard publishing its states, and when each was last heard.
     instances: Vec<(Vec<u8>, Instant)>,
+    /// When an engage put around this server was last heard: the state that reports it is the
+    /// same e-stop, not another (the epoch advances once for the two).
+    estop_put_at: Option<Instant>,
 }
 
 impl Default for RobotEntry {
@@ -83,6 +86,7 @@ impl Default for RobotEntry {
             reasserted: None,
             reported_estop: None,
             instances: Vec::new(),
+            estop_put_at: None,
         }
     }
 }
@@ -146,6 +150,10 @@ impl RobotEntry {
 /// How recently an agent must have published a robot's states to count as one of its
 /// publishers (a restarted agent's old instance is forgotten after this).
 pub const DUPLICATE_WINDOW: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// A robot's state entering its e-stop this soon after an engage put on its key is heard is
+/// that e-stop reported (a robot reports its state at some tens of hertz).
+const PUT_REPORTED_WITHIN: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// See [`Fleet::command_view`].
 #[derive(Debug, Clone)]
@@ -275,12 +283,13 @@ impl Fleet {
 
     /// An engage put on the robot's `estop` key by someone other than this server (a pendant,
     /// another service): an e-stop, however short, even before (or without) the robot
-    /// reporting it. Advances the epoch and announces it, unless this server holds the
-    /// robot's latch already (then nothing new can have been armed). A robot never seen
+    /// reporting it. Advances the epoch and announces it, also while this server holds the
+    /// robot's latch (a release decided before it must not end it). A robot never seen
     /// changes nothing. Returns whether it was announced.
     pub fn estop_put_seen(&self, robot: &RobotId, by: &str) -> bool {
         let epoch = self.write(|m| {
-            let entry = m.get_mut(robot).filter(|e| e.latch.is_none())?;
+            let entry = m.get_mut(robot)?;
+            entry.estop_put_at = Some(Instant::now());
             entry.estop_epoch += 1;
             Some(entry.estop_epoch)
         });
@@ -399,7 +408,14 @@ impl Fleet {
                     None => entry.reported_estop = None,
                 }
             }
-            if entered_estop && entry.latch.is_none() {
+            // The state that reports an engage put seen just before is that e-stop, not a
+            // newer one.
+            let reports_put = entered_estop
+                && entry
+                    .estop_put_at
+                    .take()
+                    .is_some_and(|at| now.duration_since(at) < PUT_REPORTED_WITHIN);
+            if entered_estop && entry.latch.is_none() && !reports_put {
                 entry.estop_epoch += 1;
                 notice = Some(EstopNotice {
                     robot: robot.clone(),
@@ -519,7 +535,19 @@ pub enum FleetError {
 
 /// An e-stop request seen on the wire: an engage is an e-stop ([`Fleet::estop_put_seen`]); a
 /// release changes nothing here (the robot's states tell whether it left its e-stop).
-fn on_estop_put(fleet: &Fleet, keys: &KeySpace, sample: &Sample) -> Result<(), FleetError> {
+fn on_estop_put(
+    fleet: &Fleet,
+    keys: &KeySpace,
+    sample: &Sample,
+    origin: &[u8],
+) -> Result<(), FleetError> {
+    // This server's own puts (engages, re-assertions, releases) are known already.
+    if sample
+        .attachment()
+        .is_some_and(|a| a.to_bytes().as_ref() == origin)
+    {
+        return Ok(());
+    }
     let (robot, topic) = keys
         .parse(sample.key_expr().as_str())
         .map_err(|e| FleetError::BadKey(e.to_string()))?;
@@ -659,7 +687,7 @@ pub async fn track(
             }
             sample = estops.recv() => {
                 let Some(sample) = sample else { break };
-                if let Err(e) = on_estop_put(&fleet, &keys, &sample) {
+                if let Err(e) = on_estop_put(&fleet, &keys, &sample, relay.origin()) {
                     tracing::warn!("fleet: ignoring e-stop sample: {e}");
                 }
             }
@@ -771,7 +799,7 @@ mod tests {
     }
 
     #[test]
-    fn an_engage_put_around_the_server_is_an_e_stop_unless_latched_here() {
+    fn an_engage_put_around_the_server_is_an_e_stop_even_while_latched_here() {
         let fleet = Fleet::default();
         let r = RobotId::new("r").expect("id");
         let mut notices = fleet.estop_notices();
@@ -783,12 +811,30 @@ mod tests {
         assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(1));
         let notice = notices.try_recv().expect("announced");
         assert_eq!((notice.epoch, &*notice.by), (1, "pendant"));
-        // Latched here (its own put, or anyone's while latched): already known.
+        // Latched here, then a pendant's engage: a newer e-stop (a release decided before it
+        // must not end it). (This server's own puts never get here: `on_estop_put` knows them
+        // by their attachment.)
         fleet.engage_estop(r.clone(), "op".into());
         let _ = notices.try_recv();
-        assert!(!fleet.estop_put_seen(&r, "pendant"));
+        assert!(fleet.estop_put_seen(&r, "pendant"));
+        assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(3));
+        assert_eq!(notices.try_recv().map(|n| n.epoch).ok(), Some(3));
+        assert_eq!(fleet.release_estop_at(&r, 2).map_err(|(_, n)| n), Err(3));
+    }
+
+    #[test]
+    fn a_pendant_e_stop_and_the_state_that_reports_it_are_one_e_stop() {
+        let fleet = Fleet::default();
+        let r = RobotId::new("r").expect("id");
+        fleet.set_online(r.clone(), true);
+        fleet.set_state(state("r", Mode::Teleop));
+        assert!(fleet.estop_put_seen(&r, "pendant"));
+        fleet.set_state(state("r", Mode::Estop));
+        assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(1));
+        // The robot released around the server, then e-stopped by its own button: a new one.
+        fleet.set_state(state("r", Mode::Idle));
+        fleet.set_state(state("r", Mode::Estop));
         assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(2));
-        assert!(notices.try_recv().is_err());
     }
 
     #[test]

@@ -67,6 +67,9 @@ pub struct Relay {
     commands: Arc<Mutex<HashMap<RobotId, Arc<Publisher<'static>>>>>,
     /// Where the commands put are recorded.
     tap: Tap,
+    /// This server's instance id, attached to its e-stop puts: the fleet tells them from
+    /// e-stops put around it (a pendant, another server).
+    origin: [u8; 8],
 }
 
 impl Relay {
@@ -77,6 +80,7 @@ impl Relay {
             keys,
             commands: Arc::default(),
             tap,
+            origin: proto::keys::instance_id(),
         }
     }
 
@@ -128,10 +132,15 @@ impl Relay {
     /// Puts the zero command that stops a robot when its commander goes away: like
     /// [`Relay::command`], but it waits out congestion instead of being dropped.
     pub async fn stop(&self, robot: &RobotId, cmd: &DriveCommand) -> Result<(), RelayError> {
-        self.put_waiting(self.keys.cmd(robot), cmd.to_json()?, COMMAND_PRIORITY)
+        self.put_waiting(self.keys.cmd(robot), cmd.to_json()?, COMMAND_PRIORITY, None)
             .await?;
         self.tap.command(robot, cmd);
         Ok(())
+    }
+
+    /// The attachment of this server's e-stop puts.
+    pub fn origin(&self) -> &[u8] {
+        &self.origin
     }
 
     /// Engages (`true`) or releases the robot's e-stop latch.
@@ -149,14 +158,20 @@ impl Relay {
             self.keys.estop(robot),
             request.to_json()?,
             Priority::RealTime,
+            Some(self.origin.to_vec()),
         )
         .await
     }
 
     /// Puts new follower gains on the robot's `gains` key.
     pub async fn gains(&self, robot: &RobotId, gains: &Gains) -> Result<(), RelayError> {
-        self.put_waiting(self.keys.gains(robot), gains.to_json()?, Priority::Data)
-            .await
+        self.put_waiting(
+            self.keys.gains(robot),
+            gains.to_json()?,
+            Priority::Data,
+            None,
+        )
+        .await
     }
 
     /// A put that waits out congestion, on the blocking pool (see the module docs).
@@ -165,6 +180,7 @@ impl Relay {
         key: String,
         payload: Vec<u8>,
         priority: Priority,
+        attachment: Option<Vec<u8>>,
     ) -> Result<(), RelayError> {
         let session = self.session.clone();
         tokio::task::spawn_blocking(move || {
@@ -173,6 +189,7 @@ impl Relay {
                 .express(true)
                 .priority(priority)
                 .congestion_control(CongestionControl::Block)
+                .attachment(attachment)
                 .wait()
         })
         .await

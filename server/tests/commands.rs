@@ -993,9 +993,48 @@ async fn a_release_naming_the_estop_it_saw_leaves_a_newer_one_standing() -> Resu
     let seen = estop_view(&server, "sim-1").await?;
     let first = seen["epoch"].as_u64().context("epoch listed")?;
     ensure!(first > before, "the e-stop advanced the epoch: {seen}");
-    state_until(&server, "sim-1", "e-stopped", |s| s["mode"] == "estop").await?;
+    let estopped = state_until(&server, "sim-1", "e-stopped", |s| s["mode"] == "estop").await?;
+    // The server's own put, heard back on the robot's key, and the state that reports the
+    // e-stop are that one e-stop: ten states on, the epoch is still the same.
+    let seq = estopped["seq"].as_u64().context("seq")?;
+    state_until(&server, "sim-1", "ten states on", |s| {
+        s["seq"].as_u64().is_some_and(|n| n >= seq + 10)
+    })
+    .await?;
+    let still = estop_view(&server, "sim-1").await?;
+    ensure!(
+        still["epoch"] == first,
+        "one e-stop, one epoch: {still} after {first}"
+    );
     // The operator looks at this e-stop and decides to release it; before the release goes
-    // out, someone else e-stops the robot again (it is stopped already, and stays so).
+    // out, someone at the robot presses a pendant (an engage put straight on its key; the
+    // robot is stopped already, and stays so)...
+    let keys = proto::keys::KeySpace::new(proto::keys::DEFAULT_PREFIX)?;
+    let key = keys.estop(&proto::RobotId::new("sim-1")?);
+    server
+        .session
+        .put(
+            key,
+            json!({"engage": true, "source": "pendant"}).to_string(),
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pendant = server
+        .get_until("/api/robots", "the pendant's e-stop counted", |_, b| {
+            b[0]["estop"]["epoch"].as_u64() > Some(first)
+        })
+        .await?[0]["estop"]["epoch"]
+        .as_u64()
+        .context("epoch")?;
+    let release = |epoch: &str| format!("/api/robots/sim-1/estop/release?epoch={epoch}");
+    let (status, answer) = server
+        .post(&release(&first.to_string()), OPERATOR, json!({}))
+        .await?;
+    ensure!(
+        status == 409,
+        "a release decided before the pendant's e-stop is refused: {status} {answer}"
+    );
+    // ...and another operator e-stops it too.
     let (status, _) = server
         .post("/api/robots/sim-1/estop", OPERATOR, json!({}))
         .await?;
@@ -1003,8 +1042,7 @@ async fn a_release_naming_the_estop_it_saw_leaves_a_newer_one_standing() -> Resu
     let newest = estop_view(&server, "sim-1").await?["epoch"]
         .as_u64()
         .context("epoch listed")?;
-    ensure!(newest > first, "the second e-stop advanced it too");
-    let release = |epoch: &str| format!("/api/robots/sim-1/estop/release?epoch={epoch}");
+    ensure!(newest > pendant, "the second e-stop advanced it too");
     let (status, answer) = server
         .post(&release(&first.to_string()), OPERATOR, json!({}))
         .await?;
