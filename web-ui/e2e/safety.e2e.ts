@@ -199,6 +199,33 @@ describe('keys and dialogs', () => {
     await armIfShown();
   });
 
+  it('the release dialog opened before the robot list has caught up with the e-stop stays open, and releases it', async () => {
+    const epoch = async () => (await op().json<{ id: string; estop: { epoch: number } }[]>('/api/robots')).find((r) => r.id === A)!.estop.epoch;
+    const pageEpoch = () => hook<number | undefined>(`m.models.get('${A}')?.summary?.estop?.epoch`);
+    await pick(page, A);
+    await waitFor('the page to know the epoch', async () => (await pageEpoch()) === (await epoch()), 3000);
+    // The list held back: the e-stop shows from telemetry, the list still has the epoch before.
+    const held: Route[] = [];
+    await page.route('**/api/robots', (r) => {
+      held.push(r);
+    });
+    try {
+      expect((await op().call('POST', `/api/robots/${A}/estop`)).status).toBe(200);
+      await waitFor('the release button', () => page.locator('#release').isVisible(), 3000);
+      await page.locator('#release').click();
+      await waitFor('the release dialog', () => page.locator('#release-dialog').isVisible(), 2000);
+      expect(await pageEpoch()).toBeLessThan(await epoch());
+    } finally {
+      await page.unroute('**/api/robots');
+      for (const r of held) await r.continue().catch(() => {});
+    }
+    await waitFor('the page to catch up with the e-stop', async () => (await pageEpoch()) === (await epoch()), 3000);
+    await holdsFor('the dialog open: the e-stop on screen is not a newer one', () => page.locator('#release-dialog').isVisible(), 1500);
+    await page.locator('#release-confirm').click();
+    await waitFor('sim-1 released', async () => !(await estopped(A)), 3000);
+    await armIfShown();
+  });
+
   it('the mark dialog: picking another robot closes it, and no mark goes to that robot', async () => {
     const marks: string[] = [];
     const seen = (r: Request) => {

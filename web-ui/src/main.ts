@@ -61,6 +61,8 @@ class App {
   /** The e-stop epoch of `releaseFor` when the release dialog opened: the e-stop the operator
    * looked at, the only one its confirmation releases (undefined from an older server). */
   private releaseEpoch: number | undefined;
+  /** When the release dialog opened (`performance.now()`). */
+  private releaseOpenedAt = 0;
   private markFor: string | undefined;
   /** The robot whose gains the gain inputs hold (read from its RobotInfo, or typed since it
    * was picked); Apply sends them to no other. */
@@ -185,6 +187,7 @@ class App {
   private async pollRobots(): Promise<void> {
     if (this.robotsInFlight) return;
     this.robotsInFlight = true;
+    const asked = performance.now();
     let list: RobotSummary[];
     try {
       list = await this.api.robots();
@@ -222,17 +225,24 @@ class App {
     const sel = this.selected && this.models.get(this.selected);
     if (sel && sel.summary?.estop?.latched) this.sawEstop();
     this.showProblem();
-    this.checkReleaseDialog();
+    this.checkReleaseDialog(asked);
   }
 
   /** Closes the release dialog if its robot was e-stopped again since it opened: confirming
-   * would release an e-stop the operator never looked at (the server refuses that too). */
-  private checkReleaseDialog(): void {
+   * would release an e-stop the operator never looked at (the server refuses that too). A
+   * robot list asked for before the dialog opened tells what the operator was looking at
+   * (the list comes once a second, the e-stop's state at once): its epoch is taken, never
+   * counted as newer. */
+  private checkReleaseDialog(asked: number): void {
     const d = $<HTMLDialogElement>('release-dialog');
     const id = this.releaseFor;
     if (!d.open || !id) return;
     const now = this.models.get(id)?.summary?.estop?.epoch;
-    if (now === undefined || now === this.releaseEpoch) return;
+    if (now === undefined || (this.releaseEpoch !== undefined && now <= this.releaseEpoch)) return;
+    if (asked <= this.releaseOpenedAt || this.releaseEpoch === undefined) {
+      this.releaseEpoch = now;
+      return;
+    }
     d.close('cancel');
     this.banners.set(
       `estop:${id}`,
@@ -611,6 +621,11 @@ class App {
     const d = $<HTMLDialogElement>('release-dialog');
     this.releaseFor = id;
     this.releaseEpoch = this.models.get(id)?.summary?.estop?.epoch;
+    // The list is polled once a second, the e-stop shows at once: ask now, so that the epoch
+    // is the e-stop on screen (a list asked for before this moment is taken as such, see
+    // `checkReleaseDialog`; `pollRobots` notes when it asked before it waits).
+    void this.pollRobots();
+    this.releaseOpenedAt = performance.now();
     $('release-robot').textContent = id;
     d.returnValue = '';
     this.forgetKeys();
