@@ -410,6 +410,8 @@ impl Commander {
         };
         match resend_of {
             None => self.leases.claim(&id, who)?,
+            // Ended meanwhile (the lease given up ends it too, with its own zero): nothing more.
+            Some(ended) if ended.is_cancelled() => return Err(CommandError::Superseded(id)),
             Some(_) if !self.leases.renew(&id, who) => return Err(CommandError::LeaseGone(id)),
             Some(_) => {}
         }

@@ -4,9 +4,10 @@
 //! stays the backstop: if this server dies mid-hold, the robot stops within its watchdog time.
 //!
 //! A hold ends at once, without its stop, when something newer takes over: another accepted
-//! command for the robot (from anyone), a stop, an e-stop, the holder's lease going (released,
-//! or taken by an admin), or the server shutting down. One hold per robot: a new one replaces
-//! the old. A hold that would begin after something newer took over (a stop relayed while the
+//! command for the robot (from anyone), a stop, an e-stop, the holder's lease taken (by an
+//! admin, or a teleop socket), or the server shutting down (which stops the robot itself). A
+//! lease given up or lapsed ends it with its stop: nobody drives the robot then (see
+//! [`crate::command::Commander`]). One hold per robot: a new one replaces the old. A hold that would begin after something newer took over (a stop relayed while the
 //! held command was on its way) does not begin at all: every command that takes over counts in
 //! [`Holds::take_over`], and [`Holds::begin`] takes the count its command saw.
 

@@ -366,7 +366,8 @@ async fn giving_up_the_lease_ends_a_hold_with_its_zero() -> Result<()> {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_hold_keeps_a_lease_shorter_than_the_watchdog() -> Result<()> {
     let mut config = common::config(1)?;
-    config.lease_ms = 60;
+    // Under the watchdog time (250 ms), with room for a late timer between two re-sends.
+    config.lease_ms = 150;
     let server = common::start_with(config).await?;
     server.wait_online(&["sim-1"]).await?;
     let watchdog = watchdog(&server).await?;

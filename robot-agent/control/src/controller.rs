@@ -297,9 +297,17 @@ impl Controller {
         } else {
             cmd
         };
-        self.output.cmd = cmd;
         let wheel_max = self.params.limits.wheel_speed_max_rad_s;
-        self.output.wheels[0] = clamp_wheels(wheels_from_twist(cmd, &g), wheel_max);
+        let asked = wheels_from_twist(cmd, &g);
+        let front = clamp_wheels(asked, wheel_max);
+        self.output.wheels[0] = front;
+        // The command in force is what the front's wheels do: slower, if they were saturated.
+        let cmd = if front == asked {
+            cmd
+        } else {
+            twist_from_wheels(front, &g)
+        };
+        self.output.cmd = cmd;
         let mut leader_cmd = cmd;
         for k in 0..self.output.modules - 1 {
             let joint = reading.joint_rad.get(k).copied().unwrap_or(0.0);
@@ -360,8 +368,15 @@ impl Controller {
             );
             self.followers[k] = state;
             self.output.joints[k] = out;
-            self.output.wheels[k + 1] = clamp_wheels(out.wheels, wheel_max);
-            leader_cmd = out.cmd;
+            let wheels = clamp_wheels(out.wheels, wheel_max);
+            self.output.wheels[k + 1] = wheels;
+            // The next follower follows what this module does: slower, if its wheels were
+            // saturated (the turn is kept, the speed given up).
+            leader_cmd = if wheels == out.wheels {
+                out.cmd
+            } else {
+                twist_from_wheels(wheels, &g)
+            };
         }
         &self.output
     }

@@ -293,7 +293,7 @@ impl<C: Clock> LoopCore<C> {
         let s = &mut self.snapshot;
         s.seq += 1;
         // Strictly increasing, as the contract says, even when the wall clock steps back.
-        s.stamp_ns = now.max(s.stamp_ns + 1);
+        s.stamp_ns = now.max(s.stamp_ns.saturating_add(1));
         s.mode = self.supervisor.mode();
         s.modules = n;
         s.cmd = if matches!(s.mode, Mode::Teleop | Mode::Api) {

@@ -291,6 +291,10 @@ fn byte_range(header: &str, len: u64) -> Result<Option<std::ops::RangeInclusive<
     let [one] = parsed.ranges.as_mut_slice() else {
         return Ok(None);
     };
+    // No byte of an empty file is a range of it (RFC 9110: unsatisfiable).
+    if len == 0 {
+        return Err(());
+    }
     if let StartPosition::FromLast(n) = one.start
         && n > len
         && len > 0
@@ -948,6 +952,21 @@ mod tests {
     use super::*;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Condvar, Mutex};
+
+    #[test]
+    fn byte_ranges_as_rfc_9110_reads_them() {
+        assert_eq!(byte_range("bytes=8-99", 1000), Ok(Some(8..=99)));
+        assert_eq!(byte_range("bytes=-8", 1000), Ok(Some(992..=999)));
+        assert_eq!(byte_range("bytes=-5000", 1000), Ok(Some(0..=999)), "the whole file");
+        assert_eq!(byte_range("bytes=990-", 1000), Ok(Some(990..=999)));
+        assert_eq!(byte_range("bytes=2000-", 1000), Err(()));
+        assert_eq!(byte_range("bytes=0-9,5-20", 1000), Ok(None), "several: whole");
+        assert_eq!(byte_range("pages=1-2", 1000), Ok(None), "not bytes: whole");
+        // Nothing of an empty file is a range of it.
+        for range in ["bytes=0-", "bytes=-5", "bytes=0-0"] {
+            assert_eq!(byte_range(range, 0), Err(()), "{range}");
+        }
+    }
 
     #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
     struct Row {
