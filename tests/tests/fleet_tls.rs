@@ -342,6 +342,32 @@ async fn robots_take_commands_over_mutual_tls_from_the_server_only() -> Result<(
     })
     .await?;
 
+    // Nor speak for another robot: a state it puts as `crawler-9` (through the robot it is
+    // a client of) never reaches the server's fleet.
+    let forged = {
+        let mut state = seen.clone();
+        state["robot"] = json!("crawler-9");
+        state
+    };
+    for _ in 0..10 {
+        put("msmr/robot/crawler-9/state", forged.clone()).await?;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // Ten states of the real robot later, the fleet still has no crawler-9.
+    let later = http.state_until("a state", |_| true).await?;
+    let seq = later["seq"].as_u64().context("seq")?;
+    http.state_until("ten states on", |s| {
+        s["seq"].as_u64().is_some_and(|n| n >= seq + 10)
+    })
+    .await?;
+    let (_, robots) = http.call(reqwest::Method::GET, "/api/robots", None).await?;
+    ensure!(
+        robots
+            .as_array()
+            .is_some_and(|l| l.iter().all(|r| r["id"] != "crawler-9")),
+        "a robot's client spoke for another robot: {robots}"
+    );
+
     // Without a certificate there is no link at all.
     let stranger = zenoh::open(client_config(tls, &endpoint, None)?).await;
     if let Ok(stranger) = stranger {
@@ -352,5 +378,120 @@ async fn robots_take_commands_over_mutual_tls_from_the_server_only() -> Result<(
         let got = tokio::time::timeout(WATCH, subscriber.recv_async()).await;
         ensure!(got.is_err(), "a client without a certificate got a state");
     }
+    Ok(())
+}
+
+/// A valid state of `robot`, standing.
+fn standing(robot: &str, seq: u64) -> Result<Vec<u8>> {
+    use proto::{CmdInForce, JointState, Message as _, ModuleState, RobotId, RobotState};
+    let state = RobotState {
+        robot: RobotId::new(robot)?,
+        seq,
+        stamp_ns: proto::clock::now_ns(),
+        mode: proto::Mode::Idle,
+        modules: vec![ModuleState::default(), ModuleState::default()],
+        joints: vec![JointState::default()],
+        cmd: CmdInForce { v: 0.0, omega: 0.0 },
+        last_cmd: None,
+    };
+    Ok(state.to_json()?)
+}
+
+/// A robot's computer taken over (its certificate and key in an attacker's hands) puts states
+/// as another robot on its link to the server: the server's access control (the example
+/// configuration) takes from it only what it says of itself.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_speaks_to_the_server_only_for_itself() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let tls = dir.path();
+    let pki = Pki::new(tls)?;
+    pki.issue("robot", "crawler-1")?;
+    pki.issue("server", "msmr-server")?;
+    let endpoint = format!("tls/127.0.0.1:{}", free_port()?);
+    // The taken-over robot: its own Zenoh configuration, code of the attacker's.
+    let taken = zenoh::open(
+        zenoh::Config::from_json5(&example(
+            "zenoh-robot.json5",
+            tls,
+            &[("tls/0.0.0.0:7447", &endpoint)],
+        )?)
+        .map_err(|e| anyhow!("{e}"))?,
+    )
+    .await
+    .map_err(|e| anyhow!("the robot's session: {e}"))?;
+    let server_config = tls.join("server.json5");
+    std::fs::write(
+        &server_config,
+        example(
+            "zenoh-server.json5",
+            tls,
+            &[("tls/crawler-1.fleet.example:7447", &endpoint)],
+        )?,
+    )?;
+    let port = free_port()?;
+    let _server = ChildGuard(
+        std::process::Command::new(binary("msmr-server")?)
+            .args(["--bind", &format!("127.0.0.1:{port}"), "--sim-robots", "0"])
+            .arg("--data-dir")
+            .arg(tls.join("data"))
+            .arg("--zenoh-config")
+            .arg(&server_config)
+            .env("MSMR_OPERATOR_TOKEN", OPERATOR)
+            .env("MSMR_VIEWER_TOKEN", VIEWER)
+            .stdin(std::process::Stdio::null())
+            .spawn()?,
+    );
+    let http = Http {
+        base: format!("http://127.0.0.1:{port}"),
+        client: reqwest::Client::new(),
+    };
+    let listed = |robots: &Value, id: &str| {
+        robots
+            .as_array()
+            .is_some_and(|l| l.iter().any(|r| r["id"] == id))
+    };
+    // What it says of itself reaches the server (the link and the rules work)...
+    let until = Instant::now() + PATIENCE;
+    let mut seq = 0;
+    loop {
+        seq += 1;
+        for robot in ["crawler-1", "crawler-9"] {
+            taken
+                .put(format!("msmr/robot/{robot}/state"), standing(robot, seq)?)
+                .await
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+        // (Refused until the server listens.)
+        let (status, robots) = http
+            .call(reqwest::Method::GET, "/api/robots", None)
+            .await
+            .unwrap_or((0, Value::Null));
+        if status == 200 && listed(&robots, "crawler-1") {
+            // ...what it says as another robot does not, then or ever.
+            ensure!(
+                !listed(&robots, "crawler-9"),
+                "a robot spoke for another: {robots}"
+            );
+            break;
+        }
+        ensure!(
+            Instant::now() < until,
+            "the robot's own states never reached the server: {status} {robots}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    for _ in 0..20 {
+        seq += 1;
+        taken
+            .put("msmr/robot/crawler-9/state", standing("crawler-9", seq)?)
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let (_, robots) = http.call(reqwest::Method::GET, "/api/robots", None).await?;
+    ensure!(
+        !listed(&robots, "crawler-9"),
+        "a robot spoke for another: {robots}"
+    );
     Ok(())
 }

@@ -957,10 +957,18 @@ mod tests {
     fn byte_ranges_as_rfc_9110_reads_them() {
         assert_eq!(byte_range("bytes=8-99", 1000), Ok(Some(8..=99)));
         assert_eq!(byte_range("bytes=-8", 1000), Ok(Some(992..=999)));
-        assert_eq!(byte_range("bytes=-5000", 1000), Ok(Some(0..=999)), "the whole file");
+        assert_eq!(
+            byte_range("bytes=-5000", 1000),
+            Ok(Some(0..=999)),
+            "the whole file"
+        );
         assert_eq!(byte_range("bytes=990-", 1000), Ok(Some(990..=999)));
         assert_eq!(byte_range("bytes=2000-", 1000), Err(()));
-        assert_eq!(byte_range("bytes=0-9,5-20", 1000), Ok(None), "several: whole");
+        assert_eq!(
+            byte_range("bytes=0-9,5-20", 1000),
+            Ok(None),
+            "several: whole"
+        );
         assert_eq!(byte_range("pages=1-2", 1000), Ok(None), "not bytes: whole");
         // Nothing of an empty file is a range of it.
         for range in ["bytes=0-", "bytes=-5", "bytes=0-0"] {
