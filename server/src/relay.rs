@@ -28,6 +28,21 @@ const COMMAND_PRIORITY: Priority = Priority::InteractiveHigh;
 /// How long to wait for a robot to answer its `info` query.
 pub const INFO_TIMEOUT: Duration = Duration::from_secs(2);
 
+/// How long an `info` answer serves the callers that asked while it was asked for, or just
+/// after ([`Relay::info_shared`]): however many ask, a robot is asked at most about this often.
+pub const INFO_SHARED_FOR: Duration = Duration::from_millis(250);
+
+/// `info` answers shared between callers, per robot ([`Relay::info_shared`]).
+#[derive(Debug, Default)]
+struct SharedInfos {
+    /// The newest answer per robot, and when it was asked for.
+    answers: HashMap<RobotId, (std::time::Instant, RobotInfo)>,
+    /// When each robot's answers were last made stale (its gains changed).
+    stale_since: HashMap<RobotId, std::time::Instant>,
+    /// One query at a time per robot.
+    flights: HashMap<RobotId, Arc<tokio::sync::Mutex<()>>>,
+}
+
 /// Why something could not be sent to a robot.
 #[derive(Debug, thiserror::Error)]
 pub enum RelayError {
@@ -70,6 +85,8 @@ pub struct Relay {
     /// This server's instance id, attached to its e-stop puts: the fleet tells them from
     /// e-stops put around it (a pendant, another server).
     origin: [u8; 8],
+    /// `info` answers shared between callers.
+    infos: Arc<Mutex<SharedInfos>>,
 }
 
 impl Relay {
@@ -81,6 +98,7 @@ impl Relay {
             commands: Arc::default(),
             tap,
             origin: proto::keys::instance_id(),
+            infos: Arc::default(),
         }
     }
 
@@ -195,6 +213,48 @@ impl Relay {
         .await
         .map_err(|e| RelayError::Zenoh(format!("the put's thread failed: {e}")))?
         .map_err(zerr)
+    }
+
+    /// [`Self::info`], shared: callers that ask while a query for the robot is under way, or
+    /// within [`INFO_SHARED_FOR`] of when it was asked, get its answer, so that a flood of
+    /// `GET /info` neither floods the robot's link nor takes the blocking pool. An answer
+    /// asked for before [`Self::info_stale`] serves nobody after it.
+    pub async fn info_shared(&self, robot: &RobotId) -> Result<RobotInfo, RelayError> {
+        let fresh = |infos: &SharedInfos| {
+            let (asked, info) = infos.answers.get(robot)?;
+            let stale = infos.stale_since.get(robot).is_some_and(|s| s >= asked);
+            (!stale && asked.elapsed() < INFO_SHARED_FOR).then(|| info.clone())
+        };
+        let flight = {
+            let mut infos = self.infos.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(info) = fresh(&infos) {
+                return Ok(info);
+            }
+            infos.flights.entry(robot.clone()).or_default().clone()
+        };
+        let _turn = flight.lock().await;
+        // A query that was under way while this caller waited may have answered it.
+        if let Some(info) = fresh(&self.infos.lock().unwrap_or_else(|e| e.into_inner())) {
+            return Ok(info);
+        }
+        let asked = std::time::Instant::now();
+        let info = self.info(robot).await?;
+        self.infos
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .answers
+            .insert(robot.clone(), (asked, info.clone()));
+        Ok(info)
+    }
+
+    /// The robot's description changed (new gains were put): shared answers asked for before
+    /// now serve nobody.
+    pub fn info_stale(&self, robot: &RobotId) {
+        self.infos
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .stale_since
+            .insert(robot.clone(), std::time::Instant::now());
     }
 
     /// Asks the robot to describe itself.

@@ -1496,3 +1496,89 @@ async fn a_teleop_socket_whose_client_vanished_is_closed_and_lets_go_of_its_leas
     drop(admin);
     server.stop().await
 }
+
+/// A flood of `GET /info` shares queries: a robot (here one made by hand on the server's
+/// session, its `info` queryable counting and answering slowly) is asked a few times, not once
+/// per request; after new gains, the next request asks again.
+#[tokio::test(flavor = "multi_thread")]
+async fn info_requests_at_once_share_one_query_and_new_gains_ask_again() -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let server = start(0).await?;
+    let id = proto::RobotId::new("hand-1")?;
+    let config = robot_agent::config::AgentConfig {
+        robot_id: id.to_string(),
+        ..Default::default()
+    };
+    let info = robot_agent::agent::robot_info(&config, &id).to_json()?;
+    let asked = Arc::new(AtomicU64::new(0));
+    let counter = asked.clone();
+    let _queryable = server
+        .session
+        .declare_queryable("msmr/robot/hand-1/info")
+        .callback(move |query| {
+            counter.fetch_add(1, Ordering::SeqCst);
+            let info = info.clone();
+            std::thread::spawn(move || {
+                // A robot on a slow link.
+                std::thread::sleep(Duration::from_millis(100));
+                let _ = zenoh::Wait::wait(query.reply(query.key_expr().clone(), info));
+            });
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _alive = server
+        .session
+        .liveliness()
+        .declare_token("msmr/robot/hand-1/alive")
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    server
+        .get_until("/api/robots", "hand-1 online", |s, b| {
+            s == 200 && b[0]["online"] == true
+        })
+        .await?;
+    let (status, _) = server.get("/api/robots/hand-1/info", Some(VIEWER)).await?;
+    ensure!(status == 200, "{status}");
+    tokio::time::sleep(relay_shared()).await;
+    let before = asked.load(Ordering::SeqCst);
+    let flood: Vec<_> = (0..40)
+        .map(|_| server.get("/api/robots/hand-1/info", Some(VIEWER)))
+        .collect();
+    for answer in futures_util::future::join_all(flood).await {
+        let (status, body) = answer?;
+        ensure!(
+            status == 200 && body["robot"] == "hand-1",
+            "{status} {body}"
+        );
+    }
+    let during = asked.load(Ordering::SeqCst) - before;
+    println!("40 info requests at once asked the robot {during} times");
+    ensure!(
+        during <= 4,
+        "40 requests at once asked the robot {during} times"
+    );
+    // New gains: the next request asks again, whatever the shared answer's age.
+    let (status, answer) = server
+        .send(
+            Method::PUT,
+            "/api/robots/hand-1/gains",
+            Some(OPERATOR),
+            Some(json!({"kp": 0.5, "ki": 0.0, "kd": 0.0}).to_string()),
+        )
+        .await?;
+    ensure!(status == 200, "{status} {answer}");
+    let after_gains = asked.load(Ordering::SeqCst);
+    let (status, _) = server.get("/api/robots/hand-1/info", Some(VIEWER)).await?;
+    ensure!(status == 200, "{status}");
+    ensure!(
+        asked.load(Ordering::SeqCst) > after_gains,
+        "the request after new gains was answered from before them"
+    );
+    server.stop().await
+}
+
+/// How long a shared `info` answer serves, and a little more.
+fn relay_shared() -> Duration {
+    server::relay::INFO_SHARED_FOR + Duration::from_millis(50)
+}

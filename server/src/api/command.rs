@@ -329,6 +329,8 @@ pub(super) async fn put_gains(
         .gains(&id, &gains)
         .await
         .map_err(CommandError::from)?;
+    // A shared `info` answer asked for before now has the old gains.
+    state.commander.relay.info_stale(&id);
     // No listener is fine: nothing records right now.
     let _ = state.server_events.send(Event {
         pose: None,

@@ -176,9 +176,10 @@ pub(super) async fn robot_info(
     caller.require(Role::Viewer)?;
     let id = known_robot(&state, &robot_id)?;
     let entry = state.fleet.get(&robot_id);
-    // Ask again when online: the gains in force change with every PUT gains.
+    // Ask again when online: the gains in force change with every PUT gains. (Callers at
+    // once share one query.)
     if entry.as_ref().is_some_and(|e| e.online) {
-        match state.commander.relay.info(&id).await {
+        match state.commander.relay.info_shared(&id).await {
             Ok(info) => {
                 state.fleet.set_info(info.clone());
                 return Ok(Json(info));
