@@ -6,6 +6,10 @@ use std::fmt;
 use std::net::{Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
 
+/// Tokens shorter than this many characters are warned of at start-up (16 random hex
+/// characters are 64 bits; 32, as `openssl rand -hex 16` gives, are 128).
+pub const TOKEN_MIN_CHARS: usize = 16;
+
 /// Environment variables holding comma-separated tokens, per role.
 pub const ADMIN_TOKEN_ENV: &str = "MSMR_ADMIN_TOKEN";
 /// See [`ADMIN_TOKEN_ENV`].
@@ -233,6 +237,32 @@ impl ServerConfig {
         Ok(Some(token))
     }
 
+    /// What a valid configuration should not have, in words (for stderr at start-up): tokens
+    /// short enough to guess (under [`TOKEN_MIN_CHARS`] characters). Never the tokens
+    /// themselves.
+    pub fn warnings(&self) -> Vec<String> {
+        [
+            ("admin", &self.tokens.admin),
+            ("operator", &self.tokens.operator),
+            ("viewer", &self.tokens.viewer),
+        ]
+        .into_iter()
+        .filter_map(|(role, tokens)| {
+            let short = tokens
+                .iter()
+                .filter(|t| t.trim().chars().count() < TOKEN_MIN_CHARS)
+                .count();
+            (short > 0).then(|| {
+                format!(
+                    "{short} {role} token(s) of fewer than {TOKEN_MIN_CHARS} characters: a \
+                     token that short can be guessed; use at least {TOKEN_MIN_CHARS} random \
+                     characters (e.g. `openssl rand -hex 16`)"
+                )
+            })
+        })
+        .collect()
+    }
+
     /// Checks every field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         proto::keys::KeySpace::new(&self.prefix)
@@ -313,6 +343,29 @@ pub fn generate_token() -> Result<String, ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn short_tokens_are_warned_of_without_being_named() {
+        let mut c = ServerConfig::default();
+        c.tokens.operator = vec!["operator".into(), "a".repeat(TOKEN_MIN_CHARS)];
+        c.tokens.viewer = vec!["v".into()];
+        let warnings = c.warnings();
+        assert_eq!(warnings.len(), 2, "{warnings:?}");
+        assert!(
+            warnings[0].starts_with("1 operator token(s)"),
+            "{warnings:?}"
+        );
+        assert!(warnings[1].starts_with("1 viewer token(s)"), "{warnings:?}");
+        assert!(
+            warnings
+                .iter()
+                .all(|w| !w.contains("`operator`") && !w.contains("\"v\"")),
+            "no token in a warning: {warnings:?}"
+        );
+        c.tokens.operator.remove(0);
+        c.tokens.viewer.clear();
+        assert!(c.warnings().is_empty());
+    }
 
     #[test]
     fn defaults_are_the_demo() {

@@ -86,6 +86,9 @@ async fn main() -> ExitCode {
         }
     };
     ensure_file_limit(&config.http);
+    for warning in config.warnings() {
+        eprintln!("msmr-server: warning: {warning}");
+    }
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
     tokio::spawn(async move {
