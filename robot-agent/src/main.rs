@@ -535,6 +535,9 @@ fn run_agent(args: RunArgs) -> Result<()> {
         config.anti_windup = Some(anti_windup);
     }
     args.zenoh.apply(&mut config.zenoh);
+    for warning in config.zenoh.warnings() {
+        eprintln!("robot-agent: warning: {warning}");
+    }
     config.validate()?;
     let (drive, backend): (Box<dyn robot_agent::plant::Drive>, String) = match args.serial {
         Some(port) => {

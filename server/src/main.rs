@@ -86,7 +86,7 @@ async fn main() -> ExitCode {
         }
     };
     ensure_file_limit(&config.http);
-    for warning in config.warnings() {
+    for warning in config.warnings().into_iter().chain(config.zenoh.warnings()) {
         eprintln!("msmr-server: warning: {warning}");
     }
     let shutdown = CancellationToken::new();

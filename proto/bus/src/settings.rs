@@ -61,3 +61,90 @@ impl ZenohFlags {
         }
     }
 }
+
+impl ZenohSettings {
+    /// What these settings open to anyone on the network, in words (for a warning at
+    /// start-up): listening without TLS on an address other than loopback (anyone who
+    /// reaches it may put commands and e-stop releases: `docs/security.md` sets up mutual TLS
+    /// and access control), and multicast scouting (anyone on the local network may join).
+    /// The endpoints of a configuration file are its author's choice, and not looked at.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .listen
+            .iter()
+            .filter(|endpoint| open_without_tls(endpoint))
+            .map(|endpoint| {
+                format!(
+                    "Zenoh listens on {endpoint} without TLS: anyone who reaches it may command \
+                     and release the robots on this network; use mutual TLS and access control \
+                     (docs/security.md), or listen on loopback"
+                )
+            })
+            .collect();
+        if self.multicast_scouting == Some(true) {
+            out.push(
+                "Zenoh multicast scouting is on: any process on the local network may join"
+                    .to_owned(),
+            );
+        }
+        out
+    }
+}
+
+/// Whether `endpoint` (`proto/host:port`, maybe with `?`/`#` options) listens in the clear on
+/// an address other than loopback.
+fn open_without_tls(endpoint: &str) -> bool {
+    let endpoint = endpoint.split(['?', '#']).next().unwrap_or(endpoint);
+    let Some((protocol, address)) = endpoint.split_once('/') else {
+        return false;
+    };
+    if !matches!(protocol, "tcp" | "udp" | "ws") {
+        return false;
+    }
+    let host = address
+        .rsplit_once(':')
+        .map_or(address, |(host, _port)| host)
+        .trim_start_matches('[')
+        .trim_end_matches(']');
+    let loopback = host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback());
+    !loopback
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn listening_in_the_clear_beyond_loopback_is_warned_of() {
+        let with = |listen: &[&str]| ZenohSettings {
+            listen: listen.iter().map(|e| (*e).to_owned()).collect(),
+            ..ZenohSettings::default()
+        };
+        for open in [
+            "tcp/0.0.0.0:7447",
+            "tcp/[::]:7447",
+            "udp/10.0.0.5:7447",
+            "tcp/robot.example:7447",
+        ] {
+            assert_eq!(with(&[open]).warnings().len(), 1, "{open}");
+        }
+        for closed in [
+            "tcp/127.0.0.1:7447",
+            "tcp/[::1]:7447",
+            "tcp/localhost:7447",
+            "tls/0.0.0.0:7447",
+            "quic/0.0.0.0:7447",
+            "unixsock-stream//tmp/z.sock",
+        ] {
+            assert!(with(&[closed]).warnings().is_empty(), "{closed}");
+        }
+        let scouting = ZenohSettings {
+            multicast_scouting: Some(true),
+            ..ZenohSettings::default()
+        };
+        assert_eq!(scouting.warnings().len(), 1);
+    }
+}
