@@ -103,6 +103,7 @@ fn state(robot: &RobotId, modules: usize, seq: u64) -> RobotState {
             received_ns: stamp_ns - 2_000_000,
             applied_ns: stamp_ns - 1_000_000,
         }),
+        estop_input: false,
     }
 }
 

@@ -778,6 +778,7 @@ mod tests {
             joints: Vec::new(),
             cmd: crate::CmdInForce { v: 0.0, omega: 0.0 },
             last_cmd: None,
+            estop_input: false,
         }
     }
 

@@ -1198,6 +1198,7 @@ mod tests {
             joints: vec![crate::JointState::default()],
             cmd: CmdInForce { v: 0.1, omega: 0.0 },
             last_cmd: None,
+            estop_input: false,
         }
     }
 

@@ -194,6 +194,10 @@ pub struct RobotState {
     pub cmd: CmdInForce,
     /// The newest applied command, or `null` before the first.
     pub last_cmd: Option<LastCmd>,
+    /// Whether the robot's own e-stop input (a button on the robot) is asserted now; left out
+    /// when it is not (and by agents whose drive has none).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub estop_input: bool,
 }
 
 impl RobotState {
@@ -269,6 +273,7 @@ mod tests {
             joints: vec![JointState::default()],
             cmd: CmdInForce::default(),
             last_cmd: None,
+            estop_input: false,
         })
     }
 

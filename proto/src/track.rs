@@ -202,6 +202,7 @@ mod tests {
                 .collect(),
             cmd: CmdInForce { v: 0.1, omega: 0.3 },
             last_cmd: None,
+            estop_input: false,
         }
     }
 

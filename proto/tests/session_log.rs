@@ -59,6 +59,7 @@ fn state(robot: &RobotId, seq: u64) -> RobotState {
             received_ns: T0_NS,
             applied_ns: T0_NS + 1,
         }),
+        estop_input: false,
     }
 }
 

@@ -138,6 +138,7 @@ pub fn robot_state(robot: &RobotId, s: &Snapshot) -> RobotState {
             received_ns: c.received_ns,
             applied_ns: c.applied_ns,
         }),
+        estop_input: s.estop_input,
     }
 }
 

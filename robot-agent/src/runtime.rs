@@ -180,6 +180,8 @@ pub struct Snapshot {
     pub cmd: Twist,
     /// Newest applied command.
     pub last_cmd: Option<AppliedCmd>,
+    /// Whether the robot's own e-stop input is asserted.
+    pub estop_input: bool,
     /// Loop timing.
     pub stats: LoopStats,
 }
@@ -198,6 +200,7 @@ impl Default for Snapshot {
             joints: [JointSnapshot::default(); MAX_MODULES - 1],
             cmd: Twist::default(),
             last_cmd: None,
+            estop_input: false,
             stats: LoopStats::default(),
         }
     }

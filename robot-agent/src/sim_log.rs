@@ -84,6 +84,7 @@ pub fn robot_state(
             omega: sample.cmd.omega_rad_s,
         },
         last_cmd: last,
+        estop_input: false,
     }
 }
 

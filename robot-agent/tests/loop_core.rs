@@ -339,9 +339,14 @@ fn the_robots_own_estop_button_latches_an_estop_that_only_a_release_ends() {
     drive(&mut b, 3, false);
     assert_eq!(b.mode(), Mode::Estop);
     assert!(b.wheels_zero());
+    assert!(
+        b.core.snapshot().estop_input,
+        "the state says the button is pressed"
+    );
     // The button is twisted out while commands keep coming: the e-stop holds.
     press(false);
     drive(&mut b, 100, false);
+    assert!(!b.core.snapshot().estop_input);
     assert_eq!(b.mode(), Mode::Estop, "the e-stop outlasts the button");
     assert!(b.wheels_zero());
     // A release while the button is pressed again is undone.

@@ -415,7 +415,11 @@ impl Fleet {
                     .estop_put_at
                     .take()
                     .is_some_and(|at| now.duration_since(at) < PUT_REPORTED_WITHIN);
-            if entered_estop && entry.latch.is_none() && !reports_put {
+            // The robot's own e-stop button pressed is a newer e-stop, even while latched here
+            // or already reported (a release decided before it must not end it).
+            let button_pressed =
+                state.estop_input && !entry.state.as_ref().is_some_and(|s| s.estop_input);
+            if (entered_estop && entry.latch.is_none() && !reports_put) || button_pressed {
                 entry.estop_epoch += 1;
                 notice = Some(EstopNotice {
                     robot: robot.clone(),
@@ -769,6 +773,7 @@ mod tests {
             joints: Vec::new(),
             cmd: proto::state::CmdInForce { v: 0.0, omega: 0.0 },
             last_cmd: None,
+            estop_input: false,
         }
     }
 
@@ -820,6 +825,33 @@ mod tests {
         assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(3));
         assert_eq!(notices.try_recv().map(|n| n.epoch).ok(), Some(3));
         assert_eq!(fleet.release_estop_at(&r, 2).map_err(|(_, n)| n), Err(3));
+    }
+
+    #[test]
+    fn the_robots_own_button_pressed_while_latched_is_a_newer_e_stop() {
+        let fleet = Fleet::default();
+        let r = RobotId::new("r").expect("id");
+        fleet.set_online(r.clone(), true);
+        let latched = fleet.engage_estop(r.clone(), "operator-1".into());
+        fleet.set_state(state("r", Mode::Estop));
+        assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(latched));
+        let pressed = RobotState {
+            estop_input: true,
+            ..state("r", Mode::Estop)
+        };
+        fleet.set_state(pressed.clone());
+        fleet.set_state(pressed);
+        assert_eq!(
+            fleet.get("r").map(|e| e.estop_epoch),
+            Some(latched + 1),
+            "once per press"
+        );
+        // Twisted out: still the newer e-stop, and a release decided before it is refused.
+        fleet.set_state(state("r", Mode::Estop));
+        assert_eq!(
+            fleet.release_estop_at(&r, latched).map_err(|(_, n)| n),
+            Err(latched + 1)
+        );
     }
 
     #[test]

@@ -721,6 +721,7 @@ mod tests {
                 }],
                 cmd: CmdInForce { v: 1.0, omega: 0.0 },
                 last_cmd: None,
+                estop_input: false,
             };
             log.write_state(&state, state.stamp_ns + 1, state.stamp_ns)
                 .expect("state");
@@ -807,6 +808,7 @@ mod tests {
                 joints: vec![],
                 cmd: CmdInForce { v: 0.5, omega: 0.0 },
                 last_cmd: None,
+                estop_input: false,
             };
             log.write_state(&state, state.stamp_ns + 1, state.stamp_ns)
                 .expect("state");

@@ -1052,6 +1052,7 @@ mod tests {
                 }],
                 cmd: CmdInForce { v: 0.1, omega: 0.0 },
                 last_cmd: None,
+                estop_input: false,
             };
             log.write_state(&state, t + 1, t).expect("state");
             if seq % 1000 == 500 {

@@ -393,6 +393,7 @@ fn standing(robot: &str, seq: u64) -> Result<Vec<u8>> {
         joints: vec![JointState::default()],
         cmd: CmdInForce { v: 0.0, omega: 0.0 },
         last_cmd: None,
+        estop_input: false,
     };
     Ok(state.to_json()?)
 }

@@ -50,6 +50,8 @@ export interface RobotState {
   joints: JointState[];
   cmd: { v: number; omega: number };
   last_cmd?: LastCmd | null;
+  /** True while the robot's own e-stop button is pressed (absent otherwise). */
+  estop_input?: boolean;
 }
 
 export interface Geometry {

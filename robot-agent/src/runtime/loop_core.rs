@@ -302,6 +302,7 @@ impl<C: Clock> LoopCore<C> {
             Twist::default()
         };
         s.last_cmd = self.last_cmd;
+        s.estop_input = self.estop_input;
         s.wheel_cmd_rad_s = *wheels;
         let reading = self.drive.reading();
         for k in 0..n {

@@ -768,6 +768,7 @@ mod tests {
             joints: vec![proto::JointState::default()],
             cmd: CmdInForce { v: 0.0, omega: 0.0 },
             last_cmd: None,
+            estop_input: false,
         }
         .to_json()
         .expect("valid state")

@@ -81,6 +81,7 @@ async fn fake_robot(endpoint: &str, i: usize, offset: Duration) -> Result<()> {
         }],
         cmd: CmdInForce::default(),
         last_cmd: None,
+        estop_input: false,
     };
     let mut buf = Vec::new();
     let mut tick = tokio::time::interval_at(Instant::now() + offset, PERIOD);
