@@ -71,6 +71,8 @@ pub struct RobotEntry {
     /// When an engage put around this server was last heard: the state that reports it is the
     /// same e-stop, not another (the epoch advances once for the two).
     estop_put_at: Option<Instant>,
+    /// When a release through this server last cleared the robot's e-stop.
+    released_at: Option<Instant>,
 }
 
 impl Default for RobotEntry {
@@ -87,6 +89,7 @@ impl Default for RobotEntry {
             reported_estop: None,
             instances: Vec::new(),
             estop_put_at: None,
+            released_at: None,
         }
     }
 }
@@ -154,6 +157,10 @@ pub const DUPLICATE_WINDOW: std::time::Duration = std::time::Duration::from_secs
 /// A robot's state entering its e-stop this soon after an engage put on its key is heard is
 /// that e-stop reported (a robot reports its state at some tens of hertz).
 const PUT_REPORTED_WITHIN: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// After a release through this server, how long the e-stop states of a robot that two agents
+/// claim are taken as from before it.
+const RELEASE_SETTLE: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// See [`Fleet::command_view`].
 #[derive(Debug, Clone)]
@@ -336,6 +343,7 @@ impl Fleet {
                 return Err((by, e.estop_epoch));
             }
             e.reported_estop = None;
+            e.released_at = Some(Instant::now());
             Ok(e.latch.take().is_some())
         })
     }
@@ -346,6 +354,7 @@ impl Fleet {
         self.write(|m| {
             m.get_mut(robot).is_some_and(|e| {
                 e.reported_estop = None;
+                e.released_at = Some(Instant::now());
                 e.latch.take().is_some()
             })
         })
@@ -393,8 +402,16 @@ impl Fleet {
             let mut notice = None;
             let mut restarted_unreleased = false;
             let instance = instance.filter(|i| i.len() <= proto::keys::INSTANCE_ID_MAX_BYTES);
+            // Two agents claiming the robot (driving it is refused) each take a release at
+            // their own time: a state of one from before it, just after a release, is no
+            // e-stop of the robot's own (the other's next state would e-stop them both again).
+            let stale_after_release = entry.publishers_at(now) > 1
+                && entry
+                    .released_at
+                    .is_some_and(|at| now.duration_since(at) < RELEASE_SETTLE);
             if state.mode == Mode::Estop {
                 if entry.latch.is_none()
+                    && !stale_after_release
                     && let Some(instance) = instance
                 {
                     entry.reported_estop = Some(instance.to_vec());
@@ -825,6 +842,26 @@ mod tests {
         assert_eq!(fleet.get("r").map(|e| e.estop_epoch), Some(3));
         assert_eq!(notices.try_recv().map(|n| n.epoch).ok(), Some(3));
         assert_eq!(fleet.release_estop_at(&r, 2).map_err(|(_, n)| n), Err(3));
+    }
+
+    #[test]
+    fn two_claimants_taking_a_release_one_after_the_other_are_not_e_stopped_again() {
+        let fleet = Fleet::default();
+        let r = RobotId::new("r").expect("id");
+        fleet.set_online(r.clone(), true);
+        let epoch = fleet.engage_estop(r.clone(), "operator-1".into());
+        fleet.set_state_from(state("r", Mode::Estop), Some(b"agent-a"));
+        fleet.set_state_from(state("r", Mode::Estop), Some(b"agent-b"));
+        assert_eq!(fleet.release_estop_at(&r, epoch), Ok(true));
+        // b's state from before the release comes after it, then a's out of its e-stop.
+        fleet.set_state_from(state("r", Mode::Estop), Some(b"agent-b"));
+        let (reassert, _) = fleet.set_state_from(state("r", Mode::Idle), Some(b"agent-a"));
+        assert!(
+            !reassert,
+            "e-stopped again after a release that reached both"
+        );
+        fleet.set_state_from(state("r", Mode::Idle), Some(b"agent-b"));
+        assert!(fleet.get("r").is_some_and(|e| !e.estopped()));
     }
 
     #[test]
