@@ -24,6 +24,12 @@ if [ ! -f web-ui/node_modules/.package-lock.json ] \
     || [ web-ui/package-lock.json -nt web-ui/node_modules/.package-lock.json ]; then
     (cd web-ui && npm ci --no-audit --no-fund)
 fi
+target="${CARGO_TARGET_DIR:-$(pwd)/target}"
+case "$target" in /*) ;; *) target="$(pwd)/$target" ;; esac
+# The vendored `mcap` crate is the published one with our patch, nothing else, and passes its
+# own unit tests (its integration tests need files of its repository that it does not ship).
+./scripts/vendor.sh check
+cargo test --manifest-path vendor/mcap/Cargo.toml --target-dir "$target" --locked --lib --quiet
 cargo build --workspace --bins
 # The crate edges hold: the control core and the serial protocol build without tokio or Zenoh,
 # and a fleet server (no demo robots) builds without the agent.
@@ -40,8 +46,6 @@ fi
 cargo check -p server --no-default-features --lib --bins
 cargo nextest run --workspace --no-fail-fast
 cargo test --workspace --doc
-target="${CARGO_TARGET_DIR:-$(pwd)/target}"
-case "$target" in /*) ;; *) target="$(pwd)/$target" ;; esac
 (
     cd web-ui
     npm test

@@ -190,7 +190,10 @@ impl<W: Write + Seek> SessionWriter<W> {
             ))
             // The writer runs on its own thread already; zstd worker threads would only compete
             // with the control loop on a small robot computer.
-            .compression_threads(0);
+            .compression_threads(0)
+            // Each chunk compressed when it closes: no per-record calls into zstd, and no
+            // compression context (a megabyte allocated) kept for each open session.
+            .compress_whole_chunks(true);
         let mut mcap = options.create(writer)?;
 
         let mut entries = metadata.clone();
@@ -978,7 +981,8 @@ pub fn recover<W: Write + Seek>(
         .compression(Some(Compression::Zstd))
         .compression_level(ZSTD_LEVEL)
         .chunk_size(Some(CHUNK_SIZE_BYTES))
-        .compression_threads(0);
+        .compression_threads(0)
+        .compress_whole_chunks(true);
     let mut writer = options.create(output)?;
     let mut reader = LinearReader::new_with_options(
         mcap::sans_io::LinearReaderOptions::default()
