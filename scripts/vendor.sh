@@ -14,15 +14,19 @@ version=0.26.0
 sha256=25b1b2f270daee3b73d6b723a62a3121f228387114fbd831e3727542927232b6
 mode="${1:-check}"
 
+for tool in curl patch git sha256sum tar; do
+    command -v "$tool" >/dev/null 2>&1 || { echo "vendor.sh: needs $tool" >&2; exit 1; }
+done
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
+# Cargo's cache has it only from before the [patch] (Cargo never downloads it now).
 crate="$(ls "${CARGO_HOME:-$HOME/.cargo}"/registry/cache/*/"$name-$version.crate" 2>/dev/null | head -n 1 || true)"
-if [ -z "$crate" ]; then
+if [ -z "$crate" ] || ! echo "$sha256  $crate" | sha256sum --check --quiet --status; then
     crate="$work/$name-$version.crate"
-    curl --silent --show-error --fail --location --retry 3 --output "$crate" \
-        "https://static.crates.io/crates/$name/$name-$version.crate"
+    curl --silent --show-error --fail --location --retry 3 --connect-timeout 20 --max-time 300 \
+        --output "$crate" "https://static.crates.io/crates/$name/$name-$version.crate"
+    echo "$sha256  $crate" | sha256sum --check --quiet
 fi
-echo "$sha256  $crate" | sha256sum --check --quiet
 mkdir "$work/published"
 tar --extract --gzip --file "$crate" --directory "$work/published"
 published="$work/published/$name-$version"
@@ -44,7 +48,8 @@ case "$mode" in
             | tar --extract --directory "$work/b"
         rm -f "$work/a/.cargo-ok"
         # git diff exits 1 when the trees differ, which they do.
-        (cd "$work" && git diff --no-index --no-prefix a b || [ $? -eq 1 ]) > vendor/$name.patch
+        (cd "$work" && git -c color.ui=never -c core.quotePath=false diff --no-index --no-prefix \
+            --no-ext-diff --no-color --no-textconv a b || [ $? -eq 1 ]) > vendor/$name.patch
         echo "vendor.sh: wrote vendor/$name.patch ($(grep -c '^+++ ' vendor/$name.patch) files)"
         ;;
     *)

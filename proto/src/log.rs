@@ -1254,6 +1254,55 @@ mod tests {
     }
 
     #[test]
+    fn each_chunk_is_compressed_whole_into_one_frame_that_states_its_size() -> TestResult {
+        // The vendored `mcap` crate's whole-chunk compression (vendor/README.md), with the zstd
+        // this workspace ships: no compression context kept per open session.
+        let file = tempfile::NamedTempFile::new()?;
+        let mut writer = recording(&file, 60)?;
+        for seq in 60..120 {
+            let s = state(&RobotId::new("r1")?, seq);
+            writer.write_state(&s, s.stamp_ns, s.stamp_ns)?;
+            if seq % 20 == 0 {
+                writer.flush()?;
+            }
+        }
+        writer.finish()?;
+        let bytes = std::fs::read(file.path())?;
+        let summary = mcap::Summary::read(&bytes)?.ok_or("no summary")?;
+        assert!(
+            summary.chunk_indexes.len() >= 4,
+            "{}",
+            summary.chunk_indexes.len()
+        );
+        for index in &summary.chunk_indexes {
+            assert_eq!(index.compression, "zstd");
+            let start = usize::try_from(index.compressed_data_offset()?)?;
+            let data = &bytes[start..start + usize::try_from(index.compressed_size)?];
+            assert_eq!(
+                zstd::zstd_safe::find_frame_compressed_size(data),
+                Ok(data.len())
+            );
+            assert_eq!(
+                zstd::zstd_safe::get_frame_content_size(data).map_err(|e| format!("{e:?}"))?,
+                Some(index.uncompressed_size)
+            );
+            let records = zstd::bulk::decompress(data, usize::try_from(index.uncompressed_size)?)?;
+            assert_eq!(records.len() as u64, index.uncompressed_size);
+        }
+        let messages = mcap::MessageStream::new_with_options(
+            &bytes,
+            mcap::read::Options::ValidateChunkCrcs.into(),
+        )?
+        .filter(|m| {
+            m.as_ref()
+                .map_or(true, |m| m.channel.topic == "/robot/r1/state")
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+        assert_eq!(messages.len(), 120);
+        Ok(())
+    }
+
+    #[test]
     fn an_unfinished_file_is_read_through_and_a_finished_one_by_its_summary() -> TestResult {
         let file = tempfile::NamedTempFile::new()?;
         let mut writer = recording(&file, 10)?;

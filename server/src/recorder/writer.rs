@@ -25,9 +25,9 @@ pub const RETRY_AFTER_NS: u64 = 5_000_000_000;
 /// flush period (what a download or a crash may miss), and far below the time the queue takes
 /// to fill (2048 records: 40 ms at 50,000 a second).
 const GATHER: std::time::Duration = std::time::Duration::from_millis(5);
-/// Buffer between the MCAP writer and the file, bytes: a closing chunk's small records (its
-/// header, message indexes) in one write. Its compressed data comes in one write anyway (chunks
-/// are compressed whole), and the buffer is kept for every open session.
+/// Buffer between the MCAP writer and the file, bytes: gathers the small writes between the
+/// writer's seeks (each of which empties it). A chunk's compressed data comes in one write
+/// anyway (chunks are compressed whole), and the buffer is kept for every open session.
 const FILE_BUFFER_BYTES: usize = 8 * 1024;
 /// The `source` the recorder puts in each session's metadata.
 const METADATA_SOURCE: &str = "msmr-server";
