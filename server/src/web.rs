@@ -18,6 +18,13 @@ pub const CONTENT_SECURITY_POLICY: &str = "default-src 'self'; script-src 'self'
     style-src 'self'; img-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; \
     frame-ancestors 'none'; form-action 'self'";
 
+/// The policy of the interactive API at `/docs` (Swagger UI): the page's, with the `data:`
+/// images its style sheet draws its icons with and the `<style>` element its script adds.
+/// Scripts stay its own files only.
+pub const DOCS_CONTENT_SECURITY_POLICY: &str = "default-src 'self'; script-src 'self'; \
+    style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'; \
+    object-src 'none'; base-uri 'none'; frame-ancestors 'none'; form-action 'self'";
+
 /// Assets whose names carry their content's hash (Vite's `assets/` folder).
 const HASHED_ASSETS: &str = "assets/";
 
@@ -81,9 +88,21 @@ fn answer(status: StatusCode, mime: &str, cache: &'static str, body: Vec<u8>) ->
         headers.insert(header::CONTENT_TYPE, mime);
     }
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache));
+    protect(headers, CONTENT_SECURITY_POLICY);
+    response
+}
+
+/// What every answer of Swagger UI at `/docs` carries besides its own headers: its policy, no
+/// type sniffing, no referrer.
+pub async fn protect_docs(mut response: Response) -> Response {
+    protect(response.headers_mut(), DOCS_CONTENT_SECURITY_POLICY);
+    response
+}
+
+fn protect(headers: &mut axum::http::HeaderMap, policy: &'static str) {
     headers.insert(
         header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(CONTENT_SECURITY_POLICY),
+        HeaderValue::from_static(policy),
     );
     headers.insert(
         header::X_CONTENT_TYPE_OPTIONS,
@@ -93,7 +112,6 @@ fn answer(status: StatusCode, mime: &str, cache: &'static str, body: Vec<u8>) ->
         header::REFERRER_POLICY,
         HeaderValue::from_static("no-referrer"),
     );
-    response
 }
 
 #[cfg(test)]

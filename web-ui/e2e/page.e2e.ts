@@ -669,6 +669,33 @@ describe('operator page', () => {
   });
 
   // Last: it restarts the server.
+  it('the interactive API at /docs renders under its own policy, with no violation', async () => {
+    // Swagger UI is not the operator page: it gets a Content-Security-Policy of its own.
+    const docs = await browser.newPage();
+    try {
+      await docs.addInitScript(() => {
+        const csp: string[] = [];
+        (window as unknown as { __csp: string[] }).__csp = csp;
+        document.addEventListener('securitypolicyviolation', (e) => csp.push(`${e.violatedDirective} ${e.blockedURI}`));
+      });
+      const response = await docs.goto(`${server.origin}/docs/`);
+      expect(response?.status()).toBe(200);
+      expect(response?.headers()['content-security-policy']).toContain("script-src 'self'");
+      // The operations are drawn from /openapi.json by the page's own scripts.
+      await docs.locator('.opblock-summary-path', { hasText: '/api/robots/{id}/estop' }).first().waitFor({ timeout: 15_000 });
+      expect(await docs.locator('.opblock').count()).toBeGreaterThan(10);
+      // "Try it out" reaches the API from the page (connect-src).
+      await docs.locator('.opblock-summary', { hasText: '/api/health' }).first().click();
+      await docs.locator('.try-out__btn').first().click();
+      await docs.locator('.execute').first().click();
+      await docs.locator('.live-responses-table .response-col_status', { hasText: '200' }).first().waitFor({ timeout: 10_000 });
+      await docs.screenshot({ path: screenshotPath('10-api-docs') });
+      expect(await docs.evaluate('window.__csp')).toEqual([]);
+    } finally {
+      await docs.close();
+    }
+  });
+
   it('both sockets reconnect with back-off, shown, and never drive on reconnect', async () => {
     await ready();
     await page.keyboard.down('ArrowUp');

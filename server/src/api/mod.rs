@@ -173,9 +173,13 @@ pub fn app_and_openapi(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(sessions::session_events))
         .routes(routes!(sessions::session_foxglove_layout))
         .split_for_parts();
-    // Swagger UI at /docs, reading the description it also serves at /openapi.json.
-    let docs = utoipa_swagger_ui::SwaggerUi::new("/docs")
-        .external_url_unchecked("/openapi.json", openapi::described(&openapi));
+    // Swagger UI at /docs, reading the description it also serves at /openapi.json, under a
+    // Content-Security-Policy of its own (its files are not the operator page's).
+    let docs = Router::from(
+        utoipa_swagger_ui::SwaggerUi::new("/docs")
+            .external_url_unchecked("/openapi.json", openapi::described(&openapi)),
+    )
+    .layer(axum::middleware::map_response(crate::web::protect_docs));
     let router = finish(router.merge(docs).fallback(no_endpoint), state);
     (router, openapi)
 }
